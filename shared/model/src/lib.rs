@@ -1,0 +1,18 @@
+//! Pliant's pure models, shared by the controller, the simulator and (later) the agents.
+//!
+//! - [`spring`]: elastic transmissions `tau(x, d)` with `x = q - r` (SPEC §1, eq. 25), behind the
+//!   [`Spring`] trait; the qbmove model is the default, a linear SEA the simplest case.
+//! - [`profile`]: time profiles for references `qhat(t)` and stiffness inputs `d(t)`: the paper's
+//!   polynomial and cosine references and sampled tables, sampled on a fixed control grid.
+//! - [`sensor`]: what the real actuator measures: 12-bit encoder quantisation, velocity by a filtered
+//!   derivative, optional seeded noise.
+//!
+//! Nothing here depends on an async runtime or a transport; time is always passed in.
+
+pub mod profile;
+pub mod sensor;
+pub mod spring;
+
+pub use profile::{CubicSpline, Grid, Profile, ProfilePoint, SampledProfile, TableError};
+pub use sensor::{JointSensor, SensorConfig, SensorError};
+pub use spring::{LinearSpring, QbmoveSpring, Spring, SpringError, SpringModel};

@@ -1,0 +1,189 @@
+//! The joint's sensors as on a qbmove: a magnetic encoder with `bits` of resolution over one turn
+//! (12 bits: steps of 2 pi / 4096 rad), optional seeded Gaussian noise before quantisation, and no
+//! velocity sensor: velocity is the backward difference of the measured position passed through a
+//! first-order low-pass filter with cutoff `velocity_cutoff_hz` (a "dirty derivative"
+//! `s / (1 + s / w_c)`, discretised by backward Euler).
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+/// Sensor settings of a joint (TOML `[robot.sensors]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Encoder resolution in bits per turn; `0` turns quantisation off. Default 12 (qbmove).
+    #[serde(default = "SensorConfig::default_bits")]
+    pub encoder_bits: u32,
+    /// Cutoff of the velocity filter, Hz; `0` means the raw backward difference. Default 30 Hz.
+    #[serde(default = "SensorConfig::default_cutoff")]
+    pub velocity_cutoff_hz: f64,
+    /// Standard deviation of Gaussian position noise added before quantisation, rad. Default 0.
+    #[serde(default)]
+    pub position_noise_rad: f64,
+    /// Seed of the noise generator (joint `i` uses `seed + i`).
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl SensorConfig {
+    fn default_bits() -> u32 {
+        12
+    }
+    fn default_cutoff() -> f64 {
+        30.0
+    }
+
+    /// Ideal sensors: no quantisation, no noise, raw derivative.
+    pub fn ideal() -> Self {
+        Self { encoder_bits: 0, velocity_cutoff_hz: 0.0, position_noise_rad: 0.0, seed: 0 }
+    }
+
+    /// Checks the settings, naming the offending field.
+    pub fn validate(&self) -> Result<(), SensorError> {
+        if self.encoder_bits > 32 {
+            return Err(SensorError::Invalid { field: "encoder_bits", expected: "0..=32" });
+        }
+        if !(self.velocity_cutoff_hz.is_finite() && self.velocity_cutoff_hz >= 0.0) {
+            return Err(SensorError::Invalid { field: "velocity_cutoff_hz", expected: "a finite value >= 0" });
+        }
+        if !(self.position_noise_rad.is_finite() && self.position_noise_rad >= 0.0) {
+            return Err(SensorError::Invalid { field: "position_noise_rad", expected: "a finite value >= 0" });
+        }
+        Ok(())
+    }
+
+    /// Encoder step, rad (0 when quantisation is off).
+    pub fn resolution_rad(&self) -> f64 {
+        if self.encoder_bits == 0 {
+            0.0
+        } else {
+            std::f64::consts::TAU / f64::from(2u32.pow(self.encoder_bits.min(31)))
+        }
+    }
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self { encoder_bits: 12, velocity_cutoff_hz: 30.0, position_noise_rad: 0.0, seed: 0 }
+    }
+}
+
+/// Invalid sensor settings.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SensorError {
+    #[error("invalid sensor setting `{field}`: expected {expected}")]
+    Invalid { field: &'static str, expected: &'static str },
+}
+
+/// One joint's encoder and velocity estimator, stateful across ticks of a trial.
+#[derive(Debug, Clone)]
+pub struct JointSensor {
+    step_rad: f64,
+    alpha: f64,
+    dt_s: f64,
+    noise: Option<Normal<f64>>,
+    rng: ChaCha8Rng,
+    prev_q: f64,
+    velocity: f64,
+}
+
+impl JointSensor {
+    /// The sensor of joint `joint` sampled every `dt_s` seconds.
+    pub fn new(config: &SensorConfig, joint: usize, dt_s: f64) -> Self {
+        let alpha = if config.velocity_cutoff_hz > 0.0 {
+            let wc = std::f64::consts::TAU * config.velocity_cutoff_hz;
+            dt_s * wc / (1.0 + dt_s * wc)
+        } else {
+            1.0
+        };
+        let noise = (config.position_noise_rad > 0.0)
+            .then(|| Normal::new(0.0, config.position_noise_rad).expect("validated std dev"));
+        Self {
+            step_rad: config.resolution_rad(),
+            alpha,
+            dt_s,
+            noise,
+            rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(joint as u64)),
+            prev_q: 0.0,
+            velocity: 0.0,
+        }
+    }
+
+    fn position(&mut self, q_true: f64) -> f64 {
+        let q = match &self.noise {
+            Some(n) => q_true + n.sample(&mut self.rng),
+            None => q_true,
+        };
+        if self.step_rad > 0.0 {
+            (q / self.step_rad).round() * self.step_rad
+        } else {
+            q
+        }
+    }
+
+    /// Starts a trial with the joint at rest at `q_true`; returns the first measurement
+    /// `(q, q')` with `q' = 0`.
+    pub fn reset(&mut self, q_true: f64) -> (f64, f64) {
+        let q = self.position(q_true);
+        self.prev_q = q;
+        self.velocity = 0.0;
+        (q, 0.0)
+    }
+
+    /// Measures the joint one control period after the previous measurement: `(q, q')` in rad, rad/s.
+    pub fn measure(&mut self, q_true: f64) -> (f64, f64) {
+        let q = self.position(q_true);
+        let raw = (q - self.prev_q) / self.dt_s;
+        self.velocity += self.alpha * (raw - self.velocity);
+        self.prev_q = q;
+        (q, self.velocity)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    #[test]
+    fn twelve_bit_quantisation() {
+        let c = SensorConfig::default();
+        assert_relative_eq!(c.resolution_rad(), std::f64::consts::TAU / 4096.0);
+        let mut s = JointSensor::new(&c, 0, 1e-3);
+        let (q, _) = s.reset(0.0008);
+        assert_relative_eq!(q, c.resolution_rad()); // 0.0008 rounds to one step (1.534e-3)
+        let (q, _) = s.reset(0.0007);
+        assert_eq!(q, 0.0);
+    }
+
+    #[test]
+    fn filtered_derivative_tracks_a_ramp() {
+        let c = SensorConfig { encoder_bits: 0, ..Default::default() };
+        let dt = 1e-3;
+        let mut s = JointSensor::new(&c, 0, dt);
+        s.reset(0.0);
+        let mut v = 0.0;
+        for j in 1..=1000 {
+            v = s.measure(0.5 * j as f64 * dt).1;
+        }
+        assert_relative_eq!(v, 0.5, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn noise_is_seeded() {
+        let c = SensorConfig { position_noise_rad: 1e-3, seed: 7, ..Default::default() };
+        let run = || {
+            let mut s = JointSensor::new(&c, 1, 1e-3);
+            (0..50).map(|_| s.measure(0.1).0).collect::<Vec<_>>()
+        };
+        assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn rejects_bad_settings() {
+        let c = SensorConfig { velocity_cutoff_hz: -1.0, ..Default::default() };
+        assert!(c.validate().is_err());
+    }
+}
