@@ -74,7 +74,14 @@ mod tests {
     #[test]
     fn round_trips_exactly() {
         let a = [0.1, -0.0, 1.0 / 3.0, f64::MAX, f64::MIN_POSITIVE, 5e-324];
-        let b = [1e300, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 2.0, 123456.789];
+        let b = [
+            1e300,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            2.0,
+            123456.789,
+        ];
         let csv = columns_to_csv(&["a", "b"], &[&a, &b]).unwrap();
         let mut lines = csv.lines();
         assert_eq!(lines.next(), Some("a,b"));

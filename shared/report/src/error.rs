@@ -44,7 +44,9 @@ pub enum ReportError {
     },
 
     /// A series' `x` and `y` have different lengths.
-    #[error("series \"{series}\" of figure \"{figure}\" has {x_len} x values but {y_len} y values")]
+    #[error(
+        "series \"{series}\" of figure \"{figure}\" has {x_len} x values but {y_len} y values"
+    )]
     SeriesLength {
         /// Title of the figure.
         figure: String,

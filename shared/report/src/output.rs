@@ -203,15 +203,33 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
             .map_err(|e| ReportError::io(&temp, e))?;
         file.write_all(bytes)
             .and_then(|()| file.sync_all())
-            .map_err(|e| ReportError::io(&temp, e))?;
-        drop(file);
-        fs::rename(&temp, path).map_err(|e| ReportError::io(path, e))
+            .map_err(|e| ReportError::io(&temp, e))
     })();
-    if result.is_err() {
+    if let Err(e) = result {
         let _ = fs::remove_file(&temp);
-        return result;
+        return Err(e);
     }
-    sync_dir(&parent)
+    persist_temp_file(&temp, path)
+}
+
+/// Fsyncs the finished file `temp` and renames it onto `path` (same folder),
+/// then fsyncs the folder. Removes `temp` if that fails.
+pub(crate) fn persist_temp_file(temp: &Path, path: &Path) -> Result<(), ReportError> {
+    let result = File::options()
+        .write(true)
+        .open(temp)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| ReportError::io(temp, e))
+        .and_then(|()| fs::rename(temp, path).map_err(|e| ReportError::io(path, e)));
+    if let Err(e) = result {
+        let _ = fs::remove_file(temp);
+        return Err(e);
+    }
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    sync_dir(parent)
 }
 
 /// Splits a target path into its (non-empty) parent folder and file name.
@@ -248,7 +266,9 @@ fn remove_any(path: &Path) -> Result<(), ReportError> {
 fn sync_tree(dir: &Path) -> Result<(), ReportError> {
     for entry in fs::read_dir(dir).map_err(|e| ReportError::io(dir, e))? {
         let entry = entry.map_err(|e| ReportError::io(dir, e))?;
-        let file_type = entry.file_type().map_err(|e| ReportError::io(entry.path(), e))?;
+        let file_type = entry
+            .file_type()
+            .map_err(|e| ReportError::io(entry.path(), e))?;
         if file_type.is_dir() {
             sync_tree(&entry.path())?;
         }
@@ -289,7 +309,12 @@ mod tests {
         let out = OutputDir::create(&final_path).unwrap();
         assert!(out.path().is_dir());
         assert_eq!(out.final_path(), final_path);
-        let temp_name = out.path().file_name().unwrap().to_string_lossy().into_owned();
+        let temp_name = out
+            .path()
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
         assert_eq!(temp_name, format!(".r1.partial-{}", std::process::id()));
         assert!(!final_path.exists());
         out.write_file("a.txt", b"hello").unwrap();

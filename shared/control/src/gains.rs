@@ -1,0 +1,291 @@
+//! Gain design for one joint along its reference (SPEC §2):
+//!
+//! 1. initial guess (11): `-tau(qhat - r^0, d) = I qhat'' + beta qhat' + Delta`, solved for `r^0`;
+//! 2. linearisation (15): `sigma(t) = sigma(qhat - r^0, d)`;
+//! 3. online gains (18)-(19): `K_on = B^T S / R = (sigma / (I R)) [S21, S22]`;
+//! 4. offline gains (22)-(23): `K_doff = (1 + eps) I / sigma`, `K_poff = |K_pon| / |K_don| K_doff`;
+//! 5. the checks (16) `|1 / (1 + K_on B)| < 1` and (21) `|1 - K_off B| < 1`, and Lemma 1's bound
+//!    on the change of closed-loop stiffness `delta = max_t sigma |K_pon|` (N·m/rad).
+
+use crate::riccati::{self, Coefficients, Weights};
+use crate::{ControlError, JointModel};
+use pliant_model::{SampledProfile, Spring};
+use serde::{Deserialize, Serialize};
+
+/// Design settings shared by all joints of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GainSettings {
+    /// `Q = diag(q[0], q[1])` of (19); the paper uses `diag(1, 0.01)`.
+    pub q: [f64; 2],
+    /// `R > 0` of (19): larger means lower gains, a softer robot.
+    pub r: f64,
+    /// `eps` of (22); the paper uses 0.9.
+    pub eps: f64,
+}
+
+impl Default for GainSettings {
+    fn default() -> Self {
+        Self { q: [1.0, 0.01], r: 1.0, eps: 0.9 }
+    }
+}
+
+impl GainSettings {
+    /// Checks `Q > 0`, `R > 0` and `0 < eps < 1` (the paper's range for (22)).
+    pub fn validate(&self) -> Result<(), ControlError> {
+        for (field, value) in [("q[0]", self.q[0]), ("q[1]", self.q[1]), ("r", self.r)] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ControlError::InvalidSetting { field, value, expected: "a finite value > 0" });
+            }
+        }
+        if !(self.eps > 0.0 && self.eps < 1.0) {
+            return Err(ControlError::InvalidSetting { field: "eps", value: self.eps, expected: "0 < eps < 1" });
+        }
+        Ok(())
+    }
+}
+
+/// The convergence conditions, evaluated over the whole trial (worst case over t).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ConvergenceChecks {
+    /// `max_t |1 / (1 + K_on B)|`, condition (16) asks `< 1`.
+    pub online_max: f64,
+    /// `max_t |1 - K_off B|`, condition (21) asks `< 1`.
+    pub offline_max: f64,
+}
+
+impl ConvergenceChecks {
+    /// Both conditions hold at every sample.
+    pub fn hold(&self) -> bool {
+        self.online_max < 1.0 && self.offline_max < 1.0
+    }
+}
+
+/// One joint's designed controller, sampled on the control grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointGains {
+    /// Initial feedforward `r^0` (11), rad.
+    pub r0: Vec<f64>,
+    /// Linearised stiffness `sigma(qhat - r^0, d)`, N·m/rad.
+    pub sigma: Vec<f64>,
+    /// Online gains (18): position (rad/rad) and velocity (rad·s/rad) parts.
+    pub kp_on: Vec<f64>,
+    pub kd_on: Vec<f64>,
+    /// Offline gains (22)-(23).
+    pub kp_off: Vec<f64>,
+    pub kd_off: Vec<f64>,
+    /// Conditions (16) and (21).
+    pub checks: ConvergenceChecks,
+    /// Lemma 1: `max_t sigma |K_pon|`, N·m/rad.
+    pub delta_nm_per_rad: f64,
+}
+
+/// The initial guess (11) alone: `r^0` and the deflection `x = qhat - r^0` per sample.
+pub fn initial_guess(
+    joint: usize,
+    model: &JointModel,
+    qhat: &SampledProfile,
+    d: &[f64],
+    dt: f64,
+) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
+    if d.len() != qhat.len() {
+        return Err(ControlError::LengthMismatch { what: "stiffness profile d", got: d.len(), expected: qhat.len() });
+    }
+    let max = model.spring.max_deflection();
+    let mut r0 = Vec::with_capacity(qhat.len());
+    let mut x = Vec::with_capacity(qhat.len());
+    for j in 0..qhat.len() {
+        let torque = -(model.inertia_kg_m2 * qhat.accel[j]
+            + model.damping_nms_per_rad * qhat.rate[j]
+            + model.holding_torque_nm);
+        let xj = model
+            .spring
+            .deflection_for_torque(torque, d[j])
+            .map_err(|source| ControlError::Spring { joint, source })?;
+        if xj.abs() > max {
+            return Err(ControlError::UnrealisableReference {
+                joint,
+                t_s: j as f64 * dt,
+                deflection_rad: xj,
+                torque_nm: torque,
+                max_rad: max,
+            });
+        }
+        x.push(xj);
+        r0.push(qhat.value[j] - xj);
+    }
+    Ok((r0, x))
+}
+
+/// Designs joint `joint`'s controller along `qhat` with stiffness input `d` (one value per sample).
+pub fn design_joint(
+    joint: usize,
+    model: &JointModel,
+    qhat: &SampledProfile,
+    d: &[f64],
+    dt: f64,
+    settings: &GainSettings,
+) -> Result<JointGains, ControlError> {
+    settings.validate()?;
+    let (r0, x) = initial_guess(joint, model, qhat, d, dt)?;
+    let sigma: Vec<f64> = x.iter().zip(d).map(|(&x, &d)| model.spring.stiffness(x, d)).collect();
+    let (kp_on, kd_on) = online_gains(joint, model, &sigma, dt, settings)?;
+    let n = sigma.len();
+    let mut kp_off = Vec::with_capacity(n);
+    let mut kd_off = Vec::with_capacity(n);
+    let mut checks = ConvergenceChecks { online_max: 0.0, offline_max: 0.0 };
+    let mut delta = 0.0_f64;
+    for j in 0..n {
+        let b = sigma[j] / model.inertia_kg_m2;
+        let kd = (1.0 + settings.eps) * model.inertia_kg_m2 / sigma[j];
+        let kp = if kd_on[j].abs() > 0.0 { kp_on[j].abs() / kd_on[j].abs() * kd } else { 0.0 };
+        kp_off.push(kp);
+        kd_off.push(kd);
+        checks.online_max = checks.online_max.max((1.0 / (1.0 + kd_on[j] * b)).abs());
+        checks.offline_max = checks.offline_max.max((1.0 - kd * b).abs());
+        delta = delta.max(sigma[j] * kp_on[j].abs());
+    }
+    Ok(JointGains { r0, sigma, kp_on, kd_on, kp_off, kd_off, checks, delta_nm_per_rad: delta })
+}
+
+/// `K_on(t)` of (18) from a backward sweep of (19).
+fn online_gains(
+    joint: usize,
+    model: &JointModel,
+    sigma: &[f64],
+    dt: f64,
+    settings: &GainSettings,
+) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
+    let i = model.inertia_kg_m2;
+    let b = model.damping_nms_per_rad / i;
+    let coeffs: Vec<Coefficients> = sigma.iter().map(|&s| Coefficients { a: s / i, b, c: s / i }).collect();
+    let w = Weights { q1: settings.q[0], q2: settings.q[1], r: settings.r };
+    let s = riccati::sweep(&coeffs, w, dt)
+        .map_err(|j| ControlError::RiccatiDiverged { joint, t_s: j as f64 * dt })?;
+    let kp = s.iter().zip(sigma).map(|(s, &sg)| sg / (i * settings.r) * s.s12).collect();
+    let kd = s.iter().zip(sigma).map(|(s, &sg)| sg / (i * settings.r) * s.s22).collect();
+    Ok((kp, kd))
+}
+
+/// Lemma 1's `delta` for one joint at a given `R` (N·m/rad).
+pub fn joint_delta(
+    joint: usize,
+    model: &JointModel,
+    qhat: &SampledProfile,
+    d: &[f64],
+    dt: f64,
+    settings: &GainSettings,
+) -> Result<f64, ControlError> {
+    Ok(design_joint(joint, model, qhat, d, dt, settings)?.delta_nm_per_rad)
+}
+
+/// The smallest `R` whose `delta` (the maximum over all given joints) is within `budget`
+/// (N·m/rad). `delta` falls monotonically as `R` grows (Proposition 2), so this bisects on
+/// `log R` over `[1e-6, 1e6]` to a relative tolerance of 1e-6. Returns `(R, delta)`.
+pub fn smallest_r_for_delta<F>(budget: f64, mut delta_at: F) -> Result<(f64, f64), ControlError>
+where
+    F: FnMut(f64) -> Result<f64, ControlError>,
+{
+    if !(budget.is_finite() && budget > 0.0) {
+        return Err(ControlError::InvalidSetting { field: "delta_budget_nm_per_rad", value: budget, expected: "> 0" });
+    }
+    let (r_min, r_max) = (1e-6_f64, 1e6_f64);
+    let at_min = delta_at(r_min)?;
+    if at_min <= budget {
+        return Ok((r_min, at_min));
+    }
+    let at_max = delta_at(r_max)?;
+    if at_max > budget {
+        return Err(ControlError::BudgetUnreachable { budget, r_min, r_max, delta_at_max: at_max });
+    }
+    let (mut lo, mut hi) = (r_min.ln(), r_max.ln());
+    let mut best = (r_max, at_max);
+    while hi - lo > 1e-6 {
+        let mid = 0.5 * (lo + hi);
+        let delta = delta_at(mid.exp())?;
+        if delta <= budget {
+            hi = mid;
+            best = (mid.exp(), delta);
+        } else {
+            lo = mid;
+        }
+    }
+    Ok(best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use pliant_model::{Grid, Profile, SpringModel};
+
+    fn exp1() -> (JointModel, SampledProfile, Vec<f64>, Grid) {
+        let model = JointModel {
+            inertia_kg_m2: 2.3e-3,
+            damping_nms_per_rad: 0.01,
+            holding_torque_nm: 0.0,
+            spring: SpringModel::default(),
+        };
+        let grid = Grid::new(2.0, 1e-3);
+        let qhat = Profile::Polynomial(vec![0.0, 0.0, 0.0, 0.589, -0.393, 0.074]).sample(&grid);
+        (model, qhat, vec![0.0; grid.len], grid)
+    }
+
+    #[test]
+    fn initial_guess_solves_eq_11() {
+        let (mut model, qhat, d, grid) = exp1();
+        model.holding_torque_nm = 0.05;
+        let g = design_joint(0, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap();
+        for j in (0..grid.len).step_by(111) {
+            let lhs = -model.spring.torque(qhat.value[j] - g.r0[j], d[j]);
+            let rhs = model.inertia_kg_m2 * qhat.accel[j] + model.damping_nms_per_rad * qhat.rate[j] + 0.05;
+            assert_relative_eq!(lhs, rhs, epsilon = 1e-13);
+        }
+    }
+
+    #[test]
+    fn conditions_hold_and_offline_gain_matches_eps() {
+        let (model, qhat, d, grid) = exp1();
+        let g = design_joint(0, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap();
+        assert!(g.checks.hold());
+        // (21) with the nominal model: |1 - K_doff B| = eps exactly.
+        assert_relative_eq!(g.checks.offline_max, 0.9, epsilon = 1e-12);
+        // Away from t_f the gains sit at their steady state and are positive; near t_f the
+        // finite-horizon solution of (19) drives K_pon through zero (here a q2 > q1: s12 starts
+        // negative in reversed time) and both gains vanish at t_f where S(t_f) = 0.
+        let n = grid.len;
+        assert!(g.kp_on[..n * 9 / 10].iter().all(|&k| k > 0.1));
+        assert!(g.kd_on.iter().all(|&k| k >= 0.0));
+        assert!(g.kp_on[n - 1].abs() < 1e-2 * g.kp_on[0]);
+    }
+
+    #[test]
+    fn delta_falls_as_r_grows_and_budget_inverts_it() {
+        let (model, qhat, d, grid) = exp1();
+        let delta = |r: f64| joint_delta(0, &model, &qhat, &d, grid.dt_s, &GainSettings { r, ..Default::default() });
+        let d1 = delta(1.0).unwrap();
+        let d3 = delta(3.0).unwrap();
+        let d5 = delta(5.0).unwrap();
+        assert!(d1 > d3 && d3 > d5, "{d1} {d3} {d5}");
+        let (r, got) = smallest_r_for_delta(d3, delta).unwrap();
+        assert_relative_eq!(r, 3.0, max_relative = 1e-4);
+        assert!(got <= d3);
+        assert!(matches!(smallest_r_for_delta(-1.0, delta), Err(ControlError::InvalidSetting { .. })));
+    }
+
+    #[test]
+    fn unrealisable_reference_names_joint_and_time() {
+        let (mut model, qhat, d, grid) = exp1();
+        model.holding_torque_nm = 5.0; // far beyond a qbmove at d = 0 within 0.6 rad
+        let err = design_joint(2, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap_err();
+        assert!(matches!(err, ControlError::UnrealisableReference { joint: 2, .. }), "{err}");
+        assert!(err.to_string().contains("joint 2"));
+    }
+
+    #[test]
+    fn settings_are_validated() {
+        let bad = GainSettings { r: 0.0, ..Default::default() };
+        assert!(bad.validate().is_err());
+        let bad = GainSettings { q: [1.0, -0.01], ..Default::default() };
+        assert!(matches!(bad.validate(), Err(ControlError::InvalidSetting { field: "q[1]", .. })));
+    }
+}

@@ -1,0 +1,71 @@
+//! Online control laws, evaluated once per control tick from the joint's own measurements.
+//!
+//! - [`OnlineLaw`]: Algorithm 1's `r^k(t) = r_ff^k(t) + K_on(t) e^k(t)` (24).
+//! - [`PiiController`]: the paper's high-gain feedback-only baseline (28),
+//!   `r = 2 xi + integral(2 xi + integral(0.3 xi))`, `xi = qhat - q`.
+
+use crate::JointGains;
+use pliant_model::SampledProfile;
+
+/// A per-joint controller stepped once per control tick `j`.
+pub trait JointController {
+    /// The motor reference `r` (rad) at sample `j` from the measured `q` (rad) and `q'` (rad/s).
+    fn command(&mut self, j: usize, q: f64, qd: f64) -> f64;
+    /// The feedforward part of the command at sample `j` (rad); `r - feedforward` is the feedback.
+    fn feedforward(&self, j: usize) -> f64;
+}
+
+/// `r = r_ff + K_pon (qhat - q) + K_don (qhat' - q')`.
+#[derive(Debug, Clone, Copy)]
+pub struct OnlineLaw<'a> {
+    pub table: &'a [f64],
+    pub gains: &'a JointGains,
+    pub qhat: &'a SampledProfile,
+}
+
+impl JointController for OnlineLaw<'_> {
+    #[inline]
+    fn command(&mut self, j: usize, q: f64, qd: f64) -> f64 {
+        self.table[j]
+            + self.gains.kp_on[j] * (self.qhat.value[j] - q)
+            + self.gains.kd_on[j] * (self.qhat.rate[j] - qd)
+    }
+
+    #[inline]
+    fn feedforward(&self, j: usize) -> f64 {
+        self.table[j]
+    }
+}
+
+/// The PII controller (28) with forward-Euler integrators at the control period.
+#[derive(Debug, Clone)]
+pub struct PiiController<'a> {
+    qhat: &'a SampledProfile,
+    dt_s: f64,
+    /// Gains of (28): proportional, first and second integral.
+    pub kp: f64,
+    pub ki: f64,
+    pub kii: f64,
+    inner: f64,
+    outer: f64,
+}
+
+impl<'a> PiiController<'a> {
+    /// The paper's gains (2, 2, 0.3).
+    pub fn paper(qhat: &'a SampledProfile, dt_s: f64) -> Self {
+        Self { qhat, dt_s, kp: 2.0, ki: 2.0, kii: 0.3, inner: 0.0, outer: 0.0 }
+    }
+}
+
+impl JointController for PiiController<'_> {
+    fn command(&mut self, j: usize, q: f64, _qd: f64) -> f64 {
+        let xi = self.qhat.value[j] - q;
+        self.inner += self.kii * xi * self.dt_s;
+        self.outer += (self.ki * xi + self.inner) * self.dt_s;
+        self.kp * xi + self.outer
+    }
+
+    fn feedforward(&self, _j: usize) -> f64 {
+        0.0
+    }
+}

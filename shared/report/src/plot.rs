@@ -1,0 +1,492 @@
+//! Line charts rendered to PNG and SVG with an embedded font.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::OnceLock;
+
+use plotters::coord::combinators::LogCoord;
+use plotters::coord::ranged1d::{Ranged, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::output::{persist_temp_file, write_file_atomic};
+use crate::ReportError;
+
+/// DejaVu Sans, embedded so rendering never depends on system fonts
+/// (licence: `assets/README.md`).
+static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Font family name the embedded font is registered under. Plotters' own
+/// defaults (mesh labels, legend) also ask for `"sans-serif"`.
+const FONT_FAMILY: &str = "sans-serif";
+
+/// Pixel size of the PNG (and the SVG canvas).
+pub const SIZE: (u32, u32) = (1024, 640);
+
+/// One line on a chart.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Series {
+    /// Legend entry (an empty label gets no entry).
+    pub label: String,
+    /// X values; must be as long as `y`.
+    pub x: Vec<f64>,
+    /// Y values; must be as long as `x`.
+    pub y: Vec<f64>,
+}
+
+/// A chart: one or more series sharing axes.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Figure {
+    /// Caption above the chart.
+    pub title: String,
+    /// X axis description.
+    pub x_label: String,
+    /// Y axis description.
+    pub y_label: String,
+    /// Log-scale y axis; points with `y <= 0` are then dropped.
+    pub log_y: bool,
+    /// The lines to draw, each in its own colour.
+    pub series: Vec<Series>,
+}
+
+/// Line colours (the "tab10" palette), cycled for more than ten series.
+const COLOURS: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// Registers the embedded font with plotters, once per process.
+fn ensure_font() -> Result<(), ReportError> {
+    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+    REGISTERED
+        .get_or_init(|| {
+            plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, FONT_BYTES)
+                .map_err(|_| "DejaVuSans.ttf is not a valid font".to_owned())
+        })
+        .clone()
+        .map_err(|message| ReportError::Font { message })
+}
+
+/// A figure's drawable points: per series, runs of consecutive valid points
+/// (a dropped point breaks the line rather than bridging over it).
+struct Prepared {
+    segments: Vec<Vec<Vec<(f64, f64)>>>,
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+}
+
+fn prepare(fig: &Figure) -> Result<Prepared, ReportError> {
+    if fig.series.is_empty() {
+        return Err(ReportError::NoSeries {
+            figure: fig.title.clone(),
+        });
+    }
+    let mut segments = Vec::with_capacity(fig.series.len());
+    let (mut x_min, mut x_max) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut y_min, mut y_max) = (f64::INFINITY, f64::NEG_INFINITY);
+    for s in &fig.series {
+        if s.x.len() != s.y.len() {
+            return Err(ReportError::SeriesLength {
+                figure: fig.title.clone(),
+                series: s.label.clone(),
+                x_len: s.x.len(),
+                y_len: s.y.len(),
+            });
+        }
+        let mut runs: Vec<Vec<(f64, f64)>> = Vec::new();
+        let mut current = Vec::new();
+        for (&x, &y) in s.x.iter().zip(&s.y) {
+            let ok = x.is_finite() && y.is_finite() && (!fig.log_y || y > 0.0);
+            if ok {
+                current.push((x, y));
+                x_min = x_min.min(x);
+                x_max = x_max.max(x);
+                y_min = y_min.min(y);
+                y_max = y_max.max(y);
+            } else if !current.is_empty() {
+                runs.push(std::mem::take(&mut current));
+            }
+        }
+        if !current.is_empty() {
+            runs.push(current);
+        }
+        segments.push(runs);
+    }
+    if x_min > x_max {
+        return Err(ReportError::NoPlottableData {
+            figure: fig.title.clone(),
+            log_y: fig.log_y,
+        });
+    }
+    let y_range = if fig.log_y {
+        log_range(y_min, y_max)
+    } else {
+        linear_range(y_min, y_max)
+    };
+    Ok(Prepared {
+        segments,
+        x_range: linear_range(x_min, x_max),
+        y_range,
+    })
+}
+
+/// Data range plus a 3% margin on each side; a single value gets a unit-ish
+/// window around it.
+fn linear_range(lo: f64, hi: f64) -> (f64, f64) {
+    let span = hi - lo;
+    let pad = if span > 0.0 {
+        span * 0.03
+    } else if lo != 0.0 {
+        lo.abs() * 0.05
+    } else {
+        1.0
+    };
+    let (a, b) = (lo - pad, hi + pad);
+    if a.is_finite() && b.is_finite() && a < b {
+        (a, b)
+    } else {
+        // Spans near f64::MAX overflow the margin: fall back to the raw range.
+        (lo, if hi > lo { hi } else { lo + 1.0 })
+    }
+}
+
+/// Positive data range with a small margin in log space, widened down to the
+/// decade below when it contains no power of ten. (Plotters' log axis only
+/// puts ticks from the first power of ten upwards, so a range like 2..8 would
+/// otherwise get no tick labels at all.)
+fn log_range(lo: f64, hi: f64) -> (f64, f64) {
+    let (l0, l1) = (lo.log10(), hi.log10());
+    let pad = ((l1 - l0) * 0.03).max(0.02);
+    let (mut a, b) = (l0 - pad, l1 + pad);
+    if a.ceil() > b {
+        a = a.floor();
+    }
+    let clamp = |e: f64| 10f64.powf(e.clamp(-300.0, 300.0));
+    (clamp(a), clamp(b))
+}
+
+/// Tick labels for a linear axis over `lo..hi`: decimals follow the tick step,
+/// scientific notation for very large or small magnitudes.
+fn linear_label(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
+    let magnitude = lo.abs().max(hi.abs());
+    let step = ((hi - lo) / 10.0).max(f64::MIN_POSITIVE);
+    let scientific = !(1e-3..1e5).contains(&magnitude);
+    let decimals = (-step.log10()).ceil().clamp(0.0, 12.0) as usize;
+    let sci_digits = (magnitude / step).log10().ceil().clamp(0.0, 12.0) as usize;
+    move |v: &f64| {
+        if *v == 0.0 || (v.abs() < step * 1e-6) {
+            "0".to_owned()
+        } else if scientific {
+            tidy_scientific(&format!("{:.*e}", sci_digits, v))
+        } else {
+            tidy_fixed(&format!("{:.*}", decimals, v))
+        }
+    }
+}
+
+/// Tick labels for a log axis: up to 4 significant digits.
+fn log_label(v: &f64) -> String {
+    let a = v.abs();
+    if *v == 0.0 {
+        "0".to_owned()
+    } else if (1e-3..1e5).contains(&a) {
+        let decimals = (3.0 - a.log10().floor()).clamp(0.0, 12.0) as usize;
+        tidy_fixed(&format!("{:.*}", decimals, v))
+    } else {
+        tidy_scientific(&format!("{:.3e}", v))
+    }
+}
+
+/// `"1.2500"` -> `"1.25"`, `"3.000"` -> `"3"`, `"-0"` -> `"0"`.
+fn tidy_fixed(s: &str) -> String {
+    let t = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        s
+    };
+    if t == "-0" {
+        "0".to_owned()
+    } else {
+        t.to_owned()
+    }
+}
+
+/// `"1.500e-4"` -> `"1.5e-4"`, `"1.000e3"` -> `"1e3"`.
+fn tidy_scientific(s: &str) -> String {
+    match s.split_once('e') {
+        Some((mantissa, exp)) => format!("{}e{}", tidy_fixed(mantissa), exp),
+        None => s.to_owned(),
+    }
+}
+
+/// Picks the chart corner where the legend covers the least data: upper
+/// right, upper left, lower right, lower left, in that order on ties.
+fn legend_corner(fig: &Figure, prep: &Prepared) -> SeriesLabelPosition {
+    let labels: Vec<&str> = fig
+        .series
+        .iter()
+        .map(|s| s.label.as_str())
+        .filter(|l| !l.is_empty())
+        .collect();
+    let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as f64;
+    // Legend size as a fraction of the plotting area (about 880 x 500 px).
+    let w = ((chars * 9.0 + 70.0) / 880.0).min(0.7);
+    let h = ((labels.len() as f64 * 20.0 + 30.0) / 500.0).min(0.9);
+
+    let (x0, x1) = prep.x_range;
+    let (y0, y1) = prep.y_range;
+    let ny = |y: f64| {
+        if fig.log_y {
+            (y.log10() - y0.log10()) / (y1.log10() - y0.log10())
+        } else {
+            (y - y0) / (y1 - y0)
+        }
+    };
+    let corners = [
+        (SeriesLabelPosition::UpperRight, 1.0 - w, 1.0 - h),
+        (SeriesLabelPosition::UpperLeft, 0.0, 1.0 - h),
+        (SeriesLabelPosition::LowerRight, 1.0 - w, 0.0),
+        (SeriesLabelPosition::LowerLeft, 0.0, 0.0),
+    ];
+    let mut hits = [0usize; 4];
+    let mut count = |px: f64, py: f64| {
+        for (hit, &(_, cx, cy)) in hits.iter_mut().zip(&corners) {
+            if px >= cx && px <= cx + w && py >= cy && py <= cy + h {
+                *hit += 1;
+            }
+        }
+    };
+    for run in prep.segments.iter().flatten() {
+        let norm: Vec<(f64, f64)> = run
+            .iter()
+            .map(|&(x, y)| ((x - x0) / (x1 - x0), ny(y)))
+            .collect();
+        // Sample along each line segment so sparse data still counts.
+        for pair in norm.windows(2) {
+            let ((ax, ay), (bx, by)) = (pair[0], pair[1]);
+            for k in 0..8 {
+                let t = f64::from(k) / 8.0;
+                count(ax + (bx - ax) * t, ay + (by - ay) * t);
+            }
+        }
+        if let Some(&(px, py)) = norm.last() {
+            count(px, py);
+        }
+    }
+    let best = (0..4).min_by_key(|&i| (hits[i], i)).unwrap_or(0);
+    corners[best].0.clone()
+}
+
+/// Draws the whole figure onto `root`. Generic over the backend and the y
+/// coordinate (linear or log).
+fn draw<DB, Y>(
+    root: &DrawingArea<DB, Shift>,
+    fig: &Figure,
+    prep: &Prepared,
+    y_coord: Y,
+    y_fmt: &dyn Fn(&f64) -> String,
+) -> Result<(), String>
+where
+    DB: DrawingBackend,
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(err)?;
+
+    let (x0, x1) = prep.x_range;
+    let x_fmt = linear_label(x0, x1);
+    let x_coord: RangedCoordf64 = (x0..x1).into();
+
+    let mut builder = ChartBuilder::on(root);
+    builder
+        .margin(20)
+        .x_label_area_size(56)
+        .y_label_area_size(84);
+    if !fig.title.is_empty() {
+        builder.caption(&fig.title, (FONT_FAMILY, 28));
+    }
+    let mut chart = builder.build_cartesian_2d(x_coord, y_coord).map_err(err)?;
+
+    chart
+        .configure_mesh()
+        .x_desc(fig.x_label.as_str())
+        .y_desc(fig.y_label.as_str())
+        .axis_desc_style((FONT_FAMILY, 20))
+        .label_style((FONT_FAMILY, 15))
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(y_fmt)
+        .x_max_light_lines(4)
+        .y_max_light_lines(if fig.log_y { 10 } else { 4 })
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(200, 200, 200))
+        .draw()
+        .map_err(err)?;
+
+    let mut any_label = false;
+    for (i, (series, runs)) in fig.series.iter().zip(&prep.segments).enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let line = colour.stroke_width(2);
+        // The first draw carries the legend entry; an all-invalid series still
+        // gets one (drawn from an empty point list).
+        let mut first = true;
+        let empty = Vec::new();
+        let runs_or_empty: Vec<&Vec<(f64, f64)>> = if runs.is_empty() {
+            vec![&empty]
+        } else {
+            runs.iter().collect()
+        };
+        for run in runs_or_empty {
+            let anno = if run.len() == 1 {
+                chart
+                    .draw_series(run.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                    .map_err(err)?
+            } else {
+                chart
+                    .draw_series(LineSeries::new(run.iter().copied(), line))
+                    .map_err(err)?
+            };
+            if first && !series.label.is_empty() {
+                any_label = true;
+                anno.label(series.label.as_str()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3))
+                });
+            }
+            first = false;
+        }
+    }
+
+    if any_label {
+        chart
+            .configure_series_labels()
+            .position(legend_corner(fig, prep))
+            .label_font((FONT_FAMILY, 16))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(160, 160, 160))
+            .margin(12)
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)
+}
+
+/// Draws with the figure's y scale onto any backend.
+fn draw_scaled<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    fig: &Figure,
+    prep: &Prepared,
+) -> Result<(), String> {
+    let (y0, y1) = prep.y_range;
+    if fig.log_y {
+        let y: LogCoord<f64> = (y0..y1).log_scale().into();
+        draw(root, fig, prep, y, &log_label)
+    } else {
+        let fmt = linear_label(y0, y1);
+        let y: RangedCoordf64 = (y0..y1).into();
+        draw(root, fig, prep, y, &fmt)
+    }
+}
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Writes `<dir>/<stem>.png` (1024x640) and `<dir>/<stem>.svg`.
+///
+/// `dir` is created if needed; each file is written atomically. Non-finite
+/// points are dropped (breaking the line there), and with `log_y` so are
+/// points with `y <= 0`. Errors if the figure has no series, a series' `x`
+/// and `y` differ in length, or no point is left to draw.
+pub fn render(fig: &Figure, dir: &Path, stem: &str) -> Result<(), ReportError> {
+    if stem.is_empty() || stem.contains(['/', '\\']) || stem == "." || stem == ".." {
+        return Err(ReportError::InvalidPath {
+            path: PathBuf::from(stem),
+            reason: "a plot stem must be a plain file name",
+        });
+    }
+    let prep = prepare(fig)?;
+    ensure_font()?;
+    std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
+    let plot_err = |message: String| ReportError::Plot {
+        figure: fig.title.clone(),
+        message,
+    };
+
+    // SVG: render into memory, then write atomically.
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        draw_scaled(&root, fig, &prep).map_err(plot_err)?;
+    }
+    write_file_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
+
+    // PNG: the bitmap backend picks the encoder from the extension, so the
+    // temp file must end in `.png` too.
+    let png = dir.join(format!("{stem}.png"));
+    let temp = dir.join(format!(
+        ".{stem}.tmp-{}-{}.png",
+        std::process::id(),
+        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let drawn = {
+        let root = BitMapBackend::new(&temp, SIZE).into_drawing_area();
+        draw_scaled(&root, fig, &prep)
+    };
+    if let Err(message) = drawn {
+        let _ = std::fs::remove_file(&temp);
+        return Err(plot_err(message));
+    }
+    persist_temp_file(&temp, &png)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_range_always_contains_a_power_of_ten() {
+        for (lo, hi) in [
+            (2.0, 8.0),
+            (0.2, 0.3),
+            (5.0, 50.0),
+            (1e-9, 1e-2),
+            (7.0, 7.0),
+        ] {
+            let (a, b) = log_range(lo, hi);
+            assert!(a < lo && b > hi, "{lo}..{hi} -> {a}..{b}");
+            assert!(a.log10().ceil() <= b.log10(), "{lo}..{hi} -> {a}..{b}");
+        }
+    }
+
+    #[test]
+    fn linear_range_handles_degenerate_spans() {
+        assert_eq!(linear_range(0.0, 0.0), (-1.0, 1.0));
+        let (a, b) = linear_range(3.0, 3.0);
+        assert!(a < 3.0 && b > 3.0);
+        let (a, b) = linear_range(0.0, 10.0);
+        assert!(a < 0.0 && b > 10.0 && b - a < 11.0);
+        let (a, b) = linear_range(-f64::MAX, f64::MAX);
+        assert!(a.is_finite() && b.is_finite() && a < b);
+    }
+
+    #[test]
+    fn tick_labels_are_short() {
+        assert_eq!(log_label(&0.0020000000000000005), "0.002");
+        assert_eq!(log_label(&1e-8), "1e-8");
+        assert_eq!(log_label(&300.0), "300");
+        assert_eq!(log_label(&2e6), "2e6");
+        let f = linear_label(0.0, 1.0);
+        assert_eq!(f(&0.30000000000000004), "0.3");
+        assert_eq!(f(&-1e-17), "0");
+        let f = linear_label(0.0, 2e-6);
+        assert_eq!(f(&1.5e-6), "1.5e-6");
+        let f = linear_label(0.0, 5000.0);
+        assert_eq!(f(&2500.0), "2500");
+    }
+}
