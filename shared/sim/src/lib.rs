@@ -1,1 +1,41 @@
+//! Simulator of planar articulated soft robots (SPEC §1, eq. 3):
+//!
+//! `M(q) q'' + C(q, q') q' + G(q) = -tau(q - r, d) - beta q' - f_c(q') - K_p (q - q_p) + J^T F_ext`
+//!
+//! - [`chain`]: rigid-body dynamics of a planar serial chain of 1 to [`MAX_LINKS`] links: the mass
+//!   matrix from the composite-inertia sum over the links and the bias `C q' + G` from recursive
+//!   Newton-Euler, generic in the number of links (no per-N hand expansion).
+//! - [`contact`]: the environment as smooth force fields (a rigid bar as a half-plane with a
+//!   Hunt-Crossley contact law).
+//! - [`plant`]: the [`Plant`] seam (what a joint controller drives: motor references `r`,
+//!   stiffness inputs `d`, positions out) and its implementation by a fixed-step RK4 integrator
+//!   with zero-order hold on the inputs.
+//!
+//! Frames and signs: the chain moves in the world x-y plane; link `i`'s absolute angle is
+//! `base_angle + q_0 + ... + q_i` from the +x axis, counter-clockwise positive; gravity, when on,
+//! points along -y.
 
+pub mod chain;
+pub mod contact;
+pub mod plant;
+
+pub use chain::{ChainParams, JointParams, LinkParams, MAX_LINKS};
+pub use contact::Wall;
+pub use plant::{build_plant, Plant};
+
+/// Errors of the simulator. Joints are numbered from 0; times are seconds of simulated time.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// The state became non-finite or absurdly fast.
+    #[error("simulation diverged at t = {t_s:.4} s on joint {joint}: q = {q}, q' = {qd}")]
+    Diverged { t_s: f64, joint: usize, q: f64, qd: f64 },
+    /// The mass matrix lost positive definiteness (should not happen with positive masses).
+    #[error("mass matrix not positive definite at t = {t_s:.4} s")]
+    SingularMassMatrix { t_s: f64 },
+    /// Bad parameters.
+    #[error("invalid simulator parameter {what}: {expected}")]
+    InvalidParameter { what: String, expected: &'static str },
+    /// Inputs of the wrong size.
+    #[error("expected {expected} values for {what}, got {got}")]
+    WrongLength { what: &'static str, expected: usize, got: usize },
+}

@@ -1,0 +1,72 @@
+//! Contact with the environment as smooth force fields.
+//!
+//! A [`Wall`] is a rigid bar seen in the plane of motion: the half-plane `(p - origin) . n > 0`
+//! (with `n` the unit normal pointing into the bar), touched by one probe point on one link. The
+//! normal force follows Hunt-Crossley, `F = k delta^1.5 (1 + c delta')` for penetration
+//! `delta > 0` (clamped at zero so the bar never pulls), which is C1 at first touch; it acts on
+//! the probe along `-n`.
+
+use crate::SimError;
+
+/// A rigid bar touched by a point of one link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wall {
+    /// The link carrying the probe point (0-based).
+    pub link: usize,
+    /// Distance of the probe point from that link's joint, along the link, m.
+    pub probe_m: f64,
+    /// A point on the bar's surface, world frame, m.
+    pub origin_m: [f64; 2],
+    /// Unit normal pointing into the bar.
+    pub normal: [f64; 2],
+    /// Hunt-Crossley stiffness `k`, N/m^1.5.
+    pub stiffness_n_per_m1_5: f64,
+    /// Hunt-Crossley damping `c`, s/m.
+    pub damping_s_per_m: f64,
+}
+
+impl Wall {
+    /// Checks the wall against a chain of `links` links.
+    pub fn validate(&self, links: usize) -> Result<(), SimError> {
+        if self.link >= links {
+            return Err(SimError::InvalidParameter {
+                what: format!("wall on link {} of a {links}-link chain", self.link),
+                expected: "a link index below the number of links",
+            });
+        }
+        let n = (self.normal[0].powi(2) + self.normal[1].powi(2)).sqrt();
+        if (n - 1.0).abs() > 1e-9 {
+            return Err(SimError::InvalidParameter { what: format!("wall normal with norm {n}"), expected: "a unit vector" });
+        }
+        if !(self.stiffness_n_per_m1_5 > 0.0 && self.damping_s_per_m >= 0.0) {
+            return Err(SimError::InvalidParameter { what: "wall stiffness/damping".into(), expected: "stiffness > 0, damping >= 0" });
+        }
+        Ok(())
+    }
+
+    /// Normal force magnitude (N) for probe position `p` and velocity `v` (world frame).
+    #[inline]
+    pub fn normal_force(&self, p: [f64; 2], v: [f64; 2]) -> f64 {
+        let delta = (p[0] - self.origin_m[0]) * self.normal[0] + (p[1] - self.origin_m[1]) * self.normal[1];
+        if delta <= 0.0 {
+            return 0.0;
+        }
+        let rate = v[0] * self.normal[0] + v[1] * self.normal[1];
+        (self.stiffness_n_per_m1_5 * delta * delta.sqrt() * (1.0 + self.damping_s_per_m * rate)).max(0.0)
+    }
+
+    /// The wall a rotating link meets at joint angle `angle_rad` (absolute, from +x): a radial bar
+    /// through the probe point's position at that angle, its normal along the direction of
+    /// increasing angle. For a single link about the origin.
+    pub fn radial(link: usize, probe_m: f64, angle_rad: f64, stiffness_n_per_m1_5: f64, damping_s_per_m: f64) -> Self {
+        let (s, c) = angle_rad.sin_cos();
+        Self {
+            link,
+            probe_m,
+            origin_m: [probe_m * c, probe_m * s],
+            normal: [-s, c],
+            stiffness_n_per_m1_5,
+            damping_s_per_m,
+        }
+    }
+}
