@@ -1,1 +1,12 @@
+//! Pliant's experiments: configs, the in-process learning runner, identification, outputs.
+//!
+//! The runner drives the same pure pieces a distributed deployment uses (the online law, the
+//! per-joint offline update, the learning session) against the simulator through the
+//! [`pliant_sim::Plant`] seam, in one process, deterministically.
 
+pub mod config;
+
+pub use config::{load, ConfigError, Experiment};
+pub mod runner;
+
+pub use runner::{run, CaseResult, ImpactResult, Progress, Quiet, RunError, RunResult};

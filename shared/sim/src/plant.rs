@@ -34,8 +34,11 @@ pub trait Plant: Send + std::fmt::Debug {
     fn contact_force_n(&self) -> f64;
     /// Replaces the obstacles.
     fn set_walls(&mut self, walls: Vec<Wall>) -> Result<(), SimError>;
-    /// Gravity torques `G(q)` (N·m) at a configuration, e.g. to find holding torques.
-    fn gravity_torques(&self, q: &[f64]) -> Vec<f64>;
+    /// Rigid-body inverse dynamics `M(q) q'' + C(q, q') q' + G(q)` (N·m), e.g. to check that a
+    /// reference is within the springs' reach or to find holding torques (`q' = q'' = 0`).
+    fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64>;
+    /// The diagonal of the mass matrix at `q` (kg·m²), including armature.
+    fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64>;
 }
 
 /// Builds the simulated plant of `params` with control period `period_s` and `substeps` RK4 steps
@@ -220,10 +223,16 @@ impl<const N: usize> Plant for ChainPlant<N> {
         Ok(())
     }
 
-    fn gravity_torques(&self, q: &[f64]) -> Vec<f64> {
+    fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64> {
+        let v = |x: &[f64]| SVector::<f64, N>::from_fn(|i, _| x.get(i).copied().unwrap_or(0.0));
+        let k = self.chain.kinematics(&v(q));
+        self.chain.inverse_dynamics(&k, &v(qd), &v(qdd), true).as_slice().to_vec()
+    }
+
+    fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64> {
         let q = SVector::<f64, N>::from_fn(|i, _| q.get(i).copied().unwrap_or(0.0));
-        let k = self.chain.kinematics(&q);
-        self.chain.inverse_dynamics(&k, &SVector::zeros(), &SVector::zeros(), true).as_slice().to_vec()
+        let m = self.chain.mass_matrix(&self.chain.kinematics(&q));
+        (0..N).map(|i| m[(i, i)]).collect()
     }
 }
 

@@ -1,0 +1,498 @@
+//! The in-process runner: identification, gain design, learning trials, impact phase.
+
+use crate::config::{Case, Experiment, ModelSource, RChoice};
+use pliant_control::gains::{design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains};
+use pliant_control::ident::{fit_step_response, holding_torque, StepEstimate};
+use pliant_control::law::{JointController, OnlineLaw, PiiController};
+use pliant_control::session::{plateaued, LearningSession, RollbackEvent, TrialDecision};
+use pliant_control::{metrics, next_table, ControlError, JointModel, TrialLog};
+use pliant_model::{JointSensor, SampledProfile, Spring};
+use pliant_sim::{build_plant, Plant, SimError};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Errors of a run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("case `{case}`: {source}")]
+    Control { case: String, source: ControlError },
+    #[error("{stage}: {source}")]
+    Sim { stage: String, source: SimError },
+}
+
+/// Progress reports, e.g. for a progress bar.
+pub trait Progress {
+    fn case_started(&self, _name: &str, _max_iterations: usize) {}
+    fn iteration(&self, _name: &str, _k: usize, _e: f64) {}
+    fn case_finished(&self, _result: &CaseResult) {}
+    fn message(&self, _text: &str) {}
+}
+
+/// No progress output.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Quiet;
+impl Progress for Quiet {}
+
+/// One trial's samples of all joints (measured unless noted).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrialTrace {
+    pub t_s: Vec<f64>,
+    pub logs: Vec<TrialLog>,
+    /// The feedforward part of each joint's command, rad.
+    pub feedforward: Vec<Vec<f64>>,
+    /// The simulator's true positions, rad.
+    pub q_true: Vec<Vec<f64>>,
+    /// Total contact force, N.
+    pub contact_force_n: Vec<f64>,
+}
+
+/// What the controller of one joint was built from.
+#[derive(Debug, Clone, Serialize)]
+pub struct JointReport {
+    pub model: JointModel,
+    /// The step-response fit, when identified.
+    pub identification: Option<StepEstimate>,
+    /// The simulator's values for comparison: diagonal inertia at the start pose and damping.
+    pub true_inertia_kg_m2: f64,
+    pub true_damping_nms_per_rad: f64,
+    pub delta_nm_per_rad: f64,
+    pub checks: ConvergenceChecks,
+}
+
+/// Why learning stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    Threshold,
+    MaxIterations,
+    Diverged,
+}
+
+/// The outcome of one case.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseResult {
+    pub name: String,
+    #[serde(rename = "R")]
+    pub r: f64,
+    pub delta_nm_per_rad: f64,
+    pub delta_per_joint_nm_per_rad: Vec<f64>,
+    pub joints: Vec<JointReport>,
+    /// E(k) of (26), measured positions, rad.
+    #[serde(rename = "E")]
+    pub e: Vec<f64>,
+    #[serde(rename = "E_per_joint")]
+    pub e_per_joint: Vec<Vec<f64>>,
+    /// E(k) on the simulator's true positions, rad.
+    #[serde(rename = "E_true")]
+    pub e_true: Vec<f64>,
+    pub rms_feedback: Vec<f64>,
+    pub rms_feedback_per_joint: Vec<Vec<f64>>,
+    pub iterations: usize,
+    pub converged: bool,
+    pub stop_reason: StopReason,
+    pub diverged: bool,
+    pub rolled_back: Vec<RollbackEvent>,
+    pub best_iteration: usize,
+    pub wall_time_s: f64,
+    #[serde(skip)]
+    pub first_trial: TrialTrace,
+    #[serde(skip)]
+    pub last_trial: TrialTrace,
+    #[serde(skip)]
+    pub stiffness: Vec<Vec<f64>>,
+    #[serde(skip)]
+    pub references: Vec<SampledProfile>,
+    #[serde(skip)]
+    pub final_tables: Vec<Vec<f64>>,
+    #[serde(skip)]
+    pub gains: Vec<JointGains>,
+}
+
+/// Contact forces of one controller against the bar.
+#[derive(Debug, Clone, Serialize)]
+pub struct ImpactResult {
+    pub controller: String,
+    #[serde(rename = "R")]
+    pub r: Option<f64>,
+    pub peak_force_n: f64,
+    /// Mean over the samples in contact, N.
+    pub mean_force_n: f64,
+    pub contact_duration_s: f64,
+    pub first_contact_s: Option<f64>,
+    pub impulse_n_s: f64,
+    #[serde(skip)]
+    pub force_n: Vec<f64>,
+}
+
+/// A whole run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    pub name: String,
+    pub config: String,
+    pub cases: Vec<CaseResult>,
+    pub impact: Vec<ImpactResult>,
+    pub wall_time_s: f64,
+    #[serde(skip)]
+    pub t_s: Vec<f64>,
+}
+
+/// Runs every case of `e`, then the impact phase.
+pub fn run(e: &Experiment, progress: &dyn Progress) -> Result<RunResult, RunError> {
+    let start = Instant::now();
+    let mut cases = Vec::with_capacity(e.cases.len());
+    for case in &e.cases {
+        cases.push(run_case(e, case, progress)?);
+    }
+    let impact = match &e.impact {
+        Some(im) => run_impact(e, im, &cases, progress)?,
+        None => Vec::new(),
+    };
+    Ok(RunResult {
+        name: e.name.clone(),
+        config: e.source.display().to_string(),
+        cases,
+        impact,
+        wall_time_s: start.elapsed().as_secs_f64(),
+        t_s: e.grid.times(),
+    })
+}
+
+fn sim_err(stage: impl Into<String>) -> impl FnOnce(SimError) -> RunError {
+    let stage = stage.into();
+    move |source| RunError::Sim { stage, source }
+}
+
+/// A simulated robot with its sensors.
+struct Rig {
+    plant: Box<dyn Plant>,
+    sensors: Vec<JointSensor>,
+}
+
+impl Rig {
+    fn new(e: &Experiment, substeps: usize) -> Result<Self, RunError> {
+        let plant = build_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
+        let sensors = (0..e.dof()).map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s)).collect();
+        Ok(Self { plant, sensors })
+    }
+}
+
+/// Runs one trial: at each tick measure, command every joint, step the plant.
+fn run_trial(
+    rig: &mut Rig,
+    controllers: &mut [Box<dyn JointController + '_>],
+    q0: &[f64],
+    d: &[Vec<f64>],
+    len: usize,
+    record_truth: bool,
+) -> Result<TrialTrace, SimError> {
+    let n = q0.len();
+    rig.plant.reset(q0)?;
+    let mut meas: Vec<(f64, f64)> = rig.sensors.iter_mut().zip(q0).map(|(s, &q)| s.reset(q)).collect();
+    let mut trace = TrialTrace {
+        t_s: Vec::new(),
+        logs: (0..n).map(|_| TrialLog::with_capacity(len)).collect(),
+        feedforward: (0..n).map(|_| Vec::with_capacity(len)).collect(),
+        q_true: (0..n).map(|_| Vec::with_capacity(len)).collect(),
+        contact_force_n: Vec::new(),
+    };
+    let (mut r, mut dj) = (vec![0.0; n], vec![0.0; n]);
+    for j in 0..len {
+        for i in 0..n {
+            let (q, qd) = meas[i];
+            r[i] = controllers[i].command(j, q, qd);
+            dj[i] = d[i][j];
+            trace.logs[i].push(q, qd, r[i]);
+            trace.feedforward[i].push(controllers[i].feedforward(j));
+            trace.q_true[i].push(rig.plant.positions()[i]);
+        }
+        if record_truth {
+            trace.contact_force_n.push(rig.plant.contact_force_n());
+        }
+        rig.plant.step(&r, &dj)?;
+        for i in 0..n {
+            meas[i] = rig.sensors[i].measure(rig.plant.positions()[i]);
+        }
+    }
+    Ok(trace)
+}
+
+/// Identifies every joint (paper Section IV): `Delta_i` from the resting deflection at the start
+/// pose, then `I_i`, `beta_i` from a step of joint i's reference with the others held.
+fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
+    let n = e.dof();
+    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let settle = (e.identification.settle_s / e.grid.dt_s).round() as usize;
+    let record = (e.identification.record_s / e.grid.dt_s).round() as usize;
+    let d0v: Vec<f64> = d0.to_vec();
+    // Hold with r = q0, measure the rest deflection, correct r once so the rest pose is near q0.
+    let mut r_hold = q0.clone();
+    let mut delta = vec![0.0; n];
+    for _pass in 0..2 {
+        rig.plant.reset(&q0).map_err(sim_err("identification"))?;
+        let mut q_meas = vec![0.0; n];
+        let mut avg = vec![0.0; n];
+        let tail = (settle / 5).max(1);
+        for t in 0..settle {
+            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
+            if t == 0 {
+                for (i, s) in rig.sensors.iter_mut().enumerate() {
+                    s.reset(rig.plant.positions()[i]);
+                }
+            }
+            for i in 0..n {
+                q_meas[i] = rig.sensors[i].measure(rig.plant.positions()[i]).0;
+                if t >= settle - tail {
+                    avg[i] += q_meas[i] / tail as f64;
+                }
+            }
+        }
+        for i in 0..n {
+            let spring = &e.chain.joints[i].spring;
+            delta[i] = holding_torque(spring, avg[i], r_hold[i], d0[i]);
+        }
+        for i in 0..n {
+            let spring = &e.chain.joints[i].spring;
+            let x = spring.deflection_for_torque(-delta[i], d0[i]).unwrap_or(0.0);
+            r_hold[i] = q0[i] - x;
+        }
+    }
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        rig.plant.reset(&q0).map_err(sim_err("identification"))?;
+        for _ in 0..settle {
+            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
+        }
+        let mut r_step = r_hold.clone();
+        r_step[i] += e.identification.step_rad;
+        rig.sensors[i].reset(rig.plant.positions()[i]);
+        let mut q = Vec::with_capacity(record);
+        q.push(rig.sensors[i].reset(rig.plant.positions()[i]).0);
+        for _ in 1..record {
+            rig.plant.step(&r_step, &d0v).map_err(sim_err("identification (step)"))?;
+            q.push(rig.sensors[i].measure(rig.plant.positions()[i]).0);
+        }
+        let rs = vec![r_step[i]; record];
+        let ds = vec![d0[i]; record];
+        let spring = e.chain.joints[i].spring;
+        let est = fit_step_response(i, &spring, &q, &rs, &ds, e.grid.dt_s)
+            .map_err(|source| RunError::Control { case: "identification".into(), source })?;
+        tracing::debug!(joint = i, inertia = est.inertia_kg_m2, damping = est.damping_nms_per_rad, delta = delta[i], "identified");
+        out.push((
+            JointModel {
+                inertia_kg_m2: est.inertia_kg_m2,
+                damping_nms_per_rad: est.damping_nms_per_rad,
+                holding_torque_nm: delta[i],
+                spring,
+            },
+            est,
+        ));
+    }
+    Ok(out)
+}
+
+/// The simulator's own decoupled values at the start pose.
+fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
+    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let inertia = rig.plant.inertia_diagonal(&q0);
+    let zeros = vec![0.0; e.dof()];
+    let gravity = rig.plant.inverse_dynamics(&q0, &zeros, &zeros);
+    (0..e.dof())
+        .map(|i| {
+            let j = &e.chain.joints[i];
+            let parallel = j.parallel_spring.map_or(0.0, |(k, rest)| k * (q0[i] - rest));
+            JointModel {
+                inertia_kg_m2: inertia[i],
+                damping_nms_per_rad: j.damping_nms_per_rad,
+                holding_torque_nm: gravity[i] + parallel,
+                spring: j.spring,
+            }
+        })
+        .collect()
+}
+
+fn design_all(e: &Experiment, models: &[JointModel], d: &[Vec<f64>], r: f64, case: &str) -> Result<Vec<JointGains>, RunError> {
+    let settings = GainSettings { r, ..e.gains };
+    (0..e.dof())
+        .map(|i| {
+            design_joint(i, &models[i], &e.references[i], &d[i], e.grid.dt_s, &settings)
+                .map_err(|source| RunError::Control { case: case.into(), source })
+        })
+        .collect()
+}
+
+fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<CaseResult, RunError> {
+    let start = Instant::now();
+    let n = e.dof();
+    let mut rig = Rig::new(e, e.substeps)?;
+    let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
+    let d0: Vec<f64> = d.iter().map(|v| v[0]).collect();
+    let truth = true_models(e, &rig);
+    let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
+        ModelSource::True => (truth.clone(), vec![None; n]),
+        ModelSource::Identified => identify(e, &d0, &mut rig)?.into_iter().map(|(m, f)| (m, Some(f))).unzip(),
+    };
+    let r = match case.r {
+        RChoice::Fixed(r) => r,
+        RChoice::Budget(budget) => {
+            let (r, _) = smallest_r_for_delta(budget, |r| {
+                let g = design_all(e, &models, &d, r, &case.name).map_err(|err| match err {
+                    RunError::Control { source, .. } => source,
+                    RunError::Sim { .. } => unreachable!("gain design does not simulate"),
+                })?;
+                Ok(g.iter().map(|g| g.delta_nm_per_rad).fold(0.0, f64::max))
+            })
+            .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+            progress.message(&format!("case `{}`: delta budget {budget} N·m/rad gives R = {r:.4}", case.name));
+            r
+        }
+    };
+    let gains = design_all(e, &models, &d, r, &case.name)?;
+    for (i, g) in gains.iter().enumerate() {
+        if !g.checks.hold() {
+            tracing::warn!(case = %case.name, joint = i, online = g.checks.online_max, offline = g.checks.offline_max, "convergence conditions (16)/(21) do not hold");
+        }
+    }
+    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let mut session = LearningSession::new(gains.iter().map(|g| g.r0.clone()).collect(), e.stop, e.guard);
+    progress.case_started(&case.name, e.stop.max_iterations);
+    let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
+        (Vec::new(), vec![Vec::new(); n], Vec::new(), Vec::new(), vec![Vec::new(); n]);
+    let mut first_trial = None;
+    let mut last_trial = TrialTrace::default();
+    let stop_reason = loop {
+        let k = session.next_iteration();
+        let _span = tracing::debug_span!("trial", case = %case.name, k).entered();
+        let tables = session.tables().to_vec();
+        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
+            .map(|i| Box::new(OnlineLaw { table: &tables[i], gains: &gains[i], qhat: &e.references[i] }) as Box<dyn JointController>)
+            .collect();
+        let decision = match run_trial(&mut rig, &mut controllers, &q0, &d, e.grid.len, false) {
+            Ok(trace) => {
+                let per: Vec<f64> = (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
+                let per_true: Vec<f64> = (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.q_true[i])).collect();
+                let per_rms: Vec<f64> = (0..n).map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i])).collect();
+                let ek = metrics::total_error(&per);
+                es.push(ek);
+                e_true.push(metrics::total_error(&per_true));
+                rms.push(metrics::rms_over_joints(&per_rms));
+                for i in 0..n {
+                    e_joint[i].push(per[i]);
+                    rms_joint[i].push(per_rms[i]);
+                }
+                let next = (0..n)
+                    .map(|i| next_table(&trace.logs[i], &e.references[i], &gains[i], session.gain_scale(), &e.learning, e.grid.dt_s))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+                progress.iteration(&case.name, k, ek);
+                tracing::debug!(e = ek, rms = rms.last().copied().unwrap_or(0.0), "trial done");
+                if first_trial.is_none() {
+                    first_trial = Some(trace.clone());
+                }
+                last_trial = trace;
+                session.record(ek, next)
+            }
+            Err(err @ SimError::Diverged { .. }) => {
+                es.push(f64::NAN);
+                e_true.push(f64::NAN);
+                rms.push(f64::NAN);
+                for i in 0..n {
+                    e_joint[i].push(f64::NAN);
+                    rms_joint[i].push(f64::NAN);
+                }
+                progress.iteration(&case.name, k, f64::NAN);
+                session.record_failure(err.to_string())
+            }
+            Err(err) => return Err(RunError::Sim { stage: format!("case `{}`, trial {k}", case.name), source: err }),
+        };
+        match decision {
+            TrialDecision::Converged => break StopReason::Threshold,
+            TrialDecision::MaxIterations => break StopReason::MaxIterations,
+            TrialDecision::Diverged => break StopReason::Diverged,
+            TrialDecision::Continue | TrialDecision::RolledBack => {}
+        }
+    };
+    let deltas: Vec<f64> = gains.iter().map(|g| g.delta_nm_per_rad).collect();
+    let joints = (0..n)
+        .map(|i| JointReport {
+            model: models[i],
+            identification: fits[i],
+            true_inertia_kg_m2: truth[i].inertia_kg_m2,
+            true_damping_nms_per_rad: truth[i].damping_nms_per_rad,
+            delta_nm_per_rad: deltas[i],
+            checks: gains[i].checks,
+        })
+        .collect();
+    let result = CaseResult {
+        name: case.name.clone(),
+        r,
+        delta_nm_per_rad: deltas.iter().copied().fold(0.0, f64::max),
+        delta_per_joint_nm_per_rad: deltas,
+        joints,
+        iterations: es.len(),
+        converged: stop_reason == StopReason::Threshold || (stop_reason != StopReason::Diverged && plateaued(&es, 10, 0.05)),
+        stop_reason,
+        diverged: stop_reason == StopReason::Diverged,
+        rolled_back: session.rollbacks().to_vec(),
+        best_iteration: session.best().map_or(0, |(k, _)| k),
+        e: es,
+        e_per_joint: e_joint,
+        e_true,
+        rms_feedback: rms,
+        rms_feedback_per_joint: rms_joint,
+        wall_time_s: start.elapsed().as_secs_f64(),
+        first_trial: first_trial.unwrap_or_default(),
+        last_trial,
+        stiffness: d,
+        references: e.references.clone(),
+        final_tables: session.best_tables().to_vec(),
+        gains,
+    };
+    progress.case_finished(&result);
+    Ok(result)
+}
+
+/// The impact phase: the bar is placed, one trial per learned controller (its best tables and
+/// its gains) and one under the PII controller (28).
+fn run_impact(e: &Experiment, im: &crate::config::Impact, cases: &[CaseResult], progress: &dyn Progress) -> Result<Vec<ImpactResult>, RunError> {
+    let n = e.dof();
+    let mut rig = Rig::new(e, im.substeps)?;
+    rig.plant.set_walls(vec![im.wall]).map_err(sim_err("impact: placing the bar"))?;
+    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let mut out = Vec::new();
+    for case in cases {
+        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
+            .map(|i| {
+                Box::new(OnlineLaw { table: &case.final_tables[i], gains: &case.gains[i], qhat: &e.references[i] }) as Box<dyn JointController>
+            })
+            .collect();
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &case.stiffness, e.grid.len, true)
+            .map_err(sim_err(format!("impact under `{}`", case.name)))?;
+        out.push(impact_result(format!("learned {}", case.name), Some(case.r), trace.contact_force_n, e.grid.dt_s));
+    }
+    if im.pii {
+        let d = cases.first().map(|c| c.stiffness.clone()).unwrap_or_else(|| vec![vec![0.0; e.grid.len]; n]);
+        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
+            .map(|i| Box::new(PiiController::paper(&e.references[i], e.grid.dt_s)) as Box<dyn JointController>)
+            .collect();
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, e.grid.len, true).map_err(sim_err("impact under PII"))?;
+        out.push(impact_result("PII (28)".into(), None, trace.contact_force_n, e.grid.dt_s));
+    }
+    for r in &out {
+        progress.message(&format!("impact, {}: peak {:.3} N, mean {:.3} N", r.controller, r.peak_force_n, r.mean_force_n));
+    }
+    Ok(out)
+}
+
+fn impact_result(controller: String, r: Option<f64>, force: Vec<f64>, dt: f64) -> ImpactResult {
+    let in_contact: Vec<f64> = force.iter().copied().filter(|f| *f > 0.0).collect();
+    ImpactResult {
+        controller,
+        r,
+        peak_force_n: force.iter().copied().fold(0.0, f64::max),
+        mean_force_n: if in_contact.is_empty() { 0.0 } else { in_contact.iter().sum::<f64>() / in_contact.len() as f64 },
+        contact_duration_s: in_contact.len() as f64 * dt,
+        first_contact_s: force.iter().position(|f| *f > 0.0).map(|j| j as f64 * dt),
+        impulse_n_s: force.iter().sum::<f64>() * dt,
+        force_n: force,
+    }
+}
