@@ -1,14 +1,213 @@
-fn main() -> anyhow::Result<()> {
-    let path = std::env::args().nth(1).unwrap_or_else(|| "configs/exp1.toml".into());
-    let e = pliant_experiment::load(std::path::Path::new(&path))?;
-    let r = pliant_experiment::run(&e, &pliant_experiment::Quiet)?;
-    for c in &r.cases {
-        println!("{} R={} delta={:.4} E1={:.3e} E10={:.3e} Elast={:.3e} Etrue_last={:.3e} rms1={:.3e} rmslast={:.3e} rb={} iters={}", c.name, c.r, c.delta_nm_per_rad, c.e[0], c.e.get(9).copied().unwrap_or(0.0), c.e.last().unwrap(), c.e_true.last().unwrap(), c.rms_feedback[0], c.rms_feedback.last().unwrap(), c.rolled_back.len(), c.iterations);
-        for j in &c.joints { println!("  I={:.3e} (true {:.3e}) beta={:.3e} (true {:.3e}) Delta={:.3e}", j.model.inertia_kg_m2, j.true_inertia_kg_m2, j.model.damping_nms_per_rad, j.true_damping_nms_per_rad, j.model.holding_torque_nm); }
-        let pts: Vec<String> = [0usize, 4, 9, 19, 49, 99, 149].iter().filter_map(|&k| c.e.get(k).map(|v| format!("{}:{:.2e}", k+1, v))).collect();
-        println!("  {}", pts.join(" "));
+//! `pliant`: run the paper's experiments, replay inputs open loop, benchmark.
+
+mod bench;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use pliant_experiment::{load, replay, run, write_outputs, CaseResult, Progress};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Mutex;
+
+/// Soft robots that track precisely without being stiffened: decentralized iterative learning
+/// control (Angelini, Della Santina et al., IEEE T-RO 2018) on a simulated qbmove robot.
+#[derive(Debug, Parser)]
+#[command(name = "pliant", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run an experiment config: identification, learning for every case, impact phase; write
+    /// summary.json, CSVs and plots to an output folder.
+    ///
+    /// Example: pliant run configs/exp1.toml
+    Run {
+        /// The experiment config (TOML), e.g. configs/exp1.toml.
+        config: PathBuf,
+        /// Output folder (default: out/<name of the experiment>). Replaced only once complete.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// No progress bars.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Validate configs without running anything.
+    Check {
+        /// One or more experiment configs.
+        #[arg(required = true)]
+        configs: Vec<PathBuf>,
+    },
+    /// Open-loop replay of given motor references r(t) and stiffness inputs d(t): writes t, q, q'.
+    ///
+    /// Example: pliant simulate configs/robots/chain3.toml --inputs inputs.csv --out motion.csv
+    Simulate {
+        /// A robot file ([robot] and optional [simulation]) or any experiment config.
+        robot: PathBuf,
+        /// CSV with header t_s,r_0..r_{N-1},d_0..d_{N-1}.
+        #[arg(long)]
+        inputs: PathBuf,
+        /// Output CSV: t_s,q_0..q_{N-1},qd_0..qd_{N-1}.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Print speed figures: simulator step, trials, gain design, learning update, whole runs.
+    Bench {
+        /// Fewer repetitions (for a smoke test).
+        #[arg(long)]
+        quick: bool,
+        /// Folder holding the experiment configs.
+        #[arg(long, default_value = "configs")]
+        configs: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match dispatch(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err}");
+            for cause in err.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::FAILURE
+        }
     }
-    for i in &r.impact { println!("{} peak {:.3} mean {:.3} dur {:.3} first {:?}", i.controller, i.peak_force_n, i.mean_force_n, i.contact_duration_s, i.first_contact_s); }
-    println!("wall {:.3}s", r.wall_time_s);
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run { config, out, quiet } => run_command(config, out, quiet),
+        Command::Check { configs } => {
+            for c in &configs {
+                let e = load(c)?;
+                println!(
+                    "{}: ok ({} joints, {} cases, {} samples per trial)",
+                    c.display(),
+                    e.dof(),
+                    e.cases.len(),
+                    e.grid.len
+                );
+            }
+            Ok(())
+        }
+        Command::Simulate { robot, inputs, out } => {
+            let r = replay::load_robot(&robot)?;
+            let i = replay::load_inputs(&inputs, r.chain.joints.len())?;
+            let csv = replay::replay(&r, &i).with_context(|| {
+                format!("replaying {} on {}", inputs.display(), robot.display())
+            })?;
+            pliant_report::write_file_atomic(&out, csv.as_bytes())?;
+            println!("wrote {} ({} rows)", out.display(), csv.lines().count() - 1);
+            Ok(())
+        }
+        Command::Bench { quick, configs } => bench::run(&configs, quick),
+    }
+}
+
+struct Bars {
+    multi: MultiProgress,
+    current: Mutex<Option<ProgressBar>>,
+}
+
+impl Progress for Bars {
+    fn case_started(&self, name: &str, max_iterations: usize) {
+        let bar = self.multi.add(ProgressBar::new(max_iterations as u64));
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos:>3}/{len} trials  {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(name.to_string());
+        if let Ok(mut c) = self.current.lock() {
+            *c = Some(bar);
+        }
+    }
+    fn iteration(&self, _name: &str, k: usize, e: f64) {
+        if let Ok(c) = self.current.lock() {
+            if let Some(bar) = c.as_ref() {
+                bar.set_position(k as u64);
+                bar.set_message(format!("E = {e:.3e} rad"));
+            }
+        }
+    }
+    fn case_finished(&self, r: &CaseResult) {
+        if let Ok(mut c) = self.current.lock() {
+            if let Some(bar) = c.take() {
+                bar.finish_with_message(format!(
+                    "E {:.3e} -> {:.3e} rad, delta {:.4} N·m/rad, {:?}{}",
+                    r.e.first().copied().unwrap_or(f64::NAN),
+                    r.e.last().copied().unwrap_or(f64::NAN),
+                    r.delta_nm_per_rad,
+                    r.stop_reason,
+                    if r.rolled_back.is_empty() {
+                        String::new()
+                    } else {
+                        format!(", {} roll-backs", r.rolled_back.len())
+                    }
+                ));
+            }
+        }
+    }
+    fn message(&self, text: &str) {
+        let _ = self.multi.println(text);
+    }
+}
+
+struct Plain;
+impl Progress for Plain {}
+
+fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()> {
+    let experiment = load(&config)?;
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(&experiment.name));
+    let progress: Box<dyn Progress> = if quiet {
+        Box::new(Plain)
+    } else {
+        Box::new(Bars {
+            multi: MultiProgress::new(),
+            current: Mutex::new(None),
+        })
+    };
+    let result = run(&experiment, progress.as_ref())
+        .with_context(|| format!("running {}", config.display()))?;
+    let path =
+        write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{}: {} cases in {:.2} s",
+        experiment.name,
+        result.cases.len(),
+        result.wall_time_s
+    );
+    for c in &result.cases {
+        println!(
+            "  {:<10} R = {:<7.4} delta = {:.4} N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.0}% lower)  rms feedback {:.2e} -> {:.2e} rad",
+            c.name,
+            c.r,
+            c.delta_nm_per_rad,
+            c.e[0],
+            c.iterations,
+            c.e[c.iterations - 1],
+            100.0 * (1.0 - c.e[c.iterations - 1] / c.e[0]),
+            c.rms_feedback[0],
+            c.rms_feedback[c.iterations - 1],
+        );
+    }
+    for i in &result.impact {
+        println!(
+            "  impact {:<14} peak {:7.3} N  mean {:6.3} N (t >= {:.3} s)  hold {:6.3} N",
+            i.controller, i.peak_force_n, i.mean_force_n, i.window_start_s, i.hold_mean_force_n
+        );
+    }
+    println!("wrote {}", path.display());
     Ok(())
 }

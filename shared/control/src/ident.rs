@@ -38,10 +38,17 @@ pub fn fit_step_response<S: Spring + ?Sized>(
 ) -> Result<StepEstimate, ControlError> {
     let n = q.len();
     if r.len() != n || d.len() != n {
-        return Err(ControlError::LengthMismatch { what: "step response r/d", got: r.len().min(d.len()), expected: n });
+        return Err(ControlError::LengthMismatch {
+            what: "step response r/d",
+            got: r.len().min(d.len()),
+            expected: n,
+        });
     }
     if n < 10 {
-        return Err(ControlError::Identification { joint, reason: format!("only {n} samples") });
+        return Err(ControlError::Identification {
+            joint,
+            reason: format!("only {n} samples"),
+        });
     }
     let q0 = q[0];
     // Running integrals by the trapezoidal rule.
@@ -71,7 +78,10 @@ pub fn fit_step_response<S: Spring + ?Sized>(
     // Scale columns so the normal equations are well conditioned.
     let scale = Vector3::new(ata[(0, 0)].sqrt(), ata[(1, 1)].sqrt(), ata[(2, 2)].sqrt());
     if scale.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-        return Err(ControlError::Identification { joint, reason: "the joint did not move after the step".into() });
+        return Err(ControlError::Identification {
+            joint,
+            reason: "the joint did not move after the step".into(),
+        });
     }
     let mut scaled = ata;
     for i in 0..3 {
@@ -82,15 +92,25 @@ pub fn fit_step_response<S: Spring + ?Sized>(
     let rhs = atb.component_div(&scale);
     let sol = scaled
         .cholesky()
-        .ok_or_else(|| ControlError::Identification { joint, reason: "singular regression (step too small?)".into() })?
+        .ok_or_else(|| ControlError::Identification {
+            joint,
+            reason: "singular regression (step too small?)".into(),
+        })?
         .solve(&rhs)
         .component_div(&scale);
     let (inertia, damping, load) = (sol[0], sol[1], sol[2]);
     if !(inertia.is_finite() && inertia > 0.0) {
-        return Err(ControlError::Identification { joint, reason: format!("estimated inertia {inertia:e} kg m^2 is not positive") });
+        return Err(ControlError::Identification {
+            joint,
+            reason: format!("estimated inertia {inertia:e} kg m^2 is not positive"),
+        });
     }
-    let residual_rms =
-        (rows.iter().map(|(phi, y)| (phi.dot(&sol) - y).powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
+    let residual_rms = (rows
+        .iter()
+        .map(|(phi, y)| (phi.dot(&sol) - y).powi(2))
+        .sum::<f64>()
+        / rows.len() as f64)
+        .sqrt();
     Ok(StepEstimate {
         inertia_kg_m2: inertia,
         // A slightly negative damping estimate (friction-dominated joints) is clamped to zero.
@@ -122,7 +142,11 @@ mod tests {
         let mut qs = Vec::new();
         let h = 1e-4;
         for _ in 0..1500 {
-            qs.push(if quantum > 0.0 { (q / quantum).round() * quantum } else { q });
+            qs.push(if quantum > 0.0 {
+                (q / quantum).round() * quantum
+            } else {
+                q
+            });
             for _ in 0..10 {
                 let (k1q, k1v) = (v, f(q, v));
                 let (k2q, k2v) = (v + 0.5 * h * k1v, f(q + 0.5 * h * k1q, v + 0.5 * h * k1v));

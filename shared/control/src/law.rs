@@ -53,7 +53,15 @@ pub struct PiiController<'a> {
 impl<'a> PiiController<'a> {
     /// The paper's gains (2, 2, 0.3).
     pub fn paper(qhat: &'a SampledProfile, dt_s: f64) -> Self {
-        Self { qhat, dt_s, kp: 2.0, ki: 2.0, kii: 0.3, inner: 0.0, outer: 0.0 }
+        Self {
+            qhat,
+            dt_s,
+            kp: 2.0,
+            ki: 2.0,
+            kii: 0.3,
+            inner: 0.0,
+            outer: 0.0,
+        }
     }
 }
 

@@ -29,7 +29,9 @@ pub struct LearningSettings {
 
 impl Default for LearningSettings {
     fn default() -> Self {
-        Self { q_filter: Some(QFilter { cutoff_hz: 10.0 }) }
+        Self {
+            q_filter: Some(QFilter { cutoff_hz: 10.0 }),
+        }
     }
 }
 
@@ -47,7 +49,11 @@ pub struct TrialLog {
 impl TrialLog {
     /// An empty log with room for `n` samples.
     pub fn with_capacity(n: usize) -> Self {
-        Self { q: Vec::with_capacity(n), qd: Vec::with_capacity(n), r: Vec::with_capacity(n) }
+        Self {
+            q: Vec::with_capacity(n),
+            qd: Vec::with_capacity(n),
+            r: Vec::with_capacity(n),
+        }
     }
 
     pub fn push(&mut self, q: f64, qd: f64, r: f64) {
@@ -75,9 +81,18 @@ pub fn next_table(
     dt_s: f64,
 ) -> Result<Vec<f64>, ControlError> {
     let n = qhat.len();
-    for (what, got) in [("log.q", log.q.len()), ("log.qd", log.qd.len()), ("log.r", log.r.len()), ("gains", gains.kp_off.len())] {
+    for (what, got) in [
+        ("log.q", log.q.len()),
+        ("log.qd", log.qd.len()),
+        ("log.r", log.r.len()),
+        ("gains", gains.kp_off.len()),
+    ] {
         if got != n {
-            return Err(ControlError::LengthMismatch { what, got, expected: n });
+            return Err(ControlError::LengthMismatch {
+                what,
+                got,
+                expected: n,
+            });
         }
     }
     let raw: Vec<f64> = (0..n)

@@ -13,13 +13,24 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{file}: cannot read: {source}")]
-    Read { file: PathBuf, source: std::io::Error },
+    Read {
+        file: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
     #[error("{file}: `{field}`: {message}")]
-    Invalid { file: PathBuf, field: String, message: String },
+    Invalid {
+        file: PathBuf,
+        field: String,
+        message: String,
+    },
     #[error("{file}, line {line}: {message}")]
-    Table { file: PathBuf, line: usize, message: String },
+    Table {
+        file: PathBuf,
+        line: usize,
+        message: String,
+    },
 }
 
 /// A time profile as written in a config (`{ kind = "cosine", amplitude = 0.26, ... }`).
@@ -255,7 +266,11 @@ fn default_record() -> f64 {
 
 impl Default for IdentificationSpec {
     fn default() -> Self {
-        Self { step_rad: default_step(), settle_s: default_settle(), record_s: default_record() }
+        Self {
+            step_rad: default_step(),
+            settle_s: default_settle(),
+            record_s: default_record(),
+        }
     }
 }
 
@@ -288,6 +303,10 @@ pub struct ImpactSpec {
     /// Also run the PII controller (28).
     #[serde(default = "yes")]
     pub pii: bool,
+    /// After the trial, hold the final reference (and each controller's final feedforward and
+    /// gains) this long against the bar, s: shows how hard each controller keeps pressing.
+    #[serde(default)]
+    pub hold_s: f64,
 }
 
 fn default_impact_substeps() -> usize {
@@ -336,6 +355,10 @@ pub struct Impact {
     pub wall: Wall,
     pub substeps: usize,
     pub pii: bool,
+    /// Samples of the hold phase after the trial.
+    pub hold_len: usize,
+    /// The first sample at which the reference itself reaches the bar.
+    pub nominal_contact: usize,
 }
 
 /// A validated experiment: everything the runner needs.
@@ -368,22 +391,35 @@ impl Experiment {
 
 /// Reads, parses and validates a config file.
 pub fn load(path: &Path) -> Result<Experiment, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
-    let spec: ExperimentSpec =
-        toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.into(), message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        file: path.into(),
+        source,
+    })?;
+    let spec: ExperimentSpec = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        file: path.into(),
+        message: e.to_string(),
+    })?;
     validate(spec, path)
 }
 
-struct Ctx<'a> {
-    file: &'a Path,
+pub(crate) struct Ctx<'a> {
+    pub(crate) file: &'a Path,
 }
 
-impl Ctx<'_> {
-    fn err(&self, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
-        ConfigError::Invalid { file: self.file.into(), field: field.into(), message: message.into() }
+impl<'a> Ctx<'a> {
+    pub(crate) fn new(file: &'a Path) -> Self {
+        Self { file }
     }
 
-    fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+    pub(crate) fn err(&self, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            file: self.file.into(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    pub(crate) fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
         if v.is_finite() && v > 0.0 {
             Ok(v)
         } else {
@@ -399,28 +435,47 @@ impl Ctx<'_> {
         }
     }
 
-    fn profile(&self, field: &str, spec: &ProfileSpec, grid: &Grid) -> Result<SampledProfile, ConfigError> {
+    fn profile(
+        &self,
+        field: &str,
+        spec: &ProfileSpec,
+        grid: &Grid,
+    ) -> Result<SampledProfile, ConfigError> {
         let finite = |name: &str, v: f64| {
             if v.is_finite() {
                 Ok(v)
             } else {
-                Err(self.err(format!("{field}.{name}"), format!("must be finite, got {v}")))
+                Err(self.err(
+                    format!("{field}.{name}"),
+                    format!("must be finite, got {v}"),
+                ))
             }
         };
         let profile = match spec {
             ProfileSpec::Constant { value } => Profile::Constant(finite("value", *value)?),
             ProfileSpec::Polynomial { coefficients } => {
                 if coefficients.is_empty() {
-                    return Err(self.err(format!("{field}.coefficients"), "needs at least one coefficient"));
+                    return Err(self.err(
+                        format!("{field}.coefficients"),
+                        "needs at least one coefficient",
+                    ));
                 }
                 for c in coefficients {
                     finite("coefficients", *c)?;
                 }
                 Profile::Polynomial(coefficients.clone())
             }
-            ProfileSpec::Cosine { amplitude, angular_frequency_rad_per_s, phase_rad, offset } => Profile::Cosine {
+            ProfileSpec::Cosine {
+                amplitude,
+                angular_frequency_rad_per_s,
+                phase_rad,
+                offset,
+            } => Profile::Cosine {
                 amplitude: finite("amplitude", *amplitude)?,
-                omega_rad_per_s: finite("angular_frequency_rad_per_s", *angular_frequency_rad_per_s)?,
+                omega_rad_per_s: finite(
+                    "angular_frequency_rad_per_s",
+                    *angular_frequency_rad_per_s,
+                )?,
                 phase_rad: finite("phase_rad", *phase_rad)?,
                 offset: finite("offset", *offset)?,
             },
@@ -440,15 +495,31 @@ impl Ctx<'_> {
 /// Reads column `column` against `t_s` from a CSV file into a spline; the table must cover the
 /// trial.
 fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<CubicSpline, ConfigError> {
-    let table_err = |line: usize, message: String| ConfigError::Table { file: path.into(), line, message };
+    let table_err = |line: usize, message: String| ConfigError::Table {
+        file: path.into(),
+        line,
+        message,
+    };
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(path)
-        .map_err(|e| ConfigError::Read { file: path.into(), source: std::io::Error::other(e.to_string()) })?;
-    let headers = reader.headers().map_err(|e| table_err(1, e.to_string()))?.clone();
+        .map_err(|e| ConfigError::Read {
+            file: path.into(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    let headers = reader
+        .headers()
+        .map_err(|e| table_err(1, e.to_string()))?
+        .clone();
     let find = |name: &str| {
         headers.iter().position(|h| h == name).ok_or_else(|| {
-            table_err(1, format!("no column `{name}` in the header (columns: {})", headers.iter().collect::<Vec<_>>().join(", ")))
+            table_err(
+                1,
+                format!(
+                    "no column `{name}` in the header (columns: {})",
+                    headers.iter().collect::<Vec<_>>().join(", ")
+                ),
+            )
         })
     };
     let (ti, vi) = (find("t_s")?, find(column)?);
@@ -457,12 +528,25 @@ fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<CubicSpline, Con
         let line = row + 2;
         let record = record.map_err(|e| table_err(line, e.to_string()))?;
         if record.len() != headers.len() {
-            return Err(table_err(line, format!("{} fields, the header has {}", record.len(), headers.len())));
+            return Err(table_err(
+                line,
+                format!("{} fields, the header has {}", record.len(), headers.len()),
+            ));
         }
         let num = |i: usize| {
-            record[i].parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
-                table_err(line, format!("`{}` in column `{}` is not a finite number", &record[i], &headers[i]))
-            })
+            record[i]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    table_err(
+                        line,
+                        format!(
+                            "`{}` in column `{}` is not a finite number",
+                            &record[i], &headers[i]
+                        ),
+                    )
+                })
         };
         let (tv, vv) = (num(ti)?, num(vi)?);
         if let Some(&prev) = t.last() {
@@ -474,7 +558,10 @@ fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<CubicSpline, Con
         v.push(vv);
     }
     if t.len() < 2 {
-        return Err(table_err(t.len() + 1, format!("needs at least 2 rows, found {}", t.len())));
+        return Err(table_err(
+            t.len() + 1,
+            format!("needs at least 2 rows, found {}", t.len()),
+        ));
     }
     let (first, last) = (t[0], t[t.len() - 1]);
     let end = grid.time(grid.len - 1);
@@ -497,7 +584,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     let period = cx.positive("timing.period_s", spec.timing.period_s)?;
     let duration = cx.positive("timing.duration_s", spec.timing.duration_s)?;
     if duration < 10.0 * period {
-        return Err(cx.err("timing.duration_s", format!("{duration} s is shorter than 10 control periods")));
+        return Err(cx.err(
+            "timing.duration_s",
+            format!("{duration} s is shorter than 10 control periods"),
+        ));
     }
     if spec.timing.substeps == 0 {
         return Err(cx.err("timing.substeps", "must be at least 1"));
@@ -505,56 +595,22 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     let grid = Grid::new(duration, period);
 
     // Robot.
-    let n = spec.robot.joints.len();
-    if n == 0 || n > pliant_sim::MAX_LINKS {
-        return Err(cx.err("robot.joints", format!("needs 1 to {} joints, got {n}", pliant_sim::MAX_LINKS)));
-    }
-    let mut links = Vec::with_capacity(n);
-    let mut joints = Vec::with_capacity(n);
-    for (i, j) in spec.robot.joints.iter().enumerate() {
-        let f = |name: &str| format!("robot.joints[{i}].{name}");
-        links.push(LinkParams {
-            length_m: cx.non_negative(&f("link_length_m"), j.link_length_m)?,
-            mass_kg: cx.positive(&f("link_mass_kg"), j.link_mass_kg)?,
-            com_m: cx.non_negative(&f("link_com_m"), j.link_com_m)?,
-            inertia_kg_m2: cx.non_negative(&f("link_inertia_kg_m2"), j.link_inertia_kg_m2)?,
-        });
-        j.spring.validate().map_err(|e| cx.err(f("spring"), e.to_string()))?;
-        let parallel = match j.parallel_spring {
-            Some(p) => Some((cx.non_negative(&f("parallel_spring.stiffness_nm_per_rad"), p.stiffness_nm_per_rad)?, {
-                if !p.rest_rad.is_finite() {
-                    return Err(cx.err(f("parallel_spring.rest_rad"), "must be finite"));
-                }
-                p.rest_rad
-            })),
-            None => None,
-        };
-        joints.push(JointParams {
-            spring: j.spring,
-            damping_nms_per_rad: cx.non_negative(&f("damping_nms_per_rad"), j.damping_nms_per_rad)?,
-            coulomb_nm: cx.non_negative(&f("coulomb_nm"), j.coulomb_nm)?,
-            coulomb_smoothing_rad_per_s: cx.positive(&f("coulomb_smoothing_rad_per_s"), j.coulomb_smoothing_rad_per_s)?,
-            armature_kg_m2: cx.non_negative(&f("armature_kg_m2"), j.armature_kg_m2)?,
-            parallel_spring: parallel,
-        });
-    }
-    if !spec.robot.base_angle_rad.is_finite() {
-        return Err(cx.err("robot.base_angle_rad", "must be finite"));
-    }
-    let chain = ChainParams {
-        links,
-        joints,
-        gravity_m_per_s2: match spec.robot.plane {
-            Plane::Horizontal => 0.0,
-            Plane::Vertical => 9.81,
-        },
-        base_angle_rad: spec.robot.base_angle_rad,
-    };
-    spec.robot.sensors.validate().map_err(|e| cx.err("robot.sensors", e.to_string()))?;
+    let chain = robot_params(&spec.robot, &cx)?;
+    let n = chain.joints.len();
+    spec.robot
+        .sensors
+        .validate()
+        .map_err(|e| cx.err("robot.sensors", e.to_string()))?;
 
     // Task.
     if spec.task.references.len() != n {
-        return Err(cx.err("task.references", format!("needs one profile per joint ({n}), got {}", spec.task.references.len())));
+        return Err(cx.err(
+            "task.references",
+            format!(
+                "needs one profile per joint ({n}), got {}",
+                spec.task.references.len()
+            ),
+        ));
     }
     let references = spec
         .task
@@ -563,23 +619,35 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         .enumerate()
         .map(|(i, p)| cx.profile(&format!("task.references[{i}]"), p, &grid))
         .collect::<Result<Vec<_>, _>>()?;
-    let stiffness_of = |field: &str, list: &[ProfileSpec]| -> Result<Vec<SampledProfile>, ConfigError> {
-        if list.len() != n {
-            return Err(cx.err(field, format!("needs one profile per joint ({n}), got {}", list.len())));
-        }
-        let mut out = Vec::with_capacity(n);
-        for (i, p) in list.iter().enumerate() {
-            let s = cx.profile(&format!("{field}[{i}]"), p, &grid)?;
-            if let Some((j, v)) = s.value.iter().enumerate().find(|(_, v)| !(**v >= 0.0 && **v <= 1.0)) {
+    let stiffness_of =
+        |field: &str, list: &[ProfileSpec]| -> Result<Vec<SampledProfile>, ConfigError> {
+            if list.len() != n {
                 return Err(cx.err(
-                    format!("{field}[{i}]"),
-                    format!("d must stay within [0, 1] rad; it is {v} at t = {:.3} s", grid.time(j)),
+                    field,
+                    format!("needs one profile per joint ({n}), got {}", list.len()),
                 ));
             }
-            out.push(s);
-        }
-        Ok(out)
-    };
+            let mut out = Vec::with_capacity(n);
+            for (i, p) in list.iter().enumerate() {
+                let s = cx.profile(&format!("{field}[{i}]"), p, &grid)?;
+                if let Some((j, v)) = s
+                    .value
+                    .iter()
+                    .enumerate()
+                    .find(|(_, v)| !(**v >= 0.0 && **v <= 1.0))
+                {
+                    return Err(cx.err(
+                        format!("{field}[{i}]"),
+                        format!(
+                            "d must stay within [0, 1] rad; it is {v} at t = {:.3} s",
+                            grid.time(j)
+                        ),
+                    ));
+                }
+                out.push(s);
+            }
+            Ok(out)
+        };
     let default_stiffness = stiffness_of("task.stiffness", &spec.task.stiffness)?;
 
     // Controller.
@@ -587,13 +655,24 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     cx.positive("controller.q[0]", c.q[0])?;
     cx.positive("controller.q[1]", c.q[1])?;
     if !(c.eps > 0.0 && c.eps < 1.0) {
-        return Err(cx.err("controller.eps", format!("must lie in (0, 1), got {}", c.eps)));
+        return Err(cx.err(
+            "controller.eps",
+            format!("must lie in (0, 1), got {}", c.eps),
+        ));
     }
-    let r_choice = |field: &str, r: Option<f64>, budget: Option<f64>| -> Result<Option<RChoice>, ConfigError> {
+    let r_choice = |field: &str,
+                    r: Option<f64>,
+                    budget: Option<f64>|
+     -> Result<Option<RChoice>, ConfigError> {
         match (r, budget) {
-            (Some(_), Some(_)) => Err(cx.err(field, "give either `r` or `delta_budget_nm_per_rad`, not both")),
+            (Some(_), Some(_)) => Err(cx.err(
+                field,
+                "give either `r` or `delta_budget_nm_per_rad`, not both",
+            )),
             (Some(r), None) => Ok(Some(RChoice::Fixed(cx.positive(&format!("{field}.r"), r)?))),
-            (None, Some(b)) => Ok(Some(RChoice::Budget(cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?))),
+            (None, Some(b)) => Ok(Some(RChoice::Budget(
+                cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?,
+            ))),
             (None, None) => Ok(None),
         }
     };
@@ -602,21 +681,42 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     // Cases.
     let mut cases = Vec::new();
     if spec.cases.is_empty() {
-        let r = default_r.ok_or_else(|| cx.err("controller.r", "missing: set `r` or `delta_budget_nm_per_rad` (or give [[cases]])"))?;
-        cases.push(Case { name: case_name(None, r, None), r, stiffness: default_stiffness.clone() });
+        let r = default_r.ok_or_else(|| {
+            cx.err(
+                "controller.r",
+                "missing: set `r` or `delta_budget_nm_per_rad` (or give [[cases]])",
+            )
+        })?;
+        cases.push(Case {
+            name: case_name(None, r, None),
+            r,
+            stiffness: default_stiffness.clone(),
+        });
     }
     for (k, cs) in spec.cases.iter().enumerate() {
         let field = format!("cases[{k}]");
         let r = r_choice(&field, cs.r, cs.delta_budget_nm_per_rad)?
             .or(default_r)
-            .ok_or_else(|| cx.err(format!("{field}.r"), "missing, and [controller] sets no default"))?;
+            .ok_or_else(|| {
+                cx.err(
+                    format!("{field}.r"),
+                    "missing, and [controller] sets no default",
+                )
+            })?;
         let stiffness = match &cs.stiffness {
             Some(list) => stiffness_of(&format!("{field}.stiffness"), list)?,
             None => default_stiffness.clone(),
         };
-        let name = case_name(cs.name.as_deref(), r, cs.stiffness.as_ref().map(|_| &stiffness));
+        let name = case_name(
+            cs.name.as_deref(),
+            r,
+            cs.stiffness.as_ref().map(|_| &stiffness),
+        );
         if cases.iter().any(|c: &Case| c.name == name) {
-            return Err(cx.err(format!("{field}.name"), format!("duplicate case name `{name}`")));
+            return Err(cx.err(
+                format!("{field}.name"),
+                format!("duplicate case name `{name}`"),
+            ));
         }
         cases.push(Case { name, r, stiffness });
     }
@@ -632,17 +732,26 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     cx.non_negative("learning.q_filter_hz", l.q_filter_hz)?;
     let nyquist = 0.5 / period;
     if l.q_filter_hz >= nyquist {
-        return Err(cx.err("learning.q_filter_hz", format!("must be below the Nyquist frequency {nyquist} Hz")));
+        return Err(cx.err(
+            "learning.q_filter_hz",
+            format!("must be below the Nyquist frequency {nyquist} Hz"),
+        ));
     }
     let g = &l.guard;
     if g.window == 0 {
         return Err(cx.err("learning.guard.window", "must be at least 1"));
     }
     if !(g.growth_factor > 1.0) {
-        return Err(cx.err("learning.guard.growth_factor", format!("must be > 1, got {}", g.growth_factor)));
+        return Err(cx.err(
+            "learning.guard.growth_factor",
+            format!("must be > 1, got {}", g.growth_factor),
+        ));
     }
     if !(g.gain_reduction > 0.0 && g.gain_reduction < 1.0) {
-        return Err(cx.err("learning.guard.gain_reduction", format!("must lie in (0, 1), got {}", g.gain_reduction)));
+        return Err(cx.err(
+            "learning.guard.gain_reduction",
+            format!("must lie in (0, 1), got {}", g.gain_reduction),
+        ));
     }
 
     // Identification.
@@ -656,7 +765,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         None => None,
         Some(im) => {
             if im.link >= n {
-                return Err(cx.err("impact.link", format!("joint {} does not exist (the robot has {n})", im.link)));
+                return Err(cx.err(
+                    "impact.link",
+                    format!("joint {} does not exist (the robot has {n})", im.link),
+                ));
             }
             if im.substeps == 0 {
                 return Err(cx.err("impact.substeps", "must be at least 1"));
@@ -668,7 +780,33 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
                 cx.positive("impact.stiffness_n_per_m1_5", im.stiffness_n_per_m1_5)?,
                 cx.non_negative("impact.damping_s_per_m", im.damping_s_per_m)?,
             );
-            Some(Impact { wall, substeps: im.substeps, pii: im.pii })
+            let hold = cx.non_negative("impact.hold_s", im.hold_s)?;
+            // The first sample at which the reference's absolute link angle reaches the bar.
+            let nominal_contact = (0..grid.len)
+                .find(|&j| {
+                    let angle: f64 = spec.robot.base_angle_rad
+                        + references[..=im.link]
+                            .iter()
+                            .map(|p| p.value[j])
+                            .sum::<f64>();
+                    angle >= im.contact_angle_rad
+                })
+                .ok_or_else(|| {
+                    cx.err(
+                        "impact.contact_angle_rad",
+                        format!(
+                            "the reference never reaches the bar at {} rad",
+                            im.contact_angle_rad
+                        ),
+                    )
+                })?;
+            Some(Impact {
+                wall,
+                substeps: im.substeps,
+                pii: im.pii,
+                hold_len: (hold / period).round() as usize,
+                nominal_contact,
+            })
         }
     };
 
@@ -681,10 +819,21 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         chain,
         sensors: spec.robot.sensors,
         references,
-        gains: GainSettings { q: c.q, r: 1.0, eps: c.eps },
+        gains: GainSettings {
+            q: c.q,
+            r: 1.0,
+            eps: c.eps,
+        },
         model: c.model,
-        learning: LearningSettings { q_filter: (l.q_filter_hz > 0.0).then_some(QFilter { cutoff_hz: l.q_filter_hz }) },
-        stop: StopRule { max_iterations: l.max_iterations, e_threshold_rad: l.e_threshold_rad },
+        learning: LearningSettings {
+            q_filter: (l.q_filter_hz > 0.0).then_some(QFilter {
+                cutoff_hz: l.q_filter_hz,
+            }),
+        },
+        stop: StopRule {
+            max_iterations: l.max_iterations,
+            e_threshold_rad: l.e_threshold_rad,
+        },
         guard: GuardSettings {
             enabled: g.enabled,
             window: g.window,
@@ -700,6 +849,70 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     Ok(experiment)
 }
 
+/// Validates `[robot]` into the simulator's chain parameters.
+pub(crate) fn robot_params(robot: &RobotSpec, cx: &Ctx) -> Result<ChainParams, ConfigError> {
+    let n = robot.joints.len();
+    if n == 0 || n > pliant_sim::MAX_LINKS {
+        return Err(cx.err(
+            "robot.joints",
+            format!("needs 1 to {} joints, got {n}", pliant_sim::MAX_LINKS),
+        ));
+    }
+    let mut links = Vec::with_capacity(n);
+    let mut joints = Vec::with_capacity(n);
+    for (i, j) in robot.joints.iter().enumerate() {
+        let f = |name: &str| format!("robot.joints[{i}].{name}");
+        links.push(LinkParams {
+            length_m: cx.non_negative(&f("link_length_m"), j.link_length_m)?,
+            mass_kg: cx.positive(&f("link_mass_kg"), j.link_mass_kg)?,
+            com_m: cx.non_negative(&f("link_com_m"), j.link_com_m)?,
+            inertia_kg_m2: cx.non_negative(&f("link_inertia_kg_m2"), j.link_inertia_kg_m2)?,
+        });
+        j.spring
+            .validate()
+            .map_err(|e| cx.err(f("spring"), e.to_string()))?;
+        let parallel = match j.parallel_spring {
+            Some(p) => Some((
+                cx.non_negative(
+                    &f("parallel_spring.stiffness_nm_per_rad"),
+                    p.stiffness_nm_per_rad,
+                )?,
+                {
+                    if !p.rest_rad.is_finite() {
+                        return Err(cx.err(f("parallel_spring.rest_rad"), "must be finite"));
+                    }
+                    p.rest_rad
+                },
+            )),
+            None => None,
+        };
+        joints.push(JointParams {
+            spring: j.spring,
+            damping_nms_per_rad: cx
+                .non_negative(&f("damping_nms_per_rad"), j.damping_nms_per_rad)?,
+            coulomb_nm: cx.non_negative(&f("coulomb_nm"), j.coulomb_nm)?,
+            coulomb_smoothing_rad_per_s: cx.positive(
+                &f("coulomb_smoothing_rad_per_s"),
+                j.coulomb_smoothing_rad_per_s,
+            )?,
+            armature_kg_m2: cx.non_negative(&f("armature_kg_m2"), j.armature_kg_m2)?,
+            parallel_spring: parallel,
+        });
+    }
+    if !robot.base_angle_rad.is_finite() {
+        return Err(cx.err("robot.base_angle_rad", "must be finite"));
+    }
+    Ok(ChainParams {
+        links,
+        joints,
+        gravity_m_per_s2: match robot.plane {
+            Plane::Horizontal => 0.0,
+            Plane::Vertical => 9.81,
+        },
+        base_angle_rad: robot.base_angle_rad,
+    })
+}
+
 fn case_name(given: Option<&str>, r: RChoice, _stiffness: Option<&Vec<SampledProfile>>) -> String {
     match (given, r) {
         (Some(name), _) => name.to_string(),
@@ -712,7 +925,8 @@ fn case_name(given: Option<&str>, r: RChoice, _stiffness: Option<&Vec<SampledPro
 /// the joint torques the rigid bodies need along `qhat` (full inverse dynamics, friction and
 /// parallel springs included) must be reachable with `|q - r| <= max_deflection`.
 fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
-    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, 1).map_err(|err| cx.err("robot", err.to_string()))?;
+    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, 1)
+        .map_err(|err| cx.err("robot", err.to_string()))?;
     let n = e.dof();
     let (mut q, mut qd, mut qdd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for case in &e.cases {
@@ -725,12 +939,17 @@ fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
             let tau = plant.inverse_dynamics(&q, &qd, &qdd);
             for i in 0..n {
                 let jp = &e.chain.joints[i];
-                let mut need = tau[i] + jp.damping_nms_per_rad * qd[i] + jp.coulomb_nm * (qd[i] / jp.coulomb_smoothing_rad_per_s).tanh();
+                let mut need = tau[i]
+                    + jp.damping_nms_per_rad * qd[i]
+                    + jp.coulomb_nm * (qd[i] / jp.coulomb_smoothing_rad_per_s).tanh();
                 if let Some((k, rest)) = jp.parallel_spring {
                     need += k * (q[i] - rest);
                 }
                 let d = case.stiffness[i].value[j];
-                let x = jp.spring.deflection_for_torque(-need, d).map_err(|err| cx.err(format!("robot.joints[{i}].spring"), err.to_string()))?;
+                let x = jp
+                    .spring
+                    .deflection_for_torque(-need, d)
+                    .map_err(|err| cx.err(format!("robot.joints[{i}].spring"), err.to_string()))?;
                 if x.abs() > jp.spring.max_deflection() {
                     return Err(cx.err(
                         format!("task.references[{i}]"),

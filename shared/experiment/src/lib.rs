@@ -10,3 +10,7 @@ pub use config::{load, ConfigError, Experiment};
 pub mod runner;
 
 pub use runner::{run, CaseResult, ImpactResult, Progress, Quiet, RunError, RunResult};
+pub mod output;
+
+pub use output::{write_outputs, SUMMARY_SCHEMA_VERSION};
+pub mod replay;

@@ -1,13 +1,15 @@
 //! The in-process runner: identification, gain design, learning trials, impact phase.
 
 use crate::config::{Case, Experiment, ModelSource, RChoice};
-use pliant_control::gains::{design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains};
+use pliant_control::gains::{
+    design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains,
+};
 use pliant_control::ident::{fit_step_response, holding_torque, StepEstimate};
 use pliant_control::law::{JointController, OnlineLaw, PiiController};
 use pliant_control::session::{plateaued, LearningSession, RollbackEvent, TrialDecision};
 use pliant_control::{metrics, next_table, ControlError, JointModel, TrialLog};
 use pliant_model::{JointSensor, SampledProfile, Spring};
-use pliant_sim::{build_plant, Plant, SimError};
+use pliant_sim::{build_plant, DeflectionLimiter, Plant, SimError};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -115,11 +117,19 @@ pub struct ImpactResult {
     #[serde(rename = "R")]
     pub r: Option<f64>,
     pub peak_force_n: f64,
-    /// Mean over the samples in contact, N.
+    /// Mean over a window common to all controllers, from the time the reference reaches the bar
+    /// (`window_start_s`) to the end of the trial, N.
     pub mean_force_n: f64,
+    pub window_start_s: f64,
+    /// Mean over the hold phase after the trial (0 without one), N.
+    pub hold_mean_force_n: f64,
+    /// At the end of the hold phase, N.
+    pub final_force_n: f64,
     pub contact_duration_s: f64,
     pub first_contact_s: Option<f64>,
     pub impulse_n_s: f64,
+    /// Time during which the deflection limiter clamped this controller's commands, s.
+    pub deflection_limited_s: f64,
     #[serde(skip)]
     pub force_n: Vec<f64>,
 }
@@ -170,8 +180,19 @@ struct Rig {
 
 impl Rig {
     fn new(e: &Experiment, substeps: usize) -> Result<Self, RunError> {
-        let plant = build_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
-        let sensors = (0..e.dof()).map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s)).collect();
+        let bare =
+            build_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
+        let limits = e
+            .chain
+            .joints
+            .iter()
+            .map(|j| j.spring.max_deflection())
+            .collect();
+        let plant: Box<dyn Plant> =
+            Box::new(DeflectionLimiter::new(bare, limits).map_err(sim_err("building the plant"))?);
+        let sensors = (0..e.dof())
+            .map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s))
+            .collect();
         Ok(Self { plant, sensors })
     }
 }
@@ -187,7 +208,12 @@ fn run_trial(
 ) -> Result<TrialTrace, SimError> {
     let n = q0.len();
     rig.plant.reset(q0)?;
-    let mut meas: Vec<(f64, f64)> = rig.sensors.iter_mut().zip(q0).map(|(s, &q)| s.reset(q)).collect();
+    let mut meas: Vec<(f64, f64)> = rig
+        .sensors
+        .iter_mut()
+        .zip(q0)
+        .map(|(s, &q)| s.reset(q))
+        .collect();
     let mut trace = TrialTrace {
         t_s: Vec::new(),
         logs: (0..n).map(|_| TrialLog::with_capacity(len)).collect(),
@@ -218,7 +244,11 @@ fn run_trial(
 
 /// Identifies every joint (paper Section IV): `Delta_i` from the resting deflection at the start
 /// pose, then `I_i`, `beta_i` from a step of joint i's reference with the others held.
-fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
+fn identify(
+    e: &Experiment,
+    d0: &[f64],
+    rig: &mut Rig,
+) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
     let n = e.dof();
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
     let settle = (e.identification.settle_s / e.grid.dt_s).round() as usize;
@@ -233,7 +263,9 @@ fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel
         let mut avg = vec![0.0; n];
         let tail = (settle / 5).max(1);
         for t in 0..settle {
-            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
+            rig.plant
+                .step(&r_hold, &d0v)
+                .map_err(sim_err("identification (holding)"))?;
             if t == 0 {
                 for (i, s) in rig.sensors.iter_mut().enumerate() {
                     s.reset(rig.plant.positions()[i]);
@@ -252,7 +284,9 @@ fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel
         }
         for i in 0..n {
             let spring = &e.chain.joints[i].spring;
-            let x = spring.deflection_for_torque(-delta[i], d0[i]).unwrap_or(0.0);
+            let x = spring
+                .deflection_for_torque(-delta[i], d0[i])
+                .unwrap_or(0.0);
             r_hold[i] = q0[i] - x;
         }
     }
@@ -260,7 +294,9 @@ fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel
     for i in 0..n {
         rig.plant.reset(&q0).map_err(sim_err("identification"))?;
         for _ in 0..settle {
-            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
+            rig.plant
+                .step(&r_hold, &d0v)
+                .map_err(sim_err("identification (holding)"))?;
         }
         let mut r_step = r_hold.clone();
         r_step[i] += e.identification.step_rad;
@@ -268,15 +304,27 @@ fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel
         let mut q = Vec::with_capacity(record);
         q.push(rig.sensors[i].reset(rig.plant.positions()[i]).0);
         for _ in 1..record {
-            rig.plant.step(&r_step, &d0v).map_err(sim_err("identification (step)"))?;
+            rig.plant
+                .step(&r_step, &d0v)
+                .map_err(sim_err("identification (step)"))?;
             q.push(rig.sensors[i].measure(rig.plant.positions()[i]).0);
         }
         let rs = vec![r_step[i]; record];
         let ds = vec![d0[i]; record];
         let spring = e.chain.joints[i].spring;
-        let est = fit_step_response(i, &spring, &q, &rs, &ds, e.grid.dt_s)
-            .map_err(|source| RunError::Control { case: "identification".into(), source })?;
-        tracing::debug!(joint = i, inertia = est.inertia_kg_m2, damping = est.damping_nms_per_rad, delta = delta[i], "identified");
+        let est = fit_step_response(i, &spring, &q, &rs, &ds, e.grid.dt_s).map_err(|source| {
+            RunError::Control {
+                case: "identification".into(),
+                source,
+            }
+        })?;
+        tracing::debug!(
+            joint = i,
+            inertia = est.inertia_kg_m2,
+            damping = est.damping_nms_per_rad,
+            delta = delta[i],
+            "identified"
+        );
         out.push((
             JointModel {
                 inertia_kg_m2: est.inertia_kg_m2,
@@ -299,7 +347,9 @@ fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
     (0..e.dof())
         .map(|i| {
             let j = &e.chain.joints[i];
-            let parallel = j.parallel_spring.map_or(0.0, |(k, rest)| k * (q0[i] - rest));
+            let parallel = j
+                .parallel_spring
+                .map_or(0.0, |(k, rest)| k * (q0[i] - rest));
             JointModel {
                 inertia_kg_m2: inertia[i],
                 damping_nms_per_rad: j.damping_nms_per_rad,
@@ -310,12 +360,28 @@ fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
         .collect()
 }
 
-fn design_all(e: &Experiment, models: &[JointModel], d: &[Vec<f64>], r: f64, case: &str) -> Result<Vec<JointGains>, RunError> {
+fn design_all(
+    e: &Experiment,
+    models: &[JointModel],
+    d: &[Vec<f64>],
+    r: f64,
+    case: &str,
+) -> Result<Vec<JointGains>, RunError> {
     let settings = GainSettings { r, ..e.gains };
     (0..e.dof())
         .map(|i| {
-            design_joint(i, &models[i], &e.references[i], &d[i], e.grid.dt_s, &settings)
-                .map_err(|source| RunError::Control { case: case.into(), source })
+            design_joint(
+                i,
+                &models[i],
+                &e.references[i],
+                &d[i],
+                e.grid.dt_s,
+                &settings,
+            )
+            .map_err(|source| RunError::Control {
+                case: case.into(),
+                source,
+            })
         })
         .collect()
 }
@@ -329,7 +395,10 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
     let truth = true_models(e, &rig);
     let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
         ModelSource::True => (truth.clone(), vec![None; n]),
-        ModelSource::Identified => identify(e, &d0, &mut rig)?.into_iter().map(|(m, f)| (m, Some(f))).unzip(),
+        ModelSource::Identified => identify(e, &d0, &mut rig)?
+            .into_iter()
+            .map(|(m, f)| (m, Some(f)))
+            .unzip(),
     };
     let r = match case.r {
         RChoice::Fixed(r) => r,
@@ -341,8 +410,14 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 })?;
                 Ok(g.iter().map(|g| g.delta_nm_per_rad).fold(0.0, f64::max))
             })
-            .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
-            progress.message(&format!("case `{}`: delta budget {budget} N·m/rad gives R = {r:.4}", case.name));
+            .map_err(|source| RunError::Control {
+                case: case.name.clone(),
+                source,
+            })?;
+            progress.message(&format!(
+                "case `{}`: delta budget {budget} N·m/rad gives R = {r:.4}",
+                case.name
+            ));
             r
         }
     };
@@ -353,10 +428,19 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
         }
     }
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
-    let mut session = LearningSession::new(gains.iter().map(|g| g.r0.clone()).collect(), e.stop, e.guard);
+    let mut session = LearningSession::new(
+        gains.iter().map(|g| g.r0.clone()).collect(),
+        e.stop,
+        e.guard,
+    );
     progress.case_started(&case.name, e.stop.max_iterations);
-    let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
-        (Vec::new(), vec![Vec::new(); n], Vec::new(), Vec::new(), vec![Vec::new(); n]);
+    let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) = (
+        Vec::new(),
+        vec![Vec::new(); n],
+        Vec::new(),
+        Vec::new(),
+        vec![Vec::new(); n],
+    );
     let mut first_trial = None;
     let mut last_trial = TrialTrace::default();
     let stop_reason = loop {
@@ -364,13 +448,25 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
         let _span = tracing::debug_span!("trial", case = %case.name, k).entered();
         let tables = session.tables().to_vec();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
-            .map(|i| Box::new(OnlineLaw { table: &tables[i], gains: &gains[i], qhat: &e.references[i] }) as Box<dyn JointController>)
+            .map(|i| {
+                Box::new(OnlineLaw {
+                    table: &tables[i],
+                    gains: &gains[i],
+                    qhat: &e.references[i],
+                }) as Box<dyn JointController>
+            })
             .collect();
         let decision = match run_trial(&mut rig, &mut controllers, &q0, &d, e.grid.len, false) {
             Ok(trace) => {
-                let per: Vec<f64> = (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
-                let per_true: Vec<f64> = (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.q_true[i])).collect();
-                let per_rms: Vec<f64> = (0..n).map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i])).collect();
+                let per: Vec<f64> = (0..n)
+                    .map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q))
+                    .collect();
+                let per_true: Vec<f64> = (0..n)
+                    .map(|i| metrics::joint_error(&e.references[i].value, &trace.q_true[i]))
+                    .collect();
+                let per_rms: Vec<f64> = (0..n)
+                    .map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i]))
+                    .collect();
                 let ek = metrics::total_error(&per);
                 es.push(ek);
                 e_true.push(metrics::total_error(&per_true));
@@ -380,11 +476,27 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                     rms_joint[i].push(per_rms[i]);
                 }
                 let next = (0..n)
-                    .map(|i| next_table(&trace.logs[i], &e.references[i], &gains[i], session.gain_scale(), &e.learning, e.grid.dt_s))
+                    .map(|i| {
+                        next_table(
+                            &trace.logs[i],
+                            &e.references[i],
+                            &gains[i],
+                            session.gain_scale(),
+                            &e.learning,
+                            e.grid.dt_s,
+                        )
+                    })
                     .collect::<Result<Vec<_>, _>>()
-                    .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+                    .map_err(|source| RunError::Control {
+                        case: case.name.clone(),
+                        source,
+                    })?;
                 progress.iteration(&case.name, k, ek);
-                tracing::debug!(e = ek, rms = rms.last().copied().unwrap_or(0.0), "trial done");
+                tracing::debug!(
+                    e = ek,
+                    rms = rms.last().copied().unwrap_or(0.0),
+                    "trial done"
+                );
                 if first_trial.is_none() {
                     first_trial = Some(trace.clone());
                 }
@@ -402,7 +514,12 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 progress.iteration(&case.name, k, f64::NAN);
                 session.record_failure(err.to_string())
             }
-            Err(err) => return Err(RunError::Sim { stage: format!("case `{}`, trial {k}", case.name), source: err }),
+            Err(err) => {
+                return Err(RunError::Sim {
+                    stage: format!("case `{}`, trial {k}", case.name),
+                    source: err,
+                })
+            }
         };
         match decision {
             TrialDecision::Converged => break StopReason::Threshold,
@@ -429,7 +546,8 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
         delta_per_joint_nm_per_rad: deltas,
         joints,
         iterations: es.len(),
-        converged: stop_reason == StopReason::Threshold || (stop_reason != StopReason::Diverged && plateaued(&es, 10, 0.05)),
+        converged: stop_reason == StopReason::Threshold
+            || (stop_reason != StopReason::Diverged && plateaued(&es, 10, 0.05)),
         stop_reason,
         diverged: stop_reason == StopReason::Diverged,
         rolled_back: session.rollbacks().to_vec(),
@@ -451,48 +569,150 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
     Ok(result)
 }
 
+/// `v` followed by `extra` copies of its last value.
+fn hold_last(v: &[f64], extra: usize) -> Vec<f64> {
+    let mut out = v.to_vec();
+    out.extend(std::iter::repeat_n(v.last().copied().unwrap_or(0.0), extra));
+    out
+}
+
+/// A reference held at its final value for `extra` samples (at rest).
+fn hold_profile(p: &SampledProfile, extra: usize) -> SampledProfile {
+    let mut rate = p.rate.clone();
+    rate.extend(std::iter::repeat_n(0.0, extra));
+    let mut accel = p.accel.clone();
+    accel.extend(std::iter::repeat_n(0.0, extra));
+    SampledProfile {
+        value: hold_last(&p.value, extra),
+        rate,
+        accel,
+    }
+}
+
+fn hold_gains(g: &JointGains, extra: usize) -> JointGains {
+    JointGains {
+        r0: hold_last(&g.r0, extra),
+        sigma: hold_last(&g.sigma, extra),
+        kp_on: hold_last(&g.kp_on, extra),
+        kd_on: hold_last(&g.kd_on, extra),
+        kp_off: hold_last(&g.kp_off, extra),
+        kd_off: hold_last(&g.kd_off, extra),
+        checks: g.checks,
+        delta_nm_per_rad: g.delta_nm_per_rad,
+    }
+}
+
 /// The impact phase: the bar is placed, one trial per learned controller (its best tables and
-/// its gains) and one under the PII controller (28).
-fn run_impact(e: &Experiment, im: &crate::config::Impact, cases: &[CaseResult], progress: &dyn Progress) -> Result<Vec<ImpactResult>, RunError> {
+/// its gains) and one under the PII controller (28), each followed by the hold phase.
+fn run_impact(
+    e: &Experiment,
+    im: &crate::config::Impact,
+    cases: &[CaseResult],
+    progress: &dyn Progress,
+) -> Result<Vec<ImpactResult>, RunError> {
     let n = e.dof();
+    let extra = im.hold_len;
+    let len = e.grid.len + extra;
     let mut rig = Rig::new(e, im.substeps)?;
-    rig.plant.set_walls(vec![im.wall]).map_err(sim_err("impact: placing the bar"))?;
+    rig.plant
+        .set_walls(vec![im.wall])
+        .map_err(sim_err("impact: placing the bar"))?;
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let refs: Vec<SampledProfile> = e
+        .references
+        .iter()
+        .map(|p| hold_profile(p, extra))
+        .collect();
     let mut out = Vec::new();
     for case in cases {
+        let tables: Vec<Vec<f64>> = case
+            .final_tables
+            .iter()
+            .map(|t| hold_last(t, extra))
+            .collect();
+        let gains: Vec<JointGains> = case.gains.iter().map(|g| hold_gains(g, extra)).collect();
+        let d: Vec<Vec<f64>> = case.stiffness.iter().map(|v| hold_last(v, extra)).collect();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
             .map(|i| {
-                Box::new(OnlineLaw { table: &case.final_tables[i], gains: &case.gains[i], qhat: &e.references[i] }) as Box<dyn JointController>
+                Box::new(OnlineLaw {
+                    table: &tables[i],
+                    gains: &gains[i],
+                    qhat: &refs[i],
+                }) as Box<dyn JointController>
             })
             .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &case.stiffness, e.grid.len, true)
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true)
             .map_err(sim_err(format!("impact under `{}`", case.name)))?;
-        out.push(impact_result(format!("learned {}", case.name), Some(case.r), trace.contact_force_n, e.grid.dt_s));
+        let clamped = rig.plant.clamped_ticks();
+        out.push(impact_result(
+            format!("learned {}", case.name),
+            Some(case.r),
+            trace.contact_force_n,
+            e.grid.dt_s,
+            (im.nominal_contact, e.grid.len),
+            clamped,
+        ));
     }
     if im.pii {
-        let d = cases.first().map(|c| c.stiffness.clone()).unwrap_or_else(|| vec![vec![0.0; e.grid.len]; n]);
+        let d: Vec<Vec<f64>> = match cases.first() {
+            Some(c) => c.stiffness.iter().map(|v| hold_last(v, extra)).collect(),
+            None => vec![vec![0.0; len]; n],
+        };
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
-            .map(|i| Box::new(PiiController::paper(&e.references[i], e.grid.dt_s)) as Box<dyn JointController>)
+            .map(|i| {
+                Box::new(PiiController::paper(&refs[i], e.grid.dt_s)) as Box<dyn JointController>
+            })
             .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, e.grid.len, true).map_err(sim_err("impact under PII"))?;
-        out.push(impact_result("PII (28)".into(), None, trace.contact_force_n, e.grid.dt_s));
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true)
+            .map_err(sim_err("impact under PII"))?;
+        let clamped = rig.plant.clamped_ticks();
+        out.push(impact_result(
+            "PII (28)".into(),
+            None,
+            trace.contact_force_n,
+            e.grid.dt_s,
+            (im.nominal_contact, e.grid.len),
+            clamped,
+        ));
     }
     for r in &out {
-        progress.message(&format!("impact, {}: peak {:.3} N, mean {:.3} N", r.controller, r.peak_force_n, r.mean_force_n));
+        progress.message(&format!(
+            "impact, {}: peak {:.3} N, mean {:.3} N from t = {:.3} s to the end of the trial, {:.3} N over the hold",
+            r.controller, r.peak_force_n, r.mean_force_n, r.window_start_s, r.hold_mean_force_n
+        ));
     }
     Ok(out)
 }
 
-fn impact_result(controller: String, r: Option<f64>, force: Vec<f64>, dt: f64) -> ImpactResult {
-    let in_contact: Vec<f64> = force.iter().copied().filter(|f| *f > 0.0).collect();
+fn impact_result(
+    controller: String,
+    r: Option<f64>,
+    force: Vec<f64>,
+    dt: f64,
+    window: (usize, usize),
+    clamped: u64,
+) -> ImpactResult {
+    let in_contact = force.iter().filter(|f| **f > 0.0).count();
+    let (start, end) = (window.0.min(force.len()), window.1.min(force.len()));
+    let mean = |s: &[f64]| {
+        if s.is_empty() {
+            0.0
+        } else {
+            s.iter().sum::<f64>() / s.len() as f64
+        }
+    };
     ImpactResult {
         controller,
         r,
         peak_force_n: force.iter().copied().fold(0.0, f64::max),
-        mean_force_n: if in_contact.is_empty() { 0.0 } else { in_contact.iter().sum::<f64>() / in_contact.len() as f64 },
-        contact_duration_s: in_contact.len() as f64 * dt,
+        mean_force_n: mean(&force[start..end]),
+        window_start_s: start as f64 * dt,
+        hold_mean_force_n: mean(&force[end..]),
+        final_force_n: force.last().copied().unwrap_or(0.0),
+        contact_duration_s: in_contact as f64 * dt,
         first_contact_s: force.iter().position(|f| *f > 0.0).map(|j| j as f64 * dt),
         impulse_n_s: force.iter().sum::<f64>() * dt,
+        deflection_limited_s: clamped as f64 * dt,
         force_n: force,
     }
 }

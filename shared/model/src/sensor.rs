@@ -37,19 +37,33 @@ impl SensorConfig {
 
     /// Ideal sensors: no quantisation, no noise, raw derivative.
     pub fn ideal() -> Self {
-        Self { encoder_bits: 0, velocity_cutoff_hz: 0.0, position_noise_rad: 0.0, seed: 0 }
+        Self {
+            encoder_bits: 0,
+            velocity_cutoff_hz: 0.0,
+            position_noise_rad: 0.0,
+            seed: 0,
+        }
     }
 
     /// Checks the settings, naming the offending field.
     pub fn validate(&self) -> Result<(), SensorError> {
         if self.encoder_bits > 32 {
-            return Err(SensorError::Invalid { field: "encoder_bits", expected: "0..=32" });
+            return Err(SensorError::Invalid {
+                field: "encoder_bits",
+                expected: "0..=32",
+            });
         }
         if !(self.velocity_cutoff_hz.is_finite() && self.velocity_cutoff_hz >= 0.0) {
-            return Err(SensorError::Invalid { field: "velocity_cutoff_hz", expected: "a finite value >= 0" });
+            return Err(SensorError::Invalid {
+                field: "velocity_cutoff_hz",
+                expected: "a finite value >= 0",
+            });
         }
         if !(self.position_noise_rad.is_finite() && self.position_noise_rad >= 0.0) {
-            return Err(SensorError::Invalid { field: "position_noise_rad", expected: "a finite value >= 0" });
+            return Err(SensorError::Invalid {
+                field: "position_noise_rad",
+                expected: "a finite value >= 0",
+            });
         }
         Ok(())
     }
@@ -66,7 +80,12 @@ impl SensorConfig {
 
 impl Default for SensorConfig {
     fn default() -> Self {
-        Self { encoder_bits: 12, velocity_cutoff_hz: 30.0, position_noise_rad: 0.0, seed: 0 }
+        Self {
+            encoder_bits: 12,
+            velocity_cutoff_hz: 30.0,
+            position_noise_rad: 0.0,
+            seed: 0,
+        }
     }
 }
 
@@ -74,7 +93,10 @@ impl Default for SensorConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SensorError {
     #[error("invalid sensor setting `{field}`: expected {expected}")]
-    Invalid { field: &'static str, expected: &'static str },
+    Invalid {
+        field: &'static str,
+        expected: &'static str,
+    },
 }
 
 /// One joint's encoder and velocity estimator, stateful across ticks of a trial.
@@ -160,7 +182,10 @@ mod tests {
 
     #[test]
     fn filtered_derivative_tracks_a_ramp() {
-        let c = SensorConfig { encoder_bits: 0, ..Default::default() };
+        let c = SensorConfig {
+            encoder_bits: 0,
+            ..Default::default()
+        };
         let dt = 1e-3;
         let mut s = JointSensor::new(&c, 0, dt);
         s.reset(0.0);
@@ -173,7 +198,11 @@ mod tests {
 
     #[test]
     fn noise_is_seeded() {
-        let c = SensorConfig { position_noise_rad: 1e-3, seed: 7, ..Default::default() };
+        let c = SensorConfig {
+            position_noise_rad: 1e-3,
+            seed: 7,
+            ..Default::default()
+        };
         let run = || {
             let mut s = JointSensor::new(&c, 1, 1e-3);
             (0..50).map(|_| s.measure(0.1).0).collect::<Vec<_>>()
@@ -183,7 +212,10 @@ mod tests {
 
     #[test]
     fn rejects_bad_settings() {
-        let c = SensorConfig { velocity_cutoff_hz: -1.0, ..Default::default() };
+        let c = SensorConfig {
+            velocity_cutoff_hz: -1.0,
+            ..Default::default()
+        };
         assert!(c.validate().is_err());
     }
 }

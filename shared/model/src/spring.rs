@@ -15,11 +15,17 @@ pub enum SpringError {
     #[error("cannot invert the spring for a non-finite torque ({torque_nm} N·m)")]
     NonFiniteTorque { torque_nm: f64 },
     /// The inverse did not converge (it should not happen for a strictly increasing model).
-    #[error("spring inverse did not converge for torque {torque_nm} N·m at d = {d} (last x = {x} rad)")]
+    #[error(
+        "spring inverse did not converge for torque {torque_nm} N·m at d = {d} (last x = {x} rad)"
+    )]
     NoConvergence { torque_nm: f64, d: f64, x: f64 },
     /// A parameter is out of its domain.
     #[error("invalid spring parameter `{field}` = {value}: {expected}")]
-    InvalidParameter { field: &'static str, value: f64, expected: &'static str },
+    InvalidParameter {
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
 }
 
 /// An elastic transmission seen from the link.
@@ -59,14 +65,22 @@ fn invert_monotone<S: Spring + ?Sized>(s: &S, target: f64, d: f64) -> Result<f64
         lo *= 2.0;
         grow += 1;
         if grow > 60 {
-            return Err(SpringError::NoConvergence { torque_nm: target, d, x: lo });
+            return Err(SpringError::NoConvergence {
+                torque_nm: target,
+                d,
+                x: lo,
+            });
         }
     }
     while s.torque(hi, d) < target {
         hi *= 2.0;
         grow += 1;
         if grow > 60 {
-            return Err(SpringError::NoConvergence { torque_nm: target, d, x: hi });
+            return Err(SpringError::NoConvergence {
+                torque_nm: target,
+                d,
+                x: hi,
+            });
         }
     }
     // Start from the linearisation at zero deflection, clamped into the bracket.
@@ -94,7 +108,11 @@ fn invert_monotone<S: Spring + ?Sized>(s: &S, target: f64, d: f64) -> Result<f64
         }
         x = next;
     }
-    Err(SpringError::NoConvergence { torque_nm: target, d, x })
+    Err(SpringError::NoConvergence {
+        torque_nm: target,
+        d,
+        x,
+    })
 }
 
 /// The qbmove transmission (SPEC eq. 25): two antagonistic nonlinear springs,
@@ -139,7 +157,11 @@ impl QbmoveSpring {
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(SpringError::InvalidParameter { field, value, expected: "a finite value > 0" });
+                return Err(SpringError::InvalidParameter {
+                    field,
+                    value,
+                    expected: "a finite value > 0",
+                });
             }
         }
         if !(self.m_nm_per_rad.is_finite() && self.m_nm_per_rad >= 0.0) {
@@ -172,7 +194,8 @@ impl Default for QbmoveSpring {
 impl Spring for QbmoveSpring {
     #[inline]
     fn torque(&self, x: f64, d: f64) -> f64 {
-        2.0 * self.k_nm * (self.a_per_rad * d).cosh() * (self.a_per_rad * x).sinh() + self.m_nm_per_rad * x
+        2.0 * self.k_nm * (self.a_per_rad * d).cosh() * (self.a_per_rad * x).sinh()
+            + self.m_nm_per_rad * x
     }
 
     #[inline]
@@ -225,7 +248,11 @@ impl LinearSpring {
             ("max_deflection_rad", self.max_deflection_rad),
         ] {
             if !(value.is_finite() && value > 0.0) {
-                return Err(SpringError::InvalidParameter { field, value, expected: "a finite value > 0" });
+                return Err(SpringError::InvalidParameter {
+                    field,
+                    value,
+                    expected: "a finite value > 0",
+                });
             }
         }
         Ok(())
@@ -325,7 +352,11 @@ mod tests {
         let s = QbmoveSpring::default();
         // tau(0, d) = 0; sigma(0, 0) = 2 a k + m.
         assert_eq!(s.torque(0.0, 0.3), 0.0);
-        assert_relative_eq!(s.stiffness(0.0, 0.0), 2.0 * 6.7328 * 0.0222 + 0.5, max_relative = 1e-15);
+        assert_relative_eq!(
+            s.stiffness(0.0, 0.0),
+            2.0 * 6.7328 * 0.0222 + 0.5,
+            max_relative = 1e-15
+        );
         // A hand-evaluated point: x = 0.1, d = 0.2.
         let expected = 2.0 * 0.0222 * (6.7328_f64 * 0.2).cosh() * (0.67328_f64).sinh() + 0.05;
         assert_relative_eq!(s.torque(0.1, 0.2), expected, max_relative = 1e-15);
@@ -353,10 +384,23 @@ mod tests {
 
     #[test]
     fn rejects_bad_parameters() {
-        let s = QbmoveSpring { k_nm: -1.0, ..Default::default() };
-        assert!(matches!(s.validate(), Err(SpringError::InvalidParameter { field: "k_nm", .. })));
-        assert!(LinearSpring { stiffness_nm_per_rad: 0.0, max_deflection_rad: 0.5 }.validate().is_err());
-        assert!(QbmoveSpring::default().deflection_for_torque(f64::NAN, 0.0).is_err());
+        let s = QbmoveSpring {
+            k_nm: -1.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            s.validate(),
+            Err(SpringError::InvalidParameter { field: "k_nm", .. })
+        ));
+        assert!(LinearSpring {
+            stiffness_nm_per_rad: 0.0,
+            max_deflection_rad: 0.5
+        }
+        .validate()
+        .is_err());
+        assert!(QbmoveSpring::default()
+            .deflection_for_torque(f64::NAN, 0.0)
+            .is_err());
     }
 
     proptest! {

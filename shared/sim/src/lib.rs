@@ -7,6 +7,7 @@
 //!   Newton-Euler, generic in the number of links (no per-N hand expansion).
 //! - [`contact`]: the environment as smooth force fields (a rigid bar as a half-plane with a
 //!   Hunt-Crossley contact law).
+//! - [`limits`]: safety decorators around any plant (the spring's deflection range).
 //! - [`plant`]: the [`Plant`] seam (what a joint controller drives: motor references `r`,
 //!   stiffness inputs `d`, positions out) and its implementation by a fixed-step RK4 integrator
 //!   with zero-order hold on the inputs.
@@ -17,10 +18,12 @@
 
 pub mod chain;
 pub mod contact;
+pub mod limits;
 pub mod plant;
 
 pub use chain::{ChainParams, JointParams, LinkParams, MAX_LINKS};
 pub use contact::Wall;
+pub use limits::DeflectionLimiter;
 pub use plant::{build_plant, Plant};
 
 /// Errors of the simulator. Joints are numbered from 0; times are seconds of simulated time.
@@ -28,14 +31,26 @@ pub use plant::{build_plant, Plant};
 pub enum SimError {
     /// The state became non-finite or absurdly fast.
     #[error("simulation diverged at t = {t_s:.4} s on joint {joint}: q = {q}, q' = {qd}")]
-    Diverged { t_s: f64, joint: usize, q: f64, qd: f64 },
+    Diverged {
+        t_s: f64,
+        joint: usize,
+        q: f64,
+        qd: f64,
+    },
     /// The mass matrix lost positive definiteness (should not happen with positive masses).
     #[error("mass matrix not positive definite at t = {t_s:.4} s")]
     SingularMassMatrix { t_s: f64 },
     /// Bad parameters.
     #[error("invalid simulator parameter {what}: {expected}")]
-    InvalidParameter { what: String, expected: &'static str },
+    InvalidParameter {
+        what: String,
+        expected: &'static str,
+    },
     /// Inputs of the wrong size.
     #[error("expected {expected} values for {what}, got {got}")]
-    WrongLength { what: &'static str, expected: usize, got: usize },
+    WrongLength {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
 }

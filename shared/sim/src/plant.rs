@@ -39,11 +39,19 @@ pub trait Plant: Send + std::fmt::Debug {
     fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64>;
     /// The diagonal of the mass matrix at `q` (kg·m²), including armature.
     fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64>;
+    /// Commands altered by safety decorators since the last reset (0 for a bare plant).
+    fn clamped_ticks(&self) -> u64 {
+        0
+    }
 }
 
 /// Builds the simulated plant of `params` with control period `period_s` and `substeps` RK4 steps
 /// per period.
-pub fn build_plant(params: &ChainParams, period_s: f64, substeps: usize) -> Result<Box<dyn Plant>, SimError> {
+pub fn build_plant(
+    params: &ChainParams,
+    period_s: f64,
+    substeps: usize,
+) -> Result<Box<dyn Plant>, SimError> {
     params.validate()?;
     if !(period_s > 0.0 && period_s.is_finite()) || substeps == 0 {
         return Err(SimError::InvalidParameter {
@@ -124,7 +132,13 @@ impl<const N: usize> ChainPlant<N> {
 
     /// `q''` and the contact force at a state, inputs held.
     #[inline]
-    fn accel(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>, r: &[f64; N], d: &[f64; N]) -> Result<(SVector<f64, N>, f64), SimError> {
+    fn accel(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        r: &[f64; N],
+        d: &[f64; N],
+    ) -> Result<(SVector<f64, N>, f64), SimError> {
         let k = self.chain.kinematics(q);
         let m = self.chain.mass_matrix(&k);
         let bias = self.chain.inverse_dynamics(&k, qd, &SVector::zeros(), true);
@@ -135,14 +149,21 @@ impl<const N: usize> ChainPlant<N> {
             tau += tc;
             force = f;
         }
-        let chol = m.cholesky().ok_or(SimError::SingularMassMatrix { t_s: self.t })?;
+        let chol = m
+            .cholesky()
+            .ok_or(SimError::SingularMassMatrix { t_s: self.t })?;
         Ok((chol.solve(&tau), force))
     }
 
     fn check(&self) -> Result<(), SimError> {
         for i in 0..N {
             if !(self.q[i].is_finite() && self.qd[i].is_finite()) || self.qd[i].abs() > MAX_SPEED {
-                return Err(SimError::Diverged { t_s: self.t, joint: i, q: self.q[i], qd: self.qd[i] });
+                return Err(SimError::Diverged {
+                    t_s: self.t,
+                    joint: i,
+                    q: self.q[i],
+                    qd: self.qd[i],
+                });
             }
         }
         Ok(())
@@ -164,7 +185,11 @@ impl<const N: usize> Plant for ChainPlant<N> {
 
     fn reset(&mut self, q: &[f64]) -> Result<(), SimError> {
         if q.len() != N {
-            return Err(SimError::WrongLength { what: "initial positions", expected: N, got: q.len() });
+            return Err(SimError::WrongLength {
+                what: "initial positions",
+                expected: N,
+                got: q.len(),
+            });
         }
         self.q = SVector::from_column_slice(q);
         self.qd = SVector::zeros();
@@ -175,7 +200,11 @@ impl<const N: usize> Plant for ChainPlant<N> {
 
     fn step(&mut self, r: &[f64], d: &[f64]) -> Result<(), SimError> {
         if r.len() != N || d.len() != N {
-            return Err(SimError::WrongLength { what: "motor references r / stiffness inputs d", expected: N, got: r.len().min(d.len()) });
+            return Err(SimError::WrongLength {
+                what: "motor references r / stiffness inputs d",
+                expected: N,
+                got: r.len().min(d.len()),
+            });
         }
         let r: [f64; N] = std::array::from_fn(|i| r[i]);
         let d: [f64; N] = std::array::from_fn(|i| d[i]);
@@ -226,7 +255,10 @@ impl<const N: usize> Plant for ChainPlant<N> {
     fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64> {
         let v = |x: &[f64]| SVector::<f64, N>::from_fn(|i, _| x.get(i).copied().unwrap_or(0.0));
         let k = self.chain.kinematics(&v(q));
-        self.chain.inverse_dynamics(&k, &v(qd), &v(qdd), true).as_slice().to_vec()
+        self.chain
+            .inverse_dynamics(&k, &v(qd), &v(qdd), true)
+            .as_slice()
+            .to_vec()
     }
 
     fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64> {
@@ -246,7 +278,12 @@ mod tests {
     fn chain(n: usize, spring: SpringModel, damping: f64, gravity: f64) -> ChainParams {
         ChainParams {
             links: (0..n)
-                .map(|_| LinkParams { length_m: 0.09, mass_kg: 0.25, com_m: 0.045, inertia_kg_m2: 0.25 * 0.0081 / 12.0 })
+                .map(|_| LinkParams {
+                    length_m: 0.09,
+                    mass_kg: 0.25,
+                    com_m: 0.045,
+                    inertia_kg_m2: 0.25 * 0.0081 / 12.0,
+                })
                 .collect(),
             joints: (0..n)
                 .map(|_| JointParams {
@@ -275,7 +312,9 @@ mod tests {
             let (s, c) = phi.sin_cos();
             let (cx, cy) = (x + l.com_m * c, y + l.com_m * s);
             let (cvx, cvy) = (vx - w * l.com_m * s, vy + w * l.com_m * c);
-            e += 0.5 * l.mass_kg * (cvx * cvx + cvy * cvy) + 0.5 * l.inertia_kg_m2 * w * w + l.mass_kg * p.gravity_m_per_s2 * cy;
+            e += 0.5 * l.mass_kg * (cvx * cvx + cvy * cvy)
+                + 0.5 * l.inertia_kg_m2 * w * w
+                + l.mass_kg * p.gravity_m_per_s2 * cy;
             e += 0.5 * k * q[i] * q[i];
             let _ = cx;
             x += l.length_m * c;
@@ -288,26 +327,38 @@ mod tests {
 
     #[test]
     fn energy_is_conserved_without_friction() {
-        let spring = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1.0, max_deflection_rad: 1.0 });
+        let spring = SpringModel::Linear(LinearSpring {
+            stiffness_nm_per_rad: 1.0,
+            max_deflection_rad: 1.0,
+        });
         // Hanging chains released from a bent pose swing chaotically: a hard test of the step.
         for n in [1, 3, 6] {
             let p = chain(n, spring, 0.0, 9.81);
             let drift = |sub: usize| {
                 let mut plant = build_plant(&p, 1e-3, sub).unwrap();
-                let q0: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.4 } else { -0.3 }).collect();
+                let q0: Vec<f64> = (0..n)
+                    .map(|i| if i % 2 == 0 { 0.4 } else { -0.3 })
+                    .collect();
                 plant.reset(&q0).unwrap();
                 let e0 = energy(&p, 1.0, plant.positions(), plant.velocities());
                 let zeros = vec![0.0; n];
                 let mut worst = 0.0_f64;
                 for _ in 0..5000 {
                     plant.step(&zeros, &zeros).unwrap();
-                    worst = worst.max((energy(&p, 1.0, plant.positions(), plant.velocities()) - e0).abs());
+                    worst = worst
+                        .max((energy(&p, 1.0, plant.positions(), plant.velocities()) - e0).abs());
                 }
                 worst / e0.abs()
             };
             let (one, four) = (drift(1), drift(4));
-            assert!(one < 5e-4, "{n} links, 1 substep: relative energy drift {one:e}");
-            assert!(four < 5e-6, "{n} links, 4 substeps: relative energy drift {four:e}");
+            assert!(
+                one < 5e-4,
+                "{n} links, 1 substep: relative energy drift {one:e}"
+            );
+            assert!(
+                four < 5e-6,
+                "{n} links, 4 substeps: relative energy drift {four:e}"
+            );
         }
     }
 
@@ -327,7 +378,12 @@ mod tests {
         };
         let (coarse, fine) = (run(1), run(64));
         for i in 0..3 {
-            assert!((coarse[i] - fine[i]).abs() < 2e-7, "joint {i}: {} vs {}", coarse[i], fine[i]);
+            assert!(
+                (coarse[i] - fine[i]).abs() < 2e-7,
+                "joint {i}: {} vs {}",
+                coarse[i],
+                fine[i]
+            );
         }
     }
 
@@ -337,7 +393,9 @@ mod tests {
         let mut p = chain(1, spring, 0.01, 0.0);
         p.base_angle_rad = 0.0;
         let mut plant = build_plant(&p, 1e-3, 10).unwrap();
-        plant.set_walls(vec![Wall::radial(0, 0.09, 0.3, 2e6, 0.5)]).unwrap();
+        plant
+            .set_walls(vec![Wall::radial(0, 0.09, 0.3, 2e6, 0.5)])
+            .unwrap();
         plant.reset(&[0.0]).unwrap();
         for _ in 0..3000 {
             plant.step(&[0.5], &[0.0]).unwrap();
@@ -352,11 +410,16 @@ mod tests {
 
     #[test]
     fn blow_up_names_time_and_joint() {
-        let spring = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1e9, max_deflection_rad: 1.0 });
+        let spring = SpringModel::Linear(LinearSpring {
+            stiffness_nm_per_rad: 1e9,
+            max_deflection_rad: 1.0,
+        });
         let p = chain(2, spring, 0.0, 0.0);
         let mut plant = build_plant(&p, 1e-3, 1).unwrap();
         plant.reset(&[0.1, 0.1]).unwrap();
-        let err = (0..100).find_map(|_| plant.step(&[0.0, 0.0], &[0.0, 0.0]).err()).unwrap();
+        let err = (0..100)
+            .find_map(|_| plant.step(&[0.0, 0.0], &[0.0, 0.0]).err())
+            .unwrap();
         assert!(matches!(err, SimError::Diverged { .. }), "{err}");
         assert!(err.to_string().contains("joint"), "{err}");
     }
@@ -370,6 +433,9 @@ mod tests {
         assert!(build_plant(&chain(9, spring, 0.0, 0.0), 1e-3, 1).is_err());
         let mut bad = chain(1, spring, 0.0, 0.0);
         bad.links[0].mass_kg = -1.0;
-        assert!(build_plant(&bad, 1e-3, 1).unwrap_err().to_string().contains("joint 0"));
+        assert!(build_plant(&bad, 1e-3, 1)
+            .unwrap_err()
+            .to_string()
+            .contains("joint 0"));
     }
 }

@@ -1,0 +1,260 @@
+//! A run's output folder, written atomically (a temporary folder renamed at the end, so a crashed
+//! run never looks complete):
+//!
+//! ```text
+//! summary.json                     every case's numbers (schema in the README)
+//! impact.csv                       t_s, then the contact force (N) under each controller
+//! cases/<case>/iterations.csv      iteration, E, E_true, rms_feedback, E_j<i>, rms_feedback_j<i>
+//! cases/<case>/trial_first.csv     t_s, then per joint qhat, q (measured), q_true, r, r_ff, d
+//! cases/<case>/trial_last.csv      the same for the last trial
+//! plots/*.png, plots/*.svg         E(k), RMS feedback, tracking, stiffness, impact force
+//! ```
+
+use crate::runner::{CaseResult, RunResult, TrialTrace};
+use pliant_report::{columns_to_csv, render, Figure, OutputDir, ReportError, Series};
+use std::path::{Path, PathBuf};
+
+/// Version of the `summary.json` layout.
+pub const SUMMARY_SCHEMA_VERSION: u32 = 1;
+
+/// A file-system-safe name for a case or controller (`R=1` -> `R1`, `d=0.17` -> `d0_17`).
+pub fn slug(name: &str) -> String {
+    let mut s: String = name
+        .chars()
+        .filter_map(|c| match c {
+            c if c.is_ascii_alphanumeric() || c == '-' => Some(c),
+            '.' | ' ' | '_' | '<' => Some('_'),
+            _ => None,
+        })
+        .collect();
+    if s.is_empty() {
+        s.push_str("case");
+    }
+    s
+}
+
+/// The `summary.json` document.
+pub fn summary_json(result: &RunResult) -> serde_json::Value {
+    let mut v = serde_json::to_value(result).unwrap_or(serde_json::Value::Null);
+    if let Some(obj) = v.as_object_mut() {
+        obj.insert("schema_version".into(), SUMMARY_SCHEMA_VERSION.into());
+    }
+    v
+}
+
+fn trial_csv(case: &CaseResult, trace: &TrialTrace, t: &[f64]) -> Result<String, ReportError> {
+    let n = trace.logs.len();
+    let len = trace.logs.first().map_or(0, |l| l.len());
+    let mut header: Vec<String> = vec!["t_s".into()];
+    let mut cols: Vec<&[f64]> = vec![&t[..len]];
+    for i in 0..n {
+        for name in ["qhat", "q", "q_true", "r", "r_ff", "d"] {
+            header.push(format!("{name}_{i}"));
+        }
+        cols.push(&case.references[i].value[..len]);
+        cols.push(&trace.logs[i].q);
+        cols.push(&trace.q_true[i]);
+        cols.push(&trace.logs[i].r);
+        cols.push(&trace.feedforward[i]);
+        cols.push(&case.stiffness[i][..len]);
+    }
+    let h: Vec<&str> = header.iter().map(String::as_str).collect();
+    columns_to_csv(&h, &cols)
+}
+
+fn iterations_csv(case: &CaseResult) -> Result<String, ReportError> {
+    let k: Vec<f64> = (1..=case.e.len()).map(|k| k as f64).collect();
+    let mut header: Vec<String> = ["iteration", "E", "E_true", "rms_feedback"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let mut cols: Vec<&[f64]> = vec![&k, &case.e, &case.e_true, &case.rms_feedback];
+    for (i, (e, r)) in case
+        .e_per_joint
+        .iter()
+        .zip(&case.rms_feedback_per_joint)
+        .enumerate()
+    {
+        header.push(format!("E_j{i}"));
+        header.push(format!("rms_feedback_j{i}"));
+        cols.push(e);
+        cols.push(r);
+    }
+    let h: Vec<&str> = header.iter().map(String::as_str).collect();
+    columns_to_csv(&h, &cols)
+}
+
+fn per_iteration(values: &[f64], label: &str) -> Series {
+    Series {
+        label: label.into(),
+        x: (1..=values.len()).map(|k| k as f64).collect(),
+        y: values.to_vec(),
+    }
+}
+
+/// Writes the whole folder to `final_path` (replacing an older one only once complete).
+pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, ReportError> {
+    let out = OutputDir::create(final_path)?;
+    let json = serde_json::to_string_pretty(&summary_json(result)).unwrap_or_default();
+    out.write_file("summary.json", json.as_bytes())?;
+    let plots = out.path().join("plots");
+    for case in &result.cases {
+        let dir = format!("cases/{}", slug(&case.name));
+        out.write_file(
+            &format!("{dir}/iterations.csv"),
+            iterations_csv(case)?.as_bytes(),
+        )?;
+        out.write_file(
+            &format!("{dir}/trial_first.csv"),
+            trial_csv(case, &case.first_trial, &result.t_s)?.as_bytes(),
+        )?;
+        out.write_file(
+            &format!("{dir}/trial_last.csv"),
+            trial_csv(case, &case.last_trial, &result.t_s)?.as_bytes(),
+        )?;
+
+        let n = case.references.len();
+        let len = case.last_trial.logs.first().map_or(0, |l| l.len());
+        let t = result.t_s[..len].to_vec();
+        let mut tracking = Vec::new();
+        for i in 0..n {
+            tracking.push(Series {
+                label: format!("qhat_{i}"),
+                x: t.clone(),
+                y: case.references[i].value[..len].to_vec(),
+            });
+            if let Some(log) = case.first_trial.logs.get(i) {
+                tracking.push(Series {
+                    label: format!("q_{i}, trial 1"),
+                    x: t.clone(),
+                    y: log.q.clone(),
+                });
+            }
+            tracking.push(Series {
+                label: format!("q_{i}, trial {}", case.iterations),
+                x: t.clone(),
+                y: case.last_trial.logs[i].q.clone(),
+            });
+        }
+        render(
+            &Figure {
+                title: format!(
+                    "{}: {}: q(t) against qhat(t), first and last trial",
+                    result.name, case.name
+                ),
+                x_label: "t (s)".into(),
+                y_label: "joint position (rad)".into(),
+                log_y: false,
+                series: tracking,
+            },
+            &plots,
+            &format!("tracking_{}", slug(&case.name)),
+        )?;
+        render(
+            &Figure {
+                title: format!("{}: {}: stiffness inputs d(t)", result.name, case.name),
+                x_label: "t (s)".into(),
+                y_label: "d (rad)".into(),
+                log_y: false,
+                series: (0..n)
+                    .map(|i| Series {
+                        label: format!("d_{i}"),
+                        x: t.clone(),
+                        y: case.stiffness[i][..len].to_vec(),
+                    })
+                    .collect(),
+            },
+            &plots,
+            &format!("stiffness_{}", slug(&case.name)),
+        )?;
+    }
+    render(
+        &Figure {
+            title: format!("{}: tracking error E(k), eq. 26", result.name),
+            x_label: "iteration k".into(),
+            y_label: "E (rad)".into(),
+            log_y: true,
+            series: result
+                .cases
+                .iter()
+                .map(|c| per_iteration(&c.e, &c.name))
+                .collect(),
+        },
+        &plots,
+        "E",
+    )?;
+    render(
+        &Figure {
+            title: format!("{}: RMS of the feedback action r - r_ff", result.name),
+            x_label: "iteration k".into(),
+            y_label: "RMS feedback (rad)".into(),
+            log_y: false,
+            series: result
+                .cases
+                .iter()
+                .map(|c| per_iteration(&c.rms_feedback, &c.name))
+                .collect(),
+        },
+        &plots,
+        "rms_feedback",
+    )?;
+    if !result.impact.is_empty() {
+        let len = result
+            .impact
+            .iter()
+            .map(|i| i.force_n.len())
+            .max()
+            .unwrap_or(0);
+        let dt = if result.t_s.len() > 1 {
+            result.t_s[1] - result.t_s[0]
+        } else {
+            1e-3
+        };
+        let t: Vec<f64> = (0..len).map(|j| j as f64 * dt).collect();
+        let mut header = vec!["t_s".to_string()];
+        let padded: Vec<Vec<f64>> = result
+            .impact
+            .iter()
+            .map(|i| {
+                let mut f = i.force_n.clone();
+                f.resize(len, f64::NAN);
+                f
+            })
+            .collect();
+        let mut cols: Vec<&[f64]> = vec![&t];
+        for (i, f) in result.impact.iter().zip(&padded) {
+            header.push(format!("force_n_{}", slug(&i.controller)));
+            cols.push(f);
+        }
+        let h: Vec<&str> = header.iter().map(String::as_str).collect();
+        out.write_file("impact.csv", columns_to_csv(&h, &cols)?.as_bytes())?;
+        let from = result
+            .impact
+            .iter()
+            .map(|i| i.window_start_s)
+            .fold(f64::INFINITY, f64::min)
+            - 0.2;
+        let j0 = ((from.max(0.0)) / dt) as usize;
+        render(
+            &Figure {
+                title: format!("{}: contact force against the bar", result.name),
+                x_label: "t (s)".into(),
+                y_label: "normal force (N)".into(),
+                log_y: false,
+                series: result
+                    .impact
+                    .iter()
+                    .zip(&padded)
+                    .map(|(i, f)| Series {
+                        label: i.controller.clone(),
+                        x: t[j0..].to_vec(),
+                        y: f[j0..].to_vec(),
+                    })
+                    .collect(),
+            },
+            &plots,
+            "impact_force",
+        )?;
+    }
+    out.commit()
+}

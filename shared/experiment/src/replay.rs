@@ -1,0 +1,250 @@
+//! Open-loop replay (`pliant simulate`): given motor references `r(t)` and stiffness inputs `d(t)`
+//! per joint, simulate the robot and write its motion, so the model can be checked against other
+//! simulators.
+//!
+//! Robot file: either a robot file (`[robot]` plus an optional `[simulation]` with `period_s`,
+//! `substeps`, `initial_position_rad`) or any experiment config (its `[timing]` and `[robot]`).
+//!
+//! Inputs CSV: header `t_s,r_0,..,r_{N-1},d_0,..,d_{N-1}` (rad), `t_s` strictly increasing from 0.
+//! Each control tick `t_j = j period` uses the last row with `t_s <= t_j` (zero-order hold); the
+//! run covers `[0, t_last]`.
+//!
+//! Output CSV: `t_s,q_0,..,q_{N-1},qd_0,..,qd_{N-1}` (rad, rad/s, the simulator's true state,
+//! no sensor model), one row per control tick from the initial state at `t = 0`.
+
+use crate::config::{robot_params, ConfigError, Ctx, RobotSpec, TimingSpec};
+use pliant_sim::{build_plant, ChainParams, SimError};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// `[simulation]` of a robot file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulationSpec {
+    #[serde(default = "default_period")]
+    pub period_s: f64,
+    #[serde(default = "one")]
+    pub substeps: usize,
+    /// Initial joint positions, rad (default all zero); the robot starts at rest.
+    pub initial_position_rad: Option<Vec<f64>>,
+}
+
+fn default_period() -> f64 {
+    1e-3
+}
+fn one() -> usize {
+    1
+}
+
+impl Default for SimulationSpec {
+    fn default() -> Self {
+        Self {
+            period_s: default_period(),
+            substeps: 1,
+            initial_position_rad: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RobotFileSpec {
+    robot: RobotSpec,
+    #[serde(default)]
+    simulation: SimulationSpec,
+}
+
+/// A validated robot for replay.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub chain: ChainParams,
+    pub period_s: f64,
+    pub substeps: usize,
+    pub initial_q: Vec<f64>,
+}
+
+/// Reads a robot file or an experiment config.
+pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        file: path.into(),
+        source,
+    })?;
+    let value: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        file: path.into(),
+        message: e.to_string(),
+    })?;
+    let cx = Ctx::new(path);
+    let parse_err = |e: toml::de::Error| ConfigError::Parse {
+        file: path.into(),
+        message: e.to_string(),
+    };
+    let (robot, sim) = if value.contains_key("task") {
+        // An experiment config: take its robot and timing.
+        #[derive(Deserialize)]
+        struct Partial {
+            timing: TimingSpec,
+            robot: RobotSpec,
+        }
+        let p: Partial = toml::Table::try_into(value).map_err(parse_err)?;
+        (
+            p.robot,
+            SimulationSpec {
+                period_s: p.timing.period_s,
+                substeps: p.timing.substeps,
+                initial_position_rad: None,
+            },
+        )
+    } else {
+        let f: RobotFileSpec = toml::from_str(&text).map_err(parse_err)?;
+        (f.robot, f.simulation)
+    };
+    let chain = robot_params(&robot, &cx)?;
+    let n = chain.joints.len();
+    cx.positive("simulation.period_s", sim.period_s)?;
+    if sim.substeps == 0 {
+        return Err(cx.err("simulation.substeps", "must be at least 1"));
+    }
+    let initial_q = match sim.initial_position_rad {
+        Some(q) if q.len() != n => {
+            return Err(cx.err(
+                "simulation.initial_position_rad",
+                format!("needs {n} values (one per joint), got {}", q.len()),
+            ))
+        }
+        Some(q) => q,
+        None => vec![0.0; n],
+    };
+    Ok(Robot {
+        chain,
+        period_s: sim.period_s,
+        substeps: sim.substeps,
+        initial_q,
+    })
+}
+
+/// Replay inputs.
+#[derive(Debug, Clone)]
+pub struct Inputs {
+    pub t_s: Vec<f64>,
+    /// `r[row][joint]`, `d[row][joint]`.
+    pub r: Vec<Vec<f64>>,
+    pub d: Vec<Vec<f64>>,
+}
+
+/// Reads an inputs CSV for a robot of `dof` joints.
+pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
+    let err = |line: usize, message: String| ConfigError::Table {
+        file: PathBuf::from(path),
+        line,
+        message,
+    };
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| ConfigError::Read {
+            file: path.into(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
+    let mut expected = vec!["t_s".to_string()];
+    expected.extend((0..dof).map(|i| format!("r_{i}")));
+    expected.extend((0..dof).map(|i| format!("d_{i}")));
+    let got: Vec<&str> = headers.iter().collect();
+    if got != expected.iter().map(String::as_str).collect::<Vec<_>>() {
+        return Err(err(
+            1,
+            format!(
+                "header must be `{}` for a {dof}-joint robot, got `{}`",
+                expected.join(","),
+                got.join(",")
+            ),
+        ));
+    }
+    let mut inputs = Inputs {
+        t_s: Vec::new(),
+        r: Vec::new(),
+        d: Vec::new(),
+    };
+    for (row, record) in reader.records().enumerate() {
+        let line = row + 2;
+        let record = record.map_err(|e| err(line, e.to_string()))?;
+        if record.len() != expected.len() {
+            return Err(err(
+                line,
+                format!("{} fields, expected {}", record.len(), expected.len()),
+            ));
+        }
+        let mut vals = Vec::with_capacity(record.len());
+        for (i, field) in record.iter().enumerate() {
+            let v: f64 = field
+                .parse()
+                .ok()
+                .filter(|v: &f64| v.is_finite())
+                .ok_or_else(|| {
+                    err(
+                        line,
+                        format!(
+                            "`{field}` in column `{}` is not a finite number",
+                            expected[i]
+                        ),
+                    )
+                })?;
+            vals.push(v);
+        }
+        let t = vals[0];
+        match inputs.t_s.last() {
+            None if t != 0.0 => return Err(err(line, format!("the first row must be at t_s = 0, got {t}"))),
+            Some(&prev) if t <= prev => {
+                return Err(err(line, format!("t_s = {t} does not increase (previous row {prev}); t_s must be strictly increasing")))
+            }
+            _ => {}
+        }
+        inputs.t_s.push(t);
+        inputs.r.push(vals[1..=dof].to_vec());
+        inputs.d.push(vals[dof + 1..].to_vec());
+    }
+    if inputs.t_s.is_empty() {
+        return Err(err(2, "no data rows".into()));
+    }
+    Ok(inputs)
+}
+
+/// Runs the replay and returns the output CSV text.
+pub fn replay(robot: &Robot, inputs: &Inputs) -> Result<String, SimError> {
+    let n = robot.chain.joints.len();
+    let mut plant = build_plant(&robot.chain, robot.period_s, robot.substeps)?;
+    plant.reset(&robot.initial_q)?;
+    let mut out = String::from("t_s");
+    for i in 0..n {
+        out.push_str(&format!(",q_{i}"));
+    }
+    for i in 0..n {
+        out.push_str(&format!(",qd_{i}"));
+    }
+    out.push('\n');
+    let write_row = |out: &mut String, t: f64, q: &[f64], qd: &[f64]| {
+        out.push_str(&format!("{t}"));
+        for v in q.iter().chain(qd) {
+            out.push_str(&format!(",{v}"));
+        }
+        out.push('\n');
+    };
+    write_row(&mut out, 0.0, plant.positions(), plant.velocities());
+    let t_end = *inputs.t_s.last().unwrap_or(&0.0);
+    let ticks = (t_end / robot.period_s + 1e-9).floor() as usize;
+    let mut row = 0;
+    for j in 0..ticks {
+        let t = j as f64 * robot.period_s;
+        while row + 1 < inputs.t_s.len() && inputs.t_s[row + 1] <= t + 1e-12 {
+            row += 1;
+        }
+        plant.step(&inputs.r[row], &inputs.d[row])?;
+        write_row(
+            &mut out,
+            (j + 1) as f64 * robot.period_s,
+            plant.positions(),
+            plant.velocities(),
+        );
+    }
+    Ok(out)
+}
