@@ -6,7 +6,7 @@
 //! ```
 //!
 //! integrated backward from `t_f = len * dt` with classical RK4, in substeps of each control
-//! period short enough for the equation's local rate (`h L <= 0.1`, so a small `R` stays
+//! period short enough for the equation's local rate (`h L <= 0.5`, so a small `R` stays
 //! stable); the coefficients between samples are linearly interpolated. Accuracy (tested): for
 //! constant coefficients the sweep reaches the closed-form algebraic Riccati solution to better
 //! than 1e-8 relative (R from 1e-6 to 5), and halving the step changes `S` by less than 1e-9 of
@@ -79,7 +79,7 @@ pub fn sweep(coeffs: &[Coefficients], w: Weights, dt: f64) -> Result<Vec<Sym2>, 
     let mut upper = coeffs[n - 1];
     // Step backward from t_{j+1} to t_j: in reversed time tau = t_f - t, dS/dtau = -dS/dt. Each
     // interval is split into substeps short enough for the local rate of the equation (stiff when
-    // R is small), h * L <= 0.1 with L a bound on the Jacobian of (19).
+    // R is small), h * L <= 0.5 with L a bound on the Jacobian of (19).
     for j in (0..n).rev() {
         let lower = coeffs[j];
         let mut done = 0.0; // fraction of the interval covered, from its upper end
@@ -92,7 +92,7 @@ pub fn sweep(coeffs: &[Coefficients], w: Weights, dt: f64) -> Result<Vec<Sym2>, 
                     + 1.0
                     + g * (s.s12.abs() + s.s22.abs())
                     + (g * (w.q1 + w.q2)).sqrt());
-            let frac = (0.1 / (rate * dt)).min(1.0 - done);
+            let frac = (0.5 / (rate * dt)).min(1.0 - done);
             let h = -frac * dt;
             let mid = lerp(upper, lower, done + 0.5 * frac);
             let end = lerp(upper, lower, done + frac);

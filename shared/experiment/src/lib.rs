@@ -9,7 +9,7 @@ pub mod config;
 pub use config::{load, ConfigError, Experiment};
 pub mod runner;
 
-pub use runner::{run, CaseResult, ImpactResult, Progress, Quiet, RunError, RunResult};
+pub use runner::{run, CaseResult, ImpactResult, Progress, Quiet, RunError, RunResult, TrialBench};
 pub mod output;
 
 pub use output::{write_outputs, SUMMARY_SCHEMA_VERSION};

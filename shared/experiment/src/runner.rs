@@ -478,6 +478,7 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 let next = (0..n)
                     .map(|i| {
                         next_table(
+                            &tables[i],
                             &trace.logs[i],
                             &e.references[i],
                             &gains[i],
@@ -714,5 +715,46 @@ fn impact_result(
         impulse_n_s: force.iter().sum::<f64>() * dt,
         deflection_limited_s: clamped as f64 * dt,
         force_n: force,
+    }
+}
+
+/// Pieces of a run exposed for benchmarks: one trial of case 0 on the simulator, from the
+/// designed gains (true model, no identification), returning E of that trial.
+#[derive(Debug)]
+pub struct TrialBench<'e> {
+    e: &'e Experiment,
+    rig_substeps: usize,
+    gains: Vec<JointGains>,
+    d: Vec<Vec<f64>>,
+}
+
+impl<'e> TrialBench<'e> {
+    /// Designs case 0's gains with the simulator's own joint model.
+    pub fn new(e: &'e Experiment) -> Result<Self, RunError> {
+        let case = &e.cases[0];
+        let rig = Rig::new(e, e.substeps)?;
+        let models = true_models(e, &rig);
+        let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
+        let r = match case.r {
+            RChoice::Fixed(r) => r,
+            RChoice::Budget(_) => 1.0,
+        };
+        let gains = design_all(e, &models, &d, r, &case.name)?;
+        Ok(Self { e, rig_substeps: e.substeps, gains, d })
+    }
+
+    /// Runs one trial on the initial tables `r^0`; returns E (26).
+    pub fn trial(&self) -> Result<f64, RunError> {
+        let e = self.e;
+        let mut rig = Rig::new(e, self.rig_substeps)?;
+        let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..e.dof())
+            .map(|i| {
+                Box::new(OnlineLaw { table: &self.gains[i].r0, gains: &self.gains[i], qhat: &e.references[i] }) as Box<dyn JointController>
+            })
+            .collect();
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &self.d, e.grid.len, false).map_err(sim_err("bench trial"))?;
+        let per: Vec<f64> = (0..e.dof()).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
+        Ok(metrics::total_error(&per))
     }
 }

@@ -36,7 +36,7 @@ impl<P: Plant + ?Sized> DeflectionLimiter<P> {
     }
 
     /// Ticks on which each joint's command was clamped since the last reset.
-    pub fn clamped_ticks(&self) -> &[u64] {
+    pub fn clamped_ticks_per_joint(&self) -> &[u64] {
         &self.clamped
     }
 }
@@ -129,13 +129,14 @@ mod tests {
             DeflectionLimiter::new(build_plant(&p, 1e-3, 1).unwrap(), vec![0.6]).unwrap();
         plant.reset(&[0.0]).unwrap();
         plant.step(&[5.0], &[0.0]).unwrap();
-        assert_eq!(plant.clamped_ticks(), 1);
+        assert_eq!(Plant::clamped_ticks(&plant), 1);
+        assert_eq!(plant.clamped_ticks_per_joint(), &[1]);
         // The link moved as if commanded 0.6 rad.
         let mut reference = build_plant(&p, 1e-3, 1).unwrap();
         reference.reset(&[0.0]).unwrap();
         reference.step(&[0.6], &[0.0]).unwrap();
         assert_eq!(plant.positions(), reference.positions());
         plant.step(&[0.1], &[0.0]).unwrap();
-        assert_eq!(plant.clamped_ticks(), 1);
+        assert_eq!(Plant::clamped_ticks(&plant), 1);
     }
 }
