@@ -1,0 +1,8 @@
+//! Cross-process tests: the real `pliant` binary on real files (one test binary).
+
+mod cli {
+    pub mod bad_input;
+    pub mod experiments;
+    pub mod simulate;
+    pub mod support;
+}

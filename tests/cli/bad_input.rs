@@ -1,0 +1,157 @@
+//! Bad input: every case exits non-zero with an error naming the file and the field (or line),
+//! before anything runs or is written.
+
+use super::support::{pliant, root, stderr, write};
+
+/// Writes exp1.toml with `from` replaced by `to` and runs it; returns stderr. Asserts that the run
+/// fails and that no output folder appears.
+fn run_broken(from: &str, to: &str) -> String {
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    assert!(text.contains(from), "fixture text `{from}` not in exp1.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "broken.toml", &text.replacen(from, to, 1));
+    let out = dir.path().join("out");
+    let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success(), "a broken config ran: {from} -> {to}");
+    assert!(!out.exists(), "an output folder was written for a broken config");
+    let entries: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(entries.len(), 1, "files left behind: {entries:?}");
+    let err = stderr(&o);
+    assert!(err.contains("broken.toml"), "error does not name the file: {err}");
+    err
+}
+
+#[test]
+fn unknown_key_is_named() {
+    let err = run_broken("damping_nms_per_rad = 0.01", "damping_nms_per_rad = 0.01\ndampnig = 3");
+    assert!(err.contains("unknown field `dampnig`"), "{err}");
+}
+
+#[test]
+fn missing_field_is_named() {
+    let err = run_broken("duration_s = 2.0\n", "");
+    assert!(err.contains("missing field `duration_s`"), "{err}");
+}
+
+#[test]
+fn non_positive_r_is_rejected() {
+    let err = run_broken("r = 3.0", "r = 0.0");
+    assert!(err.contains("cases[1].r") && err.contains("> 0"), "{err}");
+    let err = run_broken("r = 5.0", "r = -5.0");
+    assert!(err.contains("cases[2].r"), "{err}");
+}
+
+#[test]
+fn non_positive_q_is_rejected() {
+    let err = run_broken("q = [1.0, 0.01]", "q = [1.0, 0.0]");
+    assert!(err.contains("controller.q[1]"), "{err}");
+    let err = run_broken("q = [1.0, 0.01]", "q = [-1.0, 0.01]");
+    assert!(err.contains("controller.q[0]"), "{err}");
+}
+
+#[test]
+fn eps_out_of_range_is_rejected() {
+    let err = run_broken("eps = 0.9", "eps = 1.5");
+    assert!(err.contains("controller.eps"), "{err}");
+}
+
+#[test]
+fn unrealisable_reference_is_rejected_before_running() {
+    // A 10^4 times heavier link: the motion needs more torque than the softest qbmove gives
+    // within its deflection range (1.56 N m at 0.6 rad, d = 0).
+    let err = run_broken("link_mass_kg = 0.3", "link_mass_kg = 3000.0");
+    assert!(err.contains("task.references[0]") && err.contains("cannot realise"), "{err}");
+}
+
+#[test]
+fn bad_stiffness_profile_is_rejected() {
+    let err = run_broken("stiffness = [{ kind = \"constant\", value = 0.0 }]", "stiffness = [{ kind = \"constant\", value = -0.2 }]");
+    assert!(err.contains("task.stiffness[0]"), "{err}");
+}
+
+#[test]
+fn wrong_number_of_profiles_is_rejected() {
+    let err = run_broken(
+        "stiffness = [{ kind = \"constant\", value = 0.0 }]",
+        "stiffness = [{ kind = \"constant\", value = 0.0 }, { kind = \"constant\", value = 0.0 }]",
+    );
+    assert!(err.contains("task.stiffness") && err.contains("one profile per joint"), "{err}");
+}
+
+fn table_config(dir: &std::path::Path, csv: &str) -> String {
+    write(dir, "ref.csv", csv);
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text = text.replacen(
+        "references = [{ kind = \"polynomial\", coefficients = [0.0, 0.0, 0.0, 0.589, -0.393, 0.074] }]",
+        "references = [{ kind = \"table\", path = \"ref.csv\", column = \"q_rad\" }]",
+        1,
+    );
+    let text = text.split("[impact]").next().unwrap().to_string();
+    write(dir, "table.toml", &text)
+}
+
+#[test]
+fn table_reference_runs_when_well_formed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut csv = String::from("t_s,q_rad\n");
+    for j in 0..=40 {
+        let t = j as f64 * 0.05;
+        csv.push_str(&format!("{t},{}\n", 0.589 * t.powi(3) - 0.393 * t.powi(4) + 0.074 * t.powi(5)));
+    }
+    let cfg = table_config(dir.path(), &csv);
+    let o = pliant(&["check", &cfg]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn non_monotonic_table_names_the_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,0.2\n0.5,0.3\n2.0,0.8\n");
+    let o = pliant(&["check", &cfg]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(err.contains("ref.csv, line 4") && err.contains("strictly increasing"), "{err}");
+}
+
+#[test]
+fn short_row_and_non_number_in_table_name_the_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0\n2.0,0.8\n");
+    let err = stderr(&pliant(&["check", &cfg]));
+    assert!(err.contains("ref.csv, line 3"), "{err}");
+    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,abc\n2.0,0.8\n");
+    let err = stderr(&pliant(&["check", &cfg]));
+    assert!(err.contains("ref.csv, line 3") && err.contains("not a finite number"), "{err}");
+}
+
+#[test]
+fn table_that_does_not_cover_the_trial_is_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,0.2\n");
+    let err = stderr(&pliant(&["check", &cfg]));
+    assert!(err.contains("ref.csv") && err.contains("trial needs"), "{err}");
+}
+
+#[test]
+fn missing_config_file_is_an_error() {
+    let o = pliant(&["run", "configs/does-not-exist.toml", "--quiet"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("does-not-exist.toml"));
+}
+
+#[test]
+fn rerun_replaces_the_output_folder_atomically() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("stale.txt"), "from an older run").unwrap();
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text = text.replacen("max_iterations = 100", "max_iterations = 3", 1);
+    let cfg = write(dir.path(), "short.toml", &text);
+    let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("summary.json").is_file());
+    assert!(!out.join("stale.txt").exists(), "the old folder was not replaced");
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert!(names.iter().all(|n| !n.contains("partial") && !n.contains(".old")), "{names:?}");
+}
