@@ -1,4 +1,5 @@
 //! Cross-process tests: the real `pliant` binary on real files (one test binary).
+#![allow(clippy::unwrap_used)] // test helpers panic on failure by design
 
 mod cli {
     pub mod bad_input;

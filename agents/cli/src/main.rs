@@ -190,7 +190,7 @@ fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()>
     );
     for c in &result.cases {
         println!(
-            "  {:<10} R = {:<7.4} delta = {:.4} N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.0}% lower)  rms feedback {:.2e} -> {:.2e} rad",
+            "  {:<10} R = {:<7.4} delta = {:.4} N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.1}% lower)  rms feedback {:.2e} -> {:.2e} rad",
             c.name,
             c.r,
             c.delta_nm_per_rad,

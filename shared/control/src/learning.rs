@@ -102,7 +102,8 @@ pub fn next_table(
         .map(|j| {
             let ep = qhat.value[j] - log.q[j];
             let ed = qhat.rate[j] - log.qd[j];
-            table[j] + gain_scale * (log.r[j] - table[j] + gains.kp_off[j] * ep + gains.kd_off[j] * ed)
+            table[j]
+                + gain_scale * (log.r[j] - table[j] + gains.kp_off[j] * ep + gains.kd_off[j] * ed)
         })
         .collect();
     Ok(match settings.q_filter {
@@ -120,10 +121,23 @@ mod tests {
     use pliant_model::{Grid, Profile, SpringModel};
 
     fn setup() -> (SampledProfile, JointGains, Grid) {
-        let model = JointModel { inertia_kg_m2: 2.3e-3, damping_nms_per_rad: 0.01, holding_torque_nm: 0.0, spring: SpringModel::default() };
+        let model = JointModel {
+            inertia_kg_m2: 2.3e-3,
+            damping_nms_per_rad: 0.01,
+            holding_torque_nm: 0.0,
+            spring: SpringModel::default(),
+        };
         let grid = Grid::new(2.0, 1e-3);
         let qhat = Profile::Polynomial(vec![0.0, 0.0, 0.0, 0.589, -0.393, 0.074]).sample(&grid);
-        let g = design_joint(0, &model, &qhat, &vec![0.0; grid.len], grid.dt_s, &GainSettings::default()).unwrap();
+        let g = design_joint(
+            0,
+            &model,
+            &qhat,
+            &vec![0.0; grid.len],
+            grid.dt_s,
+            &GainSettings::default(),
+        )
+        .unwrap();
         (qhat, g, grid)
     }
 
@@ -137,7 +151,16 @@ mod tests {
             qd: qhat.rate.iter().map(|v| v + 0.02).collect(),
             r: (0..n).map(|j| table[j] + 0.003).collect(),
         };
-        let next = next_table(&table, &log, &qhat, &g, 1.0, &LearningSettings { q_filter: None }, grid.dt_s).unwrap();
+        let next = next_table(
+            &table,
+            &log,
+            &qhat,
+            &g,
+            1.0,
+            &LearningSettings { q_filter: None },
+            grid.dt_s,
+        )
+        .unwrap();
         for j in (0..n).step_by(137) {
             let expected = log.r[j] + g.kp_off[j] * 0.01 + g.kd_off[j] * (-0.02);
             assert_relative_eq!(next[j], expected, epsilon = 1e-15);
@@ -148,11 +171,33 @@ mod tests {
     fn zero_error_and_no_feedback_is_a_fixed_point() {
         let (qhat, g, grid) = setup();
         let table = g.r0.clone();
-        let log = TrialLog { q: qhat.value.clone(), qd: qhat.rate.clone(), r: table.clone() };
-        let exact = next_table(&table, &log, &qhat, &g, 1.0, &LearningSettings { q_filter: None }, grid.dt_s).unwrap();
+        let log = TrialLog {
+            q: qhat.value.clone(),
+            qd: qhat.rate.clone(),
+            r: table.clone(),
+        };
+        let exact = next_table(
+            &table,
+            &log,
+            &qhat,
+            &g,
+            1.0,
+            &LearningSettings { q_filter: None },
+            grid.dt_s,
+        )
+        .unwrap();
         assert_eq!(exact, table);
         // The Q-filter smooths the table itself a little where r^0 bends (< 1e-5 rad here).
-        let next = next_table(&table, &log, &qhat, &g, 1.0, &LearningSettings::default(), grid.dt_s).unwrap();
+        let next = next_table(
+            &table,
+            &log,
+            &qhat,
+            &g,
+            1.0,
+            &LearningSettings::default(),
+            grid.dt_s,
+        )
+        .unwrap();
         for (a, b) in next.iter().zip(&table) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
@@ -162,7 +207,11 @@ mod tests {
     fn scale_shrinks_the_whole_correction() {
         let (qhat, g, grid) = setup();
         let table = g.r0.clone();
-        let log = TrialLog { q: qhat.value.clone(), qd: qhat.rate.clone(), r: table.iter().map(|v| v + 0.01).collect() };
+        let log = TrialLog {
+            q: qhat.value.clone(),
+            qd: qhat.rate.clone(),
+            r: table.iter().map(|v| v + 0.01).collect(),
+        };
         let off = LearningSettings { q_filter: None };
         let half = next_table(&table, &log, &qhat, &g, 0.5, &off, grid.dt_s).unwrap();
         for j in 0..grid.len {
@@ -174,7 +223,19 @@ mod tests {
     fn wrong_lengths_are_rejected() {
         let (qhat, g, grid) = setup();
         let log = TrialLog::default();
-        let err = next_table(&g.r0, &log, &qhat, &g, 1.0, &LearningSettings::default(), grid.dt_s).unwrap_err();
-        assert!(matches!(err, ControlError::LengthMismatch { what: "log.q", .. }), "{err}");
+        let err = next_table(
+            &g.r0,
+            &log,
+            &qhat,
+            &g,
+            1.0,
+            &LearningSettings::default(),
+            grid.dt_s,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, ControlError::LengthMismatch { what: "log.q", .. }),
+            "{err}"
+        );
     }
 }

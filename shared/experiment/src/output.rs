@@ -7,7 +7,11 @@
 //! cases/<case>/iterations.csv      iteration, E, E_true, rms_feedback, E_j<i>, rms_feedback_j<i>
 //! cases/<case>/trial_first.csv     t_s, then per joint qhat, q (measured), q_true, r, r_ff, d
 //! cases/<case>/trial_last.csv      the same for the last trial
-//! plots/*.png, plots/*.svg         E(k), RMS feedback, tracking, stiffness, impact force
+//! plots/E.*                        E(k) of every case, log scale
+//! plots/rms_feedback.*             RMS of r - r_ff per iteration, every case
+//! plots/tracking_<case>_j<i>.*     joint i: qhat(t), q(t) at the first and the last trial
+//! plots/stiffness_<case>.*         d_i(t) of every joint
+//! plots/impact_force.*             contact force under each controller (with an impact phase)
 //! ```
 
 use crate::runner::{CaseResult, RunResult, TrialTrace};
@@ -116,40 +120,39 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         let n = case.references.len();
         let len = case.last_trial.logs.first().map_or(0, |l| l.len());
         let t = result.t_s[..len].to_vec();
-        let mut tracking = Vec::new();
         for i in 0..n {
-            tracking.push(Series {
-                label: format!("qhat_{i}"),
+            let mut tracking = vec![Series {
+                label: "qhat".into(),
                 x: t.clone(),
                 y: case.references[i].value[..len].to_vec(),
-            });
+            }];
             if let Some(log) = case.first_trial.logs.get(i) {
                 tracking.push(Series {
-                    label: format!("q_{i}, trial 1"),
+                    label: "q, trial 1".into(),
                     x: t.clone(),
                     y: log.q.clone(),
                 });
             }
             tracking.push(Series {
-                label: format!("q_{i}, trial {}", case.iterations),
+                label: format!("q, trial {}", case.iterations),
                 x: t.clone(),
                 y: case.last_trial.logs[i].q.clone(),
             });
+            render(
+                &Figure {
+                    title: format!(
+                        "{}: {}: joint {i}, q(t) against qhat(t)",
+                        result.name, case.name
+                    ),
+                    x_label: "t (s)".into(),
+                    y_label: "joint position (rad)".into(),
+                    log_y: false,
+                    series: tracking,
+                },
+                &plots,
+                &format!("tracking_{}_j{i}", slug(&case.name)),
+            )?;
         }
-        render(
-            &Figure {
-                title: format!(
-                    "{}: {}: q(t) against qhat(t), first and last trial",
-                    result.name, case.name
-                ),
-                x_label: "t (s)".into(),
-                y_label: "joint position (rad)".into(),
-                log_y: false,
-                series: tracking,
-            },
-            &plots,
-            &format!("tracking_{}", slug(&case.name)),
-        )?;
         render(
             &Figure {
                 title: format!("{}: {}: stiffness inputs d(t)", result.name, case.name),

@@ -740,7 +740,12 @@ impl<'e> TrialBench<'e> {
             RChoice::Budget(_) => 1.0,
         };
         let gains = design_all(e, &models, &d, r, &case.name)?;
-        Ok(Self { e, rig_substeps: e.substeps, gains, d })
+        Ok(Self {
+            e,
+            rig_substeps: e.substeps,
+            gains,
+            d,
+        })
     }
 
     /// Runs one trial on the initial tables `r^0`; returns E (26).
@@ -750,11 +755,18 @@ impl<'e> TrialBench<'e> {
         let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..e.dof())
             .map(|i| {
-                Box::new(OnlineLaw { table: &self.gains[i].r0, gains: &self.gains[i], qhat: &e.references[i] }) as Box<dyn JointController>
+                Box::new(OnlineLaw {
+                    table: &self.gains[i].r0,
+                    gains: &self.gains[i],
+                    qhat: &e.references[i],
+                }) as Box<dyn JointController>
             })
             .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &self.d, e.grid.len, false).map_err(sim_err("bench trial"))?;
-        let per: Vec<f64> = (0..e.dof()).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &self.d, e.grid.len, false)
+            .map_err(sim_err("bench trial"))?;
+        let per: Vec<f64> = (0..e.dof())
+            .map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q))
+            .collect();
         Ok(metrics::total_error(&per))
     }
 }
