@@ -205,3 +205,37 @@ fn rerun_replaces_the_output_folder_atomically() {
         "{names:?}"
     );
 }
+
+#[test]
+fn impact_bar_must_be_ahead_of_the_start_and_on_link_0() {
+    let err = run_broken("contact_angle_rad = 0.504", "contact_angle_rad = -0.1");
+    assert!(
+        err.contains("impact.contact_angle_rad") && err.contains("ahead of the start"),
+        "{err}"
+    );
+    let err = run_broken("probe_m = 0.15", "probe_m = 0.5");
+    assert!(
+        err.contains("impact.probe_m") && err.contains("beyond the end of link 0"),
+        "{err}"
+    );
+    let err = run_broken("link = 0\n", "link = 1\n");
+    assert!(err.contains("impact.link"), "{err}");
+}
+
+#[test]
+fn case_names_that_share_an_output_folder_are_rejected() {
+    let err = run_broken("[[cases]]\nr = 3.0", "[[cases]]\nname = \"R1\"\nr = 3.0");
+    assert!(
+        err.contains("duplicate case name") || err.contains("cases[1].name"),
+        "{err}"
+    );
+}
+
+#[test]
+fn identification_windows_are_validated() {
+    let err = run_broken(
+        "[learning]",
+        "[identification]\nrecord_s = 0.01\n\n[learning]",
+    );
+    assert!(err.contains("identification.record_s"), "{err}");
+}

@@ -49,8 +49,9 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
         assert!(c["converged"].is_boolean() && c["rolled_back"].is_array());
     }
 
-    // Impact phase: PII presses harder than any learned controller; among the learned ones the
-    // force falls as R grows.
+    // Impact phase: once against the bar, PII presses harder than any learned controller (its
+    // integrators wind up; the learned ones keep their soft feedforward); among the learned ones
+    // the force while the trajectory runs into the bar falls as R grows.
     let impact = s["impact"].as_array().unwrap();
     assert_eq!(impact.len(), 4);
     let pii = impact
@@ -59,7 +60,7 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
         .unwrap();
     let learned: Vec<&serde_json::Value> = impact.iter().filter(|i| i["R"].is_number()).collect();
     for l in &learned {
-        for key in ["peak_force_n", "hold_mean_force_n"] {
+        for key in ["hold_peak_force_n", "hold_mean_force_n"] {
             assert!(
                 pii[key].as_f64().unwrap() > l[key].as_f64().unwrap(),
                 "{key}: PII {} vs {} {}",

@@ -87,7 +87,7 @@ pub fn sweep(coeffs: &[Coefficients], w: Weights, dt: f64) -> Result<Vec<Sym2>, 
             let at = lerp(upper, lower, done);
             let g = at.c * at.c / w.r;
             let rate = 2.0
-                * (at.a.abs()
+                * (at.a.abs().sqrt()
                     + at.b.abs()
                     + 1.0
                     + g * (s.s12.abs() + s.s22.abs())

@@ -168,6 +168,23 @@ impl LearningSession {
         if e.is_finite() && self.stop.e_threshold_rad.is_some_and(|th| e <= th) {
             return TrialDecision::Converged;
         }
+        if failure.is_some() && self.best.is_none() {
+            // Nothing to roll back to: the initial tables themselves fail.
+            tracing::warn!(
+                iteration = k,
+                reason = failure.as_deref().unwrap_or(""),
+                "the first trials failed: stopping"
+            );
+            self.rollbacks.push(RollbackEvent {
+                iteration: k,
+                e_rad: e,
+                best_iteration: 0,
+                best_e_rad: f64::NAN,
+                gain_scale: self.gain_scale,
+                reason: failure.unwrap_or_default(),
+            });
+            return TrialDecision::Diverged;
+        }
         let reason = failure.or_else(|| self.divergence_reason(k, e));
         let decision = match (reason, next) {
             (Some(reason), _) if self.guard.enabled || !e.is_finite() => {
@@ -297,6 +314,16 @@ mod tests {
             );
         }
         assert_eq!(s.record_failure("blew up".into()), TrialDecision::Diverged);
+    }
+
+    #[test]
+    fn failure_before_any_success_stops_at_once() {
+        let mut s = session(100);
+        assert_eq!(
+            s.record_failure("blew up at t = 0.1 s".into()),
+            TrialDecision::Diverged
+        );
+        assert_eq!(s.rollbacks().len(), 1);
     }
 
     #[test]

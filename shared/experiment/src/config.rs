@@ -712,10 +712,12 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
             r,
             cs.stiffness.as_ref().map(|_| &stiffness),
         );
-        if cases.iter().any(|c: &Case| c.name == name) {
+        if cases.iter().any(|c: &Case| {
+            c.name == name || crate::output::slug(&c.name) == crate::output::slug(&name)
+        }) {
             return Err(cx.err(
                 format!("{field}.name"),
-                format!("duplicate case name `{name}`"),
+                format!("duplicate case name `{name}` (names must differ in letters and digits: they name the output folders)"),
             ));
         }
         cases.push(Case { name, r, stiffness });
@@ -757,13 +759,46 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     // Identification.
     let id = &spec.identification;
     cx.positive("identification.step_rad", id.step_rad)?;
-    cx.positive("identification.settle_s", id.settle_s)?;
-    cx.positive("identification.record_s", id.record_s)?;
+    if !(id.settle_s >= 10.0 * period) {
+        return Err(cx.err(
+            "identification.settle_s",
+            format!(
+                "must cover at least 10 control periods ({} s), got {}",
+                10.0 * period,
+                id.settle_s
+            ),
+        ));
+    }
+    if !(id.record_s >= 100.0 * period) {
+        return Err(cx.err(
+            "identification.record_s",
+            format!(
+                "must cover at least 100 control periods ({} s), got {}",
+                100.0 * period,
+                id.record_s
+            ),
+        ));
+    }
 
     // Impact.
     let impact = match &spec.impact {
         None => None,
         Some(im) => {
+            if im.link != 0 {
+                return Err(cx.err(
+                    "impact.link",
+                    format!("the bar is radial about the base joint, so only link 0 can meet it (got link {})", im.link),
+                ));
+            }
+            if im.probe_m > spec.robot.joints[0].link_length_m {
+                return Err(cx.err(
+                    "impact.probe_m",
+                    format!(
+                        "{} m lies beyond the end of link 0 ({} m)",
+                        im.probe_m, spec.robot.joints[0].link_length_m
+                    ),
+                ));
+            }
             if im.link >= n {
                 return Err(cx.err(
                     "impact.link",
@@ -800,6 +835,12 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
                         ),
                     )
                 })?;
+            if nominal_contact == 0 {
+                return Err(cx.err(
+                    "impact.contact_angle_rad",
+                    format!("the link starts at or past the bar ({} rad): place the bar ahead of the start pose", im.contact_angle_rad),
+                ));
+            }
             Some(Impact {
                 wall,
                 substeps: im.substeps,

@@ -120,7 +120,8 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         let n = case.references.len();
         let len = case.last_trial.logs.first().map_or(0, |l| l.len());
         let t = result.t_s[..len].to_vec();
-        for i in 0..n {
+        // A case whose every trial failed has no trace to plot.
+        for i in (0..n).filter(|_| len > 0) {
             let mut tracking = vec![Series {
                 label: "qhat".into(),
                 x: t.clone(),
@@ -128,16 +129,18 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
             }];
             if let Some(log) = case.first_trial.logs.get(i) {
                 tracking.push(Series {
-                    label: "q, trial 1".into(),
+                    label: format!("q, trial {}", case.first_trial.iteration),
                     x: t.clone(),
                     y: log.q.clone(),
                 });
             }
-            tracking.push(Series {
-                label: format!("q, trial {}", case.iterations),
-                x: t.clone(),
-                y: case.last_trial.logs[i].q.clone(),
-            });
+            if let Some(log) = case.last_trial.logs.get(i) {
+                tracking.push(Series {
+                    label: format!("q, trial {}", case.last_trial.iteration),
+                    x: t.clone(),
+                    y: log.q.clone(),
+                });
+            }
             render(
                 &Figure {
                     title: format!(

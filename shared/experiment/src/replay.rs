@@ -111,6 +111,12 @@ pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
                 format!("needs {n} values (one per joint), got {}", q.len()),
             ))
         }
+        Some(q) if q.iter().any(|v| !v.is_finite()) => {
+            return Err(cx.err(
+                "simulation.initial_position_rad",
+                "must hold finite numbers",
+            ))
+        }
         Some(q) => q,
         None => vec![0.0; n],
     };

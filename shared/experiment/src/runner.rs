@@ -38,14 +38,18 @@ impl Progress for Quiet {}
 /// One trial's samples of all joints (measured unless noted).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct TrialTrace {
+    /// The trial's number (1-based; 0 outside learning).
+    pub iteration: usize,
     pub t_s: Vec<f64>,
     pub logs: Vec<TrialLog>,
     /// The feedforward part of each joint's command, rad.
     pub feedforward: Vec<Vec<f64>>,
     /// The simulator's true positions, rad.
     pub q_true: Vec<Vec<f64>>,
-    /// Total contact force, N.
+    /// Largest total contact force over each control period `[t_j, t_j+1)`, N.
     pub contact_force_n: Vec<f64>,
+    /// Ticks on which the deflection limiter changed a command.
+    pub clamped_ticks: u64,
 }
 
 /// What the controller of one joint was built from.
@@ -59,6 +63,12 @@ pub struct JointReport {
     pub true_damping_nms_per_rad: f64,
     pub delta_nm_per_rad: f64,
     pub checks: ConvergenceChecks,
+    /// Identified over true inertia (1 when the model is the simulator's own).
+    pub inertia_ratio: f64,
+    /// Condition (21) evaluated with the simulator's inertia instead of the model's:
+    /// `max_t |1 - K_doff sigma / I_true|`; above 1, the learning law is not guaranteed to converge
+    /// on the real joint.
+    pub offline_check_on_true_inertia: f64,
 }
 
 /// Why learning stopped.
@@ -95,6 +105,9 @@ pub struct CaseResult {
     pub diverged: bool,
     pub rolled_back: Vec<RollbackEvent>,
     pub best_iteration: usize,
+    /// Control ticks, over all trials and joints, on which the deflection limiter changed a
+    /// command (the learning law then learns from the applied value).
+    pub deflection_limited_ticks: u64,
     pub wall_time_s: f64,
     #[serde(skip)]
     pub first_trial: TrialTrace,
@@ -116,7 +129,10 @@ pub struct ImpactResult {
     pub controller: String,
     #[serde(rename = "R")]
     pub r: Option<f64>,
+    /// Largest force during the trial (over the integrator's substeps), N.
     pub peak_force_n: f64,
+    /// Largest force during the hold phase, N.
+    pub hold_peak_force_n: f64,
     /// Mean over a window common to all controllers, from the time the reference reaches the bar
     /// (`window_start_s`) to the end of the trial, N.
     pub mean_force_n: f64,
@@ -205,9 +221,13 @@ fn run_trial(
     d: &[Vec<f64>],
     len: usize,
     record_truth: bool,
+    episode: u64,
 ) -> Result<TrialTrace, SimError> {
     let n = q0.len();
     rig.plant.reset(q0)?;
+    for s in rig.sensors.iter_mut() {
+        s.reseed(episode);
+    }
     let mut meas: Vec<(f64, f64)> = rig
         .sensors
         .iter_mut()
@@ -215,11 +235,13 @@ fn run_trial(
         .map(|(s, &q)| s.reset(q))
         .collect();
     let mut trace = TrialTrace {
+        iteration: 0,
         t_s: Vec::new(),
         logs: (0..n).map(|_| TrialLog::with_capacity(len)).collect(),
         feedforward: (0..n).map(|_| Vec::with_capacity(len)).collect(),
         q_true: (0..n).map(|_| Vec::with_capacity(len)).collect(),
         contact_force_n: Vec::new(),
+        clamped_ticks: 0,
     };
     let (mut r, mut dj) = (vec![0.0; n], vec![0.0; n]);
     for j in 0..len {
@@ -231,14 +253,23 @@ fn run_trial(
             trace.feedforward[i].push(controllers[i].feedforward(j));
             trace.q_true[i].push(rig.plant.positions()[i]);
         }
-        if record_truth {
-            trace.contact_force_n.push(rig.plant.contact_force_n());
-        }
         rig.plant.step(&r, &dj)?;
+        if let Some(applied) = rig.plant.applied_references() {
+            // Learn from what reached the actuator, not from a command a safety limit changed.
+            for i in 0..n {
+                if let Some(last) = trace.logs[i].r.last_mut() {
+                    *last = applied[i];
+                }
+            }
+        }
+        if record_truth {
+            trace.contact_force_n.push(rig.plant.peak_contact_force_n());
+        }
         for i in 0..n {
             meas[i] = rig.sensors[i].measure(rig.plant.positions()[i]);
         }
     }
+    trace.clamped_ticks = rig.plant.clamped_ticks();
     Ok(trace)
 }
 
@@ -257,8 +288,11 @@ fn identify(
     // Hold with r = q0, measure the rest deflection, correct r once so the rest pose is near q0.
     let mut r_hold = q0.clone();
     let mut delta = vec![0.0; n];
-    for _pass in 0..2 {
+    for pass in 0..2u64 {
         rig.plant.reset(&q0).map_err(sim_err("identification"))?;
+        for s in rig.sensors.iter_mut() {
+            s.reseed(u64::MAX - pass);
+        }
         let mut q_meas = vec![0.0; n];
         let mut avg = vec![0.0; n];
         let tail = (settle / 5).max(1);
@@ -286,7 +320,10 @@ fn identify(
             let spring = &e.chain.joints[i].spring;
             let x = spring
                 .deflection_for_torque(-delta[i], d0[i])
-                .unwrap_or(0.0);
+                .map_err(|source| RunError::Control {
+                    case: "identification".into(),
+                    source: ControlError::Spring { joint: i, source },
+                })?;
             r_hold[i] = q0[i] - x;
         }
     }
@@ -300,6 +337,7 @@ fn identify(
         }
         let mut r_step = r_hold.clone();
         r_step[i] += e.identification.step_rad;
+        rig.sensors[i].reseed(u64::MAX - 10 - i as u64);
         rig.sensors[i].reset(rig.plant.positions()[i]);
         let mut q = Vec::with_capacity(record);
         q.push(rig.sensors[i].reset(rig.plant.positions()[i]).0);
@@ -443,6 +481,7 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
     );
     let mut first_trial = None;
     let mut last_trial = TrialTrace::default();
+    let mut limited = 0u64;
     let stop_reason = loop {
         let k = session.next_iteration();
         let _span = tracing::debug_span!("trial", case = %case.name, k).entered();
@@ -456,8 +495,17 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 }) as Box<dyn JointController>
             })
             .collect();
-        let decision = match run_trial(&mut rig, &mut controllers, &q0, &d, e.grid.len, false) {
-            Ok(trace) => {
+        let decision = match run_trial(
+            &mut rig,
+            &mut controllers,
+            &q0,
+            &d,
+            e.grid.len,
+            false,
+            k as u64,
+        ) {
+            Ok(mut trace) => {
+                trace.iteration = k;
                 let per: Vec<f64> = (0..n)
                     .map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q))
                     .collect();
@@ -501,6 +549,7 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 if first_trial.is_none() {
                     first_trial = Some(trace.clone());
                 }
+                limited += trace.clamped_ticks;
                 last_trial = trace;
                 session.record(ek, next)
             }
@@ -538,6 +587,13 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
             true_damping_nms_per_rad: truth[i].damping_nms_per_rad,
             delta_nm_per_rad: deltas[i],
             checks: gains[i].checks,
+            inertia_ratio: models[i].inertia_kg_m2 / truth[i].inertia_kg_m2,
+            offline_check_on_true_inertia: gains[i]
+                .kd_off
+                .iter()
+                .zip(&gains[i].sigma)
+                .map(|(kd, s)| (1.0 - kd * s / truth[i].inertia_kg_m2).abs())
+                .fold(0.0, f64::max),
         })
         .collect();
     let result = CaseResult {
@@ -548,11 +604,14 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
         joints,
         iterations: es.len(),
         converged: stop_reason == StopReason::Threshold
-            || (stop_reason != StopReason::Diverged && plateaued(&es, 10, 0.05)),
+            || (stop_reason != StopReason::Diverged
+                && plateaued(&es, 10, 0.05)
+                && es.last().is_some_and(|last| *last <= 0.5 * es[0])),
         stop_reason,
         diverged: stop_reason == StopReason::Diverged,
         rolled_back: session.rollbacks().to_vec(),
         best_iteration: session.best().map_or(0, |(k, _)| k),
+        deflection_limited_ticks: limited,
         e: es,
         e_per_joint: e_joint,
         e_true,
@@ -642,7 +701,7 @@ fn run_impact(
                 }) as Box<dyn JointController>
             })
             .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true)
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 1_000_000)
             .map_err(sim_err(format!("impact under `{}`", case.name)))?;
         let clamped = rig.plant.clamped_ticks();
         out.push(impact_result(
@@ -664,7 +723,7 @@ fn run_impact(
                 Box::new(PiiController::paper(&refs[i], e.grid.dt_s)) as Box<dyn JointController>
             })
             .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true)
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 2_000_000)
             .map_err(sim_err("impact under PII"))?;
         let clamped = rig.plant.clamped_ticks();
         out.push(impact_result(
@@ -705,7 +764,8 @@ fn impact_result(
     ImpactResult {
         controller,
         r,
-        peak_force_n: force.iter().copied().fold(0.0, f64::max),
+        peak_force_n: force[..end].iter().copied().fold(0.0, f64::max),
+        hold_peak_force_n: force[end..].iter().copied().fold(0.0, f64::max),
         mean_force_n: mean(&force[start..end]),
         window_start_s: start as f64 * dt,
         hold_mean_force_n: mean(&force[end..]),
@@ -762,8 +822,16 @@ impl<'e> TrialBench<'e> {
                 }) as Box<dyn JointController>
             })
             .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &self.d, e.grid.len, false)
-            .map_err(sim_err("bench trial"))?;
+        let trace = run_trial(
+            &mut rig,
+            &mut controllers,
+            &q0,
+            &self.d,
+            e.grid.len,
+            false,
+            0,
+        )
+        .map_err(sim_err("bench trial"))?;
         let per: Vec<f64> = (0..e.dof())
             .map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q))
             .collect();

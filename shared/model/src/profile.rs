@@ -219,21 +219,21 @@ impl CubicSpline {
     /// Value and derivatives at `t`.
     pub fn eval(&self, t: f64) -> ProfilePoint {
         let n = self.t.len();
-        if t <= self.t[0] {
+        if t < self.t[0] {
             return ProfilePoint {
                 value: self.y[0],
                 rate: 0.0,
                 accel: 0.0,
             };
         }
-        if t >= self.t[n - 1] {
+        if t > self.t[n - 1] {
             return ProfilePoint {
                 value: self.y[n - 1],
                 rate: 0.0,
                 accel: 0.0,
             };
         }
-        let i = self.t.partition_point(|&ti| ti <= t) - 1;
+        let i = (self.t.partition_point(|&ti| ti <= t).max(1) - 1).min(n - 2);
         let h = self.t[i + 1] - self.t[i];
         let a = (self.t[i + 1] - t) / h;
         let b = (t - self.t[i]) / h;

@@ -47,10 +47,10 @@ impl SensorConfig {
 
     /// Checks the settings, naming the offending field.
     pub fn validate(&self) -> Result<(), SensorError> {
-        if self.encoder_bits > 32 {
+        if self.encoder_bits > 31 {
             return Err(SensorError::Invalid {
                 field: "encoder_bits",
-                expected: "0..=32",
+                expected: "0..=31",
             });
         }
         if !(self.velocity_cutoff_hz.is_finite() && self.velocity_cutoff_hz >= 0.0) {
@@ -73,7 +73,7 @@ impl SensorConfig {
         if self.encoder_bits == 0 {
             0.0
         } else {
-            std::f64::consts::TAU / f64::from(2u32.pow(self.encoder_bits.min(31)))
+            std::f64::consts::TAU / f64::from(2u32.pow(self.encoder_bits))
         }
     }
 }
@@ -106,6 +106,8 @@ pub struct JointSensor {
     alpha: f64,
     dt_s: f64,
     noise: Option<Normal<f64>>,
+    seed: u64,
+    joint: u64,
     rng: ChaCha8Rng,
     prev_q: f64,
     velocity: f64,
@@ -127,6 +129,8 @@ impl JointSensor {
             alpha,
             dt_s,
             noise,
+            seed: config.seed,
+            joint: joint as u64,
             rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(joint as u64)),
             prev_q: 0.0,
             velocity: 0.0,
@@ -143,6 +147,15 @@ impl JointSensor {
         } else {
             q
         }
+    }
+
+    /// Restarts the noise sequence for `episode` (e.g. a trial number), so that the noise of a
+    /// trial depends only on the seed, the episode and the joint, not on what ran before.
+    pub fn reseed(&mut self, episode: u64) {
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.seed ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        rng.set_stream(self.joint);
+        self.rng = rng;
     }
 
     /// Starts a trial with the joint at rest at `q_true`; returns the first measurement
@@ -208,6 +221,28 @@ mod tests {
             (0..50).map(|_| s.measure(0.1).0).collect::<Vec<_>>()
         };
         assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn reseeding_makes_episodes_independent_of_history() {
+        let c = SensorConfig {
+            position_noise_rad: 1e-3,
+            seed: 7,
+            ..Default::default()
+        };
+        let mut a = JointSensor::new(&c, 0, 1e-3);
+        let mut b = JointSensor::new(&c, 0, 1e-3);
+        for _ in 0..123 {
+            a.measure(0.1);
+        }
+        a.reseed(5);
+        b.reseed(5);
+        let xa: Vec<f64> = (0..20).map(|_| a.measure(0.1).0).collect();
+        let xb: Vec<f64> = (0..20).map(|_| b.measure(0.1).0).collect();
+        assert_eq!(xa, xb);
+        b.reseed(6);
+        let xc: Vec<f64> = (0..20).map(|_| b.measure(0.1).0).collect();
+        assert_ne!(xa, xc);
     }
 
     #[test]

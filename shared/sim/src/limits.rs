@@ -85,6 +85,12 @@ impl<P: Plant + ?Sized> Plant for DeflectionLimiter<P> {
     fn contact_force_n(&self) -> f64 {
         self.inner.contact_force_n()
     }
+    fn peak_contact_force_n(&self) -> f64 {
+        self.inner.peak_contact_force_n()
+    }
+    fn applied_references(&self) -> Option<&[f64]> {
+        Some(&self.buf)
+    }
     fn set_walls(&mut self, walls: Vec<Wall>) -> Result<(), SimError> {
         self.inner.set_walls(walls)
     }

@@ -32,6 +32,15 @@ pub trait Plant: Send + std::fmt::Debug {
     fn velocities(&self) -> &[f64];
     /// Total normal force of all contacts at the end of the last step, N.
     fn contact_force_n(&self) -> f64;
+    /// The largest total normal force over the substeps of the last step, N.
+    fn peak_contact_force_n(&self) -> f64 {
+        self.contact_force_n()
+    }
+    /// The motor references that reached the actuator in the last step, when a decorator may
+    /// have changed them (`None`: as commanded).
+    fn applied_references(&self) -> Option<&[f64]> {
+        None
+    }
     /// Replaces the obstacles.
     fn set_walls(&mut self, walls: Vec<Wall>) -> Result<(), SimError>;
     /// Rigid-body inverse dynamics `M(q) q'' + C(q, q') q' + G(q)` (N·m), e.g. to check that a
@@ -88,6 +97,7 @@ struct ChainPlant<const N: usize> {
     substeps: usize,
     walls: Vec<Wall>,
     contact_force: f64,
+    peak_contact_force: f64,
 }
 
 impl<const N: usize> ChainPlant<N> {
@@ -101,6 +111,7 @@ impl<const N: usize> ChainPlant<N> {
             substeps,
             walls: Vec::new(),
             contact_force: 0.0,
+            peak_contact_force: 0.0,
         }
     }
 
@@ -149,10 +160,34 @@ impl<const N: usize> ChainPlant<N> {
             tau += tc;
             force = f;
         }
-        let chol = m
-            .cholesky()
-            .ok_or(SimError::SingularMassMatrix { t_s: self.t })?;
-        Ok((chol.solve(&tau), force))
+        let Some(chol) = m.cholesky() else {
+            // A non-finite state reaches the mass matrix first: name the joint.
+            return Err(self
+                .non_finite(q, qd)
+                .unwrap_or(SimError::SingularMassMatrix { t_s: self.t }));
+        };
+        let qdd = chol.solve(&tau);
+        if let Some(i) = (0..N).find(|&i| !qdd[i].is_finite()) {
+            return Err(SimError::Diverged {
+                t_s: self.t,
+                joint: i,
+                q: q[i],
+                qd: qd[i],
+            });
+        }
+        Ok((qdd, force))
+    }
+
+    /// The first joint whose position or velocity is not finite, as an error.
+    fn non_finite(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> Option<SimError> {
+        (0..N)
+            .find(|&i| !(q[i].is_finite() && qd[i].is_finite()))
+            .map(|i| SimError::Diverged {
+                t_s: self.t,
+                joint: i,
+                q: q[i],
+                qd: qd[i],
+            })
     }
 
     fn check(&self) -> Result<(), SimError> {
@@ -195,6 +230,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
         self.qd = SVector::zeros();
         self.t = 0.0;
         self.contact_force = 0.0;
+        self.peak_contact_force = 0.0;
         self.check()
     }
 
@@ -210,6 +246,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
         let d: [f64; N] = std::array::from_fn(|i| d[i]);
         let h = self.dt / self.substeps as f64;
         let (mut q, mut qd) = (self.q, self.qd);
+        let mut peak = 0.0_f64;
         for _ in 0..self.substeps {
             let (a1, _) = self.accel(&q, &qd, &r, &d)?;
             let (q2, v2) = (q + qd * (0.5 * h), qd + a1 * (0.5 * h));
@@ -220,6 +257,10 @@ impl<const N: usize> Plant for ChainPlant<N> {
             let (a4, _) = self.accel(&q4, &v4, &r, &d)?;
             q += (qd + v2 * 2.0 + v3 * 2.0 + v4) * (h / 6.0);
             qd += (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+            if !self.walls.is_empty() {
+                let k = self.chain.kinematics(&q);
+                peak = peak.max(self.contact(&k, &qd).1);
+            }
         }
         self.q = q;
         self.qd = qd;
@@ -229,6 +270,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
             let k = self.chain.kinematics(&self.q);
             self.contact_force = self.contact(&k, &self.qd).1;
         }
+        self.peak_contact_force = peak;
         Ok(())
     }
 
@@ -242,6 +284,10 @@ impl<const N: usize> Plant for ChainPlant<N> {
 
     fn contact_force_n(&self) -> f64 {
         self.contact_force
+    }
+
+    fn peak_contact_force_n(&self) -> f64 {
+        self.peak_contact_force
     }
 
     fn set_walls(&mut self, walls: Vec<Wall>) -> Result<(), SimError> {
