@@ -239,3 +239,37 @@ fn identification_windows_are_validated() {
     );
     assert!(err.contains("identification.record_s"), "{err}");
 }
+
+#[test]
+fn stiffness_schedule_validates_and_runs() {
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text = text
+        .replacen(
+            "stiffness = [{ kind = \"constant\", value = 0.0 }]",
+            "stiffness = [{ kind = \"schedule\", blend_s = 0.2, levels = [{ until_s = 0.5, value = 0.3 }, { until_s = 1.5, value = 0.0 }, { value = 0.3 }] }]",
+            1,
+        )
+        .replacen("max_iterations = 100", "max_iterations = 5", 1);
+    let text = text.split("[impact]").next().unwrap().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "sched.toml", &text);
+    let out = dir.path().join("out");
+    let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let trial = std::fs::read_to_string(out.join("cases/R1/trial_first.csv")).unwrap();
+    let d: Vec<f64> = trial
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next_back().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(d[0], 0.3);
+    assert!(d[1000].abs() < 1e-12 && (d[1999] - 0.3).abs() < 1e-12);
+    // Overlapping transitions are rejected with the field named.
+    let bad = text.replacen("until_s = 1.5", "until_s = 0.6", 1);
+    let cfg = write(dir.path(), "bad.toml", &bad);
+    let err = stderr(&pliant(&["check", &cfg]));
+    assert!(
+        err.contains("task.stiffness[0].levels") && err.contains("blend"),
+        "{err}"
+    );
+}

@@ -53,6 +53,20 @@ pub enum ProfileSpec {
     /// A CSV file with a header: the time column `t_s` and the value column `column` (relative
     /// paths are relative to the config file). Interpolated by a natural cubic spline.
     Table { path: PathBuf, column: String },
+    /// Piecewise-constant levels joined by C2 smoothstep transitions of `blend_s` (for stiffness
+    /// inputs: stiff while positioning, soft while passing obstacles).
+    Schedule {
+        levels: Vec<LevelSpec>,
+        blend_s: f64,
+    },
+}
+
+/// `{ until_s = .., value = .. }`: a schedule level (the last one's `until_s` may be omitted).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LevelSpec {
+    pub until_s: Option<f64>,
+    pub value: f64,
 }
 
 fn default_period() -> f64 {
@@ -479,6 +493,29 @@ impl<'a> Ctx<'a> {
                 phase_rad: finite("phase_rad", *phase_rad)?,
                 offset: finite("offset", *offset)?,
             },
+            ProfileSpec::Schedule { levels, blend_s } => {
+                let levels = levels
+                    .iter()
+                    .enumerate()
+                    .map(|(k, l)| match (l.until_s, k + 1 == levels.len()) {
+                        (Some(until_s), _) => Ok(pliant_planner::StiffnessLevel {
+                            until_s,
+                            d_rad: l.value,
+                        }),
+                        (None, true) => Ok(pliant_planner::StiffnessLevel {
+                            until_s: f64::INFINITY,
+                            d_rad: l.value,
+                        }),
+                        (None, false) => Err(self.err(
+                            format!("{field}.levels[{k}].until_s"),
+                            "missing (only the last level may omit it)",
+                        )),
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                let schedule = pliant_planner::StiffnessSchedule::new(levels, *blend_s, 1.0)
+                    .map_err(|e| self.err(format!("{field}.levels"), e.to_string()))?;
+                return Ok(schedule.sample(grid));
+            }
             ProfileSpec::Table { path, column } => {
                 let path = if path.is_relative() {
                     self.file.parent().unwrap_or(Path::new(".")).join(path)
