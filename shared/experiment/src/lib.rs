@@ -9,7 +9,10 @@ pub mod config;
 pub use config::{load, ConfigError, Experiment};
 pub mod runner;
 
-pub use runner::{run, CaseResult, ImpactResult, Progress, Quiet, RunError, RunResult, TrialBench};
+pub use runner::{
+    run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult,
+    TrialBench, TrialError, TrialExecutor, TrialPlan, TrialTrace,
+};
 pub mod output;
 
 pub use output::{write_outputs, SUMMARY_SCHEMA_VERSION};

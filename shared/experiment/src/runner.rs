@@ -20,6 +20,12 @@ pub enum RunError {
     Control { case: String, source: ControlError },
     #[error("{stage}: {source}")]
     Sim { stage: String, source: SimError },
+    #[error("case `{case}`, trial {trial}: {message}")]
+    Trial {
+        case: String,
+        trial: usize,
+        message: String,
+    },
 }
 
 /// Progress reports, e.g. for a progress bar.
@@ -164,10 +170,21 @@ pub struct RunResult {
 
 /// Runs every case of `e`, then the impact phase.
 pub fn run(e: &Experiment, progress: &dyn Progress) -> Result<RunResult, RunError> {
+    let mut executor = InProcess::new(e)?;
+    run_with(e, progress, &mut executor)
+}
+
+/// Runs every case of `e` with the learning trials executed by `executor` (in process, or over
+/// a transport by the learner service), then the impact phase in process.
+pub fn run_with(
+    e: &Experiment,
+    progress: &dyn Progress,
+    executor: &mut dyn TrialExecutor,
+) -> Result<RunResult, RunError> {
     let start = Instant::now();
     let mut cases = Vec::with_capacity(e.cases.len());
-    for case in &e.cases {
-        cases.push(run_case(e, case, progress)?);
+    for (index, case) in e.cases.iter().enumerate() {
+        cases.push(run_case(e, index, case, progress, executor)?);
     }
     let impact = match &e.impact {
         Some(im) => run_impact(e, im, &cases, progress)?,
@@ -186,6 +203,89 @@ pub fn run(e: &Experiment, progress: &dyn Progress) -> Result<RunResult, RunErro
 fn sim_err(stage: impl Into<String>) -> impl FnOnce(SimError) -> RunError {
     let stage = stage.into();
     move |source| RunError::Sim { stage, source }
+}
+
+/// What one learning trial needs: the case's fixed design and this trial's tables.
+#[derive(Debug, Clone, Copy)]
+pub struct TrialPlan<'a> {
+    pub case: &'a str,
+    pub case_index: usize,
+    /// 1-based trial number.
+    pub trial: usize,
+    /// `r_ff^k` per joint, rad.
+    pub tables: &'a [Vec<f64>],
+    pub gains: &'a [JointGains],
+    pub references: &'a [SampledProfile],
+    /// `d_i` per joint and sample, rad.
+    pub stiffness: &'a [Vec<f64>],
+    /// Start pose, rad.
+    pub q0: &'a [f64],
+    pub dt_s: f64,
+}
+
+/// Why a trial produced no trace.
+#[derive(Debug, thiserror::Error)]
+pub enum TrialError {
+    /// The plant blew up: a diverging trial (the guard rolls back).
+    #[error(transparent)]
+    Diverged(SimError),
+    /// Anything else: the run stops.
+    #[error("{0}")]
+    Fatal(String),
+}
+
+/// Executes learning trials: [`InProcess`] on the simulator, or a transport to agents and a plant.
+pub trait TrialExecutor {
+    /// Runs one trial with `plan.tables` and returns what the joints logged.
+    fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError>;
+}
+
+/// Trials on the in-process simulator (with its sensors and the deflection limiter).
+pub struct InProcess {
+    rig: Rig,
+}
+
+impl std::fmt::Debug for InProcess {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("InProcess").finish_non_exhaustive()
+    }
+}
+
+impl InProcess {
+    pub fn new(e: &Experiment) -> Result<Self, RunError> {
+        Ok(Self {
+            rig: Rig::new(e, e.substeps)?,
+        })
+    }
+}
+
+impl TrialExecutor for InProcess {
+    fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError> {
+        let n = plan.q0.len();
+        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
+            .map(|i| {
+                Box::new(OnlineLaw {
+                    table: &plan.tables[i],
+                    gains: &plan.gains[i],
+                    qhat: &plan.references[i],
+                }) as Box<dyn JointController>
+            })
+            .collect();
+        let len = plan.references.first().map_or(0, |r| r.len());
+        run_trial(
+            &mut self.rig,
+            &mut controllers,
+            plan.q0,
+            plan.stiffness,
+            len,
+            false,
+            plan.trial as u64,
+        )
+        .map_err(|err| match err {
+            err @ SimError::Diverged { .. } => TrialError::Diverged(err),
+            other => TrialError::Fatal(other.to_string()),
+        })
+    }
 }
 
 /// A simulated robot with its sensors.
@@ -403,8 +503,7 @@ fn design_all(
     models: &[JointModel],
     d: &[Vec<f64>],
     r: f64,
-    case: &str,
-) -> Result<Vec<JointGains>, RunError> {
+) -> Result<Vec<JointGains>, ControlError> {
     let settings = GainSettings { r, ..e.gains };
     (0..e.dof())
         .map(|i| {
@@ -416,15 +515,17 @@ fn design_all(
                 e.grid.dt_s,
                 &settings,
             )
-            .map_err(|source| RunError::Control {
-                case: case.into(),
-                source,
-            })
         })
         .collect()
 }
 
-fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<CaseResult, RunError> {
+fn run_case(
+    e: &Experiment,
+    case_index: usize,
+    case: &Case,
+    progress: &dyn Progress,
+    executor: &mut dyn TrialExecutor,
+) -> Result<CaseResult, RunError> {
     let start = Instant::now();
     let n = e.dof();
     let mut rig = Rig::new(e, e.substeps)?;
@@ -442,10 +543,7 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
         RChoice::Fixed(r) => r,
         RChoice::Budget(budget) => {
             let (r, _) = smallest_r_for_delta(budget, |r| {
-                let g = design_all(e, &models, &d, r, &case.name).map_err(|err| match err {
-                    RunError::Control { source, .. } => source,
-                    RunError::Sim { .. } => unreachable!("gain design does not simulate"),
-                })?;
+                let g = design_all(e, &models, &d, r)?;
                 Ok(g.iter().map(|g| g.delta_nm_per_rad).fold(0.0, f64::max))
             })
             .map_err(|source| RunError::Control {
@@ -459,7 +557,10 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
             r
         }
     };
-    let gains = design_all(e, &models, &d, r, &case.name)?;
+    let gains = design_all(e, &models, &d, r).map_err(|source| RunError::Control {
+        case: case.name.clone(),
+        source,
+    })?;
     for (i, g) in gains.iter().enumerate() {
         if !g.checks.hold() {
             tracing::warn!(case = %case.name, joint = i, online = g.checks.online_max, offline = g.checks.offline_max, "convergence conditions (16)/(21) do not hold");
@@ -486,24 +587,18 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
         let k = session.next_iteration();
         let _span = tracing::debug_span!("trial", case = %case.name, k).entered();
         let tables = session.tables().to_vec();
-        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
-            .map(|i| {
-                Box::new(OnlineLaw {
-                    table: &tables[i],
-                    gains: &gains[i],
-                    qhat: &e.references[i],
-                }) as Box<dyn JointController>
-            })
-            .collect();
-        let decision = match run_trial(
-            &mut rig,
-            &mut controllers,
-            &q0,
-            &d,
-            e.grid.len,
-            false,
-            k as u64,
-        ) {
+        let plan = TrialPlan {
+            case: &case.name,
+            case_index,
+            trial: k,
+            tables: &tables,
+            gains: &gains,
+            references: &e.references,
+            stiffness: &d,
+            q0: &q0,
+            dt_s: e.grid.dt_s,
+        };
+        let decision = match executor.run(&plan) {
             Ok(mut trace) => {
                 trace.iteration = k;
                 let per: Vec<f64> = (0..n)
@@ -553,7 +648,7 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 last_trial = trace;
                 session.record(ek, next)
             }
-            Err(err @ SimError::Diverged { .. }) => {
+            Err(TrialError::Diverged(err)) => {
                 es.push(f64::NAN);
                 e_true.push(f64::NAN);
                 rms.push(f64::NAN);
@@ -564,11 +659,12 @@ fn run_case(e: &Experiment, case: &Case, progress: &dyn Progress) -> Result<Case
                 progress.iteration(&case.name, k, f64::NAN);
                 session.record_failure(err.to_string())
             }
-            Err(err) => {
-                return Err(RunError::Sim {
-                    stage: format!("case `{}`, trial {k}", case.name),
-                    source: err,
-                })
+            Err(TrialError::Fatal(message)) => {
+                return Err(RunError::Trial {
+                    case: case.name.clone(),
+                    trial: k,
+                    message,
+                });
             }
         };
         match decision {
@@ -799,7 +895,10 @@ impl<'e> TrialBench<'e> {
             RChoice::Fixed(r) => r,
             RChoice::Budget(_) => 1.0,
         };
-        let gains = design_all(e, &models, &d, r, &case.name)?;
+        let gains = design_all(e, &models, &d, r).map_err(|source| RunError::Control {
+            case: case.name.clone(),
+            source,
+        })?;
         Ok(Self {
             e,
             rig_substeps: e.substeps,

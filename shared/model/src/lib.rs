@@ -14,5 +14,5 @@ pub mod sensor;
 pub mod spring;
 
 pub use profile::{CubicSpline, Grid, Profile, ProfilePoint, SampledProfile, TableError};
-pub use sensor::{JointSensor, SensorConfig, SensorError};
+pub use sensor::{Encoder, JointSensor, SensorConfig, SensorError, VelocityFilter};
 pub use spring::{LinearSpring, QbmoveSpring, Spring, SpringError, SpringModel};

@@ -99,45 +99,34 @@ pub enum SensorError {
     },
 }
 
-/// One joint's encoder and velocity estimator, stateful across ticks of a trial.
+/// A joint's position encoder: optional seeded Gaussian noise, then quantisation. It lives where
+/// the hardware is (the plant node in a fleet).
 #[derive(Debug, Clone)]
-pub struct JointSensor {
+pub struct Encoder {
     step_rad: f64,
-    alpha: f64,
-    dt_s: f64,
     noise: Option<Normal<f64>>,
     seed: u64,
     joint: u64,
     rng: ChaCha8Rng,
-    prev_q: f64,
-    velocity: f64,
 }
 
-impl JointSensor {
-    /// The sensor of joint `joint` sampled every `dt_s` seconds.
-    pub fn new(config: &SensorConfig, joint: usize, dt_s: f64) -> Self {
-        let alpha = if config.velocity_cutoff_hz > 0.0 {
-            let wc = std::f64::consts::TAU * config.velocity_cutoff_hz;
-            dt_s * wc / (1.0 + dt_s * wc)
-        } else {
-            1.0
-        };
+impl Encoder {
+    /// The encoder of joint `joint`.
+    pub fn new(config: &SensorConfig, joint: usize) -> Self {
         let noise = (config.position_noise_rad > 0.0)
             .then(|| Normal::new(0.0, config.position_noise_rad).expect("validated std dev"));
         Self {
             step_rad: config.resolution_rad(),
-            alpha,
-            dt_s,
             noise,
             seed: config.seed,
             joint: joint as u64,
             rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(joint as u64)),
-            prev_q: 0.0,
-            velocity: 0.0,
         }
     }
 
-    fn position(&mut self, q_true: f64) -> f64 {
+    /// Reads the encoder at true position `q_true`, rad.
+    #[inline]
+    pub fn read(&mut self, q_true: f64) -> f64 {
         let q = match &self.noise {
             Some(n) => q_true + n.sample(&mut self.rng),
             None => q_true,
@@ -157,23 +146,85 @@ impl JointSensor {
         rng.set_stream(self.joint);
         self.rng = rng;
     }
+}
+
+/// Velocity from measured positions: backward difference through a first-order low-pass. It
+/// lives with the joint's controller (the agent in a fleet).
+#[derive(Debug, Clone)]
+pub struct VelocityFilter {
+    alpha: f64,
+    dt_s: f64,
+    prev_q: f64,
+    velocity: f64,
+}
+
+impl VelocityFilter {
+    /// The filter of `config` at sample period `dt_s`.
+    pub fn new(config: &SensorConfig, dt_s: f64) -> Self {
+        let alpha = if config.velocity_cutoff_hz > 0.0 {
+            let wc = std::f64::consts::TAU * config.velocity_cutoff_hz;
+            dt_s * wc / (1.0 + dt_s * wc)
+        } else {
+            1.0
+        };
+        Self {
+            alpha,
+            dt_s,
+            prev_q: 0.0,
+            velocity: 0.0,
+        }
+    }
+
+    /// Starts at rest at measured position `q`; the velocity estimate is 0.
+    pub fn reset(&mut self, q: f64) -> f64 {
+        self.prev_q = q;
+        self.velocity = 0.0;
+        0.0
+    }
+
+    /// The velocity estimate (rad/s) after the next measured position `q`, one period later.
+    #[inline]
+    pub fn update(&mut self, q: f64) -> f64 {
+        let raw = (q - self.prev_q) / self.dt_s;
+        self.velocity += self.alpha * (raw - self.velocity);
+        self.prev_q = q;
+        self.velocity
+    }
+}
+
+/// One joint's encoder and velocity estimator together, stateful across ticks of a trial (the
+/// in-process runner; a fleet splits them between the plant node and the agent).
+#[derive(Debug, Clone)]
+pub struct JointSensor {
+    encoder: Encoder,
+    filter: VelocityFilter,
+}
+
+impl JointSensor {
+    /// The sensor of joint `joint` sampled every `dt_s` seconds.
+    pub fn new(config: &SensorConfig, joint: usize, dt_s: f64) -> Self {
+        Self {
+            encoder: Encoder::new(config, joint),
+            filter: VelocityFilter::new(config, dt_s),
+        }
+    }
+
+    /// See [`Encoder::reseed`].
+    pub fn reseed(&mut self, episode: u64) {
+        self.encoder.reseed(episode);
+    }
 
     /// Starts a trial with the joint at rest at `q_true`; returns the first measurement
     /// `(q, q')` with `q' = 0`.
     pub fn reset(&mut self, q_true: f64) -> (f64, f64) {
-        let q = self.position(q_true);
-        self.prev_q = q;
-        self.velocity = 0.0;
-        (q, 0.0)
+        let q = self.encoder.read(q_true);
+        (q, self.filter.reset(q))
     }
 
     /// Measures the joint one control period after the previous measurement: `(q, q')` in rad, rad/s.
     pub fn measure(&mut self, q_true: f64) -> (f64, f64) {
-        let q = self.position(q_true);
-        let raw = (q - self.prev_q) / self.dt_s;
-        self.velocity += self.alpha * (raw - self.velocity);
-        self.prev_q = q;
-        (q, self.velocity)
+        let q = self.encoder.read(q_true);
+        (q, self.filter.update(q))
     }
 }
 
