@@ -1,1 +1,251 @@
+//! Pliant's wire contract (see `docs/PROTOCOL.md`): every zenoh key expression ([`keys`]) and
+//! every payload ([`payload`]), with exactly one [`encode`] and one [`decode`].
+//!
+//! Payloads are JSON objects (zenoh encoding `application/json`) carrying `"v"` (the schema
+//! version, [`SCHEMA_VERSION`]) and `"kind"` next to their fields. Decoding is strict: unknown or
+//! missing fields, a wrong kind, another schema version, trailing bytes and arrays of the wrong
+//! length are rejected with an error that says what and, for versions, which side is older.
+//! Numbers are SI units as the field names say; arrays are plain `f64` lists.
 
+pub mod keys;
+pub mod payload;
+
+pub use keys::{KeyError, Keys};
+pub use payload::*;
+
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+/// The version of every payload schema in this crate.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// A payload type: its `"kind"` tag and its own consistency check.
+pub trait Message: Serialize + DeserializeOwned {
+    const KIND: &'static str;
+    /// Checks array lengths and other invariants after parsing.
+    fn check(&self) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+/// Why a payload was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("not a JSON object: {0}")]
+    Syntax(String),
+    #[error("missing or non-integer `v` (schema version)")]
+    NoVersion,
+    #[error("schema version {got} but this build speaks {expected}: the {older} side is older")]
+    Version {
+        got: u64,
+        expected: u32,
+        older: &'static str,
+    },
+    #[error("kind `{got}` where `{expected}` was expected")]
+    Kind { got: String, expected: &'static str },
+    #[error("bad `{kind}` payload: {message}")]
+    Fields { kind: &'static str, message: String },
+}
+
+/// Encodes a payload: its fields plus `"v"` and `"kind"`.
+pub fn encode<M: Message>(message: &M) -> Vec<u8> {
+    let mut value = serde_json::to_value(message).unwrap_or(serde_json::Value::Null);
+    if let Some(obj) = value.as_object_mut() {
+        obj.insert("v".into(), SCHEMA_VERSION.into());
+        obj.insert("kind".into(), M::KIND.into());
+    }
+    serde_json::to_vec(&value).unwrap_or_default()
+}
+
+/// Decodes a payload of type `M` strictly (see the crate docs).
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let mut value: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| DecodeError::Syntax(e.to_string()))?;
+    let obj = value
+        .as_object_mut()
+        .ok_or_else(|| DecodeError::Syntax("not an object".into()))?;
+    let v = obj
+        .remove("v")
+        .and_then(|v| v.as_u64())
+        .ok_or(DecodeError::NoVersion)?;
+    if v != u64::from(SCHEMA_VERSION) {
+        let older = if v < u64::from(SCHEMA_VERSION) {
+            "sending"
+        } else {
+            "receiving"
+        };
+        return Err(DecodeError::Version {
+            got: v,
+            expected: SCHEMA_VERSION,
+            older,
+        });
+    }
+    match obj.remove("kind") {
+        Some(serde_json::Value::String(k)) if k == M::KIND => {}
+        Some(other) => {
+            return Err(DecodeError::Kind {
+                got: other.as_str().unwrap_or("?").to_string(),
+                expected: M::KIND,
+            })
+        }
+        None => {
+            return Err(DecodeError::Kind {
+                got: String::new(),
+                expected: M::KIND,
+            })
+        }
+    }
+    let message: M = serde_json::from_value(value).map_err(|e| DecodeError::Fields {
+        kind: M::KIND,
+        message: e.to_string(),
+    })?;
+    message.check().map_err(|message| DecodeError::Fields {
+        kind: M::KIND,
+        message,
+    })?;
+    Ok(message)
+}
+
+/// FNV-1a (64 bit) over the little-endian bytes of every `f64` of `arrays`, in order: the
+/// checksum of tables and logs (easy to recompute in any language).
+pub fn checksum(arrays: &[&[f64]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for a in arrays {
+        for v in a.iter() {
+            for b in v.to_le_bytes() {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn motor() -> Motor {
+        Motor {
+            trial: 3,
+            seq: 17,
+            r_rad: 0.25,
+            d_rad: 0.1,
+        }
+    }
+
+    #[test]
+    fn golden_bytes() {
+        // Keys are sorted (serde_json's map), so the bytes are stable.
+        assert_eq!(
+            String::from_utf8(encode(&motor())).unwrap(),
+            r#"{"d_rad":0.1,"kind":"motor","r_rad":0.25,"seq":17,"trial":3,"v":1}"#
+        );
+        let back: Motor =
+            decode(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#)
+                .unwrap();
+        assert_eq!(back, motor());
+    }
+
+    #[test]
+    fn rejects_malformed_payloads() {
+        let cases: [(&[u8], &str); 8] = [
+            (b"not json", "not a JSON object"),
+            (br#"[1,2]"#, "not an object"),
+            (
+                br#"{"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "schema version",
+            ),
+            (
+                br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "receiving side is older",
+            ),
+            (
+                br#"{"v":0,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "sending side is older",
+            ),
+            (
+                br#"{"v":1,"kind":"sensor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "kind `sensor`",
+            ),
+            (
+                br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1,"x":1}"#,
+                "unknown field",
+            ),
+            (
+                br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1} trailing"#,
+                "trailing",
+            ),
+        ];
+        for (bytes, expected) in cases {
+            let err = decode::<Motor>(bytes).unwrap_err().to_string();
+            assert!(
+                err.contains(expected),
+                "{}: {err}",
+                String::from_utf8_lossy(bytes)
+            );
+        }
+        let err = decode::<Motor>(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25}"#)
+            .unwrap_err();
+        assert!(err.to_string().contains("missing field `d_rad`"), "{err}");
+    }
+
+    #[test]
+    fn table_lengths_and_checksum_are_checked() {
+        let mut t = Table::new(
+            4,
+            1e-3,
+            vec![0.1; 3],
+            vec![1.0; 3],
+            vec![0.1; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+        );
+        assert!(decode::<Table>(&encode(&t)).is_ok());
+        t.kp_on.pop();
+        let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
+        assert!(err.contains("kp_on has 2 values, len is 3"), "{err}");
+        let mut t = Table::new(
+            4,
+            1e-3,
+            vec![0.1; 3],
+            vec![1.0; 3],
+            vec![0.1; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+        );
+        t.r_ff_rad[1] = 0.2;
+        let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
+        assert!(err.contains("checksum"), "{err}");
+    }
+
+    #[test]
+    fn checksum_is_fnv1a_over_le_bytes() {
+        // FNV-1a of the 8 bytes of 0.0 (all zero).
+        let mut h: u64 = 0xcbf29ce484222325;
+        for _ in 0..8 {
+            h = h.wrapping_mul(0x100000001b3);
+        }
+        assert_eq!(checksum(&[&[0.0]]), h);
+        assert_ne!(checksum(&[&[1.0, 2.0]]), checksum(&[&[2.0, 1.0]]));
+    }
+
+    proptest! {
+        #[test]
+        fn floats_round_trip_exactly(q in proptest::num::f64::NORMAL, seq in 0u64..1_000_000, t in 0.0f64..1e4) {
+            let s = Sensor { trial: 1, seq, t_s: t, q_rad: q };
+            let back: Sensor = decode(&encode(&s)).unwrap();
+            prop_assert_eq!(back.q_rad.to_bits(), q.to_bits());
+            prop_assert_eq!(back.t_s.to_bits(), t.to_bits());
+        }
+
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
+            let _ = decode::<Table>(&bytes);
+            let _ = decode::<Sensor>(&bytes);
+        }
+    }
+}

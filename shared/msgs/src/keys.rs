@@ -1,0 +1,136 @@
+//! Every key expression Pliant uses, built in one place. `<fleet>` and `<robot>` are single key
+//! chunks (no `/`, no wildcards); joints are numbered from 0. QoS: reliable everywhere; per-tick
+//! messages (`sensor`, `motor`) use blocking congestion control in lockstep (none may be lost),
+//! `state` drops under congestion (it is for watching).
+//!
+//! | key | publisher -> subscribers | payload | rate |
+//! |---|---|---|---|
+//! | `pliant/<fleet>/<robot>/trial` | learner -> plant, agents | [`crate::TrialStart`] | per trial |
+//! | `pliant/<fleet>/<robot>/joint/<i>/ff` | learner -> agent i | [`crate::Table`] | per trial |
+//! | `pliant/<fleet>/<robot>/joint/<i>/ack` | agent i -> learner | [`crate::TableAck`] | per trial |
+//! | `pliant/<fleet>/<robot>/joint/<i>/sensor` | plant -> agent i | [`crate::Sensor`] | per tick |
+//! | `pliant/<fleet>/<robot>/joint/<i>/motor` | agent i -> plant | [`crate::Motor`] | per tick |
+//! | `pliant/<fleet>/<robot>/joint/<i>/state` | agent i -> anyone | [`crate::State`] | per tick |
+//! | `pliant/<fleet>/<robot>/joint/<i>/log` | agent i -> learner | [`crate::JointLog`] | per trial |
+//! | `pliant/<fleet>/<robot>/plant/log` | plant -> learner | [`crate::PlantLog`] | per trial |
+//! | `pliant/<fleet>/<robot>/learner/status` | learner -> anyone | [`crate::LearnerStatus`] | per trial |
+//! | `pliant/<fleet>/<robot>/{joint/<i>,plant,learner}/alive` | liveliness tokens | - | - |
+
+/// A name that cannot be one key chunk.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("`{name}` cannot be a key chunk: use letters, digits, '-' or '_' (no '/', '*', '$', '?', '#', spaces)")]
+pub struct KeyError {
+    pub name: String,
+}
+
+fn chunk(name: &str) -> Result<&str, KeyError> {
+    if !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        Ok(name)
+    } else {
+        Err(KeyError {
+            name: name.to_string(),
+        })
+    }
+}
+
+/// The keys of one robot of one fleet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    prefix: String,
+}
+
+impl Keys {
+    pub fn new(fleet: &str, robot: &str) -> Result<Self, KeyError> {
+        Ok(Self {
+            prefix: format!("pliant/{}/{}", chunk(fleet)?, chunk(robot)?),
+        })
+    }
+
+    /// `pliant/<fleet>/**`: everything of a fleet.
+    pub fn fleet_wildcard(fleet: &str) -> Result<String, KeyError> {
+        Ok(format!("pliant/{}/**", chunk(fleet)?))
+    }
+
+    pub fn robot_prefix(&self) -> &str {
+        &self.prefix
+    }
+    pub fn trial(&self) -> String {
+        format!("{}/trial", self.prefix)
+    }
+    pub fn ff(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/ff", self.prefix)
+    }
+    pub fn ack(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/ack", self.prefix)
+    }
+    pub fn sensor(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/sensor", self.prefix)
+    }
+    pub fn motor(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/motor", self.prefix)
+    }
+    pub fn state(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/state", self.prefix)
+    }
+    pub fn log(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/log", self.prefix)
+    }
+    pub fn joint_alive(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/alive", self.prefix)
+    }
+    pub fn plant_log(&self) -> String {
+        format!("{}/plant/log", self.prefix)
+    }
+    pub fn plant_alive(&self) -> String {
+        format!("{}/plant/alive", self.prefix)
+    }
+    pub fn learner_status(&self) -> String {
+        format!("{}/learner/status", self.prefix)
+    }
+    pub fn learner_alive(&self) -> String {
+        format!("{}/learner/alive", self.prefix)
+    }
+    /// `.../joint/*/motor`: every joint's commands (the plant subscribes once).
+    pub fn all_motors(&self) -> String {
+        format!("{}/joint/*/motor", self.prefix)
+    }
+    /// `.../joint/*/log`, `.../joint/*/ack`.
+    pub fn all_logs(&self) -> String {
+        format!("{}/joint/*/log", self.prefix)
+    }
+    pub fn all_acks(&self) -> String {
+        format!("{}/joint/*/ack", self.prefix)
+    }
+
+    /// The joint index in a `.../joint/<i>/...` key of this robot.
+    pub fn joint_of(&self, key: &str) -> Option<usize> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/joint/")?;
+        rest.split('/').next()?.parse().ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builds_and_parses_keys() {
+        let k = Keys::new("lab", "arm-1").unwrap();
+        assert_eq!(k.motor(2), "pliant/lab/arm-1/joint/2/motor");
+        assert_eq!(k.joint_of("pliant/lab/arm-1/joint/2/motor"), Some(2));
+        assert_eq!(k.joint_of("pliant/lab/arm-2/joint/2/motor"), None);
+        assert_eq!(Keys::fleet_wildcard("lab").unwrap(), "pliant/lab/**");
+    }
+
+    #[test]
+    fn rejects_names_that_are_not_one_chunk() {
+        for bad in ["", "a/b", "a*", "$x", "a b", "x?"] {
+            assert!(Keys::new("lab", bad).is_err(), "{bad}");
+            assert!(Keys::new(bad, "r").is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,267 @@
+//! The payloads. Units are in the field names; `trial` is 1-based; `seq` counts control ticks
+//! from 0 within a trial.
+
+use crate::{checksum, Message};
+use serde::{Deserialize, Serialize};
+
+/// Learner -> plant and agents, on `.../trial`: trial `trial` starts now (lockstep: when the plant
+/// has the announcement it resets the robot to `q0_rad` at rest and publishes sensor `seq` 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialStart {
+    pub trial: u64,
+    /// Control ticks in the trial.
+    pub len: u64,
+    pub dt_s: f64,
+    /// Start pose, one per joint, rad.
+    pub q0_rad: Vec<f64>,
+    /// Sensor-noise episode (see `Encoder::reseed`).
+    pub episode: u64,
+}
+impl Message for TrialStart {
+    const KIND: &'static str = "trial";
+}
+
+/// Learner -> agent `i`, on `.../joint/<i>/ff`: everything joint `i` needs for trial `trial`:
+/// its feedforward table `r_ff`, online gains (18), reference and stiffness input, per sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Table {
+    pub trial: u64,
+    pub len: u64,
+    pub dt_s: f64,
+    pub r_ff_rad: Vec<f64>,
+    /// `K_pon` (rad/rad) and `K_don` (rad·s/rad).
+    pub kp_on: Vec<f64>,
+    pub kd_on: Vec<f64>,
+    pub qhat_rad: Vec<f64>,
+    pub qhat_rate_rad_per_s: Vec<f64>,
+    pub d_rad: Vec<f64>,
+    /// [`checksum`] over the six arrays in the order above.
+    pub checksum: u64,
+}
+
+impl Table {
+    /// A table with its checksum computed.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        trial: u64,
+        dt_s: f64,
+        r_ff_rad: Vec<f64>,
+        kp_on: Vec<f64>,
+        kd_on: Vec<f64>,
+        qhat_rad: Vec<f64>,
+        qhat_rate_rad_per_s: Vec<f64>,
+        d_rad: Vec<f64>,
+    ) -> Self {
+        let sum = checksum(&[
+            &r_ff_rad,
+            &kp_on,
+            &kd_on,
+            &qhat_rad,
+            &qhat_rate_rad_per_s,
+            &d_rad,
+        ]);
+        Self {
+            trial,
+            len: r_ff_rad.len() as u64,
+            dt_s,
+            r_ff_rad,
+            kp_on,
+            kd_on,
+            qhat_rad,
+            qhat_rate_rad_per_s,
+            d_rad,
+            checksum: sum,
+        }
+    }
+}
+
+fn check_lengths(len: u64, arrays: &[(&str, usize)]) -> Result<(), String> {
+    for (name, n) in arrays {
+        if *n as u64 != len {
+            return Err(format!("{name} has {n} values, len is {len}"));
+        }
+    }
+    Ok(())
+}
+
+impl Message for Table {
+    const KIND: &'static str = "ff";
+    fn check(&self) -> Result<(), String> {
+        check_lengths(
+            self.len,
+            &[
+                ("r_ff_rad", self.r_ff_rad.len()),
+                ("kp_on", self.kp_on.len()),
+                ("kd_on", self.kd_on.len()),
+                ("qhat_rad", self.qhat_rad.len()),
+                ("qhat_rate_rad_per_s", self.qhat_rate_rad_per_s.len()),
+                ("d_rad", self.d_rad.len()),
+            ],
+        )?;
+        let sum = checksum(&[
+            &self.r_ff_rad,
+            &self.kp_on,
+            &self.kd_on,
+            &self.qhat_rad,
+            &self.qhat_rate_rad_per_s,
+            &self.d_rad,
+        ]);
+        if sum != self.checksum {
+            return Err(format!(
+                "checksum {} does not match the data ({sum})",
+                self.checksum
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Agent `i` -> learner, on `.../joint/<i>/ack`: the table for `trial` arrived intact.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TableAck {
+    pub trial: u64,
+    pub len: u64,
+    pub checksum: u64,
+}
+impl Message for TableAck {
+    const KIND: &'static str = "ff_ack";
+}
+
+/// Plant -> agent `i`, on `.../joint/<i>/sensor`: the encoder reading at tick `seq`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sensor {
+    pub trial: u64,
+    pub seq: u64,
+    pub t_s: f64,
+    pub q_rad: f64,
+}
+impl Message for Sensor {
+    const KIND: &'static str = "sensor";
+}
+
+/// Agent `i` -> plant, on `.../joint/<i>/motor`: the command for tick `seq` (held until the next).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Motor {
+    pub trial: u64,
+    pub seq: u64,
+    pub r_rad: f64,
+    pub d_rad: f64,
+}
+impl Message for Motor {
+    const KIND: &'static str = "motor";
+}
+
+/// Agent `i` -> anyone, on `.../joint/<i>/state`: the joint's state at tick `seq`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct State {
+    pub trial: u64,
+    pub seq: u64,
+    pub t_s: f64,
+    pub q_rad: f64,
+    pub qd_rad_per_s: f64,
+    pub r_rad: f64,
+    pub d_rad: f64,
+    /// `qhat - q`, `qhat' - q'`.
+    pub e_rad: f64,
+    pub e_rate_rad_per_s: f64,
+}
+impl Message for State {
+    const KIND: &'static str = "state";
+}
+
+/// Agent `i` -> learner, on `.../joint/<i>/log`: the whole trial, once, at its end.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLog {
+    pub trial: u64,
+    pub len: u64,
+    /// Checksum of the table the trial ran on.
+    pub table_checksum: u64,
+    pub q_rad: Vec<f64>,
+    pub qd_rad_per_s: Vec<f64>,
+    pub r_rad: Vec<f64>,
+    pub r_ff_rad: Vec<f64>,
+}
+impl Message for JointLog {
+    const KIND: &'static str = "log";
+    fn check(&self) -> Result<(), String> {
+        check_lengths(
+            self.len,
+            &[
+                ("q_rad", self.q_rad.len()),
+                ("qd_rad_per_s", self.qd_rad_per_s.len()),
+                ("r_rad", self.r_rad.len()),
+                ("r_ff_rad", self.r_ff_rad.len()),
+            ],
+        )
+    }
+}
+
+/// A plant blow-up, as the simulator reports it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Blowup {
+    pub t_s: f64,
+    pub joint: u64,
+    pub q_rad: f64,
+    pub qd_rad_per_s: f64,
+}
+
+/// Plant -> learner, on `.../plant/log`: the trial as the hardware saw it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantLog {
+    pub trial: u64,
+    pub len: u64,
+    /// True positions per joint and tick, rad (a simulator's privilege).
+    pub q_true_rad: Vec<Vec<f64>>,
+    /// The motor references that reached the actuators (after the deflection limiter), rad.
+    pub r_applied_rad: Vec<Vec<f64>>,
+    /// Ticks on which the limiter changed a command.
+    pub clamped_ticks: u64,
+    /// Commands that arrived too late and were replaced by the previous one (real-time clock).
+    pub late_commands: u64,
+    pub blowup: Option<Blowup>,
+}
+impl Message for PlantLog {
+    const KIND: &'static str = "plant_log";
+    fn check(&self) -> Result<(), String> {
+        if self.q_true_rad.len() != self.r_applied_rad.len() {
+            return Err("q_true_rad and r_applied_rad differ in joints".into());
+        }
+        if self.blowup.is_none() {
+            for (i, (q, r)) in self.q_true_rad.iter().zip(&self.r_applied_rad).enumerate() {
+                check_lengths(
+                    self.len,
+                    &[
+                        (&format!("q_true_rad[{i}]"), q.len()),
+                        (&format!("r_applied_rad[{i}]"), r.len()),
+                    ],
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Learner -> anyone, on `.../learner/status`: progress after each trial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerStatus {
+    pub case: String,
+    /// The last completed trial.
+    pub trial: u64,
+    /// E(k) of the case so far, rad (`null` for failed trials).
+    pub e_rad: Vec<Option<f64>>,
+    /// "learning", "done" or "failed".
+    pub state: String,
+}
+impl Message for LearnerStatus {
+    const KIND: &'static str = "status";
+}
