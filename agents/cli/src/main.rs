@@ -1,6 +1,7 @@
 //! `pliant`: run the paper's experiments, replay inputs open loop, benchmark.
 
 mod bench;
+mod fleet_cmd;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -54,6 +55,43 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The simulated plant node of one robot (lockstep clock), over zenoh.
+    Plant {
+        config: PathBuf,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+    },
+    /// One joint's agent, over zenoh.
+    Agent {
+        config: PathBuf,
+        /// The joint (0-based).
+        #[arg(long)]
+        joint: usize,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+    },
+    /// The learner service of one robot: runs the learning trials over zenoh and writes the same
+    /// output folder as `pliant run`.
+    Learner {
+        config: PathBuf,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+        /// Output folder (default out/<name>-fleet).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// A whole fleet on localhost: `fleet up CONFIG` starts learner, plant and agents as OS
+    /// processes; `fleet status` lists live nodes and the learner's progress.
+    Fleet {
+        #[command(subcommand)]
+        command: FleetCommand,
+    },
     /// Print speed figures: simulator step, trials, gain design, learning update, whole runs.
     Bench {
         /// Fewer repetitions (for a smoke test).
@@ -62,6 +100,26 @@ enum Command {
         /// Folder holding the experiment configs.
         #[arg(long, default_value = "configs")]
         configs: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum FleetCommand {
+    /// Start learner, plant and one agent per joint for CONFIG; wait for learning to finish.
+    Up {
+        config: PathBuf,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        /// Output folder (default out/<name>-fleet).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// List live nodes (liveliness) and the learner's last status.
+    Status {
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
     },
 }
 
@@ -112,6 +170,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { quick, configs } => bench::run(&configs, quick),
+        Command::Plant { config, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh),
+        Command::Agent { config, joint, place, zenoh } => fleet_cmd::agent(&config, joint, &place, &zenoh),
+        Command::Learner { config, place, zenoh, out } => fleet_cmd::learner(&config, &place, &zenoh, out),
+        Command::Fleet { command: FleetCommand::Up { config, place, out } } => fleet_cmd::fleet_up(&config, &place, out),
+        Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
     }
 }
 

@@ -1,1 +1,17 @@
+//! Pliant's distributed processes: every joint an agent, the physics a plant node standing in for
+//! the hardware, a learner service, and a supervisor that starts them as OS processes. They speak
+//! the wire contract of `pliant-msgs` over zenoh; the control maths is the same pure code the
+//! in-process runner uses, so a lockstep fleet reproduces an in-process run exactly.
+//!
+//! - [`bus`]: opening zenoh sessions (loopback peers by default, router mode, a JSON5 config file
+//!   for real deployments), publishing and strictly decoding payloads, counting rejects.
+//! - [`plant`]: the simulated plant node (lockstep clock).
+//! - [`agent`]: one joint's agent.
+//! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
+//! - [`supervisor`]: `pliant fleet up`.
 
+pub mod agent;
+pub mod bus;
+pub mod learner;
+pub mod plant;
+pub mod supervisor;

@@ -15,6 +15,14 @@ pub trait JointController {
     fn feedforward(&self, j: usize) -> f64;
 }
 
+/// The online law (24) at one sample: `r = r_ff + K_pon (qhat - q) + K_don (qhat' - q')`, rad.
+/// The one formula every runtime uses (in process, the joint agent), so results agree bit for bit.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn online_command(r_ff: f64, kp_on: f64, kd_on: f64, qhat: f64, qhat_rate: f64, q: f64, qd: f64) -> f64 {
+    r_ff + kp_on * (qhat - q) + kd_on * (qhat_rate - qd)
+}
+
 /// `r = r_ff + K_pon (qhat - q) + K_don (qhat' - q')`.
 #[derive(Debug, Clone, Copy)]
 pub struct OnlineLaw<'a> {
@@ -26,9 +34,7 @@ pub struct OnlineLaw<'a> {
 impl JointController for OnlineLaw<'_> {
     #[inline]
     fn command(&mut self, j: usize, q: f64, qd: f64) -> f64 {
-        self.table[j]
-            + self.gains.kp_on[j] * (self.qhat.value[j] - q)
-            + self.gains.kd_on[j] * (self.qhat.rate[j] - qd)
+        online_command(self.table[j], self.gains.kp_on[j], self.gains.kd_on[j], self.qhat.value[j], self.qhat.rate[j], q, qd)
     }
 
     #[inline]

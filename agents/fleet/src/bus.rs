@@ -1,0 +1,105 @@
+//! zenoh sessions and typed publish/decode.
+
+use anyhow::{Context, Result};
+use pliant_msgs::{decode, encode, Message};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+/// How a process joins the zenoh network (shared by every `pliant` process).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// A zenoh JSON5 config file (TLS, user/password, routers...); the flags below override it.
+    #[arg(long = "zenoh-config")]
+    pub config: Option<PathBuf>,
+    /// zenoh mode: peer (default), client or router.
+    #[arg(long, default_value = "peer")]
+    pub mode: String,
+    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Keep multicast scouting on (off by default: explicit endpoints only).
+    #[arg(long)]
+    pub multicast_scouting: bool,
+}
+
+/// Opens a session as `args` says.
+pub async fn open(args: &ZenohArgs) -> Result<Session> {
+    let mut config = match &args.config {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("reading zenoh config {}", path.display()))?,
+        None => zenoh::Config::default(),
+    };
+    let set = |config: &mut zenoh::Config, key: &str, value: String| -> Result<()> {
+        config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config `{key}` = {value}: {e}"))
+    };
+    if !["peer", "client", "router"].contains(&args.mode.as_str()) {
+        anyhow::bail!("--mode must be peer, client or router, got `{}`", args.mode);
+    }
+    if args.config.is_none() || args.mode != "peer" {
+        set(&mut config, "mode", format!("\"{}\"", args.mode))?;
+    }
+    if !args.listen.is_empty() {
+        set(&mut config, "listen/endpoints", serde_json::to_string(&args.listen)?)?;
+    }
+    if !args.connect.is_empty() {
+        set(&mut config, "connect/endpoints", serde_json::to_string(&args.connect)?)?;
+    }
+    if args.config.is_none() {
+        set(&mut config, "scouting/multicast/enabled", args.multicast_scouting.to_string())?;
+    }
+    zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))
+}
+
+/// Counts payloads rejected by strict decoding.
+#[derive(Debug, Default)]
+pub struct Rejects(AtomicU64);
+
+impl Rejects {
+    pub fn count(&self) -> u64 {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Decodes a sample's payload as `M`; a malformed one is counted, logged and dropped.
+pub fn decode_sample<M: Message>(sample: &Sample, rejects: &Rejects) -> Option<M> {
+    match decode::<M>(&sample.payload().to_bytes()) {
+        Ok(m) => Some(m),
+        Err(err) => {
+            rejects.0.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(key = %sample.key_expr(), %err, total = rejects.count(), "rejected a payload");
+            None
+        }
+    }
+}
+
+/// Publishes one payload (JSON, reliable, blocking under congestion: nothing may be lost).
+pub async fn put<M: Message>(session: &Session, key: &str, message: &M) -> Result<()> {
+    session
+        .put(key, encode(message))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow::anyhow!("publishing on {key}: {e}"))
+}
+
+/// A declared publisher for per-tick traffic (express: not batched).
+pub async fn publisher(session: &Session, key: String, drop_when_congested: bool) -> Result<zenoh::pubsub::Publisher<'static>> {
+    session
+        .declare_publisher(key.clone())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(if drop_when_congested { CongestionControl::Drop } else { CongestionControl::Block })
+        .express(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring a publisher on {key}: {e}"))
+}
+
+/// Publishes with a declared publisher.
+pub async fn send<M: Message>(publisher: &zenoh::pubsub::Publisher<'static>, message: &M) -> Result<()> {
+    publisher.put(encode(message)).await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", publisher.key_expr()))
+}

@@ -1,0 +1,129 @@
+//! The simulated plant node: the coupled robot physics of the simulator, exposing each joint's
+//! encoder and motor input as if every joint were separate hardware.
+//!
+//! Lockstep clock (simulated time, deterministic): on a [`TrialStart`] the robot is put at rest at
+//! the start pose; then for each tick `seq` the node publishes every joint's encoder reading, waits
+//! for every joint's [`Motor`] command of that tick, and steps the physics one control period with
+//! the commands held. At the end it publishes a [`PlantLog`]. A new trial announcement aborts a
+//! running trial (a restarted learner); commands for another trial or tick are ignored.
+
+use crate::bus::{decode_sample, publisher, put, send, Rejects};
+use anyhow::Result;
+use pliant_experiment::Experiment;
+use pliant_model::{Encoder, Spring};
+use pliant_msgs::{Blowup, Keys, Motor, PlantLog, Sensor, TrialStart};
+use pliant_sim::{build_plant, DeflectionLimiter, Plant, SimError};
+use std::time::Duration;
+use zenoh::Session;
+
+/// How long a tick may wait for its commands before the trial is abandoned.
+const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Runs the plant node until the session closes or `shutdown` fires.
+pub async fn run(session: Session, e: &Experiment, keys: Keys, mut shutdown: tokio::sync::watch::Receiver<bool>) -> Result<()> {
+    let n = e.dof();
+    let bare = build_plant(&e.chain, e.grid.dt_s, e.substeps)?;
+    let limits = e.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
+    let mut plant: Box<dyn Plant> = Box::new(DeflectionLimiter::new(bare, limits)?);
+    let mut encoders: Vec<Encoder> = (0..n).map(|i| Encoder::new(&e.sensors, i)).collect();
+    let rejects = Rejects::default();
+    let _alive = session.liveliness().declare_token(keys.plant_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let trials = session.declare_subscriber(keys.trial()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let motors = session.declare_subscriber(keys.all_motors()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut sensors = Vec::with_capacity(n);
+    for i in 0..n {
+        sensors.push(publisher(&session, keys.sensor(i), false).await?);
+    }
+    tracing::info!(robot = keys.robot_prefix(), joints = n, "plant node up");
+    let mut pending: Option<TrialStart> = None;
+    'trials: loop {
+        let start = match pending.take() {
+            Some(s) => s,
+            None => tokio::select! {
+                _ = shutdown.changed() => return Ok(()),
+                s = trials.recv_async() => match s {
+                    Ok(sample) => match decode_sample::<TrialStart>(&sample, &rejects) { Some(s) => s, None => continue },
+                    Err(_) => return Ok(()),
+                },
+            },
+        };
+        if start.q0_rad.len() != n {
+            tracing::warn!(trial = start.trial, "trial start with {} joints for a {n}-joint robot: ignored", start.q0_rad.len());
+            continue;
+        }
+        let _span = tracing::debug_span!("plant trial", trial = start.trial).entered();
+        let len = start.len as usize;
+        plant.reset(&start.q0_rad)?;
+        for enc in encoders.iter_mut() {
+            enc.reseed(start.episode);
+        }
+        let mut log = PlantLog {
+            trial: start.trial,
+            len: start.len,
+            q_true_rad: vec![Vec::with_capacity(len); n],
+            r_applied_rad: vec![Vec::with_capacity(len); n],
+            clamped_ticks: 0,
+            late_commands: 0,
+            blowup: None,
+        };
+        let (mut r, mut d) = (vec![0.0; n], vec![0.0; n]);
+        for seq in 0..len {
+            let t_s = seq as f64 * start.dt_s;
+            for i in 0..n {
+                let q_true = plant.positions()[i];
+                log.q_true_rad[i].push(q_true);
+                let q = encoders[i].read(q_true);
+                send(&sensors[i], &Sensor { trial: start.trial, seq: seq as u64, t_s, q_rad: q }).await?;
+            }
+            let mut have = vec![false; n];
+            let mut missing = n;
+            while missing > 0 {
+                tokio::select! {
+                    _ = shutdown.changed() => return Ok(()),
+                    s = trials.recv_async() => {
+                        if let Ok(sample) = s {
+                            if let Some(s) = decode_sample::<TrialStart>(&sample, &rejects) {
+                                tracing::warn!(running = start.trial, new = s.trial, "new trial announced: abandoning the running one");
+                                pending = Some(s);
+                                continue 'trials;
+                            }
+                        }
+                    }
+                    m = tokio::time::timeout(COMMAND_TIMEOUT, motors.recv_async()) => match m {
+                        Err(_) => {
+                            tracing::warn!(trial = start.trial, seq, missing, "commands did not arrive: trial abandoned");
+                            continue 'trials;
+                        }
+                        Ok(Err(_)) => return Ok(()),
+                        Ok(Ok(sample)) => {
+                            let Some(i) = keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else { continue };
+                            let Some(m) = decode_sample::<Motor>(&sample, &rejects) else { continue };
+                            if m.trial != start.trial || m.seq != seq as u64 || have[i] {
+                                continue;
+                            }
+                            r[i] = m.r_rad;
+                            d[i] = m.d_rad;
+                            have[i] = true;
+                            missing -= 1;
+                        }
+                    },
+                }
+            }
+            match plant.step(&r, &d) {
+                Ok(()) => {}
+                Err(SimError::Diverged { t_s, joint, q, qd }) => {
+                    log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
+                    break;
+                }
+                Err(other) => return Err(other.into()),
+            }
+            let applied = plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| r.clone());
+            for i in 0..n {
+                log.r_applied_rad[i].push(applied[i]);
+            }
+        }
+        log.clamped_ticks = plant.clamped_ticks();
+        put(&session, &keys.plant_log(), &log).await?;
+        tracing::debug!(trial = start.trial, rejected = rejects.count(), "plant trial done");
+    }
+}
