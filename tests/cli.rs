@@ -4,6 +4,7 @@
 mod cli {
     pub mod bad_input;
     pub mod experiments;
+    pub mod fleet;
     pub mod simulate;
     pub mod support;
 }

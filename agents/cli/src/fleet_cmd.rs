@@ -19,7 +19,11 @@ pub struct Placement {
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("starting the async runtime")
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
 }
 
 fn shutdown_on_ctrl_c() -> tokio::sync::watch::Receiver<bool> {
@@ -44,7 +48,11 @@ pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs) -> Result<()> {
 pub fn agent(config: &Path, joint: usize, place: &Placement, z: &ZenohArgs) -> Result<()> {
     let e = load(config)?;
     if joint >= e.dof() {
-        anyhow::bail!("--joint {joint}: the robot of {} has joints 0..{}", config.display(), e.dof());
+        anyhow::bail!(
+            "--joint {joint}: the robot of {} has joints 0..{}",
+            config.display(),
+            e.dof()
+        );
     }
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
@@ -64,7 +72,10 @@ struct LearnerProgress {
 impl LearnerProgress {
     fn publish(&self, status: LearnerStatus) {
         let key = self.keys.learner_status();
-        if let Err(err) = self.runtime.block_on(bus::put(&self.session, &key, &status)) {
+        if let Err(err) = self
+            .runtime
+            .block_on(bus::put(&self.session, &key, &status))
+        {
             tracing::warn!(%err, "could not publish the learner status");
         }
     }
@@ -78,7 +89,12 @@ impl Progress for LearnerProgress {
     fn iteration(&self, name: &str, k: usize, e: f64) {
         self.es.borrow_mut().push(e.is_finite().then_some(e));
         eprintln!("learner: {name} trial {k}: E = {e:.4e} rad");
-        self.publish(LearnerStatus { case: name.into(), trial: k as u64, e_rad: self.es.borrow().clone(), state: "learning".into() });
+        self.publish(LearnerStatus {
+            case: name.into(),
+            trial: k as u64,
+            e_rad: self.es.borrow().clone(),
+            state: "learning".into(),
+        });
     }
     fn case_finished(&self, r: &CaseResult) {
         self.publish(LearnerStatus {
@@ -93,20 +109,41 @@ impl Progress for LearnerProgress {
     }
 }
 
-pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, out: Option<PathBuf>) -> Result<()> {
+pub fn learner(
+    config: &Path,
+    place: &Placement,
+    z: &ZenohArgs,
+    out: Option<PathBuf>,
+) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
     let rt = runtime()?;
     let (session, mut exec, _alive) = rt.block_on(async {
         let session = bus::open(z).await?;
-        let exec = FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof()).await?;
-        let alive = session.liveliness().declare_token(keys.learner_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let exec = FleetExecutor::new(
+            tokio::runtime::Handle::current(),
+            session.clone(),
+            keys.clone(),
+            e.dof(),
+        )
+        .await?;
+        let alive = session
+            .liveliness()
+            .declare_token(keys.learner_alive())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok((session, exec, alive))
     })?;
-    let progress = LearnerProgress { runtime: rt.handle().clone(), session: session.clone(), keys: keys.clone(), es: Default::default() };
+    let progress = LearnerProgress {
+        runtime: rt.handle().clone(),
+        session: session.clone(),
+        keys: keys.clone(),
+        es: Default::default(),
+    };
     let result = run_with(&e, &progress, &mut exec)?;
-    let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+    let path =
+        write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
     println!(
         "{}: {} cases over the fleet in {:.2} s ({} incomplete trials re-run, {} payloads rejected)",
         e.name,
@@ -116,10 +153,17 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, out: Option<Path
         exec.rejected()
     );
     for c in &result.cases {
-        println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
+        println!(
+            "  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad",
+            c.name,
+            c.e[0],
+            c.iterations,
+            c.e[c.iterations - 1]
+        );
     }
     println!("wrote {}", path.display());
-    rt.block_on(async { session.close().await }).map_err(|e| anyhow::anyhow!("{e}"))?;
+    rt.block_on(async { session.close().await })
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
 }
 
@@ -135,7 +179,10 @@ pub fn fleet_up(config: &Path, place: &Placement, out: Option<PathBuf>) -> Resul
         out,
         port: pliant_fleet::supervisor::free_port()?,
     };
-    eprintln!("fleet: starting learner, plant and {} agents for `{}` on tcp/127.0.0.1:{}", plan.joints, e.name, plan.port);
+    eprintln!(
+        "fleet: starting learner, plant and {} agents for `{}` on tcp/127.0.0.1:{}",
+        plan.joints, e.name, plan.port
+    );
     let status = pliant_fleet::supervisor::up(&plan)?;
     if !status.success() {
         anyhow::bail!("the learner exited with {status}");
@@ -148,7 +195,11 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
     rt.block_on(async {
         let session = bus::open(z).await?;
         let wildcard = Keys::fleet_wildcard(&place.fleet)?;
-        let replies = session.liveliness().get(wildcard.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let replies = session
+            .liveliness()
+            .get(wildcard.clone())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut alive = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
@@ -160,11 +211,22 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         for a in &alive {
             println!("  {a}");
         }
-        let status = session.declare_subscriber(format!("pliant/{}/*/learner/status", place.fleet)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Ok(Ok(sample)) = tokio::time::timeout(std::time::Duration::from_secs(3), status.recv_async()).await {
+        let status = session
+            .declare_subscriber(format!("pliant/{}/*/learner/status", place.fleet))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(std::time::Duration::from_secs(3), status.recv_async()).await
+        {
             let rejects = bus::Rejects::default();
             if let Some(s) = bus::decode_sample::<LearnerStatus>(&sample, &rejects) {
-                println!("learner: case `{}`, trial {}, {}: E = {:?}", s.case, s.trial, s.state, s.e_rad.last().copied().flatten());
+                println!(
+                    "learner: case `{}`, trial {}, {}: E = {:?}",
+                    s.case,
+                    s.trial,
+                    s.state,
+                    s.e_rad.last().copied().flatten()
+                );
             }
         } else {
             println!("learner: no status within 3 s");
@@ -172,4 +234,3 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         anyhow::Ok(())
     })
 }
-

@@ -170,11 +170,29 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { quick, configs } => bench::run(&configs, quick),
-        Command::Plant { config, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh),
-        Command::Agent { config, joint, place, zenoh } => fleet_cmd::agent(&config, joint, &place, &zenoh),
-        Command::Learner { config, place, zenoh, out } => fleet_cmd::learner(&config, &place, &zenoh, out),
-        Command::Fleet { command: FleetCommand::Up { config, place, out } } => fleet_cmd::fleet_up(&config, &place, out),
-        Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
+        Command::Plant {
+            config,
+            place,
+            zenoh,
+        } => fleet_cmd::plant(&config, &place, &zenoh),
+        Command::Agent {
+            config,
+            joint,
+            place,
+            zenoh,
+        } => fleet_cmd::agent(&config, joint, &place, &zenoh),
+        Command::Learner {
+            config,
+            place,
+            zenoh,
+            out,
+        } => fleet_cmd::learner(&config, &place, &zenoh, out),
+        Command::Fleet {
+            command: FleetCommand::Up { config, place, out },
+        } => fleet_cmd::fleet_up(&config, &place, out),
+        Command::Fleet {
+            command: FleetCommand::Status { place, zenoh },
+        } => fleet_cmd::fleet_status(&place, &zenoh),
     }
 }
 

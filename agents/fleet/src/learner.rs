@@ -38,6 +38,8 @@ pub struct FleetExecutor {
     acks: Subscriber<FifoChannelHandler<Sample>>,
     logs: Subscriber<FifoChannelHandler<Sample>>,
     plant_logs: Subscriber<FifoChannelHandler<Sample>>,
+    /// Liveliness of the robot's plant and agents: a node that dies makes the trial incomplete.
+    alive: Subscriber<FifoChannelHandler<Sample>>,
     rejects: Rejects,
     /// Trials re-run because they were incomplete.
     pub incomplete_trials: u64,
@@ -45,7 +47,10 @@ pub struct FleetExecutor {
 
 impl std::fmt::Debug for FleetExecutor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FleetExecutor").field("robot", &self.keys.robot_prefix()).field("joints", &self.joints).finish_non_exhaustive()
+        f.debug_struct("FleetExecutor")
+            .field("robot", &self.keys.robot_prefix())
+            .field("joints", &self.joints)
+            .finish_non_exhaustive()
     }
 }
 
@@ -57,15 +62,30 @@ enum Outcome {
 
 impl FleetExecutor {
     /// Declares the learner's subscriptions for a robot of `joints` joints.
-    pub async fn new(runtime: tokio::runtime::Handle, session: Session, keys: Keys, joints: usize) -> anyhow::Result<Self> {
+    pub async fn new(
+        runtime: tokio::runtime::Handle,
+        session: Session,
+        keys: Keys,
+        joints: usize,
+    ) -> anyhow::Result<Self> {
         let sub = |key: String| {
             let session = session.clone();
-            async move { session.declare_subscriber(key).await.map_err(|e| anyhow::anyhow!("{e}")) }
+            async move {
+                session
+                    .declare_subscriber(key)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("{e}"))
+            }
         };
         Ok(Self {
             acks: sub(keys.all_acks()).await?,
             logs: sub(keys.all_logs()).await?,
             plant_logs: sub(keys.plant_log()).await?,
+            alive: session
+                .liveliness()
+                .declare_subscriber(format!("{}/**/alive", keys.robot_prefix()))
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?,
             runtime,
             session,
             keys,
@@ -84,6 +104,7 @@ impl FleetExecutor {
         while let Ok(Some(_)) = self.acks.try_recv() {}
         while let Ok(Some(_)) = self.logs.try_recv() {}
         while let Ok(Some(_)) = self.plant_logs.try_recv() {}
+        while let Ok(Some(_)) = self.alive.try_recv() {}
     }
 
     async fn attempt(&self, plan: &TrialPlan<'_>, tables: &[Table]) -> Result<Outcome, TrialError> {
@@ -96,16 +117,29 @@ impl FleetExecutor {
         while acked.iter().any(|a| !a) {
             if Instant::now() > deadline {
                 let missing: Vec<usize> = (0..n).filter(|i| !acked[*i]).collect();
-                return Err(TrialError::Fatal(format!("agents {missing:?} did not acknowledge their tables within {ACK_TIMEOUT:?}")));
+                return Err(TrialError::Fatal(format!(
+                    "agents {missing:?} did not acknowledge their tables within {ACK_TIMEOUT:?}"
+                )));
             }
             for i in (0..n).filter(|i| !acked[*i]) {
-                put(&self.session, &self.keys.ff(i), &tables[i]).await.map_err(fatal)?;
+                put(&self.session, &self.keys.ff(i), &tables[i])
+                    .await
+                    .map_err(fatal)?;
             }
             let until = Instant::now() + REPUSH;
             while acked.iter().any(|a| !a) {
                 let left = until.saturating_duration_since(Instant::now());
-                let Ok(Ok(sample)) = tokio::time::timeout(left, self.acks.recv_async()).await else { break };
-                let Some(i) = self.keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else { continue };
+                let Ok(Ok(sample)) = tokio::time::timeout(left, self.acks.recv_async()).await
+                else {
+                    break;
+                };
+                let Some(i) = self
+                    .keys
+                    .joint_of(sample.key_expr().as_str())
+                    .filter(|i| *i < n)
+                else {
+                    continue;
+                };
                 if let Some(a) = decode_sample::<TableAck>(&sample, &self.rejects) {
                     if a.trial == tables[i].trial && a.checksum == tables[i].checksum {
                         acked[i] = true;
@@ -115,17 +149,34 @@ impl FleetExecutor {
         }
         // 2. Go.
         let len = plan.references.first().map_or(0, |r| r.len());
-        let start = TrialStart { trial: plan.trial as u64, len: len as u64, dt_s: plan.dt_s, q0_rad: plan.q0.to_vec(), episode: plan.trial as u64 };
-        put(&self.session, &self.keys.trial(), &start).await.map_err(fatal)?;
-        // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack.
-        let deadline = Instant::now() + Duration::from_secs(30) + Duration::from_millis(5) * len as u32;
+        let start = TrialStart {
+            trial: plan.trial as u64,
+            len: len as u64,
+            dt_s: plan.dt_s,
+            q0_rad: plan.q0.to_vec(),
+            episode: plan.trial as u64,
+        };
+        put(&self.session, &self.keys.trial(), &start)
+            .await
+            .map_err(fatal)?;
+        // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node
+        // whose liveliness token goes away ends the wait at once.
+        let deadline =
+            Instant::now() + Duration::from_secs(10) + Duration::from_millis(5) * len as u32;
         let mut logs: Vec<Option<JointLog>> = vec![None; n];
         let mut plant: Option<PlantLog> = None;
         while logs.iter().any(Option::is_none) || plant.is_none() {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 let missing: Vec<usize> = (0..n).filter(|i| logs[*i].is_none()).collect();
-                return Ok(Outcome::Incomplete(format!("no log from joints {missing:?}{}", if plant.is_none() { " nor from the plant" } else { "" })));
+                return Ok(Outcome::Incomplete(format!(
+                    "no log from joints {missing:?}{}",
+                    if plant.is_none() {
+                        " nor from the plant"
+                    } else {
+                        ""
+                    }
+                )));
             }
             tokio::select! {
                 s = tokio::time::timeout(left, self.logs.recv_async()) => {
@@ -137,6 +188,13 @@ impl FleetExecutor {
                                 return Ok(Outcome::Incomplete(format!("joint {i} ran on another table")));
                             }
                             logs[i] = Some(l);
+                        }
+                    }
+                }
+                s = self.alive.recv_async() => {
+                    if let Ok(sample) = s {
+                        if sample.kind() == zenoh::sample::SampleKind::Delete {
+                            return Ok(Outcome::Incomplete(format!("{} went away during the trial", sample.key_expr())));
                         }
                     }
                 }
@@ -159,10 +217,17 @@ impl FleetExecutor {
         let (Some(plant), logs) = (plant, logs.into_iter().flatten().collect::<Vec<_>>()) else {
             return Ok(Outcome::Incomplete("logs missing".into()));
         };
-        let mut trace = TrialTrace { clamped_ticks: plant.clamped_ticks, ..TrialTrace::default() };
+        let mut trace = TrialTrace {
+            clamped_ticks: plant.clamped_ticks,
+            ..TrialTrace::default()
+        };
         for (i, l) in logs.into_iter().enumerate() {
             // Learn from what reached the actuator (the plant's deflection limiter may clamp).
-            trace.logs.push(TrialLog { q: l.q_rad, qd: l.qd_rad_per_s, r: plant.r_applied_rad[i].clone() });
+            trace.logs.push(TrialLog {
+                q: l.q_rad,
+                qd: l.qd_rad_per_s,
+                r: plant.r_applied_rad[i].clone(),
+            });
             trace.feedforward.push(l.r_ff_rad);
         }
         trace.q_true = plant.q_true_rad;
@@ -205,6 +270,9 @@ impl TrialExecutor for FleetExecutor {
                 }
             }
         }
-        Err(TrialError::Fatal(format!("trial {} stayed incomplete after {MAX_RERUNS} re-runs", plan.trial)))
+        Err(TrialError::Fatal(format!(
+            "trial {} stayed incomplete after {MAX_RERUNS} re-runs",
+            plan.trial
+        )))
     }
 }

@@ -38,20 +38,33 @@ struct Node {
 }
 
 fn spawn(exe: &PathBuf, args: &[String]) -> Result<Child> {
-    Command::new(exe).args(args).spawn().with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
+    Command::new(exe)
+        .args(args)
+        .spawn()
+        .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
 }
 
 /// Runs the fleet to the end of learning.
 pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
     let endpoint = format!("tcp/127.0.0.1:{}", plan.port);
     let common = |sub: &str| -> Vec<String> {
-        vec![sub.into(), plan.config.display().to_string(), "--fleet".into(), plan.fleet.clone(), "--robot".into(), plan.robot.clone()]
+        vec![
+            sub.into(),
+            plan.config.display().to_string(),
+            "--fleet".into(),
+            plan.fleet.clone(),
+            "--robot".into(),
+            plan.robot.clone(),
+        ]
     };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
         std::thread::spawn(move || {
-            if let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() {
+            if let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+            {
                 rt.block_on(async {
                     if tokio::signal::ctrl_c().await.is_ok() {
                         stop.store(true, Ordering::SeqCst);
@@ -61,16 +74,36 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
         });
     }
     let mut learner_args = common("learner");
-    learner_args.extend(["--listen".into(), endpoint.clone(), "--out".into(), plan.out.display().to_string()]);
+    learner_args.extend([
+        "--listen".into(),
+        endpoint.clone(),
+        "--out".into(),
+        plan.out.display().to_string(),
+    ]);
     let mut learner = spawn(&plan.exe, &learner_args)?;
     let mut nodes = Vec::new();
     let mut plant_args = common("plant");
     plant_args.extend(["--connect".into(), endpoint.clone()]);
-    nodes.push(Node { name: "plant".into(), child: spawn(&plan.exe, &plant_args)?, args: plant_args, restarts: 0 });
+    nodes.push(Node {
+        name: "plant".into(),
+        child: spawn(&plan.exe, &plant_args)?,
+        args: plant_args,
+        restarts: 0,
+    });
     for i in 0..plan.joints {
         let mut a = common("agent");
-        a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
-        nodes.push(Node { name: format!("agent {i}"), child: spawn(&plan.exe, &a)?, args: a, restarts: 0 });
+        a.extend([
+            "--joint".into(),
+            i.to_string(),
+            "--connect".into(),
+            endpoint.clone(),
+        ]);
+        nodes.push(Node {
+            name: format!("agent {i}"),
+            child: spawn(&plan.exe, &a)?,
+            args: a,
+            restarts: 0,
+        });
     }
     let status = loop {
         if stop.load(Ordering::SeqCst) {
@@ -84,7 +117,10 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
         for node in nodes.iter_mut() {
             if let Some(status) = node.child.try_wait()? {
                 node.restarts += 1;
-                eprintln!("fleet: {} exited ({status}); restarting it (restart {})", node.name, node.restarts);
+                eprintln!(
+                    "fleet: {} exited ({status}); restarting it (restart {})",
+                    node.name, node.restarts
+                );
                 node.child = spawn(&plan.exe, &node.args)?;
             }
         }

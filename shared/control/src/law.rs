@@ -19,7 +19,15 @@ pub trait JointController {
 /// The one formula every runtime uses (in process, the joint agent), so results agree bit for bit.
 #[inline]
 #[allow(clippy::too_many_arguments)]
-pub fn online_command(r_ff: f64, kp_on: f64, kd_on: f64, qhat: f64, qhat_rate: f64, q: f64, qd: f64) -> f64 {
+pub fn online_command(
+    r_ff: f64,
+    kp_on: f64,
+    kd_on: f64,
+    qhat: f64,
+    qhat_rate: f64,
+    q: f64,
+    qd: f64,
+) -> f64 {
     r_ff + kp_on * (qhat - q) + kd_on * (qhat_rate - qd)
 }
 
@@ -34,7 +42,15 @@ pub struct OnlineLaw<'a> {
 impl JointController for OnlineLaw<'_> {
     #[inline]
     fn command(&mut self, j: usize, q: f64, qd: f64) -> f64 {
-        online_command(self.table[j], self.gains.kp_on[j], self.gains.kd_on[j], self.qhat.value[j], self.qhat.rate[j], q, qd)
+        online_command(
+            self.table[j],
+            self.gains.kp_on[j],
+            self.gains.kd_on[j],
+            self.qhat.value[j],
+            self.qhat.rate[j],
+            q,
+            qd,
+        )
     }
 
     #[inline]

@@ -1,0 +1,131 @@
+//! The fleet over zenoh: real processes (learner, plant, one agent per joint) and real zenoh
+//! sessions on loopback, started by `pliant fleet up`.
+
+use super::support::{e_of, pliant, root, stderr, stdout, write};
+
+/// A shipped config with fewer trials, written to `dir`.
+fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
+    let text = std::fs::read_to_string(root().join("configs").join(name)).unwrap();
+    let text = text.replacen(
+        "max_iterations = 100",
+        &format!("max_iterations = {iterations}"),
+        1,
+    );
+    write(dir, name, &text)
+}
+
+fn summary(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Runs `config` in process and over a lockstep fleet and checks that E(k) agree to 1e-9.
+fn fleet_matches_in_process(name: &str, iterations: usize) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path(), name, iterations);
+    let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = pliant(&[
+        "fleet",
+        "up",
+        &cfg,
+        "--fleet",
+        "test",
+        "--out",
+        b.to_str().unwrap(),
+    ]);
+    assert!(
+        o.status.success(),
+        "fleet up failed:\n{}\n{}",
+        stdout(&o),
+        stderr(&o)
+    );
+    let (sa, sb) = (summary(&a), summary(&b));
+    let (ca, cb) = (
+        sa["cases"].as_array().unwrap(),
+        sb["cases"].as_array().unwrap(),
+    );
+    assert_eq!(ca.len(), cb.len());
+    for (x, y) in ca.iter().zip(cb) {
+        let (ex, ey) = (e_of(x), e_of(y));
+        assert_eq!(ex.len(), iterations);
+        assert_eq!(ex.len(), ey.len());
+        for (k, (p, q)) in ex.iter().zip(&ey).enumerate() {
+            assert!(
+                (p - q).abs() <= 1e-9,
+                "{name} {}: E({}) in process {p:e}, fleet {q:e}",
+                x["name"],
+                k + 1
+            );
+        }
+        assert_eq!(x["E_true"], y["E_true"]);
+    }
+}
+
+#[test]
+fn lockstep_fleet_reproduces_experiment_1() {
+    fleet_matches_in_process("exp1.toml", 3);
+}
+
+#[test]
+fn lockstep_fleet_reproduces_the_3_joint_chain() {
+    fleet_matches_in_process("exp2-3dof.toml", 2);
+}
+
+#[test]
+fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 4);
+    let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args([
+            "fleet",
+            "up",
+            &cfg,
+            "--fleet",
+            "kill",
+            "--out",
+            b.to_str().unwrap(),
+        ])
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Kill agent 0 once learning runs (its command line names this test's config).
+    let pattern = format!("agent {cfg} --fleet kill --robot robot0 --joint 0");
+    let mut killed = false;
+    for _ in 0..100 {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        if std::fs::read_dir(dir.path()).unwrap().count() > 0 {
+            let out = std::process::Command::new("pkill")
+                .args(["-KILL", "-f", &pattern])
+                .output()
+                .unwrap();
+            if out.status.success() {
+                killed = true;
+                break;
+            }
+        }
+    }
+    assert!(killed, "agent 0 was never found to kill");
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("agent 0 exited") && err.contains("restarting"),
+        "{err}"
+    );
+    // Nothing was learned from the broken trial: E(k) is the in-process one.
+    let (sa, sb) = (summary(&a), summary(&b));
+    for (x, y) in sa["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(sb["cases"].as_array().unwrap())
+    {
+        assert_eq!(e_of(x), e_of(y));
+    }
+}
