@@ -25,12 +25,7 @@ pub enum ScheduleError {
     #[error("level {index}: d = {d} rad is outside [0, {max}] rad")]
     OutOfRange { index: usize, d: f64, max: f64 },
     #[error("level {index}: until_s = {until} s must be later than the previous boundary {previous} s plus the blend {blend} s")]
-    Overlap {
-        index: usize,
-        until: f64,
-        previous: f64,
-        blend: f64,
-    },
+    Overlap { index: usize, until: f64, previous: f64, blend: f64 },
     #[error("blend_s = {0} s must be finite and >= 0")]
     BadBlend(f64),
 }
@@ -54,11 +49,7 @@ fn smoothstep(u: f64) -> (f64, f64, f64) {
 
 impl StiffnessSchedule {
     /// Checks that levels lie in `[0, max_d_rad]` and that transitions (of `blend_s`) do not overlap.
-    pub fn new(
-        levels: Vec<StiffnessLevel>,
-        blend_s: f64,
-        max_d_rad: f64,
-    ) -> Result<Self, ScheduleError> {
+    pub fn new(levels: Vec<StiffnessLevel>, blend_s: f64, max_d_rad: f64) -> Result<Self, ScheduleError> {
         if levels.is_empty() {
             return Err(ScheduleError::Empty);
         }
@@ -68,20 +59,11 @@ impl StiffnessSchedule {
         let mut previous = f64::NEG_INFINITY;
         for (index, l) in levels.iter().enumerate() {
             if !(l.d_rad >= 0.0 && l.d_rad <= max_d_rad) {
-                return Err(ScheduleError::OutOfRange {
-                    index,
-                    d: l.d_rad,
-                    max: max_d_rad,
-                });
+                return Err(ScheduleError::OutOfRange { index, d: l.d_rad, max: max_d_rad });
             }
             if index + 1 < levels.len() {
                 if !(l.until_s.is_finite() && l.until_s - previous > blend_s) {
-                    return Err(ScheduleError::Overlap {
-                        index,
-                        until: l.until_s,
-                        previous,
-                        blend: blend_s,
-                    });
+                    return Err(ScheduleError::Overlap { index, until: l.until_s, previous, blend: blend_s });
                 }
                 previous = l.until_s;
             }
@@ -95,11 +77,7 @@ impl StiffnessSchedule {
             let (from, to) = (w[0], w[1]);
             let start = from.until_s - 0.5 * self.blend_s;
             if t < start || (self.blend_s == 0.0 && t < from.until_s) {
-                return ProfilePoint {
-                    value: from.d_rad,
-                    rate: 0.0,
-                    accel: 0.0,
-                };
+                return ProfilePoint { value: from.d_rad, rate: 0.0, accel: 0.0 };
             }
             if t < start + self.blend_s {
                 let (s, ds, dds) = smoothstep((t - start) / self.blend_s);
@@ -114,11 +92,7 @@ impl StiffnessSchedule {
             }
         }
         let last = self.levels[self.levels.len() - 1];
-        ProfilePoint {
-            value: last.d_rad,
-            rate: 0.0,
-            accel: 0.0,
-        }
+        ProfilePoint { value: last.d_rad, rate: 0.0, accel: 0.0 }
     }
 
     /// Samples `d(t)` on a control grid.
@@ -147,18 +121,9 @@ mod tests {
     fn stiff_soft_stiff() -> StiffnessSchedule {
         StiffnessSchedule::new(
             vec![
-                StiffnessLevel {
-                    until_s: 1.0,
-                    d_rad: 0.44,
-                },
-                StiffnessLevel {
-                    until_s: 3.0,
-                    d_rad: 0.0,
-                },
-                StiffnessLevel {
-                    until_s: 0.0,
-                    d_rad: 0.44,
-                },
+                StiffnessLevel { until_s: 1.0, d_rad: 0.44 },
+                StiffnessLevel { until_s: 3.0, d_rad: 0.0 },
+                StiffnessLevel { until_s: 0.0, d_rad: 0.44 },
             ],
             0.4,
             0.6,
@@ -189,45 +154,21 @@ mod tests {
         // Transitions start and end at rest (C2 joins).
         for &t in &[0.8, 1.2, 2.8, 3.2] {
             let p = s.eval(t);
-            assert!(
-                p.rate.abs() < 1e-9 && p.accel.abs() < 1e-6,
-                "t = {t}: {p:?}"
-            );
+            assert!(p.rate.abs() < 1e-9 && p.accel.abs() < 1e-6, "t = {t}: {p:?}");
         }
     }
 
     #[test]
     fn rejects_bad_schedules() {
-        assert_eq!(
-            StiffnessSchedule::new(vec![], 0.1, 0.6),
-            Err(ScheduleError::Empty)
-        );
-        let over = vec![StiffnessLevel {
-            until_s: 1.0,
-            d_rad: 0.7,
-        }];
-        assert!(matches!(
-            StiffnessSchedule::new(over, 0.1, 0.6),
-            Err(ScheduleError::OutOfRange { index: 0, .. })
-        ));
+        assert_eq!(StiffnessSchedule::new(vec![], 0.1, 0.6), Err(ScheduleError::Empty));
+        let over = vec![StiffnessLevel { until_s: 1.0, d_rad: 0.7 }];
+        assert!(matches!(StiffnessSchedule::new(over, 0.1, 0.6), Err(ScheduleError::OutOfRange { index: 0, .. })));
         let overlap = vec![
-            StiffnessLevel {
-                until_s: 1.0,
-                d_rad: 0.1,
-            },
-            StiffnessLevel {
-                until_s: 1.2,
-                d_rad: 0.2,
-            },
-            StiffnessLevel {
-                until_s: 0.0,
-                d_rad: 0.3,
-            },
+            StiffnessLevel { until_s: 1.0, d_rad: 0.1 },
+            StiffnessLevel { until_s: 1.2, d_rad: 0.2 },
+            StiffnessLevel { until_s: 0.0, d_rad: 0.3 },
         ];
-        assert!(matches!(
-            StiffnessSchedule::new(overlap, 0.3, 0.6),
-            Err(ScheduleError::Overlap { index: 1, .. })
-        ));
+        assert!(matches!(StiffnessSchedule::new(overlap, 0.3, 0.6), Err(ScheduleError::Overlap { index: 1, .. })));
     }
 
     proptest! {

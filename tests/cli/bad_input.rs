@@ -7,38 +7,23 @@ use super::support::{pliant, root, stderr, write};
 /// fails and that no output folder appears.
 fn run_broken(from: &str, to: &str) -> String {
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
-    assert!(
-        text.contains(from),
-        "fixture text `{from}` not in exp1.toml"
-    );
+    assert!(text.contains(from), "fixture text `{from}` not in exp1.toml");
     let dir = tempfile::tempdir().unwrap();
     let cfg = write(dir.path(), "broken.toml", &text.replacen(from, to, 1));
     let out = dir.path().join("out");
     let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
     assert!(!o.status.success(), "a broken config ran: {from} -> {to}");
-    assert!(
-        !out.exists(),
-        "an output folder was written for a broken config"
-    );
-    let entries: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name())
-        .collect();
+    assert!(!out.exists(), "an output folder was written for a broken config");
+    let entries: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(entries.len(), 1, "files left behind: {entries:?}");
     let err = stderr(&o);
-    assert!(
-        err.contains("broken.toml"),
-        "error does not name the file: {err}"
-    );
+    assert!(err.contains("broken.toml"), "error does not name the file: {err}");
     err
 }
 
 #[test]
 fn unknown_key_is_named() {
-    let err = run_broken(
-        "damping_nms_per_rad = 0.01",
-        "damping_nms_per_rad = 0.01\ndampnig = 3",
-    );
+    let err = run_broken("damping_nms_per_rad = 0.01", "damping_nms_per_rad = 0.01\ndampnig = 3");
     assert!(err.contains("unknown field `dampnig`"), "{err}");
 }
 
@@ -75,10 +60,7 @@ fn unrealisable_reference_is_rejected_before_running() {
     // A 10^4 times heavier link: the motion needs more torque than the softest qbmove gives
     // within its deflection range (1.56 N m at 0.6 rad, d = 0).
     let err = run_broken("link_mass_kg = 0.3", "link_mass_kg = 3000.0");
-    assert!(
-        err.contains("task.references[0]") && err.contains("cannot realise"),
-        "{err}"
-    );
+    assert!(err.contains("task.references[0]") && err.contains("cannot realise"), "{err}");
 }
 
 #[test]
@@ -96,10 +78,7 @@ fn wrong_number_of_profiles_is_rejected() {
         "stiffness = [{ kind = \"constant\", value = 0.0 }]",
         "stiffness = [{ kind = \"constant\", value = 0.0 }, { kind = \"constant\", value = 0.0 }]",
     );
-    assert!(
-        err.contains("task.stiffness") && err.contains("one profile per joint"),
-        "{err}"
-    );
+    assert!(err.contains("task.stiffness") && err.contains("one profile per joint"), "{err}");
 }
 
 fn table_config(dir: &std::path::Path, csv: &str) -> String {
@@ -120,10 +99,7 @@ fn table_reference_runs_when_well_formed() {
     let mut csv = String::from("t_s,q_rad\n");
     for j in 0..=40 {
         let t = j as f64 * 0.05;
-        csv.push_str(&format!(
-            "{t},{}\n",
-            0.589 * t.powi(3) - 0.393 * t.powi(4) + 0.074 * t.powi(5)
-        ));
+        csv.push_str(&format!("{t},{}\n", 0.589 * t.powi(3) - 0.393 * t.powi(4) + 0.074 * t.powi(5)));
     }
     let cfg = table_config(dir.path(), &csv);
     let o = pliant(&["check", &cfg]);
@@ -133,17 +109,11 @@ fn table_reference_runs_when_well_formed() {
 #[test]
 fn non_monotonic_table_names_the_line() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = table_config(
-        dir.path(),
-        "t_s,q_rad\n0.0,0.0\n1.0,0.2\n0.5,0.3\n2.0,0.8\n",
-    );
+    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,0.2\n0.5,0.3\n2.0,0.8\n");
     let o = pliant(&["check", &cfg]);
     assert!(!o.status.success());
     let err = stderr(&o);
-    assert!(
-        err.contains("ref.csv, line 4") && err.contains("strictly increasing"),
-        "{err}"
-    );
+    assert!(err.contains("ref.csv, line 4") && err.contains("strictly increasing"), "{err}");
 }
 
 #[test]
@@ -154,10 +124,7 @@ fn short_row_and_non_number_in_table_name_the_line() {
     assert!(err.contains("ref.csv, line 3"), "{err}");
     let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,abc\n2.0,0.8\n");
     let err = stderr(&pliant(&["check", &cfg]));
-    assert!(
-        err.contains("ref.csv, line 3") && err.contains("not a finite number"),
-        "{err}"
-    );
+    assert!(err.contains("ref.csv, line 3") && err.contains("not a finite number"), "{err}");
 }
 
 #[test]
@@ -165,10 +132,7 @@ fn table_that_does_not_cover_the_trial_is_rejected() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,0.2\n");
     let err = stderr(&pliant(&["check", &cfg]));
-    assert!(
-        err.contains("ref.csv") && err.contains("trial needs"),
-        "{err}"
-    );
+    assert!(err.contains("ref.csv") && err.contains("trial needs"), "{err}");
 }
 
 #[test]
@@ -190,34 +154,18 @@ fn rerun_replaces_the_output_folder_atomically() {
     let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(out.join("summary.json").is_file());
-    assert!(
-        !out.join("stale.txt").exists(),
-        "the old folder was not replaced"
-    );
-    let names: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .collect();
-    assert!(
-        names
-            .iter()
-            .all(|n| !n.contains("partial") && !n.contains(".old")),
-        "{names:?}"
-    );
+    assert!(!out.join("stale.txt").exists(), "the old folder was not replaced");
+    let names: Vec<_> =
+        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert!(names.iter().all(|n| !n.contains("partial") && !n.contains(".old")), "{names:?}");
 }
 
 #[test]
 fn impact_bar_must_be_ahead_of_the_start_and_on_link_0() {
     let err = run_broken("contact_angle_rad = 0.504", "contact_angle_rad = -0.1");
-    assert!(
-        err.contains("impact.contact_angle_rad") && err.contains("ahead of the start"),
-        "{err}"
-    );
+    assert!(err.contains("impact.contact_angle_rad") && err.contains("ahead of the start"), "{err}");
     let err = run_broken("probe_m = 0.15", "probe_m = 0.5");
-    assert!(
-        err.contains("impact.probe_m") && err.contains("beyond the end of link 0"),
-        "{err}"
-    );
+    assert!(err.contains("impact.probe_m") && err.contains("beyond the end of link 0"), "{err}");
     let err = run_broken("link = 0\n", "link = 1\n");
     assert!(err.contains("impact.link"), "{err}");
 }
@@ -225,18 +173,12 @@ fn impact_bar_must_be_ahead_of_the_start_and_on_link_0() {
 #[test]
 fn case_names_that_share_an_output_folder_are_rejected() {
     let err = run_broken("[[cases]]\nr = 3.0", "[[cases]]\nname = \"R1\"\nr = 3.0");
-    assert!(
-        err.contains("duplicate case name") || err.contains("cases[1].name"),
-        "{err}"
-    );
+    assert!(err.contains("duplicate case name") || err.contains("cases[1].name"), "{err}");
 }
 
 #[test]
 fn identification_windows_are_validated() {
-    let err = run_broken(
-        "[learning]",
-        "[identification]\nrecord_s = 0.01\n\n[learning]",
-    );
+    let err = run_broken("[learning]", "[identification]\nrecord_s = 0.01\n\n[learning]");
     assert!(err.contains("identification.record_s"), "{err}");
 }
 
@@ -257,19 +199,12 @@ fn stiffness_schedule_validates_and_runs() {
     let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let trial = std::fs::read_to_string(out.join("cases/R1/trial_first.csv")).unwrap();
-    let d: Vec<f64> = trial
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').next_back().unwrap().parse().unwrap())
-        .collect();
+    let d: Vec<f64> = trial.lines().skip(1).map(|l| l.split(',').next_back().unwrap().parse().unwrap()).collect();
     assert_eq!(d[0], 0.3);
     assert!(d[1000].abs() < 1e-12 && (d[1999] - 0.3).abs() < 1e-12);
     // Overlapping transitions are rejected with the field named.
     let bad = text.replacen("until_s = 1.5", "until_s = 0.6", 1);
     let cfg = write(dir.path(), "bad.toml", &bad);
     let err = stderr(&pliant(&["check", &cfg]));
-    assert!(
-        err.contains("task.stiffness[0].levels") && err.contains("blend"),
-        "{err}"
-    );
+    assert!(err.contains("task.stiffness[0].levels") && err.contains("blend"), "{err}");
 }

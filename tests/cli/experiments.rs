@@ -9,9 +9,7 @@ fn reduction(e: &[f64], at: usize) -> f64 {
 
 /// The first iteration at which E is at most `fraction` of E(1).
 fn first_below(e: &[f64], fraction: f64) -> usize {
-    e.iter()
-        .position(|v| *v <= fraction * e[0])
-        .map_or(usize::MAX, |k| k + 1)
+    e.iter().position(|v| *v <= fraction * e[0]).map_or(usize::MAX, |k| k + 1)
 }
 
 #[test]
@@ -26,22 +24,12 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
         assert_eq!(e.len(), 100);
     }
     let r1 = reduction(&es[0], 100);
-    assert!(
-        r1 >= 0.70,
-        "R = 1 reduces E by only {:.1}% from iteration 1 to 100",
-        100.0 * r1
-    );
+    assert!(r1 >= 0.70, "R = 1 reduces E by only {:.1}% from iteration 1 to 100", 100.0 * r1);
     // Lower R converges faster: fewer trials to halve E.
     let halving: Vec<usize> = es.iter().map(|e| first_below(e, 0.5)).collect();
-    assert!(
-        halving[0] < halving[1] && halving[1] < halving[2],
-        "trials to halve E for R = 1, 3, 5: {halving:?}"
-    );
+    assert!(halving[0] < halving[1] && halving[1] < halving[2], "trials to halve E for R = 1, 3, 5: {halving:?}");
     // delta falls as R grows (Proposition 2), and is reported per joint.
-    let deltas: Vec<f64> = cases
-        .iter()
-        .map(|c| c["delta_nm_per_rad"].as_f64().unwrap())
-        .collect();
+    let deltas: Vec<f64> = cases.iter().map(|c| c["delta_nm_per_rad"].as_f64().unwrap()).collect();
     assert!(deltas[0] > deltas[1] && deltas[1] > deltas[2], "{deltas:?}");
     for c in cases {
         assert_eq!(c["delta_per_joint_nm_per_rad"].as_array().unwrap().len(), 1);
@@ -54,10 +42,7 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
     // the force while the trajectory runs into the bar falls as R grows.
     let impact = s["impact"].as_array().unwrap();
     assert_eq!(impact.len(), 4);
-    let pii = impact
-        .iter()
-        .find(|i| i["controller"].as_str().unwrap().starts_with("PII"))
-        .unwrap();
+    let pii = impact.iter().find(|i| i["controller"].as_str().unwrap().starts_with("PII")).unwrap();
     let learned: Vec<&serde_json::Value> = impact.iter().filter(|i| i["R"].is_number()).collect();
     for l in &learned {
         for key in ["hold_peak_force_n", "hold_mean_force_n"] {
@@ -70,14 +55,8 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
             );
         }
     }
-    let means: Vec<f64> = learned
-        .iter()
-        .map(|l| l["mean_force_n"].as_f64().unwrap())
-        .collect();
-    assert!(
-        means[0] > means[1] && means[1] > means[2],
-        "mean contact force for R = 1, 3, 5: {means:?}"
-    );
+    let means: Vec<f64> = learned.iter().map(|l| l["mean_force_n"].as_f64().unwrap()).collect();
+    assert!(means[0] > means[1] && means[1] > means[2], "mean contact force for R = 1, 3, 5: {means:?}");
 
     // The output folder holds the CSVs and the plots, and no temporary folder is left.
     let out = dir.path().join("out");
@@ -95,11 +74,8 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
-    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name())
-        .filter(|n| n != "out")
-        .collect();
+    let leftovers: Vec<_> =
+        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n != "out").collect();
     assert!(leftovers.is_empty(), "left behind: {leftovers:?}");
     let iterations = std::fs::read_to_string(out.join("cases/R1/iterations.csv")).unwrap();
     assert_eq!(iterations.lines().count(), 101);
@@ -110,11 +86,7 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
 
 #[test]
 fn experiment_2_chains_reduce_e_by_60_percent() {
-    for (name, joints) in [
-        ("exp2-1dof.toml", 1),
-        ("exp2-2dof.toml", 2),
-        ("exp2-3dof.toml", 3),
-    ] {
+    for (name, joints) in [("exp2-1dof.toml", 1), ("exp2-2dof.toml", 2), ("exp2-3dof.toml", 3)] {
         let (s, _dir) = run_config(name);
         let case = &s["cases"][0];
         assert_eq!(case["R"], 3.0);
@@ -137,23 +109,11 @@ fn experiment_3_reduces_e_by_90_percent_for_each_d() {
         assert!(e.len() <= 150);
         let best = e.iter().copied().fold(f64::INFINITY, f64::min);
         let r = 1.0 - best / e[0];
-        assert!(
-            r >= 0.90,
-            "{}: E falls by only {:.1}% within 150 iterations",
-            c["name"],
-            100.0 * r
-        );
-        assert!(
-            1.0 - e[e.len() - 1] / e[0] >= 0.90,
-            "{}: the last E is not 90% below the first",
-            c["name"]
-        );
+        assert!(r >= 0.90, "{}: E falls by only {:.1}% within 150 iterations", c["name"], 100.0 * r);
+        assert!(1.0 - e[e.len() - 1] / e[0] >= 0.90, "{}: the last E is not 90% below the first", c["name"]);
     }
     // Stiffer co-contraction means more closed-loop stiffness change at the same R.
-    let deltas: Vec<f64> = cases
-        .iter()
-        .map(|c| c["delta_nm_per_rad"].as_f64().unwrap())
-        .collect();
+    let deltas: Vec<f64> = cases.iter().map(|c| c["delta_nm_per_rad"].as_f64().unwrap()).collect();
     assert!(deltas[0] < deltas[2], "{deltas:?}");
 }
 
@@ -162,10 +122,7 @@ fn literal_law_is_caught_by_the_divergence_guard() {
     let (s, _dir) = run_config("exp1-literal.toml");
     let cases = s["cases"].as_array().unwrap();
     // Without the Q-filter E does not settle; the guard rolls back at least once and says so.
-    let rollbacks: usize = cases
-        .iter()
-        .map(|c| c["rolled_back"].as_array().unwrap().len())
-        .sum();
+    let rollbacks: usize = cases.iter().map(|c| c["rolled_back"].as_array().unwrap().len()).sum();
     assert!(rollbacks >= 1, "no roll-back in the literal-law run");
     for c in cases {
         for ev in c["rolled_back"].as_array().unwrap() {
@@ -189,11 +146,6 @@ fn every_shipped_config_validates() {
     assert!(names.len() >= 6, "{names:?}");
     for p in names {
         let o = super::support::pliant(&["check", p.to_str().unwrap()]);
-        assert!(
-            o.status.success(),
-            "{}: {}",
-            p.display(),
-            super::support::stderr(&o)
-        );
+        assert!(o.status.success(), "{}: {}", p.display(), super::support::stderr(&o));
     }
 }

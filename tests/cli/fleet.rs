@@ -6,11 +6,7 @@ use super::support::{e_of, pliant, root, stderr, stdout, write};
 /// A shipped config with fewer trials, written to `dir`.
 fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
     let text = std::fs::read_to_string(root().join("configs").join(name)).unwrap();
-    let text = text.replacen(
-        "max_iterations = 100",
-        &format!("max_iterations = {iterations}"),
-        1,
-    );
+    let text = text.replacen("max_iterations = 100", &format!("max_iterations = {iterations}"), 1);
     write(dir, name, &text)
 }
 
@@ -25,38 +21,17 @@ fn fleet_matches_in_process(name: &str, iterations: usize) {
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = pliant(&[
-        "fleet",
-        "up",
-        &cfg,
-        "--fleet",
-        "test",
-        "--out",
-        b.to_str().unwrap(),
-    ]);
-    assert!(
-        o.status.success(),
-        "fleet up failed:\n{}\n{}",
-        stdout(&o),
-        stderr(&o)
-    );
+    let o = pliant(&["fleet", "up", &cfg, "--fleet", "test", "--out", b.to_str().unwrap()]);
+    assert!(o.status.success(), "fleet up failed:\n{}\n{}", stdout(&o), stderr(&o));
     let (sa, sb) = (summary(&a), summary(&b));
-    let (ca, cb) = (
-        sa["cases"].as_array().unwrap(),
-        sb["cases"].as_array().unwrap(),
-    );
+    let (ca, cb) = (sa["cases"].as_array().unwrap(), sb["cases"].as_array().unwrap());
     assert_eq!(ca.len(), cb.len());
     for (x, y) in ca.iter().zip(cb) {
         let (ex, ey) = (e_of(x), e_of(y));
         assert_eq!(ex.len(), iterations);
         assert_eq!(ex.len(), ey.len());
         for (k, (p, q)) in ex.iter().zip(&ey).enumerate() {
-            assert!(
-                (p - q).abs() <= 1e-9,
-                "{name} {}: E({}) in process {p:e}, fleet {q:e}",
-                x["name"],
-                k + 1
-            );
+            assert!((p - q).abs() <= 1e-9, "{name} {}: E({}) in process {p:e}, fleet {q:e}", x["name"], k + 1);
         }
         assert_eq!(x["E_true"], y["E_true"]);
     }
@@ -80,15 +55,7 @@ fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args([
-            "fleet",
-            "up",
-            &cfg,
-            "--fleet",
-            "kill",
-            "--out",
-            b.to_str().unwrap(),
-        ])
+        .args(["fleet", "up", &cfg, "--fleet", "kill", "--out", b.to_str().unwrap()])
         .current_dir(root())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -100,10 +67,7 @@ fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
     for _ in 0..100 {
         std::thread::sleep(std::time::Duration::from_millis(100));
         if std::fs::read_dir(dir.path()).unwrap().count() > 0 {
-            let out = std::process::Command::new("pkill")
-                .args(["-KILL", "-f", &pattern])
-                .output()
-                .unwrap();
+            let out = std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap();
             if out.status.success() {
                 killed = true;
                 break;
@@ -114,18 +78,49 @@ fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
-    assert!(
-        err.contains("agent 0 exited") && err.contains("restarting"),
-        "{err}"
-    );
+    assert!(err.contains("agent 0 exited") && err.contains("restarting"), "{err}");
     // Nothing was learned from the broken trial: E(k) is the in-process one.
     let (sa, sb) = (summary(&a), summary(&b));
-    for (x, y) in sa["cases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .zip(sb["cases"].as_array().unwrap())
-    {
+    for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
         assert_eq!(e_of(x), e_of(y));
+    }
+}
+
+#[test]
+fn a_killed_learner_resumes_from_its_state_with_identical_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 4);
+    let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(["fleet", "up", &cfg, "--fleet", "resume", "--out", b.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Kill the learner once it has stored a few trials.
+    let state = dir.path().join("fleet.state");
+    let pattern = format!("learner {cfg} --fleet resume");
+    let mut killed = false;
+    for _ in 0..300 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let stored = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
+        if stored >= 3 {
+            killed =
+                std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap().status.success();
+            break;
+        }
+    }
+    assert!(killed, "the learner was never found to kill");
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("learner killed") && err.contains("trials replayed"), "{err}");
+    let (sa, sb) = (summary(&a), summary(&b));
+    for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
+        assert_eq!(e_of(x), e_of(y));
+        assert_eq!(x["rolled_back"], y["rolled_back"]);
     }
 }

@@ -10,21 +10,12 @@ fn replay_writes_documented_columns_and_settles_where_the_springs_balance() {
     csv.push_str("0,0.3,0.0,-0.2,0.2,0.2,0.2\n3.0,0.3,0.0,-0.2,0.2,0.2,0.2\n");
     let inputs = write(dir.path(), "in.csv", &csv);
     let out = dir.path().join("motion.csv");
-    let o = pliant(&[
-        "simulate",
-        "configs/robots/chain3.toml",
-        "--inputs",
-        &inputs,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = pliant(&["simulate", "configs/robots/chain3.toml", "--inputs", &inputs, "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = std::fs::read_to_string(&out).unwrap();
     let mut lines = text.lines();
     assert_eq!(lines.next().unwrap(), "t_s,q_0,q_1,q_2,qd_0,qd_1,qd_2");
-    let rows: Vec<Vec<f64>> = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
     assert_eq!(rows.len(), 3001);
     assert_eq!(rows[0], vec![0.0; 7]);
     let last = rows.last().unwrap();
@@ -33,29 +24,15 @@ fn replay_writes_documented_columns_and_settles_where_the_springs_balance() {
     for v in &last[4..] {
         assert!(v.abs() < 0.05, "still moving: {last:?}");
     }
-    assert!(
-        last[1] < 0.3,
-        "gravity should hold joint 0 below its motor: {last:?}"
-    );
+    assert!(last[1] < 0.3, "gravity should hold joint 0 below its motor: {last:?}");
 }
 
 #[test]
 fn replay_accepts_an_experiment_config_as_robot() {
     let dir = tempfile::tempdir().unwrap();
-    let inputs = write(
-        dir.path(),
-        "in.csv",
-        "t_s,r_0,d_0\n0,0.1,0.0\n0.5,0.2,0.1\n1.0,0.2,0.1\n",
-    );
+    let inputs = write(dir.path(), "in.csv", "t_s,r_0,d_0\n0,0.1,0.0\n0.5,0.2,0.1\n1.0,0.2,0.1\n");
     let out = dir.path().join("m.csv");
-    let o = pliant(&[
-        "simulate",
-        "configs/exp1.toml",
-        "--inputs",
-        &inputs,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = pliant(&["simulate", "configs/exp1.toml", "--inputs", &inputs, "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 1002);
 }
@@ -64,10 +41,7 @@ fn replay_accepts_an_experiment_config_as_robot() {
 fn replay_rejects_bad_inputs_with_the_line() {
     let dir = tempfile::tempdir().unwrap();
     let cases = [
-        (
-            "t_s,r_0,d_0\n0,0.1,0.0\n0.5,0.2,0.1\n0.4,0.2,0.1\n",
-            "line 4",
-        ),
+        ("t_s,r_0,d_0\n0,0.1,0.0\n0.5,0.2,0.1\n0.4,0.2,0.1\n", "line 4"),
         ("t_s,r_0\n0,0.1\n", "header must be"),
         ("t_s,r_0,d_0\n0,0.1\n", "line 2"),
         ("t_s,r_0,d_0\n0.1,0.1,0.0\n", "t_s = 0"),
@@ -75,20 +49,10 @@ fn replay_rejects_bad_inputs_with_the_line() {
     for (csv, expected) in cases {
         let inputs = write(dir.path(), "bad.csv", csv);
         let out = dir.path().join("never.csv");
-        let o = pliant(&[
-            "simulate",
-            "configs/exp1.toml",
-            "--inputs",
-            &inputs,
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let o = pliant(&["simulate", "configs/exp1.toml", "--inputs", &inputs, "--out", out.to_str().unwrap()]);
         assert!(!o.status.success(), "accepted {csv:?}");
         let err = stderr(&o);
-        assert!(
-            err.contains("bad.csv") && err.contains(expected),
-            "{csv:?}: {err}"
-        );
+        assert!(err.contains("bad.csv") && err.contains(expected), "{csv:?}: {err}");
         assert!(!out.exists());
     }
 }

@@ -5,10 +5,7 @@ use std::process::{Command, Output};
 
 /// The repository root (configs live in `configs/`).
 pub fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()
-        .expect("repo root")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().expect("repo root")
 }
 
 /// Runs `pliant` with `args` from the repository root.
@@ -33,34 +30,15 @@ pub fn stdout(o: &Output) -> String {
 pub fn run_config(name: &str) -> (serde_json::Value, tempfile::TempDir) {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("out");
-    let o = pliant(&[
-        "run",
-        &format!("configs/{name}"),
-        "--quiet",
-        "--out",
-        out.to_str().expect("utf-8 path"),
-    ]);
-    assert!(
-        o.status.success(),
-        "pliant run {name} failed:\n{}\n{}",
-        stdout(&o),
-        stderr(&o)
-    );
+    let o = pliant(&["run", &format!("configs/{name}"), "--quiet", "--out", out.to_str().expect("utf-8 path")]);
+    assert!(o.status.success(), "pliant run {name} failed:\n{}\n{}", stdout(&o), stderr(&o));
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    (
-        serde_json::from_str(&text).expect("summary.json parses"),
-        dir,
-    )
+    (serde_json::from_str(&text).expect("summary.json parses"), dir)
 }
 
 /// `E` of a case as numbers.
 pub fn e_of(case: &serde_json::Value) -> Vec<f64> {
-    case["E"]
-        .as_array()
-        .expect("E array")
-        .iter()
-        .map(|v| v.as_f64().unwrap_or(f64::NAN))
-        .collect()
+    case["E"].as_array().expect("E array").iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect()
 }
 
 /// Writes `text` to `name` in `dir` and returns the path as a string.

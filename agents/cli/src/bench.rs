@@ -29,10 +29,8 @@ fn row(what: &str, value: String, target: &str) {
 
 pub fn run(configs: &Path, quick: bool) -> Result<()> {
     let reps = if quick { 3 } else { 11 };
-    let cfg = |name: &str| {
-        load(&configs.join(name))
-            .with_context(|| format!("loading {name} from {}", configs.display()))
-    };
+    let cfg =
+        |name: &str| load(&configs.join(name)).with_context(|| format!("loading {name} from {}", configs.display()));
     println!("pliant bench ({} repetitions per figure, medians)", reps);
 
     println!("simulator step (1 ms control period, RK4, 1 substep):");
@@ -47,9 +45,7 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
         let per_step = median_s(reps, || {
             plant.reset(&q0).expect("reset");
             for j in 0..steps {
-                let r: Vec<f64> = (0..n)
-                    .map(|i| q0[i] + 0.05 * ((j as f64) * 1e-3 * (i + 1) as f64).sin())
-                    .collect();
+                let r: Vec<f64> = (0..n).map(|i| q0[i] + 0.05 * ((j as f64) * 1e-3 * (i + 1) as f64).sin()).collect();
                 plant.step(black_box(&r), &d).expect("step");
             }
         }) / steps as f64;
@@ -59,55 +55,24 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
         row(
             &format!("{n}-link qbmove chain ({name})"),
             format!("{:.3} us/step", per_step * 1e6),
-            if n == 3 {
-                "target < 1.8 us (3x MuJoCo RK4)"
-            } else {
-                ""
-            },
+            if n == 3 { "target < 1.8 us (3x MuJoCo RK4)" } else { "" },
         );
     }
     if let Some(mujoco) = mujoco_us_per_step(quick) {
-        row(
-            "MuJoCo RK4 3-hinge chain, same run (mujoco_chain.py)",
-            format!("{mujoco:.3} us/step"),
-            "",
-        );
-        row(
-            "ratio MuJoCo / Pliant (3 links)",
-            format!("{:.2}x", mujoco / step_3link_us),
-            "target >= 3x",
-        );
+        row("MuJoCo RK4 3-hinge chain, same run (mujoco_chain.py)", format!("{mujoco:.3} us/step"), "");
+        row("ratio MuJoCo / Pliant (3 links)", format!("{:.2}x", mujoco / step_3link_us), "target >= 3x");
     } else {
-        row(
-            "MuJoCo comparison",
-            "skipped".into(),
-            "(python3 with `mujoco` not found)",
-        );
+        row("MuJoCo comparison", "skipped".into(), "(python3 with `mujoco` not found)");
     }
 
     println!("one trial, in process (online law, sensors, plant):");
-    for name in [
-        "exp1.toml",
-        "exp2-1dof.toml",
-        "exp2-2dof.toml",
-        "exp2-3dof.toml",
-        "exp3.toml",
-    ] {
+    for name in ["exp1.toml", "exp2-1dof.toml", "exp2-2dof.toml", "exp2-3dof.toml", "exp3.toml"] {
         let e = cfg(name)?;
         let b = TrialBench::new(&e)?;
         let t = median_s(reps, || {
             black_box(b.trial().expect("trial"));
         });
-        row(
-            &format!(
-                "{} ({} joints, {:.0} s)",
-                e.name,
-                e.dof(),
-                e.grid.duration()
-            ),
-            format!("{:.2} ms", t * 1e3),
-            "",
-        );
+        row(&format!("{} ({} joints, {:.0} s)", e.name, e.dof(), e.grid.duration()), format!("{:.2} ms", t * 1e3), "");
     }
 
     println!("gain design and between-trials update, per joint:");
@@ -119,52 +84,30 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
     };
     for duration in [2.0, 30.0] {
         let grid = Grid::new(duration, 1e-3);
-        let qhat = Profile::Cosine {
-            amplitude: -0.785,
-            omega_rad_per_s: 0.42,
-            phase_rad: 0.0,
-            offset: 0.785,
-        }
-        .sample(&grid);
+        let qhat =
+            Profile::Cosine { amplitude: -0.785, omega_rad_per_s: 0.42, phase_rad: 0.0, offset: 0.785 }.sample(&grid);
         let d = vec![0.17; grid.len];
-        let settings = GainSettings {
-            r: 1.0,
-            ..Default::default()
-        };
+        let settings = GainSettings { r: 1.0, ..Default::default() };
         let gains = design_joint(0, &model, &qhat, &d, grid.dt_s, &settings)?;
         let t_design = median_s(reps, || {
             black_box(design_joint(0, &model, &qhat, &d, grid.dt_s, &settings).expect("design"));
         });
-        let log = TrialLog {
-            q: qhat.value.iter().map(|v| v + 1e-3).collect(),
-            qd: qhat.rate.clone(),
-            r: gains.r0.clone(),
-        };
+        let log =
+            TrialLog { q: qhat.value.iter().map(|v| v + 1e-3).collect(), qd: qhat.rate.clone(), r: gains.r0.clone() };
         let learning = LearningSettings::default();
         let t_update = median_s(reps, || {
-            black_box(
-                next_table(&gains.r0, &log, &qhat, &gains, 1.0, &learning, grid.dt_s)
-                    .expect("update"),
-            );
+            black_box(next_table(&gains.r0, &log, &qhat, &gains, 1.0, &learning, grid.dt_s).expect("update"));
         });
         row(
             &format!("gain design (r0, Riccati sweep, K_on, K_off), {duration:.0} s trial"),
             format!("{:.3} ms", t_design * 1e3),
             "",
         );
-        row(
-            &format!("learning law + Q-filter, {duration:.0} s trial"),
-            format!("{:.3} ms", t_update * 1e3),
-            "",
-        );
+        row(&format!("learning law + Q-filter, {duration:.0} s trial"), format!("{:.3} ms", t_update * 1e3), "");
         row(
             &format!("between-trials total (sweep + law + filter), {duration:.0} s"),
             format!("{:.3} ms", (t_design + t_update) * 1e3),
-            if duration > 10.0 {
-                "target < 20 ms per joint"
-            } else {
-                ""
-            },
+            if duration > 10.0 { "target < 20 ms per joint" } else { "" },
         );
     }
 
@@ -182,12 +125,7 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
             black_box(pliant_experiment::run(&e, &Quiet).expect("run"));
         });
         row(
-            &format!(
-                "{} ({} cases x {} trials)",
-                e.name,
-                e.cases.len(),
-                e.stop.max_iterations
-            ),
+            &format!("{} ({} cases x {} trials)", e.name, e.cases.len(), e.stop.max_iterations),
             format!("{t:.3} s"),
             target,
         );
@@ -197,13 +135,10 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
 
 /// Runs `shared/sim/benches/mujoco_chain.py` if python3 has `mujoco`; its median us/step.
 fn mujoco_us_per_step(quick: bool) -> Option<f64> {
-    let script = [
-        "shared/sim/benches/mujoco_chain.py",
-        "../shared/sim/benches/mujoco_chain.py",
-    ]
-    .into_iter()
-    .map(Path::new)
-    .find(|p| p.exists())?;
+    let script = ["shared/sim/benches/mujoco_chain.py", "../shared/sim/benches/mujoco_chain.py"]
+        .into_iter()
+        .map(Path::new)
+        .find(|p| p.exists())?;
     let mut cmd = std::process::Command::new("python3");
     cmd.arg(script).arg("--json-only");
     if quick {
@@ -214,10 +149,7 @@ fn mujoco_us_per_step(quick: bool) -> Option<f64> {
         return None;
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.trim_start().starts_with('{'))?;
+    let line = text.lines().rev().find(|l| l.trim_start().starts_with('{'))?;
     let v: serde_json::Value = serde_json::from_str(line).ok()?;
     v.get("us_per_step_median")?.as_f64()
 }

@@ -48,11 +48,7 @@ pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs) -> Result<()> {
 pub fn agent(config: &Path, joint: usize, place: &Placement, z: &ZenohArgs) -> Result<()> {
     let e = load(config)?;
     if joint >= e.dof() {
-        anyhow::bail!(
-            "--joint {joint}: the robot of {} has joints 0..{}",
-            config.display(),
-            e.dof()
-        );
+        anyhow::bail!("--joint {joint}: the robot of {} has joints 0..{}", config.display(), e.dof());
     }
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
@@ -72,10 +68,7 @@ struct LearnerProgress {
 impl LearnerProgress {
     fn publish(&self, status: LearnerStatus) {
         let key = self.keys.learner_status();
-        if let Err(err) = self
-            .runtime
-            .block_on(bus::put(&self.session, &key, &status))
-        {
+        if let Err(err) = self.runtime.block_on(bus::put(&self.session, &key, &status)) {
             tracing::warn!(%err, "could not publish the learner status");
         }
     }
@@ -114,25 +107,23 @@ pub fn learner(
     place: &Placement,
     z: &ZenohArgs,
     out: Option<PathBuf>,
+    state: Option<PathBuf>,
 ) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
+    let state = state.unwrap_or_else(|| {
+        let mut s = out.clone().into_os_string();
+        s.push(".state");
+        PathBuf::from(s)
+    });
     let rt = runtime()?;
-    let (session, mut exec, _alive) = rt.block_on(async {
+    let (session, exec, _alive) = rt.block_on(async {
         let session = bus::open(z).await?;
-        let exec = FleetExecutor::new(
-            tokio::runtime::Handle::current(),
-            session.clone(),
-            keys.clone(),
-            e.dof(),
-        )
-        .await?;
-        let alive = session
-            .liveliness()
-            .declare_token(keys.learner_alive())
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let exec =
+            FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof()).await?;
+        let alive =
+            session.liveliness().declare_token(keys.learner_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok((session, exec, alive))
     })?;
     let progress = LearnerProgress {
@@ -141,11 +132,17 @@ pub fn learner(
         keys: keys.clone(),
         es: Default::default(),
     };
+    let mut exec = pliant_experiment::Persisting::new(exec, &state)
+        .with_context(|| format!("state folder {}", state.display()))?;
     let result = run_with(&e, &progress, &mut exec)?;
-    let path =
-        write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+    let replayed = exec.replayed;
+    if replayed > 0 {
+        eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());
+    }
+    let exec = exec.inner();
+    let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
     println!(
-        "{}: {} cases over the fleet in {:.2} s ({} incomplete trials re-run, {} payloads rejected)",
+        "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} payloads rejected)",
         e.name,
         result.cases.len(),
         result.wall_time_s,
@@ -153,17 +150,10 @@ pub fn learner(
         exec.rejected()
     );
     for c in &result.cases {
-        println!(
-            "  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad",
-            c.name,
-            c.e[0],
-            c.iterations,
-            c.e[c.iterations - 1]
-        );
+        println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
     }
     println!("wrote {}", path.display());
-    rt.block_on(async { session.close().await })
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    rt.block_on(async { session.close().await }).map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
 }
 
@@ -195,11 +185,7 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
     rt.block_on(async {
         let session = bus::open(z).await?;
         let wildcard = Keys::fleet_wildcard(&place.fleet)?;
-        let replies = session
-            .liveliness()
-            .get(wildcard.clone())
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let replies = session.liveliness().get(wildcard.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut alive = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
@@ -215,9 +201,7 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
             .declare_subscriber(format!("pliant/{}/*/learner/status", place.fleet))
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Ok(Ok(sample)) =
-            tokio::time::timeout(std::time::Duration::from_secs(3), status.recv_async()).await
-        {
+        if let Ok(Ok(sample)) = tokio::time::timeout(std::time::Duration::from_secs(3), status.recv_async()).await {
             let rejects = bus::Rejects::default();
             if let Some(s) = bus::decode_sample::<LearnerStatus>(&sample, &rejects) {
                 println!(

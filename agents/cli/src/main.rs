@@ -85,6 +85,10 @@ enum Command {
         /// Output folder (default out/<name>-fleet).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// State folder: every completed trial is stored there, and a restarted learner resumes
+        /// from it (default <out>.state).
+        #[arg(long)]
+        state: Option<PathBuf>,
     },
     /// A whole fleet on localhost: `fleet up CONFIG` starts learner, plant and agents as OS
     /// processes; `fleet status` lists live nodes and the learner's progress.
@@ -162,37 +166,22 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Simulate { robot, inputs, out } => {
             let r = replay::load_robot(&robot)?;
             let i = replay::load_inputs(&inputs, r.chain.joints.len())?;
-            let csv = replay::replay(&r, &i).with_context(|| {
-                format!("replaying {} on {}", inputs.display(), robot.display())
-            })?;
+            let csv = replay::replay(&r, &i)
+                .with_context(|| format!("replaying {} on {}", inputs.display(), robot.display()))?;
             pliant_report::write_file_atomic(&out, csv.as_bytes())?;
             println!("wrote {} ({} rows)", out.display(), csv.lines().count() - 1);
             Ok(())
         }
         Command::Bench { quick, configs } => bench::run(&configs, quick),
-        Command::Plant {
-            config,
-            place,
-            zenoh,
-        } => fleet_cmd::plant(&config, &place, &zenoh),
-        Command::Agent {
-            config,
-            joint,
-            place,
-            zenoh,
-        } => fleet_cmd::agent(&config, joint, &place, &zenoh),
-        Command::Learner {
-            config,
-            place,
-            zenoh,
-            out,
-        } => fleet_cmd::learner(&config, &place, &zenoh, out),
-        Command::Fleet {
-            command: FleetCommand::Up { config, place, out },
-        } => fleet_cmd::fleet_up(&config, &place, out),
-        Command::Fleet {
-            command: FleetCommand::Status { place, zenoh },
-        } => fleet_cmd::fleet_status(&place, &zenoh),
+        Command::Plant { config, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh),
+        Command::Agent { config, joint, place, zenoh } => fleet_cmd::agent(&config, joint, &place, &zenoh),
+        Command::Learner { config, place, zenoh, out, state } => {
+            fleet_cmd::learner(&config, &place, &zenoh, out, state)
+        }
+        Command::Fleet { command: FleetCommand::Up { config, place, out } } => {
+            fleet_cmd::fleet_up(&config, &place, out)
+        }
+        Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
     }
 }
 
@@ -251,24 +240,11 @@ impl Progress for Plain {}
 fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()> {
     let experiment = load(&config)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&experiment.name));
-    let progress: Box<dyn Progress> = if quiet {
-        Box::new(Plain)
-    } else {
-        Box::new(Bars {
-            multi: MultiProgress::new(),
-            current: Mutex::new(None),
-        })
-    };
-    let result = run(&experiment, progress.as_ref())
-        .with_context(|| format!("running {}", config.display()))?;
-    let path =
-        write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
-    println!(
-        "{}: {} cases in {:.2} s",
-        experiment.name,
-        result.cases.len(),
-        result.wall_time_s
-    );
+    let progress: Box<dyn Progress> =
+        if quiet { Box::new(Plain) } else { Box::new(Bars { multi: MultiProgress::new(), current: Mutex::new(None) }) };
+    let result = run(&experiment, progress.as_ref()).with_context(|| format!("running {}", config.display()))?;
+    let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+    println!("{}: {} cases in {:.2} s", experiment.name, result.cases.len(), result.wall_time_s);
     for c in &result.cases {
         println!(
             "  {:<10} R = {:<7.4} delta = {:.4} N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.1}% lower)  rms feedback {:.2e} -> {:.2e} rad",

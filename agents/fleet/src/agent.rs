@@ -31,23 +31,11 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let rejects = Rejects::default();
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.joint_alive(joint))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let tables = session
-        .declare_subscriber(keys.ff(joint))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let trials = session
-        .declare_subscriber(keys.trial())
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let sensor = session
-        .declare_subscriber(keys.sensor(joint))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _alive =
+        session.liveliness().declare_token(keys.joint_alive(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let tables = session.declare_subscriber(keys.ff(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let trials = session.declare_subscriber(keys.trial()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sensor = session.declare_subscriber(keys.sensor(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let motor = publisher(&session, keys.motor(joint), false).await?;
     let state = publisher(&session, keys.state(joint), true).await?;
     tracing::info!(joint, robot = keys.robot_prefix(), "agent up");

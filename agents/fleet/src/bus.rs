@@ -38,9 +38,7 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
         None => zenoh::Config::default(),
     };
     let set = |config: &mut zenoh::Config, key: &str, value: String| -> Result<()> {
-        config
-            .insert_json5(key, &value)
-            .map_err(|e| anyhow::anyhow!("zenoh config `{key}` = {value}: {e}"))
+        config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config `{key}` = {value}: {e}"))
     };
     if !["peer", "client", "router"].contains(&args.mode.as_str()) {
         anyhow::bail!("--mode must be peer, client or router, got `{}`", args.mode);
@@ -49,29 +47,21 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
         set(&mut config, "mode", format!("\"{}\"", args.mode))?;
     }
     if !args.listen.is_empty() {
-        set(
-            &mut config,
-            "listen/endpoints",
-            serde_json::to_string(&args.listen)?,
-        )?;
+        set(&mut config, "listen/endpoints", serde_json::to_string(&args.listen)?)?;
     }
     if !args.connect.is_empty() {
-        set(
-            &mut config,
-            "connect/endpoints",
-            serde_json::to_string(&args.connect)?,
-        )?;
+        set(&mut config, "connect/endpoints", serde_json::to_string(&args.connect)?)?;
     }
     if args.config.is_none() {
+        set(&mut config, "scouting/multicast/enabled", args.multicast_scouting.to_string())?;
+        // Reconnect quickly to a restarted node (a learner resuming, say): retry every 0.1-0.5 s.
         set(
             &mut config,
-            "scouting/multicast/enabled",
-            args.multicast_scouting.to_string(),
+            "connect/retry",
+            r#"{ "period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2 }"#.into(),
         )?;
     }
-    zenoh::open(config)
-        .await
-        .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))
+    zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))
 }
 
 /// Counts payloads rejected by strict decoding.
@@ -115,23 +105,13 @@ pub async fn publisher(
     session
         .declare_publisher(key.clone())
         .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(if drop_when_congested {
-            CongestionControl::Drop
-        } else {
-            CongestionControl::Block
-        })
+        .congestion_control(if drop_when_congested { CongestionControl::Drop } else { CongestionControl::Block })
         .express(true)
         .await
         .map_err(|e| anyhow::anyhow!("declaring a publisher on {key}: {e}"))
 }
 
 /// Publishes with a declared publisher.
-pub async fn send<M: Message>(
-    publisher: &zenoh::pubsub::Publisher<'static>,
-    message: &M,
-) -> Result<()> {
-    publisher
-        .put(encode(message))
-        .await
-        .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", publisher.key_expr()))
+pub async fn send<M: Message>(publisher: &zenoh::pubsub::Publisher<'static>, message: &M) -> Result<()> {
+    publisher.put(encode(message)).await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", publisher.key_expr()))
 }

@@ -70,12 +70,7 @@ impl FleetExecutor {
     ) -> anyhow::Result<Self> {
         let sub = |key: String| {
             let session = session.clone();
-            async move {
-                session
-                    .declare_subscriber(key)
-                    .await
-                    .map_err(|e| anyhow::anyhow!("{e}"))
-            }
+            async move { session.declare_subscriber(key).await.map_err(|e| anyhow::anyhow!("{e}")) }
         };
         Ok(Self {
             acks: sub(keys.all_acks()).await?,
@@ -122,22 +117,15 @@ impl FleetExecutor {
                 )));
             }
             for i in (0..n).filter(|i| !acked[*i]) {
-                put(&self.session, &self.keys.ff(i), &tables[i])
-                    .await
-                    .map_err(fatal)?;
+                put(&self.session, &self.keys.ff(i), &tables[i]).await.map_err(fatal)?;
             }
             let until = Instant::now() + REPUSH;
             while acked.iter().any(|a| !a) {
                 let left = until.saturating_duration_since(Instant::now());
-                let Ok(Ok(sample)) = tokio::time::timeout(left, self.acks.recv_async()).await
-                else {
+                let Ok(Ok(sample)) = tokio::time::timeout(left, self.acks.recv_async()).await else {
                     break;
                 };
-                let Some(i) = self
-                    .keys
-                    .joint_of(sample.key_expr().as_str())
-                    .filter(|i| *i < n)
-                else {
+                let Some(i) = self.keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else {
                     continue;
                 };
                 if let Some(a) = decode_sample::<TableAck>(&sample, &self.rejects) {
@@ -156,13 +144,10 @@ impl FleetExecutor {
             q0_rad: plan.q0.to_vec(),
             episode: plan.trial as u64,
         };
-        put(&self.session, &self.keys.trial(), &start)
-            .await
-            .map_err(fatal)?;
+        put(&self.session, &self.keys.trial(), &start).await.map_err(fatal)?;
         // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node
         // whose liveliness token goes away ends the wait at once.
-        let deadline =
-            Instant::now() + Duration::from_secs(10) + Duration::from_millis(5) * len as u32;
+        let deadline = Instant::now() + Duration::from_secs(10) + Duration::from_millis(5) * len as u32;
         let mut logs: Vec<Option<JointLog>> = vec![None; n];
         let mut plant: Option<PlantLog> = None;
         while logs.iter().any(Option::is_none) || plant.is_none() {
@@ -171,11 +156,7 @@ impl FleetExecutor {
                 let missing: Vec<usize> = (0..n).filter(|i| logs[*i].is_none()).collect();
                 return Ok(Outcome::Incomplete(format!(
                     "no log from joints {missing:?}{}",
-                    if plant.is_none() {
-                        " nor from the plant"
-                    } else {
-                        ""
-                    }
+                    if plant.is_none() { " nor from the plant" } else { "" }
                 )));
             }
             tokio::select! {
@@ -217,17 +198,10 @@ impl FleetExecutor {
         let (Some(plant), logs) = (plant, logs.into_iter().flatten().collect::<Vec<_>>()) else {
             return Ok(Outcome::Incomplete("logs missing".into()));
         };
-        let mut trace = TrialTrace {
-            clamped_ticks: plant.clamped_ticks,
-            ..TrialTrace::default()
-        };
+        let mut trace = TrialTrace { clamped_ticks: plant.clamped_ticks, ..TrialTrace::default() };
         for (i, l) in logs.into_iter().enumerate() {
             // Learn from what reached the actuator (the plant's deflection limiter may clamp).
-            trace.logs.push(TrialLog {
-                q: l.q_rad,
-                qd: l.qd_rad_per_s,
-                r: plant.r_applied_rad[i].clone(),
-            });
+            trace.logs.push(TrialLog { q: l.q_rad, qd: l.qd_rad_per_s, r: plant.r_applied_rad[i].clone() });
             trace.feedforward.push(l.r_ff_rad);
         }
         trace.q_true = plant.q_true_rad;
@@ -270,9 +244,6 @@ impl TrialExecutor for FleetExecutor {
                 }
             }
         }
-        Err(TrialError::Fatal(format!(
-            "trial {} stayed incomplete after {MAX_RERUNS} re-runs",
-            plan.trial
-        )))
+        Err(TrialError::Fatal(format!("trial {} stayed incomplete after {MAX_RERUNS} re-runs", plan.trial)))
     }
 }

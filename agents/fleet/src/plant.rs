@@ -28,28 +28,13 @@ pub async fn run(
 ) -> Result<()> {
     let n = e.dof();
     let bare = build_plant(&e.chain, e.grid.dt_s, e.substeps)?;
-    let limits = e
-        .chain
-        .joints
-        .iter()
-        .map(|j| j.spring.max_deflection())
-        .collect();
+    let limits = e.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
     let mut plant: Box<dyn Plant> = Box::new(DeflectionLimiter::new(bare, limits)?);
     let mut encoders: Vec<Encoder> = (0..n).map(|i| Encoder::new(&e.sensors, i)).collect();
     let rejects = Rejects::default();
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.plant_alive())
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let trials = session
-        .declare_subscriber(keys.trial())
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let motors = session
-        .declare_subscriber(keys.all_motors())
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _alive = session.liveliness().declare_token(keys.plant_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let trials = session.declare_subscriber(keys.trial()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let motors = session.declare_subscriber(keys.all_motors()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
         sensors.push(publisher(&session, keys.sensor(i), false).await?);
@@ -97,16 +82,7 @@ pub async fn run(
                 let q_true = plant.positions()[i];
                 log.q_true_rad[i].push(q_true);
                 let q = encoders[i].read(q_true);
-                send(
-                    &sensors[i],
-                    &Sensor {
-                        trial: start.trial,
-                        seq: seq as u64,
-                        t_s,
-                        q_rad: q,
-                    },
-                )
-                .await?;
+                send(&sensors[i], &Sensor { trial: start.trial, seq: seq as u64, t_s, q_rad: q }).await?;
             }
             let mut have = vec![false; n];
             let mut missing = n;
@@ -145,30 +121,18 @@ pub async fn run(
             match plant.step(&r, &d) {
                 Ok(()) => {}
                 Err(SimError::Diverged { t_s, joint, q, qd }) => {
-                    log.blowup = Some(Blowup {
-                        t_s,
-                        joint: joint as u64,
-                        q_rad: q,
-                        qd_rad_per_s: qd,
-                    });
+                    log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
                     break;
                 }
                 Err(other) => return Err(other.into()),
             }
-            let applied = plant
-                .applied_references()
-                .map(<[f64]>::to_vec)
-                .unwrap_or_else(|| r.clone());
+            let applied = plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| r.clone());
             for i in 0..n {
                 log.r_applied_rad[i].push(applied[i]);
             }
         }
         log.clamped_ticks = plant.clamped_ticks();
         put(&session, &keys.plant_log(), &log).await?;
-        tracing::debug!(
-            trial = start.trial,
-            rejected = rejects.count(),
-            "plant trial done"
-        );
+        tracing::debug!(trial = start.trial, rejected = rejects.count(), "plant trial done");
     }
 }

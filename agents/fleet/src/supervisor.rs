@@ -38,10 +38,7 @@ struct Node {
 }
 
 fn spawn(exe: &PathBuf, args: &[String]) -> Result<Child> {
-    Command::new(exe)
-        .args(args)
-        .spawn()
-        .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
+    Command::new(exe).args(args).spawn().with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
 }
 
 /// Runs the fleet to the end of learning.
@@ -61,10 +58,7 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
     {
         let stop = stop.clone();
         std::thread::spawn(move || {
-            if let Ok(rt) = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-            {
+            if let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() {
                 rt.block_on(async {
                     if tokio::signal::ctrl_c().await.is_ok() {
                         stop.store(true, Ordering::SeqCst);
@@ -74,37 +68,18 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
         });
     }
     let mut learner_args = common("learner");
-    learner_args.extend([
-        "--listen".into(),
-        endpoint.clone(),
-        "--out".into(),
-        plan.out.display().to_string(),
-    ]);
+    learner_args.extend(["--listen".into(), endpoint.clone(), "--out".into(), plan.out.display().to_string()]);
     let mut learner = spawn(&plan.exe, &learner_args)?;
     let mut nodes = Vec::new();
     let mut plant_args = common("plant");
     plant_args.extend(["--connect".into(), endpoint.clone()]);
-    nodes.push(Node {
-        name: "plant".into(),
-        child: spawn(&plan.exe, &plant_args)?,
-        args: plant_args,
-        restarts: 0,
-    });
+    nodes.push(Node { name: "plant".into(), child: spawn(&plan.exe, &plant_args)?, args: plant_args, restarts: 0 });
     for i in 0..plan.joints {
         let mut a = common("agent");
-        a.extend([
-            "--joint".into(),
-            i.to_string(),
-            "--connect".into(),
-            endpoint.clone(),
-        ]);
-        nodes.push(Node {
-            name: format!("agent {i}"),
-            child: spawn(&plan.exe, &a)?,
-            args: a,
-            restarts: 0,
-        });
+        a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
+        nodes.push(Node { name: format!("agent {i}"), child: spawn(&plan.exe, &a)?, args: a, restarts: 0 });
     }
+    let mut learner_restarts = 0;
     let status = loop {
         if stop.load(Ordering::SeqCst) {
             eprintln!("fleet: Ctrl-C, stopping every node");
@@ -112,15 +87,20 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
             break learner.wait()?;
         }
         if let Some(status) = learner.try_wait()? {
+            // Killed by a signal (not a clean exit nor an error it reported): restart it; it
+            // resumes from its state folder.
+            if status.code().is_none() && learner_restarts < 3 {
+                learner_restarts += 1;
+                eprintln!("fleet: learner killed ({status}); restarting it (restart {learner_restarts}), it resumes from its state folder");
+                learner = spawn(&plan.exe, &learner_args)?;
+                continue;
+            }
             break status;
         }
         for node in nodes.iter_mut() {
             if let Some(status) = node.child.try_wait()? {
                 node.restarts += 1;
-                eprintln!(
-                    "fleet: {} exited ({status}); restarting it (restart {})",
-                    node.name, node.restarts
-                );
+                eprintln!("fleet: {} exited ({status}); restarting it (restart {})", node.name, node.restarts);
                 node.child = spawn(&plan.exe, &node.args)?;
             }
         }

@@ -22,10 +22,7 @@ impl Biquad {
         let sqrt2 = std::f64::consts::SQRT_2;
         let norm = 1.0 / (1.0 + sqrt2 * k + k * k);
         let b0 = k * k * norm;
-        Self {
-            b: [b0, 2.0 * b0, b0],
-            a: [2.0 * (k * k - 1.0) * norm, (1.0 - sqrt2 * k + k * k) * norm],
-        }
+        Self { b: [b0, 2.0 * b0, b0], a: [2.0 * (k * k - 1.0) * norm, (1.0 - sqrt2 * k + k * k) * norm] }
     }
 
     /// Runs the filter over `x` in place, starting from the steady state of a constant input equal
@@ -99,33 +96,20 @@ mod tests {
     fn has_no_phase_lag_and_attenuates_above_cutoff() {
         let dt = 1e-3;
         let n = 4000;
-        let slow: Vec<f64> = (0..n)
-            .map(|j| (std::f64::consts::TAU * 1.0 * j as f64 * dt).sin())
-            .collect();
-        let fast: Vec<f64> = (0..n)
-            .map(|j| (std::f64::consts::TAU * 100.0 * j as f64 * dt).sin())
-            .collect();
+        let slow: Vec<f64> = (0..n).map(|j| (std::f64::consts::TAU * 1.0 * j as f64 * dt).sin()).collect();
+        let fast: Vec<f64> = (0..n).map(|j| (std::f64::consts::TAU * 100.0 * j as f64 * dt).sin()).collect();
         let mixed: Vec<f64> = slow.iter().zip(&fast).map(|(a, b)| a + b).collect();
         let y = zero_phase_lowpass(&mixed, 10.0, dt);
         // Away from the ends, the 1 Hz part comes through with |H|^2 = 1 / (1 + 0.1^4)^1 and no lag.
         let gain = 1.0 / (1.0 + 0.1_f64.powi(4));
         for j in 500..3500 {
-            assert!(
-                (y[j] - gain * slow[j]).abs() < 2e-3,
-                "j = {j}: {} vs {}",
-                y[j],
-                slow[j]
-            );
+            assert!((y[j] - gain * slow[j]).abs() < 2e-3, "j = {j}: {} vs {}", y[j], slow[j]);
         }
     }
 
     #[test]
     fn dc_gain_is_one() {
         let f = Biquad::butterworth_lowpass(5.0, 1e-3);
-        assert_relative_eq!(
-            (f.b.iter().sum::<f64>()) / (1.0 + f.a[0] + f.a[1]),
-            1.0,
-            epsilon = 1e-12
-        );
+        assert_relative_eq!((f.b.iter().sum::<f64>()) / (1.0 + f.a[0] + f.a[1]), 1.0, epsilon = 1e-12);
     }
 }

@@ -25,11 +25,7 @@ pub struct GainSettings {
 
 impl Default for GainSettings {
     fn default() -> Self {
-        Self {
-            q: [1.0, 0.01],
-            r: 1.0,
-            eps: 0.9,
-        }
+        Self { q: [1.0, 0.01], r: 1.0, eps: 0.9 }
     }
 }
 
@@ -38,19 +34,11 @@ impl GainSettings {
     pub fn validate(&self) -> Result<(), ControlError> {
         for (field, value) in [("q[0]", self.q[0]), ("q[1]", self.q[1]), ("r", self.r)] {
             if !(value.is_finite() && value > 0.0) {
-                return Err(ControlError::InvalidSetting {
-                    field,
-                    value,
-                    expected: "a finite value > 0",
-                });
+                return Err(ControlError::InvalidSetting { field, value, expected: "a finite value > 0" });
             }
         }
         if !(self.eps > 0.0 && self.eps < 1.0) {
-            return Err(ControlError::InvalidSetting {
-                field: "eps",
-                value: self.eps,
-                expected: "0 < eps < 1",
-            });
+            return Err(ControlError::InvalidSetting { field: "eps", value: self.eps, expected: "0 < eps < 1" });
         }
         Ok(())
     }
@@ -100,19 +88,14 @@ pub fn initial_guess(
     dt: f64,
 ) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
     if d.len() != qhat.len() {
-        return Err(ControlError::LengthMismatch {
-            what: "stiffness profile d",
-            got: d.len(),
-            expected: qhat.len(),
-        });
+        return Err(ControlError::LengthMismatch { what: "stiffness profile d", got: d.len(), expected: qhat.len() });
     }
     let max = model.spring.max_deflection();
     let mut r0 = Vec::with_capacity(qhat.len());
     let mut x = Vec::with_capacity(qhat.len());
     for j in 0..qhat.len() {
-        let torque = -(model.inertia_kg_m2 * qhat.accel[j]
-            + model.damping_nms_per_rad * qhat.rate[j]
-            + model.holding_torque_nm);
+        let torque =
+            -(model.inertia_kg_m2 * qhat.accel[j] + model.damping_nms_per_rad * qhat.rate[j] + model.holding_torque_nm);
         let xj = model
             .spring
             .deflection_for_torque(torque, d[j])
@@ -143,44 +126,24 @@ pub fn design_joint(
 ) -> Result<JointGains, ControlError> {
     settings.validate()?;
     let (r0, x) = initial_guess(joint, model, qhat, d, dt)?;
-    let sigma: Vec<f64> = x
-        .iter()
-        .zip(d)
-        .map(|(&x, &d)| model.spring.stiffness(x, d))
-        .collect();
+    let sigma: Vec<f64> = x.iter().zip(d).map(|(&x, &d)| model.spring.stiffness(x, d)).collect();
     let (kp_on, kd_on) = online_gains(joint, model, &sigma, dt, settings)?;
     let n = sigma.len();
     let mut kp_off = Vec::with_capacity(n);
     let mut kd_off = Vec::with_capacity(n);
-    let mut checks = ConvergenceChecks {
-        online_max: 0.0,
-        offline_max: 0.0,
-    };
+    let mut checks = ConvergenceChecks { online_max: 0.0, offline_max: 0.0 };
     let mut delta = 0.0_f64;
     for j in 0..n {
         let b = sigma[j] / model.inertia_kg_m2;
         let kd = (1.0 + settings.eps) * model.inertia_kg_m2 / sigma[j];
-        let kp = if kd_on[j].abs() > 0.0 {
-            kp_on[j].abs() / kd_on[j].abs() * kd
-        } else {
-            0.0
-        };
+        let kp = if kd_on[j].abs() > 0.0 { kp_on[j].abs() / kd_on[j].abs() * kd } else { 0.0 };
         kp_off.push(kp);
         kd_off.push(kd);
         checks.online_max = checks.online_max.max((1.0 / (1.0 + kd_on[j] * b)).abs());
         checks.offline_max = checks.offline_max.max((1.0 - kd * b).abs());
         delta = delta.max(sigma[j] * kp_on[j].abs());
     }
-    Ok(JointGains {
-        r0,
-        sigma,
-        kp_on,
-        kd_on,
-        kp_off,
-        kd_off,
-        checks,
-        delta_nm_per_rad: delta,
-    })
+    Ok(JointGains { r0, sigma, kp_on, kd_on, kp_off, kd_off, checks, delta_nm_per_rad: delta })
 }
 
 /// `K_on(t)` of (18) from a backward sweep of (19).
@@ -193,33 +156,11 @@ fn online_gains(
 ) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
     let i = model.inertia_kg_m2;
     let b = model.damping_nms_per_rad / i;
-    let coeffs: Vec<Coefficients> = sigma
-        .iter()
-        .map(|&s| Coefficients {
-            a: s / i,
-            b,
-            c: s / i,
-        })
-        .collect();
-    let w = Weights {
-        q1: settings.q[0],
-        q2: settings.q[1],
-        r: settings.r,
-    };
-    let s = riccati::sweep(&coeffs, w, dt).map_err(|j| ControlError::RiccatiDiverged {
-        joint,
-        t_s: j as f64 * dt,
-    })?;
-    let kp = s
-        .iter()
-        .zip(sigma)
-        .map(|(s, &sg)| sg / (i * settings.r) * s.s12)
-        .collect();
-    let kd = s
-        .iter()
-        .zip(sigma)
-        .map(|(s, &sg)| sg / (i * settings.r) * s.s22)
-        .collect();
+    let coeffs: Vec<Coefficients> = sigma.iter().map(|&s| Coefficients { a: s / i, b, c: s / i }).collect();
+    let w = Weights { q1: settings.q[0], q2: settings.q[1], r: settings.r };
+    let s = riccati::sweep(&coeffs, w, dt).map_err(|j| ControlError::RiccatiDiverged { joint, t_s: j as f64 * dt })?;
+    let kp = s.iter().zip(sigma).map(|(s, &sg)| sg / (i * settings.r) * s.s12).collect();
+    let kd = s.iter().zip(sigma).map(|(s, &sg)| sg / (i * settings.r) * s.s22).collect();
     Ok((kp, kd))
 }
 
@@ -243,11 +184,7 @@ where
     F: FnMut(f64) -> Result<f64, ControlError>,
 {
     if !(budget.is_finite() && budget > 0.0) {
-        return Err(ControlError::InvalidSetting {
-            field: "delta_budget_nm_per_rad",
-            value: budget,
-            expected: "> 0",
-        });
+        return Err(ControlError::InvalidSetting { field: "delta_budget_nm_per_rad", value: budget, expected: "> 0" });
     }
     let (r_min, r_max) = (1e-6_f64, 1e6_f64);
     let at_min = delta_at(r_min)?;
@@ -256,12 +193,7 @@ where
     }
     let at_max = delta_at(r_max)?;
     if at_max > budget {
-        return Err(ControlError::BudgetUnreachable {
-            budget,
-            r_min,
-            r_max,
-            delta_at_max: at_max,
-        });
+        return Err(ControlError::BudgetUnreachable { budget, r_min, r_max, delta_at_max: at_max });
     }
     let (mut lo, mut hi) = (r_min.ln(), r_max.ln());
     let mut best = (r_max, at_max);
@@ -303,9 +235,7 @@ mod tests {
         let g = design_joint(0, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap();
         for j in (0..grid.len).step_by(111) {
             let lhs = -model.spring.torque(qhat.value[j] - g.r0[j], d[j]);
-            let rhs = model.inertia_kg_m2 * qhat.accel[j]
-                + model.damping_nms_per_rad * qhat.rate[j]
-                + 0.05;
+            let rhs = model.inertia_kg_m2 * qhat.accel[j] + model.damping_nms_per_rad * qhat.rate[j] + 0.05;
             assert_relative_eq!(lhs, rhs, epsilon = 1e-13);
         }
     }
@@ -329,19 +259,7 @@ mod tests {
     #[test]
     fn delta_falls_as_r_grows_and_budget_inverts_it() {
         let (model, qhat, d, grid) = exp1();
-        let delta = |r: f64| {
-            joint_delta(
-                0,
-                &model,
-                &qhat,
-                &d,
-                grid.dt_s,
-                &GainSettings {
-                    r,
-                    ..Default::default()
-                },
-            )
-        };
+        let delta = |r: f64| joint_delta(0, &model, &qhat, &d, grid.dt_s, &GainSettings { r, ..Default::default() });
         let d1 = delta(1.0).unwrap();
         let d3 = delta(3.0).unwrap();
         let d5 = delta(5.0).unwrap();
@@ -349,39 +267,23 @@ mod tests {
         let (r, got) = smallest_r_for_delta(d3, delta).unwrap();
         assert_relative_eq!(r, 3.0, max_relative = 1e-4);
         assert!(got <= d3);
-        assert!(matches!(
-            smallest_r_for_delta(-1.0, delta),
-            Err(ControlError::InvalidSetting { .. })
-        ));
+        assert!(matches!(smallest_r_for_delta(-1.0, delta), Err(ControlError::InvalidSetting { .. })));
     }
 
     #[test]
     fn unrealisable_reference_names_joint_and_time() {
         let (mut model, qhat, d, grid) = exp1();
         model.holding_torque_nm = 5.0; // far beyond a qbmove at d = 0 within 0.6 rad
-        let err =
-            design_joint(2, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap_err();
-        assert!(
-            matches!(err, ControlError::UnrealisableReference { joint: 2, .. }),
-            "{err}"
-        );
+        let err = design_joint(2, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap_err();
+        assert!(matches!(err, ControlError::UnrealisableReference { joint: 2, .. }), "{err}");
         assert!(err.to_string().contains("joint 2"));
     }
 
     #[test]
     fn settings_are_validated() {
-        let bad = GainSettings {
-            r: 0.0,
-            ..Default::default()
-        };
+        let bad = GainSettings { r: 0.0, ..Default::default() };
         assert!(bad.validate().is_err());
-        let bad = GainSettings {
-            q: [1.0, -0.01],
-            ..Default::default()
-        };
-        assert!(matches!(
-            bad.validate(),
-            Err(ControlError::InvalidSetting { field: "q[1]", .. })
-        ));
+        let bad = GainSettings { q: [1.0, -0.01], ..Default::default() };
+        assert!(matches!(bad.validate(), Err(ControlError::InvalidSetting { field: "q[1]", .. })));
     }
 }

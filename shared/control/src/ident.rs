@@ -51,30 +51,15 @@ pub fn fit_step_response<S: Spring + ?Sized>(
 ) -> Result<StepEstimate, ControlError> {
     let n = q.len();
     if r.len() != n || d.len() != n {
-        return Err(ControlError::LengthMismatch {
-            what: "step response r/d",
-            got: r.len().min(d.len()),
-            expected: n,
-        });
+        return Err(ControlError::LengthMismatch { what: "step response r/d", got: r.len().min(d.len()), expected: n });
     }
     if n < 50 {
-        return Err(ControlError::Identification {
-            joint,
-            reason: format!("only {n} samples (at least 50 needed)"),
-        });
+        return Err(ControlError::Identification { joint, reason: format!("only {n} samples (at least 50 needed)") });
     }
     // Direction of motion from a centred difference; zero below a small speed.
     let half = 5usize;
-    let min_step = q
-        .windows(2)
-        .map(|w| (w[1] - w[0]).abs())
-        .filter(|v| *v > 0.0)
-        .fold(f64::INFINITY, f64::min);
-    let deadband = if min_step.is_finite() {
-        min_step / (2.0 * half as f64 * dt_s)
-    } else {
-        0.0
-    };
+    let min_step = q.windows(2).map(|w| (w[1] - w[0]).abs()).filter(|v| *v > 0.0).fold(f64::INFINITY, f64::min);
+    let deadband = if min_step.is_finite() { min_step / (2.0 * half as f64 * dt_s) } else { 0.0 };
     let sgn: Vec<f64> = (0..n)
         .map(|j| {
             let (a, b) = (j.saturating_sub(half), (j + half).min(n - 1));
@@ -153,10 +138,7 @@ fn fit_window<S: Spring + ?Sized>(
         scale[i] = ata[(i, i)].sqrt();
     }
     if !(scale[0].is_finite() && scale[0] > 0.0) {
-        return Err(ControlError::Identification {
-            joint,
-            reason: "the joint did not move after the step".into(),
-        });
+        return Err(ControlError::Identification { joint, reason: "the joint did not move after the step".into() });
     }
     let mut scaled = ata;
     let mut rhs = atb;
@@ -174,10 +156,7 @@ fn fit_window<S: Spring + ?Sized>(
     }
     let mut sol = scaled
         .cholesky()
-        .ok_or_else(|| ControlError::Identification {
-            joint,
-            reason: "singular regression (step too small?)".into(),
-        })?
+        .ok_or_else(|| ControlError::Identification { joint, reason: "singular regression (step too small?)".into() })?
         .solve(&rhs);
     for i in 0..P {
         sol[i] /= if scale[i] > 0.0 { scale[i] } else { 1.0 };
@@ -189,12 +168,8 @@ fn fit_window<S: Spring + ?Sized>(
             reason: format!("estimated inertia {inertia:e} kg m^2 is not positive"),
         });
     }
-    let residual_rms = (rows
-        .iter()
-        .map(|(phi, y)| (phi.dot(&sol) - y).powi(2))
-        .sum::<f64>()
-        / rows.len() as f64)
-        .sqrt();
+    let residual_rms =
+        (rows.iter().map(|(phi, y)| (phi.dot(&sol) - y).powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
     Ok(StepEstimate {
         inertia_kg_m2: inertia,
         // A slightly negative damping estimate (friction-dominated joints) is clamped to zero.
@@ -222,29 +197,16 @@ mod tests {
         simulate_with_friction(i, beta, c, 0.0, r_step, quantum)
     }
 
-    fn simulate_with_friction(
-        i: f64,
-        beta: f64,
-        c: f64,
-        fc: f64,
-        r_step: f64,
-        quantum: f64,
-    ) -> (Vec<f64>, Vec<f64>) {
+    fn simulate_with_friction(i: f64, beta: f64, c: f64, fc: f64, r_step: f64, quantum: f64) -> (Vec<f64>, Vec<f64>) {
         let s = QbmoveSpring::default();
         // Start at rest: tau(q0 - r0) = -c with r0 = 0.
         let x0 = s.deflection_for_torque(-c, 0.0).unwrap();
         let (mut q, mut v) = (x0, 0.0);
-        let f = |q: f64, v: f64| {
-            (-beta * v - fc * (v / 0.01).tanh() - s.torque(q - r_step, 0.0) - c) / i
-        };
+        let f = |q: f64, v: f64| (-beta * v - fc * (v / 0.01).tanh() - s.torque(q - r_step, 0.0) - c) / i;
         let mut qs = Vec::new();
         let h = 1e-4;
         for _ in 0..1500 {
-            qs.push(if quantum > 0.0 {
-                (q / quantum).round() * quantum
-            } else {
-                q
-            });
+            qs.push(if quantum > 0.0 { (q / quantum).round() * quantum } else { q });
             for _ in 0..10 {
                 let (k1q, k1v) = (v, f(q, v));
                 let (k2q, k2v) = (v + 0.5 * h * k1v, f(q + 0.5 * h * k1q, v + 0.5 * h * k1v));
@@ -283,14 +245,7 @@ mod tests {
     fn coulomb_friction_does_not_inflate_the_inertia() {
         // Experiment 1's joint: Coulomb friction of 20 mN m against a 0.1 rad step.
         let s = QbmoveSpring::default();
-        let (q, r) = simulate_with_friction(
-            2.35e-3,
-            0.01,
-            0.0,
-            0.02,
-            0.1,
-            std::f64::consts::TAU / 4096.0,
-        );
+        let (q, r) = simulate_with_friction(2.35e-3, 0.01, 0.0, 0.02, 0.1, std::f64::consts::TAU / 4096.0);
         let d = vec![0.0; q.len()];
         let est = fit_step_response(0, &s, &q, &r, &d, 1e-3).unwrap();
         assert_relative_eq!(est.inertia_kg_m2, 2.35e-3, max_relative = 0.05);

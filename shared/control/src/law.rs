@@ -19,15 +19,7 @@ pub trait JointController {
 /// The one formula every runtime uses (in process, the joint agent), so results agree bit for bit.
 #[inline]
 #[allow(clippy::too_many_arguments)]
-pub fn online_command(
-    r_ff: f64,
-    kp_on: f64,
-    kd_on: f64,
-    qhat: f64,
-    qhat_rate: f64,
-    q: f64,
-    qd: f64,
-) -> f64 {
+pub fn online_command(r_ff: f64, kp_on: f64, kd_on: f64, qhat: f64, qhat_rate: f64, q: f64, qd: f64) -> f64 {
     r_ff + kp_on * (qhat - q) + kd_on * (qhat_rate - qd)
 }
 
@@ -75,15 +67,7 @@ pub struct PiiController<'a> {
 impl<'a> PiiController<'a> {
     /// The paper's gains (2, 2, 0.3).
     pub fn paper(qhat: &'a SampledProfile, dt_s: f64) -> Self {
-        Self {
-            qhat,
-            dt_s,
-            kp: 2.0,
-            ki: 2.0,
-            kii: 0.3,
-            inner: 0.0,
-            outer: 0.0,
-        }
+        Self { qhat, dt_s, kp: 2.0, ki: 2.0, kii: 0.3, inner: 0.0, outer: 0.0 }
     }
 }
 

@@ -30,9 +30,7 @@ pub struct LearningSettings {
 
 impl Default for LearningSettings {
     fn default() -> Self {
-        Self {
-            q_filter: Some(QFilter { cutoff_hz: 10.0 }),
-        }
+        Self { q_filter: Some(QFilter { cutoff_hz: 10.0 }) }
     }
 }
 
@@ -50,11 +48,7 @@ pub struct TrialLog {
 impl TrialLog {
     /// An empty log with room for `n` samples.
     pub fn with_capacity(n: usize) -> Self {
-        Self {
-            q: Vec::with_capacity(n),
-            qd: Vec::with_capacity(n),
-            r: Vec::with_capacity(n),
-        }
+        Self { q: Vec::with_capacity(n), qd: Vec::with_capacity(n), r: Vec::with_capacity(n) }
     }
 
     pub fn push(&mut self, q: f64, qd: f64, r: f64) {
@@ -84,26 +78,18 @@ pub fn next_table(
     dt_s: f64,
 ) -> Result<Vec<f64>, ControlError> {
     let n = qhat.len();
-    for (what, got) in [
-        ("log.q", log.q.len()),
-        ("log.qd", log.qd.len()),
-        ("log.r", log.r.len()),
-        ("gains", gains.kp_off.len()),
-    ] {
+    for (what, got) in
+        [("log.q", log.q.len()), ("log.qd", log.qd.len()), ("log.r", log.r.len()), ("gains", gains.kp_off.len())]
+    {
         if got != n {
-            return Err(ControlError::LengthMismatch {
-                what,
-                got,
-                expected: n,
-            });
+            return Err(ControlError::LengthMismatch { what, got, expected: n });
         }
     }
     let raw: Vec<f64> = (0..n)
         .map(|j| {
             let ep = qhat.value[j] - log.q[j];
             let ed = qhat.rate[j] - log.qd[j];
-            table[j]
-                + gain_scale * (log.r[j] - table[j] + gains.kp_off[j] * ep + gains.kd_off[j] * ed)
+            table[j] + gain_scale * (log.r[j] - table[j] + gains.kp_off[j] * ep + gains.kd_off[j] * ed)
         })
         .collect();
     Ok(match settings.q_filter {
@@ -129,15 +115,7 @@ mod tests {
         };
         let grid = Grid::new(2.0, 1e-3);
         let qhat = Profile::Polynomial(vec![0.0, 0.0, 0.0, 0.589, -0.393, 0.074]).sample(&grid);
-        let g = design_joint(
-            0,
-            &model,
-            &qhat,
-            &vec![0.0; grid.len],
-            grid.dt_s,
-            &GainSettings::default(),
-        )
-        .unwrap();
+        let g = design_joint(0, &model, &qhat, &vec![0.0; grid.len], grid.dt_s, &GainSettings::default()).unwrap();
         (qhat, g, grid)
     }
 
@@ -151,16 +129,7 @@ mod tests {
             qd: qhat.rate.iter().map(|v| v + 0.02).collect(),
             r: (0..n).map(|j| table[j] + 0.003).collect(),
         };
-        let next = next_table(
-            &table,
-            &log,
-            &qhat,
-            &g,
-            1.0,
-            &LearningSettings { q_filter: None },
-            grid.dt_s,
-        )
-        .unwrap();
+        let next = next_table(&table, &log, &qhat, &g, 1.0, &LearningSettings { q_filter: None }, grid.dt_s).unwrap();
         for j in (0..n).step_by(137) {
             let expected = log.r[j] + g.kp_off[j] * 0.01 + g.kd_off[j] * (-0.02);
             assert_relative_eq!(next[j], expected, epsilon = 1e-15);
@@ -171,33 +140,11 @@ mod tests {
     fn zero_error_and_no_feedback_is_a_fixed_point() {
         let (qhat, g, grid) = setup();
         let table = g.r0.clone();
-        let log = TrialLog {
-            q: qhat.value.clone(),
-            qd: qhat.rate.clone(),
-            r: table.clone(),
-        };
-        let exact = next_table(
-            &table,
-            &log,
-            &qhat,
-            &g,
-            1.0,
-            &LearningSettings { q_filter: None },
-            grid.dt_s,
-        )
-        .unwrap();
+        let log = TrialLog { q: qhat.value.clone(), qd: qhat.rate.clone(), r: table.clone() };
+        let exact = next_table(&table, &log, &qhat, &g, 1.0, &LearningSettings { q_filter: None }, grid.dt_s).unwrap();
         assert_eq!(exact, table);
         // The Q-filter smooths the table itself a little where r^0 bends (< 1e-5 rad here).
-        let next = next_table(
-            &table,
-            &log,
-            &qhat,
-            &g,
-            1.0,
-            &LearningSettings::default(),
-            grid.dt_s,
-        )
-        .unwrap();
+        let next = next_table(&table, &log, &qhat, &g, 1.0, &LearningSettings::default(), grid.dt_s).unwrap();
         for (a, b) in next.iter().zip(&table) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
@@ -207,11 +154,8 @@ mod tests {
     fn scale_shrinks_the_whole_correction() {
         let (qhat, g, grid) = setup();
         let table = g.r0.clone();
-        let log = TrialLog {
-            q: qhat.value.clone(),
-            qd: qhat.rate.clone(),
-            r: table.iter().map(|v| v + 0.01).collect(),
-        };
+        let log =
+            TrialLog { q: qhat.value.clone(), qd: qhat.rate.clone(), r: table.iter().map(|v| v + 0.01).collect() };
         let off = LearningSettings { q_filter: None };
         let half = next_table(&table, &log, &qhat, &g, 0.5, &off, grid.dt_s).unwrap();
         for j in 0..grid.len {
@@ -223,19 +167,7 @@ mod tests {
     fn wrong_lengths_are_rejected() {
         let (qhat, g, grid) = setup();
         let log = TrialLog::default();
-        let err = next_table(
-            &g.r0,
-            &log,
-            &qhat,
-            &g,
-            1.0,
-            &LearningSettings::default(),
-            grid.dt_s,
-        )
-        .unwrap_err();
-        assert!(
-            matches!(err, ControlError::LengthMismatch { what: "log.q", .. }),
-            "{err}"
-        );
+        let err = next_table(&g.r0, &log, &qhat, &g, 1.0, &LearningSettings::default(), grid.dt_s).unwrap_err();
+        assert!(matches!(err, ControlError::LengthMismatch { what: "log.q", .. }), "{err}");
     }
 }

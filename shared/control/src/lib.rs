@@ -40,44 +40,22 @@ pub enum ControlError {
         "joint {joint}: the reference cannot be realised at t = {t_s:.3} s: it needs a deflection of \
          {deflection_rad:.4} rad (torque {torque_nm:.4} N·m) but the spring allows |x| <= {max_rad} rad"
     )]
-    UnrealisableReference {
-        joint: usize,
-        t_s: f64,
-        deflection_rad: f64,
-        torque_nm: f64,
-        max_rad: f64,
-    },
+    UnrealisableReference { joint: usize, t_s: f64, deflection_rad: f64, torque_nm: f64, max_rad: f64 },
     /// A spring could not be inverted.
     #[error("joint {joint}: {source}")]
-    Spring {
-        joint: usize,
-        source: pliant_model::SpringError,
-    },
+    Spring { joint: usize, source: pliant_model::SpringError },
     /// A setting is out of its domain.
     #[error("invalid setting `{field}` = {value}: expected {expected}")]
-    InvalidSetting {
-        field: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
+    InvalidSetting { field: &'static str, value: f64, expected: &'static str },
     /// Inputs of different lengths.
     #[error("length mismatch: {what} has {got} samples, expected {expected}")]
-    LengthMismatch {
-        what: &'static str,
-        got: usize,
-        expected: usize,
-    },
+    LengthMismatch { what: &'static str, got: usize, expected: usize },
     /// The Riccati sweep produced a non-finite value.
     #[error("joint {joint}: Riccati sweep diverged at t = {t_s:.4} s")]
     RiccatiDiverged { joint: usize, t_s: f64 },
     /// No R in the search range meets a delta budget.
     #[error("no R in [{r_min:e}, {r_max:e}] meets the delta budget {budget} N·m/rad (delta at R = {r_max:e} is {delta_at_max})")]
-    BudgetUnreachable {
-        budget: f64,
-        r_min: f64,
-        r_max: f64,
-        delta_at_max: f64,
-    },
+    BudgetUnreachable { budget: f64, r_min: f64, r_max: f64, delta_at_max: f64 },
     /// Identification failed (e.g. a degenerate step response).
     #[error("identification of joint {joint} failed: {reason}")]
     Identification { joint: usize, reason: String },

@@ -28,12 +28,7 @@ pub fn rms_feedback(r: &[f64], r_ff: &[f64]) -> f64 {
     if n == 0 {
         return 0.0;
     }
-    (r.iter()
-        .zip(r_ff)
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        / n as f64)
-        .sqrt()
+    (r.iter().zip(r_ff).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / n as f64).sqrt()
 }
 
 /// RMS over joints of per-joint RMS values (the RMS over all samples of all joints).
@@ -51,11 +46,7 @@ mod tests {
 
     #[test]
     fn metrics_match_hand_values() {
-        assert_relative_eq!(
-            joint_error(&[0.0, 1.0, 2.0], &[0.1, 0.8, 2.0]),
-            0.1,
-            epsilon = 1e-15
-        );
+        assert_relative_eq!(joint_error(&[0.0, 1.0, 2.0], &[0.1, 0.8, 2.0]), 0.1, epsilon = 1e-15);
         assert_relative_eq!(total_error(&[0.1, 0.3]), 0.2);
         assert_relative_eq!(rms_feedback(&[1.0, -1.0], &[0.0, 0.0]), 1.0);
         assert_relative_eq!(rms_over_joints(&[3.0, 4.0]), (12.5f64).sqrt());

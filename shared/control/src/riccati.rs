@@ -50,19 +50,11 @@ fn rhs(s: Sym2, k: Coefficients, w: Weights) -> Sym2 {
 
 #[inline]
 fn axpy(s: Sym2, h: f64, d: Sym2) -> Sym2 {
-    Sym2 {
-        s11: s.s11 + h * d.s11,
-        s12: s.s12 + h * d.s12,
-        s22: s.s22 + h * d.s22,
-    }
+    Sym2 { s11: s.s11 + h * d.s11, s12: s.s12 + h * d.s12, s22: s.s22 + h * d.s22 }
 }
 
 fn lerp(a: Coefficients, b: Coefficients, t: f64) -> Coefficients {
-    Coefficients {
-        a: a.a + t * (b.a - a.a),
-        b: a.b + t * (b.b - a.b),
-        c: a.c + t * (b.c - a.c),
-    }
+    Coefficients { a: a.a + t * (b.a - a.a), b: a.b + t * (b.b - a.b), c: a.c + t * (b.c - a.c) }
 }
 
 /// Sweeps (19) backward. `coeffs[j]` holds the coefficients at `t_j = j dt`, `j < len`; beyond
@@ -87,11 +79,7 @@ pub fn sweep(coeffs: &[Coefficients], w: Weights, dt: f64) -> Result<Vec<Sym2>, 
             let at = lerp(upper, lower, done);
             let g = at.c * at.c / w.r;
             let rate = 2.0
-                * (at.a.abs().sqrt()
-                    + at.b.abs()
-                    + 1.0
-                    + g * (s.s12.abs() + s.s22.abs())
-                    + (g * (w.q1 + w.q2)).sqrt());
+                * (at.a.abs().sqrt() + at.b.abs() + 1.0 + g * (s.s12.abs() + s.s22.abs()) + (g * (w.q1 + w.q2)).sqrt());
             let frac = (0.5 / (rate * dt)).min(1.0 - done);
             let h = -frac * dt;
             let mid = lerp(upper, lower, done + 0.5 * frac);
@@ -139,11 +127,7 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
 
-    const W: Weights = Weights {
-        q1: 1.0,
-        q2: 0.01,
-        r: 1.0,
-    };
+    const W: Weights = Weights { q1: 1.0, q2: 0.01, r: 1.0 };
 
     #[test]
     fn algebraic_solution_has_zero_residual() {
@@ -152,22 +136,14 @@ mod tests {
             let s = algebraic(k, W);
             let res = residual(s, k, W);
             let scale = s.s11.abs().max(1.0);
-            assert!(
-                res.s11.abs() < 1e-10 * scale
-                    && res.s12.abs() < 1e-10 * scale
-                    && res.s22.abs() < 1e-10 * scale
-            );
+            assert!(res.s11.abs() < 1e-10 * scale && res.s12.abs() < 1e-10 * scale && res.s22.abs() < 1e-10 * scale);
         }
     }
 
     #[test]
     fn sweep_reaches_the_algebraic_solution() {
         // sigma/I = 1400 1/s^2 (a qbmove at d = 0 on a 5.7e-4 kg m^2 link), beta/I = 17 1/s.
-        let k = Coefficients {
-            a: 1400.0,
-            b: 17.0,
-            c: 1400.0,
-        };
+        let k = Coefficients { a: 1400.0, b: 17.0, c: 1400.0 };
         for &r in &[1.0, 3.0, 5.0] {
             let w = Weights { r, ..W };
             let s = sweep(&vec![k; 5000], w, 1e-3).unwrap();
@@ -182,11 +158,7 @@ mod tests {
 
     #[test]
     fn small_r_stays_stable() {
-        let k = Coefficients {
-            a: 350.0,
-            b: 4.3,
-            c: 350.0,
-        };
+        let k = Coefficients { a: 350.0, b: 4.3, c: 350.0 };
         // The slowest closed-loop pole tends to -sqrt(q1/q2) = -10 1/s as R -> 0: 3 s is 30 time constants.
         for &r in &[1e-6, 1e-3] {
             let w = Weights { r, ..W };
@@ -207,13 +179,7 @@ mod tests {
         // The fine grid carries the same piecewise-linear coefficients (the sweep's own
         // interpolation), so the difference is the integration error alone.
         let fine: Vec<_> = (0..4000)
-            .map(|j| {
-                if j % 2 == 0 {
-                    coarse[j / 2]
-                } else {
-                    lerp(coarse[j / 2], coarse[(j / 2 + 1).min(1999)], 0.5)
-                }
-            })
+            .map(|j| if j % 2 == 0 { coarse[j / 2] } else { lerp(coarse[j / 2], coarse[(j / 2 + 1).min(1999)], 0.5) })
             .collect();
         let sc = sweep(&coarse, W, 1e-3).unwrap();
         let sf = sweep(&fine, W, 5e-4).unwrap();
@@ -221,18 +187,8 @@ mod tests {
         let max22 = sc.iter().map(|s| s.s22.abs()).fold(0.0, f64::max);
         for j in 0..2000 {
             let (a, b) = (sc[j], sf[2 * j]);
-            assert!(
-                (a.s12 - b.s12).abs() < 1e-9 * max12,
-                "j = {j}: {} vs {}",
-                a.s12,
-                b.s12
-            );
-            assert!(
-                (a.s22 - b.s22).abs() < 1e-9 * max22,
-                "j = {j}: {} vs {}",
-                a.s22,
-                b.s22
-            );
+            assert!((a.s12 - b.s12).abs() < 1e-9 * max12, "j = {j}: {} vs {}", a.s12, b.s12);
+            assert!((a.s22 - b.s22).abs() < 1e-9 * max22, "j = {j}: {} vs {}", a.s22, b.s22);
         }
     }
 }

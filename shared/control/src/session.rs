@@ -34,13 +34,7 @@ pub struct GuardSettings {
 
 impl Default for GuardSettings {
     fn default() -> Self {
-        Self {
-            enabled: true,
-            window: 5,
-            growth_factor: 1.5,
-            gain_reduction: 0.5,
-            max_rollbacks: 4,
-        }
+        Self { enabled: true, window: 5, growth_factor: 1.5, gain_reduction: 0.5, max_rollbacks: 4 }
     }
 }
 
@@ -153,12 +147,7 @@ impl LearningSession {
         self.finish(f64::NAN, None, Some(reason))
     }
 
-    fn finish(
-        &mut self,
-        e: f64,
-        next: Option<Vec<Vec<f64>>>,
-        failure: Option<String>,
-    ) -> TrialDecision {
+    fn finish(&mut self, e: f64, next: Option<Vec<Vec<f64>>>, failure: Option<String>) -> TrialDecision {
         let k = self.next_iteration();
         self.history.push(e);
         if e.is_finite() && self.best.is_none_or(|(_, b)| e < b) {
@@ -259,10 +248,7 @@ mod tests {
     fn session(max: usize) -> LearningSession {
         LearningSession::new(
             vec![vec![0.0; 3]],
-            StopRule {
-                max_iterations: max,
-                e_threshold_rad: Some(1e-3),
-            },
+            StopRule { max_iterations: max, e_threshold_rad: Some(1e-3) },
             GuardSettings::default(),
         )
     }
@@ -275,10 +261,7 @@ mod tests {
         assert_eq!(s.record(5e-4, vec![vec![2.0; 3]]), TrialDecision::Converged);
         let mut s = session(2);
         s.record(0.1, vec![vec![1.0; 3]]);
-        assert_eq!(
-            s.record(0.05, vec![vec![2.0; 3]]),
-            TrialDecision::MaxIterations
-        );
+        assert_eq!(s.record(0.05, vec![vec![2.0; 3]]), TrialDecision::MaxIterations);
     }
 
     #[test]
@@ -308,10 +291,7 @@ mod tests {
         let mut s = session(100);
         s.record(0.1, vec![vec![1.0; 3]]);
         for _ in 0..GuardSettings::default().max_rollbacks {
-            assert_eq!(
-                s.record_failure("blew up".into()),
-                TrialDecision::RolledBack
-            );
+            assert_eq!(s.record_failure("blew up".into()), TrialDecision::RolledBack);
         }
         assert_eq!(s.record_failure("blew up".into()), TrialDecision::Diverged);
     }
@@ -319,10 +299,7 @@ mod tests {
     #[test]
     fn failure_before_any_success_stops_at_once() {
         let mut s = session(100);
-        assert_eq!(
-            s.record_failure("blew up at t = 0.1 s".into()),
-            TrialDecision::Diverged
-        );
+        assert_eq!(s.record_failure("blew up at t = 0.1 s".into()), TrialDecision::Diverged);
         assert_eq!(s.rollbacks().len(), 1);
     }
 

@@ -13,24 +13,13 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{file}: cannot read: {source}")]
-    Read {
-        file: PathBuf,
-        source: std::io::Error,
-    },
+    Read { file: PathBuf, source: std::io::Error },
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
     #[error("{file}: `{field}`: {message}")]
-    Invalid {
-        file: PathBuf,
-        field: String,
-        message: String,
-    },
+    Invalid { file: PathBuf, field: String, message: String },
     #[error("{file}, line {line}: {message}")]
-    Table {
-        file: PathBuf,
-        line: usize,
-        message: String,
-    },
+    Table { file: PathBuf, line: usize, message: String },
 }
 
 /// A time profile as written in a config (`{ kind = "cosine", amplitude = 0.26, ... }`).
@@ -55,10 +44,7 @@ pub enum ProfileSpec {
     Table { path: PathBuf, column: String },
     /// Piecewise-constant levels joined by C2 smoothstep transitions of `blend_s` (for stiffness
     /// inputs: stiff while positioning, soft while passing obstacles).
-    Schedule {
-        levels: Vec<LevelSpec>,
-        blend_s: f64,
-    },
+    Schedule { levels: Vec<LevelSpec>, blend_s: f64 },
 }
 
 /// `{ until_s = .., value = .. }`: a schedule level (the last one's `until_s` may be omitted).
@@ -280,11 +266,7 @@ fn default_record() -> f64 {
 
 impl Default for IdentificationSpec {
     fn default() -> Self {
-        Self {
-            step_rad: default_step(),
-            settle_s: default_settle(),
-            record_s: default_record(),
-        }
+        Self { step_rad: default_step(), settle_s: default_settle(), record_s: default_record() }
     }
 }
 
@@ -405,14 +387,9 @@ impl Experiment {
 
 /// Reads, parses and validates a config file.
 pub fn load(path: &Path) -> Result<Experiment, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        file: path.into(),
-        source,
-    })?;
-    let spec: ExperimentSpec = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-        file: path.into(),
-        message: e.to_string(),
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
+    let spec: ExperimentSpec =
+        toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.into(), message: e.to_string() })?;
     validate(spec, path)
 }
 
@@ -426,11 +403,7 @@ impl<'a> Ctx<'a> {
     }
 
     pub(crate) fn err(&self, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
-        ConfigError::Invalid {
-            file: self.file.into(),
-            field: field.into(),
-            message: message.into(),
-        }
+        ConfigError::Invalid { file: self.file.into(), field: field.into(), message: message.into() }
     }
 
     pub(crate) fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
@@ -449,47 +422,28 @@ impl<'a> Ctx<'a> {
         }
     }
 
-    fn profile(
-        &self,
-        field: &str,
-        spec: &ProfileSpec,
-        grid: &Grid,
-    ) -> Result<SampledProfile, ConfigError> {
+    fn profile(&self, field: &str, spec: &ProfileSpec, grid: &Grid) -> Result<SampledProfile, ConfigError> {
         let finite = |name: &str, v: f64| {
             if v.is_finite() {
                 Ok(v)
             } else {
-                Err(self.err(
-                    format!("{field}.{name}"),
-                    format!("must be finite, got {v}"),
-                ))
+                Err(self.err(format!("{field}.{name}"), format!("must be finite, got {v}")))
             }
         };
         let profile = match spec {
             ProfileSpec::Constant { value } => Profile::Constant(finite("value", *value)?),
             ProfileSpec::Polynomial { coefficients } => {
                 if coefficients.is_empty() {
-                    return Err(self.err(
-                        format!("{field}.coefficients"),
-                        "needs at least one coefficient",
-                    ));
+                    return Err(self.err(format!("{field}.coefficients"), "needs at least one coefficient"));
                 }
                 for c in coefficients {
                     finite("coefficients", *c)?;
                 }
                 Profile::Polynomial(coefficients.clone())
             }
-            ProfileSpec::Cosine {
-                amplitude,
-                angular_frequency_rad_per_s,
-                phase_rad,
-                offset,
-            } => Profile::Cosine {
+            ProfileSpec::Cosine { amplitude, angular_frequency_rad_per_s, phase_rad, offset } => Profile::Cosine {
                 amplitude: finite("amplitude", *amplitude)?,
-                omega_rad_per_s: finite(
-                    "angular_frequency_rad_per_s",
-                    *angular_frequency_rad_per_s,
-                )?,
+                omega_rad_per_s: finite("angular_frequency_rad_per_s", *angular_frequency_rad_per_s)?,
                 phase_rad: finite("phase_rad", *phase_rad)?,
                 offset: finite("offset", *offset)?,
             },
@@ -498,18 +452,10 @@ impl<'a> Ctx<'a> {
                     .iter()
                     .enumerate()
                     .map(|(k, l)| match (l.until_s, k + 1 == levels.len()) {
-                        (Some(until_s), _) => Ok(pliant_planner::StiffnessLevel {
-                            until_s,
-                            d_rad: l.value,
-                        }),
-                        (None, true) => Ok(pliant_planner::StiffnessLevel {
-                            until_s: f64::INFINITY,
-                            d_rad: l.value,
-                        }),
-                        (None, false) => Err(self.err(
-                            format!("{field}.levels[{k}].until_s"),
-                            "missing (only the last level may omit it)",
-                        )),
+                        (Some(until_s), _) => Ok(pliant_planner::StiffnessLevel { until_s, d_rad: l.value }),
+                        (None, true) => Ok(pliant_planner::StiffnessLevel { until_s: f64::INFINITY, d_rad: l.value }),
+                        (None, false) => Err(self
+                            .err(format!("{field}.levels[{k}].until_s"), "missing (only the last level may omit it)")),
                     })
                     .collect::<Result<Vec<_>, _>>()?;
                 let schedule = pliant_planner::StiffnessSchedule::new(levels, *blend_s, 1.0)
@@ -532,22 +478,12 @@ impl<'a> Ctx<'a> {
 /// Reads column `column` against `t_s` from a CSV file into a spline; the table must cover the
 /// trial.
 fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<CubicSpline, ConfigError> {
-    let table_err = |line: usize, message: String| ConfigError::Table {
-        file: path.into(),
-        line,
-        message,
-    };
+    let table_err = |line: usize, message: String| ConfigError::Table { file: path.into(), line, message };
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(path)
-        .map_err(|e| ConfigError::Read {
-            file: path.into(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-    let headers = reader
-        .headers()
-        .map_err(|e| table_err(1, e.to_string()))?
-        .clone();
+        .map_err(|e| ConfigError::Read { file: path.into(), source: std::io::Error::other(e.to_string()) })?;
+    let headers = reader.headers().map_err(|e| table_err(1, e.to_string()))?.clone();
     let find = |name: &str| {
         headers.iter().position(|h| h == name).ok_or_else(|| {
             table_err(
@@ -565,48 +501,32 @@ fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<CubicSpline, Con
         let line = row + 2;
         let record = record.map_err(|e| table_err(line, e.to_string()))?;
         if record.len() != headers.len() {
-            return Err(table_err(
-                line,
-                format!("{} fields, the header has {}", record.len(), headers.len()),
-            ));
+            return Err(table_err(line, format!("{} fields, the header has {}", record.len(), headers.len())));
         }
         let num = |i: usize| {
-            record[i]
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| {
-                    table_err(
-                        line,
-                        format!(
-                            "`{}` in column `{}` is not a finite number",
-                            &record[i], &headers[i]
-                        ),
-                    )
-                })
+            record[i].parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
+                table_err(line, format!("`{}` in column `{}` is not a finite number", &record[i], &headers[i]))
+            })
         };
         let (tv, vv) = (num(ti)?, num(vi)?);
         if let Some(&prev) = t.last() {
             if tv <= prev {
-                return Err(table_err(line, format!("time t_s = {tv} does not increase (previous row {prev}); t_s must be strictly increasing")));
+                return Err(table_err(
+                    line,
+                    format!("time t_s = {tv} does not increase (previous row {prev}); t_s must be strictly increasing"),
+                ));
             }
         }
         t.push(tv);
         v.push(vv);
     }
     if t.len() < 2 {
-        return Err(table_err(
-            t.len() + 1,
-            format!("needs at least 2 rows, found {}", t.len()),
-        ));
+        return Err(table_err(t.len() + 1, format!("needs at least 2 rows, found {}", t.len())));
     }
     let (first, last) = (t[0], t[t.len() - 1]);
     let end = grid.time(grid.len - 1);
     if first > 0.0 || last < end {
-        return Err(table_err(
-            2,
-            format!("the table spans t_s = {first}..{last} s but the trial needs 0..{end} s"),
-        ));
+        return Err(table_err(2, format!("the table spans t_s = {first}..{last} s but the trial needs 0..{end} s")));
     }
     CubicSpline::new(t, v).map_err(|e| table_err(0, e.to_string()))
 }
@@ -621,10 +541,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     let period = cx.positive("timing.period_s", spec.timing.period_s)?;
     let duration = cx.positive("timing.duration_s", spec.timing.duration_s)?;
     if duration < 10.0 * period {
-        return Err(cx.err(
-            "timing.duration_s",
-            format!("{duration} s is shorter than 10 control periods"),
-        ));
+        return Err(cx.err("timing.duration_s", format!("{duration} s is shorter than 10 control periods")));
     }
     if spec.timing.substeps == 0 {
         return Err(cx.err("timing.substeps", "must be at least 1"));
@@ -634,20 +551,13 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     // Robot.
     let chain = robot_params(&spec.robot, &cx)?;
     let n = chain.joints.len();
-    spec.robot
-        .sensors
-        .validate()
-        .map_err(|e| cx.err("robot.sensors", e.to_string()))?;
+    spec.robot.sensors.validate().map_err(|e| cx.err("robot.sensors", e.to_string()))?;
 
     // Task.
     if spec.task.references.len() != n {
-        return Err(cx.err(
-            "task.references",
-            format!(
-                "needs one profile per joint ({n}), got {}",
-                spec.task.references.len()
-            ),
-        ));
+        return Err(
+            cx.err("task.references", format!("needs one profile per joint ({n}), got {}", spec.task.references.len()))
+        );
     }
     let references = spec
         .task
@@ -656,35 +566,23 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         .enumerate()
         .map(|(i, p)| cx.profile(&format!("task.references[{i}]"), p, &grid))
         .collect::<Result<Vec<_>, _>>()?;
-    let stiffness_of =
-        |field: &str, list: &[ProfileSpec]| -> Result<Vec<SampledProfile>, ConfigError> {
-            if list.len() != n {
+    let stiffness_of = |field: &str, list: &[ProfileSpec]| -> Result<Vec<SampledProfile>, ConfigError> {
+        if list.len() != n {
+            return Err(cx.err(field, format!("needs one profile per joint ({n}), got {}", list.len())));
+        }
+        let mut out = Vec::with_capacity(n);
+        for (i, p) in list.iter().enumerate() {
+            let s = cx.profile(&format!("{field}[{i}]"), p, &grid)?;
+            if let Some((j, v)) = s.value.iter().enumerate().find(|(_, v)| !(**v >= 0.0 && **v <= 1.0)) {
                 return Err(cx.err(
-                    field,
-                    format!("needs one profile per joint ({n}), got {}", list.len()),
+                    format!("{field}[{i}]"),
+                    format!("d must stay within [0, 1] rad; it is {v} at t = {:.3} s", grid.time(j)),
                 ));
             }
-            let mut out = Vec::with_capacity(n);
-            for (i, p) in list.iter().enumerate() {
-                let s = cx.profile(&format!("{field}[{i}]"), p, &grid)?;
-                if let Some((j, v)) = s
-                    .value
-                    .iter()
-                    .enumerate()
-                    .find(|(_, v)| !(**v >= 0.0 && **v <= 1.0))
-                {
-                    return Err(cx.err(
-                        format!("{field}[{i}]"),
-                        format!(
-                            "d must stay within [0, 1] rad; it is {v} at t = {:.3} s",
-                            grid.time(j)
-                        ),
-                    ));
-                }
-                out.push(s);
-            }
-            Ok(out)
-        };
+            out.push(s);
+        }
+        Ok(out)
+    };
     let default_stiffness = stiffness_of("task.stiffness", &spec.task.stiffness)?;
 
     // Controller.
@@ -692,24 +590,13 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     cx.positive("controller.q[0]", c.q[0])?;
     cx.positive("controller.q[1]", c.q[1])?;
     if !(c.eps > 0.0 && c.eps < 1.0) {
-        return Err(cx.err(
-            "controller.eps",
-            format!("must lie in (0, 1), got {}", c.eps),
-        ));
+        return Err(cx.err("controller.eps", format!("must lie in (0, 1), got {}", c.eps)));
     }
-    let r_choice = |field: &str,
-                    r: Option<f64>,
-                    budget: Option<f64>|
-     -> Result<Option<RChoice>, ConfigError> {
+    let r_choice = |field: &str, r: Option<f64>, budget: Option<f64>| -> Result<Option<RChoice>, ConfigError> {
         match (r, budget) {
-            (Some(_), Some(_)) => Err(cx.err(
-                field,
-                "give either `r` or `delta_budget_nm_per_rad`, not both",
-            )),
+            (Some(_), Some(_)) => Err(cx.err(field, "give either `r` or `delta_budget_nm_per_rad`, not both")),
             (Some(r), None) => Ok(Some(RChoice::Fixed(cx.positive(&format!("{field}.r"), r)?))),
-            (None, Some(b)) => Ok(Some(RChoice::Budget(
-                cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?,
-            ))),
+            (None, Some(b)) => Ok(Some(RChoice::Budget(cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?))),
             (None, None) => Ok(None),
         }
     };
@@ -719,39 +606,21 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     let mut cases = Vec::new();
     if spec.cases.is_empty() {
         let r = default_r.ok_or_else(|| {
-            cx.err(
-                "controller.r",
-                "missing: set `r` or `delta_budget_nm_per_rad` (or give [[cases]])",
-            )
+            cx.err("controller.r", "missing: set `r` or `delta_budget_nm_per_rad` (or give [[cases]])")
         })?;
-        cases.push(Case {
-            name: case_name(None, r, None),
-            r,
-            stiffness: default_stiffness.clone(),
-        });
+        cases.push(Case { name: case_name(None, r, None), r, stiffness: default_stiffness.clone() });
     }
     for (k, cs) in spec.cases.iter().enumerate() {
         let field = format!("cases[{k}]");
         let r = r_choice(&field, cs.r, cs.delta_budget_nm_per_rad)?
             .or(default_r)
-            .ok_or_else(|| {
-                cx.err(
-                    format!("{field}.r"),
-                    "missing, and [controller] sets no default",
-                )
-            })?;
+            .ok_or_else(|| cx.err(format!("{field}.r"), "missing, and [controller] sets no default"))?;
         let stiffness = match &cs.stiffness {
             Some(list) => stiffness_of(&format!("{field}.stiffness"), list)?,
             None => default_stiffness.clone(),
         };
-        let name = case_name(
-            cs.name.as_deref(),
-            r,
-            cs.stiffness.as_ref().map(|_| &stiffness),
-        );
-        if cases.iter().any(|c: &Case| {
-            c.name == name || crate::output::slug(&c.name) == crate::output::slug(&name)
-        }) {
+        let name = case_name(cs.name.as_deref(), r, cs.stiffness.as_ref().map(|_| &stiffness));
+        if cases.iter().any(|c: &Case| c.name == name || crate::output::slug(&c.name) == crate::output::slug(&name)) {
             return Err(cx.err(
                 format!("{field}.name"),
                 format!("duplicate case name `{name}` (names must differ in letters and digits: they name the output folders)"),
@@ -771,26 +640,17 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     cx.non_negative("learning.q_filter_hz", l.q_filter_hz)?;
     let nyquist = 0.5 / period;
     if l.q_filter_hz >= nyquist {
-        return Err(cx.err(
-            "learning.q_filter_hz",
-            format!("must be below the Nyquist frequency {nyquist} Hz"),
-        ));
+        return Err(cx.err("learning.q_filter_hz", format!("must be below the Nyquist frequency {nyquist} Hz")));
     }
     let g = &l.guard;
     if g.window == 0 {
         return Err(cx.err("learning.guard.window", "must be at least 1"));
     }
     if !(g.growth_factor > 1.0) {
-        return Err(cx.err(
-            "learning.guard.growth_factor",
-            format!("must be > 1, got {}", g.growth_factor),
-        ));
+        return Err(cx.err("learning.guard.growth_factor", format!("must be > 1, got {}", g.growth_factor)));
     }
     if !(g.gain_reduction > 0.0 && g.gain_reduction < 1.0) {
-        return Err(cx.err(
-            "learning.guard.gain_reduction",
-            format!("must lie in (0, 1), got {}", g.gain_reduction),
-        ));
+        return Err(cx.err("learning.guard.gain_reduction", format!("must lie in (0, 1), got {}", g.gain_reduction)));
     }
 
     // Identification.
@@ -799,21 +659,13 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     if !(id.settle_s >= 10.0 * period) {
         return Err(cx.err(
             "identification.settle_s",
-            format!(
-                "must cover at least 10 control periods ({} s), got {}",
-                10.0 * period,
-                id.settle_s
-            ),
+            format!("must cover at least 10 control periods ({} s), got {}", 10.0 * period, id.settle_s),
         ));
     }
     if !(id.record_s >= 100.0 * period) {
         return Err(cx.err(
             "identification.record_s",
-            format!(
-                "must cover at least 100 control periods ({} s), got {}",
-                100.0 * period,
-                id.record_s
-            ),
+            format!("must cover at least 100 control periods ({} s), got {}", 100.0 * period, id.record_s),
         ));
     }
 
@@ -824,7 +676,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
             if im.link != 0 {
                 return Err(cx.err(
                     "impact.link",
-                    format!("the bar is radial about the base joint, so only link 0 can meet it (got link {})", im.link),
+                    format!(
+                        "the bar is radial about the base joint, so only link 0 can meet it (got link {})",
+                        im.link
+                    ),
                 ));
             }
             if im.probe_m > spec.robot.joints[0].link_length_m {
@@ -837,10 +692,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
                 ));
             }
             if im.link >= n {
-                return Err(cx.err(
-                    "impact.link",
-                    format!("joint {} does not exist (the robot has {n})", im.link),
-                ));
+                return Err(cx.err("impact.link", format!("joint {} does not exist (the robot has {n})", im.link)));
             }
             if im.substeps == 0 {
                 return Err(cx.err("impact.substeps", "must be at least 1"));
@@ -856,26 +708,23 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
             // The first sample at which the reference's absolute link angle reaches the bar.
             let nominal_contact = (0..grid.len)
                 .find(|&j| {
-                    let angle: f64 = spec.robot.base_angle_rad
-                        + references[..=im.link]
-                            .iter()
-                            .map(|p| p.value[j])
-                            .sum::<f64>();
+                    let angle: f64 =
+                        spec.robot.base_angle_rad + references[..=im.link].iter().map(|p| p.value[j]).sum::<f64>();
                     angle >= im.contact_angle_rad
                 })
                 .ok_or_else(|| {
                     cx.err(
                         "impact.contact_angle_rad",
-                        format!(
-                            "the reference never reaches the bar at {} rad",
-                            im.contact_angle_rad
-                        ),
+                        format!("the reference never reaches the bar at {} rad", im.contact_angle_rad),
                     )
                 })?;
             if nominal_contact == 0 {
                 return Err(cx.err(
                     "impact.contact_angle_rad",
-                    format!("the link starts at or past the bar ({} rad): place the bar ahead of the start pose", im.contact_angle_rad),
+                    format!(
+                        "the link starts at or past the bar ({} rad): place the bar ahead of the start pose",
+                        im.contact_angle_rad
+                    ),
                 ));
             }
             Some(Impact {
@@ -897,21 +746,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         chain,
         sensors: spec.robot.sensors,
         references,
-        gains: GainSettings {
-            q: c.q,
-            r: 1.0,
-            eps: c.eps,
-        },
+        gains: GainSettings { q: c.q, r: 1.0, eps: c.eps },
         model: c.model,
-        learning: LearningSettings {
-            q_filter: (l.q_filter_hz > 0.0).then_some(QFilter {
-                cutoff_hz: l.q_filter_hz,
-            }),
-        },
-        stop: StopRule {
-            max_iterations: l.max_iterations,
-            e_threshold_rad: l.e_threshold_rad,
-        },
+        learning: LearningSettings { q_filter: (l.q_filter_hz > 0.0).then_some(QFilter { cutoff_hz: l.q_filter_hz }) },
+        stop: StopRule { max_iterations: l.max_iterations, e_threshold_rad: l.e_threshold_rad },
         guard: GuardSettings {
             enabled: g.enabled,
             window: g.window,
@@ -931,10 +769,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
 pub(crate) fn robot_params(robot: &RobotSpec, cx: &Ctx) -> Result<ChainParams, ConfigError> {
     let n = robot.joints.len();
     if n == 0 || n > pliant_sim::MAX_LINKS {
-        return Err(cx.err(
-            "robot.joints",
-            format!("needs 1 to {} joints, got {n}", pliant_sim::MAX_LINKS),
-        ));
+        return Err(cx.err("robot.joints", format!("needs 1 to {} joints, got {n}", pliant_sim::MAX_LINKS)));
     }
     let mut links = Vec::with_capacity(n);
     let mut joints = Vec::with_capacity(n);
@@ -946,33 +781,22 @@ pub(crate) fn robot_params(robot: &RobotSpec, cx: &Ctx) -> Result<ChainParams, C
             com_m: cx.non_negative(&f("link_com_m"), j.link_com_m)?,
             inertia_kg_m2: cx.non_negative(&f("link_inertia_kg_m2"), j.link_inertia_kg_m2)?,
         });
-        j.spring
-            .validate()
-            .map_err(|e| cx.err(f("spring"), e.to_string()))?;
+        j.spring.validate().map_err(|e| cx.err(f("spring"), e.to_string()))?;
         let parallel = match j.parallel_spring {
-            Some(p) => Some((
-                cx.non_negative(
-                    &f("parallel_spring.stiffness_nm_per_rad"),
-                    p.stiffness_nm_per_rad,
-                )?,
-                {
-                    if !p.rest_rad.is_finite() {
-                        return Err(cx.err(f("parallel_spring.rest_rad"), "must be finite"));
-                    }
-                    p.rest_rad
-                },
-            )),
+            Some(p) => Some((cx.non_negative(&f("parallel_spring.stiffness_nm_per_rad"), p.stiffness_nm_per_rad)?, {
+                if !p.rest_rad.is_finite() {
+                    return Err(cx.err(f("parallel_spring.rest_rad"), "must be finite"));
+                }
+                p.rest_rad
+            })),
             None => None,
         };
         joints.push(JointParams {
             spring: j.spring,
-            damping_nms_per_rad: cx
-                .non_negative(&f("damping_nms_per_rad"), j.damping_nms_per_rad)?,
+            damping_nms_per_rad: cx.non_negative(&f("damping_nms_per_rad"), j.damping_nms_per_rad)?,
             coulomb_nm: cx.non_negative(&f("coulomb_nm"), j.coulomb_nm)?,
-            coulomb_smoothing_rad_per_s: cx.positive(
-                &f("coulomb_smoothing_rad_per_s"),
-                j.coulomb_smoothing_rad_per_s,
-            )?,
+            coulomb_smoothing_rad_per_s: cx
+                .positive(&f("coulomb_smoothing_rad_per_s"), j.coulomb_smoothing_rad_per_s)?,
             armature_kg_m2: cx.non_negative(&f("armature_kg_m2"), j.armature_kg_m2)?,
             parallel_spring: parallel,
         });
@@ -1003,8 +827,7 @@ fn case_name(given: Option<&str>, r: RChoice, _stiffness: Option<&Vec<SampledPro
 /// the joint torques the rigid bodies need along `qhat` (full inverse dynamics, friction and
 /// parallel springs included) must be reachable with `|q - r| <= max_deflection`.
 fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
-    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, 1)
-        .map_err(|err| cx.err("robot", err.to_string()))?;
+    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, 1).map_err(|err| cx.err("robot", err.to_string()))?;
     let n = e.dof();
     let (mut q, mut qd, mut qdd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for case in &e.cases {

@@ -10,10 +10,13 @@ pub use config::{load, ConfigError, Experiment};
 pub mod runner;
 
 pub use runner::{
-    run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult,
-    TrialBench, TrialError, TrialExecutor, TrialPlan, TrialTrace,
+    run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult, TrialBench, TrialError,
+    TrialExecutor, TrialPlan, TrialTrace,
 };
 pub mod output;
 
 pub use output::{write_outputs, SUMMARY_SCHEMA_VERSION};
+pub mod checkpoint;
 pub mod replay;
+
+pub use checkpoint::Persisting;

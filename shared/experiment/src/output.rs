@@ -68,17 +68,9 @@ fn trial_csv(case: &CaseResult, trace: &TrialTrace, t: &[f64]) -> Result<String,
 
 fn iterations_csv(case: &CaseResult) -> Result<String, ReportError> {
     let k: Vec<f64> = (1..=case.e.len()).map(|k| k as f64).collect();
-    let mut header: Vec<String> = ["iteration", "E", "E_true", "rms_feedback"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let mut header: Vec<String> = ["iteration", "E", "E_true", "rms_feedback"].iter().map(|s| s.to_string()).collect();
     let mut cols: Vec<&[f64]> = vec![&k, &case.e, &case.e_true, &case.rms_feedback];
-    for (i, (e, r)) in case
-        .e_per_joint
-        .iter()
-        .zip(&case.rms_feedback_per_joint)
-        .enumerate()
-    {
+    for (i, (e, r)) in case.e_per_joint.iter().zip(&case.rms_feedback_per_joint).enumerate() {
         header.push(format!("E_j{i}"));
         header.push(format!("rms_feedback_j{i}"));
         cols.push(e);
@@ -89,11 +81,7 @@ fn iterations_csv(case: &CaseResult) -> Result<String, ReportError> {
 }
 
 fn per_iteration(values: &[f64], label: &str) -> Series {
-    Series {
-        label: label.into(),
-        x: (1..=values.len()).map(|k| k as f64).collect(),
-        y: values.to_vec(),
-    }
+    Series { label: label.into(), x: (1..=values.len()).map(|k| k as f64).collect(), y: values.to_vec() }
 }
 
 /// Writes the whole folder to `final_path` (replacing an older one only once complete).
@@ -104,29 +92,17 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
     let plots = out.path().join("plots");
     for case in &result.cases {
         let dir = format!("cases/{}", slug(&case.name));
-        out.write_file(
-            &format!("{dir}/iterations.csv"),
-            iterations_csv(case)?.as_bytes(),
-        )?;
-        out.write_file(
-            &format!("{dir}/trial_first.csv"),
-            trial_csv(case, &case.first_trial, &result.t_s)?.as_bytes(),
-        )?;
-        out.write_file(
-            &format!("{dir}/trial_last.csv"),
-            trial_csv(case, &case.last_trial, &result.t_s)?.as_bytes(),
-        )?;
+        out.write_file(&format!("{dir}/iterations.csv"), iterations_csv(case)?.as_bytes())?;
+        out.write_file(&format!("{dir}/trial_first.csv"), trial_csv(case, &case.first_trial, &result.t_s)?.as_bytes())?;
+        out.write_file(&format!("{dir}/trial_last.csv"), trial_csv(case, &case.last_trial, &result.t_s)?.as_bytes())?;
 
         let n = case.references.len();
         let len = case.last_trial.logs.first().map_or(0, |l| l.len());
         let t = result.t_s[..len].to_vec();
         // A case whose every trial failed has no trace to plot.
         for i in (0..n).filter(|_| len > 0) {
-            let mut tracking = vec![Series {
-                label: "qhat".into(),
-                x: t.clone(),
-                y: case.references[i].value[..len].to_vec(),
-            }];
+            let mut tracking =
+                vec![Series { label: "qhat".into(), x: t.clone(), y: case.references[i].value[..len].to_vec() }];
             if let Some(log) = case.first_trial.logs.get(i) {
                 tracking.push(Series {
                     label: format!("q, trial {}", case.first_trial.iteration),
@@ -143,10 +119,7 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
             }
             render(
                 &Figure {
-                    title: format!(
-                        "{}: {}: joint {i}, q(t) against qhat(t)",
-                        result.name, case.name
-                    ),
+                    title: format!("{}: {}: joint {i}, q(t) against qhat(t)", result.name, case.name),
                     x_label: "t (s)".into(),
                     y_label: "joint position (rad)".into(),
                     log_y: false,
@@ -163,11 +136,7 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
                 y_label: "d (rad)".into(),
                 log_y: false,
                 series: (0..n)
-                    .map(|i| Series {
-                        label: format!("d_{i}"),
-                        x: t.clone(),
-                        y: case.stiffness[i][..len].to_vec(),
-                    })
+                    .map(|i| Series { label: format!("d_{i}"), x: t.clone(), y: case.stiffness[i][..len].to_vec() })
                     .collect(),
             },
             &plots,
@@ -180,11 +149,7 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
             x_label: "iteration k".into(),
             y_label: "E (rad)".into(),
             log_y: true,
-            series: result
-                .cases
-                .iter()
-                .map(|c| per_iteration(&c.e, &c.name))
-                .collect(),
+            series: result.cases.iter().map(|c| per_iteration(&c.e, &c.name)).collect(),
         },
         &plots,
         "E",
@@ -195,27 +160,14 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
             x_label: "iteration k".into(),
             y_label: "RMS feedback (rad)".into(),
             log_y: false,
-            series: result
-                .cases
-                .iter()
-                .map(|c| per_iteration(&c.rms_feedback, &c.name))
-                .collect(),
+            series: result.cases.iter().map(|c| per_iteration(&c.rms_feedback, &c.name)).collect(),
         },
         &plots,
         "rms_feedback",
     )?;
     if !result.impact.is_empty() {
-        let len = result
-            .impact
-            .iter()
-            .map(|i| i.force_n.len())
-            .max()
-            .unwrap_or(0);
-        let dt = if result.t_s.len() > 1 {
-            result.t_s[1] - result.t_s[0]
-        } else {
-            1e-3
-        };
+        let len = result.impact.iter().map(|i| i.force_n.len()).max().unwrap_or(0);
+        let dt = if result.t_s.len() > 1 { result.t_s[1] - result.t_s[0] } else { 1e-3 };
         let t: Vec<f64> = (0..len).map(|j| j as f64 * dt).collect();
         let mut header = vec!["t_s".to_string()];
         let padded: Vec<Vec<f64>> = result
@@ -234,12 +186,7 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         }
         let h: Vec<&str> = header.iter().map(String::as_str).collect();
         out.write_file("impact.csv", columns_to_csv(&h, &cols)?.as_bytes())?;
-        let from = result
-            .impact
-            .iter()
-            .map(|i| i.window_start_s)
-            .fold(f64::INFINITY, f64::min)
-            - 0.2;
+        let from = result.impact.iter().map(|i| i.window_start_s).fold(f64::INFINITY, f64::min) - 0.2;
         let j0 = ((from.max(0.0)) / dt) as usize;
         render(
             &Figure {
@@ -251,11 +198,7 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
                     .impact
                     .iter()
                     .zip(&padded)
-                    .map(|(i, f)| Series {
-                        label: i.controller.clone(),
-                        x: t[j0..].to_vec(),
-                        y: f[j0..].to_vec(),
-                    })
+                    .map(|(i, f)| Series { label: i.controller.clone(), x: t[j0..].to_vec(), y: f[j0..].to_vec() })
                     .collect(),
             },
             &plots,

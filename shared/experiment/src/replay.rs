@@ -38,11 +38,7 @@ fn one() -> usize {
 
 impl Default for SimulationSpec {
     fn default() -> Self {
-        Self {
-            period_s: default_period(),
-            substeps: 1,
-            initial_position_rad: None,
-        }
+        Self { period_s: default_period(), substeps: 1, initial_position_rad: None }
     }
 }
 
@@ -65,19 +61,11 @@ pub struct Robot {
 
 /// Reads a robot file or an experiment config.
 pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        file: path.into(),
-        source,
-    })?;
-    let value: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-        file: path.into(),
-        message: e.to_string(),
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
+    let value: toml::Table =
+        toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.into(), message: e.to_string() })?;
     let cx = Ctx::new(path);
-    let parse_err = |e: toml::de::Error| ConfigError::Parse {
-        file: path.into(),
-        message: e.to_string(),
-    };
+    let parse_err = |e: toml::de::Error| ConfigError::Parse { file: path.into(), message: e.to_string() };
     let (robot, sim) = if value.contains_key("task") {
         // An experiment config: take its robot and timing.
         #[derive(Deserialize)]
@@ -88,11 +76,7 @@ pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
         let p: Partial = toml::Table::try_into(value).map_err(parse_err)?;
         (
             p.robot,
-            SimulationSpec {
-                period_s: p.timing.period_s,
-                substeps: p.timing.substeps,
-                initial_position_rad: None,
-            },
+            SimulationSpec { period_s: p.timing.period_s, substeps: p.timing.substeps, initial_position_rad: None },
         )
     } else {
         let f: RobotFileSpec = toml::from_str(&text).map_err(parse_err)?;
@@ -106,26 +90,17 @@ pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
     }
     let initial_q = match sim.initial_position_rad {
         Some(q) if q.len() != n => {
-            return Err(cx.err(
-                "simulation.initial_position_rad",
-                format!("needs {n} values (one per joint), got {}", q.len()),
-            ))
+            return Err(
+                cx.err("simulation.initial_position_rad", format!("needs {n} values (one per joint), got {}", q.len()))
+            )
         }
         Some(q) if q.iter().any(|v| !v.is_finite()) => {
-            return Err(cx.err(
-                "simulation.initial_position_rad",
-                "must hold finite numbers",
-            ))
+            return Err(cx.err("simulation.initial_position_rad", "must hold finite numbers"))
         }
         Some(q) => q,
         None => vec![0.0; n],
     };
-    Ok(Robot {
-        chain,
-        period_s: sim.period_s,
-        substeps: sim.substeps,
-        initial_q,
-    })
+    Ok(Robot { chain, period_s: sim.period_s, substeps: sim.substeps, initial_q })
 }
 
 /// Replay inputs.
@@ -139,18 +114,11 @@ pub struct Inputs {
 
 /// Reads an inputs CSV for a robot of `dof` joints.
 pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
-    let err = |line: usize, message: String| ConfigError::Table {
-        file: PathBuf::from(path),
-        line,
-        message,
-    };
+    let err = |line: usize, message: String| ConfigError::Table { file: PathBuf::from(path), line, message };
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(path)
-        .map_err(|e| ConfigError::Read {
-            file: path.into(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
+        .map_err(|e| ConfigError::Read { file: path.into(), source: std::io::Error::other(e.to_string()) })?;
     let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
     let mut expected = vec!["t_s".to_string()];
     expected.extend((0..dof).map(|i| format!("r_{i}")));
@@ -159,41 +127,21 @@ pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
     if got != expected.iter().map(String::as_str).collect::<Vec<_>>() {
         return Err(err(
             1,
-            format!(
-                "header must be `{}` for a {dof}-joint robot, got `{}`",
-                expected.join(","),
-                got.join(",")
-            ),
+            format!("header must be `{}` for a {dof}-joint robot, got `{}`", expected.join(","), got.join(",")),
         ));
     }
-    let mut inputs = Inputs {
-        t_s: Vec::new(),
-        r: Vec::new(),
-        d: Vec::new(),
-    };
+    let mut inputs = Inputs { t_s: Vec::new(), r: Vec::new(), d: Vec::new() };
     for (row, record) in reader.records().enumerate() {
         let line = row + 2;
         let record = record.map_err(|e| err(line, e.to_string()))?;
         if record.len() != expected.len() {
-            return Err(err(
-                line,
-                format!("{} fields, expected {}", record.len(), expected.len()),
-            ));
+            return Err(err(line, format!("{} fields, expected {}", record.len(), expected.len())));
         }
         let mut vals = Vec::with_capacity(record.len());
         for (i, field) in record.iter().enumerate() {
-            let v: f64 = field
-                .parse()
-                .ok()
-                .filter(|v: &f64| v.is_finite())
-                .ok_or_else(|| {
-                    err(
-                        line,
-                        format!(
-                            "`{field}` in column `{}` is not a finite number",
-                            expected[i]
-                        ),
-                    )
+            let v: f64 =
+                field.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
+                    err(line, format!("`{field}` in column `{}` is not a finite number", expected[i]))
                 })?;
             vals.push(v);
         }
@@ -201,7 +149,10 @@ pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
         match inputs.t_s.last() {
             None if t != 0.0 => return Err(err(line, format!("the first row must be at t_s = 0, got {t}"))),
             Some(&prev) if t <= prev => {
-                return Err(err(line, format!("t_s = {t} does not increase (previous row {prev}); t_s must be strictly increasing")))
+                return Err(err(
+                    line,
+                    format!("t_s = {t} does not increase (previous row {prev}); t_s must be strictly increasing"),
+                ))
             }
             _ => {}
         }
@@ -245,12 +196,7 @@ pub fn replay(robot: &Robot, inputs: &Inputs) -> Result<String, SimError> {
             row += 1;
         }
         plant.step(&inputs.r[row], &inputs.d[row])?;
-        write_row(
-            &mut out,
-            (j + 1) as f64 * robot.period_s,
-            plant.positions(),
-            plant.velocities(),
-        );
+        write_row(&mut out, (j + 1) as f64 * robot.period_s, plant.positions(), plant.velocities());
     }
     Ok(out)
 }

@@ -1,9 +1,7 @@
 //! The in-process runner: identification, gain design, learning trials, impact phase.
 
 use crate::config::{Case, Experiment, ModelSource, RChoice};
-use pliant_control::gains::{
-    design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains,
-};
+use pliant_control::gains::{design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains};
 use pliant_control::ident::{fit_step_response, holding_torque, StepEstimate};
 use pliant_control::law::{JointController, OnlineLaw, PiiController};
 use pliant_control::session::{plateaued, LearningSession, RollbackEvent, TrialDecision};
@@ -21,11 +19,7 @@ pub enum RunError {
     #[error("{stage}: {source}")]
     Sim { stage: String, source: SimError },
     #[error("case `{case}`, trial {trial}: {message}")]
-    Trial {
-        case: String,
-        trial: usize,
-        message: String,
-    },
+    Trial { case: String, trial: usize, message: String },
 }
 
 /// Progress reports, e.g. for a progress bar.
@@ -253,9 +247,7 @@ impl std::fmt::Debug for InProcess {
 
 impl InProcess {
     pub fn new(e: &Experiment) -> Result<Self, RunError> {
-        Ok(Self {
-            rig: Rig::new(e, e.substeps)?,
-        })
+        Ok(Self { rig: Rig::new(e, e.substeps)? })
     }
 }
 
@@ -264,27 +256,17 @@ impl TrialExecutor for InProcess {
         let n = plan.q0.len();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
             .map(|i| {
-                Box::new(OnlineLaw {
-                    table: &plan.tables[i],
-                    gains: &plan.gains[i],
-                    qhat: &plan.references[i],
-                }) as Box<dyn JointController>
+                Box::new(OnlineLaw { table: &plan.tables[i], gains: &plan.gains[i], qhat: &plan.references[i] })
+                    as Box<dyn JointController>
             })
             .collect();
         let len = plan.references.first().map_or(0, |r| r.len());
-        run_trial(
-            &mut self.rig,
-            &mut controllers,
-            plan.q0,
-            plan.stiffness,
-            len,
-            false,
-            plan.trial as u64,
+        run_trial(&mut self.rig, &mut controllers, plan.q0, plan.stiffness, len, false, plan.trial as u64).map_err(
+            |err| match err {
+                err @ SimError::Diverged { .. } => TrialError::Diverged(err),
+                other => TrialError::Fatal(other.to_string()),
+            },
         )
-        .map_err(|err| match err {
-            err @ SimError::Diverged { .. } => TrialError::Diverged(err),
-            other => TrialError::Fatal(other.to_string()),
-        })
     }
 }
 
@@ -296,19 +278,11 @@ struct Rig {
 
 impl Rig {
     fn new(e: &Experiment, substeps: usize) -> Result<Self, RunError> {
-        let bare =
-            build_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
-        let limits = e
-            .chain
-            .joints
-            .iter()
-            .map(|j| j.spring.max_deflection())
-            .collect();
+        let bare = build_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
+        let limits = e.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
         let plant: Box<dyn Plant> =
             Box::new(DeflectionLimiter::new(bare, limits).map_err(sim_err("building the plant"))?);
-        let sensors = (0..e.dof())
-            .map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s))
-            .collect();
+        let sensors = (0..e.dof()).map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s)).collect();
         Ok(Self { plant, sensors })
     }
 }
@@ -328,12 +302,7 @@ fn run_trial(
     for s in rig.sensors.iter_mut() {
         s.reseed(episode);
     }
-    let mut meas: Vec<(f64, f64)> = rig
-        .sensors
-        .iter_mut()
-        .zip(q0)
-        .map(|(s, &q)| s.reset(q))
-        .collect();
+    let mut meas: Vec<(f64, f64)> = rig.sensors.iter_mut().zip(q0).map(|(s, &q)| s.reset(q)).collect();
     let mut trace = TrialTrace {
         iteration: 0,
         t_s: Vec::new(),
@@ -375,11 +344,7 @@ fn run_trial(
 
 /// Identifies every joint (paper Section IV): `Delta_i` from the resting deflection at the start
 /// pose, then `I_i`, `beta_i` from a step of joint i's reference with the others held.
-fn identify(
-    e: &Experiment,
-    d0: &[f64],
-    rig: &mut Rig,
-) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
+fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
     let n = e.dof();
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
     let settle = (e.identification.settle_s / e.grid.dt_s).round() as usize;
@@ -397,9 +362,7 @@ fn identify(
         let mut avg = vec![0.0; n];
         let tail = (settle / 5).max(1);
         for t in 0..settle {
-            rig.plant
-                .step(&r_hold, &d0v)
-                .map_err(sim_err("identification (holding)"))?;
+            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
             if t == 0 {
                 for (i, s) in rig.sensors.iter_mut().enumerate() {
                     s.reset(rig.plant.positions()[i]);
@@ -418,12 +381,10 @@ fn identify(
         }
         for i in 0..n {
             let spring = &e.chain.joints[i].spring;
-            let x = spring
-                .deflection_for_torque(-delta[i], d0[i])
-                .map_err(|source| RunError::Control {
-                    case: "identification".into(),
-                    source: ControlError::Spring { joint: i, source },
-                })?;
+            let x = spring.deflection_for_torque(-delta[i], d0[i]).map_err(|source| RunError::Control {
+                case: "identification".into(),
+                source: ControlError::Spring { joint: i, source },
+            })?;
             r_hold[i] = q0[i] - x;
         }
     }
@@ -431,9 +392,7 @@ fn identify(
     for i in 0..n {
         rig.plant.reset(&q0).map_err(sim_err("identification"))?;
         for _ in 0..settle {
-            rig.plant
-                .step(&r_hold, &d0v)
-                .map_err(sim_err("identification (holding)"))?;
+            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
         }
         let mut r_step = r_hold.clone();
         r_step[i] += e.identification.step_rad;
@@ -442,20 +401,14 @@ fn identify(
         let mut q = Vec::with_capacity(record);
         q.push(rig.sensors[i].reset(rig.plant.positions()[i]).0);
         for _ in 1..record {
-            rig.plant
-                .step(&r_step, &d0v)
-                .map_err(sim_err("identification (step)"))?;
+            rig.plant.step(&r_step, &d0v).map_err(sim_err("identification (step)"))?;
             q.push(rig.sensors[i].measure(rig.plant.positions()[i]).0);
         }
         let rs = vec![r_step[i]; record];
         let ds = vec![d0[i]; record];
         let spring = e.chain.joints[i].spring;
-        let est = fit_step_response(i, &spring, &q, &rs, &ds, e.grid.dt_s).map_err(|source| {
-            RunError::Control {
-                case: "identification".into(),
-                source,
-            }
-        })?;
+        let est = fit_step_response(i, &spring, &q, &rs, &ds, e.grid.dt_s)
+            .map_err(|source| RunError::Control { case: "identification".into(), source })?;
         tracing::debug!(
             joint = i,
             inertia = est.inertia_kg_m2,
@@ -485,9 +438,7 @@ fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
     (0..e.dof())
         .map(|i| {
             let j = &e.chain.joints[i];
-            let parallel = j
-                .parallel_spring
-                .map_or(0.0, |(k, rest)| k * (q0[i] - rest));
+            let parallel = j.parallel_spring.map_or(0.0, |(k, rest)| k * (q0[i] - rest));
             JointModel {
                 inertia_kg_m2: inertia[i],
                 damping_nms_per_rad: j.damping_nms_per_rad,
@@ -498,25 +449,9 @@ fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
         .collect()
 }
 
-fn design_all(
-    e: &Experiment,
-    models: &[JointModel],
-    d: &[Vec<f64>],
-    r: f64,
-) -> Result<Vec<JointGains>, ControlError> {
+fn design_all(e: &Experiment, models: &[JointModel], d: &[Vec<f64>], r: f64) -> Result<Vec<JointGains>, ControlError> {
     let settings = GainSettings { r, ..e.gains };
-    (0..e.dof())
-        .map(|i| {
-            design_joint(
-                i,
-                &models[i],
-                &e.references[i],
-                &d[i],
-                e.grid.dt_s,
-                &settings,
-            )
-        })
-        .collect()
+    (0..e.dof()).map(|i| design_joint(i, &models[i], &e.references[i], &d[i], e.grid.dt_s, &settings)).collect()
 }
 
 fn run_case(
@@ -534,10 +469,7 @@ fn run_case(
     let truth = true_models(e, &rig);
     let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
         ModelSource::True => (truth.clone(), vec![None; n]),
-        ModelSource::Identified => identify(e, &d0, &mut rig)?
-            .into_iter()
-            .map(|(m, f)| (m, Some(f)))
-            .unzip(),
+        ModelSource::Identified => identify(e, &d0, &mut rig)?.into_iter().map(|(m, f)| (m, Some(f))).unzip(),
     };
     let r = match case.r {
         RChoice::Fixed(r) => r,
@@ -546,40 +478,23 @@ fn run_case(
                 let g = design_all(e, &models, &d, r)?;
                 Ok(g.iter().map(|g| g.delta_nm_per_rad).fold(0.0, f64::max))
             })
-            .map_err(|source| RunError::Control {
-                case: case.name.clone(),
-                source,
-            })?;
-            progress.message(&format!(
-                "case `{}`: delta budget {budget} N·m/rad gives R = {r:.4}",
-                case.name
-            ));
+            .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+            progress.message(&format!("case `{}`: delta budget {budget} N·m/rad gives R = {r:.4}", case.name));
             r
         }
     };
-    let gains = design_all(e, &models, &d, r).map_err(|source| RunError::Control {
-        case: case.name.clone(),
-        source,
-    })?;
+    let gains =
+        design_all(e, &models, &d, r).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
     for (i, g) in gains.iter().enumerate() {
         if !g.checks.hold() {
             tracing::warn!(case = %case.name, joint = i, online = g.checks.online_max, offline = g.checks.offline_max, "convergence conditions (16)/(21) do not hold");
         }
     }
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
-    let mut session = LearningSession::new(
-        gains.iter().map(|g| g.r0.clone()).collect(),
-        e.stop,
-        e.guard,
-    );
+    let mut session = LearningSession::new(gains.iter().map(|g| g.r0.clone()).collect(), e.stop, e.guard);
     progress.case_started(&case.name, e.stop.max_iterations);
-    let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) = (
-        Vec::new(),
-        vec![Vec::new(); n],
-        Vec::new(),
-        Vec::new(),
-        vec![Vec::new(); n],
-    );
+    let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
+        (Vec::new(), vec![Vec::new(); n], Vec::new(), Vec::new(), vec![Vec::new(); n]);
     let mut first_trial = None;
     let mut last_trial = TrialTrace::default();
     let mut limited = 0u64;
@@ -601,15 +516,12 @@ fn run_case(
         let decision = match executor.run(&plan) {
             Ok(mut trace) => {
                 trace.iteration = k;
-                let per: Vec<f64> = (0..n)
-                    .map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q))
-                    .collect();
-                let per_true: Vec<f64> = (0..n)
-                    .map(|i| metrics::joint_error(&e.references[i].value, &trace.q_true[i]))
-                    .collect();
-                let per_rms: Vec<f64> = (0..n)
-                    .map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i]))
-                    .collect();
+                let per: Vec<f64> =
+                    (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
+                let per_true: Vec<f64> =
+                    (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.q_true[i])).collect();
+                let per_rms: Vec<f64> =
+                    (0..n).map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i])).collect();
                 let ek = metrics::total_error(&per);
                 es.push(ek);
                 e_true.push(metrics::total_error(&per_true));
@@ -631,16 +543,9 @@ fn run_case(
                         )
                     })
                     .collect::<Result<Vec<_>, _>>()
-                    .map_err(|source| RunError::Control {
-                        case: case.name.clone(),
-                        source,
-                    })?;
+                    .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
                 progress.iteration(&case.name, k, ek);
-                tracing::debug!(
-                    e = ek,
-                    rms = rms.last().copied().unwrap_or(0.0),
-                    "trial done"
-                );
+                tracing::debug!(e = ek, rms = rms.last().copied().unwrap_or(0.0), "trial done");
                 if first_trial.is_none() {
                     first_trial = Some(trace.clone());
                 }
@@ -660,11 +565,7 @@ fn run_case(
                 session.record_failure(err.to_string())
             }
             Err(TrialError::Fatal(message)) => {
-                return Err(RunError::Trial {
-                    case: case.name.clone(),
-                    trial: k,
-                    message,
-                });
+                return Err(RunError::Trial { case: case.name.clone(), trial: k, message });
             }
         };
         match decision {
@@ -738,11 +639,7 @@ fn hold_profile(p: &SampledProfile, extra: usize) -> SampledProfile {
     rate.extend(std::iter::repeat_n(0.0, extra));
     let mut accel = p.accel.clone();
     accel.extend(std::iter::repeat_n(0.0, extra));
-    SampledProfile {
-        value: hold_last(&p.value, extra),
-        rate,
-        accel,
-    }
+    SampledProfile { value: hold_last(&p.value, extra), rate, accel }
 }
 
 fn hold_gains(g: &JointGains, extra: usize) -> JointGains {
@@ -770,31 +667,17 @@ fn run_impact(
     let extra = im.hold_len;
     let len = e.grid.len + extra;
     let mut rig = Rig::new(e, im.substeps)?;
-    rig.plant
-        .set_walls(vec![im.wall])
-        .map_err(sim_err("impact: placing the bar"))?;
+    rig.plant.set_walls(vec![im.wall]).map_err(sim_err("impact: placing the bar"))?;
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
-    let refs: Vec<SampledProfile> = e
-        .references
-        .iter()
-        .map(|p| hold_profile(p, extra))
-        .collect();
+    let refs: Vec<SampledProfile> = e.references.iter().map(|p| hold_profile(p, extra)).collect();
     let mut out = Vec::new();
     for case in cases {
-        let tables: Vec<Vec<f64>> = case
-            .final_tables
-            .iter()
-            .map(|t| hold_last(t, extra))
-            .collect();
+        let tables: Vec<Vec<f64>> = case.final_tables.iter().map(|t| hold_last(t, extra)).collect();
         let gains: Vec<JointGains> = case.gains.iter().map(|g| hold_gains(g, extra)).collect();
         let d: Vec<Vec<f64>> = case.stiffness.iter().map(|v| hold_last(v, extra)).collect();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
             .map(|i| {
-                Box::new(OnlineLaw {
-                    table: &tables[i],
-                    gains: &gains[i],
-                    qhat: &refs[i],
-                }) as Box<dyn JointController>
+                Box::new(OnlineLaw { table: &tables[i], gains: &gains[i], qhat: &refs[i] }) as Box<dyn JointController>
             })
             .collect();
         let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 1_000_000)
@@ -814,11 +697,8 @@ fn run_impact(
             Some(c) => c.stiffness.iter().map(|v| hold_last(v, extra)).collect(),
             None => vec![vec![0.0; len]; n],
         };
-        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
-            .map(|i| {
-                Box::new(PiiController::paper(&refs[i], e.grid.dt_s)) as Box<dyn JointController>
-            })
-            .collect();
+        let mut controllers: Vec<Box<dyn JointController + '_>> =
+            (0..n).map(|i| Box::new(PiiController::paper(&refs[i], e.grid.dt_s)) as Box<dyn JointController>).collect();
         let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 2_000_000)
             .map_err(sim_err("impact under PII"))?;
         let clamped = rig.plant.clamped_ticks();
@@ -895,16 +775,9 @@ impl<'e> TrialBench<'e> {
             RChoice::Fixed(r) => r,
             RChoice::Budget(_) => 1.0,
         };
-        let gains = design_all(e, &models, &d, r).map_err(|source| RunError::Control {
-            case: case.name.clone(),
-            source,
-        })?;
-        Ok(Self {
-            e,
-            rig_substeps: e.substeps,
-            gains,
-            d,
-        })
+        let gains =
+            design_all(e, &models, &d, r).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+        Ok(Self { e, rig_substeps: e.substeps, gains, d })
     }
 
     /// Runs one trial on the initial tables `r^0`; returns E (26).
@@ -914,26 +787,14 @@ impl<'e> TrialBench<'e> {
         let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..e.dof())
             .map(|i| {
-                Box::new(OnlineLaw {
-                    table: &self.gains[i].r0,
-                    gains: &self.gains[i],
-                    qhat: &e.references[i],
-                }) as Box<dyn JointController>
+                Box::new(OnlineLaw { table: &self.gains[i].r0, gains: &self.gains[i], qhat: &e.references[i] })
+                    as Box<dyn JointController>
             })
             .collect();
-        let trace = run_trial(
-            &mut rig,
-            &mut controllers,
-            &q0,
-            &self.d,
-            e.grid.len,
-            false,
-            0,
-        )
-        .map_err(sim_err("bench trial"))?;
-        let per: Vec<f64> = (0..e.dof())
-            .map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q))
-            .collect();
+        let trace = run_trial(&mut rig, &mut controllers, &q0, &self.d, e.grid.len, false, 0)
+            .map_err(sim_err("bench trial"))?;
+        let per: Vec<f64> =
+            (0..e.dof()).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
         Ok(metrics::total_error(&per))
     }
 }

@@ -68,12 +68,7 @@ pub enum Profile {
     /// `sum_i c_i t^i` (coefficients from the constant term up; SPEC Experiment 1).
     Polynomial(Vec<f64>),
     /// `offset + amplitude * cos(omega t + phase)` (SPEC Experiments 2 and 3).
-    Cosine {
-        amplitude: f64,
-        omega_rad_per_s: f64,
-        phase_rad: f64,
-        offset: f64,
-    },
+    Cosine { amplitude: f64, omega_rad_per_s: f64, phase_rad: f64, offset: f64 },
     /// A natural cubic spline through sampled points: continuous value, rate and acceleration.
     Table(CubicSpline),
 }
@@ -82,11 +77,7 @@ impl Profile {
     /// Value and derivatives at time `t` (s).
     pub fn eval(&self, t: f64) -> ProfilePoint {
         match self {
-            Self::Constant(v) => ProfilePoint {
-                value: *v,
-                rate: 0.0,
-                accel: 0.0,
-            },
+            Self::Constant(v) => ProfilePoint { value: *v, rate: 0.0, accel: 0.0 },
             Self::Polynomial(c) => {
                 // Horner for p, p', p''.
                 let (mut p, mut dp, mut ddp) = (0.0, 0.0, 0.0);
@@ -95,18 +86,9 @@ impl Profile {
                     dp = dp * t + p;
                     p = p * t + ci;
                 }
-                ProfilePoint {
-                    value: p,
-                    rate: dp,
-                    accel: ddp,
-                }
+                ProfilePoint { value: p, rate: dp, accel: ddp }
             }
-            Self::Cosine {
-                amplitude,
-                omega_rad_per_s: w,
-                phase_rad,
-                offset,
-            } => {
+            Self::Cosine { amplitude, omega_rad_per_s: w, phase_rad, offset } => {
                 let arg = w * t + phase_rad;
                 ProfilePoint {
                     value: offset + amplitude * arg.cos(),
@@ -162,10 +144,7 @@ impl CubicSpline {
     /// Builds the spline; rows are numbered from 0 in errors.
     pub fn new(t: Vec<f64>, y: Vec<f64>) -> Result<Self, TableError> {
         if t.len() != y.len() {
-            return Err(TableError::LengthMismatch {
-                times: t.len(),
-                values: y.len(),
-            });
+            return Err(TableError::LengthMismatch { times: t.len(), values: y.len() });
         }
         let n = t.len();
         if n < 2 {
@@ -176,11 +155,7 @@ impl CubicSpline {
                 return Err(TableError::NonFinite { row: i });
             }
             if i > 0 && t[i] <= t[i - 1] {
-                return Err(TableError::NotIncreasing {
-                    row: i,
-                    t: t[i],
-                    previous: t[i - 1],
-                });
+                return Err(TableError::NotIncreasing { row: i, t: t[i], previous: t[i - 1] });
             }
         }
         // Tridiagonal system for the interior second derivatives (Thomas algorithm), m_0 = m_n-1 = 0.
@@ -220,29 +195,19 @@ impl CubicSpline {
     pub fn eval(&self, t: f64) -> ProfilePoint {
         let n = self.t.len();
         if t < self.t[0] {
-            return ProfilePoint {
-                value: self.y[0],
-                rate: 0.0,
-                accel: 0.0,
-            };
+            return ProfilePoint { value: self.y[0], rate: 0.0, accel: 0.0 };
         }
         if t > self.t[n - 1] {
-            return ProfilePoint {
-                value: self.y[n - 1],
-                rate: 0.0,
-                accel: 0.0,
-            };
+            return ProfilePoint { value: self.y[n - 1], rate: 0.0, accel: 0.0 };
         }
         let i = (self.t.partition_point(|&ti| ti <= t).max(1) - 1).min(n - 2);
         let h = self.t[i + 1] - self.t[i];
         let a = (self.t[i + 1] - t) / h;
         let b = (t - self.t[i]) / h;
         let (m0, m1) = (self.m[i], self.m[i + 1]);
-        let value = a * self.y[i]
-            + b * self.y[i + 1]
-            + ((a * a * a - a) * m0 + (b * b * b - b) * m1) * h * h / 6.0;
-        let rate = (self.y[i + 1] - self.y[i]) / h - (3.0 * a * a - 1.0) / 6.0 * h * m0
-            + (3.0 * b * b - 1.0) / 6.0 * h * m1;
+        let value = a * self.y[i] + b * self.y[i + 1] + ((a * a * a - a) * m0 + (b * b * b - b) * m1) * h * h / 6.0;
+        let rate =
+            (self.y[i + 1] - self.y[i]) / h - (3.0 * a * a - 1.0) / 6.0 * h * m0 + (3.0 * b * b - 1.0) / 6.0 * h * m1;
         let accel = a * m0 + b * m1;
         ProfilePoint { value, rate, accel }
     }
@@ -259,27 +224,14 @@ mod tests {
         let p = Profile::Polynomial(vec![0.0, 0.0, 0.0, 0.589, -0.393, 0.074]);
         let end = p.eval(2.0);
         assert_relative_eq!(end.value, 0.792, epsilon = 1e-12);
-        assert_relative_eq!(
-            end.rate,
-            5.0 * 0.074 * 16.0 - 4.0 * 0.393 * 8.0 + 3.0 * 0.589 * 4.0,
-            epsilon = 1e-12
-        );
+        assert_relative_eq!(end.rate, 5.0 * 0.074 * 16.0 - 4.0 * 0.393 * 8.0 + 3.0 * 0.589 * 4.0, epsilon = 1e-12);
         let mid = p.eval(1.0);
-        assert_relative_eq!(
-            mid.accel,
-            20.0 * 0.074 - 12.0 * 0.393 + 6.0 * 0.589,
-            epsilon = 1e-12
-        );
+        assert_relative_eq!(mid.accel, 20.0 * 0.074 - 12.0 * 0.393 + 6.0 * 0.589, epsilon = 1e-12);
     }
 
     #[test]
     fn cosine_derivatives_are_consistent() {
-        let p = Profile::Cosine {
-            amplitude: 0.3,
-            omega_rad_per_s: 2.0,
-            phase_rad: 0.1,
-            offset: 0.2,
-        };
+        let p = Profile::Cosine { amplitude: 0.3, omega_rad_per_s: 2.0, phase_rad: 0.1, offset: 0.2 };
         let h = 1e-5;
         for &t in &[0.0, 0.7, 3.1] {
             let fd = (p.eval(t + h).value - p.eval(t - h).value) / (2.0 * h);
@@ -309,18 +261,12 @@ mod tests {
 
     #[test]
     fn spline_rejects_bad_tables() {
-        assert_eq!(
-            CubicSpline::new(vec![0.0], vec![1.0]),
-            Err(TableError::TooShort(1))
-        );
+        assert_eq!(CubicSpline::new(vec![0.0], vec![1.0]), Err(TableError::TooShort(1)));
         assert!(matches!(
             CubicSpline::new(vec![0.0, 0.2, 0.1], vec![0.0; 3]),
             Err(TableError::NotIncreasing { row: 2, .. })
         ));
-        assert!(matches!(
-            CubicSpline::new(vec![0.0, 1.0], vec![0.0]),
-            Err(TableError::LengthMismatch { .. })
-        ));
+        assert!(matches!(CubicSpline::new(vec![0.0, 1.0], vec![0.0]), Err(TableError::LengthMismatch { .. })));
     }
 
     #[test]

@@ -37,33 +37,19 @@ impl SensorConfig {
 
     /// Ideal sensors: no quantisation, no noise, raw derivative.
     pub fn ideal() -> Self {
-        Self {
-            encoder_bits: 0,
-            velocity_cutoff_hz: 0.0,
-            position_noise_rad: 0.0,
-            seed: 0,
-        }
+        Self { encoder_bits: 0, velocity_cutoff_hz: 0.0, position_noise_rad: 0.0, seed: 0 }
     }
 
     /// Checks the settings, naming the offending field.
     pub fn validate(&self) -> Result<(), SensorError> {
         if self.encoder_bits > 31 {
-            return Err(SensorError::Invalid {
-                field: "encoder_bits",
-                expected: "0..=31",
-            });
+            return Err(SensorError::Invalid { field: "encoder_bits", expected: "0..=31" });
         }
         if !(self.velocity_cutoff_hz.is_finite() && self.velocity_cutoff_hz >= 0.0) {
-            return Err(SensorError::Invalid {
-                field: "velocity_cutoff_hz",
-                expected: "a finite value >= 0",
-            });
+            return Err(SensorError::Invalid { field: "velocity_cutoff_hz", expected: "a finite value >= 0" });
         }
         if !(self.position_noise_rad.is_finite() && self.position_noise_rad >= 0.0) {
-            return Err(SensorError::Invalid {
-                field: "position_noise_rad",
-                expected: "a finite value >= 0",
-            });
+            return Err(SensorError::Invalid { field: "position_noise_rad", expected: "a finite value >= 0" });
         }
         Ok(())
     }
@@ -80,12 +66,7 @@ impl SensorConfig {
 
 impl Default for SensorConfig {
     fn default() -> Self {
-        Self {
-            encoder_bits: 12,
-            velocity_cutoff_hz: 30.0,
-            position_noise_rad: 0.0,
-            seed: 0,
-        }
+        Self { encoder_bits: 12, velocity_cutoff_hz: 30.0, position_noise_rad: 0.0, seed: 0 }
     }
 }
 
@@ -93,10 +74,7 @@ impl Default for SensorConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SensorError {
     #[error("invalid sensor setting `{field}`: expected {expected}")]
-    Invalid {
-        field: &'static str,
-        expected: &'static str,
-    },
+    Invalid { field: &'static str, expected: &'static str },
 }
 
 /// A joint's position encoder: optional seeded Gaussian noise, then quantisation. It lives where
@@ -141,8 +119,7 @@ impl Encoder {
     /// Restarts the noise sequence for `episode` (e.g. a trial number), so that the noise of a
     /// trial depends only on the seed, the episode and the joint, not on what ran before.
     pub fn reseed(&mut self, episode: u64) {
-        let mut rng =
-            ChaCha8Rng::seed_from_u64(self.seed ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         rng.set_stream(self.joint);
         self.rng = rng;
     }
@@ -167,12 +144,7 @@ impl VelocityFilter {
         } else {
             1.0
         };
-        Self {
-            alpha,
-            dt_s,
-            prev_q: 0.0,
-            velocity: 0.0,
-        }
+        Self { alpha, dt_s, prev_q: 0.0, velocity: 0.0 }
     }
 
     /// Starts at rest at measured position `q`; the velocity estimate is 0.
@@ -203,10 +175,7 @@ pub struct JointSensor {
 impl JointSensor {
     /// The sensor of joint `joint` sampled every `dt_s` seconds.
     pub fn new(config: &SensorConfig, joint: usize, dt_s: f64) -> Self {
-        Self {
-            encoder: Encoder::new(config, joint),
-            filter: VelocityFilter::new(config, dt_s),
-        }
+        Self { encoder: Encoder::new(config, joint), filter: VelocityFilter::new(config, dt_s) }
     }
 
     /// See [`Encoder::reseed`].
@@ -246,10 +215,7 @@ mod tests {
 
     #[test]
     fn filtered_derivative_tracks_a_ramp() {
-        let c = SensorConfig {
-            encoder_bits: 0,
-            ..Default::default()
-        };
+        let c = SensorConfig { encoder_bits: 0, ..Default::default() };
         let dt = 1e-3;
         let mut s = JointSensor::new(&c, 0, dt);
         s.reset(0.0);
@@ -262,11 +228,7 @@ mod tests {
 
     #[test]
     fn noise_is_seeded() {
-        let c = SensorConfig {
-            position_noise_rad: 1e-3,
-            seed: 7,
-            ..Default::default()
-        };
+        let c = SensorConfig { position_noise_rad: 1e-3, seed: 7, ..Default::default() };
         let run = || {
             let mut s = JointSensor::new(&c, 1, 1e-3);
             (0..50).map(|_| s.measure(0.1).0).collect::<Vec<_>>()
@@ -276,11 +238,7 @@ mod tests {
 
     #[test]
     fn reseeding_makes_episodes_independent_of_history() {
-        let c = SensorConfig {
-            position_noise_rad: 1e-3,
-            seed: 7,
-            ..Default::default()
-        };
+        let c = SensorConfig { position_noise_rad: 1e-3, seed: 7, ..Default::default() };
         let mut a = JointSensor::new(&c, 0, 1e-3);
         let mut b = JointSensor::new(&c, 0, 1e-3);
         for _ in 0..123 {
@@ -298,10 +256,7 @@ mod tests {
 
     #[test]
     fn rejects_bad_settings() {
-        let c = SensorConfig {
-            velocity_cutoff_hz: -1.0,
-            ..Default::default()
-        };
+        let c = SensorConfig { velocity_cutoff_hz: -1.0, ..Default::default() };
         assert!(c.validate().is_err());
     }
 }

@@ -15,17 +15,11 @@ pub enum SpringError {
     #[error("cannot invert the spring for a non-finite torque ({torque_nm} N·m)")]
     NonFiniteTorque { torque_nm: f64 },
     /// The inverse did not converge (it should not happen for a strictly increasing model).
-    #[error(
-        "spring inverse did not converge for torque {torque_nm} N·m at d = {d} (last x = {x} rad)"
-    )]
+    #[error("spring inverse did not converge for torque {torque_nm} N·m at d = {d} (last x = {x} rad)")]
     NoConvergence { torque_nm: f64, d: f64, x: f64 },
     /// A parameter is out of its domain.
     #[error("invalid spring parameter `{field}` = {value}: {expected}")]
-    InvalidParameter {
-        field: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
+    InvalidParameter { field: &'static str, value: f64, expected: &'static str },
 }
 
 /// An elastic transmission seen from the link.
@@ -65,22 +59,14 @@ fn invert_monotone<S: Spring + ?Sized>(s: &S, target: f64, d: f64) -> Result<f64
         lo *= 2.0;
         grow += 1;
         if grow > 60 {
-            return Err(SpringError::NoConvergence {
-                torque_nm: target,
-                d,
-                x: lo,
-            });
+            return Err(SpringError::NoConvergence { torque_nm: target, d, x: lo });
         }
     }
     while s.torque(hi, d) < target {
         hi *= 2.0;
         grow += 1;
         if grow > 60 {
-            return Err(SpringError::NoConvergence {
-                torque_nm: target,
-                d,
-                x: hi,
-            });
+            return Err(SpringError::NoConvergence { torque_nm: target, d, x: hi });
         }
     }
     // Start from the linearisation at zero deflection, clamped into the bracket.
@@ -98,21 +84,13 @@ fn invert_monotone<S: Spring + ?Sized>(s: &S, target: f64, d: f64) -> Result<f64
             lo = x;
         }
         let newton = x - f / sigma;
-        let next = if newton > lo && newton < hi && sigma > 0.0 {
-            newton
-        } else {
-            0.5 * (lo + hi)
-        };
+        let next = if newton > lo && newton < hi && sigma > 0.0 { newton } else { 0.5 * (lo + hi) };
         if (next - x).abs() < 1e-14 || hi - lo < 1e-15 {
             return Ok(next);
         }
         x = next;
     }
-    Err(SpringError::NoConvergence {
-        torque_nm: target,
-        d,
-        x,
-    })
+    Err(SpringError::NoConvergence { torque_nm: target, d, x })
 }
 
 /// The qbmove transmission (SPEC eq. 25): two antagonistic nonlinear springs,
@@ -150,18 +128,11 @@ impl QbmoveSpring {
 
     /// Checks that the parameters give a strictly increasing spring.
     pub fn validate(&self) -> Result<(), SpringError> {
-        let positive = [
-            ("a_per_rad", self.a_per_rad),
-            ("k_nm", self.k_nm),
-            ("max_deflection_rad", self.max_deflection_rad),
-        ];
+        let positive =
+            [("a_per_rad", self.a_per_rad), ("k_nm", self.k_nm), ("max_deflection_rad", self.max_deflection_rad)];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(SpringError::InvalidParameter {
-                    field,
-                    value,
-                    expected: "a finite value > 0",
-                });
+                return Err(SpringError::InvalidParameter { field, value, expected: "a finite value > 0" });
             }
         }
         if !(self.m_nm_per_rad.is_finite() && self.m_nm_per_rad >= 0.0) {
@@ -194,14 +165,12 @@ impl Default for QbmoveSpring {
 impl Spring for QbmoveSpring {
     #[inline]
     fn torque(&self, x: f64, d: f64) -> f64 {
-        2.0 * self.k_nm * (self.a_per_rad * d).cosh() * (self.a_per_rad * x).sinh()
-            + self.m_nm_per_rad * x
+        2.0 * self.k_nm * (self.a_per_rad * d).cosh() * (self.a_per_rad * x).sinh() + self.m_nm_per_rad * x
     }
 
     #[inline]
     fn stiffness(&self, x: f64, d: f64) -> f64 {
-        2.0 * self.a_per_rad * self.k_nm * (self.a_per_rad * d).cosh() * (self.a_per_rad * x).cosh()
-            + self.m_nm_per_rad
+        2.0 * self.a_per_rad * self.k_nm * (self.a_per_rad * d).cosh() * (self.a_per_rad * x).cosh() + self.m_nm_per_rad
     }
 
     #[inline]
@@ -214,10 +183,7 @@ impl Spring for QbmoveSpring {
         let sinh_x = 0.5 * (ex - inv_ex);
         let cosh_x = 0.5 * (ex + inv_ex);
         let c = 2.0 * self.k_nm * cosh_d;
-        (
-            c * sinh_x + self.m_nm_per_rad * x,
-            c * self.a_per_rad * cosh_x + self.m_nm_per_rad,
-        )
+        (c * sinh_x + self.m_nm_per_rad * x, c * self.a_per_rad * cosh_x + self.m_nm_per_rad)
     }
 
     fn max_deflection(&self) -> f64 {
@@ -243,16 +209,11 @@ impl LinearSpring {
 
     /// Checks `K > 0` and a positive range.
     pub fn validate(&self) -> Result<(), SpringError> {
-        for (field, value) in [
-            ("stiffness_nm_per_rad", self.stiffness_nm_per_rad),
-            ("max_deflection_rad", self.max_deflection_rad),
-        ] {
+        for (field, value) in
+            [("stiffness_nm_per_rad", self.stiffness_nm_per_rad), ("max_deflection_rad", self.max_deflection_rad)]
+        {
             if !(value.is_finite() && value > 0.0) {
-                return Err(SpringError::InvalidParameter {
-                    field,
-                    value,
-                    expected: "a finite value > 0",
-                });
+                return Err(SpringError::InvalidParameter { field, value, expected: "a finite value > 0" });
             }
         }
         Ok(())
@@ -352,11 +313,7 @@ mod tests {
         let s = QbmoveSpring::default();
         // tau(0, d) = 0; sigma(0, 0) = 2 a k + m.
         assert_eq!(s.torque(0.0, 0.3), 0.0);
-        assert_relative_eq!(
-            s.stiffness(0.0, 0.0),
-            2.0 * 6.7328 * 0.0222 + 0.5,
-            max_relative = 1e-15
-        );
+        assert_relative_eq!(s.stiffness(0.0, 0.0), 2.0 * 6.7328 * 0.0222 + 0.5, max_relative = 1e-15);
         // A hand-evaluated point: x = 0.1, d = 0.2.
         let expected = 2.0 * 0.0222 * (6.7328_f64 * 0.2).cosh() * (0.67328_f64).sinh() + 0.05;
         assert_relative_eq!(s.torque(0.1, 0.2), expected, max_relative = 1e-15);
@@ -384,23 +341,10 @@ mod tests {
 
     #[test]
     fn rejects_bad_parameters() {
-        let s = QbmoveSpring {
-            k_nm: -1.0,
-            ..Default::default()
-        };
-        assert!(matches!(
-            s.validate(),
-            Err(SpringError::InvalidParameter { field: "k_nm", .. })
-        ));
-        assert!(LinearSpring {
-            stiffness_nm_per_rad: 0.0,
-            max_deflection_rad: 0.5
-        }
-        .validate()
-        .is_err());
-        assert!(QbmoveSpring::default()
-            .deflection_for_torque(f64::NAN, 0.0)
-            .is_err());
+        let s = QbmoveSpring { k_nm: -1.0, ..Default::default() };
+        assert!(matches!(s.validate(), Err(SpringError::InvalidParameter { field: "k_nm", .. })));
+        assert!(LinearSpring { stiffness_nm_per_rad: 0.0, max_deflection_rad: 0.5 }.validate().is_err());
+        assert!(QbmoveSpring::default().deflection_for_torque(f64::NAN, 0.0).is_err());
     }
 
     proptest! {

@@ -24,16 +24,10 @@ pub struct KeyError {
 }
 
 fn chunk(name: &str) -> Result<&str, KeyError> {
-    if !name.is_empty()
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-    {
+    if !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
         Ok(name)
     } else {
-        Err(KeyError {
-            name: name.to_string(),
-        })
+        Err(KeyError { name: name.to_string() })
     }
 }
 
@@ -45,9 +39,7 @@ pub struct Keys {
 
 impl Keys {
     pub fn new(fleet: &str, robot: &str) -> Result<Self, KeyError> {
-        Ok(Self {
-            prefix: format!("pliant/{}/{}", chunk(fleet)?, chunk(robot)?),
-        })
+        Ok(Self { prefix: format!("pliant/{}/{}", chunk(fleet)?, chunk(robot)?) })
     }
 
     /// `pliant/<fleet>/**`: everything of a fleet.

@@ -36,11 +36,7 @@ pub enum DecodeError {
     #[error("missing or non-integer `v` (schema version)")]
     NoVersion,
     #[error("schema version {got} but this build speaks {expected}: the {older} side is older")]
-    Version {
-        got: u64,
-        expected: u32,
-        older: &'static str,
-    },
+    Version { got: u64, expected: u32, older: &'static str },
     #[error("kind `{got}` where `{expected}` was expected")]
     Kind { got: String, expected: &'static str },
     #[error("bad `{kind}` payload: {message}")]
@@ -59,50 +55,23 @@ pub fn encode<M: Message>(message: &M) -> Vec<u8> {
 
 /// Decodes a payload of type `M` strictly (see the crate docs).
 pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
-    let mut value: serde_json::Value =
-        serde_json::from_slice(bytes).map_err(|e| DecodeError::Syntax(e.to_string()))?;
-    let obj = value
-        .as_object_mut()
-        .ok_or_else(|| DecodeError::Syntax("not an object".into()))?;
-    let v = obj
-        .remove("v")
-        .and_then(|v| v.as_u64())
-        .ok_or(DecodeError::NoVersion)?;
+    let mut value: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| DecodeError::Syntax(e.to_string()))?;
+    let obj = value.as_object_mut().ok_or_else(|| DecodeError::Syntax("not an object".into()))?;
+    let v = obj.remove("v").and_then(|v| v.as_u64()).ok_or(DecodeError::NoVersion)?;
     if v != u64::from(SCHEMA_VERSION) {
-        let older = if v < u64::from(SCHEMA_VERSION) {
-            "sending"
-        } else {
-            "receiving"
-        };
-        return Err(DecodeError::Version {
-            got: v,
-            expected: SCHEMA_VERSION,
-            older,
-        });
+        let older = if v < u64::from(SCHEMA_VERSION) { "sending" } else { "receiving" };
+        return Err(DecodeError::Version { got: v, expected: SCHEMA_VERSION, older });
     }
     match obj.remove("kind") {
         Some(serde_json::Value::String(k)) if k == M::KIND => {}
         Some(other) => {
-            return Err(DecodeError::Kind {
-                got: other.as_str().unwrap_or("?").to_string(),
-                expected: M::KIND,
-            })
+            return Err(DecodeError::Kind { got: other.as_str().unwrap_or("?").to_string(), expected: M::KIND })
         }
-        None => {
-            return Err(DecodeError::Kind {
-                got: String::new(),
-                expected: M::KIND,
-            })
-        }
+        None => return Err(DecodeError::Kind { got: String::new(), expected: M::KIND }),
     }
-    let message: M = serde_json::from_value(value).map_err(|e| DecodeError::Fields {
-        kind: M::KIND,
-        message: e.to_string(),
-    })?;
-    message.check().map_err(|message| DecodeError::Fields {
-        kind: M::KIND,
-        message,
-    })?;
+    let message: M =
+        serde_json::from_value(value).map_err(|e| DecodeError::Fields { kind: M::KIND, message: e.to_string() })?;
+    message.check().map_err(|message| DecodeError::Fields { kind: M::KIND, message })?;
     Ok(message)
 }
 
@@ -127,12 +96,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn motor() -> Motor {
-        Motor {
-            trial: 3,
-            seq: 17,
-            r_rad: 0.25,
-            d_rad: 0.1,
-        }
+        Motor { trial: 3, seq: 17, r_rad: 0.25, d_rad: 0.1 }
     }
 
     #[test]
@@ -142,9 +106,7 @@ mod tests {
             String::from_utf8(encode(&motor())).unwrap(),
             r#"{"d_rad":0.1,"kind":"motor","r_rad":0.25,"seq":17,"trial":3,"v":1}"#
         );
-        let back: Motor =
-            decode(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#)
-                .unwrap();
+        let back: Motor = decode(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#).unwrap();
         assert_eq!(back, motor());
     }
 
@@ -153,70 +115,31 @@ mod tests {
         let cases: [(&[u8], &str); 8] = [
             (b"not json", "not a JSON object"),
             (br#"[1,2]"#, "not an object"),
-            (
-                br#"{"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
-                "schema version",
-            ),
-            (
-                br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
-                "receiving side is older",
-            ),
-            (
-                br#"{"v":0,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
-                "sending side is older",
-            ),
-            (
-                br#"{"v":1,"kind":"sensor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
-                "kind `sensor`",
-            ),
-            (
-                br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1,"x":1}"#,
-                "unknown field",
-            ),
-            (
-                br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1} trailing"#,
-                "trailing",
-            ),
+            (br#"{"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "schema version"),
+            (br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "receiving side is older"),
+            (br#"{"v":0,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "sending side is older"),
+            (br#"{"v":1,"kind":"sensor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "kind `sensor`"),
+            (br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1,"x":1}"#, "unknown field"),
+            (br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1} trailing"#, "trailing"),
         ];
         for (bytes, expected) in cases {
             let err = decode::<Motor>(bytes).unwrap_err().to_string();
-            assert!(
-                err.contains(expected),
-                "{}: {err}",
-                String::from_utf8_lossy(bytes)
-            );
+            assert!(err.contains(expected), "{}: {err}", String::from_utf8_lossy(bytes));
         }
-        let err = decode::<Motor>(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25}"#)
-            .unwrap_err();
+        let err = decode::<Motor>(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25}"#).unwrap_err();
         assert!(err.to_string().contains("missing field `d_rad`"), "{err}");
     }
 
     #[test]
     fn table_lengths_and_checksum_are_checked() {
-        let mut t = Table::new(
-            4,
-            1e-3,
-            vec![0.1; 3],
-            vec![1.0; 3],
-            vec![0.1; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-        );
+        let mut t =
+            Table::new(4, 1e-3, vec![0.1; 3], vec![1.0; 3], vec![0.1; 3], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
         assert!(decode::<Table>(&encode(&t)).is_ok());
         t.kp_on.pop();
         let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
         assert!(err.contains("kp_on has 2 values, len is 3"), "{err}");
-        let mut t = Table::new(
-            4,
-            1e-3,
-            vec![0.1; 3],
-            vec![1.0; 3],
-            vec![0.1; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-        );
+        let mut t =
+            Table::new(4, 1e-3, vec![0.1; 3], vec![1.0; 3], vec![0.1; 3], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
         t.r_ff_rad[1] = 0.2;
         let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
         assert!(err.contains("checksum"), "{err}");

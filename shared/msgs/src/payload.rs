@@ -54,14 +54,7 @@ impl Table {
         qhat_rate_rad_per_s: Vec<f64>,
         d_rad: Vec<f64>,
     ) -> Self {
-        let sum = checksum(&[
-            &r_ff_rad,
-            &kp_on,
-            &kd_on,
-            &qhat_rad,
-            &qhat_rate_rad_per_s,
-            &d_rad,
-        ]);
+        let sum = checksum(&[&r_ff_rad, &kp_on, &kd_on, &qhat_rad, &qhat_rate_rad_per_s, &d_rad]);
         Self {
             trial,
             len: r_ff_rad.len() as u64,
@@ -109,10 +102,7 @@ impl Message for Table {
             &self.d_rad,
         ]);
         if sum != self.checksum {
-            return Err(format!(
-                "checksum {} does not match the data ({sum})",
-                self.checksum
-            ));
+            return Err(format!("checksum {} does not match the data ({sum})", self.checksum));
         }
         Ok(())
     }
@@ -239,10 +229,7 @@ impl Message for PlantLog {
             for (i, (q, r)) in self.q_true_rad.iter().zip(&self.r_applied_rad).enumerate() {
                 check_lengths(
                     self.len,
-                    &[
-                        (&format!("q_true_rad[{i}]"), q.len()),
-                        (&format!("r_applied_rad[{i}]"), r.len()),
-                    ],
+                    &[(&format!("q_true_rad[{i}]"), q.len()), (&format!("r_applied_rad[{i}]"), r.len())],
                 )?;
             }
         }

@@ -17,10 +17,7 @@ use crate::ReportError;
 /// is not as long as the first.
 pub fn columns_to_csv(header: &[&str], columns: &[&[f64]]) -> Result<String, ReportError> {
     if header.len() != columns.len() {
-        return Err(ReportError::CsvHeader {
-            header_len: header.len(),
-            column_count: columns.len(),
-        });
+        return Err(ReportError::CsvHeader { header_len: header.len(), column_count: columns.len() });
     }
     let rows = columns.first().map_or(0, |c| c.len());
     for (index, (name, column)) in header.iter().zip(columns).enumerate() {
@@ -74,14 +71,7 @@ mod tests {
     #[test]
     fn round_trips_exactly() {
         let a = [0.1, -0.0, 1.0 / 3.0, f64::MAX, f64::MIN_POSITIVE, 5e-324];
-        let b = [
-            1e300,
-            f64::NAN,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            2.0,
-            123456.789,
-        ];
+        let b = [1e300, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 2.0, 123456.789];
         let csv = columns_to_csv(&["a", "b"], &[&a, &b]).unwrap();
         let mut lines = csv.lines();
         assert_eq!(lines.next(), Some("a,b"));
@@ -113,13 +103,7 @@ mod tests {
         assert!(err.to_string().contains("\"loss\""), "{err}");
 
         let err = columns_to_csv(&["t"], &[&[1.0], &[2.0]]).unwrap_err();
-        assert!(matches!(
-            err,
-            ReportError::CsvHeader {
-                header_len: 1,
-                column_count: 2
-            }
-        ));
+        assert!(matches!(err, ReportError::CsvHeader { header_len: 1, column_count: 2 }));
     }
 
     #[test]

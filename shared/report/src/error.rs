@@ -44,9 +44,7 @@ pub enum ReportError {
     },
 
     /// A series' `x` and `y` have different lengths.
-    #[error(
-        "series \"{series}\" of figure \"{figure}\" has {x_len} x values but {y_len} y values"
-    )]
+    #[error("series \"{series}\" of figure \"{figure}\" has {x_len} x values but {y_len} y values")]
     SeriesLength {
         /// Title of the figure.
         figure: String,
@@ -106,9 +104,6 @@ pub enum ReportError {
 impl ReportError {
     /// Wraps an I/O error with the path it happened on.
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
-        }
+        Self::Io { path: path.into(), source }
     }
 }

@@ -72,11 +72,7 @@ impl OutputDir {
                 Err(e) => return Err(ReportError::io(&temp, e)),
             }
             set.insert(temp.clone());
-            return Ok(Self {
-                temp,
-                final_path: parent.join(name),
-                committed: false,
-            });
+            return Ok(Self { temp, final_path: parent.join(name), committed: false });
         }
     }
 
@@ -95,9 +91,7 @@ impl OutputDir {
     pub fn write_file(&self, rel: &str, bytes: &[u8]) -> Result<(), ReportError> {
         let rel_path = Path::new(rel);
         let plain = !rel.is_empty()
-            && rel_path
-                .components()
-                .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+            && rel_path.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
             && rel_path.file_name().is_some();
         if !plain {
             return Err(ReportError::InvalidPath {
@@ -110,9 +104,7 @@ impl OutputDir {
             fs::create_dir_all(parent).map_err(|e| ReportError::io(parent, e))?;
         }
         let mut file = File::create(&path).map_err(|e| ReportError::io(&path, e))?;
-        file.write_all(bytes)
-            .and_then(|()| file.sync_all())
-            .map_err(|e| ReportError::io(&path, e))
+        file.write_all(bytes).and_then(|()| file.sync_all()).map_err(|e| ReportError::io(&path, e))
     }
 
     /// Renames the temp folder onto `final_path`. If `final_path` exists it is
@@ -130,17 +122,12 @@ impl OutputDir {
             Ok(_) => {
                 let mut aside_name = OsString::from(".");
                 aside_name.push(&name);
-                aside_name.push(format!(
-                    ".old-{}-{}",
-                    std::process::id(),
-                    COUNTER.fetch_add(1, Ordering::Relaxed)
-                ));
+                aside_name.push(format!(".old-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
                 let aside = parent.join(aside_name);
                 if fs::symlink_metadata(&aside).is_ok() {
                     remove_any(&aside)?;
                 }
-                fs::rename(&self.final_path, &aside)
-                    .map_err(|e| ReportError::io(&self.final_path, e))?;
+                fs::rename(&self.final_path, &aside).map_err(|e| ReportError::io(&self.final_path, e))?;
                 if let Err(e) = fs::rename(&self.temp, &self.final_path) {
                     // Put the previous version back; the temp folder is removed on drop.
                     let _ = fs::rename(&aside, &self.final_path);
@@ -151,8 +138,7 @@ impl OutputDir {
                 let _ = remove_any(&aside);
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                fs::rename(&self.temp, &self.final_path)
-                    .map_err(|e| ReportError::io(&self.temp, e))?;
+                fs::rename(&self.temp, &self.final_path).map_err(|e| ReportError::io(&self.temp, e))?;
                 self.mark_committed();
             }
             Err(e) => return Err(ReportError::io(&self.final_path, e)),
@@ -189,21 +175,12 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
     fs::create_dir_all(&parent).map_err(|e| ReportError::io(&parent, e))?;
     let mut temp_name = OsString::from(".");
     temp_name.push(&name);
-    temp_name.push(format!(
-        ".tmp-{}-{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
+    temp_name.push(format!(".tmp-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
     let temp = parent.join(temp_name);
     let result = (|| {
-        let mut file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&temp)
-            .map_err(|e| ReportError::io(&temp, e))?;
-        file.write_all(bytes)
-            .and_then(|()| file.sync_all())
-            .map_err(|e| ReportError::io(&temp, e))
+        let mut file =
+            OpenOptions::new().write(true).create_new(true).open(&temp).map_err(|e| ReportError::io(&temp, e))?;
+        file.write_all(bytes).and_then(|()| file.sync_all()).map_err(|e| ReportError::io(&temp, e))
     })();
     if let Err(e) = result {
         let _ = fs::remove_file(&temp);
@@ -253,11 +230,7 @@ fn split_final(path: &Path) -> Result<(PathBuf, OsString), ReportError> {
 /// Removes a file, symlink or folder tree.
 fn remove_any(path: &Path) -> Result<(), ReportError> {
     let meta = fs::symlink_metadata(path).map_err(|e| ReportError::io(path, e))?;
-    let result = if meta.is_dir() {
-        fs::remove_dir_all(path)
-    } else {
-        fs::remove_file(path)
-    };
+    let result = if meta.is_dir() { fs::remove_dir_all(path) } else { fs::remove_file(path) };
     result.map_err(|e| ReportError::io(path, e))
 }
 
@@ -266,9 +239,7 @@ fn remove_any(path: &Path) -> Result<(), ReportError> {
 fn sync_tree(dir: &Path) -> Result<(), ReportError> {
     for entry in fs::read_dir(dir).map_err(|e| ReportError::io(dir, e))? {
         let entry = entry.map_err(|e| ReportError::io(dir, e))?;
-        let file_type = entry
-            .file_type()
-            .map_err(|e| ReportError::io(entry.path(), e))?;
+        let file_type = entry.file_type().map_err(|e| ReportError::io(entry.path(), e))?;
         if file_type.is_dir() {
             sync_tree(&entry.path())?;
         }
@@ -280,9 +251,7 @@ fn sync_tree(dir: &Path) -> Result<(), ReportError> {
 fn sync_dir(dir: &Path) -> Result<(), ReportError> {
     #[cfg(unix)]
     {
-        File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(|e| ReportError::io(dir, e))?;
+        File::open(dir).and_then(|d| d.sync_all()).map_err(|e| ReportError::io(dir, e))?;
     }
     #[cfg(not(unix))]
     let _ = dir;
@@ -294,10 +263,8 @@ mod tests {
     use super::*;
 
     fn names(dir: &Path) -> Vec<String> {
-        let mut v: Vec<String> = fs::read_dir(dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
+        let mut v: Vec<String> =
+            fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
         v.sort();
         v
     }
@@ -309,12 +276,7 @@ mod tests {
         let out = OutputDir::create(&final_path).unwrap();
         assert!(out.path().is_dir());
         assert_eq!(out.final_path(), final_path);
-        let temp_name = out
-            .path()
-            .file_name()
-            .unwrap()
-            .to_string_lossy()
-            .into_owned();
+        let temp_name = out.path().file_name().unwrap().to_string_lossy().into_owned();
         assert_eq!(temp_name, format!(".r1.partial-{}", std::process::id()));
         assert!(!final_path.exists());
         out.write_file("a.txt", b"hello").unwrap();
@@ -398,9 +360,7 @@ mod tests {
     #[test]
     fn stale_temp_folder_is_reused() {
         let tmp = tempfile::tempdir().unwrap();
-        let stale = tmp
-            .path()
-            .join(format!(".run.partial-{}", std::process::id()));
+        let stale = tmp.path().join(format!(".run.partial-{}", std::process::id()));
         fs::create_dir(&stale).unwrap();
         fs::write(stale.join("junk"), b"junk").unwrap();
         let out = OutputDir::create(&tmp.path().join("run")).unwrap();
@@ -416,10 +376,7 @@ mod tests {
         let out = OutputDir::create(&tmp.path().join("run")).unwrap();
         for bad in ["", "../x", "a/../../x", "/etc/x", "."] {
             let err = out.write_file(bad, b"x").unwrap_err();
-            assert!(
-                matches!(err, ReportError::InvalidPath { .. }),
-                "{bad}: {err}"
-            );
+            assert!(matches!(err, ReportError::InvalidPath { .. }), "{bad}: {err}");
         }
         out.write_file("./ok.txt", b"x").unwrap();
     }

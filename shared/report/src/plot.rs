@@ -86,9 +86,7 @@ struct Prepared {
 
 fn prepare(fig: &Figure) -> Result<Prepared, ReportError> {
     if fig.series.is_empty() {
-        return Err(ReportError::NoSeries {
-            figure: fig.title.clone(),
-        });
+        return Err(ReportError::NoSeries { figure: fig.title.clone() });
     }
     let mut segments = Vec::with_capacity(fig.series.len());
     let (mut x_min, mut x_max) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -122,21 +120,10 @@ fn prepare(fig: &Figure) -> Result<Prepared, ReportError> {
         segments.push(runs);
     }
     if x_min > x_max {
-        return Err(ReportError::NoPlottableData {
-            figure: fig.title.clone(),
-            log_y: fig.log_y,
-        });
+        return Err(ReportError::NoPlottableData { figure: fig.title.clone(), log_y: fig.log_y });
     }
-    let y_range = if fig.log_y {
-        log_range(y_min, y_max)
-    } else {
-        linear_range(y_min, y_max)
-    };
-    Ok(Prepared {
-        segments,
-        x_range: linear_range(x_min, x_max),
-        y_range,
-    })
+    let y_range = if fig.log_y { log_range(y_min, y_max) } else { linear_range(y_min, y_max) };
+    Ok(Prepared { segments, x_range: linear_range(x_min, x_max), y_range })
 }
 
 /// Data range plus a 3% margin on each side; a single value gets a unit-ish
@@ -208,11 +195,7 @@ fn log_label(v: &f64) -> String {
 
 /// `"1.2500"` -> `"1.25"`, `"3.000"` -> `"3"`, `"-0"` -> `"0"`.
 fn tidy_fixed(s: &str) -> String {
-    let t = if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.')
-    } else {
-        s
-    };
+    let t = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.') } else { s };
     if t == "-0" {
         "0".to_owned()
     } else {
@@ -231,12 +214,7 @@ fn tidy_scientific(s: &str) -> String {
 /// Picks the chart corner where the legend covers the least data: upper
 /// right, upper left, lower right, lower left, in that order on ties.
 fn legend_corner(fig: &Figure, prep: &Prepared) -> SeriesLabelPosition {
-    let labels: Vec<&str> = fig
-        .series
-        .iter()
-        .map(|s| s.label.as_str())
-        .filter(|l| !l.is_empty())
-        .collect();
+    let labels: Vec<&str> = fig.series.iter().map(|s| s.label.as_str()).filter(|l| !l.is_empty()).collect();
     let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as f64;
     // Legend size as a fraction of the plotting area (about 880 x 500 px).
     let w = ((chars * 9.0 + 70.0) / 880.0).min(0.7);
@@ -266,10 +244,7 @@ fn legend_corner(fig: &Figure, prep: &Prepared) -> SeriesLabelPosition {
         }
     };
     for run in prep.segments.iter().flatten() {
-        let norm: Vec<(f64, f64)> = run
-            .iter()
-            .map(|&(x, y)| ((x - x0) / (x1 - x0), ny(y)))
-            .collect();
+        let norm: Vec<(f64, f64)> = run.iter().map(|&(x, y)| ((x - x0) / (x1 - x0), ny(y))).collect();
         // Sample along each line segment so sparse data still counts.
         for pair in norm.windows(2) {
             let ((ax, ay), (bx, by)) = (pair[0], pair[1]);
@@ -307,10 +282,7 @@ where
     let x_coord: RangedCoordf64 = (x0..x1).into();
 
     let mut builder = ChartBuilder::on(root);
-    builder
-        .margin(20)
-        .x_label_area_size(56)
-        .y_label_area_size(84);
+    builder.margin(20).x_label_area_size(56).y_label_area_size(84);
     if !fig.title.is_empty() {
         builder.caption(&fig.title, (FONT_FAMILY, 28));
     }
@@ -339,26 +311,17 @@ where
         // gets one (drawn from an empty point list).
         let mut first = true;
         let empty = Vec::new();
-        let runs_or_empty: Vec<&Vec<(f64, f64)>> = if runs.is_empty() {
-            vec![&empty]
-        } else {
-            runs.iter().collect()
-        };
+        let runs_or_empty: Vec<&Vec<(f64, f64)>> = if runs.is_empty() { vec![&empty] } else { runs.iter().collect() };
         for run in runs_or_empty {
             let anno = if run.len() == 1 {
-                chart
-                    .draw_series(run.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-                    .map_err(err)?
+                chart.draw_series(run.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?
             } else {
-                chart
-                    .draw_series(LineSeries::new(run.iter().copied(), line))
-                    .map_err(err)?
+                chart.draw_series(LineSeries::new(run.iter().copied(), line)).map_err(err)?
             };
             if first && !series.label.is_empty() {
                 any_label = true;
-                anno.label(series.label.as_str()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3))
-                });
+                anno.label(series.label.as_str())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3)));
             }
             first = false;
         }
@@ -379,11 +342,7 @@ where
 }
 
 /// Draws with the figure's y scale onto any backend.
-fn draw_scaled<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    fig: &Figure,
-    prep: &Prepared,
-) -> Result<(), String> {
+fn draw_scaled<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, prep: &Prepared) -> Result<(), String> {
     let (y0, y1) = prep.y_range;
     if fig.log_y {
         let y: LogCoord<f64> = (y0..y1).log_scale().into();
@@ -413,10 +372,7 @@ pub fn render(fig: &Figure, dir: &Path, stem: &str) -> Result<(), ReportError> {
     let prep = prepare(fig)?;
     ensure_font()?;
     std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
-    let plot_err = |message: String| ReportError::Plot {
-        figure: fig.title.clone(),
-        message,
-    };
+    let plot_err = |message: String| ReportError::Plot { figure: fig.title.clone(), message };
 
     // SVG: render into memory, then write atomically.
     let mut svg = String::new();
@@ -429,11 +385,8 @@ pub fn render(fig: &Figure, dir: &Path, stem: &str) -> Result<(), ReportError> {
     // PNG: the bitmap backend picks the encoder from the extension, so the
     // temp file must end in `.png` too.
     let png = dir.join(format!("{stem}.png"));
-    let temp = dir.join(format!(
-        ".{stem}.tmp-{}-{}.png",
-        std::process::id(),
-        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
+    let temp =
+        dir.join(format!(".{stem}.tmp-{}-{}.png", std::process::id(), TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)));
     let drawn = {
         let root = BitMapBackend::new(&temp, SIZE).into_drawing_area();
         draw_scaled(&root, fig, &prep)
@@ -451,13 +404,7 @@ mod tests {
 
     #[test]
     fn log_range_always_contains_a_power_of_ten() {
-        for (lo, hi) in [
-            (2.0, 8.0),
-            (0.2, 0.3),
-            (5.0, 50.0),
-            (1e-9, 1e-2),
-            (7.0, 7.0),
-        ] {
+        for (lo, hi) in [(2.0, 8.0), (0.2, 0.3), (5.0, 50.0), (1e-9, 1e-2), (7.0, 7.0)] {
             let (a, b) = log_range(lo, hi);
             assert!(a < lo && b > hi, "{lo}..{hi} -> {a}..{b}");
             assert!(a.log10().ceil() <= b.log10(), "{lo}..{hi} -> {a}..{b}");

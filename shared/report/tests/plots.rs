@@ -11,10 +11,7 @@ const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 fn loss_figure() -> Figure {
     let x: Vec<f64> = (0..200).map(f64::from).collect();
     let train: Vec<f64> = x.iter().map(|t| 2.0 * (-t / 30.0).exp() + 1e-4).collect();
-    let mut val: Vec<f64> = x
-        .iter()
-        .map(|t| 3.0 * (-t / 40.0).exp() + 5e-3 + 1e-3 * (t / 3.0).sin().abs())
-        .collect();
+    let mut val: Vec<f64> = x.iter().map(|t| 3.0 * (-t / 40.0).exp() + 5e-3 + 1e-3 * (t / 3.0).sin().abs()).collect();
     // Values a log axis must drop.
     val[50] = 0.0;
     val[51] = -1.0;
@@ -25,16 +22,8 @@ fn loss_figure() -> Figure {
         y_label: "loss (MSE)".into(),
         log_y: true,
         series: vec![
-            Series {
-                label: "train".into(),
-                x: x.clone(),
-                y: train,
-            },
-            Series {
-                label: "validation".into(),
-                x,
-                y: val,
-            },
+            Series { label: "train".into(), x: x.clone(), y: train },
+            Series { label: "validation".into(), x, y: val },
         ],
     }
 }
@@ -42,10 +31,7 @@ fn loss_figure() -> Figure {
 fn tracking_figure() -> Figure {
     let t: Vec<f64> = (0..400).map(|i| f64::from(i) * 0.01).collect();
     let target: Vec<f64> = t.iter().map(|t| 0.5 * (1.3 * t).sin()).collect();
-    let mut actual: Vec<f64> = t
-        .iter()
-        .map(|t| 0.5 * (1.3 * t - 0.2).sin() * (1.0 - (-2.0 * t).exp()))
-        .collect();
+    let mut actual: Vec<f64> = t.iter().map(|t| 0.5 * (1.3 * t - 0.2).sin() * (1.0 - (-2.0 * t).exp())).collect();
     actual[100] = f64::INFINITY;
     let error: Vec<f64> = target.iter().zip(&actual).map(|(a, b)| a - b).collect();
     Figure {
@@ -54,21 +40,9 @@ fn tracking_figure() -> Figure {
         y_label: "bend angle [rad]".into(),
         log_y: false,
         series: vec![
-            Series {
-                label: "target".into(),
-                x: t.clone(),
-                y: target,
-            },
-            Series {
-                label: "actual".into(),
-                x: t.clone(),
-                y: actual,
-            },
-            Series {
-                label: "error".into(),
-                x: t,
-                y: error,
-            },
+            Series { label: "target".into(), x: t.clone(), y: target },
+            Series { label: "actual".into(), x: t.clone(), y: actual },
+            Series { label: "error".into(), x: t, y: error },
         ],
     }
 }
@@ -144,11 +118,7 @@ fn edge_case_figures_render() {
             x_label: "x".into(),
             y_label: "y".into(),
             log_y,
-            series: vec![Series {
-                label: String::new(),
-                x,
-                y,
-            }],
+            series: vec![Series { label: String::new(), x, y }],
         };
         render(&fig, tmp.path(), &format!("case{i}")).unwrap();
         check_outputs(tmp.path(), &format!("case{i}"), &fig);
@@ -169,10 +139,7 @@ fn log_plot_of_non_positive_values_errors() {
         ..Figure::default()
     };
     let err = render(&fig, tmp.path(), "bad").unwrap_err();
-    assert!(
-        matches!(&err, ReportError::NoPlottableData { figure, log_y: true } if figure == "bad log"),
-        "{err}"
-    );
+    assert!(matches!(&err, ReportError::NoPlottableData { figure, log_y: true } if figure == "bad log"), "{err}");
     assert!(err.to_string().contains("bad log"));
     assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
 }
@@ -182,18 +149,11 @@ fn all_non_finite_linear_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let fig = Figure {
         title: "nans".into(),
-        series: vec![Series {
-            label: "s".into(),
-            x: vec![0.0, f64::NAN],
-            y: vec![f64::NAN, 1.0],
-        }],
+        series: vec![Series { label: "s".into(), x: vec![0.0, f64::NAN], y: vec![f64::NAN, 1.0] }],
         ..Figure::default()
     };
     let err = render(&fig, tmp.path(), "nans").unwrap_err();
-    assert!(matches!(
-        err,
-        ReportError::NoPlottableData { log_y: false, .. }
-    ));
+    assert!(matches!(err, ReportError::NoPlottableData { log_y: false, .. }));
 }
 
 #[test]
@@ -207,10 +167,7 @@ fn mismatched_lengths_and_no_series_error() {
         "{err}"
     );
     let msg = err.to_string();
-    assert!(
-        msg.contains("actual") && msg.contains("Tip position tracking"),
-        "{msg}"
-    );
+    assert!(msg.contains("actual") && msg.contains("Tip position tracking"), "{msg}");
 
     fig.series.clear();
     let err = render(&fig, tmp.path(), "x").unwrap_err();
@@ -247,11 +204,7 @@ fn sample_edge_cases_for_inspection() {
                 x_label: "x".into(),
                 y_label: "y".into(),
                 log_y,
-                series: vec![Series {
-                    label: format!("s{i}"),
-                    x,
-                    y,
-                }],
+                series: vec![Series { label: format!("s{i}"), x, y }],
             };
             render(&fig, dir, &format!("edge{i}")).unwrap();
         }

@@ -9,12 +9,7 @@ use std::hint::black_box;
 fn chain(n: usize) -> ChainParams {
     ChainParams {
         links: (0..n)
-            .map(|_| LinkParams {
-                length_m: 0.09,
-                mass_kg: 0.2,
-                com_m: 0.045,
-                inertia_kg_m2: 1.35e-4,
-            })
+            .map(|_| LinkParams { length_m: 0.09, mass_kg: 0.2, com_m: 0.045, inertia_kg_m2: 1.35e-4 })
             .collect(),
         joints: (0..n)
             .map(|_| JointParams {
@@ -35,9 +30,7 @@ fn step(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_step_1ms");
     for n in 1..=6 {
         let mut plant = build_plant(&chain(n), 1e-3, 1).expect("plant");
-        let q0: Vec<f64> = (0..n)
-            .map(|i| if i % 2 == 0 { 0.26 } else { -0.26 })
-            .collect();
+        let q0: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.26 } else { -0.26 }).collect();
         plant.reset(&q0).expect("reset");
         let d = vec![0.2; n];
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {

@@ -52,17 +52,10 @@ impl ChainParams {
     pub fn validate(&self) -> Result<(), SimError> {
         let n = self.links.len();
         if n == 0 || n > MAX_LINKS {
-            return Err(SimError::InvalidParameter {
-                what: format!("links ({n})"),
-                expected: "1 to 8 links",
-            });
+            return Err(SimError::InvalidParameter { what: format!("links ({n})"), expected: "1 to 8 links" });
         }
         if self.joints.len() != n {
-            return Err(SimError::WrongLength {
-                what: "joints",
-                expected: n,
-                got: self.joints.len(),
-            });
+            return Err(SimError::WrongLength { what: "joints", expected: n, got: self.joints.len() });
         }
         let bad = |what: String, expected| Err(SimError::InvalidParameter { what, expected });
         for (i, l) in self.links.iter().enumerate() {
@@ -70,30 +63,18 @@ impl ChainParams {
                 return bad(format!("joint {i} mass_kg = {}", l.mass_kg), "> 0");
             }
             if !(l.length_m >= 0.0 && l.com_m.is_finite() && l.length_m.is_finite()) {
-                return bad(
-                    format!("joint {i} length_m = {}", l.length_m),
-                    ">= 0 and finite",
-                );
+                return bad(format!("joint {i} length_m = {}", l.length_m), ">= 0 and finite");
             }
             if !(l.inertia_kg_m2 >= 0.0 && l.inertia_kg_m2.is_finite()) {
-                return bad(
-                    format!("joint {i} inertia_kg_m2 = {}", l.inertia_kg_m2),
-                    ">= 0",
-                );
+                return bad(format!("joint {i} inertia_kg_m2 = {}", l.inertia_kg_m2), ">= 0");
             }
         }
         for (i, j) in self.joints.iter().enumerate() {
             if !(j.damping_nms_per_rad >= 0.0 && j.coulomb_nm >= 0.0 && j.armature_kg_m2 >= 0.0) {
-                return bad(
-                    format!("joint {i} friction/armature"),
-                    "damping, coulomb and armature >= 0",
-                );
+                return bad(format!("joint {i} friction/armature"), "damping, coulomb and armature >= 0");
             }
             if j.coulomb_nm > 0.0 && !(j.coulomb_smoothing_rad_per_s > 0.0) {
-                return bad(
-                    format!("joint {i} coulomb_smoothing_rad_per_s"),
-                    "> 0 when coulomb_nm > 0",
-                );
+                return bad(format!("joint {i} coulomb_smoothing_rad_per_s"), "> 0 when coulomb_nm > 0");
             }
             if let Err(e) = j.spring.validate() {
                 return bad(format!("joint {i} spring: {e}"), "a valid spring");
@@ -155,20 +136,14 @@ impl<const N: usize> Chain<N> {
             let (s, c) = phi.sin_cos();
             u[i] = [c, s];
             p[i] = at;
-            at = [
-                at[0] + self.links[i].length_m * c,
-                at[1] + self.links[i].length_m * s,
-            ];
+            at = [at[0] + self.links[i].length_m * c, at[1] + self.links[i].length_m * s];
         }
         Kinematics { u, p }
     }
 
     /// World position of the point `s_m` metres along link `link`.
     pub fn point_on_link(k: &Kinematics<N>, link: usize, s_m: f64) -> [f64; 2] {
-        [
-            k.p[link][0] + s_m * k.u[link][0],
-            k.p[link][1] + s_m * k.u[link][1],
-        ]
+        [k.p[link][0] + s_m * k.u[link][0], k.p[link][1] + s_m * k.u[link][1]]
     }
 
     /// Mass matrix, `M_ij = sum_{k >= max(i,j)} m_k (c_k - p_i).(c_k - p_j) + J_k`, plus armature.
@@ -217,15 +192,9 @@ impl<const N: usize> Chain<N> {
             let c_rel = [link.com_m * k.u[i][0], link.com_m * k.u[i][1]];
             let l_rel = [link.length_m * k.u[i][0], link.length_m * k.u[i][1]];
             let (ac, al) = (perp(alpha, c_rel), perp(alpha, l_rel));
-            let a_c = [
-                a_p[0] + ac[0] - w * w * c_rel[0],
-                a_p[1] + ac[1] - w * w * c_rel[1],
-            ];
+            let a_c = [a_p[0] + ac[0] - w * w * c_rel[0], a_p[1] + ac[1] - w * w * c_rel[1]];
             force[i] = [link.mass_kg * a_c[0], link.mass_kg * a_c[1]];
-            a_p = [
-                a_p[0] + al[0] - w * w * l_rel[0],
-                a_p[1] + al[1] - w * w * l_rel[1],
-            ];
+            a_p = [a_p[0] + al[0] - w * w * l_rel[0], a_p[1] + al[1] - w * w * l_rel[1]];
         }
         // Backward: f_i = F_i + f_{i+1}; n_i = J_i alpha_i + c_rel x F_i + l_rel x f_{i+1} + n_{i+1}.
         let mut tau = SVector::<f64, N>::zeros();
@@ -235,10 +204,7 @@ impl<const N: usize> Chain<N> {
             let link = &self.links[i];
             let c_rel = [link.com_m * k.u[i][0], link.com_m * k.u[i][1]];
             let l_rel = [link.length_m * k.u[i][0], link.length_m * k.u[i][1]];
-            let n = link.inertia_kg_m2 * alphas[i]
-                + cross(c_rel, force[i])
-                + cross(l_rel, f_next)
-                + n_next;
+            let n = link.inertia_kg_m2 * alphas[i] + cross(c_rel, force[i]) + cross(l_rel, f_next) + n_next;
             tau[i] = n;
             f_next = [force[i][0] + f_next[0], force[i][1] + f_next[1]];
             n_next = n;
@@ -283,10 +249,7 @@ mod tests {
 
     fn joint() -> JointParams {
         JointParams {
-            spring: SpringModel::Linear(LinearSpring {
-                stiffness_nm_per_rad: 1.0,
-                max_deflection_rad: 1.0,
-            }),
+            spring: SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1.0, max_deflection_rad: 1.0 }),
             damping_nms_per_rad: 0.0,
             coulomb_nm: 0.0,
             coulomb_smoothing_rad_per_s: 0.01,
@@ -326,11 +289,7 @@ mod tests {
             m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2) + i1 + i2,
             epsilon = 1e-15
         );
-        assert_relative_eq!(
-            m[(0, 1)],
-            m2 * (lc2 * lc2 + l1 * lc2 * c2) + i2,
-            epsilon = 1e-15
-        );
+        assert_relative_eq!(m[(0, 1)], m2 * (lc2 * lc2 + l1 * lc2 * c2) + i2, epsilon = 1e-15);
         assert_relative_eq!(m[(1, 1)], m2 * lc2 * lc2 + i2, epsilon = 1e-15);
         // Bias: h = -m2 l1 lc2 sin q2; C q' = [h q2' (2 q1' + q2'), -h q1'^2]; G with phi1 = base + q1.
         let h = -m2 * l1 * lc2 * q[1].sin();
@@ -339,11 +298,7 @@ mod tests {
         let g1 = (m1 * lc1 + m2 * l1) * g * phi1.cos() + m2 * lc2 * g * phi2.cos();
         let g2 = m2 * lc2 * g * phi2.cos();
         let bias = c.inverse_dynamics(&k, &qd, &SVector::zeros(), true);
-        assert_relative_eq!(
-            bias[0],
-            h * qd[1] * (2.0 * qd[0] + qd[1]) + g1,
-            epsilon = 1e-14
-        );
+        assert_relative_eq!(bias[0], h * qd[1] * (2.0 * qd[0] + qd[1]) + g1, epsilon = 1e-14);
         assert_relative_eq!(bias[1], -h * qd[0] * qd[0] + g2, epsilon = 1e-14);
     }
 

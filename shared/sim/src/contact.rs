@@ -53,26 +53,18 @@ impl Wall {
     /// Normal force magnitude (N) for probe position `p` and velocity `v` (world frame).
     #[inline]
     pub fn normal_force(&self, p: [f64; 2], v: [f64; 2]) -> f64 {
-        let delta =
-            (p[0] - self.origin_m[0]) * self.normal[0] + (p[1] - self.origin_m[1]) * self.normal[1];
+        let delta = (p[0] - self.origin_m[0]) * self.normal[0] + (p[1] - self.origin_m[1]) * self.normal[1];
         if delta <= 0.0 {
             return 0.0;
         }
         let rate = v[0] * self.normal[0] + v[1] * self.normal[1];
-        (self.stiffness_n_per_m1_5 * delta * delta.sqrt() * (1.0 + self.damping_s_per_m * rate))
-            .max(0.0)
+        (self.stiffness_n_per_m1_5 * delta * delta.sqrt() * (1.0 + self.damping_s_per_m * rate)).max(0.0)
     }
 
     /// The wall a rotating link meets at joint angle `angle_rad` (absolute, from +x): a radial bar
     /// through the probe point's position at that angle, its normal along the direction of
     /// increasing angle. For a single link about the origin.
-    pub fn radial(
-        link: usize,
-        probe_m: f64,
-        angle_rad: f64,
-        stiffness_n_per_m1_5: f64,
-        damping_s_per_m: f64,
-    ) -> Self {
+    pub fn radial(link: usize, probe_m: f64, angle_rad: f64, stiffness_n_per_m1_5: f64, damping_s_per_m: f64) -> Self {
         let (s, c) = angle_rad.sin_cos();
         Self {
             link,

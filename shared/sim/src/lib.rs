@@ -31,26 +31,14 @@ pub use plant::{build_plant, Plant};
 pub enum SimError {
     /// The state became non-finite or absurdly fast.
     #[error("simulation diverged at t = {t_s:.4} s on joint {joint}: q = {q}, q' = {qd}")]
-    Diverged {
-        t_s: f64,
-        joint: usize,
-        q: f64,
-        qd: f64,
-    },
+    Diverged { t_s: f64, joint: usize, q: f64, qd: f64 },
     /// The mass matrix lost positive definiteness (should not happen with positive masses).
     #[error("mass matrix not positive definite at t = {t_s:.4} s")]
     SingularMassMatrix { t_s: f64 },
     /// Bad parameters.
     #[error("invalid simulator parameter {what}: {expected}")]
-    InvalidParameter {
-        what: String,
-        expected: &'static str,
-    },
+    InvalidParameter { what: String, expected: &'static str },
     /// Inputs of the wrong size.
     #[error("expected {expected} values for {what}, got {got}")]
-    WrongLength {
-        what: &'static str,
-        expected: usize,
-        got: usize,
-    },
+    WrongLength { what: &'static str, expected: usize, got: usize },
 }

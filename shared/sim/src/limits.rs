@@ -20,19 +20,10 @@ impl<P: Plant + ?Sized> DeflectionLimiter<P> {
     /// Wraps `inner` with one limit per joint (rad).
     pub fn new(inner: Box<P>, max_rad: Vec<f64>) -> Result<Self, SimError> {
         if max_rad.len() != inner.dof() {
-            return Err(SimError::WrongLength {
-                what: "deflection limits",
-                expected: inner.dof(),
-                got: max_rad.len(),
-            });
+            return Err(SimError::WrongLength { what: "deflection limits", expected: inner.dof(), got: max_rad.len() });
         }
         let n = max_rad.len();
-        Ok(Self {
-            inner,
-            max_rad,
-            clamped: vec![0; n],
-            buf: vec![0.0; n],
-        })
+        Ok(Self { inner, max_rad, clamped: vec![0; n], buf: vec![0.0; n] })
     }
 
     /// Ticks on which each joint's command was clamped since the last reset.
@@ -57,11 +48,7 @@ impl<P: Plant + ?Sized> Plant for DeflectionLimiter<P> {
     }
     fn step(&mut self, r: &[f64], d: &[f64]) -> Result<(), SimError> {
         if r.len() != self.buf.len() {
-            return Err(SimError::WrongLength {
-                what: "motor references r",
-                expected: self.buf.len(),
-                got: r.len(),
-            });
+            return Err(SimError::WrongLength { what: "motor references r", expected: self.buf.len(), got: r.len() });
         }
         let q = self.inner.positions();
         for i in 0..r.len() {
@@ -114,12 +101,7 @@ mod tests {
     #[test]
     fn clamps_and_counts() {
         let p = ChainParams {
-            links: vec![LinkParams {
-                length_m: 0.1,
-                mass_kg: 0.2,
-                com_m: 0.05,
-                inertia_kg_m2: 1e-4,
-            }],
+            links: vec![LinkParams { length_m: 0.1, mass_kg: 0.2, com_m: 0.05, inertia_kg_m2: 1e-4 }],
             joints: vec![JointParams {
                 spring: SpringModel::default(),
                 damping_nms_per_rad: 0.01,
@@ -131,8 +113,7 @@ mod tests {
             gravity_m_per_s2: 0.0,
             base_angle_rad: 0.0,
         };
-        let mut plant =
-            DeflectionLimiter::new(build_plant(&p, 1e-3, 1).unwrap(), vec![0.6]).unwrap();
+        let mut plant = DeflectionLimiter::new(build_plant(&p, 1e-3, 1).unwrap(), vec![0.6]).unwrap();
         plant.reset(&[0.0]).unwrap();
         plant.step(&[5.0], &[0.0]).unwrap();
         assert_eq!(Plant::clamped_ticks(&plant), 1);

@@ -56,11 +56,7 @@ pub trait Plant: Send + std::fmt::Debug {
 
 /// Builds the simulated plant of `params` with control period `period_s` and `substeps` RK4 steps
 /// per period.
-pub fn build_plant(
-    params: &ChainParams,
-    period_s: f64,
-    substeps: usize,
-) -> Result<Box<dyn Plant>, SimError> {
+pub fn build_plant(params: &ChainParams, period_s: f64, substeps: usize) -> Result<Box<dyn Plant>, SimError> {
     params.validate()?;
     if !(period_s > 0.0 && period_s.is_finite()) || substeps == 0 {
         return Err(SimError::InvalidParameter {
@@ -162,43 +158,29 @@ impl<const N: usize> ChainPlant<N> {
         }
         let Some(chol) = m.cholesky() else {
             // A non-finite state reaches the mass matrix first: name the joint.
-            return Err(self
-                .non_finite(q, qd)
-                .unwrap_or(SimError::SingularMassMatrix { t_s: self.t }));
+            return Err(self.non_finite(q, qd).unwrap_or(SimError::SingularMassMatrix { t_s: self.t }));
         };
         let qdd = chol.solve(&tau);
         if let Some(i) = (0..N).find(|&i| !qdd[i].is_finite()) {
-            return Err(SimError::Diverged {
-                t_s: self.t,
-                joint: i,
-                q: q[i],
-                qd: qd[i],
-            });
+            return Err(SimError::Diverged { t_s: self.t, joint: i, q: q[i], qd: qd[i] });
         }
         Ok((qdd, force))
     }
 
     /// The first joint whose position or velocity is not finite, as an error.
     fn non_finite(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> Option<SimError> {
-        (0..N)
-            .find(|&i| !(q[i].is_finite() && qd[i].is_finite()))
-            .map(|i| SimError::Diverged {
-                t_s: self.t,
-                joint: i,
-                q: q[i],
-                qd: qd[i],
-            })
+        (0..N).find(|&i| !(q[i].is_finite() && qd[i].is_finite())).map(|i| SimError::Diverged {
+            t_s: self.t,
+            joint: i,
+            q: q[i],
+            qd: qd[i],
+        })
     }
 
     fn check(&self) -> Result<(), SimError> {
         for i in 0..N {
             if !(self.q[i].is_finite() && self.qd[i].is_finite()) || self.qd[i].abs() > MAX_SPEED {
-                return Err(SimError::Diverged {
-                    t_s: self.t,
-                    joint: i,
-                    q: self.q[i],
-                    qd: self.qd[i],
-                });
+                return Err(SimError::Diverged { t_s: self.t, joint: i, q: self.q[i], qd: self.qd[i] });
             }
         }
         Ok(())
@@ -220,11 +202,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
 
     fn reset(&mut self, q: &[f64]) -> Result<(), SimError> {
         if q.len() != N {
-            return Err(SimError::WrongLength {
-                what: "initial positions",
-                expected: N,
-                got: q.len(),
-            });
+            return Err(SimError::WrongLength { what: "initial positions", expected: N, got: q.len() });
         }
         self.q = SVector::from_column_slice(q);
         self.qd = SVector::zeros();
@@ -301,10 +279,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
     fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64> {
         let v = |x: &[f64]| SVector::<f64, N>::from_fn(|i, _| x.get(i).copied().unwrap_or(0.0));
         let k = self.chain.kinematics(&v(q));
-        self.chain
-            .inverse_dynamics(&k, &v(qd), &v(qdd), true)
-            .as_slice()
-            .to_vec()
+        self.chain.inverse_dynamics(&k, &v(qd), &v(qdd), true).as_slice().to_vec()
     }
 
     fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64> {
@@ -373,38 +348,26 @@ mod tests {
 
     #[test]
     fn energy_is_conserved_without_friction() {
-        let spring = SpringModel::Linear(LinearSpring {
-            stiffness_nm_per_rad: 1.0,
-            max_deflection_rad: 1.0,
-        });
+        let spring = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1.0, max_deflection_rad: 1.0 });
         // Hanging chains released from a bent pose swing chaotically: a hard test of the step.
         for n in [1, 3, 6] {
             let p = chain(n, spring, 0.0, 9.81);
             let drift = |sub: usize| {
                 let mut plant = build_plant(&p, 1e-3, sub).unwrap();
-                let q0: Vec<f64> = (0..n)
-                    .map(|i| if i % 2 == 0 { 0.4 } else { -0.3 })
-                    .collect();
+                let q0: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.4 } else { -0.3 }).collect();
                 plant.reset(&q0).unwrap();
                 let e0 = energy(&p, 1.0, plant.positions(), plant.velocities());
                 let zeros = vec![0.0; n];
                 let mut worst = 0.0_f64;
                 for _ in 0..5000 {
                     plant.step(&zeros, &zeros).unwrap();
-                    worst = worst
-                        .max((energy(&p, 1.0, plant.positions(), plant.velocities()) - e0).abs());
+                    worst = worst.max((energy(&p, 1.0, plant.positions(), plant.velocities()) - e0).abs());
                 }
                 worst / e0.abs()
             };
             let (one, four) = (drift(1), drift(4));
-            assert!(
-                one < 5e-4,
-                "{n} links, 1 substep: relative energy drift {one:e}"
-            );
-            assert!(
-                four < 5e-6,
-                "{n} links, 4 substeps: relative energy drift {four:e}"
-            );
+            assert!(one < 5e-4, "{n} links, 1 substep: relative energy drift {one:e}");
+            assert!(four < 5e-6, "{n} links, 4 substeps: relative energy drift {four:e}");
         }
     }
 
@@ -424,12 +387,7 @@ mod tests {
         };
         let (coarse, fine) = (run(1), run(64));
         for i in 0..3 {
-            assert!(
-                (coarse[i] - fine[i]).abs() < 2e-7,
-                "joint {i}: {} vs {}",
-                coarse[i],
-                fine[i]
-            );
+            assert!((coarse[i] - fine[i]).abs() < 2e-7, "joint {i}: {} vs {}", coarse[i], fine[i]);
         }
     }
 
@@ -439,9 +397,7 @@ mod tests {
         let mut p = chain(1, spring, 0.01, 0.0);
         p.base_angle_rad = 0.0;
         let mut plant = build_plant(&p, 1e-3, 10).unwrap();
-        plant
-            .set_walls(vec![Wall::radial(0, 0.09, 0.3, 2e6, 0.5)])
-            .unwrap();
+        plant.set_walls(vec![Wall::radial(0, 0.09, 0.3, 2e6, 0.5)]).unwrap();
         plant.reset(&[0.0]).unwrap();
         for _ in 0..3000 {
             plant.step(&[0.5], &[0.0]).unwrap();
@@ -456,16 +412,11 @@ mod tests {
 
     #[test]
     fn blow_up_names_time_and_joint() {
-        let spring = SpringModel::Linear(LinearSpring {
-            stiffness_nm_per_rad: 1e9,
-            max_deflection_rad: 1.0,
-        });
+        let spring = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1e9, max_deflection_rad: 1.0 });
         let p = chain(2, spring, 0.0, 0.0);
         let mut plant = build_plant(&p, 1e-3, 1).unwrap();
         plant.reset(&[0.1, 0.1]).unwrap();
-        let err = (0..100)
-            .find_map(|_| plant.step(&[0.0, 0.0], &[0.0, 0.0]).err())
-            .unwrap();
+        let err = (0..100).find_map(|_| plant.step(&[0.0, 0.0], &[0.0, 0.0]).err()).unwrap();
         assert!(matches!(err, SimError::Diverged { .. }), "{err}");
         assert!(err.to_string().contains("joint"), "{err}");
     }
@@ -479,9 +430,6 @@ mod tests {
         assert!(build_plant(&chain(9, spring, 0.0, 0.0), 1e-3, 1).is_err());
         let mut bad = chain(1, spring, 0.0, 0.0);
         bad.links[0].mass_kg = -1.0;
-        assert!(build_plant(&bad, 1e-3, 1)
-            .unwrap_err()
-            .to_string()
-            .contains("joint 0"));
+        assert!(build_plant(&bad, 1e-3, 1).unwrap_err().to_string().contains("joint 0"));
     }
 }

@@ -1,0 +1,142 @@
+//! Persistence of learning runs: every completed trial's logs are written to a state folder, so a
+//! restarted learner resumes where it was. Because every step of a run (gain design, the update,
+//! the session) is a deterministic function of the trials' logs, resuming is replaying: the
+//! [`Persisting`] executor answers a trial it has on disk from the disk (when the tables it is asked
+//! to run match those the stored trial ran on, by checksum) and only runs the others, storing each.
+//! The tables, E(k) and roll-backs after a restart are then those the interrupted run would have
+//! had, bit for bit.
+//!
+//! File `case<c>-trial<k>.bin` (little-endian): magic `PLIANT01`, then u64 fields
+//! `tables_checksum, joints, len, clamped_ticks`, then per joint the arrays `q, qd, r, r_ff,
+//! q_true` of `len` f64 each. Written atomically (temporary file, fsync, rename).
+
+use crate::runner::{TrialError, TrialExecutor, TrialPlan, TrialTrace};
+use pliant_control::TrialLog;
+use std::path::{Path, PathBuf};
+
+const MAGIC: &[u8; 8] = b"PLIANT01";
+
+/// FNV-1a over the tables' bytes (the same function as the wire checksum).
+fn tables_checksum(tables: &[Vec<f64>]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for t in tables {
+        for v in t {
+            for b in v.to_le_bytes() {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
+/// Wraps an executor with a state folder (see the module docs).
+#[derive(Debug)]
+pub struct Persisting<E> {
+    inner: E,
+    dir: PathBuf,
+    /// Trials answered from the state folder.
+    pub replayed: usize,
+}
+
+impl<E: TrialExecutor> Persisting<E> {
+    /// Uses (and creates) `dir` as the state folder.
+    pub fn new(inner: E, dir: &Path) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        Ok(Self { inner, dir: dir.to_path_buf(), replayed: 0 })
+    }
+
+    pub fn inner(&self) -> &E {
+        &self.inner
+    }
+
+    fn path(&self, plan: &TrialPlan<'_>) -> PathBuf {
+        self.dir.join(format!("case{}-trial{}.bin", plan.case_index, plan.trial))
+    }
+}
+
+fn encode(sum: u64, trace: &TrialTrace) -> Vec<u8> {
+    let n = trace.logs.len();
+    let len = trace.logs.first().map_or(0, TrialLog::len);
+    let mut out = Vec::with_capacity(40 + n * len * 40);
+    out.extend_from_slice(MAGIC);
+    for v in [sum, n as u64, len as u64, trace.clamped_ticks] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    for i in 0..n {
+        for a in [&trace.logs[i].q, &trace.logs[i].qd, &trace.logs[i].r, &trace.feedforward[i], &trace.q_true[i]] {
+            for v in a.iter() {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
+fn decode(bytes: &[u8], sum: u64) -> Option<TrialTrace> {
+    let rest = bytes.strip_prefix(MAGIC.as_slice())?;
+    let word = |k: usize| rest.get(8 * k..8 * k + 8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])));
+    if word(0)? != sum {
+        return None;
+    }
+    let (n, len, clamped) = (word(1)? as usize, word(2)? as usize, word(3)?);
+    let data = rest.get(32..)?;
+    if data.len() != n * len * 5 * 8 {
+        return None;
+    }
+    let mut floats = data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])));
+    let take = |floats: &mut dyn Iterator<Item = f64>| floats.take(len).collect::<Vec<f64>>();
+    let mut trace = TrialTrace { clamped_ticks: clamped, ..TrialTrace::default() };
+    for _ in 0..n {
+        let (q, qd, r, ff, qt) =
+            (take(&mut floats), take(&mut floats), take(&mut floats), take(&mut floats), take(&mut floats));
+        trace.logs.push(TrialLog { q, qd, r });
+        trace.feedforward.push(ff);
+        trace.q_true.push(qt);
+    }
+    Some(trace)
+}
+
+impl<E: TrialExecutor> TrialExecutor for Persisting<E> {
+    fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError> {
+        let sum = tables_checksum(plan.tables);
+        let path = self.path(plan);
+        if let Ok(bytes) = std::fs::read(&path) {
+            if let Some(trace) = decode(&bytes, sum) {
+                self.replayed += 1;
+                tracing::debug!(case = plan.case, trial = plan.trial, "trial replayed from the state folder");
+                return Ok(trace);
+            }
+            tracing::warn!(path = %path.display(), "stored trial does not match the tables asked for: running it again");
+        }
+        let trace = self.inner.run(plan)?;
+        pliant_report::write_file_atomic(&path, &encode(sum, &trace))
+            .map_err(|e| TrialError::Fatal(format!("persisting trial {}: {e}", plan.trial)))?;
+        Ok(trace)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn traces_round_trip_and_checksums_guard_them() {
+        let trace = TrialTrace {
+            logs: vec![TrialLog { q: vec![0.1, 0.2], qd: vec![0.0, 1.5], r: vec![0.3, f64::MIN_POSITIVE] }],
+            feedforward: vec![vec![0.25, -0.5]],
+            q_true: vec![vec![0.11, 0.19]],
+            clamped_ticks: 7,
+            ..TrialTrace::default()
+        };
+        let bytes = encode(42, &trace);
+        let back = decode(&bytes, 42).unwrap();
+        assert_eq!(back.logs, trace.logs);
+        assert_eq!(back.feedforward, trace.feedforward);
+        assert_eq!(back.q_true, trace.q_true);
+        assert_eq!(back.clamped_ticks, 7);
+        assert!(decode(&bytes, 43).is_none());
+        assert!(decode(&bytes[..bytes.len() - 1], 42).is_none());
+        assert!(decode(b"garbage", 42).is_none());
+    }
+}
