@@ -97,18 +97,7 @@ impl StiffnessSchedule {
 
     /// Samples `d(t)` on a control grid.
     pub fn sample(&self, grid: &Grid) -> SampledProfile {
-        let mut out = SampledProfile {
-            value: Vec::with_capacity(grid.len),
-            rate: Vec::with_capacity(grid.len),
-            accel: Vec::with_capacity(grid.len),
-        };
-        for j in 0..grid.len {
-            let p = self.eval(grid.time(j));
-            out.value.push(p.value);
-            out.rate.push(p.rate);
-            out.accel.push(p.accel);
-        }
-        out
+        SampledProfile::from_fn(grid, |t| self.eval(t))
     }
 }
 

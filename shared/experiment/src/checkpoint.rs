@@ -16,18 +16,10 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"PLIANT01";
 
-/// FNV-1a over the tables' bytes (the same function as the wire checksum).
+/// The tables' checksum: the wire checksum (FNV-1a over the little-endian bytes) of every table.
 fn tables_checksum(tables: &[Vec<f64>]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for t in tables {
-        for v in t {
-            for b in v.to_le_bytes() {
-                h ^= u64::from(b);
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
-        }
-    }
-    h
+    let arrays: Vec<&[f64]> = tables.iter().map(Vec::as_slice).collect();
+    pliant_msgs::checksum(&arrays)
 }
 
 /// Wraps an executor with a state folder (see the module docs).

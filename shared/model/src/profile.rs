@@ -52,6 +52,22 @@ pub struct SampledProfile {
 }
 
 impl SampledProfile {
+    /// Samples any time function on `grid`.
+    pub fn from_fn(grid: &Grid, f: impl Fn(f64) -> ProfilePoint) -> Self {
+        let mut out = Self {
+            value: Vec::with_capacity(grid.len),
+            rate: Vec::with_capacity(grid.len),
+            accel: Vec::with_capacity(grid.len),
+        };
+        for j in 0..grid.len {
+            let p = f(grid.time(j));
+            out.value.push(p.value);
+            out.rate.push(p.rate);
+            out.accel.push(p.accel);
+        }
+        out
+    }
+
     pub fn len(&self) -> usize {
         self.value.len()
     }
@@ -102,18 +118,7 @@ impl Profile {
 
     /// Samples the profile on `grid`.
     pub fn sample(&self, grid: &Grid) -> SampledProfile {
-        let mut out = SampledProfile {
-            value: Vec::with_capacity(grid.len),
-            rate: Vec::with_capacity(grid.len),
-            accel: Vec::with_capacity(grid.len),
-        };
-        for j in 0..grid.len {
-            let p = self.eval(grid.time(j));
-            out.value.push(p.value);
-            out.rate.push(p.rate);
-            out.accel.push(p.accel);
-        }
-        out
+        SampledProfile::from_fn(grid, |t| self.eval(t))
     }
 }
 
