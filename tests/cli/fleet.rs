@@ -124,3 +124,24 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
         assert_eq!(x["rolled_back"], y["rolled_back"]);
     }
 }
+
+#[test]
+fn a_real_time_fleet_converges_and_counts_late_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text =
+        text.split("[[cases]]\nr = 3.0").next().unwrap().replacen("max_iterations = 100", "max_iterations = 6", 1);
+    let cfg = write(dir.path(), "rt.toml", &text);
+    let out = dir.path().join("fleet");
+    let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let s = summary(&out);
+    let case = &s["cases"][0];
+    let e = e_of(case);
+    assert_eq!(e.len(), 6);
+    assert!(e[5] < 0.5 * e[0], "real-time learning did not halve E: {e:?}");
+    for key in ["late_commands", "deadline_misses", "tick_lateness_p99_us", "tick_lateness_max_us"] {
+        assert!(case[key].is_number(), "{key} missing");
+    }
+    assert!(case["tick_lateness_max_us"].as_f64().unwrap() > 0.0);
+}

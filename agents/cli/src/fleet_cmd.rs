@@ -36,12 +36,12 @@ fn shutdown_on_ctrl_c() -> tokio::sync::watch::Receiver<bool> {
     rx
 }
 
-pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs) -> Result<()> {
+pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs, clock: pliant_fleet::plant::Clock) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
-        pliant_fleet::plant::run(session, &e, keys, shutdown_on_ctrl_c()).await
+        pliant_fleet::plant::run(session, &e, keys, clock, shutdown_on_ctrl_c()).await
     })
 }
 
@@ -157,7 +157,12 @@ pub fn learner(
     Ok(())
 }
 
-pub fn fleet_up(config: &Path, place: &Placement, out: Option<PathBuf>) -> Result<()> {
+pub fn fleet_up(
+    config: &Path,
+    place: &Placement,
+    out: Option<PathBuf>,
+    clock: pliant_fleet::plant::Clock,
+) -> Result<()> {
     let e = load(config)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
     let plan = pliant_fleet::supervisor::FleetPlan {
@@ -168,6 +173,7 @@ pub fn fleet_up(config: &Path, place: &Placement, out: Option<PathBuf>) -> Resul
         joints: e.dof(),
         out,
         port: pliant_fleet::supervisor::free_port()?,
+        clock,
     };
     eprintln!(
         "fleet: starting learner, plant and {} agents for `{}` on tcp/127.0.0.1:{}",

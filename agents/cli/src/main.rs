@@ -55,9 +55,12 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// The simulated plant node of one robot (lockstep clock), over zenoh.
+    /// The simulated plant node of one robot, over zenoh.
     Plant {
         config: PathBuf,
+        /// lockstep (simulated time, deterministic) or realtime (wall clock at the control rate).
+        #[arg(long, value_enum, default_value = "lockstep")]
+        clock: pliant_fleet::plant::Clock,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -112,6 +115,9 @@ enum FleetCommand {
     /// Start learner, plant and one agent per joint for CONFIG; wait for learning to finish.
     Up {
         config: PathBuf,
+        /// The plant's clock: lockstep (default) or realtime.
+        #[arg(long, value_enum, default_value = "lockstep")]
+        clock: pliant_fleet::plant::Clock,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         /// Output folder (default out/<name>-fleet).
@@ -173,13 +179,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { quick, configs } => bench::run(&configs, quick),
-        Command::Plant { config, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh),
+        Command::Plant { config, clock, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh, clock),
         Command::Agent { config, joint, place, zenoh } => fleet_cmd::agent(&config, joint, &place, &zenoh),
         Command::Learner { config, place, zenoh, out, state } => {
             fleet_cmd::learner(&config, &place, &zenoh, out, state)
         }
-        Command::Fleet { command: FleetCommand::Up { config, place, out } } => {
-            fleet_cmd::fleet_up(&config, &place, out)
+        Command::Fleet { command: FleetCommand::Up { config, clock, place, out } } => {
+            fleet_cmd::fleet_up(&config, &place, out, clock)
         }
         Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
     }
@@ -267,4 +273,15 @@ fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()>
     }
     println!("wrote {}", path.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_definition_is_consistent() {
+        Cli::command().debug_assert();
+    }
 }

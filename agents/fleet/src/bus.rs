@@ -13,8 +13,8 @@ use zenoh::Session;
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ZenohArgs {
     /// A zenoh JSON5 config file (TLS, user/password, routers...); the flags below override it.
-    #[arg(long = "zenoh-config")]
-    pub config: Option<PathBuf>,
+    #[arg(long = "zenoh-config", id = "zenoh_config")]
+    pub config_file: Option<PathBuf>,
     /// zenoh mode: peer (default), client or router.
     #[arg(long, default_value = "peer")]
     pub mode: String,
@@ -31,7 +31,7 @@ pub struct ZenohArgs {
 
 /// Opens a session as `args` says.
 pub async fn open(args: &ZenohArgs) -> Result<Session> {
-    let mut config = match &args.config {
+    let mut config = match &args.config_file {
         Some(path) => zenoh::Config::from_file(path)
             .map_err(|e| anyhow::anyhow!("{e}"))
             .with_context(|| format!("reading zenoh config {}", path.display()))?,
@@ -43,7 +43,7 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
     if !["peer", "client", "router"].contains(&args.mode.as_str()) {
         anyhow::bail!("--mode must be peer, client or router, got `{}`", args.mode);
     }
-    if args.config.is_none() || args.mode != "peer" {
+    if args.config_file.is_none() || args.mode != "peer" {
         set(&mut config, "mode", format!("\"{}\"", args.mode))?;
     }
     if !args.listen.is_empty() {
@@ -52,7 +52,7 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
     if !args.connect.is_empty() {
         set(&mut config, "connect/endpoints", serde_json::to_string(&args.connect)?)?;
     }
-    if args.config.is_none() {
+    if args.config_file.is_none() {
         set(&mut config, "scouting/multicast/enabled", args.multicast_scouting.to_string())?;
         // Reconnect quickly to a restarted node (a learner resuming, say): retry every 0.1-0.5 s.
         set(

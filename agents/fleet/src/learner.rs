@@ -198,7 +198,14 @@ impl FleetExecutor {
         let (Some(plant), logs) = (plant, logs.into_iter().flatten().collect::<Vec<_>>()) else {
             return Ok(Outcome::Incomplete("logs missing".into()));
         };
-        let mut trace = TrialTrace { clamped_ticks: plant.clamped_ticks, ..TrialTrace::default() };
+        let mut trace = TrialTrace {
+            clamped_ticks: plant.clamped_ticks,
+            late_commands: plant.late_commands,
+            deadline_misses: plant.deadline_misses,
+            tick_lateness_p99_us: plant.tick_lateness_us[1],
+            tick_lateness_max_us: plant.tick_lateness_us[2],
+            ..TrialTrace::default()
+        };
         for (i, l) in logs.into_iter().enumerate() {
             // Learn from what reached the actuator (the plant's deflection limiter may clamp).
             trace.logs.push(TrialLog { q: l.q_rad, qd: l.qd_rad_per_s, r: plant.r_applied_rad[i].clone() });

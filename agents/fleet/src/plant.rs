@@ -6,6 +6,12 @@
 //! for every joint's [`Motor`] command of that tick, and steps the physics one control period with
 //! the commands held. At the end it publishes a [`PlantLog`]. A new trial announcement aborts a
 //! running trial (a restarted learner); commands for another trial or tick are ignored.
+//!
+//! Real-time clock (wall clock at the control rate): tick `seq` starts at `t0 + seq dt` (sleep
+//! then spin, on a blocking thread); the node publishes the encoders, takes the commands that
+//! arrive before the tick's end (less a margin for the physics step) and steps; a joint whose
+//! command is late keeps its previous one and the late command is counted; a tick that starts
+//! more than one period late is a deadline miss. The lateness of every tick start is recorded.
 
 use crate::bus::{decode_sample, publisher, put, send, Rejects};
 use anyhow::Result;
@@ -18,12 +24,34 @@ use zenoh::Session;
 
 /// How long a tick may wait for its commands before the trial is abandoned.
 const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
+/// Real time: the part of each period kept for the physics step.
+const STEP_MARGIN: Duration = Duration::from_micros(100);
+
+/// The plant node's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Clock {
+    /// Simulated time: each tick waits for every joint's command (deterministic).
+    Lockstep,
+    /// Wall clock at the control rate: late commands are replaced by the previous ones.
+    Realtime,
+}
+
+/// Percentiles of tick-start lateness, µs: (p50, p99, max).
+fn lateness_stats(mut v: Vec<f64>) -> (f64, f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0, 0.0);
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    (at(0.5), at(0.99), v[v.len() - 1])
+}
 
 /// Runs the plant node until the session closes or `shutdown` fires.
 pub async fn run(
     session: Session,
     e: &Experiment,
     keys: Keys,
+    clock: Clock,
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let n = e.dof();
@@ -73,8 +101,38 @@ pub async fn run(
             r_applied_rad: vec![Vec::with_capacity(len); n],
             clamped_ticks: 0,
             late_commands: 0,
+            deadline_misses: 0,
+            tick_lateness_us: [0.0; 3],
             blowup: None,
         };
+        if clock == Clock::Realtime {
+            let outcome = tokio::task::block_in_place(|| {
+                realtime_trial(
+                    &start,
+                    &mut *plant,
+                    &mut encoders,
+                    &sensors,
+                    &motors,
+                    &trials,
+                    &keys,
+                    &rejects,
+                    &mut log,
+                )
+            })?;
+            if let Some(next) = outcome {
+                pending = Some(next);
+                continue 'trials;
+            }
+            put(&session, &keys.plant_log(), &log).await?;
+            tracing::info!(
+                trial = start.trial,
+                late = log.late_commands,
+                misses = log.deadline_misses,
+                p99_us = log.tick_lateness_us[1],
+                "real-time trial done"
+            );
+            continue 'trials;
+        }
         let (mut r, mut d) = (vec![0.0; n], vec![0.0; n]);
         for seq in 0..len {
             let t_s = seq as f64 * start.dt_s;
@@ -135,4 +193,100 @@ pub async fn run(
         put(&session, &keys.plant_log(), &log).await?;
         tracing::debug!(trial = start.trial, rejected = rejects.count(), "plant trial done");
     }
+}
+
+/// One trial on the wall clock (see the module docs). Returns a new trial announcement if one
+/// arrived and aborted this trial.
+#[allow(clippy::too_many_arguments)]
+fn realtime_trial(
+    start: &TrialStart,
+    plant: &mut dyn Plant,
+    encoders: &mut [Encoder],
+    sensors: &[zenoh::pubsub::Publisher<'static>],
+    motors: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    trials: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    keys: &Keys,
+    rejects: &Rejects,
+    log: &mut PlantLog,
+) -> Result<Option<TrialStart>> {
+    use zenoh::Wait;
+    let n = encoders.len();
+    let len = start.len as usize;
+    let dt = Duration::from_secs_f64(start.dt_s);
+    // Until a joint's first command arrives it holds its start position (no deflection).
+    let (mut r, mut d) = (start.q0_rad.clone(), vec![0.0; n]);
+    let mut lateness = Vec::with_capacity(len);
+    let t0 = std::time::Instant::now() + Duration::from_millis(20);
+    while let Ok(Some(_)) = motors.try_recv() {}
+    for seq in 0..len {
+        let tick = t0 + dt * seq as u32;
+        // Sleep to just before the tick, then spin.
+        let now = std::time::Instant::now();
+        if tick > now + Duration::from_micros(300) {
+            std::thread::sleep(tick - now - Duration::from_micros(300));
+        }
+        while std::time::Instant::now() < tick {
+            std::hint::spin_loop();
+        }
+        let late = std::time::Instant::now() - tick;
+        lateness.push(late.as_secs_f64() * 1e6);
+        if late > dt {
+            log.deadline_misses += 1;
+        }
+        if let Ok(Some(sample)) = trials.try_recv() {
+            if let Some(next) = decode_sample::<TrialStart>(&sample, rejects) {
+                tracing::warn!(
+                    running = start.trial,
+                    new = next.trial,
+                    "new trial announced: abandoning the running one"
+                );
+                return Ok(Some(next));
+            }
+        }
+        let t_s = seq as f64 * start.dt_s;
+        for i in 0..n {
+            let q_true = plant.positions()[i];
+            log.q_true_rad[i].push(q_true);
+            let q = encoders[i].read(q_true);
+            let msg = Sensor { trial: start.trial, seq: seq as u64, t_s, q_rad: q };
+            sensors[i].put(pliant_msgs::encode(&msg)).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        let mut have = vec![false; n];
+        let mut missing = n;
+        let cutoff = tick + dt.saturating_sub(STEP_MARGIN);
+        while missing > 0 && std::time::Instant::now() < cutoff {
+            match motors.try_recv() {
+                Ok(Some(sample)) => {
+                    let Some(i) = keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else { continue };
+                    let Some(m) = decode_sample::<Motor>(&sample, rejects) else { continue };
+                    if m.trial != start.trial || m.seq != seq as u64 || have[i] {
+                        continue;
+                    }
+                    r[i] = m.r_rad;
+                    d[i] = m.d_rad;
+                    have[i] = true;
+                    missing -= 1;
+                }
+                Ok(None) => std::hint::spin_loop(),
+                Err(_) => return Ok(None),
+            }
+        }
+        log.late_commands += missing as u64;
+        match plant.step(&r, &d) {
+            Ok(()) => {}
+            Err(SimError::Diverged { t_s, joint, q, qd }) => {
+                log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
+                break;
+            }
+            Err(other) => return Err(other.into()),
+        }
+        let applied = plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| r.clone());
+        for i in 0..n {
+            log.r_applied_rad[i].push(applied[i]);
+        }
+    }
+    log.clamped_ticks = plant.clamped_ticks();
+    let (p50, p99, max) = lateness_stats(lateness);
+    log.tick_lateness_us = [p50, p99, max];
+    Ok(None)
 }

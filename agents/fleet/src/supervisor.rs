@@ -22,6 +22,8 @@ pub struct FleetPlan {
     pub out: PathBuf,
     /// Loopback port the learner listens on.
     pub port: u16,
+    /// The plant node's clock.
+    pub clock: crate::plant::Clock,
 }
 
 /// A free loopback TCP port (bound and released; a race is possible but unlikely).
@@ -73,6 +75,9 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
     let mut nodes = Vec::new();
     let mut plant_args = common("plant");
     plant_args.extend(["--connect".into(), endpoint.clone()]);
+    if plan.clock == crate::plant::Clock::Realtime {
+        plant_args.extend(["--clock".into(), "realtime".into()]);
+    }
     nodes.push(Node { name: "plant".into(), child: spawn(&plan.exe, &plant_args)?, args: plant_args, restarts: 0 });
     for i in 0..plan.joints {
         let mut a = common("agent");

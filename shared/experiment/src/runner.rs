@@ -50,6 +50,12 @@ pub struct TrialTrace {
     pub contact_force_n: Vec<f64>,
     /// Ticks on which the deflection limiter changed a command.
     pub clamped_ticks: u64,
+    /// Real-time fleets: commands replaced by the previous one, ticks started a period late, and
+    /// the p99 and max lateness of tick starts (µs). Zero in process and in lockstep.
+    pub late_commands: u64,
+    pub deadline_misses: u64,
+    pub tick_lateness_p99_us: f64,
+    pub tick_lateness_max_us: f64,
 }
 
 /// What the controller of one joint was built from.
@@ -108,6 +114,12 @@ pub struct CaseResult {
     /// Control ticks, over all trials and joints, on which the deflection limiter changed a
     /// command (the learning law then learns from the applied value).
     pub deflection_limited_ticks: u64,
+    /// Real-time fleets (0 otherwise): commands that arrived too late over all trials, ticks that
+    /// started a period late, and the worst p99 / max tick-start lateness of any trial, µs.
+    pub late_commands: u64,
+    pub deadline_misses: u64,
+    pub tick_lateness_p99_us: f64,
+    pub tick_lateness_max_us: f64,
     pub wall_time_s: f64,
     #[serde(skip)]
     pub first_trial: TrialTrace,
@@ -311,6 +323,10 @@ fn run_trial(
         q_true: (0..n).map(|_| Vec::with_capacity(len)).collect(),
         contact_force_n: Vec::new(),
         clamped_ticks: 0,
+        late_commands: 0,
+        deadline_misses: 0,
+        tick_lateness_p99_us: 0.0,
+        tick_lateness_max_us: 0.0,
     };
     let (mut r, mut dj) = (vec![0.0; n], vec![0.0; n]);
     for j in 0..len {
@@ -498,6 +514,7 @@ fn run_case(
     let mut first_trial = None;
     let mut last_trial = TrialTrace::default();
     let mut limited = 0u64;
+    let mut rt = (0u64, 0u64, 0.0_f64, 0.0_f64);
     let stop_reason = loop {
         let k = session.next_iteration();
         let _span = tracing::debug_span!("trial", case = %case.name, k).entered();
@@ -550,6 +567,12 @@ fn run_case(
                     first_trial = Some(trace.clone());
                 }
                 limited += trace.clamped_ticks;
+                rt = (
+                    rt.0 + trace.late_commands,
+                    rt.1 + trace.deadline_misses,
+                    rt.2.max(trace.tick_lateness_p99_us),
+                    rt.3.max(trace.tick_lateness_max_us),
+                );
                 last_trial = trace;
                 session.record(ek, next)
             }
@@ -609,6 +632,10 @@ fn run_case(
         rolled_back: session.rollbacks().to_vec(),
         best_iteration: session.best().map_or(0, |(k, _)| k),
         deflection_limited_ticks: limited,
+        late_commands: rt.0,
+        deadline_misses: rt.1,
+        tick_lateness_p99_us: rt.2,
+        tick_lateness_max_us: rt.3,
         e: es,
         e_per_joint: e_joint,
         e_true,

@@ -217,6 +217,10 @@ pub struct PlantLog {
     pub clamped_ticks: u64,
     /// Commands that arrived too late and were replaced by the previous one (real-time clock).
     pub late_commands: u64,
+    /// Ticks that started more than one period late (real-time clock).
+    pub deadline_misses: u64,
+    /// Lateness of the tick starts against the wall clock, µs: p50, p99, max (real-time clock).
+    pub tick_lateness_us: [f64; 3],
     pub blowup: Option<Blowup>,
 }
 impl Message for PlantLog {
