@@ -137,13 +137,15 @@ fn literal_law_is_caught_by_the_divergence_guard() {
 fn every_shipped_config_validates() {
     let root = super::support::root();
     let mut names = Vec::new();
-    for entry in std::fs::read_dir(root.join("configs")).unwrap() {
-        let p = entry.unwrap().path();
-        if p.extension().is_some_and(|e| e == "toml") {
-            names.push(p);
+    for folder in ["configs", "configs/robots", "configs/fleets"] {
+        for entry in std::fs::read_dir(root.join(folder)).unwrap() {
+            let p = entry.unwrap().path();
+            if p.extension().is_some_and(|e| e == "toml") && !p.starts_with(root.join("configs/robots")) {
+                names.push(p);
+            }
         }
     }
-    assert!(names.len() >= 6, "{names:?}");
+    assert!(names.len() >= 10, "{names:?}");
     for p in names {
         let o = super::support::pliant(&["check", p.to_str().unwrap()]);
         assert!(o.status.success(), "{}: {}", p.display(), super::support::stderr(&o));

@@ -145,3 +145,24 @@ fn a_real_time_fleet_converges_and_counts_late_commands() {
     }
     assert!(case["tick_lateness_max_us"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn eight_robots_learn_concurrently_in_one_fleet() {
+    let dir = tempfile::tempdir().unwrap();
+    for n in 1..=3 {
+        let text = std::fs::read_to_string(root().join(format!("configs/fleets/chain{n}.toml"))).unwrap();
+        write(dir.path(), &format!("chain{n}.toml"), &text.replacen("max_iterations = 10", "max_iterations = 2", 1));
+    }
+    let fleet = std::fs::read_to_string(root().join("configs/fleets/fleet8.toml")).unwrap();
+    let cfg = write(dir.path(), "fleet8.toml", &fleet);
+    let out = dir.path().join("out");
+    let o = pliant(&["fleet", "up", &cfg, "--fleet", "eight", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(stderr(&o).contains("8 robots") && stderr(&o).contains("17 agents"), "{}", stderr(&o));
+    for robot in ["c1-a", "c1-b", "c2-a", "c2-b", "c2-c", "c3-a", "c3-b", "c3-c"] {
+        let s = summary(&out.join(robot));
+        let e = e_of(&s["cases"][0]);
+        assert_eq!(e.len(), 2, "{robot}");
+        assert!(e[1] < e[0], "{robot}: E did not fall: {e:?}");
+    }
+}

@@ -157,32 +157,100 @@ pub fn learner(
     Ok(())
 }
 
+/// A fleet file: `[[robots]]` with `name` and `config` (relative to the fleet file).
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FleetFile {
+    #[serde(default)]
+    description: String,
+    robots: Vec<FleetRobot>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FleetRobot {
+    name: String,
+    config: PathBuf,
+}
+
+/// The robots of `config`: a fleet file, or one experiment config as robot `place.robot`.
+fn fleet_robots(config: &Path, place: &Placement, out: &Path) -> Result<Vec<pliant_fleet::supervisor::RobotPlan>> {
+    let text = std::fs::read_to_string(config).with_context(|| format!("reading {}", config.display()))?;
+    let table: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", config.display()))?;
+    let entries: Vec<(String, PathBuf)> = if table.contains_key("robots") {
+        let f: FleetFile =
+            toml::from_str(&text).with_context(|| format!("{}: not a valid fleet file", config.display()))?;
+        let _ = f.description;
+        if f.robots.is_empty() {
+            anyhow::bail!("{}: `robots` is empty", config.display());
+        }
+        let base = config.parent().unwrap_or(Path::new("."));
+        f.robots.into_iter().map(|r| (r.name, base.join(r.config))).collect()
+    } else {
+        vec![(place.robot.clone(), config.to_path_buf())]
+    };
+    let mut robots = Vec::new();
+    for (k, (name, cfg)) in entries.into_iter().enumerate() {
+        Keys::new(&place.fleet, &name).with_context(|| format!("{}: robots[{k}].name", config.display()))?;
+        if robots.iter().any(|r: &pliant_fleet::supervisor::RobotPlan| r.name == name) {
+            anyhow::bail!("{}: robots[{k}].name: duplicate robot `{name}`", config.display());
+        }
+        let e = load(&cfg).with_context(|| format!("{}: robots[{k}] `{name}`", config.display()))?;
+        let robot_out = if table.contains_key("robots") { out.join(&name) } else { out.to_path_buf() };
+        robots.push(pliant_fleet::supervisor::RobotPlan {
+            name,
+            config: cfg,
+            joints: e.dof(),
+            out: robot_out,
+            port: pliant_fleet::supervisor::free_port()?,
+        });
+    }
+    Ok(robots)
+}
+
+/// Whether `path` is a fleet file (it has `[[robots]]`).
+pub fn is_fleet_file(path: &Path) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| toml::from_str::<toml::Table>(&t).ok())
+        .is_some_and(|t| t.contains_key("robots"))
+}
+
+/// Validates a fleet file and every robot config it names; returns the number of robots.
+pub fn check_fleet(path: &Path) -> Result<usize> {
+    let place = Placement { fleet: "check".into(), robot: "robot0".into() };
+    Ok(fleet_robots(path, &place, Path::new("out"))?.len())
+}
+
 pub fn fleet_up(
     config: &Path,
     place: &Placement,
     out: Option<PathBuf>,
     clock: pliant_fleet::plant::Clock,
 ) -> Result<()> {
-    let e = load(config)?;
-    let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
+    let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("fleet").to_string();
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{stem}-fleet")));
+    let robots = fleet_robots(config, place, &out)?;
+    let joints: usize = robots.iter().map(|r| r.joints).sum();
     let plan = pliant_fleet::supervisor::FleetPlan {
         exe: std::env::current_exe().context("locating the pliant executable")?,
-        config: config.to_path_buf(),
         fleet: place.fleet.clone(),
-        robot: place.robot.clone(),
-        joints: e.dof(),
-        out,
-        port: pliant_fleet::supervisor::free_port()?,
+        robots,
         clock,
     };
     eprintln!(
-        "fleet: starting learner, plant and {} agents for `{}` on tcp/127.0.0.1:{}",
-        plan.joints, e.name, plan.port
+        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on loopback",
+        plan.fleet,
+        plan.robots.len(),
+        plan.robots.len(),
+        plan.robots.len()
     );
-    let status = pliant_fleet::supervisor::up(&plan)?;
-    if !status.success() {
-        anyhow::bail!("the learner exited with {status}");
+    let statuses = pliant_fleet::supervisor::up(&plan)?;
+    let failed: Vec<String> = statuses.iter().filter(|(_, s)| !s.success()).map(|(r, s)| format!("{r}: {s}")).collect();
+    if !failed.is_empty() {
+        anyhow::bail!("learners failed: {}", failed.join(", "));
     }
+    eprintln!("fleet `{}`: every learner finished; outputs under {}", plan.fleet, out.display());
     Ok(())
 }
 

@@ -158,6 +158,11 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Run { config, out, quiet } => run_command(config, out, quiet),
         Command::Check { configs } => {
             for c in &configs {
+                if fleet_cmd::is_fleet_file(c) {
+                    let n = fleet_cmd::check_fleet(c)?;
+                    println!("{}: ok (fleet of {n} robots)", c.display());
+                    continue;
+                }
                 let e = load(c)?;
                 println!(
                     "{}: ok ({} joints, {} cases, {} samples per trial)",

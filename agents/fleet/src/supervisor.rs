@@ -1,7 +1,8 @@
-//! `pliant fleet up`: starts the learner, the plant node and one agent per joint as separate OS
-//! processes on localhost (zenoh peers on explicit loopback endpoints: the learner listens, the
-//! others connect to it), restarts a plant or agent that dies, stops them all at the end or on
-//! Ctrl-C, and returns the learner's exit status.
+//! `pliant fleet up`: starts, for every robot of a fleet, its learner, its plant node and one
+//! agent per joint as separate OS processes on localhost (zenoh peers on explicit loopback
+//! endpoints: each robot's learner listens on its own port, that robot's plant and agents connect
+//! to it), restarts a plant or agent that dies and a learner killed by a signal (it resumes from
+//! its state folder), stops everything at the end or on Ctrl-C, and reports every learner's exit.
 
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -10,19 +11,28 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+/// One robot of a fleet.
+#[derive(Debug, Clone)]
+pub struct RobotPlan {
+    /// Robot name (one key chunk).
+    pub name: String,
+    /// Its experiment config.
+    pub config: PathBuf,
+    pub joints: usize,
+    /// Its output folder.
+    pub out: PathBuf,
+    /// Loopback port its learner listens on.
+    pub port: u16,
+}
+
 /// What to start.
 #[derive(Debug, Clone)]
 pub struct FleetPlan {
     /// The `pliant` executable.
     pub exe: PathBuf,
-    pub config: PathBuf,
     pub fleet: String,
-    pub robot: String,
-    pub joints: usize,
-    pub out: PathBuf,
-    /// Loopback port the learner listens on.
-    pub port: u16,
-    /// The plant node's clock.
+    pub robots: Vec<RobotPlan>,
+    /// The plant nodes' clock.
     pub clock: crate::plant::Clock,
 }
 
@@ -39,23 +49,19 @@ struct Node {
     restarts: u32,
 }
 
+impl Node {
+    fn start(exe: &PathBuf, name: String, args: Vec<String>) -> Result<Self> {
+        let child = spawn(exe, &args)?;
+        Ok(Self { name, args, child, restarts: 0 })
+    }
+}
+
 fn spawn(exe: &PathBuf, args: &[String]) -> Result<Child> {
     Command::new(exe).args(args).spawn().with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
 }
 
-/// Runs the fleet to the end of learning.
-pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
-    let endpoint = format!("tcp/127.0.0.1:{}", plan.port);
-    let common = |sub: &str| -> Vec<String> {
-        vec![
-            sub.into(),
-            plan.config.display().to_string(),
-            "--fleet".into(),
-            plan.fleet.clone(),
-            "--robot".into(),
-            plan.robot.clone(),
-        ]
-    };
+/// Runs the fleet to the end of learning; returns each robot's learner exit status.
+pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -69,51 +75,79 @@ pub fn up(plan: &FleetPlan) -> Result<ExitStatus> {
             }
         });
     }
-    let mut learner_args = common("learner");
-    learner_args.extend(["--listen".into(), endpoint.clone(), "--out".into(), plan.out.display().to_string()]);
-    let mut learner = spawn(&plan.exe, &learner_args)?;
+    let mut learners: Vec<(Node, Option<ExitStatus>)> = Vec::new();
     let mut nodes = Vec::new();
-    let mut plant_args = common("plant");
-    plant_args.extend(["--connect".into(), endpoint.clone()]);
-    if plan.clock == crate::plant::Clock::Realtime {
-        plant_args.extend(["--clock".into(), "realtime".into()]);
+    for robot in &plan.robots {
+        let endpoint = format!("tcp/127.0.0.1:{}", robot.port);
+        let common = |sub: &str| -> Vec<String> {
+            vec![
+                sub.into(),
+                robot.config.display().to_string(),
+                "--fleet".into(),
+                plan.fleet.clone(),
+                "--robot".into(),
+                robot.name.clone(),
+            ]
+        };
+        let mut learner = common("learner");
+        learner.extend(["--listen".into(), endpoint.clone(), "--out".into(), robot.out.display().to_string()]);
+        learners.push((Node::start(&plan.exe, format!("{} learner", robot.name), learner)?, None));
+        let mut plant = common("plant");
+        plant.extend(["--connect".into(), endpoint.clone()]);
+        if plan.clock == crate::plant::Clock::Realtime {
+            plant.extend(["--clock".into(), "realtime".into()]);
+        }
+        nodes.push(Node::start(&plan.exe, format!("{} plant", robot.name), plant)?);
+        for i in 0..robot.joints {
+            let mut a = common("agent");
+            a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
+            nodes.push(Node::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
+        }
     }
-    nodes.push(Node { name: "plant".into(), child: spawn(&plan.exe, &plant_args)?, args: plant_args, restarts: 0 });
-    for i in 0..plan.joints {
-        let mut a = common("agent");
-        a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
-        nodes.push(Node { name: format!("agent {i}"), child: spawn(&plan.exe, &a)?, args: a, restarts: 0 });
-    }
-    let mut learner_restarts = 0;
-    let status = loop {
+    loop {
         if stop.load(Ordering::SeqCst) {
             eprintln!("fleet: Ctrl-C, stopping every node");
-            let _ = learner.kill();
-            break learner.wait()?;
-        }
-        if let Some(status) = learner.try_wait()? {
-            // Killed by a signal (not a clean exit nor an error it reported): restart it; it
-            // resumes from its state folder.
-            if status.code().is_none() && learner_restarts < 3 {
-                learner_restarts += 1;
-                eprintln!("fleet: learner killed ({status}); restarting it (restart {learner_restarts}), it resumes from its state folder");
-                learner = spawn(&plan.exe, &learner_args)?;
-                continue;
+            for (l, status) in learners.iter_mut().filter(|(_, s)| s.is_none()) {
+                let _ = l.child.kill();
+                *status = Some(l.child.wait()?);
             }
-            break status;
+            break;
+        }
+        for (l, status) in learners.iter_mut().filter(|(_, s)| s.is_none()) {
+            if let Some(exit) = l.child.try_wait()? {
+                // Killed by a signal (not a clean exit nor an error it reported): restart it; it
+                // resumes from its state folder.
+                if exit.code().is_none() && l.restarts < 3 {
+                    l.restarts += 1;
+                    eprintln!(
+                        "fleet: {} killed ({exit}); restarting it (restart {}), it resumes from its state folder",
+                        l.name, l.restarts
+                    );
+                    l.child = spawn(&plan.exe, &l.args)?;
+                } else {
+                    *status = Some(exit);
+                }
+            }
+        }
+        if learners.iter().all(|(_, s)| s.is_some()) {
+            break;
         }
         for node in nodes.iter_mut() {
-            if let Some(status) = node.child.try_wait()? {
+            if let Some(exit) = node.child.try_wait()? {
                 node.restarts += 1;
-                eprintln!("fleet: {} exited ({status}); restarting it (restart {})", node.name, node.restarts);
+                eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts);
                 node.child = spawn(&plan.exe, &node.args)?;
             }
         }
         std::thread::sleep(Duration::from_millis(100));
-    };
+    }
     for node in nodes.iter_mut() {
         let _ = node.child.kill();
         let _ = node.child.wait();
     }
-    Ok(status)
+    Ok(learners
+        .into_iter()
+        .zip(&plan.robots)
+        .map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default()))
+        .collect())
 }
