@@ -100,14 +100,16 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Kill the learner once it has stored a few trials.
+    // Kill the learner once it has stored some trials.
     let state = dir.path().join("fleet.state");
     let pattern = format!("learner {cfg} --fleet resume");
     let mut killed = false;
-    for _ in 0..300 {
+    // Generous: the whole suite runs in parallel on 2 cores. Any stored trial short of the last
+    // (12 in all) will do.
+    for _ in 0..2400 {
         std::thread::sleep(std::time::Duration::from_millis(50));
         let stored = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
-        if stored >= 3 {
+        if (2..12).contains(&stored) {
             killed =
                 std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap().status.success();
             break;

@@ -145,9 +145,5 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         let _ = node.child.kill();
         let _ = node.child.wait();
     }
-    Ok(learners
-        .into_iter()
-        .zip(&plan.robots)
-        .map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default()))
-        .collect())
+    Ok(learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect())
 }
