@@ -5,6 +5,7 @@ mod cli {
     pub mod bad_input;
     pub mod experiments;
     pub mod fleet;
+    pub mod netns;
     pub mod simulate;
     pub mod support;
 }

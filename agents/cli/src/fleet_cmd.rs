@@ -36,6 +36,16 @@ fn shutdown_on_ctrl_c() -> tokio::sync::watch::Receiver<bool> {
     rx
 }
 
+pub fn router(z: &ZenohArgs) -> Result<()> {
+    runtime()?.block_on(async {
+        let session = bus::open(z).await?;
+        eprintln!("router up (zid {})", session.zid());
+        let mut shutdown = shutdown_on_ctrl_c();
+        let _ = shutdown.changed().await;
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))
+    })
+}
+
 pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs, clock: pliant_fleet::plant::Clock) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;

@@ -99,6 +99,11 @@ enum Command {
         #[command(subcommand)]
         command: FleetCommand,
     },
+    /// A zenoh router (for deployments where nodes reach each other only through routers).
+    Router {
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+    },
     /// Print speed figures: simulator step, trials, gain design, learning update, whole runs.
     Bench {
         /// Fewer repetitions (for a smoke test).
@@ -184,6 +189,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { quick, configs } => bench::run(&configs, quick),
+        Command::Router { mut zenoh } => {
+            zenoh.mode = "router".into();
+            fleet_cmd::router(&zenoh)
+        }
         Command::Plant { config, clock, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh, clock),
         Command::Agent { config, joint, place, zenoh } => fleet_cmd::agent(&config, joint, &place, &zenoh),
         Command::Learner { config, place, zenoh, out, state } => {

@@ -1,0 +1,96 @@
+//! Deployment across hosts: the learner, the plant and each agent in their own network namespace
+//! (their own veth link and address), reaching each other only through a zenoh router process in a
+//! fourth namespace. Runs Experiment 1 for a few trials and checks E(k) against the in-process run.
+//! Skips, saying why, where namespaces cannot be created (no root / CAP_NET_ADMIN, no `ip`).
+
+use super::support::{e_of, pliant, root, stderr, write};
+use std::process::{Command, Stdio};
+
+fn ip(args: &[&str]) -> bool {
+    Command::new("ip").args(args).stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+}
+
+/// Namespaces and links made by the test; removed on drop, whatever happens.
+struct Hosts {
+    names: Vec<String>,
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for n in &self.names {
+            ip(&["netns", "del", n]);
+        }
+    }
+}
+
+#[test]
+fn nodes_in_separate_namespaces_through_a_router_match_the_loopback_run() {
+    let tag = std::process::id() % 10_000;
+    let probe = format!("plprobe{tag}");
+    if !ip(&["netns", "add", &probe]) {
+        eprintln!("SKIPPED: cannot create network namespaces here (needs root / CAP_NET_ADMIN and iproute2)");
+        return;
+    }
+    ip(&["netns", "del", &probe]);
+    let router = format!("plr{tag}");
+    let nodes = [("learner", format!("pll{tag}")), ("plant", format!("plp{tag}")), ("agent", format!("pla{tag}"))];
+    let mut hosts = Hosts { names: vec![router.clone()] };
+    assert!(ip(&["netns", "add", &router]));
+    assert!(ip(&["-n", &router, "link", "set", "lo", "up"]));
+    // One veth pair per node: router side 10.213.<k>.1/30, node side 10.213.<k>.2/30.
+    for (k, (_, ns)) in nodes.iter().enumerate() {
+        hosts.names.push(ns.clone());
+        assert!(ip(&["netns", "add", ns]));
+        let (a, b) = (format!("plv{tag}r{k}"), format!("plv{tag}n{k}"));
+        assert!(ip(&["link", "add", &a, "netns", &router, "type", "veth", "peer", "name", &b, "netns", ns]));
+        let net = k + 1;
+        assert!(ip(&["-n", &router, "addr", "add", &format!("10.213.{net}.1/30"), "dev", &a]));
+        assert!(ip(&["-n", ns, "addr", "add", &format!("10.213.{net}.2/30"), "dev", &b]));
+        for (n, dev) in [(&router, &a), (ns, &b)] {
+            assert!(ip(&["-n", n, "link", "set", dev, "up"]));
+        }
+        assert!(ip(&["-n", ns, "link", "set", "lo", "up"]));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let cfg = write(dir.path(), "exp1.toml", &text.replacen("max_iterations = 100", "max_iterations = 2", 1));
+    let (inproc, fleet) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", inproc.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let exe = env!("CARGO_BIN_EXE_pliant");
+    let in_ns = |ns: &str, args: &[String]| {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns, exe]).args(args).current_dir(root()).stdout(Stdio::null()).stderr(Stdio::piped());
+        c
+    };
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<String>>();
+    let mut router_proc = in_ns(&router, &s(&["router", "--listen", "tcp/0.0.0.0:7447"])).spawn().unwrap();
+    let place = ["--fleet", "netns", "--robot", "r0", "--mode", "client"];
+    let connect = |k: usize| format!("tcp/10.213.{}.1:7447", k + 1);
+    let mut plant =
+        in_ns(&nodes[1].1, &[s(&["plant", &cfg]), s(&place), s(&["--connect", &connect(1)])].concat()).spawn().unwrap();
+    let mut agent =
+        in_ns(&nodes[2].1, &[s(&["agent", &cfg, "--joint", "0"]), s(&place), s(&["--connect", &connect(2)])].concat())
+            .spawn()
+            .unwrap();
+    let learner = in_ns(
+        &nodes[0].1,
+        &[s(&["learner", &cfg]), s(&place), s(&["--connect", &connect(0), "--out", fleet.to_str().unwrap()])].concat(),
+    )
+    .output()
+    .unwrap();
+    for p in [&mut plant, &mut agent, &mut router_proc] {
+        let _ = p.kill();
+        let _ = p.wait();
+    }
+    assert!(learner.status.success(), "learner failed: {}", String::from_utf8_lossy(&learner.stderr));
+    let read = |d: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap()
+    };
+    let (a, b) = (read(&inproc), read(&fleet));
+    for (x, y) in a["cases"].as_array().unwrap().iter().zip(b["cases"].as_array().unwrap()) {
+        assert_eq!(e_of(x), e_of(y), "{}", x["name"]);
+    }
+    drop(hosts);
+}
