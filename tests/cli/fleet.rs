@@ -47,43 +47,56 @@ fn lockstep_fleet_reproduces_the_3_joint_chain() {
     fleet_matches_in_process("exp2-3dof.toml", 2);
 }
 
-#[test]
-fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
+/// Kills the node whose command line is `<which> <cfg> --fleet <fleet> ...` once learning runs,
+/// and checks that the supervisor restarted it and that E(k) is still the in-process one.
+fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = short_config(dir.path(), "exp1.toml", 4);
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["fleet", "up", &cfg, "--fleet", "kill", "--out", b.to_str().unwrap()])
+        .args(["fleet", "up", &cfg, "--fleet", fleet, "--out", b.to_str().unwrap()])
         .current_dir(root())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Kill agent 0 once learning runs (its command line names this test's config).
-    let pattern = format!("agent {cfg} --fleet kill --robot robot0 --joint 0");
+    let pattern = format!("{which} {cfg} --fleet {fleet} --robot robot0{extra}");
+    let state = dir.path().join("fleet.state");
     let mut killed = false;
-    for _ in 0..100 {
-        std::thread::sleep(std::time::Duration::from_millis(100));
-        if std::fs::read_dir(dir.path()).unwrap().count() > 0 {
-            let out = std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap();
-            if out.status.success() {
-                killed = true;
-                break;
-            }
+    for _ in 0..2400 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let stored = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
+        if (1..12).contains(&stored) {
+            killed =
+                std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap().status.success();
+            break;
         }
     }
-    assert!(killed, "agent 0 was never found to kill");
+    assert!(killed, "{which} was never found to kill");
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
-    assert!(err.contains("agent 0 exited") && err.contains("restarting"), "{err}");
-    // Nothing was learned from the broken trial: E(k) is the in-process one.
+    assert!(
+        err.contains(&format!("{which}{} exited", extra.replace(" --joint", ""))) && err.contains("restarting"),
+        "{err}"
+    );
+    // Nothing was learned from a broken trial: E(k) is the in-process one.
     let (sa, sb) = (summary(&a), summary(&b));
     for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
         assert_eq!(e_of(x), e_of(y));
     }
+}
+
+#[test]
+fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
+    kill_node_mid_run("agent", " --joint 0", "killagent");
+}
+
+#[test]
+fn a_restarted_plant_is_waited_for_and_the_trial_rerun() {
+    kill_node_mid_run("plant", "", "killplant");
 }
 
 #[test]
