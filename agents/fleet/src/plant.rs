@@ -163,30 +163,15 @@ pub async fn run(
                         }
                         Ok(Err(_)) => return Ok(()),
                         Ok(Ok(sample)) => {
-                            let Some(i) = keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else { continue };
-                            let Some(m) = decode_sample::<Motor>(&sample, &rejects) else { continue };
-                            if m.trial != start.trial || m.seq != seq as u64 || have[i] {
-                                continue;
+                            if accept_command(&sample, &keys, &rejects, start.trial, seq, &mut have, &mut r, &mut d) {
+                                missing -= 1;
                             }
-                            r[i] = m.r_rad;
-                            d[i] = m.d_rad;
-                            have[i] = true;
-                            missing -= 1;
                         }
                     },
                 }
             }
-            match plant.step(&r, &d) {
-                Ok(()) => {}
-                Err(SimError::Diverged { t_s, joint, q, qd }) => {
-                    log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
-                    break;
-                }
-                Err(other) => return Err(other.into()),
-            }
-            let applied = plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| r.clone());
-            for i in 0..n {
-                log.r_applied_rad[i].push(applied[i]);
+            if !step_and_record(&mut *plant, &r, &d, &mut log)? {
+                break;
             }
         }
         log.clamped_ticks = plant.clamped_ticks();
@@ -257,36 +242,64 @@ fn realtime_trial(
         while missing > 0 && std::time::Instant::now() < cutoff {
             match motors.try_recv() {
                 Ok(Some(sample)) => {
-                    let Some(i) = keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else { continue };
-                    let Some(m) = decode_sample::<Motor>(&sample, rejects) else { continue };
-                    if m.trial != start.trial || m.seq != seq as u64 || have[i] {
-                        continue;
+                    if accept_command(&sample, keys, rejects, start.trial, seq, &mut have, &mut r, &mut d) {
+                        missing -= 1;
                     }
-                    r[i] = m.r_rad;
-                    d[i] = m.d_rad;
-                    have[i] = true;
-                    missing -= 1;
                 }
                 Ok(None) => std::hint::spin_loop(),
                 Err(_) => return Ok(None),
             }
         }
         log.late_commands += missing as u64;
-        match plant.step(&r, &d) {
-            Ok(()) => {}
-            Err(SimError::Diverged { t_s, joint, q, qd }) => {
-                log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
-                break;
-            }
-            Err(other) => return Err(other.into()),
-        }
-        let applied = plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| r.clone());
-        for i in 0..n {
-            log.r_applied_rad[i].push(applied[i]);
+        if !step_and_record(plant, &r, &d, log)? {
+            break;
         }
     }
     log.clamped_ticks = plant.clamped_ticks();
     let (p50, p99, max) = lateness_stats(lateness);
     log.tick_lateness_us = [p50, p99, max];
     Ok(None)
+}
+
+/// Takes a command sample for tick `seq` of `trial`: stores it in `r`, `d` and returns true when
+/// it is the first for its joint; anything else (other trial or tick, duplicate, malformed) is
+/// ignored (malformed ones are counted).
+#[allow(clippy::too_many_arguments)]
+fn accept_command(
+    sample: &zenoh::sample::Sample,
+    keys: &Keys,
+    rejects: &Rejects,
+    trial: u64,
+    seq: usize,
+    have: &mut [bool],
+    r: &mut [f64],
+    d: &mut [f64],
+) -> bool {
+    let Some(i) = keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < have.len()) else { return false };
+    let Some(m) = decode_sample::<Motor>(sample, rejects) else { return false };
+    if m.trial != trial || m.seq != seq as u64 || have[i] {
+        return false;
+    }
+    r[i] = m.r_rad;
+    d[i] = m.d_rad;
+    have[i] = true;
+    true
+}
+
+/// Steps the physics one period with `r`, `d` held and records the applied references; returns
+/// false after a blow-up (recorded in the log: the trial ends there).
+fn step_and_record(plant: &mut dyn Plant, r: &[f64], d: &[f64], log: &mut PlantLog) -> Result<bool> {
+    match plant.step(r, d) {
+        Ok(()) => {}
+        Err(SimError::Diverged { t_s, joint, q, qd }) => {
+            log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
+            return Ok(false);
+        }
+        Err(other) => return Err(other.into()),
+    }
+    let applied = plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| r.to_vec());
+    for (log, a) in log.r_applied_rad.iter_mut().zip(applied) {
+        log.push(a);
+    }
+    Ok(true)
 }
