@@ -6,6 +6,7 @@ mod cli {
     pub mod experiments;
     pub mod fleet;
     pub mod netns;
+    pub mod protocol;
     pub mod simulate;
     pub mod support;
 }
