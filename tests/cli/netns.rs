@@ -66,6 +66,14 @@ fn nodes_in_separate_namespaces_through_a_router_match_the_loopback_run() {
     };
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<String>>();
     let mut router_proc = in_ns(&router, &s(&["router", "--listen", "tcp/0.0.0.0:7447"])).spawn().unwrap();
+    // Start the nodes once the router listens (they would also wait for it: client mode retries).
+    for _ in 0..100 {
+        let out = Command::new("ip").args(["netns", "exec", &router, "ss", "-ltn"]).output();
+        if out.is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains(":7447")) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
     let place = ["--fleet", "netns", "--robot", "r0", "--mode", "client"];
     let connect = |k: usize| format!("tcp/10.213.{}.1:7447", k + 1);
     let mut plant =

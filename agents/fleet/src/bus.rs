@@ -54,7 +54,13 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
     }
     if args.config_file.is_none() {
         set(&mut config, "scouting/multicast/enabled", args.multicast_scouting.to_string())?;
-        // Reconnect quickly to a restarted node (a learner resuming, say): retry every 0.1-0.5 s.
+        // Start even if the peer or router to connect to is not up yet (zenoh's client mode would
+        // exit), and reconnect quickly to a restarted node: retry every 0.1-0.5 s.
+        set(&mut config, "connect/exit_on_failure", "false".into())?;
+        if args.mode == "client" {
+            // A client started before its router waits for it instead of failing.
+            set(&mut config, "connect/timeout_ms", "-1".into())?;
+        }
         set(
             &mut config,
             "connect/retry",

@@ -135,7 +135,27 @@ impl FleetExecutor {
                 }
             }
         }
-        // 2. Go.
+        // 2. Wait for the plant to be alive (it may be starting, or restarting), then go.
+        let deadline = Instant::now() + ACK_TIMEOUT;
+        loop {
+            let replies = self
+                .session
+                .liveliness()
+                .get(self.keys.plant_alive())
+                .await
+                .map_err(|e| TrialError::Fatal(e.to_string()))?;
+            let mut alive = false;
+            while let Ok(reply) = replies.recv_async().await {
+                alive |= reply.result().is_ok();
+            }
+            if alive {
+                break;
+            }
+            if Instant::now() > deadline {
+                return Err(TrialError::Fatal(format!("the plant did not come up within {ACK_TIMEOUT:?}")));
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
         let len = plan.references.first().map_or(0, |r| r.len());
         let start = TrialStart {
             trial: plan.trial as u64,
