@@ -47,6 +47,40 @@ fn lockstep_fleet_reproduces_the_3_joint_chain() {
     fleet_matches_in_process("exp2-3dof.toml", 2);
 }
 
+/// Starts `pliant fleet up` on `cfg`, kills (SIGKILL) the process whose command line contains
+/// `pattern` once the learner's state folder holds a number of trials in `stored`, and returns
+/// the supervisor's output.
+fn fleet_up_killing(
+    cfg: &str,
+    fleet: &str,
+    out: &std::path::Path,
+    pattern: &str,
+    stored: std::ops::Range<usize>,
+) -> std::process::Output {
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(["fleet", "up", cfg, "--fleet", fleet, "--out", out.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut state = out.as_os_str().to_owned();
+    state.push(".state");
+    let mut killed = false;
+    // Generous: the whole suite runs in parallel on 2 cores.
+    for _ in 0..2400 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let n = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
+        if stored.contains(&n) {
+            killed =
+                std::process::Command::new("pkill").args(["-KILL", "-f", pattern]).output().unwrap().status.success();
+            break;
+        }
+    }
+    assert!(killed, "`{pattern}` was never found to kill");
+    child.wait_with_output().unwrap()
+}
+
 /// Kills the node whose command line is `<which> <cfg> --fleet <fleet> ...` once learning runs,
 /// and checks that the supervisor restarted it and that E(k) is still the in-process one.
 fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) {
@@ -55,27 +89,8 @@ fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) {
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["fleet", "up", &cfg, "--fleet", fleet, "--out", b.to_str().unwrap()])
-        .current_dir(root())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
     let pattern = format!("{which} {cfg} --fleet {fleet} --robot robot0{extra}");
-    let state = dir.path().join("fleet.state");
-    let mut killed = false;
-    for _ in 0..2400 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        let stored = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
-        if (1..12).contains(&stored) {
-            killed =
-                std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap().status.success();
-            break;
-        }
-    }
-    assert!(killed, "{which} was never found to kill");
-    let o = child.wait_with_output().unwrap();
+    let o = fleet_up_killing(&cfg, fleet, &b, &pattern, 1..12);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
     assert!(
@@ -106,30 +121,8 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["fleet", "up", &cfg, "--fleet", "resume", "--out", b.to_str().unwrap()])
-        .current_dir(root())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Kill the learner once it has stored some trials.
-    let state = dir.path().join("fleet.state");
-    let pattern = format!("learner {cfg} --fleet resume");
-    let mut killed = false;
-    // Generous: the whole suite runs in parallel on 2 cores. Any stored trial short of the last
-    // (12 in all) will do.
-    for _ in 0..2400 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        let stored = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
-        if (2..12).contains(&stored) {
-            killed =
-                std::process::Command::new("pkill").args(["-KILL", "-f", &pattern]).output().unwrap().status.success();
-            break;
-        }
-    }
-    assert!(killed, "the learner was never found to kill");
-    let o = child.wait_with_output().unwrap();
+    // Kill the learner once it has stored some trials (any short of the last of 12).
+    let o = fleet_up_killing(&cfg, "resume", &b, &format!("learner {cfg} --fleet resume"), 2..12);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
     assert!(err.contains("learner killed") && err.contains("trials replayed"), "{err}");

@@ -211,12 +211,13 @@ where
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use pliant_model::{Grid, Profile, SpringModel};
 
-    fn exp1() -> (JointModel, SampledProfile, Vec<f64>, Grid) {
+    /// The Experiment-1 joint and reference (d = 0), shared by the control crate's tests.
+    pub(crate) fn exp1() -> (JointModel, SampledProfile, Vec<f64>, Grid) {
         let model = JointModel {
             inertia_kg_m2: 2.3e-3,
             damping_nms_per_rad: 0.01,

@@ -102,20 +102,12 @@ pub fn next_table(
 mod tests {
     use super::*;
     use crate::gains::{design_joint, GainSettings};
-    use crate::JointModel;
     use approx::assert_relative_eq;
-    use pliant_model::{Grid, Profile, SpringModel};
+    use pliant_model::Grid;
 
     fn setup() -> (SampledProfile, JointGains, Grid) {
-        let model = JointModel {
-            inertia_kg_m2: 2.3e-3,
-            damping_nms_per_rad: 0.01,
-            holding_torque_nm: 0.0,
-            spring: SpringModel::default(),
-        };
-        let grid = Grid::new(2.0, 1e-3);
-        let qhat = Profile::Polynomial(vec![0.0, 0.0, 0.0, 0.589, -0.393, 0.074]).sample(&grid);
-        let g = design_joint(0, &model, &qhat, &vec![0.0; grid.len], grid.dt_s, &GainSettings::default()).unwrap();
+        let (model, qhat, d, grid) = crate::gains::tests::exp1();
+        let g = design_joint(0, &model, &qhat, &d, grid.dt_s, &GainSettings::default()).unwrap();
         (qhat, g, grid)
     }
 
