@@ -1,6 +1,7 @@
 //! `pliant`: run the paper's experiments, replay inputs open loop, benchmark.
 
 mod bench;
+mod bench_fleet;
 mod fleet_cmd;
 
 use anyhow::{Context, Result};
@@ -61,6 +62,10 @@ enum Command {
         /// lockstep (simulated time, deterministic) or realtime (wall clock at the control rate).
         #[arg(long, value_enum, default_value = "lockstep")]
         clock: pliant_fleet::plant::Clock,
+        /// SCHED_FIFO priority (1-99) for every thread of the node, 0 for normal scheduling
+        /// (default: 50 with --clock realtime, 0 in lockstep). Needs CAP_SYS_NICE or `ulimit -r`.
+        #[arg(long, value_parser = clap::value_parser!(u8).range(0..=99))]
+        rt_priority: Option<u8>,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -72,6 +77,10 @@ enum Command {
         /// The joint (0-based).
         #[arg(long)]
         joint: usize,
+        /// SCHED_FIFO priority (1-99) for every thread of the node, 0 (default) for normal
+        /// scheduling; `fleet up --clock realtime` gives agents 49. Needs CAP_SYS_NICE.
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+        rt_priority: u8,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -104,11 +113,21 @@ enum Command {
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
     },
-    /// Print speed figures: simulator step, trials, gain design, learning update, whole runs.
+    /// Print speed figures: simulator step, trials, gain design, learning update, whole runs;
+    /// with --fleet, the fleet's figures (zenoh round trips, lockstep tick, real-time jitter).
     Bench {
         /// Fewer repetitions (for a smoke test).
         #[arg(long)]
         quick: bool,
+        /// The fleet's figures instead: real plant and agent processes over zenoh on loopback.
+        #[arg(long)]
+        fleet: bool,
+        /// With --fleet: length of the real-time trial, s.
+        #[arg(long, default_value_t = 60.0, requires = "fleet")]
+        seconds: f64,
+        /// Internal: the pong side of the round-trip measurement, connecting to this endpoint.
+        #[arg(long, hide = true)]
+        pong: Option<String>,
         /// Folder holding the experiment configs.
         #[arg(long, default_value = "configs")]
         configs: PathBuf,
@@ -188,13 +207,29 @@ fn dispatch(cli: Cli) -> Result<()> {
             println!("wrote {} ({} rows)", out.display(), csv.lines().count() - 1);
             Ok(())
         }
-        Command::Bench { quick, configs } => bench::run(&configs, quick),
+        Command::Bench { pong: Some(endpoint), configs, .. } => {
+            pliant_fleet::pingpong::pong(&endpoint, &load(&configs.join("exp1.toml"))?)
+        }
+        Command::Bench { fleet: true, quick, configs, seconds, .. } => {
+            if !(seconds > 0.0 && seconds.is_finite()) {
+                anyhow::bail!("--seconds must be a positive number of seconds, got {seconds}");
+            }
+            bench_fleet::run(&configs, quick, seconds)
+        }
+        Command::Bench { quick, configs, .. } => bench::run(&configs, quick),
         Command::Router { mut zenoh } => {
             zenoh.mode = "router".into();
             fleet_cmd::router(&zenoh)
         }
-        Command::Plant { config, clock, place, zenoh } => fleet_cmd::plant(&config, &place, &zenoh, clock),
-        Command::Agent { config, joint, place, zenoh } => fleet_cmd::agent(&config, joint, &place, &zenoh),
+        Command::Plant { config, clock, rt_priority, place, zenoh } => {
+            let default = if clock == pliant_fleet::plant::Clock::Realtime { 50 } else { 0 };
+            pliant_fleet::rt::apply(rt_priority.unwrap_or(default), "plant");
+            fleet_cmd::plant(&config, &place, &zenoh, clock)
+        }
+        Command::Agent { config, joint, rt_priority, place, zenoh } => {
+            pliant_fleet::rt::apply(rt_priority, "agent");
+            fleet_cmd::agent(&config, joint, &place, &zenoh)
+        }
         Command::Learner { config, place, zenoh, out, state } => {
             fleet_cmd::learner(&config, &place, &zenoh, out, state)
         }

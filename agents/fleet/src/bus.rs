@@ -18,7 +18,8 @@ pub struct ZenohArgs {
     /// zenoh mode: peer (default), client or router.
     #[arg(long, default_value = "peer")]
     pub mode: String,
-    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
+    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; a peer without a config file
+    /// listens on tcp/127.0.0.1:0 when none is given).
     #[arg(long)]
     pub listen: Vec<String>,
     /// Endpoints to connect to (repeatable).
@@ -48,6 +49,10 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
     }
     if !args.listen.is_empty() {
         set(&mut config, "listen/endpoints", serde_json::to_string(&args.listen)?)?;
+    } else if args.config_file.is_none() && args.mode == "peer" {
+        // Peers meet each other on loopback only (an ephemeral port each), never on the
+        // machine's other interfaces; across hosts pass --listen or a config file.
+        set(&mut config, "listen/endpoints", r#"["tcp/127.0.0.1:0"]"#.into())?;
     }
     if !args.connect.is_empty() {
         set(&mut config, "connect/endpoints", serde_json::to_string(&args.connect)?)?;

@@ -5,13 +5,17 @@
 //!
 //! - [`bus`]: opening zenoh sessions (loopback peers by default, router mode, a JSON5 config file
 //!   for real deployments), publishing and strictly decoding payloads, counting rejects.
-//! - [`plant`]: the simulated plant node (lockstep clock).
+//! - [`plant`]: the simulated plant node (lockstep and real-time clocks).
+//! - [`pingpong`]: zenoh round trips, raw and through the real agent (benchmarks).
 //! - [`agent`]: one joint's agent.
+//! - [`rt`]: `SCHED_FIFO` for real-time nodes.
 //! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
 //! - [`supervisor`]: `pliant fleet up`.
 
 pub mod agent;
 pub mod bus;
 pub mod learner;
+pub mod pingpong;
 pub mod plant;
+pub mod rt;
 pub mod supervisor;

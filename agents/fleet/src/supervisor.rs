@@ -36,6 +36,10 @@ pub struct FleetPlan {
     pub clock: crate::plant::Clock,
 }
 
+/// `SCHED_FIFO` priority of agents in a real-time fleet (the plant takes 50: a tick start
+/// preempts an agent).
+pub const AGENT_RT_PRIORITY: u8 = 49;
+
 /// A free loopback TCP port (bound and released; a race is possible but unlikely).
 pub fn free_port() -> Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
@@ -101,6 +105,9 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         for i in 0..robot.joints {
             let mut a = common("agent");
             a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
+            if plan.clock == crate::plant::Clock::Realtime {
+                a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
+            }
             nodes.push(Node::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
         }
     }

@@ -807,6 +807,16 @@ impl<'e> TrialBench<'e> {
         Ok(Self { e, rig_substeps: e.substeps, gains, d })
     }
 
+    /// Case 0's gains per joint (their `r0` is the initial table).
+    pub fn gains(&self) -> &[JointGains] {
+        &self.gains
+    }
+
+    /// Case 0's stiffness inputs per joint and sample, rad.
+    pub fn stiffness(&self) -> &[Vec<f64>] {
+        &self.d
+    }
+
     /// Runs one trial on the initial tables `r^0`; returns E (26).
     pub fn trial(&self) -> Result<f64, RunError> {
         let e = self.e;

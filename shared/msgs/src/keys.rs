@@ -47,6 +47,12 @@ impl Keys {
         Ok(format!("pliant/{}/**", chunk(fleet)?))
     }
 
+    /// The keys of every robot of a fleet at once (`pliant/<fleet>/*`): for subscriptions such as
+    /// `any_robot(f)?.all_acks()`; parse received keys with a robot's own [`Keys`].
+    pub fn any_robot(fleet: &str) -> Result<Self, KeyError> {
+        Ok(Self { prefix: format!("pliant/{}/*", chunk(fleet)?) })
+    }
+
     pub fn robot_prefix(&self) -> &str {
         &self.prefix
     }
@@ -90,9 +96,12 @@ impl Keys {
     pub fn all_motors(&self) -> String {
         format!("{}/joint/*/motor", self.prefix)
     }
-    /// `.../joint/*/log`, `.../joint/*/ack`.
+    /// `.../joint/*/log`, `.../joint/*/state`, `.../joint/*/ack`.
     pub fn all_logs(&self) -> String {
         format!("{}/joint/*/log", self.prefix)
+    }
+    pub fn all_states(&self) -> String {
+        format!("{}/joint/*/state", self.prefix)
     }
     pub fn all_acks(&self) -> String {
         format!("{}/joint/*/ack", self.prefix)
@@ -116,6 +125,7 @@ mod tests {
         assert_eq!(k.joint_of("pliant/lab/arm-1/joint/2/motor"), Some(2));
         assert_eq!(k.joint_of("pliant/lab/arm-2/joint/2/motor"), None);
         assert_eq!(Keys::fleet_wildcard("lab").unwrap(), "pliant/lab/**");
+        assert_eq!(Keys::any_robot("lab").unwrap().all_acks(), "pliant/lab/*/joint/*/ack");
     }
 
     #[test]

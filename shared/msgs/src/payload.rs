@@ -221,6 +221,9 @@ pub struct PlantLog {
     pub deadline_misses: u64,
     /// Lateness of the tick starts against the wall clock, µs: p50, p99, max (real-time clock).
     pub tick_lateness_us: [f64; 3],
+    /// Period between successive tick starts, µs: p50, p99, max (both clocks; in lockstep, the
+    /// wall time of one simulated tick).
+    pub tick_period_us: [f64; 3],
     pub blowup: Option<Blowup>,
 }
 impl Message for PlantLog {

@@ -1,0 +1,357 @@
+//! `pliant bench --fleet`: the fleet's speed figures, measured in one run beside a plain zenoh
+//! ping-pong between two processes (the floor of any per-tick exchange):
+//!
+//! - the agent path against the raw ping-pong (`pliant_fleet::pingpong`);
+//! - lockstep: one simulated 1 ms tick of a robot across its processes (plant + one agent per
+//!   joint, real OS processes and zenoh sessions on loopback), in round trips and as a real-time
+//!   factor;
+//! - real time at 1 kHz: tick-start lateness (jitter against the schedule) p50/p99/max, the loop
+//!   period, deadline misses, late commands and state messages lost over one long trial;
+//! - how many joints this machine holds at 1 kHz: 1, 2, 3... robots of the 3-joint chain at once.
+//!
+//! This process stands in for the learner: it pushes every joint's table (case 0's designed gains
+//! and initial tables, held at their last value when the trial is longer than the config), waits
+//! for the acknowledgements and the plants' liveliness, announces one trial on every robot, and
+//! collects the plant logs while counting every state message the agents publish.
+
+use anyhow::{bail, Context, Result};
+use pliant_experiment::{load, Experiment, TrialBench};
+use pliant_fleet::pingpong;
+use pliant_fleet::plant::Clock;
+use pliant_msgs::{decode, Keys, PlantLog, State, Table, TableAck, TrialStart};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+const FLEET: &str = "bench";
+
+/// What one trial on a benchmarked fleet gave.
+struct FleetTrial {
+    /// One plant log per robot.
+    plants: Vec<PlantLog>,
+    /// Announcement to the last plant log, s.
+    wall_s: f64,
+    /// State messages received, per (robot, joint) key.
+    states: HashMap<String, StateCount>,
+    joints: usize,
+    len: usize,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+struct StateCount {
+    received: u64,
+    /// Ticks skipped between consecutive state messages of a joint.
+    gaps: u64,
+    last_seq: Option<u64>,
+}
+
+impl FleetTrial {
+    fn states_lost(&self) -> u64 {
+        let expected = (self.joints * self.len) as u64;
+        let received: u64 = self.states.values().map(|c| c.received).sum();
+        expected.saturating_sub(received)
+    }
+    fn gaps(&self) -> u64 {
+        self.states.values().map(|c| c.gaps).sum()
+    }
+    fn misses(&self) -> u64 {
+        self.plants.iter().map(|p| p.deadline_misses).sum()
+    }
+    fn late(&self) -> u64 {
+        self.plants.iter().map(|p| p.late_commands).sum()
+    }
+    /// The worst robot's figure `f`.
+    fn worst(&self, f: impl Fn(&PlantLog) -> f64) -> f64 {
+        self.plants.iter().map(f).fold(0.0, f64::max)
+    }
+}
+
+/// Kills the fleet's processes when dropped.
+struct Processes(Vec<Child>);
+
+impl Drop for Processes {
+    fn drop(&mut self) {
+        for c in self.0.iter_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn hold_last(v: &[f64], len: usize) -> Vec<f64> {
+    let last = v.last().copied().unwrap_or(0.0);
+    v.iter().copied().chain(std::iter::repeat(last)).take(len).collect()
+}
+
+/// Starts `robots` copies of the robot of `config` (plant + agents) with `clock`, runs one trial
+/// of `len` ticks on all of them at once, and stops them.
+fn fleet_trial(
+    exe: &Path,
+    config: &Path,
+    e: &Experiment,
+    robots: usize,
+    clock: Clock,
+    len: usize,
+) -> Result<FleetTrial> {
+    let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let n = e.dof();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = zenoh::open(pingpong::config(Some(&endpoint), None)?).wait().map_err(err)?;
+    let clock_arg = match clock {
+        Clock::Lockstep => "lockstep",
+        Clock::Realtime => "realtime",
+    };
+    let names: Vec<String> = (0..robots).map(|r| format!("r{r}")).collect();
+    let mut procs = Processes(Vec::new());
+    for name in &names {
+        let common = |cmd: &mut Command| {
+            cmd.arg(config).args(["--fleet", FLEET, "--robot", name, "--connect", &endpoint]);
+            cmd.stdout(Stdio::null());
+        };
+        let mut plant = Command::new(exe);
+        plant.args(["plant", "--clock", clock_arg]);
+        common(&mut plant);
+        procs.0.push(plant.spawn().context("starting a plant")?);
+        for i in 0..n {
+            let mut agent = Command::new(exe);
+            agent.args(["agent", "--joint", &i.to_string()]);
+            if clock == Clock::Realtime {
+                agent.args(["--rt-priority", &pliant_fleet::supervisor::AGENT_RT_PRIORITY.to_string()]);
+            }
+            common(&mut agent);
+            procs.0.push(agent.spawn().context("starting an agent")?);
+        }
+    }
+    // Tables: case 0's designed gains and initial tables (true model), held to `len`.
+    let design = TrialBench::new(e)?;
+    let tables: Vec<Table> = (0..n)
+        .map(|i| {
+            let g = &design.gains()[i];
+            let h = |v: &[f64]| hold_last(v, len);
+            Table::new(
+                1,
+                e.grid.dt_s,
+                h(&g.r0),
+                h(&g.kp_on),
+                h(&g.kd_on),
+                h(&e.references[i].value),
+                h(&e.references[i].rate),
+                h(&design.stiffness()[i]),
+            )
+        })
+        .collect();
+    let keys: Vec<Keys> = names.iter().map(|r| Keys::new(FLEET, r)).collect::<Result<_, _>>()?;
+    let any = Keys::any_robot(FLEET)?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    // 1. Tables out until every agent acknowledges.
+    let acks = session.declare_subscriber(any.all_acks()).wait().map_err(err)?;
+    let mut acked: HashMap<(usize, usize), bool> = HashMap::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while acked.len() < robots * n {
+        if Instant::now() > deadline {
+            bail!("only {} of {} agents acknowledged their tables", acked.len(), robots * n);
+        }
+        for (r, k) in keys.iter().enumerate() {
+            for (i, t) in tables.iter().enumerate() {
+                if !acked.contains_key(&(r, i)) {
+                    runtime.block_on(pliant_fleet::bus::put(&session, &k.ff(i), t))?;
+                }
+            }
+        }
+        let until = Instant::now() + Duration::from_millis(500);
+        while let Ok(Some(s)) = acks.recv_timeout(until.saturating_duration_since(Instant::now())) {
+            let key = s.key_expr().as_str().to_string();
+            let Some(r) = keys.iter().position(|k| key.starts_with(&format!("{}/", k.robot_prefix()))) else {
+                continue;
+            };
+            let Some(i) = keys[r].joint_of(&key) else { continue };
+            if decode::<TableAck>(&s.payload().to_bytes()).is_ok_and(|a| a.checksum == tables[i].checksum) {
+                acked.insert((r, i), true);
+            }
+        }
+    }
+    // 2. Every plant alive.
+    for k in &keys {
+        let until = Instant::now() + Duration::from_secs(30);
+        loop {
+            let replies = session.liveliness().get(k.plant_alive()).wait().map_err(err)?;
+            if replies.iter().any(|r| r.result().is_ok()) {
+                break;
+            }
+            if Instant::now() > until {
+                bail!("the plant of {} did not come up", k.robot_prefix());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    // 3. Count states, announce, collect the plant logs.
+    let states: Arc<Mutex<HashMap<String, StateCount>>> = Arc::default();
+    // (Not in lockstep: a watcher is one more process woken every tick, which a learner is not.)
+    let _state_sub = if clock == Clock::Lockstep {
+        None
+    } else {
+        let states = states.clone();
+        session
+            .declare_subscriber(any.all_states())
+            .callback(move |s| {
+                let Ok(st) = decode::<State>(&s.payload().to_bytes()) else { return };
+                let mut map = states.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let c = map.entry(s.key_expr().as_str().to_string()).or_default();
+                c.received += 1;
+                if let Some(last) = c.last_seq {
+                    c.gaps += st.seq.saturating_sub(last + 1);
+                }
+                c.last_seq = Some(st.seq);
+            })
+            .wait()
+            .map(Some)
+            .map_err(err)?
+    };
+    let plant_logs = session.declare_subscriber(any.plant_log()).wait().map_err(err)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let start = TrialStart {
+        trial: 1,
+        len: len as u64,
+        dt_s: e.grid.dt_s,
+        q0_rad: e.references.iter().map(|p| p.value[0]).collect(),
+        episode: 1,
+    };
+    let t0 = Instant::now();
+    for k in &keys {
+        runtime.block_on(pliant_fleet::bus::put(&session, &k.trial(), &start))?;
+    }
+    let mut plants: Vec<Option<PlantLog>> = vec![None; robots];
+    let deadline = t0 + Duration::from_secs(30) + Duration::from_millis(5) * len as u32;
+    let mut wall_s = 0.0;
+    while plants.iter().any(Option::is_none) {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Some(s)) = plant_logs.recv_timeout(left) else {
+            bail!("plant logs missing after {:.0} s", t0.elapsed().as_secs_f64());
+        };
+        let key = s.key_expr().as_str().to_string();
+        let Some(r) = keys.iter().position(|k| key.starts_with(&format!("{}/", k.robot_prefix()))) else { continue };
+        let log: PlantLog = decode(&s.payload().to_bytes()).context("a plant log")?;
+        wall_s = t0.elapsed().as_secs_f64();
+        plants[r] = Some(log);
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    drop(procs);
+    let states = states.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+    Ok(FleetTrial { plants: plants.into_iter().flatten().collect(), wall_s, states, joints: robots * n, len })
+}
+
+fn row(what: &str, value: String, target: &str) {
+    println!("  {what:<58} {value:>22}   {target}");
+}
+
+/// The fleet figures (see the module docs). `seconds`: length of the real-time trial.
+pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
+    let exe = std::env::current_exe().context("locating the pliant binary")?;
+    let cfg = |name: &str| -> Result<(PathBuf, Experiment)> {
+        let p = configs.join(name);
+        let e = load(&p).with_context(|| format!("loading {}", p.display()))?;
+        Ok((p, e))
+    };
+    let rounds = if quick { 2_000 } else { 20_000 };
+    println!("pliant bench --fleet (real processes, zenoh peers on loopback, one run)");
+
+    println!("zenoh round trips between two processes ({rounds} each):");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = zenoh::open(pingpong::config(Some(&endpoint), None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pong = Command::new(&exe)
+        .args(["bench", "--pong", &endpoint, "--configs"])
+        .arg(configs)
+        .stdout(Stdio::null())
+        .spawn()
+        .context("starting the pong process")?;
+    let pong = Processes(vec![pong]);
+    let (raw, agent) = pingpong::ping(&session, rounds)?;
+    drop(pong);
+    drop(session);
+    let fmt3 = |p50: f64, p99: f64, max: f64| format!("{p50:.1} / {p99:.1} / {max:.0} us");
+    row("raw zenoh ping-pong, 64 B (p50 / p99 / max)", fmt3(raw.p50_us, raw.p99_us, raw.max_us), "");
+    row("agent path, Sensor -> Motor (p50 / p99 / max)", fmt3(agent.p50_us, agent.p99_us, agent.max_us), "");
+    row(
+        "ratio agent / raw (p50, p99)",
+        format!("{:.3}, {:.3}", agent.p50_us / raw.p50_us, agent.p99_us / raw.p99_us),
+        "targets <= 1.10, <= 1.25",
+    );
+
+    println!("lockstep: one simulated 1 ms tick across plant and agent processes:");
+    for name in ["exp1.toml", "exp2-3dof.toml"] {
+        let (path, e) = cfg(name)?;
+        let len = if quick { 2_000 } else { e.grid.len };
+        let t = fleet_trial(&exe, &path, &e, 1, Clock::Lockstep, len)?;
+        let p = &t.plants[0];
+        let per_tick_us = t.wall_s * 1e6 / len as f64;
+        row(
+            &format!("{} joints ({name}, {len} ticks): tick p50 / p99 / max", e.dof()),
+            fmt3(p.tick_period_us[0], p.tick_period_us[1], p.tick_period_us[2]),
+            "",
+        );
+        row(
+            &format!("{} joints: p50 tick in raw round trips; real-time factor", e.dof()),
+            format!("{:.2} RT; {:.2}x", p.tick_period_us[0] / raw.p50_us, 1e3 / per_tick_us),
+            if e.dof() == 3 { "target <= 1.5 round trips" } else { "" },
+        );
+    }
+
+    let (path, e) = cfg("exp2-3dof.toml")?;
+    let len = (seconds / e.grid.dt_s).round() as usize;
+    println!("real time at 1 kHz, {seconds:.0} s trial of the 3-joint chain (exp2-3dof.toml):");
+    let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len)?;
+    let p = &t.plants[0];
+    row(
+        "tick-start lateness p50 / p99 / max",
+        fmt3(p.tick_lateness_us[0], p.tick_lateness_us[1], p.tick_lateness_us[2]),
+        "target p99 < 200 us",
+    );
+    row("loop period p50 / p99 / max", fmt3(p.tick_period_us[0], p.tick_period_us[1], p.tick_period_us[2]), "");
+    row(
+        "deadline misses",
+        format!("{} of {len} ({:.3}%)", p.deadline_misses, 100.0 * p.deadline_misses as f64 / len as f64),
+        "target < 0.1%",
+    );
+    row(
+        "late commands (previous one held)",
+        format!("{} of {} ({:.3}%)", p.late_commands, 3 * len, 100.0 * p.late_commands as f64 / (3 * len) as f64),
+        "",
+    );
+    row(
+        "state messages lost (of joints x ticks)",
+        format!("{} of {} ({} gaps)", t.states_lost(), 3 * len, t.gaps()),
+        "target 0",
+    );
+
+    let sweep_s = if quick { 2.0 } else { 10.0 };
+    let len = (sweep_s / e.grid.dt_s).round() as usize;
+    println!("joints held at 1 kHz in real time: k robots of 3 joints at once, {sweep_s:.0} s each:");
+    let mut held = 0;
+    for robots in 1..=6 {
+        let t = fleet_trial(&exe, &path, &e, robots, Clock::Realtime, len)?;
+        let ticks = (robots * len) as f64;
+        let miss_rate = t.misses() as f64 / ticks;
+        let ok = miss_rate < 1e-3 && t.states_lost() == 0;
+        row(
+            &format!("{robots} robots, {} joints: misses, late commands, states lost", t.joints),
+            format!(
+                "{:.3}%, {:.2}%, {}",
+                100.0 * miss_rate,
+                100.0 * t.late() as f64 / (t.joints * len) as f64,
+                t.states_lost()
+            ),
+            &format!("worst lateness p99 {:.0} us", t.worst(|p| p.tick_lateness_us[1])),
+        );
+        if !ok {
+            break;
+        }
+        held = t.joints;
+    }
+    row("largest number of joints with < 0.1% misses and no state lost", format!("{held}"), "");
+    Ok(())
+}

@@ -1,0 +1,131 @@
+//! Round trips between two processes over zenoh on loopback (peer to peer, TCP):
+//!
+//! 1. a plain zenoh ping-pong of 64-byte payloads, built from the zenoh crate alone: the floor for
+//!    any per-tick exchange between processes;
+//! 2. the agents' own path: the ping side plays the plant (it pushes a table, announces a trial,
+//!    then publishes an encoded [`Sensor`] per tick and waits for the [`Motor`] reply), the pong
+//!    side runs the real joint agent ([`crate::agent::run`]): keys, decoding, the law, encoding,
+//!    the state publication and the agent's executor are all in the path.
+//!
+//! The pong side is a separate process ([`pong`]); [`ping`] measures from this one.
+
+use crate::bus::{publisher, put};
+use anyhow::{Context, Result};
+use pliant_experiment::Experiment;
+use pliant_msgs::{decode, encode, Keys, Motor, Sensor, Table, TableAck, TrialStart};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+const RAW_PING: &str = "bench/raw/ping";
+const RAW_PONG: &str = "bench/raw/pong";
+const FLEET: &str = "bench";
+const ROBOT: &str = "pingpong";
+
+/// p50, p99 and max of round trips, µs.
+#[derive(Debug, Clone, Copy)]
+pub struct RoundTrips {
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+}
+
+impl RoundTrips {
+    fn of(v: Vec<f64>) -> Self {
+        let [p50_us, p99_us, max_us] = crate::plant::percentiles(v);
+        Self { p50_us, p99_us, max_us }
+    }
+}
+
+/// A peer on loopback with multicast scouting off.
+pub fn config(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    let mut set = |k: &str, v: String| c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config {k}: {e}"));
+    set("mode", "\"peer\"".into())?;
+    set("scouting/multicast/enabled", "false".into())?;
+    set("listen/endpoints", format!("[\"{}\"]", listen.unwrap_or("tcp/127.0.0.1:0")))?;
+    if let Some(e) = connect {
+        set("connect/endpoints", format!("[\"{e}\"]"))?;
+    }
+    Ok(c)
+}
+
+/// The pong process: echoes raw payloads, and runs joint 0's agent of `e`; never returns.
+pub fn pong(endpoint: &str, e: &Experiment) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    runtime.block_on(async {
+        let session = zenoh::open(config(None, Some(endpoint))?).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let raw_pub = session.declare_publisher(RAW_PONG).express(true).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let _raw = session
+            .declare_subscriber(RAW_PING)
+            .callback(move |s| {
+                raw_pub.put(s.payload().clone()).wait().ok();
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let (_never, shutdown) = tokio::sync::watch::channel(false);
+        crate::agent::run(session, e, Keys::new(FLEET, ROBOT)?, 0, shutdown).await
+    })
+}
+
+/// Measures `rounds` raw and `rounds` agent round trips against a [`pong`] process connected to
+/// `session`. Returns (raw, agent).
+pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, RoundTrips)> {
+    let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let until_ready = |what: &str, f: &mut dyn FnMut() -> Result<bool>| -> Result<()> {
+        let until = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < until {
+            if f()? {
+                return Ok(());
+            }
+        }
+        anyhow::bail!("the pong process did not answer ({what})")
+    };
+    // (1) raw
+    let raw_pub = session.declare_publisher(RAW_PING).express(true).wait().map_err(err)?;
+    let raw_sub = session.declare_subscriber(RAW_PONG).wait().map_err(err)?;
+    let payload = vec![0u8; 64];
+    until_ready("raw", &mut || {
+        raw_pub.put(payload.clone()).wait().map_err(err)?;
+        Ok(raw_sub.recv_timeout(Duration::from_millis(100)).ok().flatten().is_some())
+    })?;
+    std::thread::sleep(Duration::from_millis(200));
+    while raw_sub.try_recv().ok().flatten().is_some() {}
+    let mut raw = Vec::with_capacity(rounds);
+    for _ in 0..rounds {
+        let t = Instant::now();
+        raw_pub.put(payload.clone()).wait().map_err(err)?;
+        raw_sub.recv().map_err(err)?;
+        raw.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+
+    // (2) the agent's path: a table and a trial of `rounds` ticks, then one reading per tick.
+    let keys = Keys::new(FLEET, ROBOT)?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let sensor = runtime.block_on(publisher(session, keys.sensor(0), false))?;
+    let motors = session.declare_subscriber(keys.motor(0)).wait().map_err(err)?;
+    let acks = session.declare_subscriber(keys.ack(0)).wait().map_err(err)?;
+    let zeros = vec![0.0; rounds];
+    let table =
+        Table::new(1, 1e-3, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
+    until_ready("table", &mut || {
+        runtime.block_on(put(session, &keys.ff(0), &table))?;
+        let ack = acks.recv_timeout(Duration::from_millis(200)).ok().flatten();
+        Ok(ack
+            .and_then(|a| decode::<TableAck>(&a.payload().to_bytes()).ok())
+            .is_some_and(|a| a.checksum == table.checksum))
+    })?;
+    let start = TrialStart { trial: 1, len: rounds as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
+    runtime.block_on(put(session, &keys.trial(), &start))?;
+    std::thread::sleep(Duration::from_millis(200));
+    let mut agent = Vec::with_capacity(rounds);
+    for seq in 0..rounds as u64 {
+        let reading = Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 1e-3 * (seq as f64 * 1e-2).sin() };
+        let t = Instant::now();
+        sensor.put(encode(&reading)).wait().map_err(err)?;
+        let m = motors.recv_timeout(Duration::from_secs(5)).map_err(err)?.context("the agent did not answer")?;
+        let m: Motor = decode(&m.payload().to_bytes()).context("the agent's command")?;
+        agent.push(t.elapsed().as_secs_f64() * 1e6);
+        anyhow::ensure!(m.seq == seq, "the agent answered tick {} to tick {seq}", m.seq);
+    }
+    Ok((RoundTrips::of(raw), RoundTrips::of(agent)))
+}
