@@ -1,8 +1,9 @@
 //! The agent against a hand-driven protocol peer (this test, with its own zenoh session): stale
-//! and malformed tables. Real agent and plant processes, real zenoh on loopback.
+//! and malformed tables, readings that overtake their announcement, resent readings and duplicate
+//! commands. Real agent and plant processes, real zenoh on loopback.
 
 use super::support::{root, write};
-use pliant_msgs::{decode, encode, JointLog, Keys, Table, TableAck, TrialStart};
+use pliant_msgs::{decode, encode, JointLog, Keys, Motor, PlantLog, Sensor, Table, TableAck, TrialStart};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 use zenoh::Wait;
@@ -86,4 +87,112 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_
     let err = String::from_utf8_lossy(&agent.wait_with_output().unwrap().stderr).into_owned();
     assert!(err.contains("rejected a payload"), "{err}");
     assert!(err.contains("running on the last valid one"), "{err}");
+}
+
+/// The announcement comes from the learner and the first reading from the plant, on different
+/// links: the reading can arrive first. The agent keeps it and answers once the trial starts;
+/// the plant, missing a command, publishes the reading again. Both sides ignore duplicates.
+#[test]
+fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_are_asked_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let cfg = write(dir.path(), "exp1.toml", &text);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let s = session(&endpoint);
+    let keys = Keys::new("race", "r0").unwrap();
+    let exe = env!("CARGO_BIN_EXE_pliant");
+    let spawn = |args: &[&str]| {
+        Command::new(exe).args(args).current_dir(root()).env("RUST_LOG", "warn").stderr(Stdio::null()).spawn().unwrap()
+    };
+    let base = ["--fleet", "race", "--robot", "r0", "--connect", &endpoint];
+    let len = 50usize;
+
+    // Agent side: this test plays learner and plant.
+    let mut agent = spawn(&[&["agent", &cfg, "--joint", "0"][..], &base[..]].concat());
+    let acks = s.declare_subscriber(keys.ack(0)).wait().unwrap();
+    let motors = s.declare_subscriber(keys.motor(0)).wait().unwrap();
+    let table = Table::new(
+        1,
+        1e-3,
+        vec![0.1; len],
+        vec![0.3; len],
+        vec![0.05; len],
+        vec![0.0; len],
+        vec![0.0; len],
+        vec![0.2; len],
+    );
+    let mut acked = false;
+    for _ in 0..100 {
+        s.put(keys.ff(0), encode(&table)).wait().unwrap();
+        if let Ok(Some(_)) = acks.recv_timeout(Duration::from_millis(200)) {
+            acked = true;
+            break;
+        }
+    }
+    assert!(acked, "no acknowledgement from the agent");
+    let reading = |seq: u64| Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 0.01 };
+    s.put(keys.sensor(0), encode(&reading(0))).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(motors.try_recv().unwrap().is_none(), "the agent answered a reading before its trial started");
+    let start = TrialStart { trial: 1, len: len as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
+    s.put(keys.trial(), encode(&start)).wait().unwrap();
+    let m = motors.recv_timeout(Duration::from_secs(5)).unwrap().expect("the kept reading was not answered");
+    let m: Motor = decode(&m.payload().to_bytes()).unwrap();
+    assert_eq!((m.trial, m.seq, m.d_rad), (1, 0, 0.2));
+    // r = r_ff + kp (qhat - q) + kd (qhat_rate - qd) with qd = 0 at the first reading.
+    assert!((m.r_rad - (0.1 + 0.3 * (0.0 - 0.01))).abs() < 1e-12, "{}", m.r_rad);
+    // A duplicate of tick 0 is ignored; tick 1 is answered.
+    s.put(keys.sensor(0), encode(&reading(0))).wait().unwrap();
+    s.put(keys.sensor(0), encode(&reading(1))).wait().unwrap();
+    let m: Motor = decode(&motors.recv_timeout(Duration::from_secs(5)).unwrap().unwrap().payload().to_bytes()).unwrap();
+    assert_eq!(m.seq, 1);
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(motors.try_recv().unwrap().is_none(), "a duplicate reading was answered");
+    let _ = agent.kill();
+    let _ = agent.wait();
+
+    // Plant side: this test plays learner and agent.
+    let mut plant = spawn(&[&["plant", &cfg][..], &base[..]].concat());
+    let sensors = s.declare_subscriber(keys.sensor(0)).wait().unwrap();
+    let plant_logs = s.declare_subscriber(keys.plant_log()).wait().unwrap();
+    let mut alive = false;
+    for _ in 0..100 {
+        if s.liveliness().get(keys.plant_alive()).wait().unwrap().iter().any(|r| r.result().is_ok()) {
+            alive = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(alive, "the plant did not come up");
+    let start = TrialStart { trial: 7, len: len as u64, dt_s: 1e-3, q0_rad: vec![0.3], episode: 7 };
+    s.put(keys.trial(), encode(&start)).wait().unwrap();
+    let next = || -> Sensor {
+        let sample = sensors.recv_timeout(Duration::from_secs(5)).unwrap().expect("no reading");
+        decode(&sample.payload().to_bytes()).unwrap()
+    };
+    let first = next();
+    assert_eq!((first.trial, first.seq), (7, 0));
+    // No command: the same reading comes again (RESEND), unchanged.
+    let again = next();
+    assert_eq!(again, first);
+    for seq in 0..len as u64 {
+        let cmd = Motor { trial: 7, seq, r_rad: 0.3, d_rad: 0.0 };
+        s.put(keys.motor(0), encode(&cmd)).wait().unwrap();
+        // A duplicate command is ignored, not taken for the next tick.
+        s.put(keys.motor(0), encode(&cmd)).wait().unwrap();
+        if seq + 1 < len as u64 {
+            let mut r = next();
+            while r.seq == seq {
+                r = next();
+            }
+            assert_eq!(r.seq, seq + 1);
+        }
+    }
+    let log = plant_logs.recv_timeout(Duration::from_secs(10)).unwrap().expect("no plant log");
+    let log: PlantLog = decode(&log.payload().to_bytes()).unwrap();
+    assert_eq!((log.trial, log.q_true_rad[0].len(), log.late_commands), (7, len, 0));
+    assert!(log.tick_period_us[0] > 0.0 && log.tick_period_us[2] >= log.tick_period_us[1]);
+    let _ = plant.kill();
+    let _ = plant.wait();
 }
