@@ -14,6 +14,13 @@ fn summary(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
+/// Files in a learner's state folder whose name contains `kind` ("-trial" or "-ident").
+fn stored_files(state: &std::path::Path, kind: &str) -> usize {
+    std::fs::read_dir(state)
+        .map(|d| d.filter(|f| f.as_ref().is_ok_and(|f| f.file_name().to_string_lossy().contains(kind))).count())
+        .unwrap_or(0)
+}
+
 /// Runs `config` in process and over a lockstep fleet and checks that E(k) agree to 1e-9.
 fn fleet_matches_in_process(name: &str, iterations: usize) {
     let dir = tempfile::tempdir().unwrap();
@@ -35,6 +42,10 @@ fn fleet_matches_in_process(name: &str, iterations: usize) {
         }
         assert_eq!(x["E_true"], y["E_true"]);
     }
+    // Identification ran over the fleet too: two hold trials and one step per joint, per case.
+    let joints = ca[0]["joints"].as_array().unwrap().len();
+    assert_eq!(stored_files(&dir.path().join("fleet.state"), "-ident"), ca.len() * (joints + 2));
+    assert_eq!(stored_files(&dir.path().join("fleet.state"), "-trial"), ca.len() * iterations);
 }
 
 #[test]
@@ -70,7 +81,7 @@ fn fleet_up_killing(
     // Generous: the whole suite runs in parallel on 2 cores.
     for _ in 0..2400 {
         std::thread::sleep(std::time::Duration::from_millis(50));
-        let n = std::fs::read_dir(&state).map(|d| d.count()).unwrap_or(0);
+        let n = stored_files(std::path::Path::new(&state), "-trial");
         if stored.contains(&n) {
             killed =
                 std::process::Command::new("pkill").args(["-KILL", "-f", pattern]).output().unwrap().status.success();

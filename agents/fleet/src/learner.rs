@@ -8,7 +8,8 @@
 //! than the one sent, is incomplete: nothing is learned from it and it is run again once every
 //! node acknowledges again.
 //!
-//! Not distributed yet (documented limitations): identification and the impact phase run on the
+//! Identification trials (open loop: hold, then a step of one joint) run over the fleet like the
+//! learning trials. Not distributed yet (a documented limitation): the impact phase runs on the
 //! learner's own copy of the simulator, built from the same config.
 
 use crate::bus::{decode_sample, put, Rejects};
@@ -162,7 +163,7 @@ impl FleetExecutor {
             len: len as u64,
             dt_s: plan.dt_s,
             q0_rad: plan.q0.to_vec(),
-            episode: plan.trial as u64,
+            episode: plan.episode,
         };
         put(&self.session, &self.keys.trial(), &start).await.map_err(fatal)?;
         // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node

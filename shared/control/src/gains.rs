@@ -79,6 +79,25 @@ pub struct JointGains {
     pub delta_nm_per_rad: f64,
 }
 
+impl JointGains {
+    /// An open-loop controller over `len` samples: no feedback (`K_on = 0`, so the command is
+    /// the table itself) and no learning gains. Identification trials run with it.
+    pub fn open_loop(len: usize) -> Self {
+        let zeros = vec![0.0; len];
+        Self {
+            r0: zeros.clone(),
+            sigma: zeros.clone(),
+            kp_on: zeros.clone(),
+            kd_on: zeros.clone(),
+            kp_off: zeros.clone(),
+            kd_off: zeros,
+            // |1 / (1 + 0)| = 1: no online contraction; (21) is meaningless without K_off.
+            checks: ConvergenceChecks { online_max: 1.0, offline_max: f64::NAN },
+            delta_nm_per_rad: 0.0,
+        }
+    }
+}
+
 /// The initial guess (11) alone: `r^0` and the deflection `x = qhat - r^0` per sample.
 pub fn initial_guess(
     joint: usize,

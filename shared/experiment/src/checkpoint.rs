@@ -6,15 +6,20 @@
 //! The tables, E(k) and roll-backs after a restart are then those the interrupted run would have
 //! had, bit for bit.
 //!
-//! File `case<c>-trial<k>.bin` (little-endian): magic `PLIANT01`, then u64 fields
-//! `tables_checksum, joints, len, clamped_ticks`, then per joint the arrays `q, qd, r, r_ff,
-//! q_true` of `len` f64 each. Written atomically (temporary file, fsync, rename).
+//! File `case<c>-trial<k>.bin` (learning) or `case<c>-ident<k>.bin` (identification),
+//! little-endian: magic `PLIANT02`, then u64 fields `tables_checksum, joints, len, clamped_ticks,
+//! late_commands, deadline_misses`, f64 fields `tick_lateness_p99_us, tick_lateness_max_us`, then
+//! per joint the arrays `q, qd, r, r_ff, q_true` of `len` f64 each. Written atomically (temporary
+//! file, fsync, rename). Files of another format (e.g. `PLIANT01`) are not replayed: the trial
+//! runs again.
 
-use crate::runner::{TrialError, TrialExecutor, TrialPlan, TrialTrace};
+use crate::runner::{TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
 use pliant_control::TrialLog;
 use std::path::{Path, PathBuf};
 
-const MAGIC: &[u8; 8] = b"PLIANT01";
+const MAGIC: &[u8; 8] = b"PLIANT02";
+/// u64 and f64 words before the arrays.
+const HEADER_WORDS: usize = 8;
 
 /// The tables' checksum: the wire checksum (FNV-1a over the little-endian bytes) of every table.
 fn tables_checksum(tables: &[Vec<f64>]) -> u64 {
@@ -43,16 +48,23 @@ impl<E: TrialExecutor> Persisting<E> {
     }
 
     fn path(&self, plan: &TrialPlan<'_>) -> PathBuf {
-        self.dir.join(format!("case{}-trial{}.bin", plan.case_index, plan.trial))
+        let kind = match plan.kind {
+            TrialKind::Learning => "trial",
+            TrialKind::Identification => "ident",
+        };
+        self.dir.join(format!("case{}-{kind}{}.bin", plan.case_index, plan.trial))
     }
 }
 
 fn encode(sum: u64, trace: &TrialTrace) -> Vec<u8> {
     let n = trace.logs.len();
     let len = trace.logs.first().map_or(0, TrialLog::len);
-    let mut out = Vec::with_capacity(40 + n * len * 40);
+    let mut out = Vec::with_capacity(8 + 8 * HEADER_WORDS + n * len * 40);
     out.extend_from_slice(MAGIC);
-    for v in [sum, n as u64, len as u64, trace.clamped_ticks] {
+    for v in [sum, n as u64, len as u64, trace.clamped_ticks, trace.late_commands, trace.deadline_misses] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in [trace.tick_lateness_p99_us, trace.tick_lateness_max_us] {
         out.extend_from_slice(&v.to_le_bytes());
     }
     for i in 0..n {
@@ -72,13 +84,22 @@ fn decode(bytes: &[u8], sum: u64) -> Option<TrialTrace> {
         return None;
     }
     let (n, len, clamped) = (word(1)? as usize, word(2)? as usize, word(3)?);
-    let data = rest.get(32..)?;
+    let (late, misses) = (word(4)?, word(5)?);
+    let (p99, max) = (f64::from_bits(word(6)?), f64::from_bits(word(7)?));
+    let data = rest.get(8 * HEADER_WORDS..)?;
     if data.len() != n * len * 5 * 8 {
         return None;
     }
     let mut floats = data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])));
     let take = |floats: &mut dyn Iterator<Item = f64>| floats.take(len).collect::<Vec<f64>>();
-    let mut trace = TrialTrace { clamped_ticks: clamped, ..TrialTrace::default() };
+    let mut trace = TrialTrace {
+        clamped_ticks: clamped,
+        late_commands: late,
+        deadline_misses: misses,
+        tick_lateness_p99_us: p99,
+        tick_lateness_max_us: max,
+        ..TrialTrace::default()
+    };
     for _ in 0..n {
         let (q, qd, r, ff, qt) =
             (take(&mut floats), take(&mut floats), take(&mut floats), take(&mut floats), take(&mut floats));
@@ -119,6 +140,10 @@ mod tests {
             feedforward: vec![vec![0.25, -0.5]],
             q_true: vec![vec![0.11, 0.19]],
             clamped_ticks: 7,
+            late_commands: 3,
+            deadline_misses: 2,
+            tick_lateness_p99_us: 41.5,
+            tick_lateness_max_us: 1234.25,
             ..TrialTrace::default()
         };
         let bytes = encode(42, &trace);
@@ -127,6 +152,8 @@ mod tests {
         assert_eq!(back.feedforward, trace.feedforward);
         assert_eq!(back.q_true, trace.q_true);
         assert_eq!(back.clamped_ticks, 7);
+        assert_eq!((back.late_commands, back.deadline_misses), (3, 2));
+        assert_eq!((back.tick_lateness_p99_us, back.tick_lateness_max_us), (41.5, 1234.25));
         assert!(decode(&bytes, 43).is_none());
         assert!(decode(&bytes[..bytes.len() - 1], 42).is_none());
         assert!(decode(b"garbage", 42).is_none());

@@ -11,7 +11,7 @@ pub mod runner;
 
 pub use runner::{
     run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult, TrialBench, TrialError,
-    TrialExecutor, TrialPlan, TrialTrace,
+    TrialExecutor, TrialKind, TrialPlan, TrialTrace,
 };
 pub mod output;
 

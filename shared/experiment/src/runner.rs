@@ -211,13 +211,25 @@ fn sim_err(stage: impl Into<String>) -> impl FnOnce(SimError) -> RunError {
     move |source| RunError::Sim { stage, source }
 }
 
-/// What one learning trial needs: the case's fixed design and this trial's tables.
+/// What a trial is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrialKind {
+    /// A learning trial of a case.
+    Learning,
+    /// An open-loop identification trial (hold, then a step of one joint's reference).
+    Identification,
+}
+
+/// What one trial needs: the case's fixed design and this trial's tables.
 #[derive(Debug, Clone, Copy)]
 pub struct TrialPlan<'a> {
     pub case: &'a str,
     pub case_index: usize,
-    /// 1-based trial number.
+    pub kind: TrialKind,
+    /// 1-based trial number (within the case and kind).
     pub trial: usize,
+    /// Seeds the sensors' noise for this trial.
+    pub episode: u64,
     /// `r_ff^k` per joint, rad.
     pub tables: &'a [Vec<f64>],
     pub gains: &'a [JointGains],
@@ -273,12 +285,12 @@ impl TrialExecutor for InProcess {
             })
             .collect();
         let len = plan.references.first().map_or(0, |r| r.len());
-        run_trial(&mut self.rig, &mut controllers, plan.q0, plan.stiffness, len, false, plan.trial as u64).map_err(
-            |err| match err {
+        run_trial(&mut self.rig, &mut controllers, plan.q0, plan.stiffness, len, false, plan.episode).map_err(|err| {
+            match err {
                 err @ SimError::Diverged { .. } => TrialError::Diverged(err),
                 other => TrialError::Fatal(other.to_string()),
-            },
-        )
+            }
+        })
     }
 }
 
@@ -358,42 +370,57 @@ fn run_trial(
     Ok(trace)
 }
 
-/// Identifies every joint (paper Section IV): `Delta_i` from the resting deflection at the start
-/// pose, then `I_i`, `beta_i` from a step of joint i's reference with the others held.
-fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
+/// Identifies every joint (paper Section IV) with open-loop trials run by `executor` (the
+/// simulator in process, the plant and agents in a fleet): `Delta_i` from the resting deflection
+/// at the start pose (two hold trials: the second with the reference corrected so the rest pose is
+/// near `q0`), then `I_i`, `beta_i` from a step of joint i's reference after a hold, the others
+/// held (one trial per joint). Trials are numbered 1, 2, then 3 + i.
+fn identify(
+    e: &Experiment,
+    case_index: usize,
+    d0: &[f64],
+    executor: &mut dyn TrialExecutor,
+) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
     let n = e.dof();
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
     let settle = (e.identification.settle_s / e.grid.dt_s).round() as usize;
     let record = (e.identification.record_s / e.grid.dt_s).round() as usize;
-    let d0v: Vec<f64> = d0.to_vec();
+    let mut run = |trial: usize, tables: Vec<Vec<f64>>| -> Result<TrialTrace, RunError> {
+        let len = tables.first().map_or(0, Vec::len);
+        let references: Vec<SampledProfile> = q0
+            .iter()
+            .map(|&q| SampledProfile { value: vec![q; len], rate: vec![0.0; len], accel: vec![0.0; len] })
+            .collect();
+        let stiffness: Vec<Vec<f64>> = d0.iter().map(|&d| vec![d; len]).collect();
+        let gains: Vec<JointGains> = (0..n).map(|_| JointGains::open_loop(len)).collect();
+        let plan = TrialPlan {
+            case: "identification",
+            case_index,
+            kind: TrialKind::Identification,
+            trial,
+            episode: u64::MAX - trial as u64,
+            tables: &tables,
+            gains: &gains,
+            references: &references,
+            stiffness: &stiffness,
+            q0: &q0,
+            dt_s: e.grid.dt_s,
+        };
+        executor.run(&plan).map_err(|err| match err {
+            TrialError::Diverged(source) => RunError::Sim { stage: format!("identification trial {trial}"), source },
+            TrialError::Fatal(message) => RunError::Trial { case: "identification".into(), trial, message },
+        })
+    };
     // Hold with r = q0, measure the rest deflection, correct r once so the rest pose is near q0.
     let mut r_hold = q0.clone();
     let mut delta = vec![0.0; n];
-    for pass in 0..2u64 {
-        rig.plant.reset(&q0).map_err(sim_err("identification"))?;
-        for s in rig.sensors.iter_mut() {
-            s.reseed(u64::MAX - pass);
-        }
-        let mut q_meas = vec![0.0; n];
-        let mut avg = vec![0.0; n];
-        let tail = (settle / 5).max(1);
-        for t in 0..settle {
-            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
-            if t == 0 {
-                for (i, s) in rig.sensors.iter_mut().enumerate() {
-                    s.reset(rig.plant.positions()[i]);
-                }
-            }
-            for i in 0..n {
-                q_meas[i] = rig.sensors[i].measure(rig.plant.positions()[i]).0;
-                if t >= settle - tail {
-                    avg[i] += q_meas[i] / tail as f64;
-                }
-            }
-        }
+    let tail = (settle / 5).max(1);
+    for pass in 0..2 {
+        let trace = run(pass + 1, r_hold.iter().map(|&r| vec![r; settle]).collect())?;
         for i in 0..n {
-            let spring = &e.chain.joints[i].spring;
-            delta[i] = holding_torque(spring, avg[i], r_hold[i], d0[i]);
+            let q = &trace.logs[i].q;
+            let avg = q[q.len().saturating_sub(tail)..].iter().sum::<f64>() / tail.min(q.len()).max(1) as f64;
+            delta[i] = holding_torque(&e.chain.joints[i].spring, avg, r_hold[i], d0[i]);
         }
         for i in 0..n {
             let spring = &e.chain.joints[i].spring;
@@ -406,24 +433,22 @@ fn identify(e: &Experiment, d0: &[f64], rig: &mut Rig) -> Result<Vec<(JointModel
     }
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
-        rig.plant.reset(&q0).map_err(sim_err("identification"))?;
-        for _ in 0..settle {
-            rig.plant.step(&r_hold, &d0v).map_err(sim_err("identification (holding)"))?;
-        }
-        let mut r_step = r_hold.clone();
-        r_step[i] += e.identification.step_rad;
-        rig.sensors[i].reseed(u64::MAX - 10 - i as u64);
-        rig.sensors[i].reset(rig.plant.positions()[i]);
-        let mut q = Vec::with_capacity(record);
-        q.push(rig.sensors[i].reset(rig.plant.positions()[i]).0);
-        for _ in 1..record {
-            rig.plant.step(&r_step, &d0v).map_err(sim_err("identification (step)"))?;
-            q.push(rig.sensors[i].measure(rig.plant.positions()[i]).0);
-        }
-        let rs = vec![r_step[i]; record];
+        let r_step = r_hold[i] + e.identification.step_rad;
+        let tables: Vec<Vec<f64>> = (0..n)
+            .map(|j| {
+                let mut t = vec![r_hold[j]; settle + record];
+                if j == i {
+                    t[settle..].fill(r_step);
+                }
+                t
+            })
+            .collect();
+        let trace = run(3 + i, tables)?;
+        let q = &trace.logs[i].q[settle..];
+        let rs = vec![r_step; record];
         let ds = vec![d0[i]; record];
         let spring = e.chain.joints[i].spring;
-        let est = fit_step_response(i, &spring, &q, &rs, &ds, e.grid.dt_s)
+        let est = fit_step_response(i, &spring, q, &rs, &ds, e.grid.dt_s)
             .map_err(|source| RunError::Control { case: "identification".into(), source })?;
         tracing::debug!(
             joint = i,
@@ -479,13 +504,15 @@ fn run_case(
 ) -> Result<CaseResult, RunError> {
     let start = Instant::now();
     let n = e.dof();
-    let mut rig = Rig::new(e, e.substeps)?;
+    let rig = Rig::new(e, e.substeps)?;
     let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
     let d0: Vec<f64> = d.iter().map(|v| v[0]).collect();
     let truth = true_models(e, &rig);
     let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
         ModelSource::True => (truth.clone(), vec![None; n]),
-        ModelSource::Identified => identify(e, &d0, &mut rig)?.into_iter().map(|(m, f)| (m, Some(f))).unzip(),
+        ModelSource::Identified => {
+            identify(e, case_index, &d0, executor)?.into_iter().map(|(m, f)| (m, Some(f))).unzip()
+        }
     };
     let r = match case.r {
         RChoice::Fixed(r) => r,
@@ -522,7 +549,9 @@ fn run_case(
         let plan = TrialPlan {
             case: &case.name,
             case_index,
+            kind: TrialKind::Learning,
             trial: k,
+            episode: k as u64,
             tables: &tables,
             gains: &gains,
             references: &e.references,
