@@ -46,6 +46,39 @@ pub fn free_port() -> Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
+/// Waits until something listens on loopback TCP `port` (read from `/proc/net/tcp`, so that
+/// nothing is bound or connected to find out) or `child` exits (its status). Where `/proc` is
+/// not readable, waits half a second instead.
+fn wait_listening(port: u16, child: &mut Child) -> Result<Option<ExitStatus>> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while std::time::Instant::now() < deadline {
+        if let Some(exit) = child.try_wait()? {
+            return Ok(Some(exit));
+        }
+        match std::fs::read_to_string("/proc/net/tcp") {
+            Ok(table) if listens(&table, port) => return Ok(None),
+            Ok(_) => std::thread::sleep(Duration::from_millis(20)),
+            Err(_) => {
+                std::thread::sleep(Duration::from_millis(500));
+                return Ok(child.try_wait()?);
+            }
+        }
+    }
+    anyhow::bail!("nothing listened on port {port} within a minute")
+}
+
+/// Whether `/proc/net/tcp` text shows a socket in LISTEN state (0A) on 127.0.0.1 or 0.0.0.0 `port`.
+fn listens(table: &str, port: u16) -> bool {
+    table.lines().skip(1).any(|line| {
+        let mut f = line.split_whitespace();
+        let (Some(_slot), Some(local), Some(_remote), Some(state)) = (f.next(), f.next(), f.next(), f.next()) else {
+            return false;
+        };
+        let Some((addr, p)) = local.split_once(':') else { return false };
+        state == "0A" && (addr == "0100007F" || addr == "00000000") && u16::from_str_radix(p, 16) == Ok(port)
+    })
+}
+
 struct Node {
     name: String,
     args: Vec<String>,
@@ -79,31 +112,55 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
             }
         });
     }
+    let common = |robot: &RobotPlan, sub: &str| -> Vec<String> {
+        vec![
+            sub.into(),
+            robot.config.display().to_string(),
+            "--fleet".into(),
+            plan.fleet.clone(),
+            "--robot".into(),
+            robot.name.clone(),
+        ]
+    };
+    let learner_args = |robot: &RobotPlan, port: u16| -> Vec<String> {
+        let mut a = common(robot, "learner");
+        a.extend(["--listen".into(), format!("tcp/127.0.0.1:{port}"), "--out".into(), robot.out.display().to_string()]);
+        a
+    };
+    // Learners first, each listening before anything else binds a port: the ports were chosen
+    // free but released, and the other nodes' own ephemeral listeners could take one of them.
+    let mut ports: Vec<u16> = plan.robots.iter().map(|r| r.port).collect();
     let mut learners: Vec<(Node, Option<ExitStatus>)> = Vec::new();
+    for (robot, port) in plan.robots.iter().zip(ports.iter_mut()) {
+        let mut node = Node::start(&plan.exe, format!("{} learner", robot.name), learner_args(robot, *port))?;
+        for attempt in 1.. {
+            match wait_listening(*port, &mut node.child)? {
+                None => break,
+                Some(exit) if attempt < 3 && exit.code().is_some() => {
+                    let taken = *port;
+                    *port = free_port()?;
+                    eprintln!(
+                        "fleet: {} exited ({exit}) before listening on port {taken}; trying port {port}",
+                        node.name
+                    );
+                    node = Node::start(&plan.exe, node.name.clone(), learner_args(robot, *port))?;
+                }
+                Some(exit) => anyhow::bail!("{} exited ({exit}) before listening on port {port}", node.name),
+            }
+        }
+        learners.push((node, None));
+    }
     let mut nodes = Vec::new();
-    for robot in &plan.robots {
-        let endpoint = format!("tcp/127.0.0.1:{}", robot.port);
-        let common = |sub: &str| -> Vec<String> {
-            vec![
-                sub.into(),
-                robot.config.display().to_string(),
-                "--fleet".into(),
-                plan.fleet.clone(),
-                "--robot".into(),
-                robot.name.clone(),
-            ]
-        };
-        let mut learner = common("learner");
-        learner.extend(["--listen".into(), endpoint.clone(), "--out".into(), robot.out.display().to_string()]);
-        learners.push((Node::start(&plan.exe, format!("{} learner", robot.name), learner)?, None));
-        let mut plant = common("plant");
+    for (robot, port) in plan.robots.iter().zip(&ports) {
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let mut plant = common(robot, "plant");
         plant.extend(["--connect".into(), endpoint.clone()]);
         if plan.clock == crate::plant::Clock::Realtime {
             plant.extend(["--clock".into(), "realtime".into()]);
         }
         nodes.push(Node::start(&plan.exe, format!("{} plant", robot.name), plant)?);
         for i in 0..robot.joints {
-            let mut a = common("agent");
+            let mut a = common(robot, "agent");
             a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
             if plan.clock == crate::plant::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
@@ -153,4 +210,23 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         let _ = node.child.wait();
     }
     Ok(learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::listens;
+
+    #[test]
+    fn reads_listening_sockets_from_proc_net_tcp() {
+        let table = "  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode
+   0: 0100007F:1F90 00000000:0000 0A 00000000:00000000 00:00000000 00000000     0        0 1 1 0 100 0 0 10 0
+   1: 0100007F:C350 0100007F:1F90 01 00000000:00000000 00:00000000 00000000     0        0 2 1 0 20 4 30 10 -1
+   2: 00000000:0016 00000000:0000 0A 00000000:00000000 00:00000000 00000000     0        0 3 1 0 100 0 0 10 0";
+        assert!(listens(table, 8080));
+        assert!(listens(table, 22));
+        // An established connection from port 50000 is not a listener.
+        assert!(!listens(table, 50000));
+        assert!(!listens(table, 8081));
+        assert!(!listens("", 8080));
+    }
 }
