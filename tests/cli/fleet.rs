@@ -185,3 +185,40 @@ fn eight_robots_learn_concurrently_in_one_fleet() {
         assert!(e[1] < e[0], "{robot}: E did not fall: {e:?}");
     }
 }
+
+#[test]
+fn fleet_status_finds_a_running_fleet_and_lists_its_nodes_and_progress() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let out = dir.path().join("fleet");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(["fleet", "up", &cfg, "--fleet", "status-test", "--out", out.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let state = dir.path().join("fleet.state");
+    let mut started = false;
+    for _ in 0..1200 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        if stored_files(&state, "-trial") >= 2 {
+            started = true;
+            break;
+        }
+    }
+    assert!(started, "the fleet did not get to its second trial");
+    // No --connect: the running fleet's endpoints are found on this machine.
+    let o = pliant(&["fleet", "status", "--fleet", "status-test"]);
+    let text = stdout(&o);
+    let _ = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let _ = child.wait();
+    assert!(o.status.success(), "{text}\n{}", stderr(&o));
+    assert!(text.contains("fleet `status-test`: 1 robots, 3 live nodes"), "{text}");
+    assert!(text.contains("robot0: live joint 0, learner, plant"), "{text}");
+    assert!(text.contains("learner: case `R=1`, trial "), "{text}");
+    // Stopped: the endpoints are gone, and status says there is no such fleet.
+    let o = pliant(&["fleet", "status", "--fleet", "status-test"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no running fleet `status-test`"), "{}", stderr(&o));
+}

@@ -67,16 +67,21 @@ pub fn agent(config: &Path, joint: usize, place: &Placement, z: &ZenohArgs) -> R
     })
 }
 
-/// Prints progress and publishes the learner's status after each trial.
+/// Prints progress and publishes the learner's status after each trial; the latest status is
+/// also answered to queries on the same key (`fleet status`).
 struct LearnerProgress {
     runtime: tokio::runtime::Handle,
     session: zenoh::Session,
     keys: Keys,
     es: std::cell::RefCell<Vec<Option<f64>>>,
+    latest: std::sync::Arc<std::sync::Mutex<Option<LearnerStatus>>>,
 }
 
 impl LearnerProgress {
     fn publish(&self, status: LearnerStatus) {
+        if let Ok(mut latest) = self.latest.lock() {
+            *latest = Some(status.clone());
+        }
         let key = self.keys.learner_status();
         if let Err(err) = self.runtime.block_on(bus::put(&self.session, &key, &status)) {
             tracing::warn!(%err, "could not publish the learner status");
@@ -136,11 +141,33 @@ pub fn learner(
             session.liveliness().declare_token(keys.learner_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok((session, exec, alive))
     })?;
+    let latest: std::sync::Arc<std::sync::Mutex<Option<LearnerStatus>>> = Default::default();
+    let _status_queryable = {
+        use zenoh::Wait;
+        let (latest, key) = (latest.clone(), keys.learner_status());
+        session
+            .declare_queryable(keys.learner_status())
+            .callback(move |query| {
+                let status = latest.lock().ok().and_then(|l| l.clone());
+                if let Some(status) = status {
+                    let reply = query
+                        .reply(&key, pliant_msgs::encode(&status))
+                        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                        .wait();
+                    if let Err(err) = reply {
+                        tracing::debug!(%err, "could not answer a status query");
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the status queryable: {e}"))?
+    };
     let progress = LearnerProgress {
         runtime: rt.handle().clone(),
         session: session.clone(),
         keys: keys.clone(),
         es: Default::default(),
+        latest,
     };
     let mut exec = pliant_experiment::Persisting::new(exec, &state)
         .with_context(|| format!("state folder {}", state.display()))?;
@@ -265,39 +292,56 @@ pub fn fleet_up(
 }
 
 pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
+    let mut z = z.clone();
+    if z.connect.is_empty() && z.config_file.is_none() {
+        // A fleet started by `fleet up` on this machine lists its endpoints.
+        z.connect = pliant_fleet::supervisor::read_endpoints(&place.fleet)
+            .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
+    }
     let rt = runtime()?;
     rt.block_on(async {
-        let session = bus::open(z).await?;
-        let wildcard = Keys::fleet_wildcard(&place.fleet)?;
-        let replies = session.liveliness().get(wildcard.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        let mut alive = Vec::new();
+        let session = bus::open(&z).await?;
+        let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
+        let any = Keys::any_robot(&place.fleet)?;
+        // Let the session meet the fleet's peers before asking.
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        let replies = session.liveliness().get(Keys::fleet_wildcard(&place.fleet)?).await.map_err(err)?;
+        let mut robots: std::collections::BTreeMap<String, (Vec<String>, Option<LearnerStatus>)> = Default::default();
+        let robot_of = |key: &str| key.split('/').nth(2).map(str::to_string);
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
-                alive.push(sample.key_expr().as_str().to_string());
+                let key = sample.key_expr().as_str();
+                if let Some(robot) = robot_of(key) {
+                    let node = key.split('/').skip(3).collect::<Vec<_>>();
+                    let node = node[..node.len().saturating_sub(1)].join(" ");
+                    robots.entry(robot).or_default().0.push(node);
+                }
             }
         }
-        alive.sort();
-        println!("fleet `{}`: {} live nodes", place.fleet, alive.len());
-        for a in &alive {
-            println!("  {a}");
-        }
-        let status = session
-            .declare_subscriber(format!("pliant/{}/*/learner/status", place.fleet))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Ok(Ok(sample)) = tokio::time::timeout(std::time::Duration::from_secs(3), status.recv_async()).await {
-            let rejects = bus::Rejects::default();
-            if let Some(s) = bus::decode_sample::<LearnerStatus>(&sample, &rejects) {
-                println!(
-                    "learner: case `{}`, trial {}, {}: E = {:?}",
-                    s.case,
-                    s.trial,
-                    s.state,
-                    s.e_rad.last().copied().flatten()
-                );
+        let rejects = bus::Rejects::default();
+        let replies =
+            session.get(any.learner_status()).timeout(std::time::Duration::from_secs(2)).await.map_err(err)?;
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                if let (Some(robot), Some(status)) =
+                    (robot_of(sample.key_expr().as_str()), bus::decode_sample::<LearnerStatus>(sample, &rejects))
+                {
+                    robots.entry(robot).or_default().1 = Some(status);
+                }
             }
-        } else {
-            println!("learner: no status within 3 s");
+        }
+        let live: usize = robots.values().map(|(n, _)| n.len()).sum();
+        println!("fleet `{}`: {} robots, {live} live nodes", place.fleet, robots.len());
+        for (robot, (mut nodes, status)) in robots {
+            nodes.sort();
+            println!("  {robot}: live {}", nodes.join(", "));
+            match status {
+                Some(s) => {
+                    let e = s.e_rad.last().copied().flatten().map_or("failed".to_string(), |e| format!("{e:.4e} rad"));
+                    println!("    learner: case `{}`, trial {} ({}), E({}) = {e}", s.case, s.trial, s.state, s.trial);
+                }
+                None => println!("    learner: no status yet"),
+            }
         }
         anyhow::Ok(())
     })

@@ -46,6 +46,54 @@ pub fn free_port() -> Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
+/// Where a running `fleet up` lists its learners' endpoints, for `fleet status` on the same
+/// machine: `$XDG_RUNTIME_DIR/pliant/<fleet>.json` (or the temporary directory), a JSON object
+/// `{"fleet": ..., "pid": ..., "endpoints": ["tcp/127.0.0.1:PORT", ...]}`. Removed at the end.
+pub fn endpoints_path(fleet: &str) -> PathBuf {
+    let base = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    base.join("pliant").join(format!("{fleet}.json"))
+}
+
+/// The endpoints of a running fleet, from [`endpoints_path`].
+pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
+    let path = endpoints_path(fleet);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("no running fleet `{fleet}` found on this machine (reading {})", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let endpoints: Vec<String> = v["endpoints"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|e| e.as_str().map(str::to_string)).collect())
+        .unwrap_or_default();
+    if endpoints.is_empty() {
+        anyhow::bail!("{}: no endpoints listed", path.display());
+    }
+    Ok(endpoints)
+}
+
+/// Removes the endpoints file when the fleet stops.
+struct EndpointsFile(PathBuf);
+
+impl EndpointsFile {
+    fn write(fleet: &str, ports: &[u16]) -> Result<Self> {
+        let path = endpoints_path(fleet);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let endpoints: Vec<String> = ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect();
+        let text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
+        let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
+        std::fs::write(&tmp, text.to_string()).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+        Ok(Self(path))
+    }
+}
+
+impl Drop for EndpointsFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// Waits until something listens on loopback TCP `port` (read from `/proc/net/tcp`, so that
 /// nothing is bound or connected to find out) or `child` exits (its status). Where `/proc` is
 /// not readable, waits half a second instead.
@@ -150,6 +198,7 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         }
         learners.push((node, None));
     }
+    let _endpoints = EndpointsFile::write(&plan.fleet, &ports)?;
     let mut nodes = Vec::new();
     for (robot, port) in plan.robots.iter().zip(&ports) {
         let endpoint = format!("tcp/127.0.0.1:{port}");
