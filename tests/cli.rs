@@ -7,6 +7,7 @@ mod cli {
     pub mod fleet;
     pub mod netns;
     pub mod protocol;
+    pub mod secure;
     pub mod simulate;
     pub mod support;
 }
