@@ -244,6 +244,20 @@ fn fleet_trial(
     Ok(FleetTrial { plants: plants.into_iter().flatten().collect(), wall_s, states, joints: robots * n, len })
 }
 
+/// CPU time stolen by the hypervisor so far, s (the `steal` column of `/proc/stat`, in USER_HZ =
+/// 100 per second); None where it is not available.
+fn steal_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let steal: f64 = cpu.split_whitespace().nth(8)?.parse().ok()?;
+    Some(steal / 100.0)
+}
+
+/// `kernel.sched_rt_runtime_us` (-1: no RT throttling).
+fn rt_runtime_us() -> Option<i64> {
+    std::fs::read_to_string("/proc/sys/kernel/sched_rt_runtime_us").ok()?.trim().parse().ok()
+}
+
 fn row(what: &str, value: String, target: &str) {
     println!("  {what:<58} {value:>22}   {target}");
 }
@@ -304,7 +318,9 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     let (path, e) = cfg("exp2-3dof.toml")?;
     let len = (seconds / e.grid.dt_s).round() as usize;
     println!("real time at 1 kHz, {seconds:.0} s trial of the 3-joint chain (exp2-3dof.toml):");
+    let steal_before = steal_s();
     let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len)?;
+    let stolen = steal_s().zip(steal_before).map(|(a, b)| a - b);
     let p = &t.plants[0];
     row(
         "tick-start lateness p50 / p99 / max",
@@ -320,6 +336,15 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     row(
         "late commands (previous one held)",
         format!("{} of {} ({:.3}%)", p.late_commands, 3 * len, 100.0 * p.late_commands as f64 / (3 * len) as f64),
+        "",
+    );
+    row(
+        "machine: CPU steal during the trial; RT throttling budget",
+        format!(
+            "{}; {}",
+            stolen.map_or("n/a".into(), |s| format!("{s:.2} s")),
+            rt_runtime_us().map_or("n/a".into(), |r| if r < 0 { "off".into() } else { format!("{r} us/s") })
+        ),
         "",
     );
     row(
