@@ -1,6 +1,7 @@
 //! One joint's agent: holds the feedforward table and gains of the current trial, runs the online
-//! law (24) on its own joint's encoder readings, publishes its state each tick, and uploads the
-//! trial's log in one message at the end. It never uses another joint's data.
+//! law (24) on its own joint's encoder readings, publishes its state each tick (when anyone
+//! subscribes to it), and uploads the trial's log in one message at the end. It never uses
+//! another joint's data.
 //!
 //! The per-tick path runs in the zenoh callback of the encoder subscription: decode the reading,
 //! compute the command, publish it (express), publish the state. No executor hop lies between a
@@ -21,6 +22,7 @@ use pliant_control::law::online_command;
 use pliant_experiment::Experiment;
 use pliant_model::{SensorConfig, VelocityFilter};
 use pliant_msgs::{encode, JointLog, Keys, Motor, Sensor, State, Table, TableAck, TrialStart};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
@@ -42,6 +44,9 @@ struct Joint {
     early: Option<Sensor>,
     motor: Publisher<'static>,
     state: Publisher<'static>,
+    /// Whether anyone subscribes to the state (zenoh's matching status): without subscribers the
+    /// state is not even encoded (zenoh would drop it anyway).
+    state_wanted: Arc<AtomicBool>,
 }
 
 impl Joint {
@@ -130,8 +135,10 @@ impl Joint {
         run.log.qd_rad_per_s.push(qd);
         run.log.r_rad.push(r);
         run.log.r_ff_rad.push(t.r_ff_rad[j]);
-        if let Err(err) = self.state.put(encode(&state)).wait() {
-            tracing::debug!(joint = self.joint, %err, "could not publish the state");
+        if self.state_wanted.load(Ordering::Relaxed) {
+            if let Err(err) = self.state.put(encode(&state)).wait() {
+                tracing::debug!(joint = self.joint, %err, "could not publish the state");
+            }
         }
         if run.log.q_rad.len() == run.start.len as usize {
             return self.running.take().map(|done| done.log);
@@ -153,6 +160,16 @@ pub async fn run(
         session.liveliness().declare_token(keys.joint_alive(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let tables = session.declare_subscriber(keys.ff(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let trials = session.declare_subscriber(keys.trial()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let state_publisher = publisher(&session, keys.state(joint), true).await?;
+    let state_wanted = Arc::new(AtomicBool::new(false));
+    let _state_matching = {
+        let wanted = state_wanted.clone();
+        state_publisher
+            .matching_listener()
+            .callback(move |m| wanted.store(m.matching(), Ordering::Relaxed))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+    };
     let state = Arc::new(Mutex::new(Joint {
         joint,
         sensors: e.sensors.clone(),
@@ -160,7 +177,8 @@ pub async fn run(
         running: None,
         early: None,
         motor: publisher(&session, keys.motor(joint), false).await?,
-        state: publisher(&session, keys.state(joint), true).await?,
+        state: state_publisher,
+        state_wanted,
     }));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<JointLog>();
     let _readings = {
