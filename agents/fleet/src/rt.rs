@@ -3,7 +3,9 @@
 //! `SCHED_FIFO`, so a tick is not delayed by ordinary processes. This needs `CAP_SYS_NICE` or an
 //! `rtprio` limit (`ulimit -r`); without them the node keeps normal scheduling and says so. The
 //! kernel's RT throttling (`kernel.sched_rt_runtime_us`, 95% by default) keeps the machine
-//! responsive.
+//! responsive. A real-time node also locks its memory (`mlockall`): its code and data are never
+//! paged out, so a rarely taken path does not stall a tick on a page fault (future allocations
+//! are locked too where the memlock limit is unlimited, e.g. as root).
 
 use thread_priority::unix::{
     set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadSchedulePolicy,
@@ -25,10 +27,33 @@ pub fn request_fifo(priority: u8) -> Result<(), String> {
     .map_err(|e| format!("{e:?}"))
 }
 
-/// [`request_fifo`] if `priority` > 0, logging the outcome (a failure is not fatal).
+/// Locks the process's current memory, and its future memory if the memlock limit is unlimited;
+/// returns whether future memory is locked.
+#[cfg(target_os = "linux")]
+pub fn lock_memory() -> Result<bool, String> {
+    use nix::sys::mman::{mlockall, MlockAllFlags};
+    use nix::sys::resource::{getrlimit, Resource, RLIM_INFINITY};
+    let unlimited = getrlimit(Resource::RLIMIT_MEMLOCK).is_ok_and(|(soft, _)| soft == RLIM_INFINITY);
+    let flags =
+        if unlimited { MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE } else { MlockAllFlags::MCL_CURRENT };
+    mlockall(flags).map(|()| unlimited).map_err(|e| e.to_string())
+}
+
+/// Not available off Linux.
+#[cfg(not(target_os = "linux"))]
+pub fn lock_memory() -> Result<bool, String> {
+    Err("memory locking is only requested on Linux".into())
+}
+
+/// [`request_fifo`] and [`lock_memory`] if `priority` > 0, logging the outcome (a failure is not
+/// fatal).
 pub fn apply(priority: u8, node: &str) {
     if priority == 0 {
         return;
+    }
+    match lock_memory() {
+        Ok(future) => tracing::info!(node, future, "memory locked"),
+        Err(err) => tracing::warn!(node, %err, "could not lock memory (mlockall): page faults may stall ticks"),
     }
     match request_fifo(priority) {
         Ok(()) => tracing::info!(node, priority, "running under SCHED_FIFO"),
