@@ -16,22 +16,48 @@ fn session(listen: &str) -> zenoh::Session {
     zenoh::open(c).wait().unwrap()
 }
 
+/// This test's side of the protocol: its own zenoh session listening on a loopback port, Experiment
+/// 1's config in a temporary folder, and real `pliant` nodes of robot `r0` connecting to it.
+struct Peer {
+    _dir: tempfile::TempDir,
+    cfg: String,
+    endpoint: String,
+    session: zenoh::Session,
+    keys: Keys,
+    fleet: &'static str,
+}
+
+impl Peer {
+    fn new(fleet: &'static str) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+        let cfg = write(dir.path(), "exp1.toml", &text);
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let session = session(&endpoint);
+        Self { _dir: dir, cfg, endpoint, session, keys: Keys::new(fleet, "r0").unwrap(), fleet }
+    }
+
+    /// `pliant <node> CONFIG <extra> --fleet F --robot r0 --connect ENDPOINT`, stderr to `err`.
+    fn spawn(&self, node: &str, extra: &[&str], err: Stdio) -> std::process::Child {
+        Command::new(env!("CARGO_BIN_EXE_pliant"))
+            .args([node, self.cfg.as_str()])
+            .args(extra)
+            .args(["--fleet", self.fleet, "--robot", "r0", "--connect", &self.endpoint])
+            .current_dir(root())
+            .env("RUST_LOG", "warn")
+            .stderr(err)
+            .spawn()
+            .unwrap()
+    }
+}
+
 #[test]
 fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_last_valid_table() {
-    let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
-    let cfg = write(dir.path(), "exp1.toml", &text);
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let s = session(&endpoint);
-    let keys = Keys::new("proto", "r0").unwrap();
-    let exe = env!("CARGO_BIN_EXE_pliant");
-    let spawn = |args: &[&str]| {
-        Command::new(exe).args(args).current_dir(root()).env("RUST_LOG", "warn").stderr(Stdio::piped()).spawn().unwrap()
-    };
-    let base = ["--fleet", "proto", "--robot", "r0", "--connect", &endpoint];
-    let mut agent = spawn(&[&["agent", &cfg, "--joint", "0"][..], &base[..]].concat());
-    let mut plant = spawn(&[&["plant", &cfg][..], &base[..]].concat());
+    let p = Peer::new("proto");
+    let (s, keys) = (&p.session, &p.keys);
+    let mut agent = p.spawn("agent", &["--joint", "0"], Stdio::piped());
+    let mut plant = p.spawn("plant", &[], Stdio::piped());
     let acks = s.declare_subscriber(keys.ack(0)).wait().unwrap();
     let logs = s.declare_subscriber(keys.log(0)).wait().unwrap();
 
@@ -94,22 +120,12 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_
 /// the plant, missing a command, publishes the reading again. Both sides ignore duplicates.
 #[test]
 fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_are_asked_again() {
-    let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
-    let cfg = write(dir.path(), "exp1.toml", &text);
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let s = session(&endpoint);
-    let keys = Keys::new("race", "r0").unwrap();
-    let exe = env!("CARGO_BIN_EXE_pliant");
-    let spawn = |args: &[&str]| {
-        Command::new(exe).args(args).current_dir(root()).env("RUST_LOG", "warn").stderr(Stdio::null()).spawn().unwrap()
-    };
-    let base = ["--fleet", "race", "--robot", "r0", "--connect", &endpoint];
+    let p = Peer::new("race");
+    let (s, keys) = (&p.session, &p.keys);
     let len = 50usize;
 
     // Agent side: this test plays learner and plant.
-    let mut agent = spawn(&[&["agent", &cfg, "--joint", "0"][..], &base[..]].concat());
+    let mut agent = p.spawn("agent", &["--joint", "0"], Stdio::null());
     let acks = s.declare_subscriber(keys.ack(0)).wait().unwrap();
     let motors = s.declare_subscriber(keys.motor(0)).wait().unwrap();
     let table = Table::new(
@@ -153,7 +169,7 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
     let _ = agent.wait();
 
     // Plant side: this test plays learner and agent.
-    let mut plant = spawn(&[&["plant", &cfg][..], &base[..]].concat());
+    let mut plant = p.spawn("plant", &[], Stdio::null());
     let sensors = s.declare_subscriber(keys.sensor(0)).wait().unwrap();
     let plant_logs = s.declare_subscriber(keys.plant_log()).wait().unwrap();
     let mut alive = false;
