@@ -42,6 +42,11 @@ fn fleet_matches_in_process(name: &str, iterations: usize) {
         }
         assert_eq!(x["E_true"], y["E_true"]);
     }
+    // The impact phase is not distributed, and the fleet's summary says so.
+    if !sa["impact"].as_array().unwrap().is_empty() {
+        assert_eq!(sa["impact_ran_on"], "in-process simulator");
+        assert_eq!(sb["impact_ran_on"], "the learner's own simulator, not the fleet");
+    }
     // Identification ran over the fleet too: two hold trials and one step per joint, per case.
     let joints = ca[0]["joints"].as_array().unwrap().len();
     assert_eq!(stored_files(&dir.path().join("fleet.state"), "-ident"), ca.len() * (joints + 2));

@@ -171,7 +171,10 @@ pub fn learner(
     };
     let mut exec = pliant_experiment::Persisting::new(exec, &state)
         .with_context(|| format!("state folder {}", state.display()))?;
-    let result = run_with(&e, &progress, &mut exec)?;
+    let mut result = run_with(&e, &progress, &mut exec)?;
+    if !result.impact.is_empty() {
+        result.impact_ran_on = "the learner's own simulator, not the fleet".into();
+    }
     let replayed = exec.replayed;
     if replayed > 0 {
         eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());

@@ -169,6 +169,9 @@ pub struct RunResult {
     pub config: String,
     pub cases: Vec<CaseResult>,
     pub impact: Vec<ImpactResult>,
+    /// Where the impact phase ran: the in-process simulator (`pliant run`, and the learner's own
+    /// copy of it in a fleet: the impact phase is not run on the fleet's plant).
+    pub impact_ran_on: String,
     pub wall_time_s: f64,
     #[serde(skip)]
     pub t_s: Vec<f64>,
@@ -201,6 +204,7 @@ pub fn run_with(
         config: e.source.display().to_string(),
         cases,
         impact,
+        impact_ran_on: "in-process simulator".into(),
         wall_time_s: start.elapsed().as_secs_f64(),
         t_s: e.grid.times(),
     })
