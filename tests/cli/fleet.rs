@@ -99,7 +99,8 @@ fn fleet_up_killing(
 
 /// Kills the node whose command line is `<which> <cfg> --fleet <fleet> ...` once learning runs,
 /// and checks that the supervisor restarted it and that E(k) is still the in-process one.
-fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) {
+/// Returns the supervisor's stderr (every node's log lines).
+fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let cfg = short_config(dir.path(), "exp1.toml", 4);
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
@@ -118,16 +119,19 @@ fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) {
     for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
         assert_eq!(e_of(x), e_of(y));
     }
+    err
 }
 
 #[test]
 fn an_agent_killed_mid_trial_is_restarted_and_the_trial_rerun() {
-    kill_node_mid_run("agent", " --joint 0", "killagent");
+    let _ = kill_node_mid_run("agent", " --joint 0", "killagent");
 }
 
 #[test]
 fn a_restarted_plant_is_waited_for_and_the_trial_rerun() {
-    kill_node_mid_run("plant", "", "killplant");
+    let err = kill_node_mid_run("plant", "", "killplant");
+    // The agent noticed (the plant's liveliness token went) and waited.
+    assert!(err.contains("the plant went away: waiting for it"), "{err}");
 }
 
 #[test]

@@ -12,6 +12,10 @@
 //! runs on its last valid table of the same length and says so (`table_trial` in its log differs
 //! from the trial), and if it has none it sits the trial out.
 //!
+//! The plant: the agent watches the plant's liveliness token. When the plant goes away the agent
+//! drops the running trial (its readings will not come) and waits, saying so; when the plant is
+//! back it says so and takes the next announcement.
+//!
 //! Ordering: the announcement comes from the learner and the first reading from the plant, on
 //! different links, so the reading can arrive first. A first reading (`seq` 0) of a trial that has
 //! not started here is kept and applied as soon as its announcement arrives.
@@ -195,6 +199,12 @@ pub async fn run(
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?
     };
+    let plant_alive = session
+        .liveliness()
+        .declare_subscriber(keys.plant_alive())
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     tracing::info!(joint, robot = keys.robot_prefix(), "agent up");
     let lock = || state.lock().unwrap_or_else(PoisonError::into_inner);
     loop {
@@ -213,6 +223,15 @@ pub async fn run(
                 let done = lock().start(start);
                 if let Some(log) = done {
                     let _ = done_tx.send(log);
+                }
+            }
+            s = plant_alive.recv_async() => {
+                let Ok(sample) = s else { return Ok(()) };
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    let dropped = lock().running.take().map(|r| r.start.trial);
+                    tracing::warn!(joint, ?dropped, "the plant went away: waiting for it");
+                } else {
+                    tracing::info!(joint, "plant is up");
                 }
             }
             Some(log) = done_rx.recv() => {
