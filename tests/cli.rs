@@ -3,6 +3,7 @@
 
 mod cli {
     pub mod bad_input;
+    pub mod bench;
     pub mod experiments;
     pub mod fleet;
     pub mod netns;

@@ -1,0 +1,27 @@
+//! `pliant bench --fleet` end to end (a smoke test: it runs and reports every figure; speeds are
+//! the benchmark's business, not a test's).
+
+use super::support::{pliant, stderr, stdout};
+
+#[test]
+fn fleet_bench_reports_every_figure() {
+    let o = pliant(&["bench", "--fleet", "--quick", "--seconds", "1"]);
+    let text = stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", stderr(&o));
+    for row in [
+        "raw zenoh ping-pong",
+        "agent path, Sensor -> Motor",
+        "ratio agent / raw",
+        "1 joints (exp1.toml, 2000 ticks): tick p50 / p99 / max",
+        "3 joints: p50 tick in raw round trips; real-time factor",
+        "tick-start lateness p50 / p99 / max",
+        "deadline misses",
+        "state messages lost (of joints x ticks)",
+        "1 robots, 3 joints: misses, late commands, states lost",
+        "largest number of joints",
+    ] {
+        assert!(text.contains(row), "missing `{row}` in:\n{text}");
+    }
+    let o = pliant(&["bench", "--fleet", "--seconds", "0"]);
+    assert!(!o.status.success() && stderr(&o).contains("--seconds must be a positive number"), "{}", stderr(&o));
+}
