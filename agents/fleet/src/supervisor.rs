@@ -254,7 +254,9 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    for node in nodes.iter_mut() {
+    // Agents before their plant (each robot's agents follow its plant in `nodes`): an agent that
+    // outlived its plant would report it gone.
+    for node in nodes.iter_mut().rev() {
         let _ = node.child.kill();
         let _ = node.child.wait();
     }
