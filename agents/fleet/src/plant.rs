@@ -25,9 +25,9 @@
 use crate::bus::{decode_sample, publisher, put, Rejects};
 use anyhow::Result;
 use pliant_experiment::Experiment;
-use pliant_model::{Encoder, Spring};
+use pliant_model::Encoder;
 use pliant_msgs::{encode, Blowup, Keys, Motor, PlantLog, Sensor, TrialStart};
-use pliant_sim::{build_plant, DeflectionLimiter, Plant, SimError};
+use pliant_sim::{build_limited_plant, Plant, SimError};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
@@ -273,9 +273,7 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let n = e.dof();
-    let bare = build_plant(&e.chain, e.grid.dt_s, e.substeps)?;
-    let limits = e.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
-    let plant: Box<dyn Plant> = Box::new(DeflectionLimiter::new(bare, limits)?);
+    let plant = build_limited_plant(&e.chain, e.grid.dt_s, e.substeps)?;
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
         sensors.push(publisher(&session, keys.sensor(i), false).await?);

@@ -7,7 +7,7 @@ use pliant_control::law::{JointController, OnlineLaw, PiiController};
 use pliant_control::session::{plateaued, LearningSession, RollbackEvent, TrialDecision};
 use pliant_control::{metrics, next_table, ControlError, JointModel, TrialLog};
 use pliant_model::{JointSensor, SampledProfile, Spring};
-use pliant_sim::{build_plant, DeflectionLimiter, Plant, SimError};
+use pliant_sim::{build_limited_plant, Plant, SimError};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -306,10 +306,7 @@ struct Rig {
 
 impl Rig {
     fn new(e: &Experiment, substeps: usize) -> Result<Self, RunError> {
-        let bare = build_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
-        let limits = e.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
-        let plant: Box<dyn Plant> =
-            Box::new(DeflectionLimiter::new(bare, limits).map_err(sim_err("building the plant"))?);
+        let plant = build_limited_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
         let sensors = (0..e.dof()).map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s)).collect();
         Ok(Self { plant, sensors })
     }

@@ -23,7 +23,7 @@ pub mod plant;
 
 pub use chain::{ChainParams, JointParams, LinkParams, MAX_LINKS};
 pub use contact::Wall;
-pub use limits::DeflectionLimiter;
+pub use limits::{build_limited_plant, DeflectionLimiter};
 pub use plant::{build_plant, Plant};
 
 /// Errors of the simulator. Joints are numbered from 0; times are seconds of simulated time.

@@ -5,7 +5,17 @@
 //! position before it reaches the actuator, so no controller (an integrator winding up against an
 //! obstacle, say) can drive a spring past its mechanical range. Clamped ticks are counted.
 
-use crate::{Plant, SimError, Wall};
+use crate::{ChainParams, Plant, SimError, Wall};
+use pliant_model::Spring;
+
+/// The simulated robot as its drivers run it: the chain of `params` ([`crate::build_plant`])
+/// behind a [`DeflectionLimiter`] at each joint spring's range. The in-process runner and the
+/// fleet's plant node both build their plant here.
+pub fn build_limited_plant(params: &ChainParams, period_s: f64, substeps: usize) -> Result<Box<dyn Plant>, SimError> {
+    let bare = crate::build_plant(params, period_s, substeps)?;
+    let limits = params.joints.iter().map(|j| j.spring.max_deflection()).collect();
+    Ok(Box::new(DeflectionLimiter::new(bare, limits)?))
+}
 
 /// Clamps motor references so that `|q - r| <= max_deflection` per joint.
 #[derive(Debug)]
