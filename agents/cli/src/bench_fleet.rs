@@ -15,10 +15,11 @@
 //! collects the plant logs while counting every state message the agents publish.
 
 use anyhow::{bail, Context, Result};
-use pliant_experiment::{load, Experiment, TrialBench};
+use pliant_experiment::{hold_last, load, Experiment, TrialBench};
+use pliant_fleet::learner::{deliver_tables, wait_alive};
 use pliant_fleet::pingpong;
 use pliant_fleet::plant::Clock;
-use pliant_msgs::{decode, Keys, PlantLog, State, Table, TableAck, TrialStart};
+use pliant_msgs::{decode, Keys, PlantLog, State, Table, TrialStart};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -81,11 +82,6 @@ impl Drop for Processes {
     }
 }
 
-fn hold_last(v: &[f64], len: usize) -> Vec<f64> {
-    let last = v.last().copied().unwrap_or(0.0);
-    v.iter().copied().chain(std::iter::repeat(last)).take(len).collect()
-}
-
 /// Starts `robots` copies of the robot of `config` (plant + agents) with `clock`, runs one trial
 /// of `len` ticks on all of them at once, and stops them.
 fn fleet_trial(
@@ -131,7 +127,7 @@ fn fleet_trial(
     let tables: Vec<Table> = (0..n)
         .map(|i| {
             let g = &design.gains()[i];
-            let h = |v: &[f64]| hold_last(v, len);
+            let h = |v: &[f64]| hold_last(&v[..v.len().min(len)], len.saturating_sub(v.len()));
             Table::new(
                 1,
                 e.grid.dt_s,
@@ -147,46 +143,14 @@ fn fleet_trial(
     let keys: Vec<Keys> = names.iter().map(|r| Keys::new(FLEET, r)).collect::<Result<_, _>>()?;
     let any = Keys::any_robot(FLEET)?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    // 1. Tables out until every agent acknowledges.
-    let acks = session.declare_subscriber(any.all_acks()).wait().map_err(err)?;
-    let mut acked: HashMap<(usize, usize), bool> = HashMap::new();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while acked.len() < robots * n {
-        if Instant::now() > deadline {
-            bail!("only {} of {} agents acknowledged their tables", acked.len(), robots * n);
-        }
-        for (r, k) in keys.iter().enumerate() {
-            for (i, t) in tables.iter().enumerate() {
-                if !acked.contains_key(&(r, i)) {
-                    runtime.block_on(pliant_fleet::bus::put(&session, &k.ff(i), t))?;
-                }
-            }
-        }
-        let until = Instant::now() + Duration::from_millis(500);
-        while let Ok(Some(s)) = acks.recv_timeout(until.saturating_duration_since(Instant::now())) {
-            let key = s.key_expr().as_str().to_string();
-            let Some(r) = keys.iter().position(|k| key.starts_with(&format!("{}/", k.robot_prefix()))) else {
-                continue;
-            };
-            let Some(i) = keys[r].joint_of(&key) else { continue };
-            if decode::<TableAck>(&s.payload().to_bytes()).is_ok_and(|a| a.checksum == tables[i].checksum) {
-                acked.insert((r, i), true);
-            }
-        }
-    }
-    // 2. Every plant alive.
+    // 1. Tables out until every agent acknowledges; 2. every plant alive (the learner's steps).
+    let rejects = pliant_fleet::bus::Rejects::default();
     for k in &keys {
-        let until = Instant::now() + Duration::from_secs(30);
-        loop {
-            let replies = session.liveliness().get(k.plant_alive()).wait().map_err(err)?;
-            if replies.iter().any(|r| r.result().is_ok()) {
-                break;
-            }
-            if Instant::now() > until {
-                bail!("the plant of {} did not come up", k.robot_prefix());
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
+        let acks = session.declare_subscriber(k.all_acks()).wait().map_err(err)?;
+        runtime.block_on(deliver_tables(&session, k, &acks, &tables, &rejects))?;
+    }
+    for k in &keys {
+        runtime.block_on(wait_alive(&session, &k.plant_alive(), Duration::from_secs(30)))?;
     }
     // 3. Count states, announce, collect the plant logs.
     let states: Arc<Mutex<HashMap<String, StateCount>>> = Arc::default();

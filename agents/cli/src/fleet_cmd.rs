@@ -310,14 +310,14 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
         let replies = session.liveliness().get(Keys::fleet_wildcard(&place.fleet)?).await.map_err(err)?;
         let mut robots: std::collections::BTreeMap<String, (Vec<String>, Option<LearnerStatus>)> = Default::default();
-        let robot_of = |key: &str| key.split('/').nth(2).map(str::to_string);
+        let robot_of = |key: &str| Keys::split_robot(key).map(|(robot, _)| robot.to_string());
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
                 let key = sample.key_expr().as_str();
-                if let Some(robot) = robot_of(key) {
-                    let node = key.split('/').skip(3).collect::<Vec<_>>();
-                    let node = node[..node.len().saturating_sub(1)].join(" ");
-                    robots.entry(robot).or_default().0.push(node);
+                if let Some((robot, rest)) = Keys::split_robot(key) {
+                    // `joint/2/alive` -> "joint 2", `plant/alive` -> "plant".
+                    let node = rest.strip_suffix("/alive").unwrap_or(rest).replace('/', " ");
+                    robots.entry(robot.to_string()).or_default().0.push(node);
                 }
             }
         }

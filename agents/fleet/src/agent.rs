@@ -124,26 +124,26 @@ impl Joint {
         if let Err(err) = self.motor.put(encode(&motor)).wait() {
             tracing::warn!(joint = self.joint, %err, "could not publish a command");
         }
-        let state = State {
-            trial: m.trial,
-            seq: m.seq,
-            t_s: m.t_s,
-            q_rad: m.q_rad,
-            qd_rad_per_s: qd,
-            r_rad: r,
-            d_rad: t.d_rad[j],
-            e_rad: t.qhat_rad[j] - m.q_rad,
-            e_rate_rad_per_s: t.qhat_rate_rad_per_s[j] - qd,
-        };
-        run.log.q_rad.push(m.q_rad);
-        run.log.qd_rad_per_s.push(qd);
-        run.log.r_rad.push(r);
-        run.log.r_ff_rad.push(t.r_ff_rad[j]);
         if self.state_wanted.load(Ordering::Relaxed) {
+            let state = State {
+                trial: m.trial,
+                seq: m.seq,
+                t_s: m.t_s,
+                q_rad: m.q_rad,
+                qd_rad_per_s: qd,
+                r_rad: r,
+                d_rad: t.d_rad[j],
+                e_rad: t.qhat_rad[j] - m.q_rad,
+                e_rate_rad_per_s: t.qhat_rate_rad_per_s[j] - qd,
+            };
             if let Err(err) = self.state.put(encode(&state)).wait() {
                 tracing::debug!(joint = self.joint, %err, "could not publish the state");
             }
         }
+        run.log.q_rad.push(m.q_rad);
+        run.log.qd_rad_per_s.push(qd);
+        run.log.r_rad.push(r);
+        run.log.r_ff_rad.push(t.r_ff_rad[j]);
         if run.log.q_rad.len() == run.start.len as usize {
             return self.running.take().map(|done| done.log);
         }

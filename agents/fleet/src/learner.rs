@@ -24,11 +24,70 @@ use zenoh::sample::Sample;
 use zenoh::Session;
 
 /// How often unacknowledged tables are pushed again.
-const REPUSH: Duration = Duration::from_secs(1);
+pub const REPUSH: Duration = Duration::from_secs(1);
 /// How long to wait for every node to acknowledge before giving up.
-const ACK_TIMEOUT: Duration = Duration::from_secs(60);
+pub const ACK_TIMEOUT: Duration = Duration::from_secs(60);
 /// Re-runs of an incomplete trial before the run stops.
 const MAX_RERUNS: usize = 5;
+
+/// Publishes joint i's table `tables[i]` on its `ff` key, again every [`REPUSH`], until every
+/// agent has acknowledged that table (trial and checksum) on `acks` (a subscription to
+/// `keys.all_acks()`); fails after [`ACK_TIMEOUT`] naming the joints that did not answer.
+pub async fn deliver_tables(
+    session: &Session,
+    keys: &Keys,
+    acks: &Subscriber<FifoChannelHandler<Sample>>,
+    tables: &[Table],
+    rejects: &Rejects,
+) -> anyhow::Result<()> {
+    let n = tables.len();
+    let mut acked = vec![false; n];
+    let deadline = Instant::now() + ACK_TIMEOUT;
+    while acked.iter().any(|a| !a) {
+        if Instant::now() > deadline {
+            let missing: Vec<usize> = (0..n).filter(|i| !acked[*i]).collect();
+            anyhow::bail!("agents {missing:?} did not acknowledge their tables within {ACK_TIMEOUT:?}");
+        }
+        for i in (0..n).filter(|i| !acked[*i]) {
+            put(session, &keys.ff(i), &tables[i]).await?;
+        }
+        let until = Instant::now() + REPUSH;
+        while acked.iter().any(|a| !a) {
+            let left = until.saturating_duration_since(Instant::now());
+            let Ok(Ok(sample)) = tokio::time::timeout(left, acks.recv_async()).await else {
+                break;
+            };
+            let Some(i) = keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else {
+                continue;
+            };
+            if let Some(a) = decode_sample::<TableAck>(&sample, rejects) {
+                if a.trial == tables[i].trial && a.checksum == tables[i].checksum {
+                    acked[i] = true;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Waits until a liveliness token on `key` is alive (asking every 200 ms); fails after `timeout`.
+pub async fn wait_alive(session: &Session, key: &str, timeout: Duration) -> anyhow::Result<()> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let replies = session.liveliness().get(key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut alive = false;
+        while let Ok(reply) = replies.recv_async().await {
+            alive |= reply.result().is_ok();
+        }
+        if alive {
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!("`{key}` did not come up within {timeout:?}");
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
 
 /// Trials over zenoh (see the module docs).
 pub struct FleetExecutor {
@@ -108,55 +167,13 @@ impl FleetExecutor {
         let fatal = |e: anyhow::Error| TrialError::Fatal(e.to_string());
         self.drain();
         // 1. Tables out, until every agent acknowledges this trial's table.
-        let mut acked = vec![false; n];
-        let deadline = Instant::now() + ACK_TIMEOUT;
-        while acked.iter().any(|a| !a) {
-            if Instant::now() > deadline {
-                let missing: Vec<usize> = (0..n).filter(|i| !acked[*i]).collect();
-                return Err(TrialError::Fatal(format!(
-                    "agents {missing:?} did not acknowledge their tables within {ACK_TIMEOUT:?}"
-                )));
-            }
-            for i in (0..n).filter(|i| !acked[*i]) {
-                put(&self.session, &self.keys.ff(i), &tables[i]).await.map_err(fatal)?;
-            }
-            let until = Instant::now() + REPUSH;
-            while acked.iter().any(|a| !a) {
-                let left = until.saturating_duration_since(Instant::now());
-                let Ok(Ok(sample)) = tokio::time::timeout(left, self.acks.recv_async()).await else {
-                    break;
-                };
-                let Some(i) = self.keys.joint_of(sample.key_expr().as_str()).filter(|i| *i < n) else {
-                    continue;
-                };
-                if let Some(a) = decode_sample::<TableAck>(&sample, &self.rejects) {
-                    if a.trial == tables[i].trial && a.checksum == tables[i].checksum {
-                        acked[i] = true;
-                    }
-                }
-            }
-        }
+        deliver_tables(&self.session, &self.keys, &self.acks, tables, &self.rejects)
+            .await
+            .map_err(|e| TrialError::Fatal(format!("{e:#}")))?;
         // 2. Wait for the plant to be alive (it may be starting, or restarting), then go.
-        let deadline = Instant::now() + ACK_TIMEOUT;
-        loop {
-            let replies = self
-                .session
-                .liveliness()
-                .get(self.keys.plant_alive())
-                .await
-                .map_err(|e| TrialError::Fatal(e.to_string()))?;
-            let mut alive = false;
-            while let Ok(reply) = replies.recv_async().await {
-                alive |= reply.result().is_ok();
-            }
-            if alive {
-                break;
-            }
-            if Instant::now() > deadline {
-                return Err(TrialError::Fatal(format!("the plant did not come up within {ACK_TIMEOUT:?}")));
-            }
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        }
+        wait_alive(&self.session, &self.keys.plant_alive(), ACK_TIMEOUT)
+            .await
+            .map_err(|e| TrialError::Fatal(format!("the plant: {e:#}")))?;
         let len = plan.references.first().map_or(0, |r| r.len());
         let start = TrialStart {
             trial: plan.trial as u64,

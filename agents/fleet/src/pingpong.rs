@@ -9,10 +9,10 @@
 //!
 //! The pong side is a separate process ([`pong`]); [`ping`] measures from this one.
 
-use crate::bus::{publisher, put};
+use crate::bus::{publisher, put, Rejects};
 use anyhow::{Context, Result};
 use pliant_experiment::Experiment;
-use pliant_msgs::{decode, encode, Keys, Motor, Sensor, Table, TableAck, TrialStart};
+use pliant_msgs::{decode, encode, Keys, Motor, Sensor, Table, TrialStart};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -107,13 +107,13 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
     let zeros = vec![0.0; rounds];
     let table =
         Table::new(1, 1e-3, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
-    until_ready("table", &mut || {
-        runtime.block_on(put(session, &keys.ff(0), &table))?;
-        let ack = acks.recv_timeout(Duration::from_millis(200)).ok().flatten();
-        Ok(ack
-            .and_then(|a| decode::<TableAck>(&a.payload().to_bytes()).ok())
-            .is_some_and(|a| a.checksum == table.checksum))
-    })?;
+    runtime.block_on(crate::learner::deliver_tables(
+        session,
+        &keys,
+        &acks,
+        std::slice::from_ref(&table),
+        &Rejects::default(),
+    ))?;
     let start = TrialStart { trial: 1, len: rounds as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
     runtime.block_on(put(session, &keys.trial(), &start))?;
     std::thread::sleep(Duration::from_millis(200));

@@ -10,8 +10,8 @@ pub use config::{load, ConfigError, Experiment};
 pub mod runner;
 
 pub use runner::{
-    run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult, TrialBench, TrialError,
-    TrialExecutor, TrialKind, TrialPlan, TrialTrace,
+    hold_last, run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult, TrialBench,
+    TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace,
 };
 pub mod output;
 

@@ -683,8 +683,9 @@ fn run_case(
     Ok(result)
 }
 
-/// `v` followed by `extra` copies of its last value.
-fn hold_last(v: &[f64], extra: usize) -> Vec<f64> {
+/// `v` followed by `extra` copies of its last value (0 for an empty `v`): a table, gain or input
+/// held at its final value past the end of the trial.
+pub fn hold_last(v: &[f64], extra: usize) -> Vec<f64> {
     let mut out = v.to_vec();
     out.extend(std::iter::repeat_n(v.last().copied().unwrap_or(0.0), extra));
     out

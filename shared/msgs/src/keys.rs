@@ -107,6 +107,14 @@ impl Keys {
         format!("{}/joint/*/ack", self.prefix)
     }
 
+    /// `(robot, rest)` of a key `pliant/<fleet>/<robot>/<rest>` of any fleet, e.g.
+    /// `("arm-1", "joint/2/alive")`.
+    pub fn split_robot(key: &str) -> Option<(&str, &str)> {
+        let mut parts = key.strip_prefix("pliant/")?.splitn(3, '/');
+        let (_fleet, robot, rest) = (parts.next()?, parts.next()?, parts.next()?);
+        Some((robot, rest))
+    }
+
     /// The joint index in a `.../joint/<i>/...` key of this robot.
     pub fn joint_of(&self, key: &str) -> Option<usize> {
         let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/joint/")?;
@@ -124,6 +132,8 @@ mod tests {
         assert_eq!(k.motor(2), "pliant/lab/arm-1/joint/2/motor");
         assert_eq!(k.joint_of("pliant/lab/arm-1/joint/2/motor"), Some(2));
         assert_eq!(k.joint_of("pliant/lab/arm-2/joint/2/motor"), None);
+        assert_eq!(Keys::split_robot("pliant/lab/arm-1/joint/2/alive"), Some(("arm-1", "joint/2/alive")));
+        assert_eq!(Keys::split_robot("other/lab/arm-1/x"), None);
         assert_eq!(Keys::fleet_wildcard("lab").unwrap(), "pliant/lab/**");
         assert_eq!(Keys::any_robot("lab").unwrap().all_acks(), "pliant/lab/*/joint/*/ack");
     }
