@@ -28,24 +28,55 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
     // Lower R converges faster: fewer trials to halve E.
     let halving: Vec<usize> = es.iter().map(|e| first_below(e, 0.5)).collect();
     assert!(halving[0] < halving[1] && halving[1] < halving[2], "trials to halve E for R = 1, 3, 5: {halving:?}");
-    // delta falls as R grows (Proposition 2), and is reported per joint.
-    let deltas: Vec<f64> = cases.iter().map(|c| c["delta_nm_per_rad"].as_f64().unwrap()).collect();
-    assert!(deltas[0] > deltas[1] && deltas[1] > deltas[2], "{deltas:?}");
+    // delta falls as R grows (Proposition 2), in both definitions, and is reported per joint;
+    // the loaded worst case is never below the paper's unloaded figure.
+    for key in ["delta_nm_per_rad", "delta_loaded_max_nm_per_rad"] {
+        let deltas: Vec<f64> = cases.iter().map(|c| c[key].as_f64().unwrap()).collect();
+        assert!(deltas[0] > deltas[1] && deltas[1] > deltas[2], "{key}: {deltas:?}");
+    }
     for c in cases {
+        assert!(c["delta_loaded_max_nm_per_rad"].as_f64().unwrap() >= c["delta_nm_per_rad"].as_f64().unwrap());
         assert_eq!(c["delta_per_joint_nm_per_rad"].as_array().unwrap().len(), 1);
+        assert_eq!(c["delta_loaded_max_per_joint_nm_per_rad"].as_array().unwrap().len(), 1);
         assert_eq!(c["rms_feedback"].as_array().unwrap().len(), 100);
         assert!(c["converged"].is_boolean() && c["rolled_back"].is_array());
     }
 
-    // Impact phase: once against the bar, PII presses harder than any learned controller (its
-    // integrators wind up; the learned ones keep their soft feedforward); among the learned ones
-    // the force while the trajectory runs into the bar falls as R grows.
+    // The PII baseline is tuned by the documented procedure and reported with its E, gains and
+    // delta; the procedure either meets its factor or says it did not and keeps the lowest E.
+    let tuning = &s["pii"];
+    let target = tuning["target_e_rad"].as_f64().unwrap();
+    assert_eq!(tuning["tracking_factor"], 1.5);
+    let tuned_e = tuning["tuned"]["E"].as_f64().unwrap();
+    let sweep_min =
+        tuning["sweep"].as_array().unwrap().iter().filter_map(|p| p[1].as_f64()).fold(f64::INFINITY, f64::min);
+    if tuning["met"].as_bool().unwrap() {
+        assert!(tuned_e <= target, "tuned E {tuned_e} above the target {target}");
+    } else {
+        assert!(
+            sweep_min > target && tuned_e == sweep_min,
+            "tuned E {tuned_e}, sweep min {sweep_min}, target {target}"
+        );
+    }
+    assert!(tuned_e < tuning["paper"]["E"].as_f64().unwrap(), "tuning did not improve on the paper's gains");
+    assert!(tuning["tuned"]["gains"]["kp"].as_f64().unwrap() > 2.0);
+    assert!(
+        tuning["tuned"]["delta_nm_per_rad"].as_f64().unwrap() > 10.0 * cases[0]["delta_nm_per_rad"].as_f64().unwrap()
+    );
+
+    // Impact phase: once against the bar, the tuned PII presses harder than any learned
+    // controller at the impact and after it (high gain, integrators wound up; the learned ones
+    // keep their soft feedforward); among the learned ones the force while the trajectory runs
+    // into the bar falls as R grows. The paper's gains run too, for comparison.
     let impact = s["impact"].as_array().unwrap();
-    assert_eq!(impact.len(), 4);
-    let pii = impact.iter().find(|i| i["controller"].as_str().unwrap().starts_with("PII")).unwrap();
+    assert_eq!(impact.len(), 5);
+    let named =
+        |n: &str| impact.iter().find(|i| i["controller"] == n).unwrap_or_else(|| panic!("no `{n}` in {impact:?}"));
+    let pii = named("PII (28), tuned");
+    named("PII (28), paper gains");
     let learned: Vec<&serde_json::Value> = impact.iter().filter(|i| i["R"].is_number()).collect();
     for l in &learned {
-        for key in ["hold_peak_force_n", "hold_mean_force_n"] {
+        for key in ["peak_force_n", "hold_peak_force_n", "hold_mean_force_n"] {
             assert!(
                 pii[key].as_f64().unwrap() > l[key].as_f64().unwrap(),
                 "{key}: PII {} vs {} {}",
@@ -115,6 +146,11 @@ fn experiment_3_reduces_e_by_90_percent_for_each_d() {
     // Stiffer co-contraction means more closed-loop stiffness change at the same R.
     let deltas: Vec<f64> = cases.iter().map(|c| c["delta_nm_per_rad"].as_f64().unwrap()).collect();
     assert!(deltas[0] < deltas[2], "{deltas:?}");
+    // Gravity loads the spring along the trajectory: the loaded worst case exceeds the paper's
+    // unloaded figure, most at the softest setting (the qbmove stiffens with deflection).
+    let loaded: Vec<f64> = cases.iter().map(|c| c["delta_loaded_max_nm_per_rad"].as_f64().unwrap()).collect();
+    assert!(loaded[0] > 1.2 * deltas[0], "d = 0: loaded {} vs unloaded {}", loaded[0], deltas[0]);
+    assert!(loaded.iter().zip(&deltas).all(|(l, u)| l >= u), "{loaded:?} vs {deltas:?}");
 }
 
 #[test]

@@ -37,7 +37,7 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
     let mut step_3link_us = f64::NAN;
     for name in ["exp1.toml", "exp2-3dof.toml"] {
         let e = cfg(name)?;
-        let mut plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, e.substeps)?;
+        let mut plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, pliant_sim::Integration::fixed(1))?;
         let n = e.dof();
         let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
         let d: Vec<f64> = e.cases[0].stiffness.iter().map(|p| p.value[0]).collect();

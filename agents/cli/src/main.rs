@@ -37,6 +37,18 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Regenerate the paper's figures: runs Experiments 1, 2 (1, 2, 3 joints) and 3 from their
+    /// configs and writes Figures 3-6 and the Experiment 2 and 3 figures as PNGs.
+    ///
+    /// Example: pliant figures (writes docs/figures/*.png, as shown in the README)
+    Figures {
+        /// Folder holding exp1.toml, exp2-1dof.toml, exp2-2dof.toml, exp2-3dof.toml, exp3.toml.
+        #[arg(long, default_value = "configs")]
+        configs: PathBuf,
+        /// Where the PNGs go.
+        #[arg(long, default_value = "docs/figures")]
+        out: PathBuf,
+    },
     /// Validate configs without running anything.
     Check {
         /// One or more experiment configs.
@@ -55,6 +67,10 @@ enum Command {
         /// Output CSV: t_s,q_0..q_{N-1},qd_0..qd_{N-1}.
         #[arg(long)]
         out: PathBuf,
+        /// Replay r as given: no deflection limiter (by default each r_i is clamped to
+        /// q_i +- the spring's max_deflection_rad, as `pliant run` does).
+        #[arg(long)]
+        no_limiter: bool,
     },
     /// The simulated plant node of one robot, over zenoh.
     Plant {
@@ -180,6 +196,7 @@ fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run { config, out, quiet } => run_command(config, out, quiet),
+        Command::Figures { configs, out } => figures_command(&configs, &out),
         Command::Check { configs } => {
             for c in &configs {
                 if fleet_cmd::is_fleet_file(c) {
@@ -198,10 +215,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Simulate { robot, inputs, out } => {
+        Command::Simulate { robot, inputs, out, no_limiter } => {
             let r = replay::load_robot(&robot)?;
             let i = replay::load_inputs(&inputs, r.chain.joints.len())?;
-            let csv = replay::replay(&r, &i)
+            let limiter = if no_limiter { replay::Limiter::Off } else { replay::Limiter::On };
+            let csv = replay::replay(&r, &i, limiter)
                 .with_context(|| format!("replaying {} on {}", inputs.display(), robot.display()))?;
             pliant_report::write_file_atomic(&out, csv.as_bytes())?;
             println!("wrote {} ({} rows)", out.display(), csv.lines().count() - 1);
@@ -270,10 +288,11 @@ impl Progress for Bars {
         if let Ok(mut c) = self.current.lock() {
             if let Some(bar) = c.take() {
                 bar.finish_with_message(format!(
-                    "E {:.3e} -> {:.3e} rad, delta {:.4} N·m/rad, {:?}{}",
+                    "E {:.3e} -> {:.3e} rad, delta {:.4} (loaded max {:.4}) N·m/rad, {:?}{}",
                     r.e.first().copied().unwrap_or(f64::NAN),
                     r.e.last().copied().unwrap_or(f64::NAN),
                     r.delta_nm_per_rad,
+                    r.delta_loaded_max_nm_per_rad,
                     r.stop_reason,
                     if r.rolled_back.is_empty() {
                         String::new()
@@ -292,6 +311,28 @@ impl Progress for Bars {
 struct Plain;
 impl Progress for Plain {}
 
+fn figures_command(configs: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    let run_one = |name: &str| -> Result<pliant_experiment::RunResult> {
+        let path = configs.join(name);
+        let e = load(&path)?;
+        eprintln!("running {} ...", path.display());
+        run(&e, &Plain).with_context(|| format!("running {}", path.display()))
+    };
+    let exp1 = run_one("exp1.toml")?;
+    let exp2 = ["exp2-1dof.toml", "exp2-2dof.toml", "exp2-3dof.toml"]
+        .iter()
+        .map(|n| run_one(n))
+        .collect::<Result<Vec<_>>>()?;
+    let exp3 = run_one("exp3.toml")?;
+    let runs = pliant_experiment::figures::PaperRuns { exp1: &exp1, exp2: &exp2, exp3: &exp3 };
+    let written = pliant_experiment::figures::paper_figures(&runs, out)
+        .with_context(|| format!("writing the figures to {}", out.display()))?;
+    for name in &written {
+        println!("wrote {}", out.join(name).display());
+    }
+    Ok(())
+}
+
 fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()> {
     let experiment = load(&config)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&experiment.name));
@@ -302,16 +343,33 @@ fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()>
     println!("{}: {} cases in {:.2} s", experiment.name, result.cases.len(), result.wall_time_s);
     for c in &result.cases {
         println!(
-            "  {:<10} R = {:<7.4} delta = {:.4} N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.1}% lower)  rms feedback {:.2e} -> {:.2e} rad",
+            "  {:<10} R = {:<7.4} delta = {:.4} (loaded max {:.4}) N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.1}% lower)  rms feedback {:.2e} -> {:.2e} rad",
             c.name,
             c.r,
             c.delta_nm_per_rad,
+            c.delta_loaded_max_nm_per_rad,
             c.e[0],
             c.iterations,
             c.e[c.iterations - 1],
             100.0 * (1.0 - c.e[c.iterations - 1] / c.e[0]),
             c.rms_feedback[0],
             c.rms_feedback[c.iterations - 1],
+        );
+    }
+    if let Some(p) = &result.pii {
+        for (what, run) in [("tuned", &p.tuned), ("paper gains", &p.paper)] {
+            println!(
+                "  PII (28), {what:<11} gains ({:.3}, {:.3}, {:.3}) = paper x {:.3}: E = {:.3e} rad on the free trajectory, rms feedback {:.2e} rad, delta = {:.3} (loaded max {:.3}) N·m/rad",
+                run.gains.kp, run.gains.ki, run.gains.kii, run.scale, run.e_rad, run.rms_feedback_rad, run.delta_nm_per_rad, run.delta_loaded_max_nm_per_rad
+            );
+        }
+        println!(
+            "  PII tuning target: E <= {} x {:.3e} rad (best learned, {}) = {:.3e} rad: {}",
+            p.tracking_factor,
+            p.reference_e_rad,
+            p.reference_case,
+            p.target_e_rad,
+            if p.met { "met" } else { "not met (the lowest E any scale reached is used)" }
         );
     }
     for i in &result.impact {

@@ -273,7 +273,7 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let n = e.dof();
-    let plant = build_limited_plant(&e.chain, e.grid.dt_s, e.substeps)?;
+    let plant = build_limited_plant(&e.chain, e.grid.dt_s, e.integration)?;
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
         sensors.push(publisher(&session, keys.sensor(i), false).await?);

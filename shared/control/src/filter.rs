@@ -66,7 +66,7 @@ pub fn filtfilt(filter: &Biquad, x: &[f64], pad: usize) -> Vec<f64> {
     ext
 }
 
-/// Zero-phase Butterworth low-pass with cutoff `cutoff_hz`, padding three time constants
+/// Zero-phase Butterworth low-pass with cutoff `cutoff_hz`, padding three periods of the cutoff
 /// (`3 / (cutoff dt)` samples, at least 9) at each end.
 pub fn zero_phase_lowpass(x: &[f64], cutoff_hz: f64, dt_s: f64) -> Vec<f64> {
     let f = Biquad::butterworth_lowpass(cutoff_hz, dt_s);

@@ -5,7 +5,7 @@
 //! 3. online gains (18)-(19): `K_on = B^T S / R = (sigma / (I R)) [S21, S22]`;
 //! 4. offline gains (22)-(23): `K_doff = (1 + eps) I / sigma`, `K_poff = |K_pon| / |K_don| K_doff`;
 //! 5. the checks (16) `|1 / (1 + K_on B)| < 1` and (21) `|1 - K_off B| < 1`, and Lemma 1's bound
-//!    on the change of closed-loop stiffness `delta = max_t sigma |K_pon|` (N·m/rad).
+//!    on the change of closed-loop stiffness, in the two forms of [`Delta`] (N·m/rad).
 
 use crate::riccati::{self, Coefficients, Weights};
 use crate::{ControlError, JointModel};
@@ -60,6 +60,70 @@ impl ConvergenceChecks {
     }
 }
 
+/// Which stiffness Lemma 1's bound (9)-(10) `delta = max_t sigma |K_pon(t)|` is taken with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeltaDefinition {
+    /// As the paper reports it: the actuator's stiffness at zero deflection for the trial's
+    /// `d(t)`, `max_t sigma(0, d(t)) |K_pon(t)|`. Equal for every load at the same `d`.
+    Unloaded,
+    /// The worst case along the trajectory, with the stiffness of the deflection the
+    /// feedforward holds: `max_t sigma(qhat(t) - r^0(t), d(t)) |K_pon(t)|` (>= `Unloaded`, as
+    /// the qbmove stiffens with deflection). The default for a delta budget: it bounds the
+    /// stiffness change at every point of the trial.
+    #[default]
+    LoadedMax,
+}
+
+impl DeltaDefinition {
+    /// The name used in configs and summaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Unloaded => "unloaded",
+            Self::LoadedMax => "loaded_max",
+        }
+    }
+}
+
+/// Lemma 1's bound on the closed-loop stiffness change, N·m/rad, in both definitions.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Delta {
+    /// [`DeltaDefinition::Unloaded`].
+    pub unloaded_nm_per_rad: f64,
+    /// [`DeltaDefinition::LoadedMax`].
+    pub loaded_max_nm_per_rad: f64,
+}
+
+impl Delta {
+    /// The value of `definition`.
+    pub fn get(&self, definition: DeltaDefinition) -> f64 {
+        match definition {
+            DeltaDefinition::Unloaded => self.unloaded_nm_per_rad,
+            DeltaDefinition::LoadedMax => self.loaded_max_nm_per_rad,
+        }
+    }
+
+    /// The larger of two bounds, per definition (joints of one robot: `max_i`).
+    pub fn max(self, other: Delta) -> Delta {
+        Delta {
+            unloaded_nm_per_rad: self.unloaded_nm_per_rad.max(other.unloaded_nm_per_rad),
+            loaded_max_nm_per_rad: self.loaded_max_nm_per_rad.max(other.loaded_max_nm_per_rad),
+        }
+    }
+
+    /// Both definitions for a proportional gain `kp(t)` (rad/rad) on a joint of stiffness
+    /// `sigma_loaded(t)` (N·m/rad at the held deflection) and `sigma_unloaded(t)` (at zero).
+    pub fn along(kp: &[f64], sigma_loaded: &[f64], sigma_unloaded: &[f64]) -> Delta {
+        let mut delta = Delta::default();
+        for j in 0..kp.len() {
+            let k = kp[j].abs();
+            delta.loaded_max_nm_per_rad = delta.loaded_max_nm_per_rad.max(sigma_loaded[j] * k);
+            delta.unloaded_nm_per_rad = delta.unloaded_nm_per_rad.max(sigma_unloaded[j] * k);
+        }
+        delta
+    }
+}
+
 /// One joint's designed controller, sampled on the control grid.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointGains {
@@ -67,6 +131,8 @@ pub struct JointGains {
     pub r0: Vec<f64>,
     /// Linearised stiffness `sigma(qhat - r^0, d)`, N·m/rad.
     pub sigma: Vec<f64>,
+    /// The stiffness at zero deflection, `sigma(0, d)`, N·m/rad.
+    pub sigma_unloaded: Vec<f64>,
     /// Online gains (18): position (rad/rad) and velocity (rad·s/rad) parts.
     pub kp_on: Vec<f64>,
     pub kd_on: Vec<f64>,
@@ -75,8 +141,8 @@ pub struct JointGains {
     pub kd_off: Vec<f64>,
     /// Conditions (16) and (21).
     pub checks: ConvergenceChecks,
-    /// Lemma 1: `max_t sigma |K_pon|`, N·m/rad.
-    pub delta_nm_per_rad: f64,
+    /// Lemma 1's bound, both definitions.
+    pub delta: Delta,
 }
 
 impl JointGains {
@@ -87,13 +153,14 @@ impl JointGains {
         Self {
             r0: zeros.clone(),
             sigma: zeros.clone(),
+            sigma_unloaded: zeros.clone(),
             kp_on: zeros.clone(),
             kd_on: zeros.clone(),
             kp_off: zeros.clone(),
             kd_off: zeros,
             // |1 / (1 + 0)| = 1: no online contraction; (21) is meaningless without K_off.
             checks: ConvergenceChecks { online_max: 1.0, offline_max: f64::NAN },
-            delta_nm_per_rad: 0.0,
+            delta: Delta::default(),
         }
     }
 }
@@ -146,12 +213,12 @@ pub fn design_joint(
     settings.validate()?;
     let (r0, x) = initial_guess(joint, model, qhat, d, dt)?;
     let sigma: Vec<f64> = x.iter().zip(d).map(|(&x, &d)| model.spring.stiffness(x, d)).collect();
+    let sigma_unloaded: Vec<f64> = d.iter().map(|&d| model.spring.stiffness(0.0, d)).collect();
     let (kp_on, kd_on) = online_gains(joint, model, &sigma, dt, settings)?;
     let n = sigma.len();
     let mut kp_off = Vec::with_capacity(n);
     let mut kd_off = Vec::with_capacity(n);
     let mut checks = ConvergenceChecks { online_max: 0.0, offline_max: 0.0 };
-    let mut delta = 0.0_f64;
     for j in 0..n {
         let b = sigma[j] / model.inertia_kg_m2;
         let kd = (1.0 + settings.eps) * model.inertia_kg_m2 / sigma[j];
@@ -160,9 +227,9 @@ pub fn design_joint(
         kd_off.push(kd);
         checks.online_max = checks.online_max.max((1.0 / (1.0 + kd_on[j] * b)).abs());
         checks.offline_max = checks.offline_max.max((1.0 - kd * b).abs());
-        delta = delta.max(sigma[j] * kp_on[j].abs());
     }
-    Ok(JointGains { r0, sigma, kp_on, kd_on, kp_off, kd_off, checks, delta_nm_per_rad: delta })
+    let delta = Delta::along(&kp_on, &sigma, &sigma_unloaded);
+    Ok(JointGains { r0, sigma, sigma_unloaded, kp_on, kd_on, kp_off, kd_off, checks, delta })
 }
 
 /// `K_on(t)` of (18) from a backward sweep of (19).
@@ -183,7 +250,7 @@ fn online_gains(
     Ok((kp, kd))
 }
 
-/// Lemma 1's `delta` for one joint at a given `R` (N·m/rad).
+/// Lemma 1's bound for one joint at a given `R` (N·m/rad), both definitions.
 pub fn joint_delta(
     joint: usize,
     model: &JointModel,
@@ -191,35 +258,42 @@ pub fn joint_delta(
     d: &[f64],
     dt: f64,
     settings: &GainSettings,
-) -> Result<f64, ControlError> {
-    Ok(design_joint(joint, model, qhat, d, dt, settings)?.delta_nm_per_rad)
+) -> Result<Delta, ControlError> {
+    Ok(design_joint(joint, model, qhat, d, dt, settings)?.delta)
 }
 
-/// The smallest `R` whose `delta` (the maximum over all given joints) is within `budget`
-/// (N·m/rad). `delta` falls monotonically as `R` grows (Proposition 2), so this bisects on
-/// `log R` over `[1e-6, 1e6]` to a relative tolerance of 1e-6. Returns `(R, delta)`.
-pub fn smallest_r_for_delta<F>(budget: f64, mut delta_at: F) -> Result<(f64, f64), ControlError>
+/// The smallest `R` whose delta of `definition` (the maximum over all joints, as `delta_at(R)`
+/// returns it) is within `budget` (N·m/rad). Either definition falls monotonically as `R` grows
+/// (Proposition 2: `|K_pon|` shrinks at every `t`, the stiffnesses do not depend on `R`), so this
+/// bisects on `log R` over `[1e-6, 1e6]` to a relative tolerance of 1e-6. Returns `(R, delta)`,
+/// `delta` in `definition`.
+pub fn smallest_r_for_delta<F>(
+    budget: f64,
+    definition: DeltaDefinition,
+    mut delta_at: F,
+) -> Result<(f64, Delta), ControlError>
 where
-    F: FnMut(f64) -> Result<f64, ControlError>,
+    F: FnMut(f64) -> Result<Delta, ControlError>,
 {
+    let mut delta_at = |r: f64| delta_at(r).map(|d| (d.get(definition), d));
     if !(budget.is_finite() && budget > 0.0) {
         return Err(ControlError::InvalidSetting { field: "delta_budget_nm_per_rad", value: budget, expected: "> 0" });
     }
     let (r_min, r_max) = (1e-6_f64, 1e6_f64);
     let at_min = delta_at(r_min)?;
-    if at_min <= budget {
-        return Ok((r_min, at_min));
+    if at_min.0 <= budget {
+        return Ok((r_min, at_min.1));
     }
     let at_max = delta_at(r_max)?;
-    if at_max > budget {
-        return Err(ControlError::BudgetUnreachable { budget, r_min, r_max, delta_at_max: at_max });
+    if at_max.0 > budget {
+        return Err(ControlError::BudgetUnreachable { budget, r_min, r_max, delta_at_max: at_max.0 });
     }
     let (mut lo, mut hi) = (r_min.ln(), r_max.ln());
-    let mut best = (r_max, at_max);
+    let mut best = (r_max, at_max.1);
     while hi - lo > 1e-6 {
         let mid = 0.5 * (lo + hi);
-        let delta = delta_at(mid.exp())?;
-        if delta <= budget {
+        let (value, delta) = delta_at(mid.exp())?;
+        if value <= budget {
             hi = mid;
             best = (mid.exp(), delta);
         } else {
@@ -280,14 +354,69 @@ pub(crate) mod tests {
     fn delta_falls_as_r_grows_and_budget_inverts_it() {
         let (model, qhat, d, grid) = exp1();
         let delta = |r: f64| joint_delta(0, &model, &qhat, &d, grid.dt_s, &GainSettings { r, ..Default::default() });
-        let d1 = delta(1.0).unwrap();
-        let d3 = delta(3.0).unwrap();
-        let d5 = delta(5.0).unwrap();
-        assert!(d1 > d3 && d3 > d5, "{d1} {d3} {d5}");
-        let (r, got) = smallest_r_for_delta(d3, delta).unwrap();
-        assert_relative_eq!(r, 3.0, max_relative = 1e-4);
-        assert!(got <= d3);
-        assert!(matches!(smallest_r_for_delta(-1.0, delta), Err(ControlError::InvalidSetting { .. })));
+        for def in [DeltaDefinition::Unloaded, DeltaDefinition::LoadedMax] {
+            let d1 = delta(1.0).unwrap().get(def);
+            let d3 = delta(3.0).unwrap().get(def);
+            let d5 = delta(5.0).unwrap().get(def);
+            assert!(d1 > d3 && d3 > d5, "{def:?}: {d1} {d3} {d5}");
+            let (r, got) = smallest_r_for_delta(d3, def, delta).unwrap();
+            assert_relative_eq!(r, 3.0, max_relative = 1e-4);
+            assert!(got.get(def) <= d3);
+            assert!(matches!(smallest_r_for_delta(-1.0, def, delta), Err(ControlError::InvalidSetting { .. })));
+        }
+    }
+
+    #[test]
+    fn both_deltas_match_a_hand_computation_on_a_link_held_against_gravity() {
+        // A link held at rest against gravity: Delta = m g l_c cos(q0) = 0.3 * 9.81 * 0.075 * cos(0.3).
+        let holding = 0.3 * 9.81 * 0.075 * 0.3_f64.cos();
+        let model = JointModel {
+            inertia_kg_m2: 2.35e-3,
+            damping_nms_per_rad: 0.01,
+            holding_torque_nm: holding,
+            spring: SpringModel::default(),
+        };
+        let grid = Grid::new(10.0, 1e-3);
+        let qhat = Profile::Constant(0.3).sample(&grid);
+        let settings = GainSettings { r: 3.0, ..Default::default() };
+        for d in [0.0, 0.17, 0.44] {
+            let g = design_joint(0, &model, &qhat, &vec![d; grid.len], grid.dt_s, &settings).unwrap();
+            // Eq. 25 by hand: the held deflection solves -tau(x, d) = Delta (bisection), then sigma.
+            let (a, k, m) = (6.7328_f64, 0.0222, 0.5);
+            let tau = |x: f64| 2.0 * k * (a * d).cosh() * (a * x).sinh() + m * x;
+            let (mut lo, mut hi) = (-1.0, 0.0);
+            for _ in 0..200 {
+                let mid = 0.5 * (lo + hi);
+                if tau(mid) > -holding {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            let x = 0.5 * (lo + hi);
+            let sigma_loaded = 2.0 * a * k * (a * d).cosh() * (a * x).cosh() + m;
+            let sigma_unloaded = 2.0 * a * k * (a * d).cosh() + m;
+            // Away from t_f the gain is the algebraic Riccati solution's, K_pon = sigma s12 / (I R).
+            let s = riccati::algebraic(
+                Coefficients {
+                    a: sigma_loaded / model.inertia_kg_m2,
+                    b: model.damping_nms_per_rad / model.inertia_kg_m2,
+                    c: sigma_loaded / model.inertia_kg_m2,
+                },
+                Weights { q1: 1.0, q2: 0.01, r: 3.0 },
+            );
+            let kp = sigma_loaded * s.s12 / (model.inertia_kg_m2 * 3.0);
+            assert_relative_eq!(g.kp_on[0], kp, max_relative = 1e-8);
+            // The maximum over t includes the finite-horizon transient before t_f, where |K_pon|
+            // rises above the steady state before it falls to 0 at t_f; sigma is constant here.
+            let max_kp = g.kp_on.iter().fold(0.0_f64, |m, k| m.max(k.abs()));
+            assert!(max_kp >= kp);
+            assert_relative_eq!(g.delta.loaded_max_nm_per_rad, sigma_loaded * max_kp, max_relative = 1e-12);
+            assert_relative_eq!(g.delta.unloaded_nm_per_rad, sigma_unloaded * max_kp, max_relative = 1e-12);
+            // Gravity loads the spring: the loaded figure is the larger, by sigma(x) / sigma(0)
+            // (1.53, 1.43, 1.07 at d = 0, 0.17, 0.44: the stiffer the softer the effect).
+            assert!(g.delta.loaded_max_nm_per_rad > 1.05 * g.delta.unloaded_nm_per_rad, "d = {d}: {:?}", g.delta);
+        }
     }
 
     #[test]

@@ -51,32 +51,55 @@ impl JointController for OnlineLaw<'_> {
     }
 }
 
+/// Gains of the PII controller (28), `r = kp xi + integral(ki xi + integral(kii xi))`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PiiGains {
+    /// Proportional, rad/rad.
+    pub kp: f64,
+    /// First integral, 1/s.
+    pub ki: f64,
+    /// Second integral, 1/s².
+    pub kii: f64,
+}
+
+impl PiiGains {
+    /// The gains (28) as the paper writes them: 2, 2, 0.3.
+    pub const PAPER: PiiGains = PiiGains { kp: 2.0, ki: 2.0, kii: 0.3 };
+
+    /// All three gains times `scale` (the shape of (28) kept).
+    pub fn scaled(self, scale: f64) -> PiiGains {
+        PiiGains { kp: self.kp * scale, ki: self.ki * scale, kii: self.kii * scale }
+    }
+}
+
 /// The PII controller (28) with forward-Euler integrators at the control period.
 #[derive(Debug, Clone)]
 pub struct PiiController<'a> {
     qhat: &'a SampledProfile,
     dt_s: f64,
-    /// Gains of (28): proportional, first and second integral.
-    pub kp: f64,
-    pub ki: f64,
-    pub kii: f64,
+    pub gains: PiiGains,
     inner: f64,
     outer: f64,
 }
 
 impl<'a> PiiController<'a> {
+    /// A PII with `gains`, integrators at zero.
+    pub fn new(qhat: &'a SampledProfile, dt_s: f64, gains: PiiGains) -> Self {
+        Self { qhat, dt_s, gains, inner: 0.0, outer: 0.0 }
+    }
+
     /// The paper's gains (2, 2, 0.3).
     pub fn paper(qhat: &'a SampledProfile, dt_s: f64) -> Self {
-        Self { qhat, dt_s, kp: 2.0, ki: 2.0, kii: 0.3, inner: 0.0, outer: 0.0 }
+        Self::new(qhat, dt_s, PiiGains::PAPER)
     }
 }
 
 impl JointController for PiiController<'_> {
     fn command(&mut self, j: usize, q: f64, _qd: f64) -> f64 {
         let xi = self.qhat.value[j] - q;
-        self.inner += self.kii * xi * self.dt_s;
-        self.outer += (self.ki * xi + self.inner) * self.dt_s;
-        self.kp * xi + self.outer
+        self.inner += self.gains.kii * xi * self.dt_s;
+        self.outer += (self.gains.ki * xi + self.inner) * self.dt_s;
+        self.gains.kp * xi + self.outer
     }
 
     fn feedforward(&self, _j: usize) -> f64 {

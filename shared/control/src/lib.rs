@@ -26,7 +26,9 @@ pub mod metrics;
 pub mod riccati;
 pub mod session;
 
-pub use gains::{design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains};
+pub use gains::{
+    design_joint, smallest_r_for_delta, ConvergenceChecks, Delta, DeltaDefinition, GainSettings, JointGains,
+};
 pub use joint::JointModel;
 pub use law::{OnlineLaw, PiiController};
 pub use learning::{next_table, LearningSettings, QFilter, TrialLog};

@@ -4,8 +4,8 @@
 //! **Divergence guard** (project choice, SPEC §2): after trial `k`, if `E(k)` is non-finite, or
 //! `E(k) > growth_factor * E_best` and `E(k) > E(k - window)`, the run is taken to diverge: the
 //! tables go back to those that gave `E_best`, the learning gain scale is multiplied by
-//! `gain_reduction`, and a [`RollbackEvent`] is recorded. After `max_rollbacks` roll-backs the run
-//! stops as diverged.
+//! `gain_reduction`, and a [`RollbackEvent`] is recorded. Once `max_rollbacks` roll-backs have
+//! been made, the next divergence stops the run as diverged.
 
 use serde::{Deserialize, Serialize};
 
@@ -267,7 +267,7 @@ mod tests {
     #[test]
     fn guard_rolls_back_to_best_tables_and_lowers_gain() {
         let mut s = session(100);
-        // E falls for three trials (best at trial 3 with table 2.0), then grows for six.
+        // E falls for three trials (best at trial 3 with table 2.0), then grows for five.
         let es = [0.1, 0.05, 0.02, 0.025, 0.03, 0.035, 0.04, 0.045];
         let mut last = TrialDecision::Continue;
         for (i, &e) in es.iter().enumerate() {

@@ -3,9 +3,9 @@
 //! error names the file and the field (or the CSV line) and says what is expected; nothing runs
 //! before a config validates.
 
-use pliant_control::{GainSettings, GuardSettings, LearningSettings, QFilter, StopRule};
+use pliant_control::{DeltaDefinition, GainSettings, GuardSettings, LearningSettings, QFilter, StopRule};
 use pliant_model::{CubicSpline, Grid, Profile, SampledProfile, SensorConfig, Spring, SpringModel};
-use pliant_sim::{ChainParams, JointParams, LinkParams, Wall};
+use pliant_sim::{ChainParams, Integration, JointParams, LinkParams, Wall};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -71,9 +71,14 @@ pub struct TimingSpec {
     pub period_s: f64,
     /// Trial duration, s; the trial covers `[0, duration_s)`.
     pub duration_s: f64,
-    /// RK4 steps per control period (default 1).
+    /// RK4 substeps per control period, at least (default 1).
     #[serde(default = "one")]
     pub substeps: usize,
+    /// Add substeps, period by period, where the integrator's stability bound asks for them
+    /// (default true; `pliant_sim::plant::rate_bound` documents the bound). `false` keeps
+    /// exactly `substeps`.
+    #[serde(default = "yes")]
+    pub stability_bound: bool,
 }
 
 /// The plane of motion.
@@ -163,6 +168,10 @@ pub struct ControllerSpec {
     pub r: Option<f64>,
     /// Ask for a closed-loop stiffness change budget (N·m/rad) instead of an R.
     pub delta_budget_nm_per_rad: Option<f64>,
+    /// Which delta the budget bounds: `loaded_max` (default: the worst case along the
+    /// trajectory) or `unloaded` (the paper's figure, at zero deflection).
+    #[serde(default)]
+    pub delta_definition: DeltaDefinition,
     #[serde(default = "default_q")]
     pub q: [f64; 2],
     #[serde(default = "default_eps")]
@@ -277,6 +286,8 @@ pub struct CaseSpec {
     pub name: Option<String>,
     pub r: Option<f64>,
     pub delta_budget_nm_per_rad: Option<f64>,
+    /// As `[controller] delta_definition`; default that of `[controller]`.
+    pub delta_definition: Option<DeltaDefinition>,
     pub stiffness: Option<Vec<ProfileSpec>>,
 }
 
@@ -293,12 +304,21 @@ pub struct ImpactSpec {
     pub stiffness_n_per_m1_5: f64,
     #[serde(default)]
     pub damping_s_per_m: f64,
-    /// RK4 substeps per control period during the impact trials.
+    /// RK4 substeps per control period during the impact trials, at least (more where the
+    /// stability bound asks for them, as `[timing] stability_bound` says).
     #[serde(default = "default_impact_substeps")]
     pub substeps: usize,
-    /// Also run the PII controller (28).
+    /// Also run the PII controller (28), with gains tuned to track comparably (below).
     #[serde(default = "yes")]
     pub pii: bool,
+    /// The PII's gains are the paper's (2, 2, 0.3) times the smallest scale whose tracking error
+    /// E on the free trajectory is at most this factor times the best learned case's E (default
+    /// 1.5; see the README's "PII tuning").
+    #[serde(default = "default_pii_factor")]
+    pub pii_tracking_factor: f64,
+    /// Also run the PII with the paper's gains as written, for comparison (default false).
+    #[serde(default)]
+    pub pii_paper_gains: bool,
     /// After the trial, hold the final reference (and each controller's final feedforward and
     /// gains) this long against the bar, s: shows how hard each controller keeps pressing.
     #[serde(default)]
@@ -307,6 +327,9 @@ pub struct ImpactSpec {
 
 fn default_impact_substeps() -> usize {
     10
+}
+fn default_pii_factor() -> f64 {
+    1.5
 }
 
 /// The whole file.
@@ -332,8 +355,11 @@ pub struct ExperimentSpec {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RChoice {
     Fixed(f64),
-    /// The smallest R with delta <= budget (N·m/rad).
-    Budget(f64),
+    /// The smallest R whose delta of `definition` is within `nm_per_rad`.
+    Budget {
+        nm_per_rad: f64,
+        definition: DeltaDefinition,
+    },
 }
 
 /// One validated case.
@@ -349,12 +375,22 @@ pub struct Case {
 #[derive(Debug, Clone)]
 pub struct Impact {
     pub wall: Wall,
-    pub substeps: usize,
-    pub pii: bool,
+    pub integration: Integration,
+    /// The PII baseline, when asked for.
+    pub pii: Option<PiiPlan>,
     /// Samples of the hold phase after the trial.
     pub hold_len: usize,
     /// The first sample at which the reference itself reaches the bar.
     pub nominal_contact: usize,
+}
+
+/// The PII baseline of the impact phase.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PiiPlan {
+    /// Tracking factor of the tuning procedure (> 1).
+    pub tracking_factor: f64,
+    /// Also run the paper's gains as written.
+    pub paper_gains: bool,
 }
 
 /// A validated experiment: everything the runner needs.
@@ -364,7 +400,7 @@ pub struct Experiment {
     pub description: String,
     pub source: PathBuf,
     pub grid: Grid,
-    pub substeps: usize,
+    pub integration: Integration,
     pub chain: ChainParams,
     pub sensors: SensorConfig,
     pub references: Vec<SampledProfile>,
@@ -543,9 +579,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     if duration < 10.0 * period {
         return Err(cx.err("timing.duration_s", format!("{duration} s is shorter than 10 control periods")));
     }
-    if spec.timing.substeps == 0 {
-        return Err(cx.err("timing.substeps", "must be at least 1"));
+    if spec.timing.substeps == 0 || spec.timing.substeps > pliant_sim::MAX_SUBSTEPS {
+        return Err(cx.err("timing.substeps", format!("must be 1 to {}", pliant_sim::MAX_SUBSTEPS)));
     }
+    let integration = |min_substeps| Integration { min_substeps, stability_bound: spec.timing.stability_bound };
     let grid = Grid::new(duration, period);
 
     // Robot.
@@ -592,15 +629,22 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     if !(c.eps > 0.0 && c.eps < 1.0) {
         return Err(cx.err("controller.eps", format!("must lie in (0, 1), got {}", c.eps)));
     }
-    let r_choice = |field: &str, r: Option<f64>, budget: Option<f64>| -> Result<Option<RChoice>, ConfigError> {
+    let r_choice = |field: &str,
+                    r: Option<f64>,
+                    budget: Option<f64>,
+                    definition: DeltaDefinition|
+     -> Result<Option<RChoice>, ConfigError> {
         match (r, budget) {
             (Some(_), Some(_)) => Err(cx.err(field, "give either `r` or `delta_budget_nm_per_rad`, not both")),
             (Some(r), None) => Ok(Some(RChoice::Fixed(cx.positive(&format!("{field}.r"), r)?))),
-            (None, Some(b)) => Ok(Some(RChoice::Budget(cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?))),
+            (None, Some(b)) => Ok(Some(RChoice::Budget {
+                nm_per_rad: cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?,
+                definition,
+            })),
             (None, None) => Ok(None),
         }
     };
-    let default_r = r_choice("controller", c.r, c.delta_budget_nm_per_rad)?;
+    let default_r = r_choice("controller", c.r, c.delta_budget_nm_per_rad, c.delta_definition)?;
 
     // Cases.
     let mut cases = Vec::new();
@@ -612,7 +656,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     }
     for (k, cs) in spec.cases.iter().enumerate() {
         let field = format!("cases[{k}]");
-        let r = r_choice(&field, cs.r, cs.delta_budget_nm_per_rad)?
+        let r = r_choice(&field, cs.r, cs.delta_budget_nm_per_rad, cs.delta_definition.unwrap_or(c.delta_definition))?
             .or(default_r)
             .ok_or_else(|| cx.err(format!("{field}.r"), "missing, and [controller] sets no default"))?;
         let stiffness = match &cs.stiffness {
@@ -694,8 +738,8 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
             if im.link >= n {
                 return Err(cx.err("impact.link", format!("joint {} does not exist (the robot has {n})", im.link)));
             }
-            if im.substeps == 0 {
-                return Err(cx.err("impact.substeps", "must be at least 1"));
+            if im.substeps == 0 || im.substeps > pliant_sim::MAX_SUBSTEPS {
+                return Err(cx.err("impact.substeps", format!("must be 1 to {}", pliant_sim::MAX_SUBSTEPS)));
             }
             let wall = Wall::radial(
                 im.link,
@@ -705,6 +749,12 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
                 cx.non_negative("impact.damping_s_per_m", im.damping_s_per_m)?,
             );
             let hold = cx.non_negative("impact.hold_s", im.hold_s)?;
+            if !(im.pii_tracking_factor >= 1.0 && im.pii_tracking_factor.is_finite()) {
+                return Err(cx.err(
+                    "impact.pii_tracking_factor",
+                    format!("must be a finite number >= 1, got {}", im.pii_tracking_factor),
+                ));
+            }
             // The first sample at which the reference's absolute link angle reaches the bar.
             let nominal_contact = (0..grid.len)
                 .find(|&j| {
@@ -729,8 +779,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
             }
             Some(Impact {
                 wall,
-                substeps: im.substeps,
-                pii: im.pii,
+                integration: integration(im.substeps),
+                pii: im
+                    .pii
+                    .then_some(PiiPlan { tracking_factor: im.pii_tracking_factor, paper_gains: im.pii_paper_gains }),
                 hold_len: (hold / period).round() as usize,
                 nominal_contact,
             })
@@ -742,7 +794,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         description: spec.description,
         source: file.into(),
         grid,
-        substeps: spec.timing.substeps,
+        integration: integration(spec.timing.substeps),
         chain,
         sensors: spec.robot.sensors,
         references,
@@ -819,7 +871,7 @@ fn case_name(given: Option<&str>, r: RChoice, _stiffness: Option<&Vec<SampledPro
     match (given, r) {
         (Some(name), _) => name.to_string(),
         (None, RChoice::Fixed(r)) => format!("R={r}"),
-        (None, RChoice::Budget(b)) => format!("delta<={b}"),
+        (None, RChoice::Budget { nm_per_rad, .. }) => format!("delta<={nm_per_rad}"),
     }
 }
 
@@ -827,7 +879,8 @@ fn case_name(given: Option<&str>, r: RChoice, _stiffness: Option<&Vec<SampledPro
 /// the joint torques the rigid bodies need along `qhat` (full inverse dynamics, friction and
 /// parallel springs included) must be reachable with `|q - r| <= max_deflection`.
 fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
-    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, 1).map_err(|err| cx.err("robot", err.to_string()))?;
+    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, Integration::fixed(1))
+        .map_err(|err| cx.err("robot", err.to_string()))?;
     let n = e.dof();
     let (mut q, mut qd, mut qdd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for case in &e.cases {

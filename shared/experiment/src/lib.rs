@@ -17,6 +17,7 @@ pub mod output;
 
 pub use output::{write_outputs, SUMMARY_SCHEMA_VERSION};
 pub mod checkpoint;
+pub mod figures;
 pub mod replay;
 
 pub use checkpoint::Persisting;

@@ -14,8 +14,9 @@
 //! plots/impact_force.*             contact force under each controller (with an impact phase)
 //! ```
 
+use crate::figures;
 use crate::runner::{CaseResult, RunResult, TrialTrace};
-use pliant_report::{columns_to_csv, render, Figure, OutputDir, ReportError, Series};
+use pliant_report::{columns_to_csv, render, OutputDir, ReportError};
 use std::path::{Path, PathBuf};
 
 /// Version of the `summary.json` layout.
@@ -80,10 +81,6 @@ fn iterations_csv(case: &CaseResult) -> Result<String, ReportError> {
     columns_to_csv(&h, &cols)
 }
 
-fn per_iteration(values: &[f64], label: &str) -> Series {
-    Series { label: label.into(), x: (1..=values.len()).map(|k| k as f64).collect(), y: values.to_vec() }
-}
-
 /// Writes the whole folder to `final_path` (replacing an older one only once complete).
 pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, ReportError> {
     let out = OutputDir::create(final_path)?;
@@ -95,76 +92,20 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         out.write_file(&format!("{dir}/iterations.csv"), iterations_csv(case)?.as_bytes())?;
         out.write_file(&format!("{dir}/trial_first.csv"), trial_csv(case, &case.first_trial, &result.t_s)?.as_bytes())?;
         out.write_file(&format!("{dir}/trial_last.csv"), trial_csv(case, &case.last_trial, &result.t_s)?.as_bytes())?;
-
-        let n = case.references.len();
-        let len = case.last_trial.logs.first().map_or(0, |l| l.len());
-        let t = result.t_s[..len].to_vec();
         // A case whose every trial failed has no trace to plot.
-        for i in (0..n).filter(|_| len > 0) {
-            let mut tracking =
-                vec![Series { label: "qhat".into(), x: t.clone(), y: case.references[i].value[..len].to_vec() }];
-            if let Some(log) = case.first_trial.logs.get(i) {
-                tracking.push(Series {
-                    label: format!("q, trial {}", case.first_trial.iteration),
-                    x: t.clone(),
-                    y: log.q.clone(),
-                });
+        for i in 0..case.references.len() {
+            if let Some(fig) = figures::tracking_figure(result, case, i) {
+                render(&fig, &plots, &format!("tracking_{}_j{i}", slug(&case.name)))?;
             }
-            if let Some(log) = case.last_trial.logs.get(i) {
-                tracking.push(Series {
-                    label: format!("q, trial {}", case.last_trial.iteration),
-                    x: t.clone(),
-                    y: log.q.clone(),
-                });
-            }
-            render(
-                &Figure {
-                    title: format!("{}: {}: joint {i}, q(t) against qhat(t)", result.name, case.name),
-                    x_label: "t (s)".into(),
-                    y_label: "joint position (rad)".into(),
-                    log_y: false,
-                    series: tracking,
-                },
-                &plots,
-                &format!("tracking_{}_j{i}", slug(&case.name)),
-            )?;
         }
-        render(
-            &Figure {
-                title: format!("{}: {}: stiffness inputs d(t)", result.name, case.name),
-                x_label: "t (s)".into(),
-                y_label: "d (rad)".into(),
-                log_y: false,
-                series: (0..n)
-                    .map(|i| Series { label: format!("d_{i}"), x: t.clone(), y: case.stiffness[i][..len].to_vec() })
-                    .collect(),
-            },
-            &plots,
-            &format!("stiffness_{}", slug(&case.name)),
-        )?;
+        if case.last_trial.logs.first().is_some_and(|l| !l.is_empty()) {
+            if let Some(fig) = figures::stiffness_figure(result, case) {
+                render(&fig, &plots, &format!("stiffness_{}", slug(&case.name)))?;
+            }
+        }
     }
-    render(
-        &Figure {
-            title: format!("{}: tracking error E(k), eq. 26", result.name),
-            x_label: "iteration k".into(),
-            y_label: "E (rad)".into(),
-            log_y: true,
-            series: result.cases.iter().map(|c| per_iteration(&c.e, &c.name)).collect(),
-        },
-        &plots,
-        "E",
-    )?;
-    render(
-        &Figure {
-            title: format!("{}: RMS of the feedback action r - r_ff", result.name),
-            x_label: "iteration k".into(),
-            y_label: "RMS feedback (rad)".into(),
-            log_y: false,
-            series: result.cases.iter().map(|c| per_iteration(&c.rms_feedback, &c.name)).collect(),
-        },
-        &plots,
-        "rms_feedback",
-    )?;
+    render(&figures::error_figure(result, true), &plots, "E")?;
+    render(&figures::rms_figure(result, true), &plots, "rms_feedback")?;
     if !result.impact.is_empty() {
         let len = result.impact.iter().map(|i| i.force_n.len()).max().unwrap_or(0);
         let dt = if result.t_s.len() > 1 { result.t_s[1] - result.t_s[0] } else { 1e-3 };
@@ -186,24 +127,9 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         }
         let h: Vec<&str> = header.iter().map(String::as_str).collect();
         out.write_file("impact.csv", columns_to_csv(&h, &cols)?.as_bytes())?;
-        let from = result.impact.iter().map(|i| i.window_start_s).fold(f64::INFINITY, f64::min) - 0.2;
-        let j0 = ((from.max(0.0)) / dt) as usize;
-        render(
-            &Figure {
-                title: format!("{}: contact force against the bar", result.name),
-                x_label: "t (s)".into(),
-                y_label: "normal force (N)".into(),
-                log_y: false,
-                series: result
-                    .impact
-                    .iter()
-                    .zip(&padded)
-                    .map(|(i, f)| Series { label: i.controller.clone(), x: t[j0..].to_vec(), y: f[j0..].to_vec() })
-                    .collect(),
-            },
-            &plots,
-            "impact_force",
-        )?;
+        if let Some(fig) = figures::impact_figure(result, None) {
+            render(&fig, &plots, "impact_force")?;
+        }
     }
     out.commit()
 }

@@ -3,17 +3,28 @@
 //! simulators.
 //!
 //! Robot file: either a robot file (`[robot]` plus an optional `[simulation]` with `period_s`,
-//! `substeps`, `initial_position_rad`) or any experiment config (its `[timing]` and `[robot]`).
+//! `substeps`, `stability_bound`, `initial_position_rad`) or any experiment config (its
+//! `[timing]` and `[robot]`).
+//!
+//! Joint angles are relative: `q_i` is link i's angle from link i-1 (link 0's from the base
+//! direction `base_angle_rad`), counter-clockwise positive; `r_i` and `d_i` are joint i's motor
+//! reference (rad, same frame as `q_i`) and stiffness input (rad).
 //!
 //! Inputs CSV: header `t_s,r_0,..,r_{N-1},d_0,..,d_{N-1}` (rad), `t_s` strictly increasing from 0.
-//! Each control tick `t_j = j period` uses the last row with `t_s <= t_j` (zero-order hold); the
-//! run covers `[0, t_last]`.
+//! Each control period `[t_j, t_j + period)`, `t_j = j period`, uses the last row with
+//! `t_s <= t_j` (zero-order hold); the run covers `[0, t_last]`, so the last row marks the end
+//! of the run: its values are in force only from `t_last` on and are not applied (repeat the
+//! previous values there to hold them to the end).
+//!
+//! By default the motor references go through the deflection limiter that `pliant run` and the
+//! fleet's plant apply (`|q_i - r_i| <= max_deflection_rad` of the joint's spring, clamped at each
+//! period's start); [`Limiter::Off`] replays the references as given.
 //!
 //! Output CSV: `t_s,q_0,..,q_{N-1},qd_0,..,qd_{N-1}` (rad, rad/s, the simulator's true state,
 //! no sensor model), one row per control tick from the initial state at `t = 0`.
 
 use crate::config::{robot_params, ConfigError, Ctx, RobotSpec, TimingSpec};
-use pliant_sim::{build_plant, ChainParams, SimError};
+use pliant_sim::{build_limited_plant, build_plant, ChainParams, Integration, SimError};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -23,8 +34,12 @@ use std::path::{Path, PathBuf};
 pub struct SimulationSpec {
     #[serde(default = "default_period")]
     pub period_s: f64,
+    /// RK4 substeps per control period, at least.
     #[serde(default = "one")]
     pub substeps: usize,
+    /// Add substeps where the integrator's stability bound asks for them (default true).
+    #[serde(default = "yes")]
+    pub stability_bound: bool,
     /// Initial joint positions, rad (default all zero); the robot starts at rest.
     pub initial_position_rad: Option<Vec<f64>>,
 }
@@ -35,10 +50,13 @@ fn default_period() -> f64 {
 fn one() -> usize {
     1
 }
+fn yes() -> bool {
+    true
+}
 
 impl Default for SimulationSpec {
     fn default() -> Self {
-        Self { period_s: default_period(), substeps: 1, initial_position_rad: None }
+        Self { period_s: default_period(), substeps: 1, stability_bound: true, initial_position_rad: None }
     }
 }
 
@@ -55,8 +73,18 @@ struct RobotFileSpec {
 pub struct Robot {
     pub chain: ChainParams,
     pub period_s: f64,
-    pub substeps: usize,
+    pub integration: Integration,
     pub initial_q: Vec<f64>,
+}
+
+/// Whether the replay applies the deflection limiter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Limiter {
+    /// Clamp each `r_i` to `q_i +- max_deflection_rad`, as `pliant run` does (default).
+    #[default]
+    On,
+    /// Replay `r` as given, whatever the deflection.
+    Off,
 }
 
 /// Reads a robot file or an experiment config.
@@ -76,7 +104,12 @@ pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
         let p: Partial = toml::Table::try_into(value).map_err(parse_err)?;
         (
             p.robot,
-            SimulationSpec { period_s: p.timing.period_s, substeps: p.timing.substeps, initial_position_rad: None },
+            SimulationSpec {
+                period_s: p.timing.period_s,
+                substeps: p.timing.substeps,
+                stability_bound: p.timing.stability_bound,
+                initial_position_rad: None,
+            },
         )
     } else {
         let f: RobotFileSpec = toml::from_str(&text).map_err(parse_err)?;
@@ -85,8 +118,8 @@ pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
     let chain = robot_params(&robot, &cx)?;
     let n = chain.joints.len();
     cx.positive("simulation.period_s", sim.period_s)?;
-    if sim.substeps == 0 {
-        return Err(cx.err("simulation.substeps", "must be at least 1"));
+    if sim.substeps == 0 || sim.substeps > pliant_sim::MAX_SUBSTEPS {
+        return Err(cx.err("simulation.substeps", format!("must be 1 to {}", pliant_sim::MAX_SUBSTEPS)));
     }
     let initial_q = match sim.initial_position_rad {
         Some(q) if q.len() != n => {
@@ -100,7 +133,8 @@ pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
         Some(q) => q,
         None => vec![0.0; n],
     };
-    Ok(Robot { chain, period_s: sim.period_s, substeps: sim.substeps, initial_q })
+    let integration = Integration { min_substeps: sim.substeps, stability_bound: sim.stability_bound };
+    Ok(Robot { chain, period_s: sim.period_s, integration, initial_q })
 }
 
 /// Replay inputs.
@@ -167,9 +201,12 @@ pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
 }
 
 /// Runs the replay and returns the output CSV text.
-pub fn replay(robot: &Robot, inputs: &Inputs) -> Result<String, SimError> {
+pub fn replay(robot: &Robot, inputs: &Inputs, limiter: Limiter) -> Result<String, SimError> {
     let n = robot.chain.joints.len();
-    let mut plant = build_plant(&robot.chain, robot.period_s, robot.substeps)?;
+    let mut plant = match limiter {
+        Limiter::On => build_limited_plant(&robot.chain, robot.period_s, robot.integration)?,
+        Limiter::Off => build_plant(&robot.chain, robot.period_s, robot.integration)?,
+    };
     plant.reset(&robot.initial_q)?;
     let mut out = String::from("t_s");
     for i in 0..n {

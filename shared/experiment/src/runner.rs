@@ -1,13 +1,15 @@
 //! The in-process runner: identification, gain design, learning trials, impact phase.
 
 use crate::config::{Case, Experiment, ModelSource, RChoice};
-use pliant_control::gains::{design_joint, smallest_r_for_delta, ConvergenceChecks, GainSettings, JointGains};
+use pliant_control::gains::{
+    design_joint, smallest_r_for_delta, ConvergenceChecks, Delta, DeltaDefinition, GainSettings, JointGains,
+};
 use pliant_control::ident::{fit_step_response, holding_torque, StepEstimate};
-use pliant_control::law::{JointController, OnlineLaw, PiiController};
+use pliant_control::law::{JointController, OnlineLaw, PiiController, PiiGains};
 use pliant_control::session::{plateaued, LearningSession, RollbackEvent, TrialDecision};
 use pliant_control::{metrics, next_table, ControlError, JointModel, TrialLog};
 use pliant_model::{JointSensor, SampledProfile, Spring};
-use pliant_sim::{build_limited_plant, Plant, SimError};
+use pliant_sim::{build_limited_plant, Integration, Plant, SimError};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -67,7 +69,10 @@ pub struct JointReport {
     /// The simulator's values for comparison: diagonal inertia at the start pose and damping.
     pub true_inertia_kg_m2: f64,
     pub true_damping_nms_per_rad: f64,
+    /// Lemma 1 as the paper reports it: `max_t sigma(0, d(t)) |K_pon(t)|`, N·m/rad.
     pub delta_nm_per_rad: f64,
+    /// The worst case along the trajectory: `max_t sigma(qhat - r^0, d) |K_pon|`, N·m/rad.
+    pub delta_loaded_max_nm_per_rad: f64,
     pub checks: ConvergenceChecks,
     /// Identified over true inertia (1 when the model is the simulator's own).
     pub inertia_ratio: f64,
@@ -92,8 +97,14 @@ pub struct CaseResult {
     pub name: String,
     #[serde(rename = "R")]
     pub r: f64,
+    /// Lemma 1 as the paper reports it, `max_i max_t sigma_i(0, d_i(t)) |K_pon,i(t)|`, N·m/rad.
     pub delta_nm_per_rad: f64,
     pub delta_per_joint_nm_per_rad: Vec<f64>,
+    /// The worst case along the trajectory, `max_i max_t sigma_i(qhat_i - r_i^0, d_i) |K_pon,i|`.
+    pub delta_loaded_max_nm_per_rad: f64,
+    pub delta_loaded_max_per_joint_nm_per_rad: Vec<f64>,
+    /// The budget R was found from, when the case gave one.
+    pub delta_budget: Option<DeltaBudget>,
     pub joints: Vec<JointReport>,
     /// E(k) of (26), measured positions, rad.
     #[serde(rename = "E")]
@@ -135,6 +146,53 @@ pub struct CaseResult {
     pub gains: Vec<JointGains>,
 }
 
+/// One PII controller's figures on the free trajectory (no bar), as a learned case's last trial
+/// would give them.
+#[derive(Debug, Clone, Serialize)]
+pub struct PiiFreeRun {
+    pub gains: PiiGains,
+    /// The gains over the paper's (2, 2, 0.3).
+    pub scale: f64,
+    /// E (26) on the measured positions, rad.
+    #[serde(rename = "E")]
+    pub e_rad: f64,
+    /// RMS of the feedback action over the joints: all of a PII's command is feedback, rad.
+    pub rms_feedback_rad: f64,
+    /// `max_i max_t sigma_i(0, d_i(t)) kp`: Lemma 1's figure for the proportional gain, as the
+    /// paper reports it (the integrators come on top: the PII's static stiffness is unbounded).
+    pub delta_nm_per_rad: f64,
+    /// `max_i max_t sigma_i(q_i - r_i, d_i) kp` along this free trial, N·m/rad.
+    pub delta_loaded_max_nm_per_rad: f64,
+}
+
+/// How the PII baseline was tuned (README, "PII tuning").
+#[derive(Debug, Clone, Serialize)]
+pub struct PiiReport {
+    /// The procedure in words.
+    pub procedure: String,
+    pub tracking_factor: f64,
+    /// The learned case whose best E sets the target, and that E, rad.
+    pub reference_case: String,
+    pub reference_e_rad: f64,
+    /// `tracking_factor * reference_e_rad`.
+    pub target_e_rad: f64,
+    /// Whether some scale met the target (if not, `tuned` is the scale of lowest E).
+    pub met: bool,
+    pub tuned: PiiFreeRun,
+    /// The paper's gains as written, on the same free trajectory.
+    pub paper: PiiFreeRun,
+    /// Every scale tried, with its E (rad; null if the simulation blew up).
+    pub sweep: Vec<(f64, f64)>,
+}
+
+/// A delta budget as a case asked for it.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct DeltaBudget {
+    pub nm_per_rad: f64,
+    /// `unloaded` or `loaded_max`: which delta the budget bounds.
+    pub definition: DeltaDefinition,
+}
+
 /// Contact forces of one controller against the bar.
 #[derive(Debug, Clone, Serialize)]
 pub struct ImpactResult {
@@ -169,6 +227,9 @@ pub struct RunResult {
     pub config: String,
     pub cases: Vec<CaseResult>,
     pub impact: Vec<ImpactResult>,
+    /// The PII baseline's tuning and its free-trajectory figures (with an impact phase that
+    /// runs it).
+    pub pii: Option<PiiReport>,
     /// Where the impact phase ran: the in-process simulator (`pliant run`, and the learner's own
     /// copy of it in a fleet: the impact phase is not run on the fleet's plant).
     pub impact_ran_on: String,
@@ -195,8 +256,12 @@ pub fn run_with(
     for (index, case) in e.cases.iter().enumerate() {
         cases.push(run_case(e, index, case, progress, executor)?);
     }
+    let pii = match e.impact.as_ref().and_then(|im| im.pii) {
+        Some(plan) => Some(tune_pii(e, plan, &cases, progress)?),
+        None => None,
+    };
     let impact = match &e.impact {
-        Some(im) => run_impact(e, im, &cases, progress)?,
+        Some(im) => run_impact(e, im, &cases, pii.as_ref(), progress)?,
         None => Vec::new(),
     };
     Ok(RunResult {
@@ -204,6 +269,7 @@ pub fn run_with(
         config: e.source.display().to_string(),
         cases,
         impact,
+        pii,
         impact_ran_on: "in-process simulator".into(),
         wall_time_s: start.elapsed().as_secs_f64(),
         t_s: e.grid.times(),
@@ -275,7 +341,7 @@ impl std::fmt::Debug for InProcess {
 
 impl InProcess {
     pub fn new(e: &Experiment) -> Result<Self, RunError> {
-        Ok(Self { rig: Rig::new(e, e.substeps)? })
+        Ok(Self { rig: Rig::new(e, e.integration)? })
     }
 }
 
@@ -305,8 +371,8 @@ struct Rig {
 }
 
 impl Rig {
-    fn new(e: &Experiment, substeps: usize) -> Result<Self, RunError> {
-        let plant = build_limited_plant(&e.chain, e.grid.dt_s, substeps).map_err(sim_err("building the plant"))?;
+    fn new(e: &Experiment, integration: Integration) -> Result<Self, RunError> {
+        let plant = build_limited_plant(&e.chain, e.grid.dt_s, integration).map_err(sim_err("building the plant"))?;
         let sensors = (0..e.dof()).map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s)).collect();
         Ok(Self { plant, sensors })
     }
@@ -505,7 +571,7 @@ fn run_case(
 ) -> Result<CaseResult, RunError> {
     let start = Instant::now();
     let n = e.dof();
-    let rig = Rig::new(e, e.substeps)?;
+    let rig = Rig::new(e, e.integration)?;
     let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
     let d0: Vec<f64> = d.iter().map(|v| v[0]).collect();
     let truth = true_models(e, &rig);
@@ -515,16 +581,20 @@ fn run_case(
             identify(e, case_index, &d0, executor)?.into_iter().map(|(m, f)| (m, Some(f))).unzip()
         }
     };
-    let r = match case.r {
-        RChoice::Fixed(r) => r,
-        RChoice::Budget(budget) => {
-            let (r, _) = smallest_r_for_delta(budget, |r| {
+    let (r, delta_budget) = match case.r {
+        RChoice::Fixed(r) => (r, None),
+        RChoice::Budget { nm_per_rad, definition } => {
+            let (r, _) = smallest_r_for_delta(nm_per_rad, definition, |r| {
                 let g = design_all(e, &models, &d, r)?;
-                Ok(g.iter().map(|g| g.delta_nm_per_rad).fold(0.0, f64::max))
+                Ok(g.iter().map(|g| g.delta).fold(Delta::default(), Delta::max))
             })
             .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
-            progress.message(&format!("case `{}`: delta budget {budget} N·m/rad gives R = {r:.4}", case.name));
-            r
+            progress.message(&format!(
+                "case `{}`: delta budget {nm_per_rad} N·m/rad ({}) gives R = {r:.4}",
+                case.name,
+                definition.name()
+            ));
+            (r, Some(DeltaBudget { nm_per_rad, definition }))
         }
     };
     let gains =
@@ -628,7 +698,8 @@ fn run_case(
             TrialDecision::Continue | TrialDecision::RolledBack => {}
         }
     };
-    let deltas: Vec<f64> = gains.iter().map(|g| g.delta_nm_per_rad).collect();
+    let deltas: Vec<f64> = gains.iter().map(|g| g.delta.unloaded_nm_per_rad).collect();
+    let deltas_loaded: Vec<f64> = gains.iter().map(|g| g.delta.loaded_max_nm_per_rad).collect();
     let joints = (0..n)
         .map(|i| JointReport {
             model: models[i],
@@ -636,6 +707,7 @@ fn run_case(
             true_inertia_kg_m2: truth[i].inertia_kg_m2,
             true_damping_nms_per_rad: truth[i].damping_nms_per_rad,
             delta_nm_per_rad: deltas[i],
+            delta_loaded_max_nm_per_rad: deltas_loaded[i],
             checks: gains[i].checks,
             inertia_ratio: models[i].inertia_kg_m2 / truth[i].inertia_kg_m2,
             offline_check_on_true_inertia: gains[i]
@@ -651,6 +723,9 @@ fn run_case(
         r,
         delta_nm_per_rad: deltas.iter().copied().fold(0.0, f64::max),
         delta_per_joint_nm_per_rad: deltas,
+        delta_loaded_max_nm_per_rad: deltas_loaded.iter().copied().fold(0.0, f64::max),
+        delta_loaded_max_per_joint_nm_per_rad: deltas_loaded,
+        delta_budget,
         joints,
         iterations: es.len(),
         converged: stop_reason == StopReason::Threshold
@@ -704,13 +779,153 @@ fn hold_gains(g: &JointGains, extra: usize) -> JointGains {
     JointGains {
         r0: hold_last(&g.r0, extra),
         sigma: hold_last(&g.sigma, extra),
+        sigma_unloaded: hold_last(&g.sigma_unloaded, extra),
         kp_on: hold_last(&g.kp_on, extra),
         kd_on: hold_last(&g.kd_on, extra),
         kp_off: hold_last(&g.kp_off, extra),
         kd_off: hold_last(&g.kd_off, extra),
         checks: g.checks,
-        delta_nm_per_rad: g.delta_nm_per_rad,
+        delta: g.delta,
     }
+}
+
+/// One PII trial on the free trajectory (no bar) at the learning integration, with the first
+/// case's stiffness inputs: its E, feedback RMS and deltas. A trial that blows up gives E = inf.
+fn pii_free_run(e: &Experiment, cases: &[CaseResult], gains: PiiGains, scale: f64) -> Result<PiiFreeRun, RunError> {
+    let n = e.dof();
+    let mut rig = Rig::new(e, e.integration)?;
+    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let d: Vec<Vec<f64>> = match cases.first() {
+        Some(c) => c.stiffness.clone(),
+        None => vec![vec![0.0; e.grid.len]; n],
+    };
+    let mut controllers: Vec<Box<dyn JointController + '_>> =
+        (0..n).map(|i| Box::new(PiiController::new(&e.references[i], e.grid.dt_s, gains)) as _).collect();
+    let failed = PiiFreeRun {
+        gains,
+        scale,
+        e_rad: f64::INFINITY,
+        rms_feedback_rad: f64::INFINITY,
+        delta_nm_per_rad: f64::NAN,
+        delta_loaded_max_nm_per_rad: f64::NAN,
+    };
+    let trace = match run_trial(&mut rig, &mut controllers, &q0, &d, e.grid.len, false, 3_000_000) {
+        Ok(trace) => trace,
+        Err(SimError::Diverged { .. }) => return Ok(failed),
+        Err(other) => return Err(RunError::Sim { stage: "PII on the free trajectory".into(), source: other }),
+    };
+    let per: Vec<f64> = (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
+    let rms: Vec<f64> = (0..n).map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i])).collect();
+    let mut delta = Delta::default();
+    for i in 0..n {
+        let spring = &e.chain.joints[i].spring;
+        let kp = vec![gains.kp; e.grid.len];
+        let loaded: Vec<f64> =
+            (0..e.grid.len).map(|j| spring.stiffness(trace.q_true[i][j] - trace.logs[i].r[j], d[i][j])).collect();
+        let unloaded: Vec<f64> = d[i].iter().map(|&dj| spring.stiffness(0.0, dj)).collect();
+        delta = delta.max(Delta::along(&kp, &loaded, &unloaded));
+    }
+    Ok(PiiFreeRun {
+        gains,
+        scale,
+        e_rad: metrics::total_error(&per),
+        rms_feedback_rad: metrics::rms_over_joints(&rms),
+        delta_nm_per_rad: delta.unloaded_nm_per_rad,
+        delta_loaded_max_nm_per_rad: delta.loaded_max_nm_per_rad,
+    })
+}
+
+/// Tunes the PII baseline to track comparably to the learned controllers (the paper tunes it
+/// "to achieve performance comparable to the proposed algorithm"): the gains are the paper's
+/// (2, 2, 0.3) times one scale `s`; `s` runs over `2^(k/4)`, k = -8..=48 (0.25 to 4096), until
+/// E on the free trajectory is at most `tracking_factor` times the best E of the best learned
+/// case; then `s` is bisected on `log s` between that point and the one before (12 halvings,
+/// 0.004 %) for the smallest scale that meets it. If no scale meets it, the scale of lowest E is
+/// taken and `met` is false.
+fn tune_pii(
+    e: &Experiment,
+    plan: crate::config::PiiPlan,
+    cases: &[CaseResult],
+    progress: &dyn Progress,
+) -> Result<PiiReport, RunError> {
+    let (reference_case, reference_e) = cases
+        .iter()
+        .filter_map(|c| c.e.get(c.best_iteration.checked_sub(1)?).map(|&ek| (c.name.clone(), ek)))
+        .filter(|(_, ek)| ek.is_finite())
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or_else(|| ("none".into(), f64::NAN));
+    let target = plan.tracking_factor * reference_e;
+    let run_at = |s: f64| pii_free_run(e, cases, PiiGains::PAPER.scaled(s), s);
+    let mut sweep = Vec::new();
+    let mut met_at = None;
+    let mut best: Option<PiiFreeRun> = None;
+    for k in -8..=48 {
+        let s = 2f64.powf(f64::from(k) / 4.0);
+        let run = run_at(s)?;
+        sweep.push((s, run.e_rad));
+        if best.as_ref().is_none_or(|b| run.e_rad < b.e_rad) {
+            best = Some(run.clone());
+        }
+        if run.e_rad <= target {
+            met_at = Some((k, run));
+            break;
+        }
+    }
+    let tuned = match met_at {
+        Some((-8, run)) => run,
+        Some((k, run)) => {
+            let (mut lo, mut hi) = ((f64::from(k) - 1.0) / 4.0, f64::from(k) / 4.0);
+            let mut found = run;
+            for _ in 0..12 {
+                let mid = 0.5 * (lo + hi);
+                let s = 2f64.powf(mid);
+                let run = run_at(s)?;
+                sweep.push((s, run.e_rad));
+                if run.e_rad <= target {
+                    hi = mid;
+                    found = run;
+                } else {
+                    lo = mid;
+                }
+            }
+            found
+        }
+        None => best.ok_or_else(|| RunError::Trial {
+            case: "PII tuning".into(),
+            trial: 0,
+            message: "no PII trial ran".into(),
+        })?,
+    };
+    let met = tuned.e_rad <= target;
+    let paper = run_at(1.0)?;
+    progress.message(&format!(
+        "PII tuning: gains x{:.3} = ({:.3}, {:.3}, {:.3}) give E = {:.3e} rad on the free trajectory ({} {:.3e} = {} x {:.3e}, case {}); paper gains give E = {:.3e} rad",
+        tuned.scale,
+        tuned.gains.kp,
+        tuned.gains.ki,
+        tuned.gains.kii,
+        tuned.e_rad,
+        if met { "within the target" } else { "target NOT met:" },
+        target,
+        plan.tracking_factor,
+        reference_e,
+        reference_case,
+        paper.e_rad
+    ));
+    Ok(PiiReport {
+        procedure: format!(
+            "gains (2, 2, 0.3) x s, s the smallest in [0.25, 4096] (log sweep 2^(k/4), then bisection) with E on the free trajectory <= {} x the best learned E",
+            plan.tracking_factor
+        ),
+        tracking_factor: plan.tracking_factor,
+        reference_case,
+        reference_e_rad: reference_e,
+        target_e_rad: target,
+        met,
+        tuned,
+        paper,
+        sweep,
+    })
 }
 
 /// The impact phase: the bar is placed, one trial per learned controller (its best tables and
@@ -719,12 +934,13 @@ fn run_impact(
     e: &Experiment,
     im: &crate::config::Impact,
     cases: &[CaseResult],
+    pii: Option<&PiiReport>,
     progress: &dyn Progress,
 ) -> Result<Vec<ImpactResult>, RunError> {
     let n = e.dof();
     let extra = im.hold_len;
     let len = e.grid.len + extra;
-    let mut rig = Rig::new(e, im.substeps)?;
+    let mut rig = Rig::new(e, im.integration)?;
     rig.plant.set_walls(vec![im.wall]).map_err(sim_err("impact: placing the bar"))?;
     let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
     let refs: Vec<SampledProfile> = e.references.iter().map(|p| hold_profile(p, extra)).collect();
@@ -750,24 +966,30 @@ fn run_impact(
             clamped,
         ));
     }
-    if im.pii {
+    if let Some(pii) = pii {
         let d: Vec<Vec<f64>> = match cases.first() {
             Some(c) => c.stiffness.iter().map(|v| hold_last(v, extra)).collect(),
             None => vec![vec![0.0; len]; n],
         };
-        let mut controllers: Vec<Box<dyn JointController + '_>> =
-            (0..n).map(|i| Box::new(PiiController::paper(&refs[i], e.grid.dt_s)) as Box<dyn JointController>).collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 2_000_000)
-            .map_err(sim_err("impact under PII"))?;
-        let clamped = rig.plant.clamped_ticks();
-        out.push(impact_result(
-            "PII (28)".into(),
-            None,
-            trace.contact_force_n,
-            e.grid.dt_s,
-            (im.nominal_contact, e.grid.len),
-            clamped,
-        ));
+        let mut variants = vec![("PII (28), tuned".to_string(), pii.tuned.gains)];
+        if im.pii.is_some_and(|p| p.paper_gains) {
+            variants.push(("PII (28), paper gains".to_string(), pii.paper.gains));
+        }
+        for (k, (name, gains)) in variants.into_iter().enumerate() {
+            let mut controllers: Vec<Box<dyn JointController + '_>> =
+                (0..n).map(|i| Box::new(PiiController::new(&refs[i], e.grid.dt_s, gains)) as _).collect();
+            let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 2_000_000 + k as u64)
+                .map_err(sim_err(format!("impact under {name}")))?;
+            let clamped = rig.plant.clamped_ticks();
+            out.push(impact_result(
+                name,
+                None,
+                trace.contact_force_n,
+                e.grid.dt_s,
+                (im.nominal_contact, e.grid.len),
+                clamped,
+            ));
+        }
     }
     for r in &out {
         progress.message(&format!(
@@ -817,7 +1039,7 @@ fn impact_result(
 #[derive(Debug)]
 pub struct TrialBench<'e> {
     e: &'e Experiment,
-    rig_substeps: usize,
+    rig_integration: Integration,
     gains: Vec<JointGains>,
     d: Vec<Vec<f64>>,
 }
@@ -826,16 +1048,16 @@ impl<'e> TrialBench<'e> {
     /// Designs case 0's gains with the simulator's own joint model.
     pub fn new(e: &'e Experiment) -> Result<Self, RunError> {
         let case = &e.cases[0];
-        let rig = Rig::new(e, e.substeps)?;
+        let rig = Rig::new(e, e.integration)?;
         let models = true_models(e, &rig);
         let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
         let r = match case.r {
             RChoice::Fixed(r) => r,
-            RChoice::Budget(_) => 1.0,
+            RChoice::Budget { .. } => 1.0,
         };
         let gains =
             design_all(e, &models, &d, r).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
-        Ok(Self { e, rig_substeps: e.substeps, gains, d })
+        Ok(Self { e, rig_integration: e.integration, gains, d })
     }
 
     /// Case 0's gains per joint (their `r0` is the initial table).
@@ -851,7 +1073,7 @@ impl<'e> TrialBench<'e> {
     /// Runs one trial on the initial tables `r^0`; returns E (26).
     pub fn trial(&self) -> Result<f64, RunError> {
         let e = self.e;
-        let mut rig = Rig::new(e, self.rig_substeps)?;
+        let mut rig = Rig::new(e, self.rig_integration)?;
         let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
         let mut controllers: Vec<Box<dyn JointController + '_>> = (0..e.dof())
             .map(|i| {

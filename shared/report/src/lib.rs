@@ -12,4 +12,4 @@ pub mod plot;
 pub use crate::csv::columns_to_csv;
 pub use error::ReportError;
 pub use output::{write_file_atomic, OutputDir};
-pub use plot::{render, Figure, Series};
+pub use plot::{render, render_png, Figure, Series};

@@ -193,6 +193,26 @@ fn log_label(v: &f64) -> String {
     }
 }
 
+/// Tick labels for a log axis spanning `decades` decades: only at 1, 2 and 5 times a power of
+/// ten (only at powers of ten beyond 2.5 decades), so the labels of the upper ticks of a decade
+/// (0.007, 0.008, 0.009, 0.01), which sit close together on a log axis, never overlap.
+fn log_tick_label(decades: f64) -> impl Fn(&f64) -> String {
+    let mantissas: &'static [f64] = if decades > 2.5 { &[1.0] } else { &[1.0, 2.0, 5.0] };
+    move |v: &f64| {
+        if !(*v > 0.0 && v.is_finite()) {
+            return String::new();
+        }
+        let m = *v / 10f64.powf(v.log10().floor());
+        // m in [1, 10); a power of ten may land just below 10 after rounding.
+        let on_tick = mantissas.iter().any(|&k| (m - k).abs() < 1e-6 * k) || (m - 10.0).abs() < 1e-5;
+        if on_tick {
+            log_label(v)
+        } else {
+            String::new()
+        }
+    }
+}
+
 /// `"1.2500"` -> `"1.25"`, `"3.000"` -> `"3"`, `"-0"` -> `"0"`.
 fn tidy_fixed(s: &str) -> String {
     let t = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.') } else { s };
@@ -297,7 +317,9 @@ where
         .x_label_formatter(&x_fmt)
         .y_label_formatter(y_fmt)
         .x_max_light_lines(4)
-        .y_max_light_lines(if fig.log_y { 10 } else { 4 })
+        // A log axis's bold lines already sit at 1..9 x 10^k; light lines between them would
+        // crowd below each power of ten.
+        .y_max_light_lines(if fig.log_y { 0 } else { 4 })
         .light_line_style(RGBColor(235, 235, 235))
         .bold_line_style(RGBColor(200, 200, 200))
         .draw()
@@ -346,7 +368,7 @@ fn draw_scaled<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, 
     let (y0, y1) = prep.y_range;
     if fig.log_y {
         let y: LogCoord<f64> = (y0..y1).log_scale().into();
-        draw(root, fig, prep, y, &log_label)
+        draw(root, fig, prep, y, &log_tick_label(y1.log10() - y0.log10()))
     } else {
         let fmt = linear_label(y0, y1);
         let y: RangedCoordf64 = (y0..y1).into();
@@ -363,6 +385,15 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 /// points with `y <= 0`. Errors if the figure has no series, a series' `x`
 /// and `y` differ in length, or no point is left to draw.
 pub fn render(fig: &Figure, dir: &Path, stem: &str) -> Result<(), ReportError> {
+    render_formats(fig, dir, stem, true)
+}
+
+/// As [`render`], the PNG only (figures committed to a repository).
+pub fn render_png(fig: &Figure, dir: &Path, stem: &str) -> Result<(), ReportError> {
+    render_formats(fig, dir, stem, false)
+}
+
+fn render_formats(fig: &Figure, dir: &Path, stem: &str, svg_too: bool) -> Result<(), ReportError> {
     if stem.is_empty() || stem.contains(['/', '\\']) || stem == "." || stem == ".." {
         return Err(ReportError::InvalidPath {
             path: PathBuf::from(stem),
@@ -375,12 +406,14 @@ pub fn render(fig: &Figure, dir: &Path, stem: &str) -> Result<(), ReportError> {
     let plot_err = |message: String| ReportError::Plot { figure: fig.title.clone(), message };
 
     // SVG: render into memory, then write atomically.
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
-        draw_scaled(&root, fig, &prep).map_err(plot_err)?;
+    if svg_too {
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+            draw_scaled(&root, fig, &prep).map_err(plot_err)?;
+        }
+        write_file_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
     }
-    write_file_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
 
     // PNG: the bitmap backend picks the encoder from the extension, so the
     // temp file must end in `.png` too.
@@ -420,6 +453,18 @@ mod tests {
         assert!(a < 0.0 && b > 10.0 && b - a < 11.0);
         let (a, b) = linear_range(-f64::MAX, f64::MAX);
         assert!(a.is_finite() && b.is_finite() && a < b);
+    }
+
+    #[test]
+    fn log_axis_labels_only_one_two_five() {
+        let f = log_tick_label(1.5);
+        let labelled: Vec<String> = [0.006, 0.007, 0.008, 0.009, 0.01, 0.02, 0.03, 0.05].iter().map(&f).collect();
+        assert_eq!(labelled, ["", "", "", "", "0.01", "0.02", "", "0.05"]);
+        // 10^k computed as 9.999999999999998e-3 still gets its label.
+        assert_eq!(f(&0.009999999999999998), "0.01");
+        let wide = log_tick_label(4.0);
+        assert_eq!(wide(&0.02), "");
+        assert_eq!(wide(&1e-4), "1e-4");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use pliant_model::{QbmoveSpring, SpringModel};
-use pliant_sim::{build_plant, ChainParams, JointParams, LinkParams};
+use pliant_sim::{build_plant, ChainParams, Integration, JointParams, LinkParams};
 use std::hint::black_box;
 
 fn chain(n: usize) -> ChainParams {
@@ -29,7 +29,7 @@ fn chain(n: usize) -> ChainParams {
 fn step(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_step_1ms");
     for n in 1..=6 {
-        let mut plant = build_plant(&chain(n), 1e-3, 1).expect("plant");
+        let mut plant = build_plant(&chain(n), 1e-3, Integration::fixed(1)).expect("plant");
         let q0: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.26 } else { -0.26 }).collect();
         plant.reset(&q0).expect("reset");
         let d = vec![0.2; n];

@@ -215,7 +215,9 @@ impl<const N: usize> Chain<N> {
         tau
     }
 
-    /// Torques at the joints other than the rigid bodies': transmission, friction, parallel spring.
+    /// Torques at the joints other than the rigid bodies': transmission, friction, parallel spring;
+    /// `stiffness` receives each joint's elastic stiffness `d(-tau)/dq` (transmission plus
+    /// parallel spring), N·m/rad.
     #[inline]
     pub fn joint_torques(
         &self,
@@ -223,17 +225,20 @@ impl<const N: usize> Chain<N> {
         qd: &SVector<f64, N>,
         r: &[f64; N],
         d: &[f64; N],
+        stiffness: &mut [f64; N],
     ) -> SVector<f64, N> {
         let mut tau = SVector::<f64, N>::zeros();
         for i in 0..N {
             let j = &self.joints[i];
-            let (spring, _) = j.spring.torque_and_stiffness(q[i] - r[i], d[i]);
+            let (spring, sigma) = j.spring.torque_and_stiffness(q[i] - r[i], d[i]);
+            stiffness[i] = sigma;
             let mut t = -spring - j.damping_nms_per_rad * qd[i];
             if j.coulomb_nm > 0.0 {
                 t -= j.coulomb_nm * (qd[i] / j.coulomb_smoothing_rad_per_s).tanh();
             }
             if let Some((k, rest)) = j.parallel_spring {
                 t -= k * (q[i] - rest);
+                stiffness[i] += k;
             }
             tau[i] = t;
         }

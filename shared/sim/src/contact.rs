@@ -61,6 +61,20 @@ impl Wall {
         (self.stiffness_n_per_m1_5 * delta * delta.sqrt() * (1.0 + self.damping_s_per_m * rate)).max(0.0)
     }
 
+    /// The slopes of the normal force at a probe in contact: `(dF/d delta, dF/d delta')` =
+    /// `(1.5 k delta^0.5 (1 + c delta'), k c delta^1.5)` in N/m and N·s/m; `None` out of contact.
+    /// The integrator's stability bound uses them.
+    pub fn normal_slopes(&self, p: [f64; 2], v: [f64; 2]) -> Option<(f64, f64)> {
+        let delta = (p[0] - self.origin_m[0]) * self.normal[0] + (p[1] - self.origin_m[1]) * self.normal[1];
+        if delta <= 0.0 {
+            return None;
+        }
+        let rate = v[0] * self.normal[0] + v[1] * self.normal[1];
+        let k = self.stiffness_n_per_m1_5;
+        let c = self.damping_s_per_m;
+        Some(((1.5 * k * delta.sqrt() * (1.0 + c * rate)).max(0.0), k * c * delta * delta.sqrt()))
+    }
+
     /// The wall a rotating link meets at joint angle `angle_rad` (absolute, from +x): a radial bar
     /// through the probe point's position at that angle, its normal along the direction of
     /// increasing angle. For a single link about the origin.

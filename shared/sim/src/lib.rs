@@ -9,8 +9,8 @@
 //!   Hunt-Crossley contact law).
 //! - [`limits`]: safety decorators around any plant (the spring's deflection range).
 //! - [`plant`]: the [`Plant`] seam (what a joint controller drives: motor references `r`,
-//!   stiffness inputs `d`, positions out) and its implementation by a fixed-step RK4 integrator
-//!   with zero-order hold on the inputs.
+//!   stiffness inputs `d`, positions out) and its implementation by RK4 with zero-order hold on
+//!   the inputs, in substeps chosen per control period from a stability bound.
 //!
 //! Frames and signs: the chain moves in the world x-y plane; link `i`'s absolute angle is
 //! `base_angle + q_0 + ... + q_i` from the +x axis, counter-clockwise positive; gravity, when on,
@@ -24,7 +24,7 @@ pub mod plant;
 pub use chain::{ChainParams, JointParams, LinkParams, MAX_LINKS};
 pub use contact::Wall;
 pub use limits::{build_limited_plant, DeflectionLimiter};
-pub use plant::{build_plant, Plant};
+pub use plant::{build_plant, Integration, Plant, MAX_SUBSTEPS, STABLE_STEP};
 
 /// Errors of the simulator. Joints are numbered from 0; times are seconds of simulated time.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -5,14 +5,18 @@
 //! position before it reaches the actuator, so no controller (an integrator winding up against an
 //! obstacle, say) can drive a spring past its mechanical range. Clamped ticks are counted.
 
-use crate::{ChainParams, Plant, SimError, Wall};
+use crate::{ChainParams, Integration, Plant, SimError, Wall};
 use pliant_model::Spring;
 
 /// The simulated robot as its drivers run it: the chain of `params` ([`crate::build_plant`])
 /// behind a [`DeflectionLimiter`] at each joint spring's range. The in-process runner and the
 /// fleet's plant node both build their plant here.
-pub fn build_limited_plant(params: &ChainParams, period_s: f64, substeps: usize) -> Result<Box<dyn Plant>, SimError> {
-    let bare = crate::build_plant(params, period_s, substeps)?;
+pub fn build_limited_plant(
+    params: &ChainParams,
+    period_s: f64,
+    integration: Integration,
+) -> Result<Box<dyn Plant>, SimError> {
+    let bare = crate::build_plant(params, period_s, integration)?;
     let limits = params.joints.iter().map(|j| j.spring.max_deflection()).collect();
     Ok(Box::new(DeflectionLimiter::new(bare, limits)?))
 }
@@ -100,12 +104,15 @@ impl<P: Plant + ?Sized> Plant for DeflectionLimiter<P> {
     fn clamped_ticks(&self) -> u64 {
         self.clamped.iter().sum::<u64>() + self.inner.clamped_ticks()
     }
+    fn substeps_since_reset(&self) -> u64 {
+        self.inner.substeps_since_reset()
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{build_plant, ChainParams, JointParams, LinkParams};
+    use crate::{build_plant, ChainParams, Integration, JointParams, LinkParams};
     use pliant_model::SpringModel;
 
     #[test]
@@ -123,13 +130,14 @@ mod tests {
             gravity_m_per_s2: 0.0,
             base_angle_rad: 0.0,
         };
-        let mut plant = DeflectionLimiter::new(build_plant(&p, 1e-3, 1).unwrap(), vec![0.6]).unwrap();
+        let mut plant =
+            DeflectionLimiter::new(build_plant(&p, 1e-3, Integration::fixed(1)).unwrap(), vec![0.6]).unwrap();
         plant.reset(&[0.0]).unwrap();
         plant.step(&[5.0], &[0.0]).unwrap();
         assert_eq!(Plant::clamped_ticks(&plant), 1);
         assert_eq!(plant.clamped_ticks_per_joint(), &[1]);
         // The link moved as if commanded 0.6 rad.
-        let mut reference = build_plant(&p, 1e-3, 1).unwrap();
+        let mut reference = build_plant(&p, 1e-3, Integration::fixed(1)).unwrap();
         reference.reset(&[0.0]).unwrap();
         reference.step(&[0.6], &[0.0]).unwrap();
         assert_eq!(plant.positions(), reference.positions());

@@ -1,16 +1,20 @@
 //! The plant seam and its simulated implementation.
 //!
-//! Integration: classical RK4 with `substeps` equal steps per control period, the inputs `r`, `d`
-//! held constant over the period (zero-order hold, as a motor driver does). Accuracy (tested):
-//! a 3-link qbmove chain under gravity driven for 2 s at 1 ms with 1 substep stays within 2e-7 rad
-//! of a 64-substep reference; a frictionless 1-, 3- and 6-link chain with springs keeps its energy
-//! within 5e-4 of its value over 5 s of chaotic swinging at 1 substep, 5e-6 at 4. Contact is stiff and needs substeps (the impact
-//! configs use 10).
+//! Integration: classical RK4 with equal substeps per control period, the inputs `r`, `d` held
+//! constant over the period (zero-order hold, as a motor driver does). The number of substeps is
+//! [`Integration::min_substeps`], raised where the stability bound of the period's start state
+//! asks for more ([`Integration::stability_bound`], on by default): see `ChainPlant::rate_bound`
+//! for the bound and [`STABLE_STEP`] for the step it allows. Near rest the smoothed Coulomb friction
+//! `f_c tanh(q'/v_s)` is a damper of slope `f_c / v_s` (2 N·m·s/rad for 20 mN·m at 0.01 rad/s),
+//! far stiffer than the joint's viscous damping: on light distal links of a chain a fixed 1 ms
+//! step is beyond RK4's stability limit there, and sticking joints creep instead of sticking.
+//! Accuracy, as the maximum over a whole trial with friction on, is tested for every shipped
+//! config (`tests/accuracy.rs` of `pliant-experiment`).
 
 use crate::chain::{Chain, Kinematics};
 use crate::contact::Wall;
 use crate::{ChainParams, SimError, MAX_LINKS};
-use nalgebra::SVector;
+use nalgebra::{Cholesky, Const, SVector};
 
 /// What a joint controller drives: per-joint motor references `r` (rad) and stiffness inputs `d`,
 /// one control period at a time; per-joint positions (rad) and velocities (rad/s) come out.
@@ -52,32 +56,98 @@ pub trait Plant: Send + std::fmt::Debug {
     fn clamped_ticks(&self) -> u64 {
         0
     }
+    /// Integrator substeps taken since the last reset (0 where the plant does not integrate).
+    fn substeps_since_reset(&self) -> u64 {
+        0
+    }
 }
 
-/// Builds the simulated plant of `params` with control period `period_s` and `substeps` RK4 steps
-/// per period.
-pub fn build_plant(params: &ChainParams, period_s: f64, substeps: usize) -> Result<Box<dyn Plant>, SimError> {
+/// How a control period is split into RK4 substeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Integration {
+    /// Substeps per control period, at least this many (>= 1).
+    pub min_substeps: usize,
+    /// Raise the count, period by period, to what the stability bound asks for
+    /// (`ceil(period * rate_bound / STABLE_STEP)`, at most [`MAX_SUBSTEPS`]).
+    pub stability_bound: bool,
+}
+
+impl Integration {
+    /// Exactly `substeps` per period, whatever the state (for benchmarks and comparisons).
+    pub fn fixed(substeps: usize) -> Self {
+        Self { min_substeps: substeps, stability_bound: false }
+    }
+
+    /// At least `min_substeps` per period, more where the stability bound asks for them.
+    pub fn bounded(min_substeps: usize) -> Self {
+        Self { min_substeps, stability_bound: true }
+    }
+}
+
+impl Default for Integration {
+    /// At least 1 substep, more where the stability bound asks for them.
+    fn default() -> Self {
+        Self::bounded(1)
+    }
+}
+
+/// The largest `h * rate_bound` a substep of length `h` may have. RK4's stability region holds
+/// the left half-disc of radius 2.6 (it reaches 2.785 on the negative real axis, 2.83 on the
+/// imaginary one), and the trace bound of `ChainPlant::rate_bound` sits above the true
+/// spectral radius (up to N times), so 2.0 keeps every mode inside the region with a margin.
+/// Chosen by measurement against a 256-substep reference, friction on, maximum over the whole
+/// trial (`pliant-experiment`'s `tests/accuracy.rs`): 2.0 gives at most 7e-9 rad on the shipped
+/// configs with 4.3 substeps per period on the 3-joint chain; 1.0 gives 2e-10 with 8.3; 2.5
+/// gives 4e-8 with 4.0.
+pub const STABLE_STEP: f64 = 2.0;
+
+/// The largest `h * omega` a substep may have, `omega = sqrt(tr(M^-1 K))` the bound on the
+/// fastest oscillation: an accuracy bound, not a stability one (RK4 loses about
+/// `(h omega)^6 / 72` of an undamped oscillation's energy per step).
+pub const OSCILLATION_STEP: f64 = 0.15;
+
+/// The longest substep, in units of `v_s / |q''|`, while a joint's velocity crosses the smoothed
+/// Coulomb friction's transition `|q'| < v_s` (see `ChainPlant::substeps`).
+pub const FRICTION_STEP: f64 = 1.0;
+
+/// The most substeps the stability bound may ask for in one control period.
+pub const MAX_SUBSTEPS: usize = 256;
+
+/// Builds the simulated plant of `params` with control period `period_s` and the substeps of
+/// `integration`.
+pub fn build_plant(params: &ChainParams, period_s: f64, integration: Integration) -> Result<Box<dyn Plant>, SimError> {
     params.validate()?;
-    if !(period_s > 0.0 && period_s.is_finite()) || substeps == 0 {
+    let substeps = integration.min_substeps;
+    if !(period_s > 0.0 && period_s.is_finite()) || substeps == 0 || substeps > MAX_SUBSTEPS {
         return Err(SimError::InvalidParameter {
             what: format!("period {period_s} s with {substeps} substeps"),
-            expected: "period > 0 and at least 1 substep",
+            expected: "period > 0 and 1 to 256 substeps",
         });
     }
-    fn make<const N: usize>(p: &ChainParams, dt: f64, sub: usize) -> Box<dyn Plant> {
-        Box::new(ChainPlant::<N>::new(Chain::new(p), dt, sub))
+    fn make<const N: usize>(p: &ChainParams, dt: f64, integration: Integration) -> Box<dyn Plant> {
+        Box::new(ChainPlant::<N>::new(Chain::new(p), dt, integration))
     }
     Ok(match params.links.len() {
-        1 => make::<1>(params, period_s, substeps),
-        2 => make::<2>(params, period_s, substeps),
-        3 => make::<3>(params, period_s, substeps),
-        4 => make::<4>(params, period_s, substeps),
-        5 => make::<5>(params, period_s, substeps),
-        6 => make::<6>(params, period_s, substeps),
-        7 => make::<7>(params, period_s, substeps),
-        MAX_LINKS => make::<MAX_LINKS>(params, period_s, substeps),
+        1 => make::<1>(params, period_s, integration),
+        2 => make::<2>(params, period_s, integration),
+        3 => make::<3>(params, period_s, integration),
+        4 => make::<4>(params, period_s, integration),
+        5 => make::<5>(params, period_s, integration),
+        6 => make::<6>(params, period_s, integration),
+        7 => make::<7>(params, period_s, integration),
+        MAX_LINKS => make::<MAX_LINKS>(params, period_s, integration),
         n => unreachable!("validated chain length {n}"),
     })
+}
+
+/// One evaluation of the dynamics at a state.
+#[derive(Debug, Clone, Copy)]
+struct Evaluation<const N: usize> {
+    qdd: SVector<f64, N>,
+    /// Total normal force of the contacts, N.
+    force: f64,
+    /// `(damping rate, oscillation rate)` bounds, 1/s (zeros when not asked for).
+    rates: (f64, f64),
 }
 
 /// Speed beyond which the state is taken to have blown up, rad/s.
@@ -90,25 +160,124 @@ struct ChainPlant<const N: usize> {
     qd: SVector<f64, N>,
     t: f64,
     dt: f64,
-    substeps: usize,
+    integration: Integration,
+    /// Per joint, the largest damping slope: `beta_i + f_c,i / v_s,i`, N·m·s/rad.
+    damping_slope: [f64; N],
+    /// Substeps taken since the last reset.
+    substeps_taken: u64,
     walls: Vec<Wall>,
     contact_force: f64,
     peak_contact_force: f64,
 }
 
 impl<const N: usize> ChainPlant<N> {
-    fn new(chain: Chain<N>, dt: f64, substeps: usize) -> Self {
+    fn new(chain: Chain<N>, dt: f64, integration: Integration) -> Self {
+        let damping_slope = std::array::from_fn(|i| {
+            let j = &chain.joints[i];
+            j.damping_nms_per_rad + if j.coulomb_nm > 0.0 { j.coulomb_nm / j.coulomb_smoothing_rad_per_s } else { 0.0 }
+        });
         Self {
+            damping_slope,
             chain,
             q: SVector::zeros(),
             qd: SVector::zeros(),
             t: 0.0,
             dt,
-            substeps,
+            integration,
+            substeps_taken: 0,
             walls: Vec::new(),
             contact_force: 0.0,
             peak_contact_force: 0.0,
         }
+    }
+
+    /// Substeps for the coming period with inputs `r`, `d`, `qdd` the acceleration at its start.
+    ///
+    /// Two bounds, the larger wins: stability, `h rate_bound <= STABLE_STEP`; and the Coulomb
+    /// model's transition, which a joint whose velocity may reach zero within the period
+    /// (`|q'| <= |q''| T + 3 v_s`) crosses in about `2 v_s / |q''|`: substeps of at most
+    /// `FRICTION_STEP v_s / |q''|` resolve it (a violent reversal, a link released against a
+    /// spring, takes tens of microseconds to cross; a trial's reversals take tens of ms and
+    /// need nothing).
+    fn substeps(&self, start: &Evaluation<N>) -> usize {
+        let min = self.integration.min_substeps;
+        if !self.integration.stability_bound {
+            return min;
+        }
+        let (damping_rate, oscillation_rate) = start.rates;
+        let qdd = &start.qdd;
+        let mut need = (self.dt * damping_rate / STABLE_STEP).max(self.dt * oscillation_rate / OSCILLATION_STEP);
+        for i in 0..N {
+            let j = &self.chain.joints[i];
+            let (v, a) = (self.qd[i].abs(), qdd[i].abs());
+            if j.coulomb_nm > 0.0 && v <= a * self.dt + 3.0 * j.coulomb_smoothing_rad_per_s {
+                need = need.max(self.dt * a / (FRICTION_STEP * j.coulomb_smoothing_rad_per_s));
+            }
+        }
+        if !(need < MAX_SUBSTEPS as f64) {
+            MAX_SUBSTEPS
+        } else {
+            min.max(need.ceil() as usize)
+        }
+    }
+
+    /// Upper bounds (1/s) on the eigenvalue magnitudes of the dynamics linearised at state
+    /// `(q, q')`, from the mass matrix's factor `chol`, the kinematics `k` and each joint's
+    /// elastic stiffness: `(tr(M^-1 B), sqrt(tr(M^-1 K)))`, the damping rate and the fastest
+    /// oscillation.
+    ///
+    /// `B` holds the damping slopes: viscous `beta_i` plus the Coulomb model's largest slope
+    /// `f_c,i / v_s,i` (at `q' = 0`), plus a contact's damping `k c delta^1.5` along its normal;
+    /// `K` the stiffnesses: the spring's `sigma_i(q_i - r_i, d_i)`, the parallel spring's, a
+    /// contact's `1.5 k delta^0.5 (1 + c delta')` along its normal (both through the probe's
+    /// Jacobian, `J^T J`). Why it bounds: an eigenpair `(s, v)` of `s^2 M + s B + K` gives the
+    /// scalar quadratic `s^2 m + s b + k = 0` with `m, b, k` the forms of `v`, whose roots have
+    /// `|s| <= max(b/m, sqrt(k/m))`; `b/m <= lambda_max(M^-1 B) <= tr(M^-1 B)` for positive
+    /// semi-definite `B`, and the same for `K`. Gravity and the velocity terms are left out:
+    /// for the links this simulator is for they are orders of magnitude below the springs and
+    /// friction near rest.
+    fn rate_bounds(
+        &self,
+        chol: &Cholesky<f64, Const<N>>,
+        k: &Kinematics<N>,
+        qd: &SVector<f64, N>,
+        stiffness: &[f64; N],
+    ) -> (f64, f64) {
+        let m_inv = chol.inverse();
+        let (mut trace_b, mut trace_k) = (0.0, 0.0);
+        for i in 0..N {
+            trace_b += self.damping_slope[i] * m_inv[(i, i)];
+            trace_k += stiffness[i] * m_inv[(i, i)];
+        }
+        for w in &self.walls {
+            let p = Chain::<N>::point_on_link(k, w.link, w.probe_m);
+            let Some((kn, bn)) = w.normal_slopes(p, Self::probe_velocity(k, w, qd)) else {
+                continue;
+            };
+            // The normal's Jacobian row: d delta / d q_j = n . (z x (p - p_j)) for j <= link.
+            let mut jn = SVector::<f64, N>::zeros();
+            for j in 0..=w.link {
+                let rel = [p[0] - k.p[j][0], p[1] - k.p[j][1]];
+                jn[j] = -rel[1] * w.normal[0] + rel[0] * w.normal[1];
+            }
+            let s = (m_inv * jn).dot(&jn);
+            trace_k += kn * s;
+            trace_b += bn * s;
+        }
+        (trace_b, trace_k.max(0.0).sqrt())
+    }
+
+    /// World velocity of a wall's probe point: the sum over joints `j <= link` of
+    /// `q_j' z x (p - p_j)`.
+    fn probe_velocity(k: &Kinematics<N>, w: &Wall, qd: &SVector<f64, N>) -> [f64; 2] {
+        let p = Chain::<N>::point_on_link(k, w.link, w.probe_m);
+        let mut v = [0.0, 0.0];
+        for j in 0..=w.link {
+            let rel = [p[0] - k.p[j][0], p[1] - k.p[j][1]];
+            v[0] -= qd[j] * rel[1];
+            v[1] += qd[j] * rel[0];
+        }
+        v
     }
 
     /// Contact torques `J^T F` of all walls, and the total normal force.
@@ -117,14 +286,7 @@ impl<const N: usize> ChainPlant<N> {
         let mut total = 0.0;
         for w in &self.walls {
             let p = Chain::<N>::point_on_link(k, w.link, w.probe_m);
-            // Probe velocity: sum over joints k <= link of q_k' z x (p - p_k).
-            let mut v = [0.0, 0.0];
-            for j in 0..=w.link {
-                let r = [p[0] - k.p[j][0], p[1] - k.p[j][1]];
-                v[0] -= qd[j] * r[1];
-                v[1] += qd[j] * r[0];
-            }
-            let f = w.normal_force(p, v);
+            let f = w.normal_force(p, Self::probe_velocity(k, w, qd));
             if f > 0.0 {
                 total += f;
                 let force = [-f * w.normal[0], -f * w.normal[1]];
@@ -146,10 +308,25 @@ impl<const N: usize> ChainPlant<N> {
         r: &[f64; N],
         d: &[f64; N],
     ) -> Result<(SVector<f64, N>, f64), SimError> {
+        self.evaluate::<false>(q, qd, r, d).map(|e| (e.qdd, e.force))
+    }
+
+    /// `q''`, the contact force and, with `RATES`, the rate bounds of [`Self::rate_bounds`] at a
+    /// state, inputs held (one pass shares the kinematics, the mass matrix's factor and the
+    /// springs' stiffness between them).
+    #[inline(always)]
+    fn evaluate<const RATES: bool>(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        r: &[f64; N],
+        d: &[f64; N],
+    ) -> Result<Evaluation<N>, SimError> {
         let k = self.chain.kinematics(q);
         let m = self.chain.mass_matrix(&k);
         let bias = self.chain.inverse_dynamics(&k, qd, &SVector::zeros(), true);
-        let mut tau = self.chain.joint_torques(q, qd, r, d) - bias;
+        let mut stiffness = [0.0; N];
+        let mut tau = self.chain.joint_torques(q, qd, r, d, &mut stiffness) - bias;
         let mut force = 0.0;
         if !self.walls.is_empty() {
             let (tc, f) = self.contact(&k, qd);
@@ -164,7 +341,8 @@ impl<const N: usize> ChainPlant<N> {
         if let Some(i) = (0..N).find(|&i| !qdd[i].is_finite()) {
             return Err(SimError::Diverged { t_s: self.t, joint: i, q: q[i], qd: qd[i] });
         }
-        Ok((qdd, force))
+        let rates = if RATES { self.rate_bounds(&chol, &k, qd, &stiffness) } else { (0.0, 0.0) };
+        Ok(Evaluation { qdd, force, rates })
     }
 
     /// The first joint whose position or velocity is not finite, as an error.
@@ -207,6 +385,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
         self.q = SVector::from_column_slice(q);
         self.qd = SVector::zeros();
         self.t = 0.0;
+        self.substeps_taken = 0;
         self.contact_force = 0.0;
         self.peak_contact_force = 0.0;
         self.check()
@@ -222,11 +401,20 @@ impl<const N: usize> Plant for ChainPlant<N> {
         }
         let r: [f64; N] = std::array::from_fn(|i| r[i]);
         let d: [f64; N] = std::array::from_fn(|i| d[i]);
-        let h = self.dt / self.substeps as f64;
+        // The first stage's evaluation, at the period's start, also sizes the substeps.
+        let start = if self.integration.stability_bound {
+            self.evaluate::<true>(&self.q, &self.qd, &r, &d)?
+        } else {
+            self.evaluate::<false>(&self.q, &self.qd, &r, &d)?
+        };
+        let substeps = self.substeps(&start);
+        let a_start = start.qdd;
+        self.substeps_taken += substeps as u64;
+        let h = self.dt / substeps as f64;
         let (mut q, mut qd) = (self.q, self.qd);
         let mut peak = 0.0_f64;
-        for _ in 0..self.substeps {
-            let (a1, _) = self.accel(&q, &qd, &r, &d)?;
+        for s in 0..substeps {
+            let a1 = if s == 0 { a_start } else { self.accel(&q, &qd, &r, &d)?.0 };
             let (q2, v2) = (q + qd * (0.5 * h), qd + a1 * (0.5 * h));
             let (a2, _) = self.accel(&q2, &v2, &r, &d)?;
             let (q3, v3) = (q + v2 * (0.5 * h), qd + a2 * (0.5 * h));
@@ -266,6 +454,10 @@ impl<const N: usize> Plant for ChainPlant<N> {
 
     fn peak_contact_force_n(&self) -> f64 {
         self.peak_contact_force
+    }
+
+    fn substeps_since_reset(&self) -> u64 {
+        self.substeps_taken
     }
 
     fn set_walls(&mut self, walls: Vec<Wall>) -> Result<(), SimError> {
@@ -321,8 +513,9 @@ mod tests {
         }
     }
 
-    /// Kinetic + gravitational + spring energy of a chain with linear springs of stiffness k.
-    fn energy(p: &ChainParams, k: f64, q: &[f64], qd: &[f64]) -> f64 {
+    /// Kinetic + gravitational + spring energy of a chain at `r = 0` and stiffness input `d`:
+    /// each joint's spring stores `int_0^q tau(x, d) dx`.
+    fn energy(p: &ChainParams, d: f64, q: &[f64], qd: &[f64]) -> f64 {
         let mut phi = p.base_angle_rad;
         let (mut x, mut y, mut vx, mut vy, mut w) = (0.0, 0.0, 0.0, 0.0, 0.0);
         let mut e = 0.0;
@@ -336,7 +529,14 @@ mod tests {
             e += 0.5 * l.mass_kg * (cvx * cvx + cvy * cvy)
                 + 0.5 * l.inertia_kg_m2 * w * w
                 + l.mass_kg * p.gravity_m_per_s2 * cy;
-            e += 0.5 * k * q[i] * q[i];
+            e += match p.joints[i].spring {
+                SpringModel::Linear(s) => 0.5 * s.stiffness_nm_per_rad * q[i] * q[i],
+                // 2 k cosh(a d) (cosh(a x) - 1) / a + m x^2 / 2.
+                SpringModel::Qbmove(s) => {
+                    2.0 * s.k_nm * (s.a_per_rad * d).cosh() * ((s.a_per_rad * q[i]).cosh() - 1.0) / s.a_per_rad
+                        + 0.5 * s.m_nm_per_rad * q[i] * q[i]
+                }
+            };
             let _ = cx;
             x += l.length_m * c;
             y += l.length_m * s;
@@ -346,49 +546,76 @@ mod tests {
         e
     }
 
+    /// Largest relative energy drift over 5 s of a hanging chain released from a bent pose
+    /// (swinging chaotically: a hard test of the step), frictionless, at `r = 0` and `d`.
+    fn energy_drift(n: usize, spring: SpringModel, d: f64, integration: Integration) -> f64 {
+        let p = chain(n, spring, 0.0, 9.81);
+        let mut plant = build_plant(&p, 1e-3, integration).unwrap();
+        let q0: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.4 } else { -0.3 }).collect();
+        plant.reset(&q0).unwrap();
+        let e0 = energy(&p, d, plant.positions(), plant.velocities());
+        let (zeros, ds) = (vec![0.0; n], vec![d; n]);
+        let mut worst = 0.0_f64;
+        for _ in 0..5000 {
+            plant.step(&zeros, &ds).unwrap();
+            worst = worst.max((energy(&p, d, plant.positions(), plant.velocities()) - e0).abs());
+        }
+        worst / e0.abs()
+    }
+
     #[test]
     fn energy_is_conserved_without_friction() {
-        let spring = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1.0, max_deflection_rad: 1.0 });
-        // Hanging chains released from a bent pose swing chaotically: a hard test of the step.
+        // (spring, d, bounds at 1 fixed substep, 4 fixed substeps, the default bounded count):
+        // the README quotes these, each 1.5-2.5x the worst drift measured over 1, 3 and 6 links.
+        let linear = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1.0, max_deflection_rad: 1.0 });
+        let qbmove = SpringModel::Qbmove(QbmoveSpring::default());
+        let cases = [
+            ("linear 1 N·m/rad", linear, 0.0, 5e-4, 5e-6, 5e-4),
+            ("qbmove d = 0", qbmove, 0.0, 5e-4, 5e-6, 5e-4),
+            ("qbmove d = 0.6", qbmove, 0.6, 3.0, 2e-2, 3e-3),
+        ];
         for n in [1, 3, 6] {
-            let p = chain(n, spring, 0.0, 9.81);
-            let drift = |sub: usize| {
-                let mut plant = build_plant(&p, 1e-3, sub).unwrap();
-                let q0: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.4 } else { -0.3 }).collect();
-                plant.reset(&q0).unwrap();
-                let e0 = energy(&p, 1.0, plant.positions(), plant.velocities());
-                let zeros = vec![0.0; n];
-                let mut worst = 0.0_f64;
-                for _ in 0..5000 {
-                    plant.step(&zeros, &zeros).unwrap();
-                    worst = worst.max((energy(&p, 1.0, plant.positions(), plant.velocities()) - e0).abs());
-                }
-                worst / e0.abs()
-            };
-            let (one, four) = (drift(1), drift(4));
-            assert!(one < 5e-4, "{n} links, 1 substep: relative energy drift {one:e}");
-            assert!(four < 5e-6, "{n} links, 4 substeps: relative energy drift {four:e}");
+            for (name, spring, d, one, four, bounded) in cases {
+                let d1 = energy_drift(n, spring, d, Integration::fixed(1));
+                let d4 = energy_drift(n, spring, d, Integration::fixed(4));
+                let db = energy_drift(n, spring, d, Integration::default());
+                eprintln!("{n} links, {name}: drift {d1:.2e} (1 substep), {d4:.2e} (4), {db:.2e} (bounded)");
+                assert!(d1 < one, "{n} links, {name}, 1 substep: relative energy drift {d1:e}");
+                assert!(d4 < four, "{n} links, {name}, 4 substeps: relative energy drift {d4:e}");
+                assert!(db < bounded, "{n} links, {name}, bounded substeps: relative energy drift {db:e}");
+            }
         }
     }
 
     #[test]
-    fn one_substep_matches_a_fine_reference() {
-        let p = chain(3, SpringModel::Qbmove(QbmoveSpring::default()), 0.02, 9.81);
-        let run = |sub: usize| {
-            let mut plant = build_plant(&p, 1e-3, sub).unwrap();
+    fn bounded_substeps_match_a_fine_reference_along_the_whole_run_with_friction() {
+        let mut p = chain(3, SpringModel::Qbmove(QbmoveSpring::default()), 0.02, 9.81);
+        for j in &mut p.joints {
+            j.coulomb_nm = 0.02;
+        }
+        // Positions at every tick of 2 s, and the substeps taken.
+        let run = |integration: Integration| {
+            let mut plant = build_plant(&p, 1e-3, integration).unwrap();
             plant.reset(&[0.26, -0.26, 0.26]).unwrap();
             let d = [0.1, 0.2, 0.3];
+            let mut path = Vec::new();
             for j in 0..2000 {
                 let t = j as f64 * 1e-3;
                 let r = [0.3 * (2.0 * t).sin(), 0.0, -0.2];
                 plant.step(&r, &d).unwrap();
+                path.extend_from_slice(plant.positions());
             }
-            plant.positions().to_vec()
+            (path, plant.substeps_since_reset())
         };
-        let (coarse, fine) = (run(1), run(64));
-        for i in 0..3 {
-            assert!((coarse[i] - fine[i]).abs() < 2e-7, "joint {i}: {} vs {}", coarse[i], fine[i]);
-        }
+        let worst = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let (fine, _) = run(Integration::fixed(256));
+        let (bounded, taken) = run(Integration::default());
+        let (one, _) = run(Integration::fixed(1));
+        // Friction's slope f_c / v_s = 2 N·m·s/rad on these light links puts 1 ms beyond RK4's
+        // stability limit: a fixed step creeps; the bounded one takes the substeps it needs.
+        assert!(worst(&one, &fine) > 1e-5, "1 fixed substep: {:e}", worst(&one, &fine));
+        assert!(worst(&bounded, &fine) < 1e-7, "bounded: {:e}", worst(&bounded, &fine));
+        assert!(taken > 2000, "{taken} substeps in 2000 periods");
     }
 
     #[test]
@@ -396,7 +623,7 @@ mod tests {
         let spring = SpringModel::Qbmove(QbmoveSpring::default());
         let mut p = chain(1, spring, 0.01, 0.0);
         p.base_angle_rad = 0.0;
-        let mut plant = build_plant(&p, 1e-3, 10).unwrap();
+        let mut plant = build_plant(&p, 1e-3, Integration::fixed(10)).unwrap();
         plant.set_walls(vec![Wall::radial(0, 0.09, 0.3, 2e6, 0.5)]).unwrap();
         plant.reset(&[0.0]).unwrap();
         for _ in 0..3000 {
@@ -414,7 +641,7 @@ mod tests {
     fn blow_up_names_time_and_joint() {
         let spring = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1e9, max_deflection_rad: 1.0 });
         let p = chain(2, spring, 0.0, 0.0);
-        let mut plant = build_plant(&p, 1e-3, 1).unwrap();
+        let mut plant = build_plant(&p, 1e-3, Integration::fixed(1)).unwrap();
         plant.reset(&[0.1, 0.1]).unwrap();
         let err = (0..100).find_map(|_| plant.step(&[0.0, 0.0], &[0.0, 0.0]).err()).unwrap();
         assert!(matches!(err, SimError::Diverged { .. }), "{err}");
@@ -424,12 +651,12 @@ mod tests {
     #[test]
     fn rejects_wrong_lengths_and_bad_chains() {
         let spring = SpringModel::default();
-        let mut plant = build_plant(&chain(2, spring, 0.0, 0.0), 1e-3, 1).unwrap();
+        let mut plant = build_plant(&chain(2, spring, 0.0, 0.0), 1e-3, Integration::fixed(1)).unwrap();
         assert!(plant.reset(&[0.0]).is_err());
         assert!(plant.step(&[0.0], &[0.0, 0.0]).is_err());
-        assert!(build_plant(&chain(9, spring, 0.0, 0.0), 1e-3, 1).is_err());
+        assert!(build_plant(&chain(9, spring, 0.0, 0.0), 1e-3, Integration::fixed(1)).is_err());
         let mut bad = chain(1, spring, 0.0, 0.0);
         bad.links[0].mass_kg = -1.0;
-        assert!(build_plant(&bad, 1e-3, 1).unwrap_err().to_string().contains("joint 0"));
+        assert!(build_plant(&bad, 1e-3, Integration::fixed(1)).unwrap_err().to_string().contains("joint 0"));
     }
 }

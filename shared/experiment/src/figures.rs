@@ -1,0 +1,210 @@
+//! The figures of a run (its output folder's `plots/`) and the paper's Figures 3-6 with the
+//! Experiment 2 and 3 figures (`pliant figures`), built from [`RunResult`]s.
+//!
+//! Every chart is built here once; [`crate::write_outputs`] and [`paper_figures`] only choose
+//! which to render and where.
+
+use crate::output::slug;
+use crate::runner::{CaseResult, RunResult};
+use pliant_report::{render_png, Figure, ReportError, Series};
+use std::path::Path;
+
+fn per_iteration(values: &[f64], label: &str) -> Series {
+    Series { label: label.into(), x: (1..=values.len()).map(|k| k as f64).collect(), y: values.to_vec() }
+}
+
+/// A horizontal line at `y` over iterations `1..=len` (a point per iteration, so the legend
+/// placement sees the line everywhere).
+fn level(label: String, y: f64, len: usize) -> Series {
+    let len = len.max(2);
+    Series { label, x: (1..=len).map(|k| k as f64).collect(), y: vec![y; len] }
+}
+
+fn longest(run: &RunResult) -> usize {
+    run.cases.iter().map(|c| c.e.len()).max().unwrap_or(1)
+}
+
+/// E(k) of every case of `run` on a log axis; with `pii`, the tuned PII's E as a horizontal line
+/// (the paper's Figure 3).
+pub fn error_figure(run: &RunResult, pii: bool) -> Figure {
+    let mut series: Vec<Series> = run.cases.iter().map(|c| per_iteration(&c.e, &c.name)).collect();
+    if let Some(p) = run.pii.as_ref().filter(|_| pii) {
+        series.push(level(format!("PII (28), tuned: E = {:.2e} rad", p.tuned.e_rad), p.tuned.e_rad, longest(run)));
+    }
+    Figure {
+        title: format!("{}: tracking error E(k), eq. 26", run.name),
+        x_label: "iteration k".into(),
+        y_label: "E (rad)".into(),
+        log_y: true,
+        series,
+    }
+}
+
+/// RMS of the feedback action `r - r_ff` per iteration of every case; with `pii`, the tuned
+/// PII's (all of its command is feedback) as a horizontal line, on a log axis (the paper's
+/// Figure 4).
+pub fn rms_figure(run: &RunResult, pii: bool) -> Figure {
+    let mut series: Vec<Series> = run.cases.iter().map(|c| per_iteration(&c.rms_feedback, &c.name)).collect();
+    let pii = run.pii.as_ref().filter(|_| pii);
+    if let Some(p) = pii {
+        series.push(level(
+            format!("PII (28), tuned: {:.2e} rad", p.tuned.rms_feedback_rad),
+            p.tuned.rms_feedback_rad,
+            longest(run),
+        ));
+    }
+    Figure {
+        title: format!("{}: RMS of the feedback action r - r_ff", run.name),
+        x_label: "iteration k".into(),
+        y_label: "RMS feedback (rad)".into(),
+        log_y: pii.is_some(),
+        series,
+    }
+}
+
+/// Joint `joint` of `case`: `qhat(t)` and the measured `q(t)` of the first and last trials.
+pub fn tracking_figure(run: &RunResult, case: &CaseResult, joint: usize) -> Option<Figure> {
+    let len = case.last_trial.logs.first().map_or(0, |l| l.len());
+    if len == 0 {
+        return None;
+    }
+    let t = run.t_s[..len].to_vec();
+    let mut series =
+        vec![Series { label: "qhat".into(), x: t.clone(), y: case.references[joint].value[..len].to_vec() }];
+    for trace in [&case.first_trial, &case.last_trial] {
+        if let Some(log) = trace.logs.get(joint) {
+            series.push(Series { label: format!("q, trial {}", trace.iteration), x: t.clone(), y: log.q.clone() });
+        }
+    }
+    Some(Figure {
+        title: format!("{}: {}: joint {joint}, q(t) against qhat(t)", run.name, case.name),
+        x_label: "t (s)".into(),
+        y_label: "joint position (rad)".into(),
+        log_y: false,
+        series,
+    })
+}
+
+/// `d_i(t)` of every joint of `case` (the paper's Figure 6 for Experiment 2).
+pub fn stiffness_figure(run: &RunResult, case: &CaseResult) -> Option<Figure> {
+    let len = case.stiffness.first().map_or(0, Vec::len).min(run.t_s.len());
+    if len == 0 {
+        return None;
+    }
+    let t = run.t_s[..len].to_vec();
+    Some(Figure {
+        title: format!("{}: {}: stiffness inputs d(t)", run.name, case.name),
+        x_label: "t (s)".into(),
+        y_label: "d (rad)".into(),
+        log_y: false,
+        series: case
+            .stiffness
+            .iter()
+            .enumerate()
+            .map(|(i, d)| Series { label: format!("d_{i}"), x: t.clone(), y: d[..len].to_vec() })
+            .collect(),
+    })
+}
+
+/// Contact force under every controller of the impact phase, trial and hold on one time axis,
+/// from 0.2 s before the reference reaches the bar (the paper's Figure 5). `controllers` filters
+/// by name (`None`: all).
+pub fn impact_figure(run: &RunResult, controllers: Option<&dyn Fn(&str) -> bool>) -> Option<Figure> {
+    if run.impact.is_empty() {
+        return None;
+    }
+    let dt = if run.t_s.len() > 1 { run.t_s[1] - run.t_s[0] } else { 1e-3 };
+    let from = run.impact.iter().map(|i| i.window_start_s).fold(f64::INFINITY, f64::min) - 0.2;
+    let j0 = (from.max(0.0) / dt) as usize;
+    let series = run
+        .impact
+        .iter()
+        .filter(|i| controllers.is_none_or(|keep| keep(&i.controller)))
+        .map(|i| Series {
+            label: i.controller.clone(),
+            x: (j0..i.force_n.len()).map(|j| j as f64 * dt).collect(),
+            y: i.force_n.get(j0..).unwrap_or(&[]).to_vec(),
+        })
+        .collect();
+    Some(Figure {
+        title: format!("{}: contact force against the bar, trial then hold", run.name),
+        x_label: "t (s)".into(),
+        y_label: "normal force (N)".into(),
+        log_y: false,
+        series,
+    })
+}
+
+/// The runs `pliant figures` makes its figures from.
+#[derive(Debug)]
+pub struct PaperRuns<'a> {
+    /// Experiment 1 (with its impact phase and PII).
+    pub exp1: &'a RunResult,
+    /// Experiment 2's chains, in order of joints.
+    pub exp2: &'a [RunResult],
+    /// Experiment 3.
+    pub exp3: &'a RunResult,
+}
+
+/// Renders the paper's figures as PNGs into `dir`; returns the file names written. Each file
+/// is written atomically.
+pub fn paper_figures(runs: &PaperRuns<'_>, dir: &Path) -> Result<Vec<String>, ReportError> {
+    let mut written = Vec::new();
+    let mut put = |mut fig: Figure, title: &str, stem: &str| -> Result<(), ReportError> {
+        fig.title = title.into();
+        render_png(&fig, dir, stem)?;
+        written.push(format!("{stem}.png"));
+        Ok(())
+    };
+    let e1 = runs.exp1;
+    put(error_figure(e1, true), "Experiment 1 (paper Fig. 3): E(k) per R, tuned PII as a line", "fig3_exp1_E")?;
+    put(
+        rms_figure(e1, true),
+        "Experiment 1 (paper Fig. 4): RMS of the feedback action per iteration",
+        "fig4_exp1_rms_feedback",
+    )?;
+    let paper_set = |name: &str| name.starts_with("learned") || name == "PII (28), tuned";
+    if let Some(fig) = impact_figure(e1, Some(&paper_set)) {
+        put(
+            fig,
+            "Experiment 1 (paper Fig. 5): contact force at the bar, trial then 1 s hold",
+            "fig5_exp1_impact_force",
+        )?;
+    }
+    if !runs.exp2.is_empty() {
+        let series = runs
+            .exp2
+            .iter()
+            .flat_map(|r| r.cases.iter().map(move |c| per_iteration(&c.e, &format!("{} ({})", r.name, c.name))))
+            .collect();
+        put(
+            Figure {
+                title: String::new(),
+                x_label: "iteration k".into(),
+                y_label: "E (rad)".into(),
+                log_y: true,
+                series,
+            },
+            "Experiment 2: E(k) of the 1-, 2- and 3-joint chains, R = 3",
+            "exp2_E",
+        )?;
+        if let Some(last) = runs.exp2.last() {
+            if let Some(fig) = last.cases.first().and_then(|c| stiffness_figure(last, c)) {
+                put(
+                    fig,
+                    &format!("Experiment 2 (paper Fig. 6): {}, stiffness inputs d_i(t)", last.name),
+                    "fig6_exp2_stiffness",
+                )?;
+            }
+        }
+    }
+    let e3 = runs.exp3;
+    put(error_figure(e3, false), "Experiment 3: E(k) per constant d, R = 1", "exp3_E")?;
+    for case in &e3.cases {
+        if let Some(fig) = tracking_figure(e3, case, 0) {
+            let title = format!("Experiment 3, {}: qhat(t) and q(t) at the first and last iteration", case.name);
+            put(fig, &title, &format!("exp3_tracking_{}", slug(&case.name)))?;
+        }
+    }
+    Ok(written)
+}
