@@ -5,6 +5,7 @@ mod cli {
     pub mod bad_input;
     pub mod bench;
     pub mod experiments;
+    pub mod figures;
     pub mod fleet;
     pub mod netns;
     pub mod protocol;

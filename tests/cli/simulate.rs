@@ -56,3 +56,26 @@ fn replay_rejects_bad_inputs_with_the_line() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn replay_limits_the_deflection_by_default_and_not_with_no_limiter() {
+    // A 0.9 rad step of r on the exp1 link (horizontal, at rest at 0): the limiter keeps
+    // |q - r| <= 0.6 rad, where the spring pulls with 1.56 N·m instead of 9.96, so the link has
+    // moved about 6 times less after 5 ms.
+    let dir = tempfile::tempdir().unwrap();
+    let inputs = write(dir.path(), "step.csv", "t_s,r_0,d_0\n0,0.9,0.0\n0.006,0.9,0.0\n");
+    let q_at_5ms = |extra: &[&str]| {
+        let out = dir.path().join("m.csv");
+        let mut args = vec!["simulate", "configs/exp1.toml", "--inputs", &inputs, "--out", out.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let o = pliant(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = std::fs::read_to_string(&out).unwrap();
+        let row: Vec<f64> = text.lines().nth(6).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+        assert!((row[0] - 0.005).abs() < 1e-9, "{row:?}");
+        row[1]
+    };
+    let limited = q_at_5ms(&[]);
+    let free = q_at_5ms(&["--no-limiter"]);
+    assert!(limited > 0.0 && free > 4.0 * limited, "limited {limited} rad, free {free} rad");
+}

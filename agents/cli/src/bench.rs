@@ -57,6 +57,21 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
             format!("{:.3} us/step", per_step * 1e6),
             if n == 3 { "target < 1.8 us (3x MuJoCo RK4)" } else { "" },
         );
+        // The default integration: substeps from the stability bound, same inputs.
+        let mut bounded = pliant_sim::build_plant(&e.chain, e.grid.dt_s, e.integration)?;
+        let per_period = median_s(reps, || {
+            bounded.reset(&q0).expect("reset");
+            for j in 0..steps {
+                let r: Vec<f64> = (0..n).map(|i| q0[i] + 0.05 * ((j as f64) * 1e-3 * (i + 1) as f64).sin()).collect();
+                bounded.step(black_box(&r), &d).expect("step");
+            }
+        }) / steps as f64;
+        let mean_substeps = bounded.substeps_since_reset() as f64 / steps as f64;
+        row(
+            &format!("{n}-link, default integration ({mean_substeps:.2} substeps/period)"),
+            format!("{:.3} us/period", per_period * 1e6),
+            "",
+        );
     }
     if let Some(mujoco) = mujoco_us_per_step(quick) {
         row("MuJoCo RK4 3-hinge chain, same run (mujoco_chain.py)", format!("{mujoco:.3} us/step"), "");
@@ -130,6 +145,14 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
             target,
         );
     }
+    // The price of the stability bound, same run: exp2-3dof with exactly 1 substep per period
+    // (creeping friction, 2.5e-4 rad off along the trial; README "Simulator").
+    let mut e = cfg("exp2-3dof.toml")?;
+    e.integration = pliant_sim::Integration::fixed(1);
+    let t = median_s(run_reps, || {
+        black_box(pliant_experiment::run(&e, &Quiet).expect("run"));
+    });
+    row("exp2-3dof with 1 fixed substep (no stability bound), for comparison", format!("{t:.3} s"), "");
     Ok(())
 }
 

@@ -75,7 +75,7 @@ pub struct TimingSpec {
     #[serde(default = "one")]
     pub substeps: usize,
     /// Add substeps, period by period, where the integrator's stability bound asks for them
-    /// (default true; `pliant_sim::plant::rate_bound` documents the bound). `false` keeps
+    /// (default true; the README's "Simulator" and `pliant_sim::plant` document the bounds). `false` keeps
     /// exactly `substeps`.
     #[serde(default = "yes")]
     pub stability_bound: bool,

@@ -2,9 +2,10 @@
 //!
 //! Integration: classical RK4 with equal substeps per control period, the inputs `r`, `d` held
 //! constant over the period (zero-order hold, as a motor driver does). The number of substeps is
-//! [`Integration::min_substeps`], raised where the stability bound of the period's start state
-//! asks for more ([`Integration::stability_bound`], on by default): see `ChainPlant::rate_bound`
-//! for the bound and [`STABLE_STEP`] for the step it allows. Near rest the smoothed Coulomb friction
+//! [`Integration::min_substeps`], raised where the bounds at the period's start state ask for more
+//! ([`Integration::stability_bound`], on by default): see `ChainPlant::rate_bounds` for the
+//! eigenvalue bounds, `ChainPlant::substeps` for the rule, and [`STABLE_STEP`],
+//! [`OSCILLATION_STEP`], [`FRICTION_STEP`] for the steps they allow. Near rest the smoothed Coulomb friction
 //! `f_c tanh(q'/v_s)` is a damper of slope `f_c / v_s` (2 N·m·s/rad for 20 mN·m at 0.01 rad/s),
 //! far stiffer than the joint's viscous damping: on light distal links of a chain a fixed 1 ms
 //! step is beyond RK4's stability limit there, and sticking joints creep instead of sticking.
@@ -67,8 +68,8 @@ pub trait Plant: Send + std::fmt::Debug {
 pub struct Integration {
     /// Substeps per control period, at least this many (>= 1).
     pub min_substeps: usize,
-    /// Raise the count, period by period, to what the stability bound asks for
-    /// (`ceil(period * rate_bound / STABLE_STEP)`, at most [`MAX_SUBSTEPS`]).
+    /// Raise the count, period by period, to what the bounds at the period's start ask for
+    /// (damping rate, oscillation, friction transition; at most [`MAX_SUBSTEPS`]).
     pub stability_bound: bool,
 }
 
@@ -91,9 +92,10 @@ impl Default for Integration {
     }
 }
 
-/// The largest `h * rate_bound` a substep of length `h` may have. RK4's stability region holds
+/// The largest `h * rho_B` a substep of length `h` may have, `rho_B = tr(M^-1 B)` the damping
+/// rate bound. RK4's stability region holds
 /// the left half-disc of radius 2.6 (it reaches 2.785 on the negative real axis, 2.83 on the
-/// imaginary one), and the trace bound of `ChainPlant::rate_bound` sits above the true
+/// imaginary one), and the trace bound of `ChainPlant::rate_bounds` sits above the true
 /// spectral radius (up to N times), so 2.0 keeps every mode inside the region with a margin.
 /// Chosen by measurement against a 256-substep reference, friction on, maximum over the whole
 /// trial (`pliant-experiment`'s `tests/accuracy.rs`): 2.0 gives at most 7e-9 rad on the shipped
@@ -191,9 +193,10 @@ impl<const N: usize> ChainPlant<N> {
         }
     }
 
-    /// Substeps for the coming period with inputs `r`, `d`, `qdd` the acceleration at its start.
+    /// Substeps for the coming period, from the evaluation at its start (`q''`, rate bounds).
     ///
-    /// Two bounds, the larger wins: stability, `h rate_bound <= STABLE_STEP`; and the Coulomb
+    /// Three bounds, the largest wins: stability, `h rho_B <= STABLE_STEP`; accuracy of the
+    /// fastest oscillation, `h omega <= OSCILLATION_STEP`; and the Coulomb
     /// model's transition, which a joint whose velocity may reach zero within the period
     /// (`|q'| <= |q''| T + 3 v_s`) crosses in about `2 v_s / |q''|`: substeps of at most
     /// `FRICTION_STEP v_s / |q''|` resolve it (a violent reversal, a link released against a
