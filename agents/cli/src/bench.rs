@@ -37,18 +37,23 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
     let mut step_3link_us = f64::NAN;
     for name in ["exp1.toml", "exp2-3dof.toml"] {
         let e = cfg(name)?;
-        let mut plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, pliant_sim::Integration::fixed(1))?;
         let n = e.dof();
         let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
         let d: Vec<f64> = e.cases[0].stiffness.iter().map(|p| p.value[0]).collect();
         let steps = if quick { 20_000 } else { 200_000 };
-        let per_step = median_s(reps, || {
-            plant.reset(&q0).expect("reset");
-            for j in 0..steps {
-                let r: Vec<f64> = (0..n).map(|i| q0[i] + 0.05 * ((j as f64) * 1e-3 * (i + 1) as f64).sin()).collect();
-                plant.step(black_box(&r), &d).expect("step");
-            }
-        }) / steps as f64;
+        // Median wall time per control period of `steps` periods of small sines about q0.
+        let per_period = |plant: &mut Box<dyn pliant_sim::Plant>| {
+            median_s(reps, || {
+                plant.reset(&q0).expect("reset");
+                for j in 0..steps {
+                    let r: Vec<f64> =
+                        (0..n).map(|i| q0[i] + 0.05 * ((j as f64) * 1e-3 * (i + 1) as f64).sin()).collect();
+                    plant.step(black_box(&r), &d).expect("step");
+                }
+            }) / steps as f64
+        };
+        let per_step =
+            per_period(&mut pliant_sim::build_plant(&e.chain, e.grid.dt_s, pliant_sim::Integration::fixed(1))?);
         if n == 3 {
             step_3link_us = per_step * 1e6;
         }
@@ -59,13 +64,7 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
         );
         // The default integration: substeps from the stability bound, same inputs.
         let mut bounded = pliant_sim::build_plant(&e.chain, e.grid.dt_s, e.integration)?;
-        let per_period = median_s(reps, || {
-            bounded.reset(&q0).expect("reset");
-            for j in 0..steps {
-                let r: Vec<f64> = (0..n).map(|i| q0[i] + 0.05 * ((j as f64) * 1e-3 * (i + 1) as f64).sin()).collect();
-                bounded.step(black_box(&r), &d).expect("step");
-            }
-        }) / steps as f64;
+        let per_period = per_period(&mut bounded);
         let mean_substeps = bounded.substeps_since_reset() as f64 / steps as f64;
         row(
             &format!("{n}-link, default integration ({mean_substeps:.2} substeps/period)"),

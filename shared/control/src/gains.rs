@@ -309,7 +309,8 @@ pub(crate) mod tests {
     use approx::assert_relative_eq;
     use pliant_model::{Grid, Profile, SpringModel};
 
-    /// The Experiment-1 joint and reference (d = 0), shared by the control crate's tests.
+    /// An Experiment-1-like joint (inertia 2.3e-3 kg·m², about the identified 2.35e-3) and
+    /// Experiment 1's reference (d = 0), shared by the control crate's tests.
     pub(crate) fn exp1() -> (JointModel, SampledProfile, Vec<f64>, Grid) {
         let model = JointModel {
             inertia_kg_m2: 2.3e-3,
