@@ -42,6 +42,16 @@ fn non_positive_r_is_rejected() {
 }
 
 #[test]
+fn a_delta_definition_without_a_budget_is_rejected() {
+    let err = run_broken("r = 3.0", "r = 3.0\ndelta_definition = \"unloaded\"");
+    assert!(err.contains("cases[1].delta_definition") && err.contains("no effect"), "{err}");
+    let err = run_broken("eps = 0.9", "eps = 0.9\ndelta_definition = \"loaded_max\"");
+    assert!(err.contains("controller.delta_definition"), "{err}");
+    let err = run_broken("r = 3.0", "delta_budget_nm_per_rad = 0.1\ndelta_definition = \"paper\"");
+    assert!(err.contains("unknown variant `paper`"), "{err}");
+}
+
+#[test]
 fn non_positive_q_is_rejected() {
     let err = run_broken("q = [1.0, 0.01]", "q = [1.0, 0.0]");
     assert!(err.contains("controller.q[1]"), "{err}");

@@ -168,10 +168,10 @@ pub struct ControllerSpec {
     pub r: Option<f64>,
     /// Ask for a closed-loop stiffness change budget (N·m/rad) instead of an R.
     pub delta_budget_nm_per_rad: Option<f64>,
-    /// Which delta the budget bounds: `loaded_max` (default: the worst case along the
-    /// trajectory) or `unloaded` (the paper's figure, at zero deflection).
-    #[serde(default)]
-    pub delta_definition: DeltaDefinition,
+    /// Which delta a budget bounds (this one and the cases'): `loaded_max` (default: the worst
+    /// case along the trajectory) or `unloaded` (the paper's figure, at zero deflection). An
+    /// error where no budget is given.
+    pub delta_definition: Option<DeltaDefinition>,
     #[serde(default = "default_q")]
     pub q: [f64; 2],
     #[serde(default = "default_eps")]
@@ -286,7 +286,8 @@ pub struct CaseSpec {
     pub name: Option<String>,
     pub r: Option<f64>,
     pub delta_budget_nm_per_rad: Option<f64>,
-    /// As `[controller] delta_definition`; default that of `[controller]`.
+    /// As `[controller] delta_definition`, for this case's budget (an error without one);
+    /// default that of `[controller]`.
     pub delta_definition: Option<DeltaDefinition>,
     pub stiffness: Option<Vec<ProfileSpec>>,
 }
@@ -644,7 +645,24 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
             (None, None) => Ok(None),
         }
     };
-    let default_r = r_choice("controller", c.r, c.delta_budget_nm_per_rad, c.delta_definition)?;
+    let default_definition = c.delta_definition.unwrap_or_default();
+    let any_budget =
+        c.delta_budget_nm_per_rad.is_some() || spec.cases.iter().any(|cs| cs.delta_budget_nm_per_rad.is_some());
+    if c.delta_definition.is_some() && !any_budget {
+        return Err(cx.err(
+            "controller.delta_definition",
+            "has no effect: neither [controller] nor any case gives `delta_budget_nm_per_rad`",
+        ));
+    }
+    if let Some(k) =
+        spec.cases.iter().position(|cs| cs.delta_definition.is_some() && cs.delta_budget_nm_per_rad.is_none())
+    {
+        return Err(cx.err(
+            format!("cases[{k}].delta_definition"),
+            "has no effect without `delta_budget_nm_per_rad` in the same case",
+        ));
+    }
+    let default_r = r_choice("controller", c.r, c.delta_budget_nm_per_rad, default_definition)?;
 
     // Cases.
     let mut cases = Vec::new();
@@ -656,7 +674,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     }
     for (k, cs) in spec.cases.iter().enumerate() {
         let field = format!("cases[{k}]");
-        let r = r_choice(&field, cs.r, cs.delta_budget_nm_per_rad, cs.delta_definition.unwrap_or(c.delta_definition))?
+        let r = r_choice(&field, cs.r, cs.delta_budget_nm_per_rad, cs.delta_definition.unwrap_or(default_definition))?
             .or(default_r)
             .ok_or_else(|| cx.err(format!("{field}.r"), "missing, and [controller] sets no default"))?;
         let stiffness = match &cs.stiffness {
