@@ -38,7 +38,7 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
     for name in ["exp1.toml", "exp2-3dof.toml"] {
         let e = cfg(name)?;
         let n = e.dof();
-        let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+        let q0: Vec<f64> = e.q0();
         let d: Vec<f64> = e.cases[0].stiffness.iter().map(|p| p.value[0]).collect();
         let steps = if quick { 20_000 } else { 200_000 };
         // Median wall time per control period of `steps` periods of small sines about q0.

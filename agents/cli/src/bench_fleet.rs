@@ -20,6 +20,7 @@ use pliant_fleet::learner::{deliver_tables, wait_alive};
 use pliant_fleet::pingpong;
 use pliant_fleet::plant::Clock;
 use pliant_msgs::{decode, Keys, PlantLog, State, Table, TrialStart};
+use pliant_node::TrialRound;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -145,9 +146,11 @@ fn fleet_trial(
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     // 1. Tables out until every agent acknowledges; 2. every plant alive (the learner's steps).
     let rejects = pliant_fleet::bus::Rejects::default();
+    let start = TrialStart { trial: 1, len: len as u64, dt_s: e.grid.dt_s, q0_rad: e.q0(), episode: 1 };
     for k in &keys {
         let acks = session.declare_subscriber(k.all_acks()).wait().map_err(err)?;
-        runtime.block_on(deliver_tables(&session, k, &acks, &tables, &rejects))?;
+        let mut round = TrialRound::new(start.clone(), tables.clone());
+        runtime.block_on(deliver_tables(&session, k, &acks, &mut round, &rejects))?;
     }
     for k in &keys {
         runtime.block_on(wait_alive(&session, &k.plant_alive(), Duration::from_secs(30)))?;
@@ -177,13 +180,6 @@ fn fleet_trial(
     };
     let plant_logs = session.declare_subscriber(any.plant_log()).wait().map_err(err)?;
     std::thread::sleep(Duration::from_millis(300));
-    let start = TrialStart {
-        trial: 1,
-        len: len as u64,
-        dt_s: e.grid.dt_s,
-        q0_rad: e.references.iter().map(|p| p.value[0]).collect(),
-        episode: 1,
-    };
     let t0 = Instant::now();
     for k in &keys {
         runtime.block_on(pliant_fleet::bus::put(&session, &k.trial(), &start))?;

@@ -107,14 +107,9 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
     let zeros = vec![0.0; rounds];
     let table =
         Table::new(1, 1e-3, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
-    runtime.block_on(crate::learner::deliver_tables(
-        session,
-        &keys,
-        &acks,
-        std::slice::from_ref(&table),
-        &Rejects::default(),
-    ))?;
     let start = TrialStart { trial: 1, len: rounds as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
+    let mut round = pliant_node::TrialRound::new(start.clone(), vec![table]);
+    runtime.block_on(crate::learner::deliver_tables(session, &keys, &acks, &mut round, &Rejects::default()))?;
     runtime.block_on(put(session, &keys.trial(), &start))?;
     std::thread::sleep(Duration::from_millis(200));
     let mut agent = Vec::with_capacity(rounds);

@@ -25,9 +25,10 @@
 use crate::bus::{decode_sample, publisher, put, Rejects};
 use anyhow::Result;
 use pliant_experiment::Experiment;
-use pliant_model::Encoder;
-use pliant_msgs::{encode, Blowup, Keys, Motor, PlantLog, Sensor, TrialStart};
-use pliant_sim::{build_limited_plant, Plant, SimError};
+use pliant_model::actuator::DeflectionLimiter;
+use pliant_msgs::{encode, Keys, Motor, PlantLog, TrialStart};
+use pliant_node::plant::{Accept, PlantCore, Schedule, TickEnd};
+use pliant_sim::{build_actuator, SimActuator};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
@@ -35,6 +36,8 @@ use std::time::{Duration, Instant};
 use zenoh::pubsub::Publisher;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
+
+pub use pliant_node::plant::percentiles;
 
 /// Lockstep: how long a trial may go without a completed tick before it is abandoned.
 pub const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
@@ -54,167 +57,51 @@ pub enum Clock {
     Realtime,
 }
 
-/// p50, p99 and max of `v` (zeros when empty).
-pub fn percentiles(mut v: Vec<f64>) -> [f64; 3] {
-    if v.is_empty() {
-        return [0.0; 3];
-    }
-    v.sort_by(f64::total_cmp);
-    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    [at(0.5), at(0.99), v[v.len() - 1]]
-}
+/// The actuator of the simulated plant node: the simulator behind the deflection limiter.
+type SimRobot = DeflectionLimiter<SimActuator>;
 
-/// The trial in progress.
-struct Run {
-    start: TrialStart,
-    /// The tick being collected (or, once `ended`, the number of ticks run).
-    seq: usize,
-    /// True while the tick's readings are out and its commands are being taken.
-    open: bool,
-    have: Vec<bool>,
-    missing: usize,
-    /// Held commands, rad: a late joint keeps its previous one.
-    r: Vec<f64>,
-    d: Vec<f64>,
-    readings: Vec<Sensor>,
-    log: PlantLog,
-    periods_us: Vec<f64>,
-    last_start: Option<Instant>,
-    /// Set when the trial is over: Ok (all ticks, or a blow-up recorded in the log) or an error.
+/// The plant core, its publishers and the state of the trial's end, shared by the motor callback
+/// and the node's thread.
+struct Core {
+    plant: PlantCore<SimRobot>,
+    sensors: Vec<Publisher<'static>>,
+    clock: Clock,
+    /// Set when the running trial is over: Ok (all ticks, or a blow-up recorded in the log) or an
+    /// error.
     ended: Option<Result<(), String>>,
 }
 
-/// The robot and its trial, shared by the motor callback and the node's thread.
-struct Core {
-    plant: Box<dyn Plant>,
-    encoders: Vec<Encoder>,
-    sensors: Vec<Publisher<'static>>,
-    clock: Clock,
-    run: Option<Run>,
-}
-
 impl Core {
-    /// Puts the robot at rest at the start pose, ready to open tick 0.
-    fn begin(&mut self, start: TrialStart) -> Result<()> {
-        let n = self.encoders.len();
-        let len = start.len as usize;
-        self.plant.reset(&start.q0_rad)?;
-        for enc in self.encoders.iter_mut() {
-            enc.reseed(start.episode);
-        }
-        self.run = Some(Run {
-            seq: 0,
-            open: false,
-            have: vec![false; n],
-            missing: n,
-            // Until a joint's first command arrives it holds its start position (no deflection).
-            r: start.q0_rad.clone(),
-            d: vec![0.0; n],
-            readings: Vec::with_capacity(n),
-            log: PlantLog {
-                trial: start.trial,
-                len: start.len,
-                q_true_rad: vec![Vec::with_capacity(len); n],
-                r_applied_rad: vec![Vec::with_capacity(len); n],
-                clamped_ticks: 0,
-                late_commands: 0,
-                deadline_misses: 0,
-                tick_lateness_us: [0.0; 3],
-                tick_period_us: [0.0; 3],
-                blowup: None,
-            },
-            periods_us: Vec::with_capacity(len),
-            last_start: None,
-            ended: (len == 0).then_some(Ok(())),
-            start,
-        });
-        Ok(())
-    }
-
-    /// Reads every encoder and publishes the readings of the current tick.
+    /// Opens the current tick: reads the encoders and publishes the readings.
     fn open_tick(&mut self) -> Result<()> {
-        let Some(run) = self.run.as_mut() else { return Ok(()) };
-        let now = Instant::now();
-        if let Some(prev) = run.last_start.replace(now) {
-            run.periods_us.push((now - prev).as_secs_f64() * 1e6);
-        }
-        let t_s = run.seq as f64 * run.start.dt_s;
-        run.readings.clear();
-        for (i, enc) in self.encoders.iter_mut().enumerate() {
-            let q_true = self.plant.positions()[i];
-            run.log.q_true_rad[i].push(q_true);
-            run.readings.push(Sensor { trial: run.start.trial, seq: run.seq as u64, t_s, q_rad: enc.read(q_true) });
-        }
-        run.have.fill(false);
-        run.missing = run.have.len();
-        run.open = true;
-        for (p, reading) in self.sensors.iter().zip(&run.readings) {
+        let readings = self.plant.open_tick(Instant::now())?;
+        for (p, reading) in self.sensors.iter().zip(readings) {
             p.put(encode(reading)).wait().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", p.key_expr()))?;
         }
         Ok(())
     }
 
-    /// Takes joint `i`'s command if it is the first for the open tick; true when the tick has all.
-    fn accept(&mut self, i: usize, m: &Motor) -> bool {
-        let Some(run) = self.run.as_mut() else { return false };
-        if !run.open || i >= run.have.len() || m.trial != run.start.trial || m.seq != run.seq as u64 || run.have[i] {
-            return false;
-        }
-        run.r[i] = m.r_rad;
-        run.d[i] = m.d_rad;
-        run.have[i] = true;
-        run.missing -= 1;
-        run.missing == 0
-    }
-
-    /// Closes the open tick: counts late commands, steps the physics with the held commands and
-    /// moves to the next tick (opening it in lockstep). Marks the run ended after the last tick
-    /// or a blow-up.
+    /// Closes the open tick (steps the physics) and, in lockstep, opens the next.
     fn close_tick(&mut self) -> Result<()> {
-        let Some(run) = self.run.as_mut() else { return Ok(()) };
-        run.open = false;
-        run.log.late_commands += run.missing as u64;
-        match self.plant.step(&run.r, &run.d) {
-            Ok(()) => {}
-            Err(SimError::Diverged { t_s, joint, q, qd }) => {
-                run.log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad: q, qd_rad_per_s: qd });
-                run.ended = Some(Ok(()));
-                return Ok(());
-            }
-            Err(other) => return Err(other.into()),
-        }
-        let applied = self.plant.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| run.r.clone());
-        for (log, a) in run.log.r_applied_rad.iter_mut().zip(applied) {
-            log.push(a);
-        }
-        run.seq += 1;
-        if run.seq == run.start.len as usize {
-            run.ended = Some(Ok(()));
-        } else if self.clock == Clock::Lockstep {
-            self.open_tick()?;
+        match self.plant.close_tick()? {
+            TickEnd::Ended => self.ended = Some(Ok(())),
+            TickEnd::Next if self.clock == Clock::Lockstep => self.open_tick()?,
+            TickEnd::Next => {}
         }
         Ok(())
     }
 
     /// Lockstep: publishes again the readings of joints whose command is missing.
     fn resend_missing(&self) -> Result<()> {
-        let Some(run) = self.run.as_ref().filter(|r| r.open) else { return Ok(()) };
-        for i in (0..run.have.len()).filter(|i| !run.have[*i]) {
+        for (i, reading) in self.plant.missing_readings() {
             let p = &self.sensors[i];
-            p.put(encode(&run.readings[i]))
-                .wait()
-                .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", p.key_expr()))?;
+            p.put(encode(reading)).wait().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", p.key_expr()))?;
         }
         Ok(())
     }
 
-    /// The finished trial's log (with the clamp count and period statistics).
-    fn finish(&mut self) -> Option<(PlantLog, Result<(), String>)> {
-        let mut run = self.run.take()?;
-        let ended = run.ended.take().unwrap_or(Ok(()));
-        run.log.clamped_ticks = self.plant.clamped_ticks();
-        run.log.tick_period_us = percentiles(std::mem::take(&mut run.periods_us));
-        Some((run.log, ended))
+    fn running(&self) -> bool {
+        self.plant.trial().is_some() && self.ended.is_none()
     }
 }
 
@@ -236,20 +123,21 @@ impl Shared {
         let Some(i) = keys.joint_of(sample.key_expr().as_str()) else { return };
         let Some(m) = decode_sample::<Motor>(sample, rejects) else { return };
         let mut core = self.lock();
-        if !core.accept(i, &m) {
-            return;
-        }
-        if core.clock == Clock::Lockstep {
-            if let Err(err) = core.close_tick() {
-                if let Some(run) = core.run.as_mut() {
-                    run.ended = Some(Err(format!("{err:#}")));
+        match core.plant.accept(i, &m) {
+            Accept::Complete if core.clock == Clock::Lockstep => {
+                if let Err(err) = core.close_tick() {
+                    core.ended = Some(Err(format!("{err:#}")));
+                }
+                if core.ended.is_some() {
+                    self.wake.notify_all();
                 }
             }
-            if core.run.as_ref().is_some_and(|r| r.ended.is_some()) {
-                self.wake.notify_all();
+            Accept::Complete | Accept::Taken => {
+                if core.clock == Clock::Realtime {
+                    self.wake.notify_all();
+                }
             }
-        } else {
-            self.wake.notify_all();
+            refused => tracing::trace!(joint = i, seq = m.seq, ?refused, "command not taken"),
         }
     }
 }
@@ -273,19 +161,13 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let n = e.dof();
-    let plant = build_limited_plant(&e.chain, e.grid.dt_s, e.integration)?;
+    let plant = PlantCore::new(build_actuator(&e.chain, e.grid.dt_s, e.integration, &e.sensors)?);
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
         sensors.push(publisher(&session, keys.sensor(i), false).await?);
     }
     let shared = Arc::new(Shared {
-        core: Mutex::new(Core {
-            plant,
-            encoders: (0..n).map(|i| Encoder::new(&e.sensors, i)).collect(),
-            sensors,
-            clock,
-            run: None,
-        }),
+        core: Mutex::new(Core { plant, sensors, clock, ended: None }),
         wake: Condvar::new(),
         announced: AtomicBool::new(false),
         stop: AtomicBool::new(false),
@@ -349,7 +231,7 @@ fn serve(
     trials: &mpsc::Receiver<TrialStart>,
     logs: &tokio::sync::mpsc::UnboundedSender<PlantLog>,
 ) -> Result<()> {
-    let n = shared.lock().encoders.len();
+    let n = shared.lock().plant.dof();
     let mut pending: Option<TrialStart> = None;
     while !shared.stop.load(Ordering::SeqCst) {
         let start = match pending.take() {
@@ -373,17 +255,21 @@ fn serve(
         }
         let trial = start.trial;
         let clock = shared.lock().clock;
-        let outcome = match clock {
+        let outcome: TrialRun = match clock {
             Clock::Lockstep => lockstep_trial(shared, start, trials),
             Clock::Realtime => realtime_trial(shared, start, trials),
         };
-        let finished = shared.lock().finish();
-        match outcome? {
+        let finished = {
+            let mut core = shared.lock();
+            let ended = core.ended.take();
+            (core.plant.finish(schedule_of(&outcome)), ended)
+        };
+        match outcome?.map(|_| ()) {
             Ok(()) => {
                 let sent = match finished {
-                    Some((_, Err(err))) => anyhow::bail!("trial {trial}: {err}"),
-                    Some((log, Ok(()))) => logs.send(log).is_ok(),
-                    None => true,
+                    (_, Some(Err(err))) => anyhow::bail!("trial {trial}: {err}"),
+                    (Some(log), _) => logs.send(log).is_ok(),
+                    (None, _) => true,
                 };
                 if !sent {
                     return Ok(());
@@ -408,23 +294,31 @@ fn announced(shared: &Shared, trials: &mpsc::Receiver<TrialStart>) -> Option<Abo
     trials.try_iter().last().map(Abort::Announced)
 }
 
+/// How a trial went: over (with the real-time schedule, if any), or ended early.
+type TrialRun = Result<Result<Option<Schedule>, Abort>>;
+
+fn schedule_of(run: &TrialRun) -> Option<&Schedule> {
+    match run {
+        Ok(Ok(schedule)) => schedule.as_ref(),
+        _ => None,
+    }
+}
+
 /// Lockstep: starts the trial; the motor callback runs it; this thread resends, times out and
 /// watches for announcements and shutdown.
-fn lockstep_trial(
-    shared: &Shared,
-    start: TrialStart,
-    trials: &mpsc::Receiver<TrialStart>,
-) -> Result<Result<(), Abort>> {
+fn lockstep_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<TrialStart>) -> TrialRun {
     let mut core = shared.lock();
-    core.begin(start)?;
-    if core.run.as_ref().is_some_and(|r| r.ended.is_none()) {
+    core.ended = None;
+    core.plant.begin(start)?;
+    if core.plant.ended() {
+        core.ended = Some(Ok(()));
+    } else {
         core.open_tick()?;
     }
     let mut progress = (0usize, Instant::now());
     loop {
-        let Some(run) = core.run.as_ref() else { return Ok(Ok(())) };
-        if run.ended.is_some() {
-            return Ok(Ok(()));
+        if !core.running() {
+            return Ok(Ok(None));
         }
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(Err(Abort::Stop));
@@ -432,26 +326,27 @@ fn lockstep_trial(
         if shared.announced.load(Ordering::SeqCst) {
             drop(core);
             if let Some(next) = announced(shared, trials) {
-                shared.lock().run = None;
+                shared.lock().plant.abandon();
                 return Ok(Err(next));
             }
             core = shared.lock();
             continue;
         }
         let now = Instant::now();
-        if run.seq != progress.0 {
-            progress = (run.seq, now);
+        let seq = core.plant.seq().unwrap_or(0);
+        if seq != progress.0 {
+            progress = (seq, now);
         } else if now - progress.1 >= COMMAND_TIMEOUT {
             tracing::warn!(
-                trial = run.start.trial,
-                seq = run.seq,
-                missing = run.missing,
+                trial = core.plant.trial(),
+                seq,
+                missing = core.plant.missing(),
                 "commands did not arrive: trial abandoned"
             );
-            core.run = None;
+            core.plant.abandon();
             return Ok(Err(Abort::Abandoned));
         } else if now - progress.1 >= RESEND {
-            tracing::debug!(seq = run.seq, missing = run.missing, "commands missing: publishing the readings again");
+            tracing::debug!(seq, missing = core.plant.missing(), "commands missing: publishing the readings again");
             core.resend_missing()?;
         }
         core = shared.wake.wait_timeout(core, RESEND).unwrap_or_else(PoisonError::into_inner).0;
@@ -459,19 +354,17 @@ fn lockstep_trial(
 }
 
 /// Real time: one trial on the wall clock (see the module docs).
-fn realtime_trial(
-    shared: &Shared,
-    start: TrialStart,
-    trials: &mpsc::Receiver<TrialStart>,
-) -> Result<Result<(), Abort>> {
+fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<TrialStart>) -> TrialRun {
     let dt = Duration::from_secs_f64(start.dt_s);
     let len = start.len as usize;
-    let mut lateness = Vec::with_capacity(len);
-    let mut misses = 0u64;
-    let t0 = Instant::now() + Duration::from_millis(20);
-    shared.lock().begin(start)?;
+    let mut schedule = Schedule::new(Instant::now() + Duration::from_millis(20), dt);
+    {
+        let mut core = shared.lock();
+        core.ended = None;
+        core.plant.begin(start)?;
+    }
     for seq in 0..len {
-        let tick = t0 + dt * seq as u32;
+        let tick = schedule.due(seq);
         let now = Instant::now();
         if tick > now + SPIN {
             std::thread::sleep(tick - now - SPIN);
@@ -479,38 +372,28 @@ fn realtime_trial(
         while Instant::now() < tick {
             std::hint::spin_loop();
         }
-        let late = Instant::now() - tick;
-        lateness.push(late.as_secs_f64() * 1e6);
-        if late > dt {
-            misses += 1;
-        }
+        schedule.started(seq, Instant::now());
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(Err(Abort::Stop));
         }
         if let Some(next) = announced(shared, trials) {
-            shared.lock().run = None;
+            shared.lock().plant.abandon();
             return Ok(Err(next));
         }
         let mut core = shared.lock();
         core.open_tick()?;
-        let cutoff = tick + dt.saturating_sub(STEP_MARGIN);
+        let cutoff = schedule.cutoff(seq, STEP_MARGIN);
         loop {
             let now = Instant::now();
-            let waiting = core.run.as_ref().is_some_and(|r| r.missing > 0);
-            if !waiting || now >= cutoff || shared.stop.load(Ordering::SeqCst) {
+            if core.plant.missing() == 0 || now >= cutoff || shared.stop.load(Ordering::SeqCst) {
                 break;
             }
             core = shared.wake.wait_timeout(core, cutoff - now).unwrap_or_else(PoisonError::into_inner).0;
         }
         core.close_tick()?;
-        if core.run.as_ref().is_none_or(|r| r.ended.is_some()) {
+        if !core.running() {
             break;
         }
     }
-    let mut core = shared.lock();
-    if let Some(run) = core.run.as_mut() {
-        run.log.deadline_misses = misses;
-        run.log.tick_lateness_us = percentiles(lateness);
-    }
-    Ok(Ok(()))
+    Ok(Ok(Some(schedule)))
 }

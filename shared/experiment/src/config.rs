@@ -420,6 +420,11 @@ impl Experiment {
     pub fn dof(&self) -> usize {
         self.chain.joints.len()
     }
+
+    /// The start pose: every reference's first sample, rad.
+    pub fn q0(&self) -> Vec<f64> {
+        self.references.iter().map(|p| p.value[0]).collect()
+    }
 }
 
 /// Reads, parses and validates a config file.
@@ -897,8 +902,7 @@ fn case_name(given: Option<&str>, r: RChoice, _stiffness: Option<&Vec<SampledPro
 /// the joint torques the rigid bodies need along `qhat` (full inverse dynamics, friction and
 /// parallel springs included) must be reachable with `|q - r| <= max_deflection`.
 fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
-    let plant = pliant_sim::build_plant(&e.chain, e.grid.dt_s, Integration::fixed(1))
-        .map_err(|err| cx.err("robot", err.to_string()))?;
+    let plant = pliant_sim::build_model(&e.chain).map_err(|err| cx.err("robot", err.to_string()))?;
     let n = e.dof();
     let (mut q, mut qd, mut qdd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for case in &e.cases {

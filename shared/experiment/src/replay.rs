@@ -24,7 +24,9 @@
 //! no sensor model), one row per control tick from the initial state at `t = 0`.
 
 use crate::config::{robot_params, ConfigError, Ctx, RobotSpec, TimingSpec};
-use pliant_sim::{build_limited_plant, build_plant, ChainParams, Integration, SimError};
+use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
+use pliant_model::{SensorConfig, Spring};
+use pliant_sim::{build_plant, ChainParams, Integration, Plant, SimActuator, SimError};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -200,14 +202,42 @@ pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
     Ok(inputs)
 }
 
-/// Runs the replay and returns the output CSV text.
+/// Runs the replay and returns the output CSV text. The robot is driven through the actuator seam
+/// as the runner and the plant node drive it (with [`Limiter::On`], behind the deflection
+/// limiter); the output is the simulator's true state.
 pub fn replay(robot: &Robot, inputs: &Inputs, limiter: Limiter) -> Result<String, SimError> {
+    let sim = SimActuator::new(build_plant(&robot.chain, robot.period_s, robot.integration)?, &SensorConfig::ideal());
+    match limiter {
+        Limiter::On => {
+            let limits = robot.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
+            let mut limited = DeflectionLimiter::new(sim, limits).map_err(sim_error)?;
+            drive(robot, inputs, &mut limited, |a| a.inner().plant())
+        }
+        Limiter::Off => {
+            let mut sim = sim;
+            drive(robot, inputs, &mut sim, SimActuator::plant)
+        }
+    }
+}
+
+fn sim_error(err: ActuatorError) -> SimError {
+    match err {
+        ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s } => {
+            SimError::Diverged { t_s, joint, q: q_rad, qd: qd_rad_per_s }
+        }
+        ActuatorError::WrongLength { what, expected, got } => SimError::WrongLength { what, expected, got },
+        other => SimError::InvalidParameter { what: other.to_string(), expected: "a working simulated actuator" },
+    }
+}
+
+fn drive<A: Actuator>(
+    robot: &Robot,
+    inputs: &Inputs,
+    actuator: &mut A,
+    sim: impl Fn(&A) -> &dyn Plant,
+) -> Result<String, SimError> {
     let n = robot.chain.joints.len();
-    let mut plant = match limiter {
-        Limiter::On => build_limited_plant(&robot.chain, robot.period_s, robot.integration)?,
-        Limiter::Off => build_plant(&robot.chain, robot.period_s, robot.integration)?,
-    };
-    plant.reset(&robot.initial_q)?;
+    actuator.prepare(&robot.initial_q, 0).map_err(sim_error)?;
     let mut out = String::from("t_s");
     for i in 0..n {
         out.push_str(&format!(",q_{i}"));
@@ -216,14 +246,14 @@ pub fn replay(robot: &Robot, inputs: &Inputs, limiter: Limiter) -> Result<String
         out.push_str(&format!(",qd_{i}"));
     }
     out.push('\n');
-    let write_row = |out: &mut String, t: f64, q: &[f64], qd: &[f64]| {
+    let write_row = |out: &mut String, t: f64, plant: &dyn Plant| {
         out.push_str(&format!("{t}"));
-        for v in q.iter().chain(qd) {
+        for v in plant.positions().iter().chain(plant.velocities()) {
             out.push_str(&format!(",{v}"));
         }
         out.push('\n');
     };
-    write_row(&mut out, 0.0, plant.positions(), plant.velocities());
+    write_row(&mut out, 0.0, sim(actuator));
     let t_end = *inputs.t_s.last().unwrap_or(&0.0);
     let ticks = (t_end / robot.period_s + 1e-9).floor() as usize;
     let mut row = 0;
@@ -232,8 +262,9 @@ pub fn replay(robot: &Robot, inputs: &Inputs, limiter: Limiter) -> Result<String
         while row + 1 < inputs.t_s.len() && inputs.t_s[row + 1] <= t + 1e-12 {
             row += 1;
         }
-        plant.step(&inputs.r[row], &inputs.d[row])?;
-        write_row(&mut out, (j + 1) as f64 * robot.period_s, plant.positions(), plant.velocities());
+        actuator.command(&inputs.r[row], &inputs.d[row]).map_err(sim_error)?;
+        actuator.advance().map_err(sim_error)?;
+        write_row(&mut out, (j + 1) as f64 * robot.period_s, sim(actuator));
     }
     Ok(out)
 }

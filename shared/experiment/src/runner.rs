@@ -5,11 +5,14 @@ use pliant_control::gains::{
     design_joint, smallest_r_for_delta, ConvergenceChecks, Delta, DeltaDefinition, GainSettings, JointGains,
 };
 use pliant_control::ident::{fit_step_response, holding_torque, StepEstimate};
-use pliant_control::law::{JointController, OnlineLaw, PiiController, PiiGains};
+use pliant_control::law::{JointController, PiiController, PiiGains};
 use pliant_control::session::{plateaued, LearningSession, RollbackEvent, TrialDecision};
 use pliant_control::{metrics, next_table, ControlError, JointModel, TrialLog};
-use pliant_model::{JointSensor, SampledProfile, Spring};
-use pliant_sim::{build_limited_plant, Integration, Plant, SimError};
+use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
+use pliant_model::{SampledProfile, Spring, VelocityFilter};
+use pliant_msgs::{JointLog, PlantLog, Table, TrialStart};
+use pliant_node::{lockstep_trial, JointAgent, PlantCore, RoundOutcome};
+use pliant_sim::{build_actuator, build_model, Integration, SimActuator, SimError};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -328,7 +331,9 @@ pub trait TrialExecutor {
     fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError>;
 }
 
-/// Trials on the in-process simulator (with its sensors and the deflection limiter).
+/// Trials on the in-process simulator (with its sensors and the deflection limiter), run by the
+/// very [`JointAgent`]s and [`PlantCore`] a lockstep fleet runs, wired without a transport
+/// ([`pliant_node::lockstep_trial`]).
 pub struct InProcess {
     rig: Rig,
 }
@@ -345,40 +350,136 @@ impl InProcess {
     }
 }
 
-impl TrialExecutor for InProcess {
-    fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError> {
-        let n = plan.q0.len();
-        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
-            .map(|i| {
-                Box::new(OnlineLaw { table: &plan.tables[i], gains: &plan.gains[i], qhat: &plan.references[i] })
-                    as Box<dyn JointController>
-            })
-            .collect();
-        let len = plan.references.first().map_or(0, |r| r.len());
-        run_trial(&mut self.rig, &mut controllers, plan.q0, plan.stiffness, len, false, plan.episode).map_err(|err| {
-            match err {
-                err @ SimError::Diverged { .. } => TrialError::Diverged(err),
-                other => TrialError::Fatal(other.to_string()),
-            }
+/// The tables of a trial as the learner sends them to the agents: `Table` `i` holds joint `i`'s
+/// feedforward, gains, reference and stiffness input.
+pub fn trial_tables(plan: &TrialPlan<'_>) -> Vec<Table> {
+    (0..plan.q0.len())
+        .map(|i| {
+            Table::new(
+                plan.trial as u64,
+                plan.dt_s,
+                plan.tables[i].clone(),
+                plan.gains[i].kp_on.clone(),
+                plan.gains[i].kd_on.clone(),
+                plan.references[i].value.clone(),
+                plan.references[i].rate.clone(),
+                plan.stiffness[i].clone(),
+            )
         })
+        .collect()
+}
+
+/// The announcement of a trial.
+pub fn trial_start(plan: &TrialPlan<'_>) -> TrialStart {
+    TrialStart {
+        trial: plan.trial as u64,
+        len: plan.references.first().map_or(0, |r| r.len()) as u64,
+        dt_s: plan.dt_s,
+        q0_rad: plan.q0.to_vec(),
+        episode: plan.episode,
     }
 }
 
-/// A simulated robot with its sensors.
+/// A trial's trace from the logs of its plant and joints (joint order): what the learner learns
+/// from. The motor references are those that reached the actuator (the plant's deflection limiter
+/// may have clamped a command), the feedforward and measurements the agents'.
+pub fn trace_from_logs(plant: PlantLog, joints: Vec<JointLog>) -> TrialTrace {
+    let mut trace = TrialTrace {
+        clamped_ticks: plant.clamped_ticks,
+        late_commands: plant.late_commands,
+        deadline_misses: plant.deadline_misses,
+        tick_lateness_p99_us: plant.tick_lateness_us[1],
+        tick_lateness_max_us: plant.tick_lateness_us[2],
+        ..TrialTrace::default()
+    };
+    let mut applied = plant.r_applied_rad.into_iter();
+    for l in joints {
+        let r = applied.next().unwrap_or_default();
+        trace.logs.push(TrialLog { q: l.q_rad, qd: l.qd_rad_per_s, r });
+        trace.feedforward.push(l.r_ff_rad);
+    }
+    trace.q_true = plant.q_true_rad;
+    trace
+}
+
+impl TrialExecutor for InProcess {
+    fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError> {
+        self.rig.agent_trial(&trial_start(plan), trial_tables(plan), false).map(|(trace, _)| trace)
+    }
+}
+
+type SimRobot = DeflectionLimiter<SimActuator>;
+
+/// A simulated robot with its agents (and velocity filters for controllers other than the agents').
 struct Rig {
-    plant: Box<dyn Plant>,
-    sensors: Vec<JointSensor>,
+    plant: PlantCore<SimRobot>,
+    agents: Vec<JointAgent>,
+    sensors: pliant_model::SensorConfig,
+}
+
+fn sim_error(err: ActuatorError) -> SimError {
+    match err {
+        ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s } => {
+            SimError::Diverged { t_s, joint, q: q_rad, qd: qd_rad_per_s }
+        }
+        ActuatorError::WrongLength { what, expected, got } => SimError::WrongLength { what, expected, got },
+        other => SimError::InvalidParameter { what: other.to_string(), expected: "a working simulated actuator" },
+    }
+}
+
+fn fatal(err: impl std::fmt::Display) -> TrialError {
+    TrialError::Fatal(err.to_string())
 }
 
 impl Rig {
     fn new(e: &Experiment, integration: Integration) -> Result<Self, RunError> {
-        let plant = build_limited_plant(&e.chain, e.grid.dt_s, integration).map_err(sim_err("building the plant"))?;
-        let sensors = (0..e.dof()).map(|i| JointSensor::new(&e.sensors, i, e.grid.dt_s)).collect();
-        Ok(Self { plant, sensors })
+        let robot =
+            build_actuator(&e.chain, e.grid.dt_s, integration, &e.sensors).map_err(sim_err("building the plant"))?;
+        let agents = (0..e.dof()).map(|i| JointAgent::new(i, e.sensors.clone())).collect();
+        Ok(Self { plant: PlantCore::new(robot), agents, sensors: e.sensors.clone() })
+    }
+
+    /// One trial of the joint agents (see [`InProcess`]); with `record_truth`, the largest contact
+    /// force of each control period too.
+    fn agent_trial(
+        &mut self,
+        start: &TrialStart,
+        tables: Vec<Table>,
+        record_truth: bool,
+    ) -> Result<(TrialTrace, Vec<f64>), TrialError> {
+        let mut force = Vec::new();
+        let outcome = lockstep_trial(&mut self.plant, &mut self.agents, start, tables, |robot| {
+            if record_truth {
+                force.push(robot.inner().plant().peak_contact_force_n());
+            }
+        })
+        .map_err(|err| match err {
+            pliant_node::PlantError::Actuator(a) => match sim_error(a) {
+                d @ SimError::Diverged { .. } => TrialError::Diverged(d),
+                other => fatal(other),
+            },
+            other => fatal(other),
+        })?;
+        match outcome {
+            RoundOutcome::Done { plant, joints } => Ok((trace_from_logs(plant, joints), force)),
+            RoundOutcome::Blowup(b) => Err(TrialError::Diverged(SimError::Diverged {
+                t_s: b.t_s,
+                joint: b.joint as usize,
+                q: b.q_rad,
+                qd: b.qd_rad_per_s,
+            })),
+            RoundOutcome::Incomplete(why) => Err(TrialError::Fatal(format!("in-process trial incomplete: {why}"))),
+        }
+    }
+
+    fn robot(&mut self) -> &mut SimRobot {
+        self.plant.actuator_mut()
     }
 }
 
-/// Runs one trial: at each tick measure, command every joint, step the plant.
+/// Runs one trial of controllers other than the agents' (the PII baseline): at each tick measure,
+/// command every joint, step the plant. With `record_truth`, the largest contact force of each
+/// period is recorded.
 fn run_trial(
     rig: &mut Rig,
     controllers: &mut [Box<dyn JointController + '_>],
@@ -389,36 +490,34 @@ fn run_trial(
     episode: u64,
 ) -> Result<TrialTrace, SimError> {
     let n = q0.len();
-    rig.plant.reset(q0)?;
-    for s in rig.sensors.iter_mut() {
-        s.reseed(episode);
-    }
-    let mut meas: Vec<(f64, f64)> = rig.sensors.iter_mut().zip(q0).map(|(s, &q)| s.reset(q)).collect();
+    let dt = rig.robot().inner().plant().period_s();
+    let sensors = rig.sensors.clone();
+    let robot = rig.robot();
+    robot.prepare(q0, episode).map_err(sim_error)?;
+    let mut filters: Vec<VelocityFilter> = (0..n).map(|_| VelocityFilter::new(&sensors, dt)).collect();
+    let mut q_read = vec![0.0; n];
+    robot.read_joints(&mut q_read).map_err(sim_error)?;
+    let mut meas: Vec<(f64, f64)> = filters.iter_mut().zip(&q_read).map(|(f, &q)| (q, f.reset(q))).collect();
     let mut trace = TrialTrace {
-        iteration: 0,
-        t_s: Vec::new(),
         logs: (0..n).map(|_| TrialLog::with_capacity(len)).collect(),
         feedforward: (0..n).map(|_| Vec::with_capacity(len)).collect(),
         q_true: (0..n).map(|_| Vec::with_capacity(len)).collect(),
-        contact_force_n: Vec::new(),
-        clamped_ticks: 0,
-        late_commands: 0,
-        deadline_misses: 0,
-        tick_lateness_p99_us: 0.0,
-        tick_lateness_max_us: 0.0,
+        ..TrialTrace::default()
     };
     let (mut r, mut dj) = (vec![0.0; n], vec![0.0; n]);
     for j in 0..len {
+        let truth = robot.inner().plant().positions();
         for i in 0..n {
             let (q, qd) = meas[i];
             r[i] = controllers[i].command(j, q, qd);
             dj[i] = d[i][j];
             trace.logs[i].push(q, qd, r[i]);
             trace.feedforward[i].push(controllers[i].feedforward(j));
-            trace.q_true[i].push(rig.plant.positions()[i]);
+            trace.q_true[i].push(truth[i]);
         }
-        rig.plant.step(&r, &dj)?;
-        if let Some(applied) = rig.plant.applied_references() {
+        robot.command(&r, &dj).map_err(sim_error)?;
+        robot.advance().map_err(sim_error)?;
+        if let Some(applied) = robot.applied_references() {
             // Learn from what reached the actuator, not from a command a safety limit changed.
             for i in 0..n {
                 if let Some(last) = trace.logs[i].r.last_mut() {
@@ -427,13 +526,14 @@ fn run_trial(
             }
         }
         if record_truth {
-            trace.contact_force_n.push(rig.plant.peak_contact_force_n());
+            trace.contact_force_n.push(robot.inner().plant().peak_contact_force_n());
         }
+        robot.read_joints(&mut q_read).map_err(sim_error)?;
         for i in 0..n {
-            meas[i] = rig.sensors[i].measure(rig.plant.positions()[i]);
+            meas[i] = (q_read[i], filters[i].update(q_read[i]));
         }
     }
-    trace.clamped_ticks = rig.plant.clamped_ticks();
+    trace.clamped_ticks = robot.altered_commands();
     Ok(trace)
 }
 
@@ -449,7 +549,7 @@ fn identify(
     executor: &mut dyn TrialExecutor,
 ) -> Result<Vec<(JointModel, StepEstimate)>, RunError> {
     let n = e.dof();
-    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let q0 = e.q0();
     let settle = (e.identification.settle_s / e.grid.dt_s).round() as usize;
     let record = (e.identification.record_s / e.grid.dt_s).round() as usize;
     let mut run = |trial: usize, tables: Vec<Vec<f64>>| -> Result<TrialTrace, RunError> {
@@ -537,13 +637,15 @@ fn identify(
     Ok(out)
 }
 
-/// The simulator's own decoupled values at the start pose.
-fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
-    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
-    let inertia = rig.plant.inertia_diagonal(&q0);
+/// The simulator's own decoupled values at the start pose (from the model side: inverse dynamics
+/// and inertia of the chain).
+fn true_models(e: &Experiment) -> Result<Vec<JointModel>, RunError> {
+    let model = build_model(&e.chain).map_err(sim_err("building the model"))?;
+    let q0 = e.q0();
+    let inertia = model.inertia_diagonal(&q0);
     let zeros = vec![0.0; e.dof()];
-    let gravity = rig.plant.inverse_dynamics(&q0, &zeros, &zeros);
-    (0..e.dof())
+    let gravity = model.inverse_dynamics(&q0, &zeros, &zeros);
+    Ok((0..e.dof())
         .map(|i| {
             let j = &e.chain.joints[i];
             let parallel = j.parallel_spring.map_or(0.0, |(k, rest)| k * (q0[i] - rest));
@@ -554,7 +656,7 @@ fn true_models(e: &Experiment, rig: &Rig) -> Vec<JointModel> {
                 spring: j.spring,
             }
         })
-        .collect()
+        .collect())
 }
 
 fn design_all(e: &Experiment, models: &[JointModel], d: &[Vec<f64>], r: f64) -> Result<Vec<JointGains>, ControlError> {
@@ -571,10 +673,9 @@ fn run_case(
 ) -> Result<CaseResult, RunError> {
     let start = Instant::now();
     let n = e.dof();
-    let rig = Rig::new(e, e.integration)?;
     let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
     let d0: Vec<f64> = d.iter().map(|v| v[0]).collect();
-    let truth = true_models(e, &rig);
+    let truth = true_models(e)?;
     let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
         ModelSource::True => (truth.clone(), vec![None; n]),
         ModelSource::Identified => {
@@ -604,7 +705,7 @@ fn run_case(
             tracing::warn!(case = %case.name, joint = i, online = g.checks.online_max, offline = g.checks.offline_max, "convergence conditions (16)/(21) do not hold");
         }
     }
-    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let q0 = e.q0();
     let mut session = LearningSession::new(gains.iter().map(|g| g.r0.clone()).collect(), e.stop, e.guard);
     progress.case_started(&case.name, e.stop.max_iterations);
     let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
@@ -794,7 +895,7 @@ fn hold_gains(g: &JointGains, extra: usize) -> JointGains {
 fn pii_free_run(e: &Experiment, cases: &[CaseResult], gains: PiiGains, scale: f64) -> Result<PiiFreeRun, RunError> {
     let n = e.dof();
     let mut rig = Rig::new(e, e.integration)?;
-    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    let q0 = e.q0();
     let d: Vec<Vec<f64>> = match cases.first() {
         Some(c) => c.stiffness.clone(),
         None => vec![vec![0.0; e.grid.len]; n],
@@ -941,29 +1042,40 @@ fn run_impact(
     let extra = im.hold_len;
     let len = e.grid.len + extra;
     let mut rig = Rig::new(e, im.integration)?;
-    rig.plant.set_walls(vec![im.wall]).map_err(sim_err("impact: placing the bar"))?;
-    let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
+    rig.robot().inner_mut().plant_mut().set_walls(vec![im.wall]).map_err(sim_err("impact: placing the bar"))?;
+    let q0 = e.q0();
     let refs: Vec<SampledProfile> = e.references.iter().map(|p| hold_profile(p, extra)).collect();
     let mut out = Vec::new();
     for case in cases {
         let tables: Vec<Vec<f64>> = case.final_tables.iter().map(|t| hold_last(t, extra)).collect();
         let gains: Vec<JointGains> = case.gains.iter().map(|g| hold_gains(g, extra)).collect();
         let d: Vec<Vec<f64>> = case.stiffness.iter().map(|v| hold_last(v, extra)).collect();
-        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..n)
-            .map(|i| {
-                Box::new(OnlineLaw { table: &tables[i], gains: &gains[i], qhat: &refs[i] }) as Box<dyn JointController>
-            })
-            .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 1_000_000)
-            .map_err(sim_err(format!("impact under `{}`", case.name)))?;
-        let clamped = rig.plant.clamped_ticks();
+        let plan = TrialPlan {
+            case: &case.name,
+            case_index: 0,
+            kind: TrialKind::Learning,
+            trial: 0,
+            episode: 1_000_000,
+            tables: &tables,
+            gains: &gains,
+            references: &refs,
+            stiffness: &d,
+            q0: &q0,
+            dt_s: e.grid.dt_s,
+        };
+        let stage = format!("impact under `{}`", case.name);
+        let (trace, force) =
+            rig.agent_trial(&trial_start(&plan), trial_tables(&plan), true).map_err(|err| match err {
+                TrialError::Diverged(source) => RunError::Sim { stage: stage.clone(), source },
+                TrialError::Fatal(message) => RunError::Trial { case: stage.clone(), trial: 0, message },
+            })?;
         out.push(impact_result(
             format!("learned {}", case.name),
             Some(case.r),
-            trace.contact_force_n,
+            force,
             e.grid.dt_s,
             (im.nominal_contact, e.grid.len),
-            clamped,
+            trace.clamped_ticks,
         ));
     }
     if let Some(pii) = pii {
@@ -980,14 +1092,13 @@ fn run_impact(
                 (0..n).map(|i| Box::new(PiiController::new(&refs[i], e.grid.dt_s, gains)) as _).collect();
             let trace = run_trial(&mut rig, &mut controllers, &q0, &d, len, true, 2_000_000 + k as u64)
                 .map_err(sim_err(format!("impact under {name}")))?;
-            let clamped = rig.plant.clamped_ticks();
             out.push(impact_result(
                 name,
                 None,
                 trace.contact_force_n,
                 e.grid.dt_s,
                 (im.nominal_contact, e.grid.len),
-                clamped,
+                trace.clamped_ticks,
             ));
         }
     }
@@ -1048,8 +1159,7 @@ impl<'e> TrialBench<'e> {
     /// Designs case 0's gains with the simulator's own joint model.
     pub fn new(e: &'e Experiment) -> Result<Self, RunError> {
         let case = &e.cases[0];
-        let rig = Rig::new(e, e.integration)?;
-        let models = true_models(e, &rig);
+        let models = true_models(e)?;
         let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
         let r = match case.r {
             RChoice::Fixed(r) => r,
@@ -1074,15 +1184,25 @@ impl<'e> TrialBench<'e> {
     pub fn trial(&self) -> Result<f64, RunError> {
         let e = self.e;
         let mut rig = Rig::new(e, self.rig_integration)?;
-        let q0: Vec<f64> = e.references.iter().map(|p| p.value[0]).collect();
-        let mut controllers: Vec<Box<dyn JointController + '_>> = (0..e.dof())
-            .map(|i| {
-                Box::new(OnlineLaw { table: &self.gains[i].r0, gains: &self.gains[i], qhat: &e.references[i] })
-                    as Box<dyn JointController>
-            })
-            .collect();
-        let trace = run_trial(&mut rig, &mut controllers, &q0, &self.d, e.grid.len, false, 0)
-            .map_err(sim_err("bench trial"))?;
+        let q0 = e.q0();
+        let tables: Vec<Vec<f64>> = self.gains.iter().map(|g| g.r0.clone()).collect();
+        let plan = TrialPlan {
+            case: "bench",
+            case_index: 0,
+            kind: TrialKind::Learning,
+            trial: 1,
+            episode: 0,
+            tables: &tables,
+            gains: &self.gains,
+            references: &e.references,
+            stiffness: &self.d,
+            q0: &q0,
+            dt_s: e.grid.dt_s,
+        };
+        let (trace, _) = rig.agent_trial(&trial_start(&plan), trial_tables(&plan), false).map_err(|err| match err {
+            TrialError::Diverged(source) => RunError::Sim { stage: "bench trial".into(), source },
+            TrialError::Fatal(message) => RunError::Trial { case: "bench".into(), trial: 1, message },
+        })?;
         let per: Vec<f64> =
             (0..e.dof()).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
         Ok(metrics::total_error(&per))

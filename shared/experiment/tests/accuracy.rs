@@ -11,6 +11,7 @@
 
 use pliant_experiment::replay::{load_robot, replay, Inputs, Limiter, Robot};
 use pliant_experiment::{load, TrialBench};
+use pliant_model::{Actuator, SensorConfig};
 use pliant_sim::Integration;
 use std::path::{Path, PathBuf};
 
@@ -37,7 +38,7 @@ fn inputs_of(config: &Path) -> (Inputs, Vec<f64>) {
     inputs.t_s.push(e.grid.time(last) + e.grid.dt_s);
     inputs.r.push(inputs.r[last].clone());
     inputs.d.push(inputs.d[last].clone());
-    (inputs, e.references.iter().map(|p| p.value[0]).collect())
+    (inputs, e.q0())
 }
 
 /// Positions per row (`q_0..q_{N-1}`) of a replay.
@@ -79,12 +80,14 @@ fn check(robot_file: &Path, (inputs, q0): &(Inputs, Vec<f64>)) {
     );
     let (err, row) = max_error(&shipped, &fine);
     let fixed_one = max_error(&with(Integration::fixed(1)), &fine).0;
-    let mut plant = pliant_sim::build_limited_plant(&robot.chain, robot.period_s, robot.integration).unwrap();
-    plant.reset(&robot.initial_q).unwrap();
+    let mut robot_sim =
+        pliant_sim::build_actuator(&robot.chain, robot.period_s, robot.integration, &SensorConfig::ideal()).unwrap();
+    robot_sim.prepare(&robot.initial_q, 0).unwrap();
     for row in 0..inputs.t_s.len() - 1 {
-        plant.step(&inputs.r[row], &inputs.d[row]).unwrap();
+        robot_sim.command(&inputs.r[row], &inputs.d[row]).unwrap();
+        robot_sim.advance().unwrap();
     }
-    let mean_substeps = plant.substeps_since_reset() as f64 / (inputs.t_s.len() - 1) as f64;
+    let mean_substeps = robot_sim.inner().plant().substeps_since_reset() as f64 / (inputs.t_s.len() - 1) as f64;
     eprintln!(
         "{}: max |q - q_ref| = {err:.2e} rad at t = {:.3} s, {mean_substeps:.2} substeps per period \
          (1 fixed substep: {fixed_one:.2e} rad)",

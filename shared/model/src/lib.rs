@@ -7,12 +7,18 @@
 //! - [`sensor`]: what the real actuator measures: 12-bit encoder quantisation, velocity by a filtered
 //!   derivative, optional seeded noise.
 //!
+//! - [`actuator`]: the seam every actuator implements (simulator, hardware driver, test double):
+//!   read encoders, command motor references and stiffness inputs, let a period pass, stop; and
+//!   the deflection limiter that decorates any of them.
+//!
 //! Nothing here depends on an async runtime or a transport; time is always passed in.
 
+pub mod actuator;
 pub mod profile;
 pub mod sensor;
 pub mod spring;
 
+pub use actuator::{Actuator, ActuatorError, DeflectionLimiter};
 pub use profile::{CubicSpline, Grid, Profile, ProfilePoint, SampledProfile, TableError};
 pub use sensor::{Encoder, JointSensor, SensorConfig, SensorError, VelocityFilter};
 pub use spring::{LinearSpring, QbmoveSpring, Spring, SpringError, SpringModel};

@@ -7,23 +7,29 @@
 //!   Newton-Euler, generic in the number of links (no per-N hand expansion).
 //! - [`contact`]: the environment as smooth force fields (a rigid bar as a half-plane with a
 //!   Hunt-Crossley contact law).
-//! - [`limits`]: safety decorators around any plant (the spring's deflection range).
-//! - [`plant`]: the [`Plant`] seam (what a joint controller drives: motor references `r`,
-//!   stiffness inputs `d`, positions out) and its implementation by RK4 with zero-order hold on
-//!   the inputs, in substeps chosen per control period from a stability bound.
+//! - [`plant`]: the simulation ([`Plant`]: motor references `r`, stiffness inputs `d` held over a
+//!   period, true positions out) by RK4 with zero-order hold on the inputs, in substeps chosen per
+//!   control period from a stability bound.
+//! - [`actuator`]: the simulation behind the actuator seam ([`SimActuator`]: encoders, motor
+//!   commands, one period at a time), which is all the plant node and the runner's trials use;
+//!   [`build_actuator`] adds the deflection limiter.
+//! - [`model`]: the model side ([`Dynamics`]: inverse dynamics, inertia) for gain design and the
+//!   reach check.
 //!
 //! Frames and signs: the chain moves in the world x-y plane; link `i`'s absolute angle is
 //! `base_angle + q_0 + ... + q_i` from the +x axis, counter-clockwise positive; gravity, when on,
 //! points along -y.
 
+pub mod actuator;
 pub mod chain;
 pub mod contact;
-pub mod limits;
+pub mod model;
 pub mod plant;
 
+pub use actuator::{build_actuator, SimActuator};
 pub use chain::{ChainParams, JointParams, LinkParams, MAX_LINKS};
 pub use contact::Wall;
-pub use limits::{build_limited_plant, DeflectionLimiter};
+pub use model::{build_model, Dynamics};
 pub use plant::{build_plant, Integration, Plant, MAX_SUBSTEPS, STABLE_STEP};
 
 /// Errors of the simulator. Joints are numbered from 0; times are seconds of simulated time.

@@ -17,9 +17,11 @@ use crate::contact::Wall;
 use crate::{ChainParams, SimError, MAX_LINKS};
 use nalgebra::{Cholesky, Const, SVector};
 
-/// What a joint controller drives: per-joint motor references `r` (rad) and stiffness inputs `d`,
-/// one control period at a time; per-joint positions (rad) and velocities (rad/s) come out.
-/// Hardware drivers implement the same seam.
+/// The simulation of a robot: motor references `r` (rad) and stiffness inputs `d` held over one
+/// control period at a time; true positions (rad), velocities (rad/s) and contact forces out;
+/// obstacles placed at will. This is what only a simulator can do: controllers drive it through
+/// the actuator seam ([`crate::SimActuator`]), and the model side ([`crate::Dynamics`]) answers
+/// what gain design asks of a model.
 pub trait Plant: Send + std::fmt::Debug {
     /// Number of joints.
     fn dof(&self) -> usize;
@@ -41,22 +43,8 @@ pub trait Plant: Send + std::fmt::Debug {
     fn peak_contact_force_n(&self) -> f64 {
         self.contact_force_n()
     }
-    /// The motor references that reached the actuator in the last step, when a decorator may
-    /// have changed them (`None`: as commanded).
-    fn applied_references(&self) -> Option<&[f64]> {
-        None
-    }
     /// Replaces the obstacles.
     fn set_walls(&mut self, walls: Vec<Wall>) -> Result<(), SimError>;
-    /// Rigid-body inverse dynamics `M(q) q'' + C(q, q') q' + G(q)` (N·m), e.g. to check that a
-    /// reference is within the springs' reach or to find holding torques (`q' = q'' = 0`).
-    fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64>;
-    /// The diagonal of the mass matrix at `q` (kg·m²), including armature.
-    fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64>;
-    /// Commands altered by safety decorators since the last reset (0 for a bare plant).
-    fn clamped_ticks(&self) -> u64 {
-        0
-    }
     /// Integrator substeps taken since the last reset (0 where the plant does not integrate).
     fn substeps_since_reset(&self) -> u64 {
         0
@@ -469,18 +457,6 @@ impl<const N: usize> Plant for ChainPlant<N> {
         }
         self.walls = walls;
         Ok(())
-    }
-
-    fn inverse_dynamics(&self, q: &[f64], qd: &[f64], qdd: &[f64]) -> Vec<f64> {
-        let v = |x: &[f64]| SVector::<f64, N>::from_fn(|i, _| x.get(i).copied().unwrap_or(0.0));
-        let k = self.chain.kinematics(&v(q));
-        self.chain.inverse_dynamics(&k, &v(qd), &v(qdd), true).as_slice().to_vec()
-    }
-
-    fn inertia_diagonal(&self, q: &[f64]) -> Vec<f64> {
-        let q = SVector::<f64, N>::from_fn(|i, _| q.get(i).copied().unwrap_or(0.0));
-        let m = self.chain.mass_matrix(&self.chain.kinematics(&q));
-        (0..N).map(|i| m[(i, i)]).collect()
     }
 }
 

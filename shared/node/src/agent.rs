@@ -1,0 +1,374 @@
+//! One joint's agent as a state machine with no I/O: events in, values out. It holds the
+//! feedforward table and gains of the current trial, runs the online law (24) on its own joint's
+//! encoder readings and keeps the trial's log; it never uses another joint's data. The zenoh
+//! node (`pliant_fleet::agent`), the in-process runner and a local actuator loop
+//! ([`crate::local`]) all drive this one type, so they agree by construction.
+//!
+//! Events and what they return:
+//! - [`JointAgent::on_table`]: a decoded [`Table`] (its checksum already verified by decoding)
+//!   becomes the latest; the [`TableAck`] to publish comes back.
+//! - [`JointAgent::on_trial`]: a [`TrialStart`]. The trial runs on the table for that trial; if
+//!   there is none (stale or missing), on the last valid table of the same length, with a
+//!   [`Warning::StaleTable`] (its log's `table_checksum` says which); with no table of that length
+//!   the agent sits the trial out ([`Warning::NoTable`]). A first reading that overtook the
+//!   announcement (see below) is applied at once and its [`Tick`] returned.
+//! - [`JointAgent::on_reading`]: a [`Sensor`] reading. For the running trial's next tick it returns
+//!   the [`Tick`]: the [`Motor`] command, the [`State`] sample, and the finished [`JointLog`] after
+//!   the last tick. Anything else returns `None` and is counted in [`AgentStats`]: a duplicate or
+//!   an out-of-order reading, one for another trial, one past the table's end. A first reading
+//!   (`seq` 0) of a trial not started here yet is kept: the announcement comes from the learner and
+//!   the readings from the plant, on different links, so the reading can arrive first.
+//! - [`JointAgent::on_plant`]: the plant's liveliness. When it goes away during a trial, the
+//!   trial is dropped (its readings will not come) with [`Warning::PlantLost`]; while idle, that
+//!   is a planned stop or a restart between trials and nothing is said.
+
+use pliant_control::law::online_command;
+use pliant_model::{SensorConfig, VelocityFilter};
+use pliant_msgs::{JointLog, Motor, Sensor, State, Table, TableAck, TrialStart};
+
+/// What one tick of the running trial produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tick {
+    /// The command for this tick, to the actuator.
+    pub motor: Motor,
+    /// The joint's state at this tick (for observers).
+    pub state: State,
+    /// The trial's log, after its last tick.
+    pub finished: Option<JointLog>,
+}
+
+/// Something the agent's operator should hear about.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum Warning {
+    /// No table for this trial: it runs on the last valid one (of trial `table_trial`).
+    StaleTable { trial: u64, table_trial: u64 },
+    /// No valid table of the trial's length: the agent sits the trial out.
+    NoTable { trial: u64, len: u64 },
+    /// The plant went away while trial `trial` ran: dropped.
+    PlantLost { trial: u64 },
+    /// A new announcement replaced a trial that had not finished.
+    Replaced { running: u64, new: u64 },
+}
+
+impl std::fmt::Display for Warning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::StaleTable { trial, table_trial } => {
+                write!(f, "no table for trial {trial}: running on the last valid one (trial {table_trial})")
+            }
+            Self::NoTable { trial, len } => {
+                write!(f, "no valid table of length {len} for trial {trial}: sitting it out")
+            }
+            Self::PlantLost { trial } => write!(f, "the plant went away during trial {trial}: dropped it"),
+            Self::Replaced { running, new } => {
+                write!(f, "trial {new} announced while {running} ran: dropped {running}")
+            }
+        }
+    }
+}
+
+/// The plant's liveliness, as the agent sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlantLiveliness {
+    Up,
+    Gone,
+}
+
+/// Readings the agent did not act on, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AgentStats {
+    /// Ticks run.
+    pub ticks: u64,
+    /// A reading for a tick already run (a resend, a duplicate).
+    pub duplicate: u64,
+    /// A reading ahead of the next tick (one was lost or reordered).
+    pub out_of_order: u64,
+    /// A reading for another trial than the running one, or with no trial running.
+    pub other_trial: u64,
+    /// A reading past the end of the table.
+    pub past_end: u64,
+    /// Tables acknowledged.
+    pub tables: u64,
+}
+
+#[derive(Debug)]
+struct Running {
+    start: TrialStart,
+    table: Table,
+    filter: VelocityFilter,
+    log: JointLog,
+}
+
+/// One joint's agent (see the module docs).
+#[derive(Debug)]
+pub struct JointAgent {
+    joint: usize,
+    sensors: SensorConfig,
+    latest: Option<Table>,
+    running: Option<Running>,
+    /// A first reading that overtook its trial's announcement.
+    early: Option<Sensor>,
+    stats: AgentStats,
+}
+
+impl JointAgent {
+    /// The agent of joint `joint` (0-based) with the velocity filter of `sensors`.
+    pub fn new(joint: usize, sensors: SensorConfig) -> Self {
+        Self { joint, sensors, latest: None, running: None, early: None, stats: AgentStats::default() }
+    }
+
+    pub fn joint(&self) -> usize {
+        self.joint
+    }
+
+    /// The running trial, if any.
+    pub fn running_trial(&self) -> Option<u64> {
+        self.running.as_ref().map(|r| r.start.trial)
+    }
+
+    /// The latest valid table.
+    pub fn latest_table(&self) -> Option<&Table> {
+        self.latest.as_ref()
+    }
+
+    pub fn stats(&self) -> AgentStats {
+        self.stats
+    }
+
+    /// A new table (see the module docs); returns its acknowledgement.
+    pub fn on_table(&mut self, table: Table) -> TableAck {
+        let ack = TableAck { trial: table.trial, len: table.len, checksum: table.checksum };
+        self.latest = Some(table);
+        self.stats.tables += 1;
+        ack
+    }
+
+    /// A trial announcement (see the module docs). Returns warnings and, when a kept first
+    /// reading belongs to it, that tick.
+    pub fn on_trial(&mut self, start: TrialStart) -> (Vec<Warning>, Option<Tick>) {
+        let mut warnings = Vec::new();
+        if let Some(running) = self.running.take() {
+            if running.start.trial != start.trial || !running.log.q_rad.is_empty() {
+                warnings.push(Warning::Replaced { running: running.start.trial, new: start.trial });
+            }
+        }
+        let table = match &self.latest {
+            Some(t) if t.trial == start.trial && t.len == start.len => t.clone(),
+            Some(t) if t.len == start.len => {
+                warnings.push(Warning::StaleTable { trial: start.trial, table_trial: t.trial });
+                t.clone()
+            }
+            _ => {
+                warnings.push(Warning::NoTable { trial: start.trial, len: start.len });
+                return (warnings, None);
+            }
+        };
+        let len = start.len as usize;
+        self.running = Some(Running {
+            log: JointLog {
+                trial: start.trial,
+                len: start.len,
+                table_checksum: table.checksum,
+                q_rad: Vec::with_capacity(len),
+                qd_rad_per_s: Vec::with_capacity(len),
+                r_rad: Vec::with_capacity(len),
+                r_ff_rad: Vec::with_capacity(len),
+            },
+            filter: VelocityFilter::new(&self.sensors, start.dt_s),
+            start,
+            table,
+        });
+        let tick = match self.early.take() {
+            Some(m) if Some(m.trial) == self.running_trial() => self.on_reading(m),
+            _ => None,
+        };
+        (warnings, tick)
+    }
+
+    /// One encoder reading (see the module docs).
+    pub fn on_reading(&mut self, m: Sensor) -> Option<Tick> {
+        let Some(run) = self.running.as_mut() else {
+            self.stats.other_trial += 1;
+            if m.seq == 0 {
+                self.early = Some(m);
+            }
+            return None;
+        };
+        let j = m.seq as usize;
+        let next = run.log.q_rad.len();
+        if m.trial != run.start.trial {
+            self.stats.other_trial += 1;
+            if m.trial > run.start.trial && m.seq == 0 {
+                self.early = Some(m);
+            }
+            return None;
+        }
+        if j < next {
+            self.stats.duplicate += 1;
+            return None;
+        }
+        if j > next {
+            self.stats.out_of_order += 1;
+            return None;
+        }
+        if j >= run.table.r_ff_rad.len() {
+            self.stats.past_end += 1;
+            return None;
+        }
+        let qd = if j == 0 { run.filter.reset(m.q_rad) } else { run.filter.update(m.q_rad) };
+        let t = &run.table;
+        let r =
+            online_command(t.r_ff_rad[j], t.kp_on[j], t.kd_on[j], t.qhat_rad[j], t.qhat_rate_rad_per_s[j], m.q_rad, qd);
+        let motor = Motor { trial: m.trial, seq: m.seq, r_rad: r, d_rad: t.d_rad[j] };
+        let state = State {
+            trial: m.trial,
+            seq: m.seq,
+            t_s: m.t_s,
+            q_rad: m.q_rad,
+            qd_rad_per_s: qd,
+            r_rad: r,
+            d_rad: t.d_rad[j],
+            e_rad: t.qhat_rad[j] - m.q_rad,
+            e_rate_rad_per_s: t.qhat_rate_rad_per_s[j] - qd,
+        };
+        run.log.q_rad.push(m.q_rad);
+        run.log.qd_rad_per_s.push(qd);
+        run.log.r_rad.push(r);
+        run.log.r_ff_rad.push(t.r_ff_rad[j]);
+        self.stats.ticks += 1;
+        let finished =
+            if run.log.q_rad.len() == run.start.len as usize { self.running.take().map(|done| done.log) } else { None };
+        Some(Tick { motor, state, finished })
+    }
+
+    /// The plant's liveliness changed (see the module docs).
+    pub fn on_plant(&mut self, liveliness: PlantLiveliness) -> Option<Warning> {
+        match liveliness {
+            PlantLiveliness::Up => None,
+            PlantLiveliness::Gone => {
+                self.early = None;
+                self.running.take().map(|r| Warning::PlantLost { trial: r.start.trial })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn table(trial: u64, len: usize, r_ff: f64) -> Table {
+        Table::new(
+            trial,
+            0.001,
+            vec![r_ff; len],
+            vec![0.5; len],
+            vec![0.01; len],
+            vec![0.2; len],
+            vec![0.0; len],
+            vec![0.1; len],
+        )
+    }
+
+    fn start(trial: u64, len: u64) -> TrialStart {
+        TrialStart { trial, len, dt_s: 0.001, q0_rad: vec![0.0], episode: trial }
+    }
+
+    fn reading(trial: u64, seq: u64, q: f64) -> Sensor {
+        Sensor { trial, seq, t_s: seq as f64 * 0.001, q_rad: q }
+    }
+
+    fn agent() -> JointAgent {
+        JointAgent::new(0, SensorConfig::ideal())
+    }
+
+    #[test]
+    fn runs_a_trial_and_logs_it() {
+        let mut a = agent();
+        let ack = a.on_table(table(1, 3, 0.1));
+        assert_eq!((ack.trial, ack.len), (1, 3));
+        let (w, tick) = a.on_trial(start(1, 3));
+        assert!(w.is_empty() && tick.is_none());
+        let t0 = a.on_reading(reading(1, 0, 0.0)).unwrap();
+        // (24) at rest: r = r_ff + kp (qhat - q) + kd (qhat' - q') = 0.1 + 0.5 * 0.2.
+        assert_eq!(t0.motor.r_rad, 0.1 + 0.5 * 0.2);
+        assert_eq!(t0.motor.d_rad, 0.1);
+        assert_eq!(t0.state.e_rad, 0.2);
+        assert!(t0.finished.is_none());
+        a.on_reading(reading(1, 1, 0.05)).unwrap();
+        let last = a.on_reading(reading(1, 2, 0.1)).unwrap();
+        let log = last.finished.unwrap();
+        assert_eq!(log.q_rad, vec![0.0, 0.05, 0.1]);
+        assert_eq!(log.r_ff_rad, vec![0.1; 3]);
+        assert_eq!(log.table_checksum, table(1, 3, 0.1).checksum);
+        assert_eq!(a.running_trial(), None);
+        assert_eq!(a.stats().ticks, 3);
+    }
+
+    #[test]
+    fn a_reading_before_the_announcement_is_kept_and_applied() {
+        let mut a = agent();
+        a.on_table(table(4, 2, 0.0));
+        assert!(a.on_reading(reading(4, 0, 0.0)).is_none());
+        let (w, tick) = a.on_trial(start(4, 2));
+        assert!(w.is_empty());
+        let tick = tick.unwrap();
+        assert_eq!((tick.motor.trial, tick.motor.seq), (4, 0));
+        // Only a first reading is kept: a later one before the announcement is not.
+        let mut b = agent();
+        b.on_table(table(4, 2, 0.0));
+        b.on_reading(reading(4, 1, 0.0));
+        assert!(b.on_trial(start(4, 2)).1.is_none());
+    }
+
+    #[test]
+    fn duplicate_and_out_of_order_readings_are_ignored_and_counted() {
+        let mut a = agent();
+        a.on_table(table(1, 4, 0.0));
+        a.on_trial(start(1, 4));
+        let first = a.on_reading(reading(1, 0, 0.0)).unwrap();
+        // A resend of tick 0 does not run it again.
+        assert!(a.on_reading(reading(1, 0, 0.0)).is_none());
+        // Tick 2 before tick 1.
+        assert!(a.on_reading(reading(1, 2, 0.0)).is_none());
+        let second = a.on_reading(reading(1, 1, 0.0)).unwrap();
+        assert_eq!((first.motor.seq, second.motor.seq), (0, 1));
+        let s = a.stats();
+        assert_eq!((s.ticks, s.duplicate, s.out_of_order), (2, 1, 1));
+        // Another trial's readings do nothing either.
+        assert!(a.on_reading(reading(0, 2, 0.0)).is_none());
+        assert_eq!(a.stats().other_trial, 1);
+    }
+
+    #[test]
+    fn a_table_for_another_trial_runs_as_stale_and_the_wrong_length_sits_out() {
+        let mut a = agent();
+        a.on_table(table(2, 3, 0.3));
+        let (w, _) = a.on_trial(start(3, 3));
+        assert_eq!(w, vec![Warning::StaleTable { trial: 3, table_trial: 2 }]);
+        let t = a.on_reading(reading(3, 0, 0.0)).unwrap();
+        assert_eq!(t.motor.r_rad, 0.3 + 0.5 * 0.2);
+        let (w, _) = a.on_trial(start(4, 5));
+        assert!(w.contains(&Warning::NoTable { trial: 4, len: 5 }));
+        assert!(w.contains(&Warning::Replaced { running: 3, new: 4 }));
+        assert!(a.on_reading(reading(4, 0, 0.0)).is_none());
+        assert_eq!(a.running_trial(), None);
+    }
+
+    #[test]
+    fn a_plant_lost_mid_trial_drops_it_and_an_idle_loss_is_quiet() {
+        let mut a = agent();
+        a.on_table(table(1, 3, 0.0));
+        a.on_trial(start(1, 3));
+        a.on_reading(reading(1, 0, 0.0)).unwrap();
+        assert_eq!(a.on_plant(PlantLiveliness::Gone), Some(Warning::PlantLost { trial: 1 }));
+        assert!(a.on_reading(reading(1, 1, 0.0)).is_none());
+        assert_eq!(a.on_plant(PlantLiveliness::Gone), None);
+        assert_eq!(a.on_plant(PlantLiveliness::Up), None);
+        // The table survives: the re-run of the trial runs on it.
+        a.on_trial(start(1, 3));
+        assert!(a.on_reading(reading(1, 0, 0.0)).is_some());
+    }
+}

@@ -1,0 +1,24 @@
+//! Pliant's node cores, with no I/O: each is a state machine that takes events (a decoded
+//! message, a liveliness change, the time) and returns values (a command, a reading, a log, an
+//! acknowledgement, a warning). The zenoh nodes of `pliant-fleet` are thin adapters around them
+//! (decode, call, publish what comes back); the in-process runner wires the same values together
+//! without a transport ([`local`]). Nothing here depends on an async runtime or a transport.
+//!
+//! - [`agent`]: one joint's agent ([`JointAgent`]): tables, trial announcements, encoder readings
+//!   in; motor commands, state samples, the trial log, acknowledgements and warnings out.
+//! - [`plant`]: the plant node's tick logic ([`PlantCore`]) over any
+//!   [`Actuator`](pliant_model::Actuator), for both clocks.
+//! - [`learner`]: the learner's sequence for one trial ([`TrialRound`]): acknowledgements, logs,
+//!   completeness.
+//! - [`local`]: the cores wired in one process: a lockstep trial, and one joint driving its own
+//!   actuator.
+
+pub mod agent;
+pub mod learner;
+pub mod local;
+pub mod plant;
+
+pub use agent::{AgentStats, JointAgent, PlantLiveliness, Tick, Warning};
+pub use learner::{LogReceipt, RoundOutcome, TrialRound};
+pub use local::{lockstep_trial, LocalJoint};
+pub use plant::{percentiles, Accept, Clock, PlantCore, PlantError, Schedule, TickEnd};

@@ -1,0 +1,458 @@
+//! The plant node's tick logic with no I/O, over any [`Actuator`]: the simulator in a simulated
+//! fleet, a hardware driver on a real one.
+//!
+//! A trial: [`PlantCore::begin`] on a [`TrialStart`] brings the robot to rest at the start pose;
+//! then for each tick `seq`, [`PlantCore::open_tick`] reads every encoder and returns the readings
+//! to publish; [`PlantCore::accept`] takes each joint's [`Motor`] command for that tick (the first
+//! one; duplicates, other ticks and other trials are refused with the reason); [`PlantCore::close_tick`]
+//! commands the actuator with the held commands and lets one period pass. A joint whose command
+//! did not come by the close keeps its previous one and the late command is counted. After the
+//! last tick, or a runaway (recorded as the log's `blowup`), [`PlantCore::finish`] returns the
+//! [`PlantLog`].
+//!
+//! Clocks (the adapter calls the same functions on either): in lockstep a tick closes when
+//! [`Accept::Complete`] says every command is in; in real time it closes at its deadline whatever
+//! came ([`Schedule`] gives the tick starts and counts deadline misses). Time is passed in
+//! (`Instant`), never read here, so both clocks are tested without waiting.
+
+use pliant_model::actuator::{Actuator, ActuatorError};
+use pliant_msgs::{Blowup, Motor, PlantLog, Sensor, TrialStart};
+use std::time::{Duration, Instant};
+
+/// The plant node's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Clock {
+    /// Simulated time: each tick waits for every joint's command (deterministic).
+    #[default]
+    Lockstep,
+    /// Wall clock at the control rate: late commands are replaced by the previous ones.
+    Realtime,
+}
+
+/// Why the plant core could not go on.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlantError {
+    /// A trial start for another number of joints.
+    #[error("trial {trial} starts {got} joints on a {expected}-joint robot")]
+    WrongJoints { trial: u64, got: usize, expected: usize },
+    /// The actuator failed (other than a runaway, which ends the trial as diverged).
+    #[error(transparent)]
+    Actuator(#[from] ActuatorError),
+}
+
+/// What became of a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Accept {
+    /// Taken; other joints' commands are still missing.
+    Taken,
+    /// Taken, and it was the tick's last missing one.
+    Complete,
+    /// No tick is open (none running, or between close and open).
+    NotOpen,
+    /// For another trial or another tick (a late one in real time, a stale resend).
+    OtherTick,
+    /// This joint's command for the tick is already in.
+    Duplicate,
+    /// No such joint on this robot.
+    UnknownJoint,
+}
+
+/// How a closed tick left the trial.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TickEnd {
+    /// More ticks to run: open the next.
+    Next,
+    /// The trial is over (its last tick, or a runaway): call [`PlantCore::finish`].
+    Ended,
+}
+
+/// p50, p99 and max of `v` (zeros when empty).
+pub fn percentiles(mut v: Vec<f64>) -> [f64; 3] {
+    if v.is_empty() {
+        return [0.0; 3];
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    [at(0.5), at(0.99), v[v.len() - 1]]
+}
+
+/// Real time: when each tick starts, and how late it did.
+#[derive(Debug, Clone)]
+pub struct Schedule {
+    t0: Instant,
+    dt: Duration,
+    lateness_us: Vec<f64>,
+    misses: u64,
+}
+
+impl Schedule {
+    /// Tick `seq` starts at `t0 + seq dt`.
+    pub fn new(t0: Instant, dt: Duration) -> Self {
+        Self { t0, dt, lateness_us: Vec::new(), misses: 0 }
+    }
+
+    /// When tick `seq` is due.
+    pub fn due(&self, seq: usize) -> Instant {
+        self.t0 + self.dt * seq as u32
+    }
+
+    /// When tick `seq`'s commands must be in (its end less `margin`, kept for the step).
+    pub fn cutoff(&self, seq: usize, margin: Duration) -> Instant {
+        self.due(seq) + self.dt.saturating_sub(margin)
+    }
+
+    /// Records that tick `seq` started at `now`; a start more than one period late is a miss.
+    pub fn started(&mut self, seq: usize, now: Instant) {
+        let late = now.saturating_duration_since(self.due(seq));
+        self.lateness_us.push(late.as_secs_f64() * 1e6);
+        if late > self.dt {
+            self.misses += 1;
+        }
+    }
+
+    /// Ticks started more than a period late.
+    pub fn misses(&self) -> u64 {
+        self.misses
+    }
+
+    /// p50, p99, max of the tick-start lateness, µs.
+    pub fn lateness_us(&self) -> [f64; 3] {
+        percentiles(self.lateness_us.clone())
+    }
+}
+
+#[derive(Debug)]
+struct Run {
+    start: TrialStart,
+    /// The tick being collected (or, once ended, the number of ticks run).
+    seq: usize,
+    /// True while the tick's readings are out and its commands are being taken.
+    open: bool,
+    have: Vec<bool>,
+    missing: usize,
+    /// Held commands, rad: a late joint keeps its previous one.
+    r: Vec<f64>,
+    d: Vec<f64>,
+    readings: Vec<Sensor>,
+    log: PlantLog,
+    periods_us: Vec<f64>,
+    last_start: Option<Instant>,
+    ended: bool,
+}
+
+/// The plant node's state (see the module docs).
+#[derive(Debug)]
+pub struct PlantCore<A> {
+    actuator: A,
+    run: Option<Run>,
+    q_buf: Vec<f64>,
+}
+
+impl<A: Actuator> PlantCore<A> {
+    pub fn new(actuator: A) -> Self {
+        let n = actuator.dof();
+        Self { actuator, run: None, q_buf: vec![0.0; n] }
+    }
+
+    pub fn dof(&self) -> usize {
+        self.q_buf.len()
+    }
+
+    /// The actuator (e.g. a simulator's contact forces after a tick).
+    pub fn actuator(&self) -> &A {
+        &self.actuator
+    }
+
+    pub fn actuator_mut(&mut self) -> &mut A {
+        &mut self.actuator
+    }
+
+    /// The running trial.
+    pub fn trial(&self) -> Option<u64> {
+        self.run.as_ref().map(|r| r.start.trial)
+    }
+
+    /// The tick being collected.
+    pub fn seq(&self) -> Option<usize> {
+        self.run.as_ref().map(|r| r.seq)
+    }
+
+    /// Whether the running trial is over (call [`Self::finish`]).
+    pub fn ended(&self) -> bool {
+        self.run.as_ref().is_some_and(|r| r.ended)
+    }
+
+    /// Commands still missing for the open tick.
+    pub fn missing(&self) -> usize {
+        self.run.as_ref().filter(|r| r.open).map_or(0, |r| r.missing)
+    }
+
+    /// Starts `start`: the robot at rest at its start pose, ready to open tick 0. A trial of length
+    /// 0 is over at once.
+    pub fn begin(&mut self, start: TrialStart) -> Result<(), PlantError> {
+        let n = self.dof();
+        if start.q0_rad.len() != n {
+            return Err(PlantError::WrongJoints { trial: start.trial, got: start.q0_rad.len(), expected: n });
+        }
+        self.run = None;
+        let len = start.len as usize;
+        self.actuator.prepare(&start.q0_rad, start.episode)?;
+        self.run = Some(Run {
+            seq: 0,
+            open: false,
+            have: vec![false; n],
+            missing: n,
+            // Until a joint's first command arrives it holds its start position (no deflection).
+            r: start.q0_rad.clone(),
+            d: vec![0.0; n],
+            readings: Vec::with_capacity(n),
+            log: PlantLog {
+                trial: start.trial,
+                len: start.len,
+                q_true_rad: vec![Vec::with_capacity(len); n],
+                r_applied_rad: vec![Vec::with_capacity(len); n],
+                clamped_ticks: 0,
+                late_commands: 0,
+                deadline_misses: 0,
+                tick_lateness_us: [0.0; 3],
+                tick_period_us: [0.0; 3],
+                blowup: None,
+            },
+            periods_us: Vec::with_capacity(len),
+            last_start: None,
+            ended: len == 0,
+            start,
+        });
+        Ok(())
+    }
+
+    /// Reads every encoder for the current tick (started at `now`) and returns the readings to
+    /// publish, one per joint. Empty when no trial runs or it has ended.
+    pub fn open_tick(&mut self, now: Instant) -> Result<&[Sensor], PlantError> {
+        let Some(run) = self.run.as_mut().filter(|r| !r.ended) else { return Ok(&[]) };
+        if let Some(prev) = run.last_start.replace(now) {
+            run.periods_us.push(now.saturating_duration_since(prev).as_secs_f64() * 1e6);
+        }
+        self.actuator.read_joints(&mut self.q_buf)?;
+        let truth = self.actuator.true_positions().unwrap_or(&self.q_buf);
+        let t_s = run.seq as f64 * run.start.dt_s;
+        run.readings.clear();
+        for (i, &q) in self.q_buf.iter().enumerate() {
+            run.log.q_true_rad[i].push(truth[i]);
+            run.readings.push(Sensor { trial: run.start.trial, seq: run.seq as u64, t_s, q_rad: q });
+        }
+        run.have.fill(false);
+        run.missing = run.have.len();
+        run.open = true;
+        Ok(&run.readings)
+    }
+
+    /// Takes joint `joint`'s command if it is the first for the open tick.
+    pub fn accept(&mut self, joint: usize, m: &Motor) -> Accept {
+        let Some(run) = self.run.as_mut().filter(|r| r.open) else { return Accept::NotOpen };
+        if joint >= run.have.len() {
+            return Accept::UnknownJoint;
+        }
+        if m.trial != run.start.trial || m.seq != run.seq as u64 {
+            return Accept::OtherTick;
+        }
+        if run.have[joint] {
+            return Accept::Duplicate;
+        }
+        run.r[joint] = m.r_rad;
+        run.d[joint] = m.d_rad;
+        run.have[joint] = true;
+        run.missing -= 1;
+        if run.missing == 0 {
+            Accept::Complete
+        } else {
+            Accept::Taken
+        }
+    }
+
+    /// The readings of the open tick whose joint's command is missing (lockstep resends them).
+    pub fn missing_readings(&self) -> impl Iterator<Item = (usize, &Sensor)> {
+        self.run.iter().filter(|r| r.open).flat_map(|r| r.readings.iter().enumerate().filter(|(i, _)| !r.have[*i]))
+    }
+
+    /// Closes the open tick: counts missing commands as late, commands the actuator with the held
+    /// commands and lets one period pass.
+    pub fn close_tick(&mut self) -> Result<TickEnd, PlantError> {
+        let Some(run) = self.run.as_mut().filter(|r| !r.ended) else { return Ok(TickEnd::Ended) };
+        run.open = false;
+        run.log.late_commands += run.missing as u64;
+        self.actuator.command(&run.r, &run.d)?;
+        let applied = self.actuator.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| run.r.clone());
+        match self.actuator.advance() {
+            Ok(()) => {}
+            Err(ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s }) => {
+                run.log.blowup = Some(Blowup { t_s, joint: joint as u64, q_rad, qd_rad_per_s });
+                run.ended = true;
+                return Ok(TickEnd::Ended);
+            }
+            Err(other) => return Err(other.into()),
+        }
+        for (log, a) in run.log.r_applied_rad.iter_mut().zip(applied) {
+            log.push(a);
+        }
+        run.seq += 1;
+        if run.seq == run.start.len as usize {
+            run.ended = true;
+            return Ok(TickEnd::Ended);
+        }
+        Ok(TickEnd::Next)
+    }
+
+    /// Drops the running trial (a newer announcement, commands that never came, a lost peer) and
+    /// stops the actuator. Returns the dropped trial.
+    pub fn abandon(&mut self) -> Option<u64> {
+        let dropped = self.run.take().map(|r| r.start.trial);
+        if let Err(err) = self.actuator.stop() {
+            tracing::warn!(%err, "stopping the actuator");
+        }
+        dropped
+    }
+
+    /// The trial's log (with the clamp count and period statistics; real time: with `schedule`'s
+    /// misses and lateness). `None` when no trial ran.
+    pub fn finish(&mut self, schedule: Option<&Schedule>) -> Option<PlantLog> {
+        let mut run = self.run.take()?;
+        run.log.clamped_ticks = self.actuator.altered_commands();
+        run.log.tick_period_us = percentiles(std::mem::take(&mut run.periods_us));
+        if let Some(s) = schedule {
+            run.log.deadline_misses = s.misses();
+            run.log.tick_lateness_us = s.lateness_us();
+        }
+        Some(run.log)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use pliant_model::actuator::{ScriptStep, ScriptedActuator};
+
+    fn script(ticks: usize) -> ScriptedActuator {
+        let steps = (0..ticks).map(|j| ScriptStep { joints_rad: vec![0.01 * j as f64, -0.01 * j as f64], fault: None });
+        ScriptedActuator::new(2, steps.collect()).unwrap()
+    }
+
+    fn start(len: u64) -> TrialStart {
+        TrialStart { trial: 7, len, dt_s: 0.001, q0_rad: vec![0.1, 0.2], episode: 7 }
+    }
+
+    fn motor(seq: u64, r: f64) -> Motor {
+        Motor { trial: 7, seq, r_rad: r, d_rad: 0.3 }
+    }
+
+    #[test]
+    fn a_lockstep_tick_closes_on_the_last_command_and_refuses_the_rest() {
+        let mut p = PlantCore::new(script(2));
+        assert_eq!(p.accept(0, &motor(0, 0.0)), Accept::NotOpen);
+        p.begin(start(2)).unwrap();
+        let readings = p.open_tick(Instant::now()).unwrap().to_vec();
+        assert_eq!(readings.len(), 2);
+        assert_eq!((readings[1].trial, readings[1].seq, readings[1].q_rad), (7, 0, -0.0));
+        assert_eq!(p.accept(0, &motor(0, 0.5)), Accept::Taken);
+        assert_eq!(p.accept(0, &motor(0, 0.9)), Accept::Duplicate);
+        assert_eq!(p.accept(1, &motor(1, 0.9)), Accept::OtherTick);
+        assert_eq!(p.accept(2, &motor(0, 0.9)), Accept::UnknownJoint);
+        assert_eq!(p.missing_readings().map(|(i, _)| i).collect::<Vec<_>>(), vec![1]);
+        assert_eq!(p.accept(1, &motor(0, 0.6)), Accept::Complete);
+        assert_eq!(p.close_tick().unwrap(), TickEnd::Next);
+        p.open_tick(Instant::now()).unwrap();
+        p.accept(0, &motor(1, 0.7));
+        p.accept(1, &motor(1, 0.8));
+        assert_eq!(p.close_tick().unwrap(), TickEnd::Ended);
+        assert!(p.ended());
+        let log = p.finish(None).unwrap();
+        assert_eq!(log.r_applied_rad, vec![vec![0.5, 0.7], vec![0.6, 0.8]]);
+        // No simulator: the log's positions are the encoders'.
+        assert_eq!(log.q_true_rad, vec![vec![0.0, 0.01], vec![0.0, -0.01]]);
+        assert_eq!(log.late_commands, 0);
+        assert_eq!(p.actuator().commands[0], (vec![0.5, 0.6], vec![0.3, 0.3]));
+        assert_eq!(p.actuator().prepared, vec![(vec![0.1, 0.2], 7)]);
+    }
+
+    #[test]
+    fn a_late_command_in_real_time_keeps_the_previous_one_and_is_counted() {
+        let mut p = PlantCore::new(script(3));
+        p.begin(start(3)).unwrap();
+        let t0 = Instant::now();
+        let mut schedule = Schedule::new(t0, Duration::from_millis(1));
+        schedule.started(0, t0);
+        p.open_tick(t0).unwrap();
+        p.accept(0, &motor(0, 0.5));
+        p.accept(1, &motor(0, 0.6));
+        p.close_tick().unwrap();
+        // Tick 1: joint 1's command misses the cutoff; tick 1 starts 2.5 periods late (a miss),
+        // tick 2 two periods late (another).
+        schedule.started(1, t0 + Duration::from_micros(3500));
+        p.open_tick(t0 + Duration::from_micros(3500)).unwrap();
+        p.accept(0, &motor(1, 0.7));
+        p.close_tick().unwrap();
+        // It arrives during tick 2 and is not taken for tick 2.
+        schedule.started(2, t0 + Duration::from_millis(4));
+        p.open_tick(t0 + Duration::from_millis(4)).unwrap();
+        assert_eq!(p.accept(1, &motor(1, 0.9)), Accept::OtherTick);
+        p.accept(0, &motor(2, 0.7));
+        p.accept(1, &motor(2, 0.1));
+        p.close_tick().unwrap();
+        let log = p.finish(Some(&schedule)).unwrap();
+        assert_eq!(log.late_commands, 1);
+        assert_eq!(log.r_applied_rad[1], vec![0.6, 0.6, 0.1]);
+        assert_eq!(log.deadline_misses, 2);
+        assert_eq!(log.tick_lateness_us[2], 2500.0);
+        assert_eq!(log.tick_period_us[2], 3500.0);
+    }
+
+    #[test]
+    fn a_runaway_ends_the_trial_as_a_blowup_and_other_faults_are_errors() {
+        #[derive(Debug)]
+        struct Runaway(ScriptedActuator);
+        impl Actuator for Runaway {
+            fn dof(&self) -> usize {
+                2
+            }
+            fn prepare(&mut self, q: &[f64], e: u64) -> Result<(), ActuatorError> {
+                self.0.prepare(q, e)
+            }
+            fn read_joints(&mut self, out: &mut [f64]) -> Result<(), ActuatorError> {
+                self.0.read_joints(out)
+            }
+            fn command(&mut self, r: &[f64], d: &[f64]) -> Result<(), ActuatorError> {
+                self.0.command(r, d)
+            }
+            fn advance(&mut self) -> Result<(), ActuatorError> {
+                Err(ActuatorError::Runaway { t_s: 0.001, joint: 1, q_rad: 9.0, qd_rad_per_s: 1e5 })
+            }
+        }
+        let mut p = PlantCore::new(Runaway(script(3)));
+        p.begin(start(3)).unwrap();
+        p.open_tick(Instant::now()).unwrap();
+        assert_eq!(p.close_tick().unwrap(), TickEnd::Ended);
+        let log = p.finish(None).unwrap();
+        assert_eq!(log.blowup.map(|b| b.joint), Some(1));
+        // Missing commands at the close were late (the start pose held).
+        assert_eq!(log.late_commands, 2);
+
+        let steps = vec![ScriptStep { joints_rad: vec![0.0, 0.0], fault: Some("encoder lost".into()) }];
+        let mut p = PlantCore::new(ScriptedActuator::new(2, steps).unwrap());
+        p.begin(start(3)).unwrap();
+        p.open_tick(Instant::now()).unwrap();
+        assert!(matches!(p.close_tick(), Err(PlantError::Actuator(ActuatorError::Fault { .. }))));
+    }
+
+    #[test]
+    fn a_start_for_another_robot_is_refused_and_abandon_stops_the_actuator() {
+        let mut p = PlantCore::new(script(3));
+        let bad = TrialStart { q0_rad: vec![0.0; 3], ..start(3) };
+        assert_eq!(p.begin(bad), Err(PlantError::WrongJoints { trial: 7, got: 3, expected: 2 }));
+        p.begin(start(3)).unwrap();
+        assert_eq!(p.abandon(), Some(7));
+        assert_eq!(p.actuator().stops, 1);
+        assert!(p.open_tick(Instant::now()).unwrap().is_empty());
+    }
+}
