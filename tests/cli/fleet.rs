@@ -30,6 +30,9 @@ fn fleet_matches_in_process(name: &str, iterations: usize) {
     assert!(o.status.success(), "{}", stderr(&o));
     let o = pliant(&["fleet", "up", &cfg, "--fleet", "test", "--out", b.to_str().unwrap()]);
     assert!(o.status.success(), "fleet up failed:\n{}\n{}", stdout(&o), stderr(&o));
+    // A planned stop is quiet: no agent takes it for a lost plant, no node logs an error.
+    let err = stderr(&o);
+    assert!(!err.contains("went away") && !err.contains("ERROR") && !err.contains("WARN"), "{err}");
     let (sa, sb) = (summary(&a), summary(&b));
     let (ca, cb) = (sa["cases"].as_array().unwrap(), sb["cases"].as_array().unwrap());
     assert_eq!(ca.len(), cb.len());
@@ -230,4 +233,52 @@ fn fleet_status_finds_a_running_fleet_and_lists_its_nodes_and_progress() {
     let o = pliant(&["fleet", "status", "--fleet", "status-test"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no running fleet `status-test`"), "{}", stderr(&o));
+}
+
+/// Command lines of live processes that contain `needle`.
+fn processes_with(needle: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        if !entry.file_name().to_string_lossy().bytes().all(|b| b.is_ascii_digit()) {
+            continue;
+        }
+        let Ok(raw) = std::fs::read(entry.path().join("cmdline")) else { continue };
+        let line = String::from_utf8_lossy(&raw).replace('\0', " ");
+        if line.contains(needle) {
+            found.push(line);
+        }
+    }
+    found
+}
+
+#[test]
+fn a_killed_fleet_up_leaves_no_orphan() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let out = dir.path().join("fleet");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(["fleet", "up", &cfg, "--fleet", "orphans", "--out", out.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let state = dir.path().join("fleet.state");
+    let mut running = false;
+    for _ in 0..1200 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        if stored_files(&state, "-trial") >= 1 {
+            running = true;
+            break;
+        }
+    }
+    assert!(running, "the fleet did not get to its first trial");
+    let nodes = processes_with("--fleet orphans");
+    // fleet up itself, the learner, the plant and one agent.
+    assert!(nodes.len() >= 4, "{nodes:#?}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let left = processes_with("--fleet orphans");
+    assert!(left.is_empty(), "left behind 2 s after SIGKILL of fleet up: {left:#?}");
 }

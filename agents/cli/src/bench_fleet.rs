@@ -19,11 +19,11 @@ use pliant_experiment::{hold_last, load, Experiment, TrialBench};
 use pliant_fleet::learner::{deliver_tables, wait_alive};
 use pliant_fleet::pingpong;
 use pliant_fleet::plant::Clock;
+use pliant_fleet::supervisor::{stop_in_order, NodeProcess};
 use pliant_msgs::{decode, Keys, PlantLog, State, Table, TrialStart};
 use pliant_node::TrialRound;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -71,16 +71,19 @@ impl FleetTrial {
     }
 }
 
-/// Kills the fleet's processes when dropped.
-struct Processes(Vec<Child>);
+/// The benchmarked nodes, started by the fleet's launcher; stopped as `fleet up` stops them
+/// (agents, then plants, each `SIGTERM` then a grace period) when dropped.
+struct Nodes(Vec<NodeProcess>);
 
-impl Drop for Processes {
+impl Drop for Nodes {
     fn drop(&mut self) {
-        for c in self.0.iter_mut() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
+        stop_in_order(&mut self.0);
     }
+}
+
+/// The locator a session bound for a port-0 listener.
+fn bound_locator(session: &zenoh::Session) -> Result<String> {
+    session.info().locators().wait().first().map(ToString::to_string).context("the session listens on nothing")
 }
 
 /// Starts `robots` copies of the robot of `config` (plant + agents) with `clock`, runs one trial
@@ -95,32 +98,30 @@ fn fleet_trial(
 ) -> Result<FleetTrial> {
     let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let n = e.dof();
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let session = zenoh::open(pingpong::config(Some(&endpoint), None)?).wait().map_err(err)?;
+    let session = zenoh::open(pingpong::config(None, None)?).wait().map_err(err)?;
+    let endpoint = bound_locator(&session)?;
     let clock_arg = match clock {
         Clock::Lockstep => "lockstep",
         Clock::Realtime => "realtime",
     };
     let names: Vec<String> = (0..robots).map(|r| format!("r{r}")).collect();
-    let mut procs = Processes(Vec::new());
+    let mut procs = Nodes(Vec::new());
     for name in &names {
-        let common = |cmd: &mut Command| {
-            cmd.arg(config).args(["--fleet", FLEET, "--robot", name, "--connect", &endpoint]);
-            cmd.stdout(Stdio::null());
+        let common = |sub: &str| -> Vec<String> {
+            let mut a = vec![sub.to_string(), config.display().to_string()];
+            a.extend(["--fleet", FLEET, "--robot", name, "--connect", &endpoint].map(String::from));
+            a
         };
-        let mut plant = Command::new(exe);
-        plant.args(["plant", "--clock", clock_arg]);
-        common(&mut plant);
-        procs.0.push(plant.spawn().context("starting a plant")?);
+        let mut plant = common("plant");
+        plant.extend(["--clock".into(), clock_arg.into()]);
+        procs.0.push(NodeProcess::start(exe, format!("{name} plant"), plant)?);
         for i in 0..n {
-            let mut agent = Command::new(exe);
-            agent.args(["agent", "--joint", &i.to_string()]);
+            let mut agent = common("agent");
+            agent.extend(["--joint".into(), i.to_string()]);
             if clock == Clock::Realtime {
-                agent.args(["--rt-priority", &pliant_fleet::supervisor::AGENT_RT_PRIORITY.to_string()]);
+                agent.extend(["--rt-priority".into(), pliant_fleet::supervisor::AGENT_RT_PRIORITY.to_string()]);
             }
-            common(&mut agent);
-            procs.0.push(agent.spawn().context("starting an agent")?);
+            procs.0.push(NodeProcess::start(exe, format!("{name} agent {i}"), agent)?);
         }
     }
     // Tables: case 0's designed gains and initial tables (true model), held to `len`.
@@ -234,18 +235,15 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     println!("pliant bench --fleet (real processes, zenoh peers on loopback, one run)");
 
     println!("zenoh round trips between two processes ({rounds} each):");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let session = zenoh::open(pingpong::config(Some(&endpoint), None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let pong = Command::new(&exe)
-        .args(["bench", "--pong", &endpoint, "--configs"])
-        .arg(configs)
-        .stdout(Stdio::null())
-        .spawn()
-        .context("starting the pong process")?;
-    let pong = Processes(vec![pong]);
+    let session = zenoh::open(pingpong::config(None, None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let endpoint = bound_locator(&session)?;
+    let mut pong = NodeProcess::start(
+        &exe,
+        "pong",
+        vec!["bench".into(), "--pong".into(), endpoint, "--configs".into(), configs.display().to_string()],
+    )?;
     let (raw, agent) = pingpong::ping(&session, rounds)?;
-    drop(pong);
+    pong.stop();
     drop(session);
     let fmt3 = |p50: f64, p99: f64, max: f64| format!("{p50:.1} / {p99:.1} / {max:.0} us");
     row("raw zenoh ping-pong, 64 B (p50 / p99 / max)", fmt3(raw.p50_us, raw.p99_us, raw.max_us), "");
@@ -276,8 +274,9 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     }
 
     let (path, e) = cfg("exp2-3dof.toml")?;
+    let n = e.dof();
     let len = (seconds / e.grid.dt_s).round() as usize;
-    println!("real time at 1 kHz, {seconds:.0} s trial of the 3-joint chain (exp2-3dof.toml):");
+    println!("real time at 1 kHz, {seconds:.0} s trial of the {n}-joint chain (exp2-3dof.toml):");
     let steal_before = steal_s();
     let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len)?;
     let stolen = steal_s().zip(steal_before).map(|(a, b)| a - b);
@@ -295,7 +294,7 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     );
     row(
         "late commands (previous one held)",
-        format!("{} of {} ({:.3}%)", p.late_commands, 3 * len, 100.0 * p.late_commands as f64 / (3 * len) as f64),
+        format!("{} of {} ({:.3}%)", p.late_commands, n * len, 100.0 * p.late_commands as f64 / (n * len) as f64),
         "",
     );
     row(
@@ -309,13 +308,13 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     );
     row(
         "state messages lost (of joints x ticks)",
-        format!("{} of {} ({} gaps)", t.states_lost(), 3 * len, t.gaps()),
+        format!("{} of {} ({} gaps)", t.states_lost(), n * len, t.gaps()),
         "target 0",
     );
 
     let sweep_s = if quick { 2.0 } else { 10.0 };
     let len = (sweep_s / e.grid.dt_s).round() as usize;
-    println!("joints held at 1 kHz in real time: k robots of 3 joints at once, {sweep_s:.0} s each:");
+    println!("joints held at 1 kHz in real time: k robots of {n} joints at once, {sweep_s:.0} s each:");
     let mut held = 0;
     for robots in 1..=6 {
         let t = fleet_trial(&exe, &path, &e, robots, Clock::Realtime, len)?;

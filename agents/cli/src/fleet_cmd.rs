@@ -26,21 +26,48 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-fn shutdown_on_ctrl_c() -> tokio::sync::watch::Receiver<bool> {
+/// A node's stop request: fires on Ctrl-C or `SIGTERM` (the supervisor's stop, or its death
+/// through `PR_SET_PDEATHSIG`). The node then finishes the message in hand, leaves its liveliness
+/// and closes its session; should that take longer than [`STOP_DEADLINE`], the process exits.
+fn shutdown_on_signal() -> tokio::sync::watch::Receiver<bool> {
     let (tx, rx) = tokio::sync::watch::channel(false);
     tokio::spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
-            let _ = tx.send(true);
+        let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else {
+            return;
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
         }
+        let _ = tx.send(true);
+        std::thread::spawn(|| {
+            std::thread::sleep(STOP_DEADLINE);
+            eprintln!("pliant: not stopped {STOP_DEADLINE:?} after the signal: exiting");
+            std::process::exit(143);
+        });
     });
     rx
+}
+
+/// How long a node may take to stop after a stop signal.
+const STOP_DEADLINE: std::time::Duration = std::time::Duration::from_millis(1500);
+
+/// Prints the locators `session` listens on as the supervisor expects them
+/// ([`pliant_fleet::supervisor::LOCATORS_LINE`]).
+async fn report_locators(session: &zenoh::Session) -> Result<()> {
+    use std::io::Write;
+    let locators: Vec<String> = session.info().locators().await.iter().map(ToString::to_string).collect();
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{}{}", pliant_fleet::supervisor::LOCATORS_LINE, serde_json::to_string(&locators)?)?;
+    out.flush()?;
+    Ok(())
 }
 
 pub fn router(z: &ZenohArgs) -> Result<()> {
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
         eprintln!("router up (zid {})", session.zid());
-        let mut shutdown = shutdown_on_ctrl_c();
+        let mut shutdown = shutdown_on_signal();
         let _ = shutdown.changed().await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))
     })
@@ -51,7 +78,9 @@ pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs, clock: pliant_flee
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
-        pliant_fleet::plant::run(session, &e, keys, clock, shutdown_on_ctrl_c()).await
+        let outcome = pliant_fleet::plant::run(session.clone(), &e, keys, clock, shutdown_on_signal()).await;
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        outcome
     })
 }
 
@@ -63,7 +92,9 @@ pub fn agent(config: &Path, joint: usize, place: &Placement, z: &ZenohArgs) -> R
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
-        pliant_fleet::agent::run(session, &e, keys, joint, shutdown_on_ctrl_c()).await
+        let outcome = pliant_fleet::agent::run(session.clone(), &e, keys, joint, shutdown_on_signal()).await;
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        outcome
     })
 }
 
@@ -123,6 +154,7 @@ pub fn learner(
     z: &ZenohArgs,
     out: Option<PathBuf>,
     state: Option<PathBuf>,
+    report: bool,
 ) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
@@ -135,6 +167,19 @@ pub fn learner(
     let rt = runtime()?;
     let (session, exec, _alive) = rt.block_on(async {
         let session = bus::open(z).await?;
+        if report {
+            report_locators(&session).await?;
+        }
+        // A stop signal: leave the fleet cleanly (completed trials are in the state folder).
+        let mut stop = shutdown_on_signal();
+        let closing = session.clone();
+        tokio::spawn(async move {
+            if stop.changed().await.is_ok() {
+                let _ = closing.close().await;
+                eprintln!("learner: stopped by a signal; completed trials are in the state folder");
+                std::process::exit(143);
+            }
+        });
         let exec =
             FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof()).await?;
         let alive =
@@ -237,13 +282,7 @@ fn fleet_robots(config: &Path, place: &Placement, out: &Path) -> Result<Vec<plia
         }
         let e = load(&cfg).with_context(|| format!("{}: robots[{k}] `{name}`", config.display()))?;
         let robot_out = if table.contains_key("robots") { out.join(&name) } else { out.to_path_buf() };
-        robots.push(pliant_fleet::supervisor::RobotPlan {
-            name,
-            config: cfg,
-            joints: e.dof(),
-            out: robot_out,
-            port: pliant_fleet::supervisor::free_port()?,
-        });
+        robots.push(pliant_fleet::supervisor::RobotPlan { name, config: cfg, joints: e.dof(), out: robot_out });
     }
     Ok(robots)
 }

@@ -97,6 +97,11 @@ enum Command {
         /// scheduling; `fleet up --clock realtime` gives agents 49. Needs CAP_SYS_NICE.
         #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
         rt_priority: u8,
+        /// Where the joint's actuator is: `sim-over-zenoh` (the only choice today) takes encoder
+        /// readings from the robot's plant node and sends it commands over zenoh; a device driver
+        /// on this node (a qbmove on a serial bus) will be another choice.
+        #[arg(long, value_enum, default_value = "sim-over-zenoh")]
+        actuator: pliant_fleet::agent::ActuatorChoice,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -117,6 +122,10 @@ enum Command {
         /// from it (default <out>.state).
         #[arg(long)]
         state: Option<PathBuf>,
+        /// Once the session is open, print `pliant-locators: [...]` (a JSON array of the
+        /// locators it listens on) as a line on stdout: how a supervisor learns a port-0 listener.
+        #[arg(long)]
+        report_locators: bool,
     },
     /// A whole fleet on localhost: `fleet up CONFIG` starts learner, plant and agents as OS
     /// processes; `fleet status` lists live nodes and the learner's progress.
@@ -240,16 +249,21 @@ fn dispatch(cli: Cli) -> Result<()> {
             fleet_cmd::router(&zenoh)
         }
         Command::Plant { config, clock, rt_priority, place, zenoh } => {
+            pliant_fleet::supervisor::die_with_supervisor()?;
             let default = if clock == pliant_fleet::plant::Clock::Realtime { 50 } else { 0 };
             pliant_fleet::rt::apply(rt_priority.unwrap_or(default), "plant");
             fleet_cmd::plant(&config, &place, &zenoh, clock)
         }
-        Command::Agent { config, joint, rt_priority, place, zenoh } => {
+        Command::Agent { config, joint, rt_priority, actuator, place, zenoh } => {
+            pliant_fleet::supervisor::die_with_supervisor()?;
             pliant_fleet::rt::apply(rt_priority, "agent");
-            fleet_cmd::agent(&config, joint, &place, &zenoh)
+            match actuator {
+                pliant_fleet::agent::ActuatorChoice::SimOverZenoh => fleet_cmd::agent(&config, joint, &place, &zenoh),
+            }
         }
-        Command::Learner { config, place, zenoh, out, state } => {
-            fleet_cmd::learner(&config, &place, &zenoh, out, state)
+        Command::Learner { config, place, zenoh, out, state, report_locators } => {
+            pliant_fleet::supervisor::die_with_supervisor()?;
+            fleet_cmd::learner(&config, &place, &zenoh, out, state, report_locators)
         }
         Command::Fleet { command: FleetCommand::Up { config, clock, place, out } } => {
             fleet_cmd::fleet_up(&config, &place, out, clock)

@@ -77,7 +77,7 @@ pub async fn run(
     let trials = session.declare_subscriber(keys.trial()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let state_publisher = publisher(&session, keys.state(joint), true).await?;
     let state_wanted = Arc::new(AtomicBool::new(false));
-    let _state_matching = {
+    let state_matching = {
         let wanted = state_wanted.clone();
         state_publisher
             .matching_listener()
@@ -115,18 +115,18 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     tracing::info!(joint, robot = keys.robot_prefix(), "agent up");
     let lock = || state.lock().unwrap_or_else(PoisonError::into_inner);
-    loop {
+    let outcome: Result<()> = loop {
         tokio::select! {
-            _ = shutdown.changed() => return Ok(()),
+            _ = shutdown.changed() => break Ok(()),
             s = tables.recv_async() => {
-                let Ok(sample) = s else { return Ok(()) };
+                let Ok(sample) = s else { break Ok(()) };
                 if let Some(t) = decode_sample::<Table>(&sample, &rejects) {
                     let ack = lock().agent.on_table(t);
                     put(&session, &keys.ack(joint), &ack).await?;
                 }
             }
             s = trials.recv_async() => {
-                let Ok(sample) = s else { return Ok(()) };
+                let Ok(sample) = s else { break Ok(()) };
                 let Some(start) = decode_sample::<TrialStart>(&sample, &rejects) else { continue };
                 let done = {
                     let mut node = lock();
@@ -139,12 +139,12 @@ pub async fn run(
                 }
             }
             s = plant_alive.recv_async() => {
-                let Ok(sample) = s else { return Ok(()) };
+                let Ok(sample) = s else { break Ok(()) };
                 if sample.kind() == zenoh::sample::SampleKind::Delete {
                     match lock().agent.on_plant(PlantLiveliness::Gone) {
-                        Some(w) => tracing::warn!(joint, "{w}: waiting for the plant"),
-                        // Between trials: a planned stop or a restart, nothing lost.
-                        None => tracing::info!(joint, "the plant left while idle"),
+                        Some(w) => tracing::warn!(joint, "the plant went away: waiting for it ({w})"),
+                        // Between trials (a planned stop, a restart): nothing was lost.
+                        None => tracing::info!(joint, "the plant went away: waiting for it (no trial was running)"),
                     }
                 } else {
                     lock().agent.on_plant(PlantLiveliness::Up);
@@ -156,5 +156,8 @@ pub async fn run(
                 tracing::debug!(joint, trial = log.trial, rejected = rejects.count(), stats = ?lock().agent.stats(), "trial log uploaded");
             }
         }
-    }
+    };
+    // The matching listener goes before the publisher it watches (zenoh complains otherwise).
+    state_matching.undeclare().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    outcome
 }

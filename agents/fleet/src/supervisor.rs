@@ -1,15 +1,26 @@
 //! `pliant fleet up`: starts, for every robot of a fleet, its learner, its plant node and one
-//! agent per joint as separate OS processes on localhost (zenoh peers on explicit loopback
-//! endpoints: each robot's learner listens on its own port, that robot's plant and agents connect
-//! to it), restarts a plant or agent that dies and a learner killed by a signal (it resumes from
-//! its state folder), stops everything at the end or on Ctrl-C, and reports every learner's exit.
+//! agent per joint as separate OS processes on localhost, through one launcher ([`NodeProcess`],
+//! also used by `pliant bench --fleet`):
+//!
+//! - Each robot's learner listens on port 0 of loopback and reports the locator zenoh bound (one
+//!   line on its stdout, [`LOCATORS_LINE`]); the supervisor waits for that line (an event, not a
+//!   poll) and starts the robot's plant and agents connected to it.
+//! - Every child dies with its supervisor: started with [`SUPERVISOR_ENV`] set, a node asks the
+//!   kernel for `SIGTERM` when the supervisor dies (`PR_SET_PDEATHSIG`, [`die_with_supervisor`]),
+//!   so a killed `fleet up` leaves no orphan.
+//! - A plant or agent that dies is restarted; a learner killed by a signal is restarted on the
+//!   same locator and resumes from its state folder.
+//! - Stopping is gentle: `SIGTERM`, then [`STOP_GRACE`] for the node to finish its current message
+//!   and leave its liveliness, then `SIGKILL`; agents stop before their plant, so a planned stop
+//!   is not mistaken for a lost plant. `fleet up` itself stops so on Ctrl-C or `SIGTERM`.
 
 use anyhow::{Context, Result};
-use std::path::PathBuf;
-use std::process::{Child, Command, ExitStatus};
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
 
 /// One robot of a fleet.
 #[derive(Debug, Clone)]
@@ -21,8 +32,6 @@ pub struct RobotPlan {
     pub joints: usize,
     /// Its output folder.
     pub out: PathBuf,
-    /// Loopback port its learner listens on.
-    pub port: u16,
 }
 
 /// What to start.
@@ -40,10 +49,194 @@ pub struct FleetPlan {
 /// preempts an agent).
 pub const AGENT_RT_PRIORITY: u8 = 49;
 
-/// A free loopback TCP port (bound and released; a race is possible but unlikely).
-pub fn free_port() -> Result<u16> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
-    Ok(l.local_addr()?.port())
+/// The environment variable through which a supervisor gives its children its pid.
+pub const SUPERVISOR_ENV: &str = "PLIANT_SUPERVISOR_PID";
+
+/// How long a node has, after `SIGTERM`, before it is killed.
+pub const STOP_GRACE: Duration = Duration::from_secs(3);
+
+/// How long a node may take to report its locators.
+pub const READY_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The line a node started with `--report-locators` prints on its stdout once its session is
+/// open: this prefix, then a JSON array of the locators it listens on.
+pub const LOCATORS_LINE: &str = "pliant-locators: ";
+
+/// Called first by a node process: when [`SUPERVISOR_ENV`] names a supervisor, asks the kernel to
+/// send this process `SIGTERM` when the supervisor dies, and exits at once if it already has.
+pub fn die_with_supervisor() -> Result<()> {
+    let Some(pid) = std::env::var_os(SUPERVISOR_ENV) else { return Ok(()) };
+    let pid: i32 =
+        pid.to_str().and_then(|p| p.parse().ok()).with_context(|| format!("{SUPERVISOR_ENV} is not a pid: {pid:?}"))?;
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM).context("PR_SET_PDEATHSIG")?;
+    // The supervisor may have died before the request: then this process is already an orphan.
+    if nix::unistd::getppid().as_raw() != pid {
+        eprintln!("pliant: the supervisor (pid {pid}) is gone: exiting");
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
+/// A node process started by the launcher.
+#[derive(Debug)]
+pub struct NodeProcess {
+    /// What it is, for messages ("robot0 agent 1").
+    pub name: String,
+    args: Vec<String>,
+    exe: PathBuf,
+    child: Child,
+    /// Times it was restarted.
+    pub restarts: u32,
+    /// The locators it reported (with [`NodeProcess::start_reporting`]).
+    pub locators: Vec<String>,
+}
+
+fn command(exe: &Path, args: &[String]) -> Command {
+    let mut c = Command::new(exe);
+    c.args(args).env(SUPERVISOR_ENV, std::process::id().to_string()).stdin(Stdio::null());
+    c
+}
+
+impl NodeProcess {
+    /// Starts `exe args` (its stdout and stderr are this process's).
+    pub fn start(exe: &Path, name: impl Into<String>, args: Vec<String>) -> Result<Self> {
+        let child =
+            command(exe, &args).spawn().with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))?;
+        Ok(Self { name: name.into(), args, exe: exe.to_path_buf(), child, restarts: 0, locators: Vec::new() })
+    }
+
+    /// Starts `exe args --report-locators` and waits until it reports the locators it listens on
+    /// (its other stdout lines are passed through); fails if it exits first or takes longer than
+    /// [`READY_TIMEOUT`].
+    pub fn start_reporting(exe: &Path, name: impl Into<String>, mut args: Vec<String>) -> Result<Self> {
+        let name = name.into();
+        args.push("--report-locators".into());
+        let mut child = command(exe, &args)
+            .stdout(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))?;
+        let locators = match child.stdout.take() {
+            Some(out) => wait_for_locators(out, &name, &mut child)?,
+            None => anyhow::bail!("{name}: no stdout to read its locators from"),
+        };
+        Ok(Self { name, args, exe: exe.to_path_buf(), child, restarts: 0, locators })
+    }
+
+    /// The exit status, if it has exited.
+    pub fn try_wait(&mut self) -> Result<Option<ExitStatus>> {
+        Ok(self.child.try_wait()?)
+    }
+
+    /// Starts it again with the same arguments, `replace` applied (e.g. a port-0 listen
+    /// endpoint replaced by the one it had).
+    pub fn restart(&mut self, replace: Option<(&str, &str)>) -> Result<()> {
+        if let Some((from, to)) = replace {
+            for a in self.args.iter_mut().filter(|a| a.as_str() == from) {
+                *a = to.to_string();
+            }
+        }
+        self.restarts += 1;
+        let mut c = command(&self.exe, &self.args);
+        if self.args.iter().any(|a| a == "--report-locators") {
+            c.stdout(Stdio::piped());
+        }
+        self.child = c.spawn().with_context(|| format!("restarting {}", self.name))?;
+        if let Some(out) = self.child.stdout.take() {
+            self.locators = wait_for_locators(out, &self.name, &mut self.child)?;
+        }
+        Ok(())
+    }
+
+    fn signal(&self, sig: nix::sys::signal::Signal) {
+        if let Ok(pid) = i32::try_from(self.child.id()) {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), sig);
+        }
+    }
+
+    /// Stops it gently (see [`stop_gently`]).
+    pub fn stop(&mut self) -> Option<ExitStatus> {
+        stop_gently([self], STOP_GRACE).pop().flatten()
+    }
+}
+
+/// Reads `out` until the locators line; passes every other line through to this process's stdout.
+fn wait_for_locators(out: std::process::ChildStdout, name: &str, child: &mut Child) -> Result<Vec<String>> {
+    let (tx, rx) = mpsc::channel::<Vec<String>>();
+    std::thread::spawn(move || {
+        let mut tx = Some(tx);
+        for line in std::io::BufReader::new(out).lines() {
+            let Ok(line) = line else { break };
+            match line.strip_prefix(LOCATORS_LINE).map(serde_json::from_str::<Vec<String>>) {
+                Some(Ok(locators)) if tx.is_some() => {
+                    if let Some(tx) = tx.take() {
+                        let _ = tx.send(locators);
+                    }
+                }
+                _ => println!("{line}"),
+            }
+        }
+    });
+    match rx.recv_timeout(READY_TIMEOUT) {
+        Ok(locators) if !locators.is_empty() => Ok(locators),
+        Ok(_) => anyhow::bail!("{name} listens on nothing"),
+        Err(mpsc::RecvTimeoutError::Disconnected) => {
+            let status = child.wait()?;
+            anyhow::bail!("{name} exited ({status}) before reporting its locators")
+        }
+        Err(mpsc::RecvTimeoutError::Timeout) => {
+            let _ = child.kill();
+            anyhow::bail!("{name} did not report its locators within {READY_TIMEOUT:?}")
+        }
+    }
+}
+
+/// Stops `nodes` gently: `SIGTERM` to all, then up to `grace` for them to exit, then `SIGKILL`
+/// to the rest. Returns each node's exit status (`None` if it could not be reaped).
+pub fn stop_gently<'a>(
+    nodes: impl IntoIterator<Item = &'a mut NodeProcess>,
+    grace: Duration,
+) -> Vec<Option<ExitStatus>> {
+    let mut nodes: Vec<&mut NodeProcess> = nodes.into_iter().collect();
+    for n in nodes.iter() {
+        n.signal(nix::sys::signal::Signal::SIGTERM);
+    }
+    let deadline = Instant::now() + grace;
+    let mut status: Vec<Option<ExitStatus>> = vec![None; nodes.len()];
+    loop {
+        for (n, s) in nodes.iter_mut().zip(status.iter_mut()).filter(|(_, s)| s.is_none()) {
+            *s = n.child.try_wait().ok().flatten();
+        }
+        if status.iter().all(Option::is_some) || Instant::now() >= deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for (n, s) in nodes.iter_mut().zip(status.iter_mut()).filter(|(_, s)| s.is_none()) {
+        eprintln!("fleet: {} did not stop within {grace:?} of SIGTERM: killing it", n.name);
+        let _ = n.child.kill();
+        *s = n.child.wait().ok();
+    }
+    status
+}
+
+/// A flag raised on Ctrl-C or `SIGTERM`.
+pub fn stop_on_signal() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    std::thread::spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
+        rt.block_on(async {
+            let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else {
+                return;
+            };
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            flag.store(true, Ordering::SeqCst);
+        });
+    });
+    stop
 }
 
 /// Where a running `fleet up` lists its learners' endpoints, for `fleet status` on the same
@@ -74,12 +267,11 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
 struct EndpointsFile(PathBuf);
 
 impl EndpointsFile {
-    fn write(fleet: &str, ports: &[u16]) -> Result<Self> {
+    fn write(fleet: &str, endpoints: &[String]) -> Result<Self> {
         let path = endpoints_path(fleet);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        let endpoints: Vec<String> = ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect();
         let text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
         let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
         std::fs::write(&tmp, text.to_string()).with_context(|| format!("writing {}", tmp.display()))?;
@@ -94,72 +286,9 @@ impl Drop for EndpointsFile {
     }
 }
 
-/// Waits until something listens on loopback TCP `port` (read from `/proc/net/tcp`, so that
-/// nothing is bound or connected to find out) or `child` exits (its status). Where `/proc` is
-/// not readable, waits half a second instead.
-fn wait_listening(port: u16, child: &mut Child) -> Result<Option<ExitStatus>> {
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while std::time::Instant::now() < deadline {
-        if let Some(exit) = child.try_wait()? {
-            return Ok(Some(exit));
-        }
-        match std::fs::read_to_string("/proc/net/tcp") {
-            Ok(table) if listens(&table, port) => return Ok(None),
-            Ok(_) => std::thread::sleep(Duration::from_millis(20)),
-            Err(_) => {
-                std::thread::sleep(Duration::from_millis(500));
-                return Ok(child.try_wait()?);
-            }
-        }
-    }
-    anyhow::bail!("nothing listened on port {port} within a minute")
-}
-
-/// Whether `/proc/net/tcp` text shows a socket in LISTEN state (0A) on 127.0.0.1 or 0.0.0.0 `port`.
-fn listens(table: &str, port: u16) -> bool {
-    table.lines().skip(1).any(|line| {
-        let mut f = line.split_whitespace();
-        let (Some(_slot), Some(local), Some(_remote), Some(state)) = (f.next(), f.next(), f.next(), f.next()) else {
-            return false;
-        };
-        let Some((addr, p)) = local.split_once(':') else { return false };
-        state == "0A" && (addr == "0100007F" || addr == "00000000") && u16::from_str_radix(p, 16) == Ok(port)
-    })
-}
-
-struct Node {
-    name: String,
-    args: Vec<String>,
-    child: Child,
-    restarts: u32,
-}
-
-impl Node {
-    fn start(exe: &PathBuf, name: String, args: Vec<String>) -> Result<Self> {
-        let child = spawn(exe, &args)?;
-        Ok(Self { name, args, child, restarts: 0 })
-    }
-}
-
-fn spawn(exe: &PathBuf, args: &[String]) -> Result<Child> {
-    Command::new(exe).args(args).spawn().with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
-}
-
 /// Runs the fleet to the end of learning; returns each robot's learner exit status.
 pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            if let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() {
-                rt.block_on(async {
-                    if tokio::signal::ctrl_c().await.is_ok() {
-                        stop.store(true, Ordering::SeqCst);
-                    }
-                });
-            }
-        });
-    }
+    let stop = stop_on_signal();
     let common = |robot: &RobotPlan, sub: &str| -> Vec<String> {
         vec![
             sub.into(),
@@ -170,73 +299,61 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
             robot.name.clone(),
         ]
     };
-    let learner_args = |robot: &RobotPlan, port: u16| -> Vec<String> {
-        let mut a = common(robot, "learner");
-        a.extend(["--listen".into(), format!("tcp/127.0.0.1:{port}"), "--out".into(), robot.out.display().to_string()]);
-        a
-    };
-    // Learners first, each listening before anything else binds a port: the ports were chosen
-    // free but released, and the other nodes' own ephemeral listeners could take one of them.
-    let mut ports: Vec<u16> = plan.robots.iter().map(|r| r.port).collect();
-    let mut learners: Vec<(Node, Option<ExitStatus>)> = Vec::new();
-    for (robot, port) in plan.robots.iter().zip(ports.iter_mut()) {
-        let mut node = Node::start(&plan.exe, format!("{} learner", robot.name), learner_args(robot, *port))?;
-        for attempt in 1.. {
-            match wait_listening(*port, &mut node.child)? {
-                None => break,
-                Some(exit) if attempt < 3 && exit.code().is_some() => {
-                    let taken = *port;
-                    *port = free_port()?;
-                    eprintln!(
-                        "fleet: {} exited ({exit}) before listening on port {taken}; trying port {port}",
-                        node.name
-                    );
-                    node = Node::start(&plan.exe, node.name.clone(), learner_args(robot, *port))?;
-                }
-                Some(exit) => anyhow::bail!("{} exited ({exit}) before listening on port {port}", node.name),
-            }
-        }
+    // Learners first, each on a port of its own choosing (port 0), reported once bound.
+    let mut learners: Vec<(NodeProcess, Option<ExitStatus>)> = Vec::new();
+    for robot in &plan.robots {
+        let mut args = common(robot, "learner");
+        args.extend(["--listen".into(), LOOPBACK_ANY_PORT.into(), "--out".into(), robot.out.display().to_string()]);
+        let node = NodeProcess::start_reporting(&plan.exe, format!("{} learner", robot.name), args)?;
         learners.push((node, None));
     }
-    let _endpoints = EndpointsFile::write(&plan.fleet, &ports)?;
+    let endpoints: Vec<String> = learners.iter().flat_map(|(l, _)| l.locators.iter().cloned()).collect();
+    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints)?;
+    // Per robot: its plant, then its agents (stopped in reverse: agents before their plant).
     let mut nodes = Vec::new();
-    for (robot, port) in plan.robots.iter().zip(&ports) {
-        let endpoint = format!("tcp/127.0.0.1:{port}");
+    for (robot, (learner, _)) in plan.robots.iter().zip(&learners) {
         let mut plant = common(robot, "plant");
-        plant.extend(["--connect".into(), endpoint.clone()]);
+        for l in &learner.locators {
+            plant.extend(["--connect".into(), l.clone()]);
+        }
         if plan.clock == crate::plant::Clock::Realtime {
             plant.extend(["--clock".into(), "realtime".into()]);
         }
-        nodes.push(Node::start(&plan.exe, format!("{} plant", robot.name), plant)?);
+        nodes.push(NodeProcess::start(&plan.exe, format!("{} plant", robot.name), plant)?);
         for i in 0..robot.joints {
             let mut a = common(robot, "agent");
-            a.extend(["--joint".into(), i.to_string(), "--connect".into(), endpoint.clone()]);
+            a.extend(["--joint".into(), i.to_string()]);
+            for l in &learner.locators {
+                a.extend(["--connect".into(), l.clone()]);
+            }
             if plan.clock == crate::plant::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
             }
-            nodes.push(Node::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
+            nodes.push(NodeProcess::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
         }
     }
     loop {
         if stop.load(Ordering::SeqCst) {
-            eprintln!("fleet: Ctrl-C, stopping every node");
-            for (l, status) in learners.iter_mut().filter(|(_, s)| s.is_none()) {
-                let _ = l.child.kill();
-                *status = Some(l.child.wait()?);
+            eprintln!("fleet: stopping every node");
+            let running = learners.iter_mut().filter(|(_, s)| s.is_none());
+            let (nodes, slots): (Vec<_>, Vec<_>) = running.map(|(l, s)| (l, s)).unzip();
+            for (slot, st) in slots.into_iter().zip(stop_gently(nodes, STOP_GRACE)) {
+                *slot = Some(st.unwrap_or_default());
             }
             break;
         }
         for (l, status) in learners.iter_mut().filter(|(_, s)| s.is_none()) {
-            if let Some(exit) = l.child.try_wait()? {
-                // Killed by a signal (not a clean exit nor an error it reported): restart it; it
-                // resumes from its state folder.
+            if let Some(exit) = l.try_wait()? {
+                // Killed by a signal (not a clean exit nor an error it reported): restart it on
+                // the locator it had; it resumes from its state folder.
                 if exit.code().is_none() && l.restarts < 3 {
-                    l.restarts += 1;
                     eprintln!(
                         "fleet: {} killed ({exit}); restarting it (restart {}), it resumes from its state folder",
-                        l.name, l.restarts
+                        l.name,
+                        l.restarts + 1
                     );
-                    l.child = spawn(&plan.exe, &l.args)?;
+                    let had = l.locators.first().cloned().unwrap_or_else(|| LOOPBACK_ANY_PORT.into());
+                    l.restart(Some((LOOPBACK_ANY_PORT, &had)))?;
                 } else {
                     *status = Some(exit);
                 }
@@ -246,38 +363,22 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
             break;
         }
         for node in nodes.iter_mut() {
-            if let Some(exit) = node.child.try_wait()? {
-                node.restarts += 1;
-                eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts);
-                node.child = spawn(&plan.exe, &node.args)?;
+            if let Some(exit) = node.try_wait()? {
+                eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts + 1);
+                node.restart(None)?;
             }
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    // Agents before their plant (each robot's agents follow its plant in `nodes`): an agent that
-    // outlived its plant would report it gone.
-    for node in nodes.iter_mut().rev() {
-        let _ = node.child.kill();
-        let _ = node.child.wait();
-    }
+    stop_in_order(&mut nodes);
     Ok(learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::listens;
+/// The listen endpoint of a learner before it has bound: loopback, any port.
+pub const LOOPBACK_ANY_PORT: &str = "tcp/127.0.0.1:0";
 
-    #[test]
-    fn reads_listening_sockets_from_proc_net_tcp() {
-        let table = "  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode
-   0: 0100007F:1F90 00000000:0000 0A 00000000:00000000 00:00000000 00000000     0        0 1 1 0 100 0 0 10 0
-   1: 0100007F:C350 0100007F:1F90 01 00000000:00000000 00:00000000 00000000     0        0 2 1 0 20 4 30 10 -1
-   2: 00000000:0016 00000000:0000 0A 00000000:00000000 00:00000000 00000000     0        0 3 1 0 100 0 0 10 0";
-        assert!(listens(table, 8080));
-        assert!(listens(table, 22));
-        // An established connection from port 50000 is not a listener.
-        assert!(!listens(table, 50000));
-        assert!(!listens(table, 8081));
-        assert!(!listens("", 8080));
-    }
+/// Stops every agent gently, then every plant (so no agent sees its plant go on a planned stop).
+pub fn stop_in_order(nodes: &mut [NodeProcess]) {
+    stop_gently(nodes.iter_mut().filter(|n| !n.name.ends_with(" plant")), STOP_GRACE);
+    stop_gently(nodes.iter_mut().filter(|n| n.name.ends_with(" plant")), STOP_GRACE);
 }
