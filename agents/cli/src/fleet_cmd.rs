@@ -306,6 +306,7 @@ pub fn fleet_up(
     place: &Placement,
     out: Option<PathBuf>,
     clock: pliant_fleet::plant::Clock,
+    transport: pliant_fleet::supervisor::Transport,
 ) -> Result<()> {
     let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("fleet").to_string();
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{stem}-fleet")));
@@ -316,9 +317,10 @@ pub fn fleet_up(
         fleet: place.fleet.clone(),
         robots,
         clock,
+        transport,
     };
     eprintln!(
-        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on loopback",
+        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({transport:?})",
         plan.fleet,
         plan.robots.len(),
         plan.robots.len(),

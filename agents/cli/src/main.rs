@@ -167,6 +167,10 @@ enum FleetCommand {
         /// The plant's clock: lockstep (default) or realtime.
         #[arg(long, value_enum, default_value = "lockstep")]
         clock: pliant_fleet::plant::Clock,
+        /// How the nodes talk on this host: unix (zenoh's unix-socket transport, default) or tcp
+        /// (loopback).
+        #[arg(long, value_enum, default_value = "unix")]
+        transport: pliant_fleet::supervisor::Transport,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         /// Output folder (default out/<name>-fleet).
@@ -186,7 +190,10 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                // zenoh 1.10's unix-socket link warns on every connection it opens (a client
+                // socket has no path name: `unicast.rs`, `new_link`) and on every retry of a peer
+                // that has left; its real failures surface as session errors.
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh_link_unixsock_stream=error")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -265,8 +272,8 @@ fn dispatch(cli: Cli) -> Result<()> {
             pliant_fleet::supervisor::die_with_supervisor()?;
             fleet_cmd::learner(&config, &place, &zenoh, out, state, report_locators)
         }
-        Command::Fleet { command: FleetCommand::Up { config, clock, place, out } } => {
-            fleet_cmd::fleet_up(&config, &place, out, clock)
+        Command::Fleet { command: FleetCommand::Up { config, clock, transport, place, out } } => {
+            fleet_cmd::fleet_up(&config, &place, out, clock, transport)
         }
         Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
     }

@@ -2,9 +2,11 @@
 //! agent per joint as separate OS processes on localhost, through one launcher ([`NodeProcess`],
 //! also used by `pliant bench --fleet`):
 //!
-//! - Each robot's learner listens on port 0 of loopback and reports the locator zenoh bound (one
-//!   line on its stdout, [`LOCATORS_LINE`]); the supervisor waits for that line (an event, not a
-//!   poll) and starts the robot's plant and agents connected to it.
+//! - Nodes on the host talk over zenoh's unix-socket transport by default (each listens on its
+//!   own socket under [`socket_dir`]), or over TCP on loopback ([`Transport`]). Each robot's
+//!   learner reports the locator zenoh bound (one line on its stdout, [`LOCATORS_LINE`]; with TCP,
+//!   port 0 is bound to a free port); the supervisor waits for that line (an event, not a poll)
+//!   and starts the robot's plant and agents connected to it.
 //! - Every child dies with its supervisor: started with [`SUPERVISOR_ENV`] set, a node asks the
 //!   kernel for `SIGTERM` when the supervisor dies (`PR_SET_PDEATHSIG`, [`die_with_supervisor`]),
 //!   so a killed `fleet up` leaves no orphan.
@@ -43,6 +45,38 @@ pub struct FleetPlan {
     pub robots: Vec<RobotPlan>,
     /// The plant nodes' clock.
     pub clock: crate::plant::Clock,
+    /// How the nodes talk.
+    pub transport: Transport,
+}
+
+/// How the nodes of a fleet on one host talk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Transport {
+    /// zenoh's unix-socket transport: every node listens on a socket file under the run-time
+    /// directory ([`socket_dir`]).
+    #[default]
+    Unix,
+    /// TCP on loopback: every node listens on port 0 of 127.0.0.1.
+    Tcp,
+}
+
+impl Transport {
+    /// The listen endpoint of node `node` (a file-name-safe name) of `fleet`.
+    pub fn listen_endpoint(self, fleet: &str, node: &str) -> String {
+        match self {
+            Self::Tcp => LOOPBACK_ANY_PORT.into(),
+            Self::Unix => format!("unixsock-stream/{}", socket_dir(fleet).join(format!("{node}.sock")).display()),
+        }
+    }
+}
+
+/// Where the unix sockets of the nodes of this supervisor's fleet are:
+/// `$XDG_RUNTIME_DIR/pliant/<fleet>-<supervisor pid>/` (or under the temporary directory), one
+/// `<robot>-<node>.sock` per node (zenoh keeps a `.lock` beside it). The pid keeps two fleets of
+/// the same name on one host apart.
+pub fn socket_dir(fleet: &str) -> PathBuf {
+    let base = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    base.join("pliant").join(format!("{fleet}-{}", std::process::id()))
 }
 
 /// `SCHED_FIFO` priority of agents in a real-time fleet (the plant takes 50: a tick start
@@ -289,6 +323,10 @@ impl Drop for EndpointsFile {
 /// Runs the fleet to the end of learning; returns each robot's learner exit status.
 pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
     let stop = stop_on_signal();
+    if plan.transport == Transport::Unix {
+        let dir = socket_dir(&plan.fleet);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let common = |robot: &RobotPlan, sub: &str| -> Vec<String> {
         vec![
             sub.into(),
@@ -303,7 +341,8 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
     let mut learners: Vec<(NodeProcess, Option<ExitStatus>)> = Vec::new();
     for robot in &plan.robots {
         let mut args = common(robot, "learner");
-        args.extend(["--listen".into(), LOOPBACK_ANY_PORT.into(), "--out".into(), robot.out.display().to_string()]);
+        let listen = plan.transport.listen_endpoint(&plan.fleet, &format!("{}-learner", robot.name));
+        args.extend(["--listen".into(), listen, "--out".into(), robot.out.display().to_string()]);
         let node = NodeProcess::start_reporting(&plan.exe, format!("{} learner", robot.name), args)?;
         learners.push((node, None));
     }
@@ -319,6 +358,8 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         if plan.clock == crate::plant::Clock::Realtime {
             plant.extend(["--clock".into(), "realtime".into()]);
         }
+        plant
+            .extend(["--listen".into(), plan.transport.listen_endpoint(&plan.fleet, &format!("{}-plant", robot.name))]);
         nodes.push(NodeProcess::start(&plan.exe, format!("{} plant", robot.name), plant)?);
         for i in 0..robot.joints {
             let mut a = common(robot, "agent");
@@ -329,6 +370,10 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
             if plan.clock == crate::plant::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
             }
+            a.extend([
+                "--listen".into(),
+                plan.transport.listen_endpoint(&plan.fleet, &format!("{}-agent{i}", robot.name)),
+            ]);
             nodes.push(NodeProcess::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
         }
     }
@@ -352,8 +397,11 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
                         l.name,
                         l.restarts + 1
                     );
-                    let had = l.locators.first().cloned().unwrap_or_else(|| LOOPBACK_ANY_PORT.into());
-                    l.restart(Some((LOOPBACK_ANY_PORT, &had)))?;
+                    let listen = plan
+                        .transport
+                        .listen_endpoint(&plan.fleet, &format!("{}-learner", l.name.trim_end_matches(" learner")));
+                    let had = l.locators.first().cloned().unwrap_or_else(|| listen.clone());
+                    l.restart(Some((&listen, &had)))?;
                 } else {
                     *status = Some(exit);
                 }
@@ -371,6 +419,10 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         std::thread::sleep(Duration::from_millis(100));
     }
     stop_in_order(&mut nodes);
+    if plan.transport == Transport::Unix {
+        // zenoh leaves the `.lock` files; the sockets' directory goes with the fleet.
+        let _ = std::fs::remove_dir_all(socket_dir(&plan.fleet));
+    }
     Ok(learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect())
 }
 
