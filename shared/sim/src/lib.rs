@@ -15,6 +15,8 @@
 //!   [`build_actuator`] adds the deflection limiter.
 //! - [`model`]: the model side ([`Dynamics`]: inverse dynamics, inertia) for gain design and the
 //!   reach check.
+//! - [`reach`]: the reach check ([`check_reach`]: can the springs realise a reference within
+//!   their deflection range?), on the model side.
 //!
 //! Frames and signs: the chain moves in the world x-y plane; link `i`'s absolute angle is
 //! `base_angle + q_0 + ... + q_i` from the +x axis, counter-clockwise positive; gravity, when on,
@@ -25,12 +27,14 @@ pub mod chain;
 pub mod contact;
 pub mod model;
 pub mod plant;
+pub mod reach;
 
 pub use actuator::{build_actuator, SimActuator};
 pub use chain::{ChainParams, JointParams, LinkParams, MAX_LINKS};
 pub use contact::Wall;
 pub use model::{build_model, Dynamics};
 pub use plant::{build_plant, Integration, Plant, MAX_SUBSTEPS, STABLE_STEP};
+pub use reach::{check_reach, ReachError};
 
 /// Errors of the simulator. Joints are numbered from 0; times are seconds of simulated time.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
