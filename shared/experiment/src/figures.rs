@@ -4,7 +4,7 @@
 //! Every chart is built here once; [`crate::write_outputs`] and [`paper_figures`] only choose
 //! which to render and where.
 
-use crate::output::slug;
+use crate::config::slug;
 use crate::runner::{CaseResult, RunResult};
 use pliant_report::{render_png, Figure, ReportError, Series};
 use std::path::Path;

@@ -14,6 +14,7 @@
 //! plots/impact_force.*             contact force under each controller (with an impact phase)
 //! ```
 
+pub use crate::config::slug;
 use crate::figures;
 use crate::runner::{CaseResult, RunResult, TrialTrace};
 use pliant_report::{columns_to_csv, render, OutputDir, ReportError};
@@ -21,22 +22,6 @@ use std::path::{Path, PathBuf};
 
 /// Version of the `summary.json` layout.
 pub const SUMMARY_SCHEMA_VERSION: u32 = 1;
-
-/// A file-system-safe name for a case or controller (`R=1` -> `R1`, `d=0.17` -> `d0_17`).
-pub fn slug(name: &str) -> String {
-    let mut s: String = name
-        .chars()
-        .filter_map(|c| match c {
-            c if c.is_ascii_alphanumeric() || c == '-' => Some(c),
-            '.' | ' ' | '_' | '<' => Some('_'),
-            _ => None,
-        })
-        .collect();
-    if s.is_empty() {
-        s.push_str("case");
-    }
-    s
-}
 
 /// The `summary.json` document.
 pub fn summary_json(result: &RunResult) -> serde_json::Value {

@@ -92,10 +92,9 @@ pub enum Limiter {
 /// Reads a robot file or an experiment config.
 pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
-    let value: toml::Table =
-        toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.into(), message: e.to_string() })?;
+    let value: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.into(), source: e })?;
     let cx = Ctx::new(path);
-    let parse_err = |e: toml::de::Error| ConfigError::Parse { file: path.into(), message: e.to_string() };
+    let parse_err = |e: toml::de::Error| ConfigError::Parse { file: path.into(), source: e };
     let (robot, sim) = if value.contains_key("task") {
         // An experiment config: take its robot and timing.
         #[derive(Deserialize)]

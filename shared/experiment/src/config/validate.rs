@@ -1,0 +1,499 @@
+//! Validation of a parsed config, section by section and in file order (name, `[timing]`,
+//! `[robot]`, `[task]`, `[controller]` and `[[cases]]`, `[learning]`, `[identification]`,
+//! `[impact]`, then the springs' reach), into an [`Experiment`]; [`Ctx`] builds the errors.
+
+use super::naming::{case_name, slug};
+use super::schema::{
+    ControllerSpec, ExperimentSpec, IdentificationSpec, ImpactSpec, LearningSpec, Plane, ProfileSpec, RobotSpec,
+    TaskSpec, TimingSpec,
+};
+use super::{tables, Case, ConfigError, Experiment, Impact, PiiPlan, RChoice};
+use pliant_control::{DeltaDefinition, GainSettings, GuardSettings, LearningSettings, QFilter, StopRule};
+use pliant_model::{Grid, Profile, SampledProfile};
+use pliant_sim::{ChainParams, Integration, JointParams, LinkParams, ReachError, Wall};
+use std::path::Path;
+
+/// Where validation errors point: the file; [`Ctx::err`] adds the field and what was expected.
+pub(crate) struct Ctx<'a> {
+    pub(crate) file: &'a Path,
+}
+
+impl<'a> Ctx<'a> {
+    pub(crate) fn new(file: &'a Path) -> Self {
+        Self { file }
+    }
+
+    /// An error at `field` of the file.
+    pub(crate) fn err(&self, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid { file: self.file.into(), field: field.into(), message: message.into() }
+    }
+
+    /// `v` if it is finite and > 0.
+    pub(crate) fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number > 0, got {v}")))
+        }
+    }
+
+    /// `v` if it is finite and >= 0.
+    fn non_negative(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number >= 0, got {v}")))
+        }
+    }
+
+    /// A profile of the config sampled on `grid` (a table's path is relative to the config file).
+    fn profile(&self, field: &str, spec: &ProfileSpec, grid: &Grid) -> Result<SampledProfile, ConfigError> {
+        let finite = |name: &str, v: f64| {
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(self.err(format!("{field}.{name}"), format!("must be finite, got {v}")))
+            }
+        };
+        let profile = match spec {
+            ProfileSpec::Constant { value } => Profile::Constant(finite("value", *value)?),
+            ProfileSpec::Polynomial { coefficients } => {
+                if coefficients.is_empty() {
+                    return Err(self.err(format!("{field}.coefficients"), "needs at least one coefficient"));
+                }
+                for c in coefficients {
+                    finite("coefficients", *c)?;
+                }
+                Profile::Polynomial(coefficients.clone())
+            }
+            ProfileSpec::Cosine { amplitude, angular_frequency_rad_per_s, phase_rad, offset } => Profile::Cosine {
+                amplitude: finite("amplitude", *amplitude)?,
+                omega_rad_per_s: finite("angular_frequency_rad_per_s", *angular_frequency_rad_per_s)?,
+                phase_rad: finite("phase_rad", *phase_rad)?,
+                offset: finite("offset", *offset)?,
+            },
+            ProfileSpec::Schedule { levels, blend_s } => {
+                let levels = levels
+                    .iter()
+                    .enumerate()
+                    .map(|(k, l)| match (l.until_s, k + 1 == levels.len()) {
+                        (Some(until_s), _) => Ok(pliant_planner::StiffnessLevel { until_s, d_rad: l.value }),
+                        (None, true) => Ok(pliant_planner::StiffnessLevel { until_s: f64::INFINITY, d_rad: l.value }),
+                        (None, false) => Err(self
+                            .err(format!("{field}.levels[{k}].until_s"), "missing (only the last level may omit it)")),
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                let schedule = pliant_planner::StiffnessSchedule::new(levels, *blend_s, 1.0)
+                    .map_err(|e| self.err(format!("{field}.levels"), e.to_string()))?;
+                return Ok(schedule.sample(grid));
+            }
+            ProfileSpec::Table { path, column } => {
+                let path = if path.is_relative() {
+                    self.file.parent().unwrap_or(Path::new(".")).join(path)
+                } else {
+                    path.clone()
+                };
+                Profile::Table(tables::read_table(&path, column, grid)?)
+            }
+        };
+        Ok(profile.sample(grid))
+    }
+}
+
+/// Validates a parsed spec (`file` names it in errors).
+pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigError> {
+    let cx = Ctx { file };
+    if spec.name.trim().is_empty() {
+        return Err(cx.err("name", "must not be empty"));
+    }
+    let grid = timing(&spec.timing, &cx)?;
+    let integration = |min_substeps| Integration { min_substeps, stability_bound: spec.timing.stability_bound };
+
+    // Robot.
+    let chain = robot_params(&spec.robot, &cx)?;
+    let n = chain.joints.len();
+    spec.robot.sensors.validate().map_err(|e| cx.err("robot.sensors", e.to_string()))?;
+
+    let (references, default_stiffness) = task(&spec.task, n, &grid, &cx)?;
+    let gains = controller(&spec.controller, &cx)?;
+    let cases = cases(&spec, n, &grid, &default_stiffness, &cx)?;
+    let (learning, stop, guard) = learning(&spec.learning, grid.dt_s, &cx)?;
+    identification(&spec.identification, grid.dt_s, &cx)?;
+    let impact = match &spec.impact {
+        None => None,
+        Some(im) => Some(impact(im, &spec.robot, &references, &grid, integration(im.substeps), &cx)?),
+    };
+
+    let experiment = Experiment {
+        name: spec.name,
+        description: spec.description,
+        source: file.into(),
+        grid,
+        integration: integration(spec.timing.substeps),
+        chain,
+        sensors: spec.robot.sensors,
+        references,
+        gains,
+        model: spec.controller.model,
+        learning,
+        stop,
+        guard,
+        identification: spec.identification.clone(),
+        cases,
+        impact,
+    };
+    check_reach(&experiment, &cx)?;
+    Ok(experiment)
+}
+
+/// `[timing]`: the control grid covering `[0, duration_s)` at `period_s`.
+fn timing(t: &TimingSpec, cx: &Ctx) -> Result<Grid, ConfigError> {
+    let period = cx.positive("timing.period_s", t.period_s)?;
+    let duration = cx.positive("timing.duration_s", t.duration_s)?;
+    if duration < 10.0 * period {
+        return Err(cx.err("timing.duration_s", format!("{duration} s is shorter than 10 control periods")));
+    }
+    if t.substeps == 0 || t.substeps > pliant_sim::MAX_SUBSTEPS {
+        return Err(cx.err("timing.substeps", format!("must be 1 to {}", pliant_sim::MAX_SUBSTEPS)));
+    }
+    Ok(Grid::new(duration, period))
+}
+
+/// `[task]`: the references `qhat_i` and the default stiffness inputs `d_i`, one per joint.
+fn task(
+    task: &TaskSpec,
+    n: usize,
+    grid: &Grid,
+    cx: &Ctx,
+) -> Result<(Vec<SampledProfile>, Vec<SampledProfile>), ConfigError> {
+    if task.references.len() != n {
+        return Err(
+            cx.err("task.references", format!("needs one profile per joint ({n}), got {}", task.references.len()))
+        );
+    }
+    let references = task
+        .references
+        .iter()
+        .enumerate()
+        .map(|(i, p)| cx.profile(&format!("task.references[{i}]"), p, grid))
+        .collect::<Result<Vec<_>, _>>()?;
+    let default_stiffness = stiffness("task.stiffness", &task.stiffness, n, grid, cx)?;
+    Ok((references, default_stiffness))
+}
+
+/// Stiffness inputs `d_i` at `field`, one per joint, each within [0, 1] rad.
+fn stiffness(
+    field: &str,
+    list: &[ProfileSpec],
+    n: usize,
+    grid: &Grid,
+    cx: &Ctx,
+) -> Result<Vec<SampledProfile>, ConfigError> {
+    if list.len() != n {
+        return Err(cx.err(field, format!("needs one profile per joint ({n}), got {}", list.len())));
+    }
+    let mut out = Vec::with_capacity(n);
+    for (i, p) in list.iter().enumerate() {
+        let s = cx.profile(&format!("{field}[{i}]"), p, grid)?;
+        if let Some((j, v)) = s.value.iter().enumerate().find(|(_, v)| !(**v >= 0.0 && **v <= 1.0)) {
+            return Err(cx.err(
+                format!("{field}[{i}]"),
+                format!("d must stay within [0, 1] rad; it is {v} at t = {:.3} s", grid.time(j)),
+            ));
+        }
+        out.push(s);
+    }
+    Ok(out)
+}
+
+/// `[controller]`'s weights `Q`, `eps` of (19) (`R` is the cases'; 1 until they set it).
+fn controller(c: &ControllerSpec, cx: &Ctx) -> Result<GainSettings, ConfigError> {
+    cx.positive("controller.q[0]", c.q[0])?;
+    cx.positive("controller.q[1]", c.q[1])?;
+    if !(c.eps > 0.0 && c.eps < 1.0) {
+        return Err(cx.err("controller.eps", format!("must lie in (0, 1), got {}", c.eps)));
+    }
+    Ok(GainSettings { q: c.q, r: 1.0, eps: c.eps })
+}
+
+/// How `field` (`controller` or a case) chooses R: a fixed `r`, a delta budget of `definition`,
+/// or neither.
+fn r_choice(
+    field: &str,
+    r: Option<f64>,
+    budget: Option<f64>,
+    definition: DeltaDefinition,
+    cx: &Ctx,
+) -> Result<Option<RChoice>, ConfigError> {
+    match (r, budget) {
+        (Some(_), Some(_)) => Err(cx.err(field, "give either `r` or `delta_budget_nm_per_rad`, not both")),
+        (Some(r), None) => Ok(Some(RChoice::Fixed(cx.positive(&format!("{field}.r"), r)?))),
+        (None, Some(b)) => Ok(Some(RChoice::Budget {
+            nm_per_rad: cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?,
+            definition,
+        })),
+        (None, None) => Ok(None),
+    }
+}
+
+/// `[[cases]]`, with `[controller]`'s R choice and delta definition as their defaults (one case
+/// from `[controller]` alone when none is given); names must differ in their [`slug`].
+fn cases(
+    spec: &ExperimentSpec,
+    n: usize,
+    grid: &Grid,
+    default_stiffness: &[SampledProfile],
+    cx: &Ctx,
+) -> Result<Vec<Case>, ConfigError> {
+    let c = &spec.controller;
+    let default_definition = c.delta_definition.unwrap_or_default();
+    let any_budget =
+        c.delta_budget_nm_per_rad.is_some() || spec.cases.iter().any(|cs| cs.delta_budget_nm_per_rad.is_some());
+    if c.delta_definition.is_some() && !any_budget {
+        return Err(cx.err(
+            "controller.delta_definition",
+            "has no effect: neither [controller] nor any case gives `delta_budget_nm_per_rad`",
+        ));
+    }
+    if let Some(k) =
+        spec.cases.iter().position(|cs| cs.delta_definition.is_some() && cs.delta_budget_nm_per_rad.is_none())
+    {
+        return Err(cx.err(
+            format!("cases[{k}].delta_definition"),
+            "has no effect without `delta_budget_nm_per_rad` in the same case",
+        ));
+    }
+    let default_r = r_choice("controller", c.r, c.delta_budget_nm_per_rad, default_definition, cx)?;
+
+    let mut cases = Vec::new();
+    if spec.cases.is_empty() {
+        let r = default_r.ok_or_else(|| {
+            cx.err("controller.r", "missing: set `r` or `delta_budget_nm_per_rad` (or give [[cases]])")
+        })?;
+        cases.push(Case { name: case_name(None, r, None), r, stiffness: default_stiffness.to_vec() });
+    }
+    for (k, cs) in spec.cases.iter().enumerate() {
+        let field = format!("cases[{k}]");
+        let r =
+            r_choice(&field, cs.r, cs.delta_budget_nm_per_rad, cs.delta_definition.unwrap_or(default_definition), cx)?
+                .or(default_r)
+                .ok_or_else(|| cx.err(format!("{field}.r"), "missing, and [controller] sets no default"))?;
+        let stiffness = match &cs.stiffness {
+            Some(list) => stiffness(&format!("{field}.stiffness"), list, n, grid, cx)?,
+            None => default_stiffness.to_vec(),
+        };
+        let name = case_name(cs.name.as_deref(), r, cs.stiffness.as_ref().map(|_| &stiffness));
+        if cases.iter().any(|c: &Case| c.name == name || slug(&c.name) == slug(&name)) {
+            return Err(cx.err(
+                format!("{field}.name"),
+                format!("duplicate case name `{name}` (names must differ in letters and digits: they name the output folders)"),
+            ));
+        }
+        cases.push(Case { name, r, stiffness });
+    }
+    Ok(cases)
+}
+
+/// `[learning]`: the Q-filter (below Nyquist of the control `period` s), the stop rule and the
+/// guard.
+fn learning(
+    l: &LearningSpec,
+    period: f64,
+    cx: &Ctx,
+) -> Result<(LearningSettings, StopRule, GuardSettings), ConfigError> {
+    if l.max_iterations == 0 {
+        return Err(cx.err("learning.max_iterations", "must be at least 1"));
+    }
+    if let Some(th) = l.e_threshold_rad {
+        cx.positive("learning.e_threshold_rad", th)?;
+    }
+    cx.non_negative("learning.q_filter_hz", l.q_filter_hz)?;
+    let nyquist = 0.5 / period;
+    if l.q_filter_hz >= nyquist {
+        return Err(cx.err("learning.q_filter_hz", format!("must be below the Nyquist frequency {nyquist} Hz")));
+    }
+    let g = &l.guard;
+    if g.window == 0 {
+        return Err(cx.err("learning.guard.window", "must be at least 1"));
+    }
+    if !(g.growth_factor > 1.0) {
+        return Err(cx.err("learning.guard.growth_factor", format!("must be > 1, got {}", g.growth_factor)));
+    }
+    if !(g.gain_reduction > 0.0 && g.gain_reduction < 1.0) {
+        return Err(cx.err("learning.guard.gain_reduction", format!("must lie in (0, 1), got {}", g.gain_reduction)));
+    }
+    Ok((
+        LearningSettings { q_filter: (l.q_filter_hz > 0.0).then_some(QFilter { cutoff_hz: l.q_filter_hz }) },
+        StopRule { max_iterations: l.max_iterations, e_threshold_rad: l.e_threshold_rad },
+        GuardSettings {
+            enabled: g.enabled,
+            window: g.window,
+            growth_factor: g.growth_factor,
+            gain_reduction: g.gain_reduction,
+            max_rollbacks: g.max_rollbacks,
+        },
+    ))
+}
+
+/// `[identification]`: the step, and hold and record phases long enough at the control `period`.
+fn identification(id: &IdentificationSpec, period: f64, cx: &Ctx) -> Result<(), ConfigError> {
+    cx.positive("identification.step_rad", id.step_rad)?;
+    if !(id.settle_s >= 10.0 * period) {
+        return Err(cx.err(
+            "identification.settle_s",
+            format!("must cover at least 10 control periods ({} s), got {}", 10.0 * period, id.settle_s),
+        ));
+    }
+    if !(id.record_s >= 100.0 * period) {
+        return Err(cx.err(
+            "identification.record_s",
+            format!("must cover at least 100 control periods ({} s), got {}", 100.0 * period, id.record_s),
+        ));
+    }
+    Ok(())
+}
+
+/// `[impact]`: the bar (radial, met by link 0 within its length, ahead of the start pose and
+/// reached by the reference), the PII plan and the hold phase; its trials integrate with
+/// `integration` (its substeps checked here).
+fn impact(
+    im: &ImpactSpec,
+    robot: &RobotSpec,
+    references: &[SampledProfile],
+    grid: &Grid,
+    integration: Integration,
+    cx: &Ctx,
+) -> Result<Impact, ConfigError> {
+    let n = robot.joints.len();
+    let period = grid.dt_s;
+    if im.link != 0 {
+        return Err(cx.err(
+            "impact.link",
+            format!("the bar is radial about the base joint, so only link 0 can meet it (got link {})", im.link),
+        ));
+    }
+    if im.probe_m > robot.joints[0].link_length_m {
+        return Err(cx.err(
+            "impact.probe_m",
+            format!("{} m lies beyond the end of link 0 ({} m)", im.probe_m, robot.joints[0].link_length_m),
+        ));
+    }
+    if im.link >= n {
+        return Err(cx.err("impact.link", format!("joint {} does not exist (the robot has {n})", im.link)));
+    }
+    if im.substeps == 0 || im.substeps > pliant_sim::MAX_SUBSTEPS {
+        return Err(cx.err("impact.substeps", format!("must be 1 to {}", pliant_sim::MAX_SUBSTEPS)));
+    }
+    let wall = Wall::radial(
+        im.link,
+        cx.positive("impact.probe_m", im.probe_m)?,
+        im.contact_angle_rad,
+        cx.positive("impact.stiffness_n_per_m1_5", im.stiffness_n_per_m1_5)?,
+        cx.non_negative("impact.damping_s_per_m", im.damping_s_per_m)?,
+    );
+    let hold = cx.non_negative("impact.hold_s", im.hold_s)?;
+    if !(im.pii_tracking_factor >= 1.0 && im.pii_tracking_factor.is_finite()) {
+        return Err(cx.err(
+            "impact.pii_tracking_factor",
+            format!("must be a finite number >= 1, got {}", im.pii_tracking_factor),
+        ));
+    }
+    // The first sample at which the reference's absolute link angle reaches the bar.
+    let nominal_contact = (0..grid.len)
+        .find(|&j| {
+            let angle: f64 = robot.base_angle_rad + references[..=im.link].iter().map(|p| p.value[j]).sum::<f64>();
+            angle >= im.contact_angle_rad
+        })
+        .ok_or_else(|| {
+            cx.err(
+                "impact.contact_angle_rad",
+                format!("the reference never reaches the bar at {} rad", im.contact_angle_rad),
+            )
+        })?;
+    if nominal_contact == 0 {
+        return Err(cx.err(
+            "impact.contact_angle_rad",
+            format!(
+                "the link starts at or past the bar ({} rad): place the bar ahead of the start pose",
+                im.contact_angle_rad
+            ),
+        ));
+    }
+    Ok(Impact {
+        wall,
+        integration,
+        pii: im.pii.then_some(PiiPlan { tracking_factor: im.pii_tracking_factor, paper_gains: im.pii_paper_gains }),
+        hold_len: (hold / period).round() as usize,
+        nominal_contact,
+    })
+}
+
+/// Validates `[robot]` into the simulator's chain parameters.
+pub(crate) fn robot_params(robot: &RobotSpec, cx: &Ctx) -> Result<ChainParams, ConfigError> {
+    let n = robot.joints.len();
+    if n == 0 || n > pliant_sim::MAX_LINKS {
+        return Err(cx.err("robot.joints", format!("needs 1 to {} joints, got {n}", pliant_sim::MAX_LINKS)));
+    }
+    let mut links = Vec::with_capacity(n);
+    let mut joints = Vec::with_capacity(n);
+    for (i, j) in robot.joints.iter().enumerate() {
+        let f = |name: &str| format!("robot.joints[{i}].{name}");
+        links.push(LinkParams {
+            length_m: cx.non_negative(&f("link_length_m"), j.link_length_m)?,
+            mass_kg: cx.positive(&f("link_mass_kg"), j.link_mass_kg)?,
+            com_m: cx.non_negative(&f("link_com_m"), j.link_com_m)?,
+            inertia_kg_m2: cx.non_negative(&f("link_inertia_kg_m2"), j.link_inertia_kg_m2)?,
+        });
+        j.spring.validate().map_err(|e| cx.err(f("spring"), e.to_string()))?;
+        let parallel = match j.parallel_spring {
+            Some(p) => Some((cx.non_negative(&f("parallel_spring.stiffness_nm_per_rad"), p.stiffness_nm_per_rad)?, {
+                if !p.rest_rad.is_finite() {
+                    return Err(cx.err(f("parallel_spring.rest_rad"), "must be finite"));
+                }
+                p.rest_rad
+            })),
+            None => None,
+        };
+        joints.push(JointParams {
+            spring: j.spring,
+            damping_nms_per_rad: cx.non_negative(&f("damping_nms_per_rad"), j.damping_nms_per_rad)?,
+            coulomb_nm: cx.non_negative(&f("coulomb_nm"), j.coulomb_nm)?,
+            coulomb_smoothing_rad_per_s: cx
+                .positive(&f("coulomb_smoothing_rad_per_s"), j.coulomb_smoothing_rad_per_s)?,
+            armature_kg_m2: cx.non_negative(&f("armature_kg_m2"), j.armature_kg_m2)?,
+            parallel_spring: parallel,
+        });
+    }
+    if !robot.base_angle_rad.is_finite() {
+        return Err(cx.err("robot.base_angle_rad", "must be finite"));
+    }
+    Ok(ChainParams {
+        links,
+        joints,
+        gravity_m_per_s2: match robot.plane {
+            Plane::Horizontal => 0.0,
+            Plane::Vertical => 9.81,
+        },
+        base_angle_rad: robot.base_angle_rad,
+    })
+}
+
+/// Checks that the springs can realise every case's reference within their deflection range
+/// ([`pliant_sim::check_reach`]: the joint torques the rigid bodies need along `qhat`, full
+/// inverse dynamics, friction and parallel springs included, must be reachable with
+/// `|q - r| <= max_deflection`); the first case that cannot is named in the error.
+fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
+    for case in &e.cases {
+        pliant_sim::check_reach(&e.chain, &e.references, &case.stiffness, &e.grid).map_err(|err| match err {
+            ReachError::Model(err) => cx.err("robot", err.to_string()),
+            ReachError::Spring { joint, source, .. } => {
+                cx.err(format!("robot.joints[{joint}].spring"), source.to_string())
+            }
+            ReachError::OutOfRange { joint, .. } => {
+                cx.err(format!("task.references[{joint}]"), format!("case `{}`: {err}", case.name))
+            }
+            other => cx.err("task", other.to_string()),
+        })?;
+    }
+    Ok(())
+}
