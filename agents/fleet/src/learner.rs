@@ -154,7 +154,7 @@ impl FleetExecutor {
     }
 
     async fn attempt(&self, plan: &TrialPlan<'_>) -> Result<RoundOutcome, TrialError> {
-        let fatal = |e: anyhow::Error| TrialError::Fatal(format!("{e:#}"));
+        let fatal = |e: anyhow::Error| TrialError::Transport { message: format!("{e:#}") };
         self.drain();
         let start = trial_start(plan);
         let mut round = TrialRound::new(start.clone(), trial_tables(plan));
@@ -163,7 +163,7 @@ impl FleetExecutor {
         // 2. Wait for the plant to be alive (it may be starting, or restarting), then go.
         wait_alive(&self.session, &self.keys.plant_alive(), ACK_TIMEOUT)
             .await
-            .map_err(|e| TrialError::Fatal(format!("the plant: {e:#}")))?;
+            .map_err(|e| TrialError::Transport { message: format!("the plant: {e:#}") })?;
         put(&self.session, &self.keys.trial(), &start).await.map_err(fatal)?;
         // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node
         // whose liveliness token goes away ends the wait at once.
@@ -227,6 +227,6 @@ impl TrialExecutor for FleetExecutor {
                 }
             }
         }
-        Err(TrialError::Fatal(format!("trial {} stayed incomplete after {MAX_RERUNS} re-runs", plan.trial)))
+        Err(TrialError::Incomplete { trial: plan.trial, attempts: MAX_RERUNS, reason: None })
     }
 }

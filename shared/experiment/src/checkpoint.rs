@@ -124,7 +124,7 @@ impl<E: TrialExecutor> TrialExecutor for Persisting<E> {
         }
         let trace = self.inner.run(plan)?;
         pliant_report::write_file_atomic(&path, &encode(sum, &trace))
-            .map_err(|e| TrialError::Fatal(format!("persisting trial {}: {e}", plan.trial)))?;
+            .map_err(|source| TrialError::Persist { trial: plan.trial, source })?;
         Ok(trace)
     }
 }

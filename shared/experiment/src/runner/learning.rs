@@ -1,0 +1,245 @@
+//! The learning phase of a case: its joint models (identified or the simulator's own), the gain
+//! design (R fixed or found from a delta budget), and the learning loop over trials.
+
+use super::identify::identify;
+use super::{
+    sim_err, CaseResult, DeltaBudget, JointReport, Progress, RunError, StopReason, TrialError, TrialExecutor,
+    TrialKind, TrialPlan, TrialTrace,
+};
+use crate::config::{Case, Experiment, ModelSource, RChoice};
+use pliant_control::gains::{design_joint, smallest_r_for_delta, Delta, GainSettings, JointGains};
+use pliant_control::ident::StepEstimate;
+use pliant_control::session::{plateaued, LearningSession, TrialDecision};
+use pliant_control::{metrics, next_table, ControlError, JointModel};
+use pliant_sim::build_model;
+use std::time::Instant;
+
+/// The simulator's own decoupled values at the start pose (from the model side: inverse dynamics
+/// and inertia of the chain).
+pub(super) fn true_models(e: &Experiment) -> Result<Vec<JointModel>, RunError> {
+    let model = build_model(&e.chain).map_err(sim_err("building the model"))?;
+    let q0 = e.q0();
+    let inertia = model.inertia_diagonal(&q0);
+    let zeros = vec![0.0; e.dof()];
+    let gravity = model.inverse_dynamics(&q0, &zeros, &zeros);
+    Ok((0..e.dof())
+        .map(|i| {
+            let j = &e.chain.joints[i];
+            let parallel = j.parallel_spring.map_or(0.0, |(k, rest)| k * (q0[i] - rest));
+            JointModel {
+                inertia_kg_m2: inertia[i],
+                damping_nms_per_rad: j.damping_nms_per_rad,
+                holding_torque_nm: gravity[i] + parallel,
+                spring: j.spring,
+            }
+        })
+        .collect())
+}
+
+/// Every joint's gains at weight `r` of (19), from `models` and the stiffness inputs `d` (rad).
+pub(super) fn design_all(
+    e: &Experiment,
+    models: &[JointModel],
+    d: &[Vec<f64>],
+    r: f64,
+) -> Result<Vec<JointGains>, ControlError> {
+    let settings = GainSettings { r, ..e.gains };
+    (0..e.dof()).map(|i| design_joint(i, &models[i], &e.references[i], &d[i], e.grid.dt_s, &settings)).collect()
+}
+
+/// Runs case `case_index` of `e`: its joint models, the gains (R fixed or found from the delta
+/// budget), then learning trials run by `executor` until the stop rule or the guard ends them.
+pub(super) fn run_case(
+    e: &Experiment,
+    case_index: usize,
+    case: &Case,
+    progress: &dyn Progress,
+    executor: &mut dyn TrialExecutor,
+) -> Result<CaseResult, RunError> {
+    let start = Instant::now();
+    let n = e.dof();
+    let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
+    let d0: Vec<f64> = d.iter().map(|v| v[0]).collect();
+    let truth = true_models(e)?;
+    let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
+        ModelSource::True => (truth.clone(), vec![None; n]),
+        ModelSource::Identified => {
+            identify(e, case_index, &d0, executor)?.into_iter().map(|(m, f)| (m, Some(f))).unzip()
+        }
+    };
+    let (r, delta_budget) = match case.r {
+        RChoice::Fixed(r) => (r, None),
+        RChoice::Budget { nm_per_rad, definition } => {
+            let (r, _) = smallest_r_for_delta(nm_per_rad, definition, |r| {
+                let g = design_all(e, &models, &d, r)?;
+                Ok(g.iter().map(|g| g.delta).fold(Delta::default(), Delta::max))
+            })
+            .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+            progress.message(&format!(
+                "case `{}`: delta budget {nm_per_rad} N·m/rad ({}) gives R = {r:.4}",
+                case.name,
+                definition.name()
+            ));
+            (r, Some(DeltaBudget { nm_per_rad, definition }))
+        }
+    };
+    let gains =
+        design_all(e, &models, &d, r).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+    for (i, g) in gains.iter().enumerate() {
+        if !g.checks.hold() {
+            tracing::warn!(case = %case.name, joint = i, online = g.checks.online_max, offline = g.checks.offline_max, "convergence conditions (16)/(21) do not hold");
+        }
+    }
+    let q0 = e.q0();
+    let mut session = LearningSession::new(gains.iter().map(|g| g.r0.clone()).collect(), e.stop, e.guard);
+    progress.case_started(&case.name, e.stop.max_iterations);
+    let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
+        (Vec::new(), vec![Vec::new(); n], Vec::new(), Vec::new(), vec![Vec::new(); n]);
+    let mut first_trial = None;
+    let mut last_trial = TrialTrace::default();
+    let mut limited = 0u64;
+    let mut rt = (0u64, 0u64, 0.0_f64, 0.0_f64);
+    let stop_reason = loop {
+        let k = session.next_iteration();
+        let _span = tracing::debug_span!("trial", case = %case.name, k).entered();
+        let tables = session.tables().to_vec();
+        let plan = TrialPlan {
+            case: &case.name,
+            case_index,
+            kind: TrialKind::Learning,
+            trial: k,
+            episode: k as u64,
+            tables: &tables,
+            gains: &gains,
+            references: &e.references,
+            stiffness: &d,
+            q0: &q0,
+            dt_s: e.grid.dt_s,
+        };
+        let decision = match executor.run(&plan) {
+            Ok(mut trace) => {
+                trace.iteration = k;
+                let per: Vec<f64> =
+                    (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.logs[i].q)).collect();
+                let per_true: Vec<f64> =
+                    (0..n).map(|i| metrics::joint_error(&e.references[i].value, &trace.q_true[i])).collect();
+                let per_rms: Vec<f64> =
+                    (0..n).map(|i| metrics::rms_feedback(&trace.logs[i].r, &trace.feedforward[i])).collect();
+                let ek = metrics::total_error(&per);
+                es.push(ek);
+                e_true.push(metrics::total_error(&per_true));
+                rms.push(metrics::rms_over_joints(&per_rms));
+                for i in 0..n {
+                    e_joint[i].push(per[i]);
+                    rms_joint[i].push(per_rms[i]);
+                }
+                let next = (0..n)
+                    .map(|i| {
+                        next_table(
+                            &tables[i],
+                            &trace.logs[i],
+                            &e.references[i],
+                            &gains[i],
+                            session.gain_scale(),
+                            &e.learning,
+                            e.grid.dt_s,
+                        )
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+                progress.iteration(&case.name, k, ek);
+                tracing::debug!(e = ek, rms = rms.last().copied().unwrap_or(0.0), "trial done");
+                if first_trial.is_none() {
+                    first_trial = Some(trace.clone());
+                }
+                limited += trace.clamped_ticks;
+                rt = (
+                    rt.0 + trace.late_commands,
+                    rt.1 + trace.deadline_misses,
+                    rt.2.max(trace.tick_lateness_p99_us),
+                    rt.3.max(trace.tick_lateness_max_us),
+                );
+                last_trial = trace;
+                session.record(ek, next)
+            }
+            Err(TrialError::Diverged(err)) => {
+                es.push(f64::NAN);
+                e_true.push(f64::NAN);
+                rms.push(f64::NAN);
+                for i in 0..n {
+                    e_joint[i].push(f64::NAN);
+                    rms_joint[i].push(f64::NAN);
+                }
+                progress.iteration(&case.name, k, f64::NAN);
+                session.record_failure(err.to_string())
+            }
+            Err(other) => {
+                return Err(RunError::Trial { case: case.name.clone(), trial: k, source: other });
+            }
+        };
+        match decision {
+            TrialDecision::Converged => break StopReason::Threshold,
+            TrialDecision::MaxIterations => break StopReason::MaxIterations,
+            TrialDecision::Diverged => break StopReason::Diverged,
+            TrialDecision::Continue | TrialDecision::RolledBack => {}
+        }
+    };
+    let deltas: Vec<f64> = gains.iter().map(|g| g.delta.unloaded_nm_per_rad).collect();
+    let deltas_loaded: Vec<f64> = gains.iter().map(|g| g.delta.loaded_max_nm_per_rad).collect();
+    let joints = (0..n)
+        .map(|i| JointReport {
+            model: models[i],
+            identification: fits[i],
+            true_inertia_kg_m2: truth[i].inertia_kg_m2,
+            true_damping_nms_per_rad: truth[i].damping_nms_per_rad,
+            delta_nm_per_rad: deltas[i],
+            delta_loaded_max_nm_per_rad: deltas_loaded[i],
+            checks: gains[i].checks,
+            inertia_ratio: models[i].inertia_kg_m2 / truth[i].inertia_kg_m2,
+            offline_check_on_true_inertia: gains[i]
+                .kd_off
+                .iter()
+                .zip(&gains[i].sigma)
+                .map(|(kd, s)| (1.0 - kd * s / truth[i].inertia_kg_m2).abs())
+                .fold(0.0, f64::max),
+        })
+        .collect();
+    let result = CaseResult {
+        name: case.name.clone(),
+        r,
+        delta_nm_per_rad: deltas.iter().copied().fold(0.0, f64::max),
+        delta_per_joint_nm_per_rad: deltas,
+        delta_loaded_max_nm_per_rad: deltas_loaded.iter().copied().fold(0.0, f64::max),
+        delta_loaded_max_per_joint_nm_per_rad: deltas_loaded,
+        delta_budget,
+        joints,
+        iterations: es.len(),
+        converged: stop_reason == StopReason::Threshold
+            || (stop_reason != StopReason::Diverged
+                && plateaued(&es, 10, 0.05)
+                && es.last().is_some_and(|last| *last <= 0.5 * es[0])),
+        stop_reason,
+        diverged: stop_reason == StopReason::Diverged,
+        rolled_back: session.rollbacks().to_vec(),
+        best_iteration: session.best().map_or(0, |(k, _)| k),
+        deflection_limited_ticks: limited,
+        late_commands: rt.0,
+        deadline_misses: rt.1,
+        tick_lateness_p99_us: rt.2,
+        tick_lateness_max_us: rt.3,
+        e: es,
+        e_per_joint: e_joint,
+        e_true,
+        rms_feedback: rms,
+        rms_feedback_per_joint: rms_joint,
+        wall_time_s: start.elapsed().as_secs_f64(),
+        first_trial: first_trial.unwrap_or_default(),
+        last_trial,
+        stiffness: d,
+        references: e.references.clone(),
+        final_tables: session.best_tables().to_vec(),
+        gains,
+    };
+    progress.case_finished(&result);
+    Ok(result)
+}

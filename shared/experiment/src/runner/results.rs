@@ -1,0 +1,211 @@
+//! What a run reports: the trace of a trial, each case's result (E(k), deltas, the joints'
+//! models), the PII baseline's tuning and the impact phase's contact forces, and the whole run.
+
+use pliant_control::gains::{ConvergenceChecks, DeltaDefinition, JointGains};
+use pliant_control::ident::StepEstimate;
+use pliant_control::law::PiiGains;
+use pliant_control::session::RollbackEvent;
+use pliant_control::{JointModel, TrialLog};
+use pliant_model::SampledProfile;
+use serde::Serialize;
+
+/// One trial's samples of all joints (measured unless noted).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrialTrace {
+    /// The trial's number (1-based; 0 outside learning).
+    pub iteration: usize,
+    pub t_s: Vec<f64>,
+    pub logs: Vec<TrialLog>,
+    /// The feedforward part of each joint's command, rad.
+    pub feedforward: Vec<Vec<f64>>,
+    /// The simulator's true positions, rad.
+    pub q_true: Vec<Vec<f64>>,
+    /// Largest total contact force over each control period `[t_j, t_j+1)`, N.
+    pub contact_force_n: Vec<f64>,
+    /// Ticks on which the deflection limiter changed a command.
+    pub clamped_ticks: u64,
+    /// Real-time fleets: commands replaced by the previous one, ticks started a period late, and
+    /// the p99 and max lateness of tick starts (µs). Zero in process and in lockstep.
+    pub late_commands: u64,
+    pub deadline_misses: u64,
+    pub tick_lateness_p99_us: f64,
+    pub tick_lateness_max_us: f64,
+}
+
+/// What the controller of one joint was built from.
+#[derive(Debug, Clone, Serialize)]
+pub struct JointReport {
+    pub model: JointModel,
+    /// The step-response fit, when identified.
+    pub identification: Option<StepEstimate>,
+    /// The simulator's values for comparison: diagonal inertia at the start pose and damping.
+    pub true_inertia_kg_m2: f64,
+    pub true_damping_nms_per_rad: f64,
+    /// Lemma 1 as the paper reports it: `max_t sigma(0, d(t)) |K_pon(t)|`, N·m/rad.
+    pub delta_nm_per_rad: f64,
+    /// The worst case along the trajectory: `max_t sigma(qhat - r^0, d) |K_pon|`, N·m/rad.
+    pub delta_loaded_max_nm_per_rad: f64,
+    pub checks: ConvergenceChecks,
+    /// Identified over true inertia (1 when the model is the simulator's own).
+    pub inertia_ratio: f64,
+    /// Condition (21) evaluated with the simulator's inertia instead of the model's:
+    /// `max_t |1 - K_doff sigma / I_true|`; above 1, the learning law is not guaranteed to converge
+    /// on the real joint.
+    pub offline_check_on_true_inertia: f64,
+}
+
+/// Why learning stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    Threshold,
+    MaxIterations,
+    Diverged,
+}
+
+/// The outcome of one case.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseResult {
+    pub name: String,
+    #[serde(rename = "R")]
+    pub r: f64,
+    /// Lemma 1 as the paper reports it, `max_i max_t sigma_i(0, d_i(t)) |K_pon,i(t)|`, N·m/rad.
+    pub delta_nm_per_rad: f64,
+    pub delta_per_joint_nm_per_rad: Vec<f64>,
+    /// The worst case along the trajectory, `max_i max_t sigma_i(qhat_i - r_i^0, d_i) |K_pon,i|`.
+    pub delta_loaded_max_nm_per_rad: f64,
+    pub delta_loaded_max_per_joint_nm_per_rad: Vec<f64>,
+    /// The budget R was found from, when the case gave one.
+    pub delta_budget: Option<DeltaBudget>,
+    pub joints: Vec<JointReport>,
+    /// E(k) of (26), measured positions, rad.
+    #[serde(rename = "E")]
+    pub e: Vec<f64>,
+    #[serde(rename = "E_per_joint")]
+    pub e_per_joint: Vec<Vec<f64>>,
+    /// E(k) on the simulator's true positions, rad.
+    #[serde(rename = "E_true")]
+    pub e_true: Vec<f64>,
+    pub rms_feedback: Vec<f64>,
+    pub rms_feedback_per_joint: Vec<Vec<f64>>,
+    pub iterations: usize,
+    pub converged: bool,
+    pub stop_reason: StopReason,
+    pub diverged: bool,
+    pub rolled_back: Vec<RollbackEvent>,
+    pub best_iteration: usize,
+    /// Control ticks, over all trials and joints, on which the deflection limiter changed a
+    /// command (the learning law then learns from the applied value).
+    pub deflection_limited_ticks: u64,
+    /// Real-time fleets (0 otherwise): commands that arrived too late over all trials, ticks that
+    /// started a period late, and the worst p99 / max tick-start lateness of any trial, µs.
+    pub late_commands: u64,
+    pub deadline_misses: u64,
+    pub tick_lateness_p99_us: f64,
+    pub tick_lateness_max_us: f64,
+    pub wall_time_s: f64,
+    #[serde(skip)]
+    pub first_trial: TrialTrace,
+    #[serde(skip)]
+    pub last_trial: TrialTrace,
+    #[serde(skip)]
+    pub stiffness: Vec<Vec<f64>>,
+    #[serde(skip)]
+    pub references: Vec<SampledProfile>,
+    #[serde(skip)]
+    pub final_tables: Vec<Vec<f64>>,
+    #[serde(skip)]
+    pub gains: Vec<JointGains>,
+}
+
+/// One PII controller's figures on the free trajectory (no bar), as a learned case's last trial
+/// would give them.
+#[derive(Debug, Clone, Serialize)]
+pub struct PiiFreeRun {
+    pub gains: PiiGains,
+    /// The gains over the paper's (2, 2, 0.3).
+    pub scale: f64,
+    /// E (26) on the measured positions, rad.
+    #[serde(rename = "E")]
+    pub e_rad: f64,
+    /// RMS of the feedback action over the joints: all of a PII's command is feedback, rad.
+    pub rms_feedback_rad: f64,
+    /// `max_i max_t sigma_i(0, d_i(t)) kp`: Lemma 1's figure for the proportional gain, as the
+    /// paper reports it (the integrators come on top: the PII's static stiffness is unbounded).
+    pub delta_nm_per_rad: f64,
+    /// `max_i max_t sigma_i(q_i - r_i, d_i) kp` along this free trial, N·m/rad.
+    pub delta_loaded_max_nm_per_rad: f64,
+}
+
+/// How the PII baseline was tuned (README, "PII tuning").
+#[derive(Debug, Clone, Serialize)]
+pub struct PiiReport {
+    /// The procedure in words.
+    pub procedure: String,
+    pub tracking_factor: f64,
+    /// The learned case whose best E sets the target, and that E, rad.
+    pub reference_case: String,
+    pub reference_e_rad: f64,
+    /// `tracking_factor * reference_e_rad`.
+    pub target_e_rad: f64,
+    /// Whether some scale met the target (if not, `tuned` is the scale of lowest E).
+    pub met: bool,
+    pub tuned: PiiFreeRun,
+    /// The paper's gains as written, on the same free trajectory.
+    pub paper: PiiFreeRun,
+    /// Every scale tried, with its E (rad; null if the simulation blew up).
+    pub sweep: Vec<(f64, f64)>,
+}
+
+/// A delta budget as a case asked for it.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct DeltaBudget {
+    pub nm_per_rad: f64,
+    /// `unloaded` or `loaded_max`: which delta the budget bounds.
+    pub definition: DeltaDefinition,
+}
+
+/// Contact forces of one controller against the bar.
+#[derive(Debug, Clone, Serialize)]
+pub struct ImpactResult {
+    pub controller: String,
+    #[serde(rename = "R")]
+    pub r: Option<f64>,
+    /// Largest force during the trial (over the integrator's substeps), N.
+    pub peak_force_n: f64,
+    /// Largest force during the hold phase, N.
+    pub hold_peak_force_n: f64,
+    /// Mean over a window common to all controllers, from the time the reference reaches the bar
+    /// (`window_start_s`) to the end of the trial, N.
+    pub mean_force_n: f64,
+    pub window_start_s: f64,
+    /// Mean over the hold phase after the trial (0 without one), N.
+    pub hold_mean_force_n: f64,
+    /// At the end of the hold phase, N.
+    pub final_force_n: f64,
+    pub contact_duration_s: f64,
+    pub first_contact_s: Option<f64>,
+    pub impulse_n_s: f64,
+    /// Time during which the deflection limiter clamped this controller's commands, s.
+    pub deflection_limited_s: f64,
+    #[serde(skip)]
+    pub force_n: Vec<f64>,
+}
+
+/// A whole run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    pub name: String,
+    pub config: String,
+    pub cases: Vec<CaseResult>,
+    pub impact: Vec<ImpactResult>,
+    /// The PII baseline's tuning and its free-trajectory figures (with an impact phase that
+    /// runs it).
+    pub pii: Option<PiiReport>,
+    /// Where the impact phase ran: the in-process simulator (`pliant run`, and the learner's own
+    /// copy of it in a fleet: the impact phase is not run on the fleet's plant).
+    pub impact_ran_on: String,
+    pub wall_time_s: f64,
+    #[serde(skip)]
+    pub t_s: Vec<f64>,
+}
