@@ -1,10 +1,11 @@
 //! The fleet subcommands: `plant`, `agent`, `learner`, `fleet up`, `fleet status`.
 
 use anyhow::{Context, Result};
-use pliant_experiment::{load, run_with, write_outputs, CaseResult, Progress};
+use pliant_experiment::{load, run_with, CaseResult, Progress};
 use pliant_fleet::bus::{self, ZenohArgs};
 use pliant_fleet::learner::FleetExecutor;
 use pliant_msgs::{Keys, LearnerStatus};
+use pliant_report::write_outputs;
 use std::path::{Path, PathBuf};
 
 /// Where a process belongs.
@@ -214,8 +215,8 @@ pub fn learner(
         es: Default::default(),
         latest,
     };
-    let mut exec = pliant_experiment::Persisting::new(exec, &state)
-        .with_context(|| format!("state folder {}", state.display()))?;
+    let mut exec =
+        pliant_report::Persisting::new(exec, &state).with_context(|| format!("state folder {}", state.display()))?;
     let mut result = run_with(&e, &progress, &mut exec)?;
     if !result.impact.is_empty() {
         result.impact_ran_on = "the learner's own simulator, not the fleet".into();

@@ -7,7 +7,8 @@ mod fleet_cmd;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use pliant_experiment::{load, replay, run, write_outputs, CaseResult, Progress};
+use pliant_experiment::{load, replay, run, CaseResult, Progress};
+use pliant_report::write_outputs;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Mutex;
@@ -345,8 +346,8 @@ fn figures_command(configs: &std::path::Path, out: &std::path::Path) -> Result<(
         .map(|n| run_one(n))
         .collect::<Result<Vec<_>>>()?;
     let exp3 = run_one("exp3.toml")?;
-    let runs = pliant_experiment::figures::PaperRuns { exp1: &exp1, exp2: &exp2, exp3: &exp3 };
-    let written = pliant_experiment::figures::paper_figures(&runs, out)
+    let runs = pliant_report::figures::PaperRuns { exp1: &exp1, exp2: &exp2, exp3: &exp3 };
+    let written = pliant_report::figures::paper_figures(&runs, out)
         .with_context(|| format!("writing the figures to {}", out.display()))?;
     for name in &written {
         println!("wrote {}", out.join(name).display());

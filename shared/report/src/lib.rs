@@ -1,15 +1,28 @@
 //! Run outputs for Pliant: PNG/SVG line charts ([`plot`]), CSV tables
-//! ([`csv`]) and crash-safe output folders and files ([`output`]).
+//! ([`csv`]) and crash-safe output folders and files ([`output`]), and on top
+//! of them everything an experiment writes:
+//!
+//! - [`run_output`]: a run's output folder ([`write_outputs`]: `summary.json`,
+//!   CSVs, plots; [`SUMMARY_SCHEMA_VERSION`]);
+//! - [`figures`]: the figures of a run and the paper's figures;
+//! - [`checkpoint`]: the state folder of a resumable run ([`Persisting`], a
+//!   [`pliant_experiment::TrialExecutor`] that stores every trial and replays
+//!   it on restart).
 //!
 //! Plots use an embedded DejaVu Sans font, so rendering never depends on the
 //! fonts installed on the machine.
 
+pub mod checkpoint;
 pub mod csv;
 mod error;
+pub mod figures;
 pub mod output;
 pub mod plot;
+pub mod run_output;
 
 pub use crate::csv::columns_to_csv;
+pub use checkpoint::Persisting;
 pub use error::ReportError;
 pub use output::{write_file_atomic, OutputDir};
 pub use plot::{render, render_png, Figure, Series};
+pub use run_output::{write_outputs, SUMMARY_SCHEMA_VERSION};

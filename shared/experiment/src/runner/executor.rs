@@ -12,7 +12,6 @@ use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
 use pliant_model::{SampledProfile, VelocityFilter};
 use pliant_msgs::{JointLog, PlantLog, Table, TrialStart};
 use pliant_node::{lockstep_trial, JointAgent, PlantCore, PlantError, RoundOutcome};
-use pliant_report::ReportError;
 use pliant_sim::{build_actuator, Integration, SimActuator, SimError};
 
 /// What a trial is for.
@@ -63,9 +62,10 @@ pub enum TrialError {
     /// `reason` says why the last run was incomplete, where the executor knows it.
     #[error("{}", incomplete_message(*.trial, *.attempts, .reason.as_deref()))]
     Incomplete { trial: usize, attempts: usize, reason: Option<String> },
-    /// The trial ran but could not be stored in the state folder.
+    /// The trial ran but could not be stored in the state folder (`source`: the storage's error,
+    /// e.g. a `pliant_report::ReportError` from `pliant_report::Persisting`).
     #[error("persisting trial {trial}: {source}")]
-    Persist { trial: usize, source: ReportError },
+    Persist { trial: usize, source: Box<dyn std::error::Error + Send + Sync> },
 }
 
 fn incomplete_message(trial: usize, attempts: usize, reason: Option<&str>) -> String {

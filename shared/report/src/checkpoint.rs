@@ -13,8 +13,8 @@
 //! file, fsync, rename). Files of another format (e.g. `PLIANT01`) are not replayed: the trial
 //! runs again.
 
-use crate::runner::{TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
 use pliant_control::TrialLog;
+use pliant_experiment::{TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"PLIANT02";
@@ -123,8 +123,8 @@ impl<E: TrialExecutor> TrialExecutor for Persisting<E> {
             tracing::warn!(path = %path.display(), "stored trial does not match the tables asked for: running it again");
         }
         let trace = self.inner.run(plan)?;
-        pliant_report::write_file_atomic(&path, &encode(sum, &trace))
-            .map_err(|source| TrialError::Persist { trial: plan.trial, source })?;
+        crate::write_file_atomic(&path, &encode(sum, &trace))
+            .map_err(|source| TrialError::Persist { trial: plan.trial, source: Box::new(source) })?;
         Ok(trace)
     }
 }

@@ -14,10 +14,9 @@
 //! plots/impact_force.*             contact force under each controller (with an impact phase)
 //! ```
 
-pub use crate::config::slug;
-use crate::figures;
-use crate::runner::{CaseResult, RunResult, TrialTrace};
-use pliant_report::{columns_to_csv, render, OutputDir, ReportError};
+use crate::{columns_to_csv, figures, render, OutputDir, ReportError};
+pub use pliant_experiment::config::slug;
+use pliant_experiment::{CaseResult, RunResult, TrialTrace};
 use std::path::{Path, PathBuf};
 
 /// Version of the `summary.json` layout.

@@ -4,9 +4,9 @@
 //! Every chart is built here once; [`crate::write_outputs`] and [`paper_figures`] only choose
 //! which to render and where.
 
-use crate::config::slug;
-use crate::runner::{CaseResult, RunResult};
-use pliant_report::{render_png, Figure, ReportError, Series};
+use crate::{render_png, Figure, ReportError, Series};
+use pliant_experiment::config::slug;
+use pliant_experiment::{CaseResult, RunResult};
 use std::path::Path;
 
 fn per_iteration(values: &[f64], label: &str) -> Series {
