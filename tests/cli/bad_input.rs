@@ -218,3 +218,29 @@ fn stiffness_schedule_validates_and_runs() {
     let err = stderr(&pliant(&["check", &cfg]));
     assert!(err.contains("task.stiffness[0].levels") && err.contains("blend"), "{err}");
 }
+
+#[test]
+fn fleet_files_name_the_robot_that_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let chain = root().join("configs/fleets/chain1.toml");
+    let chain = chain.to_str().unwrap();
+    let check = |name: &str, text: &str| {
+        let f = write(dir.path(), name, text);
+        let o = pliant(&["check", &f]);
+        assert!(!o.status.success(), "{name} passed the check");
+        let err = stderr(&o);
+        assert!(err.contains(name), "error does not name the file: {err}");
+        err
+    };
+    let err = check(
+        "dup.toml",
+        &format!("[[robots]]\nname = \"a\"\nconfig = \"{chain}\"\n[[robots]]\nname = \"a\"\nconfig = \"{chain}\"\n"),
+    );
+    assert!(err.contains("robots[1].name: duplicate robot `a`"), "{err}");
+    let err = check("badname.toml", &format!("[[robots]]\nname = \"a/b\"\nconfig = \"{chain}\"\n"));
+    assert!(err.contains("robots[0].name"), "{err}");
+    let err = check("missing.toml", "[[robots]]\nname = \"a\"\nconfig = \"nowhere.toml\"\n");
+    assert!(err.contains("robots[0] `a`") && err.contains("nowhere.toml"), "{err}");
+    let err = check("empty.toml", "robots = []\n");
+    assert!(err.contains("`robots` is empty"), "{err}");
+}

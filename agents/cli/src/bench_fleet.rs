@@ -19,7 +19,7 @@ use pliant_experiment::{hold_last, load, Experiment, TrialBench};
 use pliant_fleet::learner::{deliver_tables, wait_alive};
 use pliant_fleet::pingpong;
 use pliant_fleet::plant::Clock;
-use pliant_fleet::supervisor::{stop_in_order, NodeProcess};
+use pliant_fleet::supervisor::{socket_dir, stop_in_order, NodeProcess, Transport};
 use pliant_msgs::{decode, Keys, PlantLog, State, Table, TrialStart};
 use pliant_node::TrialRound;
 use std::collections::HashMap;
@@ -95,10 +95,13 @@ fn fleet_trial(
     robots: usize,
     clock: Clock,
     len: usize,
+    transport: Transport,
 ) -> Result<FleetTrial> {
     let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let n = e.dof();
-    let session = zenoh::open(pingpong::config(None, None)?).wait().map_err(err)?;
+    std::fs::create_dir_all(socket_dir(FLEET))?;
+    let listen = transport.listen_endpoint(FLEET, "bench");
+    let session = zenoh::open(pingpong::config(Some(&listen), None)?).wait().map_err(err)?;
     let endpoint = bound_locator(&session)?;
     let clock_arg = match clock {
         Clock::Lockstep => "lockstep",
@@ -114,10 +117,12 @@ fn fleet_trial(
         };
         let mut plant = common("plant");
         plant.extend(["--clock".into(), clock_arg.into()]);
+        plant.extend(["--listen".into(), transport.listen_endpoint(FLEET, &format!("{name}-plant"))]);
         procs.0.push(NodeProcess::start(exe, format!("{name} plant"), plant)?);
         for i in 0..n {
             let mut agent = common("agent");
             agent.extend(["--joint".into(), i.to_string()]);
+            agent.extend(["--listen".into(), transport.listen_endpoint(FLEET, &format!("{name}-agent{i}"))]);
             if clock == Clock::Realtime {
                 agent.extend(["--rt-priority".into(), pliant_fleet::supervisor::AGENT_RT_PRIORITY.to_string()]);
             }
@@ -235,42 +240,58 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     println!("pliant bench --fleet (real processes, zenoh peers on loopback, one run)");
 
     println!("zenoh round trips between two processes ({rounds} each):");
-    let session = zenoh::open(pingpong::config(None, None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let endpoint = bound_locator(&session)?;
-    let mut pong = NodeProcess::start(
-        &exe,
-        "pong",
-        vec!["bench".into(), "--pong".into(), endpoint, "--configs".into(), configs.display().to_string()],
-    )?;
-    let (raw, agent) = pingpong::ping(&session, rounds)?;
-    pong.stop();
-    drop(session);
     let fmt3 = |p50: f64, p99: f64, max: f64| format!("{p50:.1} / {p99:.1} / {max:.0} us");
-    row("raw zenoh ping-pong, 64 B (p50 / p99 / max)", fmt3(raw.p50_us, raw.p99_us, raw.max_us), "");
-    row("agent path, Sensor -> Motor (p50 / p99 / max)", fmt3(agent.p50_us, agent.p99_us, agent.max_us), "");
-    row(
-        "ratio agent / raw (p50, p99)",
-        format!("{:.3}, {:.3}", agent.p50_us / raw.p50_us, agent.p99_us / raw.p99_us),
-        "targets <= 1.10, <= 1.25",
-    );
-
-    println!("lockstep: one simulated 1 ms tick across plant and agent processes:");
-    for name in ["exp1.toml", "exp2-3dof.toml"] {
-        let (path, e) = cfg(name)?;
-        let len = if quick { 2_000 } else { e.grid.len };
-        let t = fleet_trial(&exe, &path, &e, 1, Clock::Lockstep, len)?;
-        let p = &t.plants[0];
-        let per_tick_us = t.wall_s * 1e6 / len as f64;
+    std::fs::create_dir_all(socket_dir(FLEET))?;
+    let mut raw_tcp_p50 = f64::NAN;
+    for transport in [Transport::Tcp, Transport::Unix] {
+        let listen = transport.listen_endpoint(FLEET, "ping");
+        let session = zenoh::open(pingpong::config(Some(&listen), None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let endpoint = bound_locator(&session)?;
+        let mut pong = NodeProcess::start(
+            &exe,
+            "pong",
+            vec!["bench".into(), "--pong".into(), endpoint, "--configs".into(), configs.display().to_string()],
+        )?;
+        let (raw, agent) = pingpong::ping(&session, rounds)?;
+        pong.stop();
+        drop(session);
+        let t = format!("{transport:?}").to_lowercase();
+        if transport == Transport::Tcp {
+            raw_tcp_p50 = raw.p50_us;
+        }
+        row(&format!("{t}: raw zenoh ping-pong, 64 B (p50 / p99 / max)"), fmt3(raw.p50_us, raw.p99_us, raw.max_us), "");
         row(
-            &format!("{} joints ({name}, {len} ticks): tick p50 / p99 / max", e.dof()),
-            fmt3(p.tick_period_us[0], p.tick_period_us[1], p.tick_period_us[2]),
+            &format!("{t}: agent path, Sensor -> Motor (p50 / p99 / max)"),
+            fmt3(agent.p50_us, agent.p99_us, agent.max_us),
             "",
         );
         row(
-            &format!("{} joints: p50 tick in raw round trips; real-time factor", e.dof()),
-            format!("{:.2} RT; {:.2}x", p.tick_period_us[0] / raw.p50_us, 1e3 / per_tick_us),
-            if e.dof() == 3 { "target <= 1.5 round trips" } else { "" },
+            &format!("{t}: ratio agent / raw (p50, p99)"),
+            format!("{:.3}, {:.3}", agent.p50_us / raw.p50_us, agent.p99_us / raw.p99_us),
+            "targets <= 1.10, <= 1.25",
         );
+    }
+
+    println!("lockstep: one simulated 1 ms tick across plant and agent processes:");
+    for transport in [Transport::Tcp, Transport::Unix] {
+        let t = format!("{transport:?}").to_lowercase();
+        for name in ["exp1.toml", "exp2-3dof.toml"] {
+            let (path, e) = cfg(name)?;
+            let len = if quick { 2_000 } else { e.grid.len };
+            let trial = fleet_trial(&exe, &path, &e, 1, Clock::Lockstep, len, transport)?;
+            let p = &trial.plants[0];
+            let per_tick_us = trial.wall_s * 1e6 / len as f64;
+            row(
+                &format!("{t}, {} joints ({name}, {len} ticks): tick p50 / p99 / max", e.dof()),
+                fmt3(p.tick_period_us[0], p.tick_period_us[1], p.tick_period_us[2]),
+                "",
+            );
+            row(
+                &format!("{t}, {} joints: p50 tick in raw round trips; real-time factor", e.dof()),
+                format!("{:.2} RT; {:.2}x", p.tick_period_us[0] / raw_tcp_p50, 1e3 / per_tick_us),
+                if e.dof() == 3 { "target <= 1.5 raw TCP round trips" } else { "raw = TCP p50" },
+            );
+        }
     }
 
     let (path, e) = cfg("exp2-3dof.toml")?;
@@ -278,7 +299,7 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     let len = (seconds / e.grid.dt_s).round() as usize;
     println!("real time at 1 kHz, {seconds:.0} s trial of the {n}-joint chain (exp2-3dof.toml):");
     let steal_before = steal_s();
-    let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len)?;
+    let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len, Transport::default())?;
     let stolen = steal_s().zip(steal_before).map(|(a, b)| a - b);
     let p = &t.plants[0];
     row(
@@ -317,7 +338,7 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
     println!("joints held at 1 kHz in real time: k robots of {n} joints at once, {sweep_s:.0} s each:");
     let mut held = 0;
     for robots in 1..=6 {
-        let t = fleet_trial(&exe, &path, &e, robots, Clock::Realtime, len)?;
+        let t = fleet_trial(&exe, &path, &e, robots, Clock::Realtime, len, Transport::default())?;
         let ticks = (robots * len) as f64;
         let miss_rate = t.misses() as f64 / ticks;
         let ok = miss_rate < 1e-3 && t.states_lost() == 0;
@@ -337,5 +358,6 @@ pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
         held = t.joints;
     }
     row("largest number of joints with < 0.1% misses and no state lost", format!("{held}"), "");
+    let _ = std::fs::remove_dir_all(socket_dir(FLEET));
     Ok(())
 }

@@ -10,12 +10,16 @@
 //! - [`agent`]: one joint's agent.
 //! - [`rt`]: `SCHED_FIFO` for real-time nodes.
 //! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
-//! - [`supervisor`]: `pliant fleet up`.
+//! - [`supervisor`]: `pliant fleet up` and the launcher `pliant bench --fleet` shares.
+//! - [`fleet_file`]: fleet files (`[[robots]]`), parsed once and validated.
+//! - [`status`]: the learner's status on the bus and `fleet status`'s query of it.
 
 pub mod agent;
 pub mod bus;
+pub mod fleet_file;
 pub mod learner;
 pub mod pingpong;
 pub mod plant;
 pub mod rt;
+pub mod status;
 pub mod supervisor;

@@ -253,9 +253,30 @@ pub struct LearnerStatus {
     pub trial: u64,
     /// E(k) of the case so far, rad (`null` for failed trials).
     pub e_rad: Vec<Option<f64>>,
-    /// "learning", "done" or "failed".
-    pub state: String,
+    pub state: LearnerState,
 }
 impl Message for LearnerStatus {
     const KIND: &'static str = "status";
+}
+
+/// Where a learner is with a case (`"learning"`, `"done"`, `"failed"` on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LearnerState {
+    /// Trials of the case are running.
+    Learning,
+    /// The case stopped at its threshold or its trial budget.
+    Done,
+    /// The case stopped as diverged.
+    Failed,
+}
+
+impl std::fmt::Display for LearnerState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Learning => "learning",
+            Self::Done => "done",
+            Self::Failed => "failed",
+        })
+    }
 }

@@ -1,0 +1,103 @@
+//! Fleet files: which robots a fleet runs, each with its experiment config.
+//!
+//! A fleet file is TOML with `[[robots]]` entries, each `name` (one key chunk, unique) and
+//! `config` (an experiment config, relative to the fleet file), and an optional `description`.
+//! A config without `[[robots]]` is one robot. Every named config is loaded and validated before
+//! anything starts.
+
+use crate::supervisor::RobotPlan;
+use pliant_msgs::Keys;
+use std::path::{Path, PathBuf};
+
+/// Why a fleet file was refused; every variant names the file.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FleetFileError {
+    #[error("reading {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path}: not a valid fleet file: {source}")]
+    Parse { path: PathBuf, source: toml::de::Error },
+    #[error("{path}: `robots` is empty")]
+    Empty { path: PathBuf },
+    #[error("{path}: robots[{index}].name: {source}")]
+    Name { path: PathBuf, index: usize, source: pliant_msgs::KeyError },
+    #[error("{path}: robots[{index}].name: duplicate robot `{name}`")]
+    Duplicate { path: PathBuf, index: usize, name: String },
+    #[error("{path}: robots[{index}] `{name}`: {source}")]
+    Config { path: PathBuf, index: usize, name: String, source: Box<pliant_experiment::ConfigError> },
+}
+
+/// The file's schema.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FleetFile {
+    #[serde(default)]
+    #[allow(dead_code)]
+    description: String,
+    robots: Vec<FleetRobot>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FleetRobot {
+    name: String,
+    config: PathBuf,
+}
+
+/// What a config file is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// A fleet file (`[[robots]]`).
+    Fleet,
+    /// One experiment config.
+    Experiment,
+}
+
+/// Whether the TOML at `path` is a fleet file (it has a `robots` key).
+pub fn kind(path: &Path) -> Result<Kind, FleetFileError> {
+    let text = std::fs::read_to_string(path).map_err(|source| FleetFileError::Read { path: path.into(), source })?;
+    Ok(kind_of(&text))
+}
+
+fn kind_of(text: &str) -> Kind {
+    match toml::from_str::<toml::Table>(text) {
+        Ok(t) if t.contains_key("robots") => Kind::Fleet,
+        _ => Kind::Experiment,
+    }
+}
+
+/// The robots of `config` in fleet `fleet`: those of a fleet file (outputs under `out/<name>`),
+/// or one experiment config as robot `robot` (outputs in `out`). Every config is loaded and
+/// validated.
+pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec<RobotPlan>, FleetFileError> {
+    let path = config.to_path_buf();
+    let text = std::fs::read_to_string(config).map_err(|source| FleetFileError::Read { path: path.clone(), source })?;
+    let (entries, per_robot_out): (Vec<(String, PathBuf)>, bool) = match kind_of(&text) {
+        Kind::Fleet => {
+            let f: FleetFile =
+                toml::from_str(&text).map_err(|source| FleetFileError::Parse { path: path.clone(), source })?;
+            if f.robots.is_empty() {
+                return Err(FleetFileError::Empty { path });
+            }
+            let base = config.parent().unwrap_or(Path::new("."));
+            (f.robots.into_iter().map(|r| (r.name, base.join(r.config))).collect(), true)
+        }
+        Kind::Experiment => (vec![(robot.to_string(), path.clone())], false),
+    };
+    let mut robots: Vec<RobotPlan> = Vec::new();
+    for (index, (name, cfg)) in entries.into_iter().enumerate() {
+        Keys::new(fleet, &name).map_err(|source| FleetFileError::Name { path: path.clone(), index, source })?;
+        if robots.iter().any(|r| r.name == name) {
+            return Err(FleetFileError::Duplicate { path, index, name });
+        }
+        let e = pliant_experiment::load(&cfg).map_err(|source| FleetFileError::Config {
+            path: path.clone(),
+            index,
+            name: name.clone(),
+            source: Box::new(source),
+        })?;
+        let robot_out = if per_robot_out { out.join(&name) } else { out.to_path_buf() };
+        robots.push(RobotPlan { name, config: cfg, joints: e.dof(), out: robot_out });
+    }
+    Ok(robots)
+}
