@@ -19,7 +19,7 @@ pub use config::{load, ConfigError, Experiment};
 pub mod runner;
 
 pub use runner::{
-    hold_last, run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RunError, RunResult, TrialBench,
-    TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace,
+    hold_last, run, run_with, CaseResult, ImpactResult, InProcess, Progress, Quiet, RealtimeStats, RunError, RunResult,
+    TrialBench, TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace,
 };
 pub mod replay;

@@ -14,7 +14,7 @@
 //! runs again.
 
 use pliant_control::TrialLog;
-use pliant_experiment::{TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
+use pliant_experiment::{RealtimeStats, TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"PLIANT02";
@@ -61,10 +61,11 @@ fn encode(sum: u64, trace: &TrialTrace) -> Vec<u8> {
     let len = trace.logs.first().map_or(0, TrialLog::len);
     let mut out = Vec::with_capacity(8 + 8 * HEADER_WORDS + n * len * 40);
     out.extend_from_slice(MAGIC);
-    for v in [sum, n as u64, len as u64, trace.clamped_ticks, trace.late_commands, trace.deadline_misses] {
+    let rt = trace.realtime.unwrap_or_default();
+    for v in [sum, n as u64, len as u64, trace.clamped_ticks, rt.late_commands, rt.deadline_misses] {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    for v in [trace.tick_lateness_p99_us, trace.tick_lateness_max_us] {
+    for v in [rt.tick_lateness_p99_us, rt.tick_lateness_max_us] {
         out.extend_from_slice(&v.to_le_bytes());
     }
     for i in 0..n {
@@ -94,10 +95,13 @@ fn decode(bytes: &[u8], sum: u64) -> Option<TrialTrace> {
     let take = |floats: &mut dyn Iterator<Item = f64>| floats.take(len).collect::<Vec<f64>>();
     let mut trace = TrialTrace {
         clamped_ticks: clamped,
-        late_commands: late,
-        deadline_misses: misses,
-        tick_lateness_p99_us: p99,
-        tick_lateness_max_us: max,
+        // All zero: not a real-time trial (see `trace_from_logs`).
+        realtime: (late > 0 || misses > 0 || p99 != 0.0 || max != 0.0).then_some(RealtimeStats {
+            late_commands: late,
+            deadline_misses: misses,
+            tick_lateness_p99_us: p99,
+            tick_lateness_max_us: max,
+        }),
         ..TrialTrace::default()
     };
     for _ in 0..n {
@@ -140,10 +144,12 @@ mod tests {
             feedforward: vec![vec![0.25, -0.5]],
             q_true: vec![vec![0.11, 0.19]],
             clamped_ticks: 7,
-            late_commands: 3,
-            deadline_misses: 2,
-            tick_lateness_p99_us: 41.5,
-            tick_lateness_max_us: 1234.25,
+            realtime: Some(RealtimeStats {
+                late_commands: 3,
+                deadline_misses: 2,
+                tick_lateness_p99_us: 41.5,
+                tick_lateness_max_us: 1234.25,
+            }),
             ..TrialTrace::default()
         };
         let bytes = encode(42, &trace);
@@ -152,8 +158,9 @@ mod tests {
         assert_eq!(back.feedforward, trace.feedforward);
         assert_eq!(back.q_true, trace.q_true);
         assert_eq!(back.clamped_ticks, 7);
-        assert_eq!((back.late_commands, back.deadline_misses), (3, 2));
-        assert_eq!((back.tick_lateness_p99_us, back.tick_lateness_max_us), (41.5, 1234.25));
+        assert_eq!(back.realtime, trace.realtime);
+        let lockstep = TrialTrace { realtime: None, ..trace.clone() };
+        assert_eq!(decode(&encode(42, &lockstep), 42).unwrap().realtime, None);
         assert!(decode(&bytes, 43).is_none());
         assert!(decode(&bytes[..bytes.len() - 1], 42).is_none());
         assert!(decode(b"garbage", 42).is_none());

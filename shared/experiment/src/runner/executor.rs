@@ -3,7 +3,7 @@
 //! wire form of a trial (tables, start) and its trace from the logs, and the simulated rig the
 //! other phases (PII, impact, bench) run on.
 
-use super::{sim_err, RunError, TrialTrace};
+use super::{sim_err, RealtimeStats, RunError, TrialTrace};
 use crate::config::Experiment;
 use pliant_control::gains::JointGains;
 use pliant_control::law::JointController;
@@ -140,10 +140,14 @@ pub fn trial_start(plan: &TrialPlan<'_>) -> TrialStart {
 pub fn trace_from_logs(plant: PlantLog, joints: Vec<JointLog>) -> TrialTrace {
     let mut trace = TrialTrace {
         clamped_ticks: plant.clamped_ticks,
-        late_commands: plant.late_commands,
-        deadline_misses: plant.deadline_misses,
-        tick_lateness_p99_us: plant.tick_lateness_us[1],
-        tick_lateness_max_us: plant.tick_lateness_us[2],
+        // Only a plant on the wall clock records the lateness of its tick starts.
+        realtime: (plant.tick_lateness_us != [0.0; 3] || plant.late_commands > 0 || plant.deadline_misses > 0)
+            .then_some(RealtimeStats {
+                late_commands: plant.late_commands,
+                deadline_misses: plant.deadline_misses,
+                tick_lateness_p99_us: plant.tick_lateness_us[1],
+                tick_lateness_max_us: plant.tick_lateness_us[2],
+            }),
         ..TrialTrace::default()
     };
     let mut applied = plant.r_applied_rad.into_iter();

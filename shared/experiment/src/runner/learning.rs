@@ -154,10 +154,10 @@ pub(super) fn run_case(
                 }
                 limited += trace.clamped_ticks;
                 rt = (
-                    rt.0 + trace.late_commands,
-                    rt.1 + trace.deadline_misses,
-                    rt.2.max(trace.tick_lateness_p99_us),
-                    rt.3.max(trace.tick_lateness_max_us),
+                    rt.0 + trace.realtime.map_or(0, |r| r.late_commands),
+                    rt.1 + trace.realtime.map_or(0, |r| r.deadline_misses),
+                    rt.2.max(trace.realtime.map_or(0.0, |r| r.tick_lateness_p99_us)),
+                    rt.3.max(trace.realtime.map_or(0.0, |r| r.tick_lateness_max_us)),
                 );
                 last_trial = trace;
                 session.record(ek, next)

@@ -24,10 +24,18 @@ pub struct TrialTrace {
     pub contact_force_n: Vec<f64>,
     /// Ticks on which the deflection limiter changed a command.
     pub clamped_ticks: u64,
-    /// Real-time fleets: commands replaced by the previous one, ticks started a period late, and
-    /// the p99 and max lateness of tick starts (µs). Zero in process and in lockstep.
+    /// Real-time fleets only (`None` in process and in lockstep): how the wall clock went.
+    pub realtime: Option<RealtimeStats>,
+}
+
+/// How a trial on the wall clock went (a real-time fleet's plant log).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct RealtimeStats {
+    /// Commands that arrived too late and were replaced by the previous one.
     pub late_commands: u64,
+    /// Ticks that started more than a period late.
     pub deadline_misses: u64,
+    /// p99 and max lateness of the tick starts, µs.
     pub tick_lateness_p99_us: f64,
     pub tick_lateness_max_us: f64,
 }
