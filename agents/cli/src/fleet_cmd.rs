@@ -81,7 +81,7 @@ pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs, clock: pliant_flee
         let session = bus::open(z).await?;
         let outcome = pliant_fleet::plant::run(session.clone(), &e, keys, clock, shutdown_on_signal()).await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        outcome
+        anyhow::Ok(outcome?)
     })
 }
 
@@ -95,7 +95,7 @@ pub fn agent(config: &Path, joint: usize, place: &Placement, z: &ZenohArgs) -> R
         let session = bus::open(z).await?;
         let outcome = pliant_fleet::agent::run(session.clone(), &e, keys, joint, shutdown_on_signal()).await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        outcome
+        anyhow::Ok(outcome?)
     })
 }
 

@@ -243,7 +243,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { pong: Some(endpoint), configs, .. } => {
-            pliant_fleet::pingpong::pong(&endpoint, &load(&configs.join("exp1.toml"))?)
+            Ok(pliant_fleet::pingpong::pong(&endpoint, &load(&configs.join("exp1.toml"))?)?)
         }
         Command::Bench { fleet: true, quick, configs, seconds, .. } => {
             if !(seconds > 0.0 && seconds.is_finite()) {

@@ -8,17 +8,17 @@ use pliant_fleet::pingpong::{config, ping, pong};
 use std::path::Path;
 use zenoh::Wait;
 
-fn main() -> anyhow::Result<()> {
+fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let args: Vec<String> = std::env::args().collect();
     let exp1 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/exp1.toml");
     if let Some(i) = args.iter().position(|a| a == "--pong") {
-        return pong(&args[i + 1], &pliant_experiment::load(&exp1)?);
+        return Ok(pong(&args[i + 1], &pliant_experiment::load(&exp1)?)?);
     }
     let rounds: usize =
         args.iter().position(|a| a == "--rounds").and_then(|i| args.get(i + 1)?.parse().ok()).unwrap_or(20_000);
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let session = zenoh::open(config(Some(&endpoint), None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(config(Some(&endpoint), None)?).wait()?;
     let mut child = std::process::Command::new(std::env::current_exe()?).args(["--pong", &endpoint]).spawn()?;
     let result = ping(&session, rounds);
     let _ = child.kill();

@@ -12,7 +12,7 @@
 //! driver on the agent's own node drives the same core through [`pliant_node::LocalJoint`].
 
 use crate::bus::{decode_sample, publisher, put, Rejects};
-use anyhow::Result;
+use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_msgs::{encode, JointLog, Keys, Sensor, Table, TrialStart};
 use pliant_node::agent::{JointAgent, PlantLiveliness, Tick, Warning};
@@ -71,10 +71,19 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let rejects = Arc::new(Rejects::default());
-    let _alive =
-        session.liveliness().declare_token(keys.joint_alive(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let tables = session.declare_subscriber(keys.ff(joint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let trials = session.declare_subscriber(keys.trial()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.joint_alive(joint))
+        .await
+        .map_err(FleetError::zenoh(format!("declaring the liveliness token {}", keys.joint_alive(joint))))?;
+    let tables = session
+        .declare_subscriber(keys.ff(joint))
+        .await
+        .map_err(FleetError::zenoh(format!("subscribing to {}", keys.ff(joint))))?;
+    let trials = session
+        .declare_subscriber(keys.trial())
+        .await
+        .map_err(FleetError::zenoh(format!("subscribing to {}", keys.trial())))?;
     let state_publisher = publisher(&session, keys.state(joint), true).await?;
     let state_wanted = Arc::new(AtomicBool::new(false));
     let state_matching = {
@@ -83,7 +92,7 @@ pub async fn run(
             .matching_listener()
             .callback(move |m| wanted.store(m.matching(), Ordering::Relaxed))
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .map_err(FleetError::zenoh(format!("declaring a matching listener on {}", keys.state(joint))))?
     };
     let state = Arc::new(Mutex::new(Node {
         agent: JointAgent::new(joint, e.sensors.clone()),
@@ -105,14 +114,14 @@ pub async fn run(
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .map_err(FleetError::zenoh(format!("subscribing to {}", keys.sensor(joint))))?
     };
     let plant_alive = session
         .liveliness()
         .declare_subscriber(keys.plant_alive())
         .history(true)
         .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(FleetError::zenoh(format!("subscribing to the liveliness of {}", keys.plant_alive())))?;
     tracing::info!(joint, robot = keys.robot_prefix(), "agent up");
     let lock = || state.lock().unwrap_or_else(PoisonError::into_inner);
     let outcome: Result<()> = loop {
@@ -158,6 +167,9 @@ pub async fn run(
         }
     };
     // The matching listener goes before the publisher it watches (zenoh complains otherwise).
-    state_matching.undeclare().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    state_matching
+        .undeclare()
+        .await
+        .map_err(FleetError::zenoh(format!("undeclaring the matching listener on {}", keys.state(joint))))?;
     outcome
 }

@@ -1,6 +1,6 @@
 //! zenoh sessions and typed publish/decode.
 
-use anyhow::{Context, Result};
+use crate::error::{FleetError, Result};
 use pliant_msgs::{decode, encode, Message};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -34,28 +34,30 @@ pub struct ZenohArgs {
 pub async fn open(args: &ZenohArgs) -> Result<Session> {
     let mut config = match &args.config_file {
         Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("reading zenoh config {}", path.display()))?,
+            .map_err(FleetError::zenoh(format!("reading zenoh config {}", path.display())))?,
         None => zenoh::Config::default(),
     };
     let set = |config: &mut zenoh::Config, key: &str, value: String| -> Result<()> {
-        config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config `{key}` = {value}: {e}"))
+        config.insert_json5(key, &value).map_err(FleetError::zenoh(format!("zenoh config `{key}` = {value}")))
     };
     if !["peer", "client", "router"].contains(&args.mode.as_str()) {
-        anyhow::bail!("--mode must be peer, client or router, got `{}`", args.mode);
+        return Err(FleetError::Invalid {
+            what: "--mode".into(),
+            why: format!("must be peer, client or router, got `{}`", args.mode),
+        });
     }
     if args.config_file.is_none() || args.mode != "peer" {
         set(&mut config, "mode", format!("\"{}\"", args.mode))?;
     }
     if !args.listen.is_empty() {
-        set(&mut config, "listen/endpoints", serde_json::to_string(&args.listen)?)?;
+        set(&mut config, "listen/endpoints", endpoints(&args.listen)?)?;
     } else if args.config_file.is_none() && args.mode == "peer" {
         // Peers meet each other on loopback only (an ephemeral port each), never on the
         // machine's other interfaces; across hosts pass --listen or a config file.
         set(&mut config, "listen/endpoints", r#"["tcp/127.0.0.1:0"]"#.into())?;
     }
     if !args.connect.is_empty() {
-        set(&mut config, "connect/endpoints", serde_json::to_string(&args.connect)?)?;
+        set(&mut config, "connect/endpoints", endpoints(&args.connect)?)?;
     }
     if args.config_file.is_none() {
         set(&mut config, "scouting/multicast/enabled", args.multicast_scouting.to_string())?;
@@ -72,7 +74,12 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
             r#"{ "period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2 }"#.into(),
         )?;
     }
-    zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))
+    zenoh::open(config).await.map_err(FleetError::zenoh("opening the zenoh session"))
+}
+
+/// Endpoints as the JSON array zenoh's config takes.
+fn endpoints(list: &[String]) -> Result<String> {
+    serde_json::to_string(list).map_err(|source| FleetError::Json { what: "encoding endpoints".into(), source })
 }
 
 /// Counts payloads rejected by strict decoding.
@@ -104,7 +111,7 @@ pub async fn put<M: Message>(session: &Session, key: &str, message: &M) -> Resul
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Block)
         .await
-        .map_err(|e| anyhow::anyhow!("publishing on {key}: {e}"))
+        .map_err(|source| FleetError::Zenoh { what: format!("publishing on {key}"), source })
 }
 
 /// A declared publisher for per-tick traffic (express: not batched).
@@ -119,10 +126,13 @@ pub async fn publisher(
         .congestion_control(if drop_when_congested { CongestionControl::Drop } else { CongestionControl::Block })
         .express(true)
         .await
-        .map_err(|e| anyhow::anyhow!("declaring a publisher on {key}: {e}"))
+        .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })
 }
 
 /// Publishes with a declared publisher.
 pub async fn send<M: Message>(publisher: &zenoh::pubsub::Publisher<'static>, message: &M) -> Result<()> {
-    publisher.put(encode(message)).await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", publisher.key_expr()))
+    publisher
+        .put(encode(message))
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("publishing on {}", publisher.key_expr()), source })
 }

@@ -13,6 +13,7 @@
 //! learner's own copy of the simulator, built from the same config.
 
 use crate::bus::{decode_sample, put, Rejects};
+use crate::error::{FleetError, Result};
 use pliant_experiment::runner::{trace_from_logs, trial_start, trial_tables};
 use pliant_experiment::{TrialError, TrialExecutor, TrialPlan};
 use pliant_msgs::{JointLog, Keys, LearnerStatus, PlantLog, TableAck};
@@ -40,14 +41,14 @@ pub async fn deliver_tables(
     acks: &Subscriber<FifoChannelHandler<Sample>>,
     round: &mut TrialRound,
     rejects: &Rejects,
-) -> anyhow::Result<()> {
+) -> Result<()> {
     let deadline = Instant::now() + ACK_TIMEOUT;
     while !round.all_acknowledged() {
         if Instant::now() > deadline {
-            anyhow::bail!(
-                "agents {:?} did not acknowledge their tables within {ACK_TIMEOUT:?}",
-                round.unacknowledged_joints()
-            );
+            return Err(FleetError::Timeout {
+                what: format!("agents {:?} did not acknowledge their tables", round.unacknowledged_joints()),
+                after: ACK_TIMEOUT,
+            });
         }
         for (i, table) in round.unacknowledged() {
             put(session, &keys.ff(i), table).await?;
@@ -68,10 +69,14 @@ pub async fn deliver_tables(
 }
 
 /// Waits until a liveliness token on `key` is alive (asking every 200 ms); fails after `timeout`.
-pub async fn wait_alive(session: &Session, key: &str, timeout: Duration) -> anyhow::Result<()> {
+pub async fn wait_alive(session: &Session, key: &str, timeout: Duration) -> Result<()> {
     let deadline = Instant::now() + timeout;
     loop {
-        let replies = session.liveliness().get(key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let replies = session
+            .liveliness()
+            .get(key)
+            .await
+            .map_err(|source| FleetError::Zenoh { what: format!("asking for the liveliness of `{key}`"), source })?;
         let mut alive = false;
         while let Ok(reply) = replies.recv_async().await {
             alive |= reply.result().is_ok();
@@ -80,7 +85,7 @@ pub async fn wait_alive(session: &Session, key: &str, timeout: Duration) -> anyh
             return Ok(());
         }
         if Instant::now() > deadline {
-            anyhow::bail!("`{key}` did not come up within {timeout:?}");
+            return Err(FleetError::Timeout { what: format!("`{key}` did not come up"), after: timeout });
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
@@ -113,25 +118,24 @@ impl std::fmt::Debug for FleetExecutor {
 
 impl FleetExecutor {
     /// Declares the learner's subscriptions for a robot of `joints` joints.
-    pub async fn new(
-        runtime: tokio::runtime::Handle,
-        session: Session,
-        keys: Keys,
-        joints: usize,
-    ) -> anyhow::Result<Self> {
+    pub async fn new(runtime: tokio::runtime::Handle, session: Session, keys: Keys, joints: usize) -> Result<Self> {
         let sub = |key: String| {
             let session = session.clone();
-            async move { session.declare_subscriber(key).await.map_err(|e| anyhow::anyhow!("{e}")) }
+            async move {
+                let what = format!("subscribing to {key}");
+                session.declare_subscriber(key).await.map_err(FleetError::zenoh(what))
+            }
         };
+        let alive = format!("{}/**/alive", keys.robot_prefix());
         Ok(Self {
             acks: sub(keys.all_acks()).await?,
             logs: sub(keys.all_logs()).await?,
             plant_logs: sub(keys.plant_log()).await?,
             alive: session
                 .liveliness()
-                .declare_subscriber(format!("{}/**/alive", keys.robot_prefix()))
+                .declare_subscriber(alive.clone())
                 .await
-                .map_err(|e| anyhow::anyhow!("{e}"))?,
+                .map_err(FleetError::zenoh(format!("subscribing to the liveliness of {alive}")))?,
             runtime,
             session,
             keys,
@@ -154,7 +158,7 @@ impl FleetExecutor {
     }
 
     async fn attempt(&self, plan: &TrialPlan<'_>) -> Result<RoundOutcome, TrialError> {
-        let fatal = |e: anyhow::Error| TrialError::Transport { message: format!("{e:#}") };
+        let fatal = |e: FleetError| TrialError::Transport { message: format!("{e}") };
         self.drain();
         let start = trial_start(plan);
         let mut round = TrialRound::new(start.clone(), trial_tables(plan));
@@ -163,7 +167,7 @@ impl FleetExecutor {
         // 2. Wait for the plant to be alive (it may be starting, or restarting), then go.
         wait_alive(&self.session, &self.keys.plant_alive(), ACK_TIMEOUT)
             .await
-            .map_err(|e| TrialError::Transport { message: format!("the plant: {e:#}") })?;
+            .map_err(|e| TrialError::Transport { message: format!("the plant: {e}") })?;
         put(&self.session, &self.keys.trial(), &start).await.map_err(fatal)?;
         // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node
         // whose liveliness token goes away ends the wait at once.

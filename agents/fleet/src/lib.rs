@@ -13,9 +13,11 @@
 //! - [`supervisor`]: `pliant fleet up` and the launcher `pliant bench --fleet` shares.
 //! - [`fleet_file`]: fleet files (`[[robots]]`), parsed once and validated.
 //! - [`status`]: the learner's status on the bus and `fleet status`'s query of it.
+//! - [`error`]: [`FleetError`], what the library's fallible functions return.
 
 pub mod agent;
 pub mod bus;
+pub mod error;
 pub mod fleet_file;
 pub mod learner;
 pub mod pingpong;
@@ -23,3 +25,5 @@ pub mod plant;
 pub mod rt;
 pub mod status;
 pub mod supervisor;
+
+pub use error::FleetError;

@@ -10,7 +10,7 @@
 //! The pong side is a separate process ([`pong`]); [`ping`] measures from this one.
 
 use crate::bus::{publisher, put, Rejects};
-use anyhow::{Context, Result};
+use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_msgs::{decode, encode, Keys, Motor, Sensor, Table, TrialStart};
 use std::time::{Duration, Instant};
@@ -20,6 +20,12 @@ const RAW_PING: &str = "bench/raw/ping";
 const RAW_PONG: &str = "bench/raw/pong";
 const FLEET: &str = "bench";
 const ROBOT: &str = "pingpong";
+/// How long the pong process has to answer its first payloads.
+const READY: Duration = Duration::from_secs(20);
+/// How long the agent has to answer a reading.
+const AGENT_ANSWER: Duration = Duration::from_secs(5);
+const PUBLISHING_RAW_PING: &str = "publishing on bench/raw/ping";
+const RECEIVING_RAW_PONG: &str = "receiving on bench/raw/pong";
 
 /// p50, p99 and max of round trips, µs.
 #[derive(Debug, Clone, Copy)]
@@ -39,7 +45,7 @@ impl RoundTrips {
 /// A peer on loopback with multicast scouting off.
 pub fn config(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
-    let mut set = |k: &str, v: String| c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config {k}: {e}"));
+    let mut set = |k: &str, v: String| c.insert_json5(k, &v).map_err(FleetError::zenoh(format!("zenoh config {k}")));
     set("mode", "\"peer\"".into())?;
     set("scouting/multicast/enabled", "false".into())?;
     set("listen/endpoints", format!("[\"{}\"]", listen.unwrap_or("tcp/127.0.0.1:0")))?;
@@ -51,17 +57,26 @@ pub fn config(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh::Conf
 
 /// The pong process: echoes raw payloads, and runs joint 0's agent of `e`; never returns.
 pub fn pong(endpoint: &str, e: &Experiment) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(FleetError::io("starting the async runtime"))?;
     runtime.block_on(async {
-        let session = zenoh::open(config(None, Some(endpoint))?).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        let raw_pub = session.declare_publisher(RAW_PONG).express(true).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let session =
+            zenoh::open(config(None, Some(endpoint))?).await.map_err(FleetError::zenoh("opening the zenoh session"))?;
+        let raw_pub = session
+            .declare_publisher(RAW_PONG)
+            .express(true)
+            .await
+            .map_err(FleetError::zenoh(format!("declaring a publisher on {RAW_PONG}")))?;
         let _raw = session
             .declare_subscriber(RAW_PING)
             .callback(move |s| {
                 raw_pub.put(s.payload().clone()).wait().ok();
             })
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(FleetError::zenoh(format!("subscribing to {RAW_PING}")))?;
         let (_never, shutdown) = tokio::sync::watch::channel(false);
         crate::agent::run(session, e, Keys::new(FLEET, ROBOT)?, 0, shutdown).await
     })
@@ -70,22 +85,26 @@ pub fn pong(endpoint: &str, e: &Experiment) -> Result<()> {
 /// Measures `rounds` raw and `rounds` agent round trips against a [`pong`] process connected to
 /// `session`. Returns (raw, agent).
 pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, RoundTrips)> {
-    let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let until_ready = |what: &str, f: &mut dyn FnMut() -> Result<bool>| -> Result<()> {
-        let until = Instant::now() + Duration::from_secs(20);
+        let until = Instant::now() + READY;
         while Instant::now() < until {
             if f()? {
                 return Ok(());
             }
         }
-        anyhow::bail!("the pong process did not answer ({what})")
+        Err(FleetError::Timeout { what: format!("the pong process did not answer ({what})"), after: READY })
     };
     // (1) raw
-    let raw_pub = session.declare_publisher(RAW_PING).express(true).wait().map_err(err)?;
-    let raw_sub = session.declare_subscriber(RAW_PONG).wait().map_err(err)?;
+    let raw_pub = session
+        .declare_publisher(RAW_PING)
+        .express(true)
+        .wait()
+        .map_err(FleetError::zenoh(format!("declaring a publisher on {RAW_PING}")))?;
+    let raw_sub =
+        session.declare_subscriber(RAW_PONG).wait().map_err(FleetError::zenoh(format!("subscribing to {RAW_PONG}")))?;
     let payload = vec![0u8; 64];
     until_ready("raw", &mut || {
-        raw_pub.put(payload.clone()).wait().map_err(err)?;
+        raw_pub.put(payload.clone()).wait().map_err(FleetError::zenoh(PUBLISHING_RAW_PING))?;
         Ok(raw_sub.recv_timeout(Duration::from_millis(100)).ok().flatten().is_some())
     })?;
     std::thread::sleep(Duration::from_millis(200));
@@ -93,17 +112,26 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
     let mut raw = Vec::with_capacity(rounds);
     for _ in 0..rounds {
         let t = Instant::now();
-        raw_pub.put(payload.clone()).wait().map_err(err)?;
-        raw_sub.recv().map_err(err)?;
+        raw_pub.put(payload.clone()).wait().map_err(FleetError::zenoh(PUBLISHING_RAW_PING))?;
+        raw_sub.recv().map_err(FleetError::zenoh(RECEIVING_RAW_PONG))?;
         raw.push(t.elapsed().as_secs_f64() * 1e6);
     }
 
     // (2) the agent's path: a table and a trial of `rounds` ticks, then one reading per tick.
     let keys = Keys::new(FLEET, ROBOT)?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(FleetError::io("starting the async runtime"))?;
     let sensor = runtime.block_on(publisher(session, keys.sensor(0), false))?;
-    let motors = session.declare_subscriber(keys.motor(0)).wait().map_err(err)?;
-    let acks = session.declare_subscriber(keys.ack(0)).wait().map_err(err)?;
+    let motors = session
+        .declare_subscriber(keys.motor(0))
+        .wait()
+        .map_err(FleetError::zenoh(format!("subscribing to {}", keys.motor(0))))?;
+    let acks = session
+        .declare_subscriber(keys.ack(0))
+        .wait()
+        .map_err(FleetError::zenoh(format!("subscribing to {}", keys.ack(0))))?;
     let zeros = vec![0.0; rounds];
     let table =
         Table::new(1, 1e-3, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
@@ -116,11 +144,23 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
     for seq in 0..rounds as u64 {
         let reading = Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 1e-3 * (seq as f64 * 1e-2).sin() };
         let t = Instant::now();
-        sensor.put(encode(&reading)).wait().map_err(err)?;
-        let m = motors.recv_timeout(Duration::from_secs(5)).map_err(err)?.context("the agent did not answer")?;
-        let m: Motor = decode(&m.payload().to_bytes()).context("the agent's command")?;
+        sensor
+            .put(encode(&reading))
+            .wait()
+            .map_err(|source| FleetError::Zenoh { what: format!("publishing on {}", sensor.key_expr()), source })?;
+        let m = motors
+            .recv_timeout(AGENT_ANSWER)
+            .map_err(|source| FleetError::Zenoh { what: format!("receiving on {}", motors.key_expr()), source })?
+            .ok_or_else(|| FleetError::Timeout { what: "the agent did not answer".into(), after: AGENT_ANSWER })?;
+        let m: Motor = decode(&m.payload().to_bytes())
+            .map_err(|source| FleetError::Decode { what: "the agent's command".into(), source })?;
         agent.push(t.elapsed().as_secs_f64() * 1e6);
-        anyhow::ensure!(m.seq == seq, "the agent answered tick {} to tick {seq}", m.seq);
+        if m.seq != seq {
+            return Err(FleetError::Invalid {
+                what: "the agent".into(),
+                why: format!("answered tick {} to tick {seq}", m.seq),
+            });
+        }
     }
     Ok((RoundTrips::of(raw), RoundTrips::of(agent)))
 }

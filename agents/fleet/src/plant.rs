@@ -23,7 +23,7 @@
 //! Both clocks record the period between successive tick starts (p50/p99/max in the log).
 
 use crate::bus::{decode_sample, publisher, put, Rejects};
-use anyhow::Result;
+use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_model::actuator::DeflectionLimiter;
 use pliant_msgs::{encode, Keys, Motor, PlantLog, TrialStart};
@@ -76,7 +76,9 @@ impl Core {
     fn open_tick(&mut self) -> Result<()> {
         let readings = self.plant.open_tick(Instant::now())?;
         for (p, reading) in self.sensors.iter().zip(readings) {
-            p.put(encode(reading)).wait().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", p.key_expr()))?;
+            p.put(encode(reading))
+                .wait()
+                .map_err(|source| FleetError::Zenoh { what: format!("publishing on {}", p.key_expr()), source })?;
         }
         Ok(())
     }
@@ -95,7 +97,9 @@ impl Core {
     fn resend_missing(&self) -> Result<()> {
         for (i, reading) in self.plant.missing_readings() {
             let p = &self.sensors[i];
-            p.put(encode(reading)).wait().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", p.key_expr()))?;
+            p.put(encode(reading))
+                .wait()
+                .map_err(|source| FleetError::Zenoh { what: format!("publishing on {}", p.key_expr()), source })?;
         }
         Ok(())
     }
@@ -126,7 +130,7 @@ impl Shared {
         match core.plant.accept(i, &m) {
             Accept::Complete if core.clock == Clock::Lockstep => {
                 if let Err(err) = core.close_tick() {
-                    core.ended = Some(Err(format!("{err:#}")));
+                    core.ended = Some(Err(format!("{err}")));
                 }
                 if core.ended.is_some() {
                     self.wake.notify_all();
@@ -173,7 +177,11 @@ pub async fn run(
         stop: AtomicBool::new(false),
     });
     let rejects = Arc::new(Rejects::default());
-    let _alive = session.liveliness().declare_token(keys.plant_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.plant_alive())
+        .await
+        .map_err(FleetError::zenoh(format!("declaring the liveliness token {}", keys.plant_alive())))?;
     let (trial_tx, trial_rx) = mpsc::channel::<TrialStart>();
     let _trials = {
         let (shared, rejects) = (shared.clone(), rejects.clone());
@@ -188,21 +196,25 @@ pub async fn run(
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .map_err(FleetError::zenoh(format!("subscribing to {}", keys.trial())))?
     };
     let _motors = {
         let (shared, rejects, keys) = (shared.clone(), rejects.clone(), keys.clone());
+        let all_motors = keys.all_motors();
         session
-            .declare_subscriber(keys.all_motors())
+            .declare_subscriber(all_motors.clone())
             .callback(move |sample| shared.command(&sample, &keys, &rejects))
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .map_err(FleetError::zenoh(format!("subscribing to {all_motors}")))?
     };
     tracing::info!(robot = keys.robot_prefix(), joints = n, ?clock, "plant node up");
     let (log_tx, mut log_rx) = tokio::sync::mpsc::unbounded_channel::<PlantLog>();
     let node = {
         let shared = shared.clone();
-        std::thread::Builder::new().name("plant ticks".into()).spawn(move || serve(&shared, &trial_rx, &log_tx))?
+        std::thread::Builder::new()
+            .name("plant ticks".into())
+            .spawn(move || serve(&shared, &trial_rx, &log_tx))
+            .map_err(FleetError::io("starting the plant's tick thread"))?
     };
     let outcome = loop {
         tokio::select! {
@@ -221,7 +233,7 @@ pub async fn run(
     shared.wake.notify_all();
     match node.join() {
         Ok(r) => r.and(outcome),
-        Err(_) => anyhow::bail!("the plant's tick thread panicked"),
+        Err(_) => Err(FleetError::Panicked { what: "the plant's tick thread".into() }),
     }
 }
 
@@ -267,7 +279,7 @@ fn serve(
         match outcome?.map(|_| ()) {
             Ok(()) => {
                 let sent = match finished {
-                    (_, Some(Err(err))) => anyhow::bail!("trial {trial}: {err}"),
+                    (_, Some(Err(why))) => return Err(FleetError::Trial { trial, why }),
                     (Some(log), _) => logs.send(log).is_ok(),
                     (None, _) => true,
                 };

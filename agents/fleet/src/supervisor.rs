@@ -16,7 +16,7 @@
 //!   and leave its liveliness, then `SIGKILL`; agents stop before their plant, so a planned stop
 //!   is not mistaken for a lost plant. `fleet up` itself stops so on Ctrl-C or `SIGTERM`.
 
-use anyhow::{Context, Result};
+use crate::error::{FleetError, Result};
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -100,9 +100,12 @@ pub const LOCATORS_LINE: &str = "pliant-locators: ";
 /// send this process `SIGTERM` when the supervisor dies, and exits at once if it already has.
 pub fn die_with_supervisor() -> Result<()> {
     let Some(pid) = std::env::var_os(SUPERVISOR_ENV) else { return Ok(()) };
-    let pid: i32 =
-        pid.to_str().and_then(|p| p.parse().ok()).with_context(|| format!("{SUPERVISOR_ENV} is not a pid: {pid:?}"))?;
-    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM).context("PR_SET_PDEATHSIG")?;
+    let pid: i32 = pid
+        .to_str()
+        .and_then(|p| p.parse().ok())
+        .ok_or_else(|| FleetError::Invalid { what: SUPERVISOR_ENV.into(), why: format!("is not a pid: {pid:?}") })?;
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+        .map_err(|source| FleetError::Sys { what: "PR_SET_PDEATHSIG".into(), source })?;
     // The supervisor may have died before the request: then this process is already an orphan.
     if nix::unistd::getppid().as_raw() != pid {
         eprintln!("pliant: the supervisor (pid {pid}) is gone: exiting");
@@ -134,8 +137,10 @@ fn command(exe: &Path, args: &[String]) -> Command {
 impl NodeProcess {
     /// Starts `exe args` (its stdout and stderr are this process's).
     pub fn start(exe: &Path, name: impl Into<String>, args: Vec<String>) -> Result<Self> {
-        let child =
-            command(exe, &args).spawn().with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))?;
+        let child = command(exe, &args).spawn().map_err(|source| FleetError::Io {
+            what: format!("starting {} {}", exe.display(), args.join(" ")),
+            source,
+        })?;
         Ok(Self { name: name.into(), args, exe: exe.to_path_buf(), child, restarts: 0, locators: Vec::new() })
     }
 
@@ -145,20 +150,20 @@ impl NodeProcess {
     pub fn start_reporting(exe: &Path, name: impl Into<String>, mut args: Vec<String>) -> Result<Self> {
         let name = name.into();
         args.push("--report-locators".into());
-        let mut child = command(exe, &args)
-            .stdout(Stdio::piped())
-            .spawn()
-            .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))?;
+        let mut child = command(exe, &args).stdout(Stdio::piped()).spawn().map_err(|source| FleetError::Io {
+            what: format!("starting {} {}", exe.display(), args.join(" ")),
+            source,
+        })?;
         let locators = match child.stdout.take() {
             Some(out) => wait_for_locators(out, &name, &mut child)?,
-            None => anyhow::bail!("{name}: no stdout to read its locators from"),
+            None => return Err(FleetError::NoStdout { node: name }),
         };
         Ok(Self { name, args, exe: exe.to_path_buf(), child, restarts: 0, locators })
     }
 
     /// The exit status, if it has exited.
     pub fn try_wait(&mut self) -> Result<Option<ExitStatus>> {
-        Ok(self.child.try_wait()?)
+        self.child.try_wait().map_err(|source| FleetError::Io { what: format!("waiting for {}", self.name), source })
     }
 
     /// Starts it again with the same arguments, `replace` applied (e.g. a port-0 listen
@@ -174,7 +179,8 @@ impl NodeProcess {
         if self.args.iter().any(|a| a == "--report-locators") {
             c.stdout(Stdio::piped());
         }
-        self.child = c.spawn().with_context(|| format!("restarting {}", self.name))?;
+        self.child =
+            c.spawn().map_err(|source| FleetError::Io { what: format!("restarting {}", self.name), source })?;
         if let Some(out) = self.child.stdout.take() {
             self.locators = wait_for_locators(out, &self.name, &mut self.child)?;
         }
@@ -212,14 +218,14 @@ fn wait_for_locators(out: std::process::ChildStdout, name: &str, child: &mut Chi
     });
     match rx.recv_timeout(READY_TIMEOUT) {
         Ok(locators) if !locators.is_empty() => Ok(locators),
-        Ok(_) => anyhow::bail!("{name} listens on nothing"),
+        Ok(_) => Err(FleetError::NoLocators { node: name.into() }),
         Err(mpsc::RecvTimeoutError::Disconnected) => {
-            let status = child.wait()?;
-            anyhow::bail!("{name} exited ({status}) before reporting its locators")
+            let status = child.wait().map_err(FleetError::io(format!("waiting for {name}")))?;
+            Err(FleetError::NodeExited { node: name.into(), status })
         }
         Err(mpsc::RecvTimeoutError::Timeout) => {
             let _ = child.kill();
-            anyhow::bail!("{name} did not report its locators within {READY_TIMEOUT:?}")
+            Err(FleetError::Timeout { what: format!("{name} did not report its locators"), after: READY_TIMEOUT })
         }
     }
 }
@@ -284,15 +290,18 @@ pub fn endpoints_path(fleet: &str) -> PathBuf {
 /// The endpoints of a running fleet, from [`endpoints_path`].
 pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
     let path = endpoints_path(fleet);
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("no running fleet `{fleet}` found on this machine (reading {})", path.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let text = std::fs::read_to_string(&path).map_err(|source| FleetError::Io {
+        what: format!("no running fleet `{fleet}` found on this machine (reading {})", path.display()),
+        source,
+    })?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })?;
     let endpoints: Vec<String> = v["endpoints"]
         .as_array()
         .map(|a| a.iter().filter_map(|e| e.as_str().map(str::to_string)).collect())
         .unwrap_or_default();
     if endpoints.is_empty() {
-        anyhow::bail!("{}: no endpoints listed", path.display());
+        return Err(FleetError::NoEndpoints { path });
     }
     Ok(endpoints)
 }
@@ -304,12 +313,15 @@ impl EndpointsFile {
     fn write(fleet: &str, endpoints: &[String]) -> Result<Self> {
         let path = endpoints_path(fleet);
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            std::fs::create_dir_all(dir)
+                .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
         }
         let text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
         let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
-        std::fs::write(&tmp, text.to_string()).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&tmp, text.to_string())
+            .map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
+        std::fs::rename(&tmp, &path)
+            .map_err(|source| FleetError::Io { what: format!("writing {}", path.display()), source })?;
         Ok(Self(path))
     }
 }
@@ -325,7 +337,8 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
     let stop = stop_on_signal();
     if plan.transport == Transport::Unix {
         let dir = socket_dir(&plan.fleet);
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::create_dir_all(&dir)
+            .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
     }
     let common = |robot: &RobotPlan, sub: &str| -> Vec<String> {
         vec![
