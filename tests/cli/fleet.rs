@@ -66,38 +66,80 @@ fn lockstep_fleet_reproduces_the_3_joint_chain() {
     fleet_matches_in_process("exp2-3dof.toml", 2);
 }
 
+/// `pliant fleet up ARGS` with its stderr read line by line: `wait_trials(n)` blocks until the
+/// learners have reported `n` learning trials (their `learner: <case> trial <k>: E = ...` lines),
+/// an event rather than a poll; `finish()` waits for the exit and returns the whole output.
+struct FleetUp {
+    child: std::process::Child,
+    lines: std::sync::mpsc::Receiver<String>,
+    reader: std::thread::JoinHandle<String>,
+    trials: usize,
+}
+
+impl FleetUp {
+    fn start(args: &[&str]) -> Self {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+            .args(["fleet", "up"])
+            .args(args)
+            .current_dir(root())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel();
+        let reader = std::thread::spawn(move || {
+            let mut all = String::new();
+            for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+                all.push_str(&line);
+                all.push('\n');
+                let _ = tx.send(line);
+            }
+            all
+        });
+        Self { child, lines, reader, trials: 0 }
+    }
+
+    /// Blocks until `n` learning trials have been reported in all (generous timeout: the whole
+    /// suite runs in parallel on 2 cores); false if the fleet ended or timed out first.
+    fn wait_trials(&mut self, n: usize) -> bool {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        while self.trials < n {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) if line.starts_with("learner: ") && line.contains(" trial ") && line.contains(": E = ") => {
+                    self.trials += 1;
+                }
+                Ok(_) => {}
+                Err(_) => return false,
+            }
+        }
+        true
+    }
+
+    fn finish(self) -> std::process::Output {
+        let out = self.child.wait_with_output().unwrap();
+        let stderr = self.reader.join().unwrap();
+        std::process::Output { status: out.status, stdout: out.stdout, stderr: stderr.into_bytes() }
+    }
+}
+
 /// Starts `pliant fleet up` on `cfg`, kills (SIGKILL) the process whose command line contains
-/// `pattern` once the learner's state folder holds a number of trials in `stored`, and returns
-/// the supervisor's output.
+/// `pattern` once the learners have reported `after` learning trials, and returns the
+/// supervisor's output.
 fn fleet_up_killing(
     cfg: &str,
     fleet: &str,
     out: &std::path::Path,
     pattern: &str,
-    stored: std::ops::Range<usize>,
+    after: usize,
 ) -> std::process::Output {
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["fleet", "up", cfg, "--fleet", fleet, "--out", out.to_str().unwrap()])
-        .current_dir(root())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut state = out.as_os_str().to_owned();
-    state.push(".state");
-    let mut killed = false;
-    // Generous: the whole suite runs in parallel on 2 cores.
-    for _ in 0..2400 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        let n = stored_files(std::path::Path::new(&state), "-trial");
-        if stored.contains(&n) {
-            killed =
-                std::process::Command::new("pkill").args(["-KILL", "-f", pattern]).output().unwrap().status.success();
-            break;
-        }
-    }
+    let mut up = FleetUp::start(&[cfg, "--fleet", fleet, "--out", out.to_str().unwrap()]);
+    assert!(up.wait_trials(after), "the fleet did not get to trial {after}");
+    let killed = std::process::Command::new("pkill").args(["-KILL", "-f", pattern]).output().unwrap().status.success();
     assert!(killed, "`{pattern}` was never found to kill");
-    child.wait_with_output().unwrap()
+    up.finish()
 }
 
 /// Kills the node whose command line is `<which> <cfg> --fleet <fleet> ...` once learning runs,
@@ -110,7 +152,7 @@ fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) -> String {
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let pattern = format!("{which} {cfg} --fleet {fleet} --robot robot0{extra}");
-    let o = fleet_up_killing(&cfg, fleet, &b, &pattern, 1..12);
+    let o = fleet_up_killing(&cfg, fleet, &b, &pattern, 1);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
     assert!(
@@ -144,8 +186,8 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    // Kill the learner once it has stored some trials (any short of the last of 12).
-    let o = fleet_up_killing(&cfg, "resume", &b, &format!("learner {cfg} --fleet resume"), 2..12);
+    // Kill the learner once it has run some trials (2 of the 12).
+    let o = fleet_up_killing(&cfg, "resume", &b, &format!("learner {cfg} --fleet resume"), 2);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
     assert!(err.contains("learner killed") && err.contains("trials replayed"), "{err}");
@@ -203,28 +245,15 @@ fn fleet_status_finds_a_running_fleet_and_lists_its_nodes_and_progress() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = short_config(dir.path(), "exp1.toml", 40);
     let out = dir.path().join("fleet");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["fleet", "up", &cfg, "--fleet", "status-test", "--out", out.to_str().unwrap()])
-        .current_dir(root())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let state = dir.path().join("fleet.state");
-    let mut started = false;
-    for _ in 0..1200 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        if stored_files(&state, "-trial") >= 2 {
-            started = true;
-            break;
-        }
-    }
-    assert!(started, "the fleet did not get to its second trial");
+    let mut up = FleetUp::start(&[&cfg, "--fleet", "status-test", "--out", out.to_str().unwrap()]);
+    assert!(up.wait_trials(2), "the fleet did not get to its second trial");
     // No --connect: the running fleet's endpoints are found on this machine.
     let o = pliant(&["fleet", "status", "--fleet", "status-test"]);
     let text = stdout(&o);
-    let _ = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status();
-    let _ = child.wait();
+    let _ = std::process::Command::new("kill").args(["-INT", &up.child.id().to_string()]).status();
+    let stopped = up.finish();
+    // Ctrl-C stops every node gently: nothing is killed for overstaying its grace period.
+    assert!(!stderr(&stopped).contains("did not stop within"), "{}", stderr(&stopped));
     assert!(o.status.success(), "{text}\n{}", stderr(&o));
     assert!(text.contains("fleet `status-test`: 1 robots, 3 live nodes"), "{text}");
     assert!(text.contains("robot0: live joint 0, learner, plant"), "{text}");
@@ -256,28 +285,14 @@ fn a_killed_fleet_up_leaves_no_orphan() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = short_config(dir.path(), "exp1.toml", 40);
     let out = dir.path().join("fleet");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["fleet", "up", &cfg, "--fleet", "orphans", "--out", out.to_str().unwrap()])
-        .current_dir(root())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let state = dir.path().join("fleet.state");
-    let mut running = false;
-    for _ in 0..1200 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        if stored_files(&state, "-trial") >= 1 {
-            running = true;
-            break;
-        }
-    }
-    assert!(running, "the fleet did not get to its first trial");
+    let mut up = FleetUp::start(&[&cfg, "--fleet", "orphans", "--out", out.to_str().unwrap()]);
+    assert!(up.wait_trials(1), "the fleet did not get to its first trial");
     let nodes = processes_with("--fleet orphans");
     // fleet up itself, the learner, the plant and one agent.
     assert!(nodes.len() >= 4, "{nodes:#?}");
-    child.kill().unwrap();
-    child.wait().unwrap();
+    up.child.kill().unwrap();
+    up.child.wait().unwrap();
+    // (Not `finish`: the output pipes stay open as long as any child lives.)
     std::thread::sleep(std::time::Duration::from_secs(2));
     let left = processes_with("--fleet orphans");
     assert!(left.is_empty(), "left behind 2 s after SIGKILL of fleet up: {left:#?}");
