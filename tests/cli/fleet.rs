@@ -296,4 +296,12 @@ fn a_killed_fleet_up_leaves_no_orphan() {
     std::thread::sleep(std::time::Duration::from_secs(2));
     let left = processes_with("--fleet orphans");
     assert!(left.is_empty(), "left behind 2 s after SIGKILL of fleet up: {left:#?}");
+    // The endpoints file it could not remove is recognised as stale.
+    let o = pliant(&["fleet", "status", "--fleet", "orphans"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("no running fleet `orphans`") && stderr(&o).contains("which is gone"),
+        "{}",
+        stderr(&o)
+    );
 }

@@ -303,6 +303,16 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
     if endpoints.is_empty() {
         return Err(FleetError::NoEndpoints { path });
     }
+    // A `fleet up` killed by SIGKILL could not remove its file: the recorded supervisor is gone.
+    if let Some(pid) = v["pid"].as_u64() {
+        if !Path::new(&format!("/proc/{pid}")).exists() && Path::new("/proc/self").exists() {
+            let _ = std::fs::remove_file(&path);
+            return Err(FleetError::Invalid {
+                what: format!("no running fleet `{fleet}` found on this machine:"),
+                why: format!("{} was left by `fleet up` (pid {pid}), which is gone; removed it", path.display()),
+            });
+        }
+    }
     Ok(endpoints)
 }
 
