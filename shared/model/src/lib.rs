@@ -7,6 +7,7 @@
 //! - [`sensor`]: what the real actuator measures: 12-bit encoder quantisation, velocity by a filtered
 //!   derivative, optional seeded noise.
 //!
+//! - [`delta`]: kinematics of a 3-DoF Delta robot (forward, inverse, Jacobian) from one geometry.
 //! - [`actuator`]: the seam every actuator implements (simulator, hardware driver, test double):
 //!   read encoders, command motor references and stiffness inputs, let a period pass, stop; and
 //!   the deflection limiter that decorates any of them.
@@ -14,6 +15,7 @@
 //! Nothing here depends on an async runtime or a transport; time is always passed in.
 
 pub mod actuator;
+pub mod delta;
 pub mod profile;
 pub mod sensor;
 pub mod spring;
