@@ -4,6 +4,7 @@
 mod cli {
     pub mod bad_input;
     pub mod bench;
+    pub mod delta;
     pub mod experiments;
     pub mod figures;
     pub mod fleet;

@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use pliant_experiment::{load, replay, run, CaseResult, Progress};
 use pliant_report::write_outputs;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Mutex;
 
@@ -55,6 +55,12 @@ enum Command {
         /// One or more experiment configs.
         #[arg(required = true)]
         configs: Vec<PathBuf>,
+    },
+    /// Delta robot kinematics from the shell: `delta fk --q Q0,Q1,Q2` (rad) or `delta ik --p
+    /// X,Y,Z` (m) prints the answer as JSON; frames and signs: `pliant_model::delta`.
+    Delta {
+        #[command(subcommand)]
+        command: DeltaCommand,
     },
     /// Open-loop replay of given motor references r(t) and stiffness inputs d(t): writes t, q, q'.
     ///
@@ -161,6 +167,28 @@ enum Command {
 }
 
 #[derive(Debug, Subcommand)]
+enum DeltaCommand {
+    /// Forward kinematics: the platform centre (m) and the Jacobian dP/dq (m/rad) at joint angles q.
+    Fk {
+        /// A robot file with a `[delta]` table (default: the qbDelta, configs/robots/qbdelta.toml).
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// Joint angles q0,q1,q2, rad (0: upper arm level, positive: elbow down).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, required = true)]
+        q: Vec<f64>,
+    },
+    /// Inverse kinematics: the joint angles (rad, elbow out) placing the platform centre at p.
+    Ik {
+        /// A robot file with a `[delta]` table (default: the qbDelta).
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// Platform centre x,y,z, m (base frame, z up: the platform is at z < 0).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, required = true)]
+        p: Vec<f64>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
 enum FleetCommand {
     /// Start learner, plant and one agent per joint for CONFIG; wait for learning to finish.
     Up {
@@ -232,6 +260,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Delta { command } => delta_command(command),
         Command::Simulate { robot, inputs, out, no_limiter } => {
             let r = replay::load_robot(&robot)?;
             let i = replay::load_inputs(&inputs, r.chain.joints.len())?;
@@ -401,6 +430,45 @@ fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool) -> Result<()>
         );
     }
     println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// A robot file's `[delta]` table (the fields of `pliant_model::delta::DeltaGeometry`).
+fn load_delta(path: Option<&Path>) -> Result<pliant_model::delta::DeltaGeometry> {
+    #[derive(serde::Deserialize)]
+    struct File {
+        delta: pliant_model::delta::DeltaGeometry,
+    }
+    let Some(path) = path else { return Ok(pliant_model::delta::DeltaGeometry::qb_delta()) };
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file: File = toml::from_str(&text).with_context(|| format!("{}: not a Delta robot file", path.display()))?;
+    file.delta.validate().with_context(|| path.display().to_string())?;
+    Ok(file.delta)
+}
+
+fn delta_command(command: DeltaCommand) -> Result<()> {
+    let three = |what: &str, v: &[f64]| -> Result<[f64; 3]> {
+        match v {
+            [a, b, c] => Ok([*a, *b, *c]),
+            _ => anyhow::bail!("--{what} takes 3 comma-separated numbers, got {}", v.len()),
+        }
+    };
+    let json = match command {
+        DeltaCommand::Fk { robot, q } => {
+            let g = load_delta(robot.as_deref())?;
+            let q = three("q", &q)?;
+            let p = g.forward(q)?;
+            let j = g.jacobian(q)?;
+            serde_json::json!({ "q_rad": q, "p_m": p, "jacobian_m_per_rad": j })
+        }
+        DeltaCommand::Ik { robot, p } => {
+            let g = load_delta(robot.as_deref())?;
+            let p = three("p", &p)?;
+            let q = g.inverse(p)?;
+            serde_json::json!({ "p_m": p, "q_rad": q })
+        }
+    };
+    println!("{json}");
     Ok(())
 }
 
