@@ -14,11 +14,10 @@
 
 use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
-use pliant_experiment::runner::{trace_from_logs, trial_start, trial_tables};
+use pliant_experiment::runner::{diverged, trace_from_logs, trial_start, trial_tables};
 use pliant_experiment::{TrialError, TrialExecutor, TrialPlan};
 use pliant_msgs::{JointLog, Keys, LearnerStatus, PlantLog, TableAck};
 use pliant_node::learner::{LogReceipt, RoundOutcome, TrialRound};
-use pliant_sim::SimError;
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -217,14 +216,7 @@ impl TrialExecutor for FleetExecutor {
             let runtime = self.runtime.clone();
             match runtime.block_on(self.attempt(plan))? {
                 RoundOutcome::Done { plant, joints } => return Ok(trace_from_logs(plant, joints)),
-                RoundOutcome::Blowup(b) => {
-                    return Err(TrialError::Diverged(SimError::Diverged {
-                        t_s: b.t_s,
-                        joint: b.joint as usize,
-                        q: b.q_rad,
-                        qd: b.qd_rad_per_s,
-                    }))
-                }
+                RoundOutcome::Blowup(b) => return Err(diverged(&b)),
                 RoundOutcome::Incomplete(why) => {
                     self.incomplete_trials += 1;
                     tracing::warn!(case = plan.case, trial = plan.trial, attempt, %why, "trial incomplete: not learning from it, running it again");

@@ -24,7 +24,7 @@
 //! no sensor model), one row per control tick from the initial state at `t = 0`.
 
 use crate::config::{robot_params, ConfigError, Ctx, RobotSpec, TimingSpec};
-use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
+use pliant_model::actuator::{Actuator, DeflectionLimiter};
 use pliant_model::{SensorConfig, Spring};
 use pliant_sim::{build_plant, ChainParams, Integration, Plant, SimActuator, SimError};
 use serde::Deserialize;
@@ -209,23 +209,13 @@ pub fn replay(robot: &Robot, inputs: &Inputs, limiter: Limiter) -> Result<String
     match limiter {
         Limiter::On => {
             let limits = robot.chain.joints.iter().map(|j| j.spring.max_deflection()).collect();
-            let mut limited = DeflectionLimiter::new(sim, limits).map_err(sim_error)?;
+            let mut limited = DeflectionLimiter::new(sim, limits)?;
             drive(robot, inputs, &mut limited, |a| a.inner().plant())
         }
         Limiter::Off => {
             let mut sim = sim;
             drive(robot, inputs, &mut sim, SimActuator::plant)
         }
-    }
-}
-
-fn sim_error(err: ActuatorError) -> SimError {
-    match err {
-        ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s } => {
-            SimError::Diverged { t_s, joint, q: q_rad, qd: qd_rad_per_s }
-        }
-        ActuatorError::WrongLength { what, expected, got } => SimError::WrongLength { what, expected, got },
-        other => SimError::InvalidParameter { what: other.to_string(), expected: "a working simulated actuator" },
     }
 }
 
@@ -236,7 +226,7 @@ fn drive<A: Actuator>(
     sim: impl Fn(&A) -> &dyn Plant,
 ) -> Result<String, SimError> {
     let n = robot.chain.joints.len();
-    actuator.prepare(&robot.initial_q, 0).map_err(sim_error)?;
+    actuator.prepare(&robot.initial_q, 0)?;
     let mut out = String::from("t_s");
     for i in 0..n {
         out.push_str(&format!(",q_{i}"));
@@ -261,8 +251,8 @@ fn drive<A: Actuator>(
         while row + 1 < inputs.t_s.len() && inputs.t_s[row + 1] <= t + 1e-12 {
             row += 1;
         }
-        actuator.command(&inputs.r[row], &inputs.d[row]).map_err(sim_error)?;
-        actuator.advance().map_err(sim_error)?;
+        actuator.command(&inputs.r[row], &inputs.d[row])?;
+        actuator.advance()?;
         write_row(&mut out, (j + 1) as f64 * robot.period_s, sim(actuator));
     }
     Ok(out)

@@ -20,7 +20,7 @@ mod results;
 
 pub use bench::TrialBench;
 pub use executor::{
-    trace_from_logs, trial_start, trial_tables, InProcess, TrialError, TrialExecutor, TrialKind, TrialPlan,
+    diverged, trace_from_logs, trial_start, trial_tables, InProcess, TrialError, TrialExecutor, TrialKind, TrialPlan,
 };
 pub use impact::hold_last;
 pub use results::{

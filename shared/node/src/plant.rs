@@ -283,7 +283,6 @@ impl<A: Actuator> PlantCore<A> {
         run.open = false;
         run.log.late_commands += run.missing as u64;
         self.actuator.command(&run.r, &run.d)?;
-        let applied = self.actuator.applied_references().map(<[f64]>::to_vec).unwrap_or_else(|| run.r.clone());
         match self.actuator.advance() {
             Ok(()) => {}
             Err(ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s }) => {
@@ -293,7 +292,9 @@ impl<A: Actuator> PlantCore<A> {
             }
             Err(other) => return Err(other.into()),
         }
-        for (log, a) in run.log.r_applied_rad.iter_mut().zip(applied) {
+        // What reached the motors with this command (letting the period pass does not change it).
+        let applied = self.actuator.applied_references().unwrap_or(&run.r);
+        for (log, &a) in run.log.r_applied_rad.iter_mut().zip(applied) {
             log.push(a);
         }
         run.seq += 1;

@@ -64,6 +64,20 @@ fn actuator_error(err: SimError) -> ActuatorError {
     }
 }
 
+/// An actuator error in the simulator's terms (the inverse of the mapping above): a runaway is a
+/// diverged simulation; anything else is reported with its text.
+impl From<ActuatorError> for SimError {
+    fn from(err: ActuatorError) -> Self {
+        match err {
+            ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s } => {
+                SimError::Diverged { t_s, joint, q: q_rad, qd: qd_rad_per_s }
+            }
+            ActuatorError::WrongLength { what, expected, got } => SimError::WrongLength { what, expected, got },
+            other => SimError::InvalidParameter { what: other.to_string(), expected: "a working simulated actuator" },
+        }
+    }
+}
+
 impl Actuator for SimActuator {
     fn dof(&self) -> usize {
         self.encoders.len()

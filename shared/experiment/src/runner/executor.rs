@@ -10,7 +10,7 @@ use pliant_control::law::JointController;
 use pliant_control::TrialLog;
 use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
 use pliant_model::{SampledProfile, VelocityFilter};
-use pliant_msgs::{JointLog, PlantLog, Table, TrialStart};
+use pliant_msgs::{Blowup, JointLog, PlantLog, Table, TrialStart};
 use pliant_node::{lockstep_trial, JointAgent, PlantCore, PlantError, RoundOutcome};
 use pliant_sim::{build_actuator, Integration, SimActuator, SimError};
 
@@ -160,6 +160,11 @@ pub fn trace_from_logs(plant: PlantLog, joints: Vec<JointLog>) -> TrialTrace {
     trace
 }
 
+/// The trial error of a plant log's blow-up: a diverged simulation (the guard rolls back).
+pub fn diverged(b: &Blowup) -> TrialError {
+    TrialError::Diverged(SimError::Diverged { t_s: b.t_s, joint: b.joint as usize, q: b.q_rad, qd: b.qd_rad_per_s })
+}
+
 impl TrialExecutor for InProcess {
     fn run(&mut self, plan: &TrialPlan<'_>) -> Result<TrialTrace, TrialError> {
         self.rig.agent_trial(&trial_start(plan), trial_tables(plan), false).map(|(trace, _)| trace)
@@ -173,16 +178,6 @@ pub(super) struct Rig {
     plant: PlantCore<SimRobot>,
     agents: Vec<JointAgent>,
     sensors: pliant_model::SensorConfig,
-}
-
-fn sim_error(err: ActuatorError) -> SimError {
-    match err {
-        ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s } => {
-            SimError::Diverged { t_s, joint, q: q_rad, qd: qd_rad_per_s }
-        }
-        ActuatorError::WrongLength { what, expected, got } => SimError::WrongLength { what, expected, got },
-        other => SimError::InvalidParameter { what: other.to_string(), expected: "a working simulated actuator" },
-    }
 }
 
 impl Rig {
@@ -208,19 +203,12 @@ impl Rig {
             }
         })
         .map_err(|err| match err {
-            PlantError::Actuator(ActuatorError::Runaway { t_s, joint, q_rad, qd_rad_per_s }) => {
-                TrialError::Diverged(SimError::Diverged { t_s, joint, q: q_rad, qd: qd_rad_per_s })
-            }
+            PlantError::Actuator(runaway @ ActuatorError::Runaway { .. }) => TrialError::Diverged(runaway.into()),
             other => TrialError::Plant(other),
         })?;
         match outcome {
             RoundOutcome::Done { plant, joints } => Ok((trace_from_logs(plant, joints), force)),
-            RoundOutcome::Blowup(b) => Err(TrialError::Diverged(SimError::Diverged {
-                t_s: b.t_s,
-                joint: b.joint as usize,
-                q: b.q_rad,
-                qd: b.qd_rad_per_s,
-            })),
+            RoundOutcome::Blowup(b) => Err(diverged(&b)),
             RoundOutcome::Incomplete(why) => {
                 Err(TrialError::Incomplete { trial: start.trial as usize, attempts: 0, reason: Some(why) })
             }
@@ -248,10 +236,10 @@ pub(super) fn run_trial(
     let dt = rig.robot().inner().plant().period_s();
     let sensors = rig.sensors.clone();
     let robot = rig.robot();
-    robot.prepare(q0, episode).map_err(sim_error)?;
+    robot.prepare(q0, episode)?;
     let mut filters: Vec<VelocityFilter> = (0..n).map(|_| VelocityFilter::new(&sensors, dt)).collect();
     let mut q_read = vec![0.0; n];
-    robot.read_joints(&mut q_read).map_err(sim_error)?;
+    robot.read_joints(&mut q_read)?;
     let mut meas: Vec<(f64, f64)> = filters.iter_mut().zip(&q_read).map(|(f, &q)| (q, f.reset(q))).collect();
     let mut trace = TrialTrace {
         logs: (0..n).map(|_| TrialLog::with_capacity(len)).collect(),
@@ -270,8 +258,8 @@ pub(super) fn run_trial(
             trace.feedforward[i].push(controllers[i].feedforward(j));
             trace.q_true[i].push(truth[i]);
         }
-        robot.command(&r, &dj).map_err(sim_error)?;
-        robot.advance().map_err(sim_error)?;
+        robot.command(&r, &dj)?;
+        robot.advance()?;
         if let Some(applied) = robot.applied_references() {
             // Learn from what reached the actuator, not from a command a safety limit changed.
             for i in 0..n {
@@ -283,7 +271,7 @@ pub(super) fn run_trial(
         if record_truth {
             trace.contact_force_n.push(robot.inner().plant().peak_contact_force_n());
         }
-        robot.read_joints(&mut q_read).map_err(sim_error)?;
+        robot.read_joints(&mut q_read)?;
         for i in 0..n {
             meas[i] = (q_read[i], filters[i].update(q_read[i]));
         }
