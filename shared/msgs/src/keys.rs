@@ -14,6 +14,9 @@
 //! | `pliant/<fleet>/<robot>/joint/<i>/log` | agent i -> learner | [`crate::JointLog`] | per trial |
 //! | `pliant/<fleet>/<robot>/plant/log` | plant -> learner | [`crate::PlantLog`] | per trial |
 //! | `pliant/<fleet>/<robot>/learner/status` | learner -> anyone | [`crate::LearnerStatus`] | per trial |
+//! | `pliant/<fleet>/<robot>/joint/<i>/mode` | queryable of agent i | [`crate::ModeRequest`] -> [`crate::ModeReply`] | on demand |
+//! | `pliant/<fleet>/<robot>/record/control` | anyone -> recorders, a simulated hand | [`crate::RecordControl`] | per take |
+//! | `pliant/<fleet>/<robot>/plant/hand` | simulated plant -> anyone | [`crate::HandSample`] | per free-running tick |
 //! | `pliant/<fleet>/<robot>/{joint/<i>,plant,learner}/alive` | liveliness tokens | - | - |
 
 /// A name that cannot be one key chunk.
@@ -98,6 +101,22 @@ impl Keys {
     }
     pub fn planner_alive(&self) -> String {
         format!("{}/planner/alive", self.prefix)
+    }
+    /// `.../joint/<i>/mode`: agent `i`'s queryable switching it between track, teach and hold.
+    pub fn mode(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/mode", self.prefix)
+    }
+    /// `.../joint/*/mode`: every agent's mode queryable at once.
+    pub fn all_modes(&self) -> String {
+        format!("{}/joint/*/mode", self.prefix)
+    }
+    /// `.../record/control`: start, stop and marks of a kinesthetic take.
+    pub fn record_control(&self) -> String {
+        format!("{}/record/control", self.prefix)
+    }
+    /// `.../plant/hand`: a simulated plant's scripted hand, per free-running tick.
+    pub fn plant_hand(&self) -> String {
+        format!("{}/plant/hand", self.prefix)
     }
     /// `.../joint/*/motor`: every joint's commands (the plant subscribes once).
     pub fn all_motors(&self) -> String {

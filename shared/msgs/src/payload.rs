@@ -1,5 +1,7 @@
 //! The payloads. Units are in the field names; `trial` is 1-based; `seq` counts control ticks
-//! from 0 within a trial.
+//! from 0 within a trial. Trial 0 is the plant's free run between trials (a real-time plant
+//! node with `--free-run`): its `sensor`, `motor` and `state` messages carry `trial` 0 and `seq`
+//! counting the free run's ticks from 0.
 
 use crate::{checksum, Message};
 use serde::{Deserialize, Serialize};
@@ -355,4 +357,122 @@ impl Message for PlanReply {
         }
         check_lengths(self.len, &[("p_m", self.p_m.len())])
     }
+}
+
+/// What a joint agent does with its actuator (`.../joint/<i>/mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentMode {
+    /// Trials run on the learner's tables (24); between trials the last command is held.
+    Track,
+    /// Kinesthetic teaching: softest stiffness input, no feedback, the motor reference follows
+    /// the measured position less the spring deflection that holds the joint's static load, so a
+    /// hand moves the joint with little force and it stays where it is left.
+    Teach,
+    /// Holds the position at the switch, at the stiffness input of the request.
+    Hold,
+}
+
+impl std::fmt::Display for AgentMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Track => "track",
+            Self::Teach => "teach",
+            Self::Hold => "hold",
+        })
+    }
+}
+
+/// Anyone -> agent `i`, as the payload of a query on `.../joint/<i>/mode` (or `.../joint/*/mode`
+/// for every joint at once): switch to `mode`, blending the command from the current one to the
+/// new mode's over `ramp_s` (a smooth step, so the motor command does not jump).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModeRequest {
+    pub mode: AgentMode,
+    /// `hold` only: the stiffness input to hold at, rad (null: the current one).
+    pub d_rad: Option<f64>,
+    /// The blend's duration, s (0 to 60).
+    pub ramp_s: f64,
+}
+impl Message for ModeRequest {
+    const KIND: &'static str = "mode_request";
+    fn check(&self) -> Result<(), String> {
+        if !(self.ramp_s.is_finite() && (0.0..=60.0).contains(&self.ramp_s)) {
+            return Err(format!("ramp_s = {} is outside 0 to 60 s", self.ramp_s));
+        }
+        match (self.mode, self.d_rad) {
+            (AgentMode::Hold, Some(d)) if !d.is_finite() => Err(format!("d_rad = {d} is not finite")),
+            (AgentMode::Track | AgentMode::Teach, Some(_)) => Err("d_rad is for `hold` only".into()),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Agent `i` -> the querier, the reply to a [`ModeRequest`]: the switch taken (`accepted`) or
+/// refused with `reason` (a trial is running, a stiffness input out of range); `mode` is the
+/// agent's mode after the request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModeReply {
+    pub joint: u64,
+    pub mode: AgentMode,
+    pub accepted: bool,
+    pub reason: Option<String>,
+}
+impl Message for ModeReply {
+    const KIND: &'static str = "mode_reply";
+}
+
+/// What a [`RecordControl`] asks of a recorder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordAction {
+    /// Start a take (a recorder waiting for one starts; a simulated hand starts its path).
+    Start,
+    /// End the take.
+    Stop,
+    /// Annotate: from now on the take's segment is `segment`.
+    Mark,
+}
+
+/// Anyone -> recorders (and a simulated plant's hand), on `.../record/control`: start or stop a
+/// take, or mark a segment from now on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordControl {
+    pub action: RecordAction,
+    /// `mark` only: `"stiff"` or `"soft"`.
+    pub segment: Option<String>,
+}
+impl Message for RecordControl {
+    const KIND: &'static str = "record_control";
+    fn check(&self) -> Result<(), String> {
+        match (self.action, self.segment.as_deref()) {
+            (RecordAction::Mark, Some("stiff" | "soft")) => Ok(()),
+            (RecordAction::Mark, other) => Err(format!("a mark needs segment \"stiff\" or \"soft\", got {other:?}")),
+            (_, None) => Ok(()),
+            (_, Some(_)) => Err("segment is for `mark` only".into()),
+        }
+    }
+}
+
+/// Simulated plant -> anyone, on `.../plant/hand`, per free-running tick while its scripted hand
+/// acts: where the hand pulls the end effector and with what force (base frame, m and N).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandSample {
+    /// Free-running tick (`seq` of the trial-0 readings).
+    pub seq: u64,
+    /// Time since the hand started, s.
+    pub t_s: f64,
+    /// The hand's target point, m.
+    pub target_m: [f64; 3],
+    /// The end effector (chain tip or Delta platform), m.
+    pub ee_m: [f64; 3],
+    /// The force the hand applies to the end effector, N.
+    pub force_n: [f64; 3],
+}
+impl Message for HandSample {
+    const KIND: &'static str = "hand";
 }

@@ -18,13 +18,25 @@
 //!   an out-of-order reading, one for another trial, one past the table's end. A first reading
 //!   (`seq` 0) of a trial not started here yet is kept: the announcement comes from the learner and
 //!   the readings from the plant, on different links, so the reading can arrive first.
+//! - Free-running readings (`trial` 0: a real-time plant between trials) go to the mode logic of
+//!   [`crate::teach`]: every one is answered with the mode's command (trial 0, the same `seq`)
+//!   and a state sample; a resent or older `seq` (other than 0, which starts a new free run) is a
+//!   duplicate.
+//! - [`JointAgent::on_mode`]: a [`ModeRequest`]; the [`ModeReply`] says whether it was taken.
+//!   Refused while a trial runs (modes change between trials or while idle), without a
+//!   [`TeachSetup`] for `teach`/`hold`, and for a `hold` input outside `[0, MAX_HOLD_D_RAD]`. An
+//!   agent that is not in `track` sits trials out ([`Warning::NotTracking`]).
 //! - [`JointAgent::on_plant`]: the plant's liveliness. When it goes away during a trial, the
 //!   trial is dropped (its readings will not come) with [`Warning::PlantLost`]; while idle, that
 //!   is a planned stop or a restart between trials and nothing is said.
 
+use crate::teach::{holding_reference, AgentMode, Ramp, TeachSetup, MAX_HOLD_D_RAD};
 use pliant_control::law::online_command;
 use pliant_model::{SensorConfig, VelocityFilter};
-use pliant_msgs::{JointLog, Motor, Sensor, State, Table, TableAck, TrialStart};
+use pliant_msgs::{JointLog, ModeReply, ModeRequest, Motor, Sensor, State, Table, TableAck, TrialStart};
+
+/// The `trial` of the plant's free-running readings and the commands that answer them.
+pub const FREE_RUN_TRIAL: u64 = 0;
 
 /// What one tick of the running trial produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,6 +61,8 @@ pub enum Warning {
     PlantLost { trial: u64 },
     /// A new announcement replaced a trial that had not finished.
     Replaced { running: u64, new: u64 },
+    /// A trial was announced while the agent teaches or holds: it sits the trial out.
+    NotTracking { trial: u64, mode: AgentMode },
 }
 
 impl std::fmt::Display for Warning {
@@ -63,6 +77,9 @@ impl std::fmt::Display for Warning {
             Self::PlantLost { trial } => write!(f, "the plant went away during trial {trial}: dropped it"),
             Self::Replaced { running, new } => {
                 write!(f, "trial {new} announced while {running} ran: dropped {running}")
+            }
+            Self::NotTracking { trial, mode } => {
+                write!(f, "trial {trial} announced in mode `{mode}`: sitting it out (switch to `track` to run trials)")
             }
         }
     }
@@ -90,6 +107,22 @@ pub struct AgentStats {
     pub past_end: u64,
     /// Tables acknowledged.
     pub tables: u64,
+    /// Free-running ticks answered.
+    pub free_ticks: u64,
+    /// Free-running readings not newer than the last one answered (resent, reordered).
+    pub free_stale: u64,
+}
+
+/// Between trials: the mode, the blend into it, and what the free run has seen.
+#[derive(Debug)]
+struct FreeRun {
+    mode: AgentMode,
+    ramp: Option<Ramp>,
+    /// `hold`: the position to hold (None until the next reading) and the input.
+    hold_q: Option<f64>,
+    hold_d: f64,
+    last_seq: Option<u64>,
+    filter: Option<VelocityFilter>,
 }
 
 #[derive(Debug)]
@@ -110,12 +143,122 @@ pub struct JointAgent {
     /// A first reading that overtook its trial's announcement.
     early: Option<Sensor>,
     stats: AgentStats,
+    teach: Option<(TeachSetup, f64)>,
+    free: FreeRun,
+    /// The last command sent `(r, d)`, rad, in a trial or free-running.
+    last_command: Option<(f64, f64)>,
+    /// The last position read.
+    last_q: Option<f64>,
 }
 
 impl JointAgent {
     /// The agent of joint `joint` (0-based) with the velocity filter of `sensors`.
     pub fn new(joint: usize, sensors: SensorConfig) -> Self {
-        Self { joint, sensors, latest: None, running: None, early: None, stats: AgentStats::default() }
+        Self {
+            joint,
+            sensors,
+            latest: None,
+            running: None,
+            early: None,
+            stats: AgentStats::default(),
+            teach: None,
+            free: FreeRun { mode: AgentMode::Track, ramp: None, hold_q: None, hold_d: 0.0, last_seq: None, filter: None },
+            last_command: None,
+            last_q: None,
+        }
+    }
+
+    /// Enables `teach` and `hold` with `setup`; `period_s` is the free run's control period (for
+    /// the velocity filter of the state samples).
+    pub fn with_teach(mut self, setup: TeachSetup, period_s: f64) -> Self {
+        self.teach = Some((setup, period_s));
+        self
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> AgentMode {
+        self.free.mode
+    }
+
+    /// A mode request (see the module docs).
+    pub fn on_mode(&mut self, request: &ModeRequest) -> ModeReply {
+        let refuse = |agent: &Self, reason: String| ModeReply {
+            joint: agent.joint as u64,
+            mode: agent.free.mode,
+            accepted: false,
+            reason: Some(reason),
+        };
+        if let Some(trial) = self.running_trial() {
+            return refuse(self, format!("trial {trial} is running: modes change between trials or while idle"));
+        }
+        if request.mode != AgentMode::Track && self.teach.is_none() {
+            return refuse(self, format!("joint {} has no holding model: `{}` is not available", self.joint, request.mode));
+        }
+        let d_hold = match request.mode {
+            AgentMode::Hold => request.d_rad.or(self.last_command.map(|(_, d)| d)).unwrap_or(0.0),
+            _ => 0.0,
+        };
+        if !(0.0..=MAX_HOLD_D_RAD).contains(&d_hold) {
+            return refuse(self, format!("hold stiffness input d = {d_hold} rad is outside [0, {MAX_HOLD_D_RAD}] rad"));
+        }
+        self.free.mode = request.mode;
+        self.free.ramp = Some(Ramp::new(request.ramp_s));
+        self.free.hold_q = None;
+        self.free.hold_d = d_hold;
+        ModeReply { joint: self.joint as u64, mode: request.mode, accepted: true, reason: None }
+    }
+
+    /// A free-running reading (see the module docs).
+    fn on_free_reading(&mut self, m: Sensor) -> Option<Tick> {
+        if let Some(last) = self.free.last_seq {
+            if m.seq <= last && m.seq != 0 {
+                self.stats.free_stale += 1;
+                return None;
+            }
+        }
+        let new_run = m.seq == 0 || self.free.last_seq.is_none();
+        self.free.last_seq = Some(m.seq);
+        let period = self.teach.map_or(1e-3, |(_, dt)| dt);
+        let filter = self.free.filter.get_or_insert_with(|| VelocityFilter::new(&self.sensors, period));
+        let qd = if new_run { filter.reset(m.q_rad) } else { filter.update(m.q_rad) };
+        let q = m.q_rad;
+        let previous = self.last_command.unwrap_or((q, 0.0));
+        let hold_q = *self.free.hold_q.get_or_insert(q);
+        let target = match (self.free.mode, &self.teach) {
+            (AgentMode::Teach, Some((setup, _))) => (holding_reference(setup, q, setup.teach_d_rad), setup.teach_d_rad),
+            (AgentMode::Hold, Some((setup, _))) => (holding_reference(setup, hold_q, self.free.hold_d), self.free.hold_d),
+            _ => previous,
+        };
+        let (r, d) = match self.free.ramp.as_mut() {
+            Some(ramp) => {
+                let (command, done) = ramp.blend(m.t_s, previous, target);
+                if done {
+                    self.free.ramp = None;
+                }
+                command
+            }
+            None => target,
+        };
+        self.last_command = Some((r, d));
+        self.last_q = Some(q);
+        self.stats.free_ticks += 1;
+        let e = if self.free.mode == AgentMode::Hold { hold_q - q } else { 0.0 };
+        let e_rate = if self.free.mode == AgentMode::Hold { -qd } else { 0.0 };
+        Some(Tick {
+            motor: Motor { trial: FREE_RUN_TRIAL, seq: m.seq, r_rad: r, d_rad: d },
+            state: State {
+                trial: FREE_RUN_TRIAL,
+                seq: m.seq,
+                t_s: m.t_s,
+                q_rad: q,
+                qd_rad_per_s: qd,
+                r_rad: r,
+                d_rad: d,
+                e_rad: e,
+                e_rate_rad_per_s: e_rate,
+            },
+            finished: None,
+        })
     }
 
     pub fn joint(&self) -> usize {
@@ -148,6 +291,10 @@ impl JointAgent {
     /// reading belongs to it, that tick.
     pub fn on_trial(&mut self, start: TrialStart) -> (Vec<Warning>, Option<Tick>) {
         let mut warnings = Vec::new();
+        if self.free.mode != AgentMode::Track {
+            warnings.push(Warning::NotTracking { trial: start.trial, mode: self.free.mode });
+            return (warnings, None);
+        }
         if let Some(running) = self.running.take() {
             if running.start.trial != start.trial || !running.log.q_rad.is_empty() {
                 warnings.push(Warning::Replaced { running: running.start.trial, new: start.trial });
@@ -188,6 +335,9 @@ impl JointAgent {
 
     /// One encoder reading (see the module docs).
     pub fn on_reading(&mut self, m: Sensor) -> Option<Tick> {
+        if m.trial == FREE_RUN_TRIAL {
+            return self.on_free_reading(m);
+        }
         let Some(run) = self.running.as_mut() else {
             self.stats.other_trial += 1;
             if m.seq == 0 {
@@ -237,6 +387,8 @@ impl JointAgent {
         run.log.r_rad.push(r);
         run.log.r_ff_rad.push(t.r_ff_rad[j]);
         self.stats.ticks += 1;
+        self.last_command = Some((r, t.d_rad[j]));
+        self.last_q = Some(m.q_rad);
         let finished =
             if run.log.q_rad.len() == run.start.len as usize { self.running.take().map(|done| done.log) } else { None };
         Some(Tick { motor, state, finished })
@@ -338,7 +490,7 @@ mod tests {
         let s = a.stats();
         assert_eq!((s.ticks, s.duplicate, s.out_of_order), (2, 1, 1));
         // Another trial's readings do nothing either.
-        assert!(a.on_reading(reading(0, 2, 0.0)).is_none());
+        assert!(a.on_reading(reading(5, 2, 0.0)).is_none());
         assert_eq!(a.stats().other_trial, 1);
     }
 
@@ -370,5 +522,94 @@ mod tests {
         // The table survives: the re-run of the trial runs on it.
         a.on_trial(start(1, 3));
         assert!(a.on_reading(reading(1, 0, 0.0)).is_some());
+    }
+
+    fn teaching_agent() -> JointAgent {
+        use crate::teach::{HoldingModel, TeachSetup};
+        let setup = TeachSetup {
+            spring: pliant_model::SpringModel::default(),
+            holding: HoldingModel { c0_nm: 0.0, c_sin_nm: 0.0, c_cos_nm: 0.05, fit_rms_nm: 0.0 },
+            teach_d_rad: 0.0,
+        };
+        agent().with_teach(setup, 0.001)
+    }
+
+    fn free(seq: u64, q: f64) -> Sensor {
+        Sensor { trial: FREE_RUN_TRIAL, seq, t_s: seq as f64 * 0.001, q_rad: q }
+    }
+
+    fn mode(mode: AgentMode, d_rad: Option<f64>, ramp_s: f64) -> ModeRequest {
+        ModeRequest { mode, d_rad, ramp_s }
+    }
+
+    #[test]
+    fn teach_ramps_from_the_last_command_to_the_holding_law_without_a_jump() {
+        let mut a = teaching_agent();
+        // A trial leaves its last command in force.
+        a.on_table(table(1, 1, 0.1));
+        a.on_trial(start(1, 1));
+        let last = a.on_reading(reading(1, 0, 0.0)).unwrap().motor;
+        let reply = a.on_mode(&mode(AgentMode::Teach, None, 0.1));
+        assert!(reply.accepted && reply.mode == AgentMode::Teach, "{reply:?}");
+        let first = a.on_reading(free(0, 0.3)).unwrap();
+        assert_eq!((first.motor.trial, first.motor.r_rad, first.motor.d_rad), (0, last.r_rad, last.d_rad));
+        let mut prev = first.motor;
+        for seq in 1..=100 {
+            let m = a.on_reading(free(seq, 0.3)).unwrap().motor;
+            // A smooth step over 100 ticks moves the command by at most 1.5 x (step / 100) a tick.
+            assert!((m.r_rad - prev.r_rad).abs() < 0.015 * 0.5, "seq {seq}: {} -> {}", prev.r_rad, m.r_rad);
+            prev = m;
+        }
+        // Blended: the holding law at the measured position, softest input.
+        let (setup, _) = a.teach.unwrap();
+        assert_eq!((prev.r_rad, prev.d_rad), (holding_reference(&setup, 0.3, 0.0), 0.0));
+        // It follows the position.
+        let moved = a.on_reading(free(101, 0.5)).unwrap().motor;
+        assert_eq!(moved.r_rad, holding_reference(&setup, 0.5, 0.0));
+        // A resent reading is not answered again.
+        assert!(a.on_reading(free(101, 0.5)).is_none());
+        assert_eq!(a.stats().free_stale, 1);
+    }
+
+    #[test]
+    fn modes_are_refused_during_a_trial_and_trials_wait_for_track() {
+        let mut a = teaching_agent();
+        a.on_table(table(1, 3, 0.0));
+        a.on_trial(start(1, 3));
+        let reply = a.on_mode(&mode(AgentMode::Teach, None, 1.0));
+        assert!(!reply.accepted && reply.mode == AgentMode::Track);
+        assert!(reply.reason.unwrap().contains("trial 1 is running"));
+        a.on_reading(reading(1, 0, 0.0));
+        a.on_reading(reading(1, 1, 0.0));
+        a.on_reading(reading(1, 2, 0.0)).unwrap().finished.unwrap();
+        assert!(a.on_mode(&mode(AgentMode::Hold, Some(0.2), 1.0)).accepted);
+        let (w, _) = a.on_trial(start(2, 3));
+        assert_eq!(w, vec![Warning::NotTracking { trial: 2, mode: AgentMode::Hold }]);
+        assert!(a.on_reading(reading(2, 0, 0.0)).is_none());
+        let out_of_range = a.on_mode(&mode(AgentMode::Hold, Some(1.5), 1.0));
+        assert!(!out_of_range.accepted && out_of_range.reason.unwrap().contains("outside"));
+        // Without a holding model, only track.
+        let mut plain = agent();
+        assert!(!plain.on_mode(&mode(AgentMode::Teach, None, 1.0)).accepted);
+        assert!(plain.on_mode(&mode(AgentMode::Track, None, 1.0)).accepted);
+    }
+
+    #[test]
+    fn hold_keeps_the_position_at_the_switch_and_track_holds_the_last_command() {
+        let mut a = teaching_agent();
+        // Track, nothing commanded yet: the first reading's position at d = 0.
+        let t = a.on_reading(free(0, 0.2)).unwrap();
+        assert_eq!((t.motor.r_rad, t.motor.d_rad), (0.2, 0.0));
+        assert_eq!(a.on_reading(free(1, 0.25)).unwrap().motor.r_rad, 0.2);
+        assert!(a.on_mode(&mode(AgentMode::Hold, Some(0.3), 0.0)).accepted);
+        let (setup, _) = a.teach.unwrap();
+        let held = a.on_reading(free(2, 0.25)).unwrap();
+        assert_eq!((held.motor.r_rad, held.motor.d_rad), (holding_reference(&setup, 0.25, 0.3), 0.3));
+        // Pushed away, it keeps commanding the held position; the state's error says how far.
+        let pushed = a.on_reading(free(3, 0.4)).unwrap();
+        assert_eq!(pushed.motor.r_rad, held.motor.r_rad);
+        assert!((pushed.state.e_rad - (0.25 - 0.4)).abs() < 1e-15);
+        // A new free run (seq 0 again) is answered.
+        assert!(a.on_reading(free(0, 0.4)).is_some());
     }
 }

@@ -10,6 +10,8 @@
 //!   [`Actuator`](pliant_model::Actuator), for both clocks.
 //! - [`learner`]: the learner's sequence for one trial ([`TrialRound`]): acknowledgements, logs,
 //!   completeness.
+//! - [`teach`]: what an agent commands between trials (`track`, `teach`, `hold`) and how it
+//!   blends from one mode to the next.
 //! - [`local`]: the cores wired in one process: a lockstep trial, and one joint driving its own
 //!   actuator.
 
@@ -17,8 +19,10 @@ pub mod agent;
 pub mod learner;
 pub mod local;
 pub mod plant;
+pub mod teach;
 
-pub use agent::{AgentStats, JointAgent, PlantLiveliness, Tick, Warning};
+pub use agent::{AgentStats, FREE_RUN_TRIAL, JointAgent, PlantLiveliness, Tick, Warning};
 pub use learner::{LogReceipt, RoundOutcome, TrialRound};
 pub use local::{lockstep_trial, LocalJoint};
 pub use plant::{percentiles, Accept, Clock, PlantCore, PlantError, Schedule, TickEnd};
+pub use teach::{holding_reference, HoldingModel, TeachSetup};
