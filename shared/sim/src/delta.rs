@@ -241,6 +241,8 @@ pub(crate) struct DeltaPlant {
     peak_forces: Vec<f64>,
     /// Per obstacle, the force at the latest substep (a buffer reused every period), N.
     forces_now: Vec<f64>,
+    /// The force on the platform centre, N (base frame).
+    platform_force: Vector3<f64>,
 }
 
 impl DeltaPlant {
@@ -266,6 +268,7 @@ impl DeltaPlant {
             peak_contact_force: 0.0,
             peak_forces: vec![0.0; p.obstacles.len()],
             forces_now: vec![0.0; p.obstacles.len()],
+            platform_force: Vector3::zeros(),
         }
     }
 
@@ -338,7 +341,10 @@ impl DeltaPlant {
                 },
             )
         };
-        let tau = tau_joint + k.jac.transpose() * f_contact - self.body.bias(q, &k);
+        let mut tau = tau_joint + k.jac.transpose() * f_contact - self.body.bias(q, &k);
+        if self.platform_force != Vector3::zeros() {
+            tau += k.jac.transpose() * self.platform_force;
+        }
         let Some(chol) = m.cholesky() else {
             return Err(SimError::SingularMassMatrix { t_s: self.t });
         };
@@ -425,6 +431,7 @@ impl Plant for DeltaPlant {
         self.contact_force = 0.0;
         self.peak_contact_force = 0.0;
         self.peak_forces.iter_mut().for_each(|f| *f = 0.0);
+        self.platform_force = Vector3::zeros();
         self.check()?;
         self.body.kinematics(&self.q, &self.qd, 0.0).map(|_| ()).map_err(|_| SimError::InvalidParameter {
             what: format!("Delta start pose {q:?} rad"),
@@ -538,6 +545,15 @@ impl Plant for DeltaPlant {
             what: "walls on a Delta robot".into(),
             expected: "its obstacles, given with its parameters (planar walls are for chains)",
         })
+    }
+
+    fn end_effector(&self) -> Result<([f64; 3], [f64; 3]), SimError> {
+        let k = self.body.kinematics(&self.q, &self.qd, self.t)?;
+        Ok((k.p.into(), k.v.into()))
+    }
+
+    fn set_end_effector_force(&mut self, force_n: [f64; 3]) {
+        self.platform_force = Vector3::from(force_n);
     }
 }
 
@@ -740,6 +756,40 @@ mod tests {
             }
         };
         check_pressed(pressed.as_ref());
+    }
+
+    #[test]
+    fn a_force_on_the_platform_enters_through_the_jacobian_and_the_end_effector_is_the_platform() {
+        let spring = SpringModel::Qbmove(QbmoveSpring::default());
+        let p = delta(spring, 0.05, 9.81);
+        let g = p.geometry;
+        let body = DeltaBody::new(&p);
+        let r = [0.3, 0.45, 0.6];
+        let pull = [1.5, -0.5, 2.0];
+        let mut plant = build_plant(&RobotParams::Delta(p.clone()), 1e-3, Integration::default()).unwrap();
+        plant.reset(&r).unwrap();
+        plant.set_end_effector_force(pull);
+        for _ in 0..8000 {
+            plant.step(&r, &[0.0; 3]).unwrap();
+        }
+        let q = [plant.positions()[0], plant.positions()[1], plant.positions()[2]];
+        let j = jacobian_fd(&g, q);
+        let force = [pull[0], pull[1], pull[2] - body.platform_mass * 9.81];
+        for i in 0..3 {
+            let spring_torque = spring.torque(q[i] - r[i], 0.0);
+            let by_hand = body.arm_gravity * q[i].cos() + (0..3).map(|k| j[k][i] * force[k]).sum::<f64>();
+            assert!((spring_torque - by_hand).abs() < 1e-6, "joint {i}: {spring_torque} vs {by_hand}");
+        }
+        let (ee, v) = plant.end_effector().unwrap();
+        assert_eq!(ee, g.forward(q).unwrap());
+        assert!(v.iter().all(|x| x.abs() < 1e-6));
+        // A reset lets go.
+        plant.reset(&r).unwrap();
+        let settled = settle(&p, r, r);
+        for _ in 0..8000 {
+            plant.step(&r, &[0.0; 3]).unwrap();
+        }
+        assert!((plant.positions()[0] - settled.positions()[0]).abs() < 1e-9);
     }
 
     #[test]

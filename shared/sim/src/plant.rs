@@ -55,6 +55,13 @@ pub trait Plant: Send + std::fmt::Debug {
     fn substeps_since_reset(&self) -> u64 {
         0
     }
+    /// The end effector's position (m) and velocity (m/s) in the base frame: a chain's tip (the
+    /// end of its last link, in its plane: `z` = 0), a Delta robot's platform centre.
+    fn end_effector(&self) -> Result<([f64; 3], [f64; 3]), SimError>;
+    /// A force on the end effector, N in the base frame (a chain takes `x`, `y`: its plane),
+    /// held over the coming steps until changed; a reset clears it. What a hand pulling the
+    /// robot, or a load hung on it, applies.
+    fn set_end_effector_force(&mut self, force_n: [f64; 3]);
 }
 
 /// How a control period is split into RK4 substeps.
@@ -225,6 +232,8 @@ struct ChainPlant<const N: usize> {
     walls: Vec<Wall>,
     contact_force: f64,
     peak_contact_force: f64,
+    /// The force on the tip, N (its plane's x, y).
+    tip_force: [f64; 2],
 }
 
 impl<const N: usize> ChainPlant<N> {
@@ -245,7 +254,13 @@ impl<const N: usize> ChainPlant<N> {
             walls: Vec::new(),
             contact_force: 0.0,
             peak_contact_force: 0.0,
+            tip_force: [0.0; 2],
         }
+    }
+
+    /// The tip: the end of the last link.
+    fn tip(&self, k: &Kinematics<N>) -> [f64; 2] {
+        Chain::<N>::point_on_link(k, N - 1, self.chain.links[N - 1].length_m)
     }
 
     /// Substeps for the coming period, from the evaluation at its start (`q''`, rate bounds).
@@ -373,6 +388,14 @@ impl<const N: usize> ChainPlant<N> {
             tau += tc;
             force = f;
         }
+        if self.tip_force != [0.0; 2] {
+            // J^T F: joint j feels (tip - p_j) x F.
+            let (tip, f) = (self.tip(&k), self.tip_force);
+            for j in 0..N {
+                let rel = [tip[0] - k.p[j][0], tip[1] - k.p[j][1]];
+                tau[j] += rel[0] * f[1] - rel[1] * f[0];
+            }
+        }
         let Some(chol) = m.cholesky() else {
             // A non-finite state reaches the mass matrix first: name the joint.
             return Err(self.non_finite(q, qd).unwrap_or(SimError::SingularMassMatrix { t_s: self.t }));
@@ -428,6 +451,7 @@ impl<const N: usize> Plant for ChainPlant<N> {
         self.substeps_taken = 0;
         self.contact_force = 0.0;
         self.peak_contact_force = 0.0;
+        self.tip_force = [0.0; 2];
         self.check()
     }
 
@@ -507,6 +531,22 @@ impl<const N: usize> Plant for ChainPlant<N> {
         self.walls = walls;
         Ok(())
     }
+
+    fn end_effector(&self) -> Result<([f64; 3], [f64; 3]), SimError> {
+        let k = self.chain.kinematics(&self.q);
+        let tip = self.tip(&k);
+        let mut v = [0.0; 3];
+        for j in 0..N {
+            let rel = [tip[0] - k.p[j][0], tip[1] - k.p[j][1]];
+            v[0] -= self.qd[j] * rel[1];
+            v[1] += self.qd[j] * rel[0];
+        }
+        Ok(([tip[0], tip[1], 0.0], v))
+    }
+
+    fn set_end_effector_force(&mut self, force_n: [f64; 3]) {
+        self.tip_force = [force_n[0], force_n[1]];
+    }
 }
 
 #[cfg(test)]
@@ -539,6 +579,32 @@ mod tests {
             gravity_m_per_s2: gravity,
             base_angle_rad: -std::f64::consts::FRAC_PI_2,
         }
+    }
+
+    #[test]
+    fn a_tip_force_bends_the_chain_by_its_lever_arm_and_the_tip_moves_with_the_joints() {
+        // One link hanging down (no gravity), linear spring: at rest K q = (tip - p_0) x F.
+        let k = 2.0;
+        let p = chain(1, SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: k, max_deflection_rad: 1.0 }), 0.05, 0.0);
+        let mut plant = build_plant(&RobotParams::Chain(p), 1e-3, Integration::default()).unwrap();
+        plant.reset(&[0.0]).unwrap();
+        plant.set_end_effector_force([0.5, 0.0, 9.0]);
+        for _ in 0..20000 {
+            plant.step(&[0.0], &[0.0]).unwrap();
+        }
+        let q = plant.positions()[0];
+        // The link points along -y at q = 0: the tip is (0.09 sin q, -0.09 cos q).
+        let (tip, _) = plant.end_effector().unwrap();
+        assert_relative_eq!(tip[0], 0.09 * q.sin(), epsilon = 1e-12);
+        assert_relative_eq!(tip[1], -0.09 * q.cos(), epsilon = 1e-12);
+        assert_relative_eq!(k * q, tip[0] * 0.0 - tip[1] * 0.5, epsilon = 1e-9);
+        // Velocity: v = q' z x tip.
+        plant.set_end_effector_force([0.0; 3]);
+        plant.step(&[0.0], &[0.0]).unwrap();
+        let (tip, v) = plant.end_effector().unwrap();
+        let w = plant.velocities()[0];
+        assert_relative_eq!(v[0], -w * tip[1], epsilon = 1e-12);
+        assert_relative_eq!(v[1], w * tip[0], epsilon = 1e-12);
     }
 
     /// Kinetic + gravitational + spring energy of a chain at `r = 0` and stiffness input `d`:
