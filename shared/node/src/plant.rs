@@ -10,6 +10,12 @@
 //! last tick, or a runaway (recorded as the log's `blowup`), [`PlantCore::finish`] returns the
 //! [`PlantLog`].
 //!
+//! Between trials a real-time node may run the robot free ([`PlantCore::free_start`]): ticks of
+//! trial 0 ([`PlantCore::free_open`], [`PlantCore::accept`], [`PlantCore::free_close`]) with the
+//! command in force held for a joint whose command is late, no log, until a trial begins. This is
+//! what a robot does between trials anyway (hardware does not stop); agents command it in their
+//! mode (`teach`, `hold`, or the last command in `track`).
+//!
 //! Clocks (the adapter calls the same functions on either): in lockstep a tick closes when
 //! [`Accept::Complete`] says every command is in; in real time it closes at its deadline whatever
 //! came ([`Schedule`] gives the tick starts and counts deadline misses). Time is passed in
@@ -141,18 +147,107 @@ struct Run {
     ended: bool,
 }
 
+/// Between trials: the free run's open tick.
+#[derive(Debug)]
+struct FreeRun {
+    seq: u64,
+    dt_s: f64,
+    open: bool,
+    have: Vec<bool>,
+    readings: Vec<Sensor>,
+    /// Ticks closed without a joint's command (that joint kept its previous one).
+    late: u64,
+}
+
 /// The plant node's state (see the module docs).
 #[derive(Debug)]
 pub struct PlantCore<A> {
     actuator: A,
     run: Option<Run>,
+    free: Option<FreeRun>,
+    /// The command in force `(r, d)`, once the actuator has been prepared.
+    held: Option<(Vec<f64>, Vec<f64>)>,
     q_buf: Vec<f64>,
 }
 
 impl<A: Actuator> PlantCore<A> {
     pub fn new(actuator: A) -> Self {
         let n = actuator.dof();
-        Self { actuator, run: None, q_buf: vec![0.0; n] }
+        Self { actuator, run: None, free: None, held: None, q_buf: vec![0.0; n] }
+    }
+
+    /// Starts a free run (see the module docs): ticks of trial 0 at period `dt_s` from the
+    /// command in force, or, on an actuator never prepared, at rest at `q0_rad` with `r = q0`,
+    /// `d = 0`. Ends a running trial's run (call between trials).
+    pub fn free_start(&mut self, q0_rad: &[f64], dt_s: f64) -> Result<(), PlantError> {
+        let n = self.dof();
+        if self.held.is_none() {
+            if q0_rad.len() != n {
+                return Err(PlantError::WrongJoints { trial: 0, got: q0_rad.len(), expected: n });
+            }
+            self.actuator.prepare(q0_rad, 0)?;
+            self.held = Some((q0_rad.to_vec(), vec![0.0; n]));
+        }
+        self.run = None;
+        self.free = Some(FreeRun {
+            seq: 0,
+            dt_s,
+            open: false,
+            have: vec![false; n],
+            readings: Vec::with_capacity(n),
+            late: 0,
+        });
+        Ok(())
+    }
+
+    /// Whether a free run is on.
+    pub fn free_running(&self) -> bool {
+        self.free.is_some()
+    }
+
+    /// The free run's next (or open) tick.
+    pub fn free_seq(&self) -> Option<u64> {
+        self.free.as_ref().map(|f| f.seq)
+    }
+
+    /// Free-run ticks closed without some joint's command so far.
+    pub fn free_late(&self) -> u64 {
+        self.free.as_ref().map_or(0, |f| f.late)
+    }
+
+    /// Reads every encoder for the free run's next tick; the readings (trial 0) to publish.
+    pub fn free_open(&mut self) -> Result<&[Sensor], PlantError> {
+        let Some(free) = self.free.as_mut() else { return Ok(&[]) };
+        self.actuator.read_joints(&mut self.q_buf)?;
+        let t_s = free.seq as f64 * free.dt_s;
+        free.readings.clear();
+        for &q in &self.q_buf {
+            free.readings.push(Sensor { trial: 0, seq: free.seq, t_s, q_rad: q });
+        }
+        free.have.fill(false);
+        free.open = true;
+        Ok(&free.readings)
+    }
+
+    /// Closes the free run's open tick: the commands taken (a joint without one keeps its
+    /// previous), one period. A runaway ends the free run with the error.
+    pub fn free_close(&mut self) -> Result<(), PlantError> {
+        let (Some(free), Some((r, d))) = (self.free.as_mut(), self.held.as_ref()) else { return Ok(()) };
+        free.open = false;
+        if free.have.iter().any(|h| !h) {
+            free.late += 1;
+        }
+        free.seq += 1;
+        let outcome = self.actuator.command(r, d).and_then(|()| self.actuator.advance());
+        if outcome.is_err() {
+            self.free = None;
+        }
+        Ok(outcome?)
+    }
+
+    /// Ends the free run.
+    pub fn free_stop(&mut self) {
+        self.free = None;
     }
 
     pub fn dof(&self) -> usize {
@@ -196,6 +291,8 @@ impl<A: Actuator> PlantCore<A> {
             return Err(PlantError::WrongJoints { trial: start.trial, got: start.q0_rad.len(), expected: n });
         }
         self.run = None;
+        self.free = None;
+        self.held = Some((start.q0_rad.clone(), vec![0.0; n]));
         let len = start.len as usize;
         self.actuator.prepare(&start.q0_rad, start.episode)?;
         self.run = Some(Run {
@@ -251,6 +348,22 @@ impl<A: Actuator> PlantCore<A> {
 
     /// Takes joint `joint`'s command if it is the first for the open tick.
     pub fn accept(&mut self, joint: usize, m: &Motor) -> Accept {
+        if let Some(free) = self.free.as_mut().filter(|f| f.open) {
+            let Some((r, d)) = self.held.as_mut() else { return Accept::NotOpen };
+            if joint >= free.have.len() {
+                return Accept::UnknownJoint;
+            }
+            if m.trial != 0 || m.seq != free.seq {
+                return Accept::OtherTick;
+            }
+            if free.have[joint] {
+                return Accept::Duplicate;
+            }
+            r[joint] = m.r_rad;
+            d[joint] = m.d_rad;
+            free.have[joint] = true;
+            return if free.have.iter().all(|h| *h) { Accept::Complete } else { Accept::Taken };
+        }
         let Some(run) = self.run.as_mut().filter(|r| r.open) else { return Accept::NotOpen };
         if joint >= run.have.len() {
             return Accept::UnknownJoint;
@@ -283,6 +396,10 @@ impl<A: Actuator> PlantCore<A> {
         let Some(run) = self.run.as_mut().filter(|r| !r.ended) else { return Ok(TickEnd::Ended) };
         run.open = false;
         run.log.late_commands += run.missing as u64;
+        if let Some((r, d)) = self.held.as_mut() {
+            r.copy_from_slice(&run.r);
+            d.copy_from_slice(&run.d);
+        }
         self.actuator.command(&run.r, &run.d)?;
         match self.actuator.advance() {
             Ok(()) => {}
@@ -461,5 +578,40 @@ mod tests {
         assert_eq!(p.abandon(), Some(7));
         assert_eq!(p.actuator().stops, 1);
         assert!(p.open_tick(Instant::now()).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_free_run_holds_the_last_command_takes_trial_0_commands_and_ends_at_a_trial() {
+        let mut p = PlantCore::new(script(8));
+        // Never prepared: the free run starts at rest at q0 with r = q0, d = 0.
+        p.free_start(&[0.1, 0.2], 0.001).unwrap();
+        assert_eq!(p.actuator().prepared, vec![(vec![0.1, 0.2], 0)]);
+        let readings = p.free_open().unwrap().to_vec();
+        assert_eq!((readings[0].trial, readings[0].seq), (0, 0));
+        assert_eq!(p.accept(0, &Motor { trial: 0, seq: 0, r_rad: 0.5, d_rad: 0.0 }), Accept::Taken);
+        assert_eq!(p.accept(0, &Motor { trial: 0, seq: 0, r_rad: 0.9, d_rad: 0.0 }), Accept::Duplicate);
+        assert_eq!(p.accept(1, &motor(0, 0.9)), Accept::OtherTick);
+        p.free_close().unwrap();
+        // Joint 1 sent nothing: it kept r = q0.
+        assert_eq!(p.actuator().commands[0], (vec![0.5, 0.2], vec![0.0, 0.0]));
+        assert_eq!((p.free_late(), p.free_seq()), (1, Some(1)));
+        p.free_open().unwrap();
+        assert_eq!(p.accept(1, &Motor { trial: 0, seq: 1, r_rad: 0.3, d_rad: 0.1 }), Accept::Taken);
+        assert_eq!(p.accept(0, &Motor { trial: 0, seq: 1, r_rad: 0.4, d_rad: 0.1 }), Accept::Complete);
+        p.free_close().unwrap();
+        assert_eq!(p.actuator().commands[1], (vec![0.4, 0.3], vec![0.1, 0.1]));
+        // A trial ends the free run; after it, a new free run holds the trial's last command.
+        p.begin(start(1)).unwrap();
+        assert!(!p.free_running());
+        p.open_tick(Instant::now()).unwrap();
+        p.accept(0, &motor(0, 0.7));
+        p.accept(1, &motor(0, 0.8));
+        p.close_tick().unwrap();
+        p.finish(None).unwrap();
+        p.free_start(&[0.0, 0.0], 0.001).unwrap();
+        assert_eq!(p.actuator().prepared.len(), 2);
+        p.free_open().unwrap();
+        p.free_close().unwrap();
+        assert_eq!(p.actuator().commands.last().unwrap(), &(vec![0.7, 0.8], vec![0.3, 0.3]));
     }
 }
