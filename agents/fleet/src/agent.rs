@@ -6,7 +6,10 @@
 //! call [`JointAgent::on_reading`], publish the command (express) and the state (only when anyone
 //! subscribes to it). No executor hop lies between a reading and its command. Tables (each
 //! acknowledged on `joint/<i>/ack`), trial announcements, the plant's liveliness and log uploads
-//! go through the async loop.
+//! go through the async loop, and so do mode requests: a queryable on `joint/<i>/mode` takes a
+//! [`ModeRequest`] and answers the [`ModeReply`] (a malformed request is counted and answered with
+//! an error reply saying why). The agent's load model for `teach` and `hold` is fitted at start-up
+//! from the robot file ([`pliant_experiment::teach`]).
 //!
 //! The actuator is chosen with [`ActuatorChoice`]: today the plant node over zenoh; a device
 //! driver on the agent's own node drives the same core through [`pliant_node::LocalJoint`].
@@ -14,7 +17,7 @@
 use crate::bus::{decode_sample, publisher, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
-use pliant_msgs::{encode, JointLog, Keys, Sensor, Table, TrialStart};
+use pliant_msgs::{decode, encode, JointLog, Keys, ModeRequest, Sensor, Table, TrialStart};
 use pliant_node::agent::{JointAgent, PlantLiveliness, Tick, Warning};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -94,8 +97,15 @@ pub async fn run(
             .await
             .map_err(FleetError::zenoh(format!("declaring a matching listener on {}", keys.state(joint))))?
     };
+    let holding = pliant_experiment::teach::holding_models(e)?;
+    let setup = pliant_experiment::teach::teach_setup(e, joint, holding[joint]);
+    tracing::debug!(joint, model = ?setup.holding, "load model for teach and hold");
+    let modes = session
+        .declare_queryable(keys.mode(joint))
+        .await
+        .map_err(FleetError::zenoh(format!("declaring the mode queryable on {}", keys.mode(joint))))?;
     let state = Arc::new(Mutex::new(Node {
-        agent: JointAgent::new(joint, e.sensors.clone()),
+        agent: JointAgent::new(joint, e.sensors.clone()).with_teach(setup, e.grid.dt_s),
         motor: publisher(&session, keys.motor(joint), false).await?,
         state: state_publisher,
         state_wanted,
@@ -158,6 +168,32 @@ pub async fn run(
                 } else {
                     lock().agent.on_plant(PlantLiveliness::Up);
                     tracing::info!(joint, "plant is up");
+                }
+            }
+            q = modes.recv_async() => {
+                let Ok(query) = q else { break Ok(()) };
+                let request = query.payload().map(|p| decode::<ModeRequest>(&p.to_bytes()));
+                let sent = match request {
+                    Some(Ok(request)) => {
+                        let reply = lock().agent.on_mode(&request);
+                        match &reply.reason {
+                            None => tracing::info!(joint, mode = %reply.mode, ramp_s = request.ramp_s, "mode switched"),
+                            Some(why) => tracing::warn!(joint, wanted = %request.mode, "mode change refused: {why}"),
+                        }
+                        query.reply(keys.mode(joint), encode(&reply)).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).await
+                    }
+                    other => {
+                        rejects.add_one();
+                        let why = match other {
+                            Some(Err(e)) => e.to_string(),
+                            _ => "a mode query carries a `mode_request` payload".into(),
+                        };
+                        tracing::warn!(joint, %why, total = rejects.count(), "rejected a mode query");
+                        query.reply_err(why.into_bytes()).encoding(zenoh::bytes::Encoding::TEXT_PLAIN).await
+                    }
+                };
+                if let Err(err) = sent {
+                    tracing::warn!(joint, %err, "could not answer a mode query");
                 }
             }
             Some(log) = done_rx.recv() => {

@@ -21,12 +21,24 @@
 //!   lateness is recorded.
 //!
 //! Both clocks record the period between successive tick starts (p50/p99/max in the log).
+//!
+//! Free run ([`FreeRun`], real time only): between trials the tick thread keeps the robot
+//! running on the wall clock, publishing trial-0 readings and taking trial-0 commands (agents
+//! answer in their mode: `teach`, `hold`, or `track`'s last command); a joint whose command is
+//! late keeps its previous one. The first free run after start-up puts the robot at rest at the
+//! config's start pose. A trial announcement ends the free run at the next tick; a runaway (a
+//! hand yanking too hard) is reported and the free run restarts at rest at the start pose.
+//!
+//! A scripted hand ([`pliant_sim::hand`], a simulator's privilege) acts during free runs: it
+//! grabs the end effector when a take starts (a `start` on `.../record/control`) and drags it
+//! along its path; each tick it acts on is published on `.../plant/hand` ([`HandSample`]).
 
 use crate::bus::{decode_sample, publisher, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
-use pliant_model::actuator::DeflectionLimiter;
-use pliant_msgs::{encode, Keys, Motor, PlantLog, TrialStart};
+use pliant_model::actuator::{Actuator, DeflectionLimiter};
+use pliant_msgs::{encode, HandSample, Keys, Motor, PlantLog, RecordAction, RecordControl, TrialStart};
+use pliant_sim::hand::{Hand, HandParams, HandPath};
 use pliant_node::plant::{Accept, PlantCore, Schedule, TickEnd};
 use pliant_sim::{build_actuator, SimActuator};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -57,6 +69,13 @@ pub enum Clock {
     Realtime,
 }
 
+/// Between trials (see the module docs).
+#[derive(Debug, Clone, Default)]
+pub struct FreeRun {
+    /// A scripted hand: its path and parameters.
+    pub hand: Option<(HandPath, HandParams)>,
+}
+
 /// The actuator of the simulated plant node: the simulator behind the deflection limiter.
 type SimRobot = DeflectionLimiter<SimActuator>;
 
@@ -72,6 +91,17 @@ struct Core {
 }
 
 impl Core {
+    /// Opens the free run's next tick: reads the encoders and publishes the readings.
+    fn open_free_tick(&mut self) -> Result<()> {
+        let readings = self.plant.free_open()?;
+        for (p, reading) in self.sensors.iter().zip(readings) {
+            p.put(encode(reading))
+                .wait()
+                .map_err(|source| FleetError::Zenoh { what: format!("publishing on {}", p.key_expr()), source })?;
+        }
+        Ok(())
+    }
+
     /// Opens the current tick: reads the encoders and publishes the readings.
     fn open_tick(&mut self) -> Result<()> {
         let readings = self.plant.open_tick(Instant::now())?;
@@ -115,6 +145,8 @@ struct Shared {
     wake: Condvar,
     announced: AtomicBool,
     stop: AtomicBool,
+    /// A take started: the hand grabs at the next free-running tick.
+    take_started: AtomicBool,
 }
 
 impl Shared {
@@ -162,9 +194,16 @@ pub async fn run(
     e: &Experiment,
     keys: Keys,
     clock: Clock,
+    free_run: Option<FreeRun>,
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let n = e.dof();
+    if free_run.is_some() && clock != Clock::Realtime {
+        return Err(FleetError::Invalid {
+            what: "--free-run".into(),
+            why: "needs the real-time clock (--clock realtime): lockstep time stands still between trials".into(),
+        });
+    }
     let plant = PlantCore::new(build_actuator(&e.robot, e.grid.dt_s, e.integration, &e.sensors)?);
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
@@ -175,6 +214,7 @@ pub async fn run(
         wake: Condvar::new(),
         announced: AtomicBool::new(false),
         stop: AtomicBool::new(false),
+        take_started: AtomicBool::new(false),
     });
     let rejects = Arc::new(Rejects::default());
     let _alive = session
@@ -207,13 +247,36 @@ pub async fn run(
             .await
             .map_err(FleetError::zenoh(format!("subscribing to {all_motors}")))?
     };
-    tracing::info!(robot = keys.robot_prefix(), joints = n, ?clock, "plant node up");
+    let _takes = {
+        let (shared, rejects) = (shared.clone(), rejects.clone());
+        session
+            .declare_subscriber(keys.record_control())
+            .callback(move |sample| {
+                if let Some(c) = decode_sample::<RecordControl>(&sample, &rejects) {
+                    if c.action == RecordAction::Start {
+                        shared.take_started.store(true, Ordering::SeqCst);
+                    }
+                }
+            })
+            .await
+            .map_err(FleetError::zenoh(format!("subscribing to {}", keys.record_control())))?
+    };
+    let free = match free_run {
+        Some(f) => Some(FreeTicks {
+            q0: e.q0(),
+            dt_s: e.grid.dt_s,
+            hand: f.hand,
+            hand_publisher: publisher(&session, keys.plant_hand(), true).await?,
+        }),
+        None => None,
+    };
+    tracing::info!(robot = keys.robot_prefix(), joints = n, ?clock, free_run = free.is_some(), "plant node up");
     let (log_tx, mut log_rx) = tokio::sync::mpsc::unbounded_channel::<PlantLog>();
     let node = {
         let shared = shared.clone();
         std::thread::Builder::new()
             .name("plant ticks".into())
-            .spawn(move || serve(&shared, &trial_rx, &log_tx))
+            .spawn(move || serve(&shared, &trial_rx, &log_tx, free.as_ref()))
             .map_err(FleetError::io("starting the plant's tick thread"))?
     };
     let outcome = loop {
@@ -242,10 +305,19 @@ fn serve(
     shared: &Shared,
     trials: &mpsc::Receiver<TrialStart>,
     logs: &tokio::sync::mpsc::UnboundedSender<PlantLog>,
+    free: Option<&FreeTicks>,
 ) -> Result<()> {
     let n = shared.lock().plant.dof();
     let mut pending: Option<TrialStart> = None;
     while !shared.stop.load(Ordering::SeqCst) {
+        if pending.is_none() {
+            if let Some(free) = free {
+                match free_run(shared, trials, free)? {
+                    Some(start) => pending = Some(start),
+                    None => return Ok(()),
+                }
+            }
+        }
         let start = match pending.take() {
             Some(s) => s,
             None => match trials.recv_timeout(Duration::from_millis(100)) {
@@ -408,4 +480,93 @@ fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<Tr
         }
     }
     Ok(Ok(Some(schedule)))
+}
+
+/// What a free run needs (see the module docs).
+struct FreeTicks {
+    q0: Vec<f64>,
+    dt_s: f64,
+    hand: Option<(HandPath, HandParams)>,
+    hand_publisher: Publisher<'static>,
+}
+
+/// A hand at work: since which free-running tick.
+struct ActiveHand {
+    hand: Hand,
+    since_seq: u64,
+}
+
+/// Real time between trials (see the module docs): runs free until a trial is announced (its
+/// start is returned) or the node stops (`None`).
+fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTicks) -> Result<Option<TrialStart>> {
+    let dt = Duration::from_secs_f64(free.dt_s);
+    shared.lock().plant.free_start(&free.q0, free.dt_s)?;
+    let mut schedule = Schedule::new(Instant::now() + Duration::from_millis(20), dt);
+    let mut hand: Option<ActiveHand> = None;
+    tracing::debug!("free run started");
+    for tick in 0usize.. {
+        let due = schedule.due(tick);
+        let now = Instant::now();
+        if due > now + SPIN {
+            std::thread::sleep(due - now - SPIN);
+        }
+        while Instant::now() < due {
+            std::hint::spin_loop();
+        }
+        schedule.started(tick, Instant::now());
+        if shared.stop.load(Ordering::SeqCst) {
+            return Ok(None);
+        }
+        if shared.announced.load(Ordering::SeqCst) {
+            if let Some(Abort::Announced(start)) = announced(shared, trials) {
+                shared.lock().plant.free_stop();
+                tracing::debug!(ticks = tick, late = schedule.misses(), "free run ended by a trial");
+                return Ok(Some(start));
+            }
+        }
+        let mut core = shared.lock();
+        if let Some((path, params)) = &free.hand {
+            let seq = core.plant.free_seq().unwrap_or(0);
+            if shared.take_started.swap(false, Ordering::SeqCst) {
+                match Hand::new(path.clone(), *params) {
+                    Ok(h) => {
+                        tracing::info!(duration_s = h.duration_s(), "a take started: the hand grabs");
+                        hand = Some(ActiveHand { hand: h, since_seq: seq });
+                    }
+                    Err(err) => tracing::warn!(%err, "the hand cannot act"),
+                }
+            }
+            if let Some(active) = hand.as_mut() {
+                let plant = core.plant.actuator_mut().inner_mut().plant_mut();
+                let t_s = (seq - active.since_seq) as f64 * free.dt_s;
+                let (ee, v) = plant.end_effector().map_err(|e| FleetError::Trial { trial: 0, why: e.to_string() })?;
+                let action = active.hand.act(t_s, ee, v);
+                plant.set_end_effector_force(action.force_n);
+                let sample = HandSample { seq, t_s, target_m: action.target_m, ee_m: ee, force_n: action.force_n };
+                if let Err(err) = free.hand_publisher.put(encode(&sample)).wait() {
+                    tracing::debug!(%err, "could not publish the hand sample");
+                }
+                if action.released {
+                    tracing::info!(t_s, "the hand's path is over: it lets go");
+                    hand = None;
+                }
+            }
+        }
+        core.open_free_tick()?;
+        let cutoff = schedule.cutoff(tick, STEP_MARGIN);
+        loop {
+            let now = Instant::now();
+            if core.plant.free_commands_in() || now >= cutoff || shared.stop.load(Ordering::SeqCst) {
+                break;
+            }
+            core = shared.wake.wait_timeout(core, cutoff - now).unwrap_or_else(PoisonError::into_inner).0;
+        }
+        if let Err(err) = core.plant.free_close() {
+            tracing::warn!(%err, "the free run ran away: restarting it at rest at the start pose");
+            hand = None;
+            core.plant.actuator_mut().prepare(&free.q0, 0).map_err(pliant_node::PlantError::from)?;
+            core.plant.free_start(&free.q0, free.dt_s)?;
+        }
+    }
+    Ok(None)
 }

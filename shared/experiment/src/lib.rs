@@ -23,3 +23,4 @@ pub use runner::{
     TrialBench, TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace,
 };
 pub mod replay;
+pub mod teach;

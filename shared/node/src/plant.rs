@@ -210,6 +210,11 @@ impl<A: Actuator> PlantCore<A> {
         self.free.as_ref().map(|f| f.seq)
     }
 
+    /// Whether every joint's command for the free run's open tick is in.
+    pub fn free_commands_in(&self) -> bool {
+        self.free.as_ref().is_some_and(|f| f.open && f.have.iter().all(|h| *h))
+    }
+
     /// Free-run ticks closed without some joint's command so far.
     pub fn free_late(&self) -> u64 {
         self.free.as_ref().map_or(0, |f| f.late)

@@ -46,6 +46,16 @@ pub enum ReportError {
         message: String,
     },
 
+    /// A kinesthetic take (MCAP) could not be written, or a file read as one is not a usable take
+    /// (not MCAP, cut short, not a Pliant take, too few samples, another robot's).
+    #[error("take `{}`: {message}", path.display())]
+    Take {
+        /// The file being written or read.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+
     /// A figure was given no series at all.
     #[error("figure \"{figure}\" has no series")]
     NoSeries {

@@ -13,7 +13,8 @@
 //!   [`pliant_experiment::TrialExecutor`] that stores every trial and replays
 //!   it on restart);
 //! - [`run_log`]: MCAP run logs (`pliant run --log`: [`RunLog`], the [`Logging`] executor,
-//!   [`read_run_log`]).
+//!   [`read_run_log`]);
+//! - [`take`]: kinesthetic takes in MCAP (`pliant record`: [`take::TakeWriter`], [`take::read_take`]).
 //!
 //! Plots use an embedded DejaVu Sans font, so rendering never depends on the
 //! fonts installed on the machine.
@@ -30,6 +31,7 @@ pub mod plan;
 pub mod plot;
 pub mod run_log;
 pub mod run_output;
+pub mod take;
 
 pub use crate::csv::columns_to_csv;
 pub use checkpoint::Persisting;
