@@ -75,12 +75,18 @@ pub fn router(z: &ZenohArgs) -> Result<()> {
     })
 }
 
-pub fn plant(config: &Path, place: &Placement, z: &ZenohArgs, clock: pliant_fleet::plant::Clock) -> Result<()> {
+pub fn plant(
+    config: &Path,
+    place: &Placement,
+    z: &ZenohArgs,
+    clock: pliant_fleet::plant::Clock,
+    free: Option<pliant_fleet::plant::FreeRun>,
+) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
-        let outcome = pliant_fleet::plant::run(session.clone(), &e, keys, clock, shutdown_on_signal()).await;
+        let outcome = pliant_fleet::plant::run(session.clone(), &e, keys, clock, free, shutdown_on_signal()).await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok(outcome?)
     })

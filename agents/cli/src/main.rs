@@ -3,6 +3,7 @@
 mod bench;
 mod bench_fleet;
 mod fleet_cmd;
+mod record_cmd;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -132,6 +133,68 @@ enum Command {
         /// (default: 50 with --clock realtime, 0 in lockstep). Needs CAP_SYS_NICE or `ulimit -r`.
         #[arg(long, value_parser = clap::value_parser!(u8).range(0..=99))]
         rt_priority: Option<u8>,
+        /// Keep the robot running between trials (real time only): agents' `teach`, `hold` and
+        /// `track` commands drive it (docs/PROTOCOL.md, free run).
+        #[arg(long)]
+        free_run: bool,
+        /// A scripted hand (implies --free-run): a CSV path t_s,x_m,y_m,z_m (base frame) it drags
+        /// the end effector along once a take starts (pliant_sim::hand).
+        #[arg(long)]
+        hand: Option<PathBuf>,
+        /// The hand's spring, N/m.
+        #[arg(long, default_value_t = pliant_sim::HandParams::default().stiffness_n_per_m)]
+        hand_stiffness: f64,
+        /// The hand's damper, N·s/m.
+        #[arg(long, default_value_t = pliant_sim::HandParams::default().damping_n_s_per_m)]
+        hand_damping: f64,
+        /// The standard deviation of the hand's force noise per axis, N.
+        #[arg(long, default_value_t = pliant_sim::HandParams::default().noise_n)]
+        hand_noise: f64,
+        /// The seed of the hand's noise.
+        #[arg(long, default_value_t = pliant_sim::HandParams::default().seed)]
+        hand_seed: u64,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+    },
+    /// Records a kinesthetic take from a running robot (its agents, and a real-time plant node
+    /// with --free-run): switches the agents to teach mode, writes every joint's state and the
+    /// end effector's pose to an MCAP file until Ctrl-C, --seconds or a `stop` on
+    /// `.../record/control`, trims the idle ends, annotates stiff/soft segments, and leaves the
+    /// agents in hold. Prints a JSON summary (samples per joint, missing ones, the hand's force in
+    /// a simulation).
+    ///
+    /// Example: pliant record --config configs/teach.toml --out take.mcap --seconds 30
+    Record(record_cmd::RecordArgs),
+    /// Switches every agent of a robot between `track` (trials), `teach` (soft, moved by hand)
+    /// and `hold` (holds its position at --d); prints each agent's reply (refused while a trial
+    /// runs).
+    Mode {
+        #[arg(value_enum, value_name = "MODE")]
+        target: ModeArg,
+        /// `hold`: the stiffness input to hold at, rad (default: the current one).
+        #[arg(long)]
+        d: Option<f64>,
+        /// Blend time from the current command, s.
+        #[arg(long, default_value_t = 1.0)]
+        ramp_s: f64,
+        /// How many joints the robot has (every one must answer).
+        #[arg(long)]
+        joints: usize,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+    },
+    /// Starts, stops or marks a take on `.../record/control` (what `pliant record --wait-start`
+    /// and a simulated hand listen to).
+    Take {
+        #[arg(value_enum)]
+        action: TakeAction,
+        /// `mark`: the segment from now on.
+        #[arg(long, value_parser = ["stiff", "soft"])]
+        segment: Option<String>,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -218,6 +281,42 @@ enum Command {
         #[arg(long, default_value = "configs")]
         configs: PathBuf,
     },
+}
+
+/// `pliant mode`'s modes.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ModeArg {
+    Track,
+    Teach,
+    Hold,
+}
+
+impl From<ModeArg> for pliant_msgs::AgentMode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::Track => Self::Track,
+            ModeArg::Teach => Self::Teach,
+            ModeArg::Hold => Self::Hold,
+        }
+    }
+}
+
+/// `pliant take`'s actions.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum TakeAction {
+    Start,
+    Stop,
+    Mark,
+}
+
+impl From<TakeAction> for pliant_msgs::RecordAction {
+    fn from(a: TakeAction) -> Self {
+        match a {
+            TakeAction::Start => Self::Start,
+            TakeAction::Stop => Self::Stop,
+            TakeAction::Mark => Self::Mark,
+        }
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -365,12 +464,51 @@ fn dispatch(cli: Cli) -> Result<()> {
             zenoh.mode = "router".into();
             fleet_cmd::router(&zenoh)
         }
-        Command::Plant { config, clock, rt_priority, place, zenoh } => {
+        Command::Plant {
+            config,
+            clock,
+            rt_priority,
+            free_run,
+            hand,
+            hand_stiffness,
+            hand_damping,
+            hand_noise,
+            hand_seed,
+            place,
+            zenoh,
+        } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
+            let hand = match hand {
+                Some(path) => {
+                    let size = std::fs::metadata(&path).with_context(|| format!("the hand path {}", path.display()))?.len();
+                    if size > 1 << 30 {
+                        anyhow::bail!("the hand path {} is {size} bytes: at most 1 GiB", path.display());
+                    }
+                    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+                    let path_m = pliant_sim::HandPath::from_csv(&text)
+                        .with_context(|| format!("the hand path {}", path.display()))?;
+                    let params = pliant_sim::HandParams {
+                        stiffness_n_per_m: hand_stiffness,
+                        damping_n_s_per_m: hand_damping,
+                        noise_n: hand_noise,
+                        seed: hand_seed,
+                        ..pliant_sim::HandParams::default()
+                    };
+                    params.validate().context("the hand's parameters")?;
+                    Some((path_m, params))
+                }
+                None => None,
+            };
+            let free = (free_run || hand.is_some()).then(|| pliant_fleet::plant::FreeRun { hand });
             let default = if clock == pliant_fleet::plant::Clock::Realtime { 50 } else { 0 };
             pliant_fleet::rt::apply(rt_priority.unwrap_or(default), "plant");
-            fleet_cmd::plant(&config, &place, &zenoh, clock)
+            fleet_cmd::plant(&config, &place, &zenoh, clock, free)
         }
+        Command::Record(args) => record_cmd::record(args),
+        Command::Mode { target, d, ramp_s, joints, place, zenoh } => {
+            record_cmd::mode(target.into(), d, ramp_s, joints, &place, &zenoh)
+        }
+        Command::Take { action, segment, place, zenoh } => record_cmd::control(action.into(), segment, &place, &zenoh),
         Command::Agent { config, joint, rt_priority, actuator, place, zenoh } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
             pliant_fleet::rt::apply(rt_priority, "agent");

@@ -23,6 +23,7 @@ pub mod fleet_file;
 pub mod learner;
 pub mod pingpong;
 pub mod planner;
+pub mod record;
 pub mod plant;
 pub mod rt;
 pub mod status;

@@ -7,7 +7,7 @@
 //! joint's fit: its `fit_rms_nm` says by how much the model misses.
 
 use crate::Experiment;
-use pliant_node::teach::{HoldingModel, TeachSetup};
+use pliant_node::teach::{HoldingModel, TeachSetup, FOLLOW_BAND_RAD};
 use pliant_sim::build_model;
 
 /// Half-width of the pose grid around the start pose, rad.
@@ -57,7 +57,8 @@ pub fn holding_models(e: &Experiment) -> Result<Vec<HoldingModel>, pliant_sim::S
     Ok(samples.iter().map(|s| HoldingModel::fit(s).unwrap_or_default()).collect())
 }
 
-/// Joint `joint`'s [`TeachSetup`]: its spring, its load model, and the softest input `d = 0`.
+/// Joint `joint`'s [`TeachSetup`]: its spring, its load model, the softest input `d = 0` and the
+/// default play of the teach anchor.
 pub fn teach_setup(e: &Experiment, joint: usize, holding: HoldingModel) -> TeachSetup {
-    TeachSetup { spring: e.robot.joints()[joint].spring, holding, teach_d_rad: 0.0 }
+    TeachSetup { spring: e.robot.joints()[joint].spring, holding, teach_d_rad: 0.0, follow_band_rad: FOLLOW_BAND_RAD }
 }

@@ -459,7 +459,7 @@ impl Message for RecordControl {
 
 /// Simulated plant -> anyone, on `.../plant/hand`, per free-running tick while its scripted hand
 /// acts: where the hand pulls the end effector and with what force (base frame, m and N).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HandSample {
     /// Free-running tick (`seq` of the trial-0 readings).

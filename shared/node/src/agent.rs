@@ -30,7 +30,7 @@
 //!   trial is dropped (its readings will not come) with [`Warning::PlantLost`]; while idle, that
 //!   is a planned stop or a restart between trials and nothing is said.
 
-use crate::teach::{holding_reference, AgentMode, Ramp, TeachSetup, MAX_HOLD_D_RAD};
+use crate::teach::{follow_with_play, holding_reference, AgentMode, Ramp, TeachSetup, MAX_HOLD_D_RAD};
 use pliant_control::law::online_command;
 use pliant_model::{SensorConfig, VelocityFilter};
 use pliant_msgs::{JointLog, ModeReply, ModeRequest, Motor, Sensor, State, Table, TableAck, TrialStart};
@@ -121,6 +121,8 @@ struct FreeRun {
     /// `hold`: the position to hold (None until the next reading) and the input.
     hold_q: Option<f64>,
     hold_d: f64,
+    /// `teach`: the anchor (None until the next reading).
+    anchor: Option<f64>,
     last_seq: Option<u64>,
     filter: Option<VelocityFilter>,
 }
@@ -162,7 +164,15 @@ impl JointAgent {
             early: None,
             stats: AgentStats::default(),
             teach: None,
-            free: FreeRun { mode: AgentMode::Track, ramp: None, hold_q: None, hold_d: 0.0, last_seq: None, filter: None },
+            free: FreeRun {
+                mode: AgentMode::Track,
+                ramp: None,
+                hold_q: None,
+                hold_d: 0.0,
+                anchor: None,
+                last_seq: None,
+                filter: None,
+            },
             last_command: None,
             last_q: None,
         }
@@ -204,6 +214,7 @@ impl JointAgent {
         self.free.mode = request.mode;
         self.free.ramp = Some(Ramp::new(request.ramp_s));
         self.free.hold_q = None;
+        self.free.anchor = None;
         self.free.hold_d = d_hold;
         ModeReply { joint: self.joint as u64, mode: request.mode, accepted: true, reason: None }
     }
@@ -225,7 +236,11 @@ impl JointAgent {
         let previous = self.last_command.unwrap_or((q, 0.0));
         let hold_q = *self.free.hold_q.get_or_insert(q);
         let target = match (self.free.mode, &self.teach) {
-            (AgentMode::Teach, Some((setup, _))) => (holding_reference(setup, q, setup.teach_d_rad), setup.teach_d_rad),
+            (AgentMode::Teach, Some((setup, _))) => {
+                let anchor = follow_with_play(self.free.anchor.unwrap_or(q), q, setup.follow_band_rad);
+                self.free.anchor = Some(anchor);
+                (holding_reference(setup, anchor, setup.teach_d_rad), setup.teach_d_rad)
+            }
             (AgentMode::Hold, Some((setup, _))) => (holding_reference(setup, hold_q, self.free.hold_d), self.free.hold_d),
             _ => previous,
         };
@@ -530,6 +545,7 @@ mod tests {
             spring: pliant_model::SpringModel::default(),
             holding: HoldingModel { c0_nm: 0.0, c_sin_nm: 0.0, c_cos_nm: 0.05, fit_rms_nm: 0.0 },
             teach_d_rad: 0.0,
+            follow_band_rad: crate::teach::FOLLOW_BAND_RAD,
         };
         agent().with_teach(setup, 0.001)
     }
@@ -563,11 +579,14 @@ mod tests {
         // Blended: the holding law at the measured position, softest input.
         let (setup, _) = a.teach.unwrap();
         assert_eq!((prev.r_rad, prev.d_rad), (holding_reference(&setup, 0.3, 0.0), 0.0));
-        // It follows the position.
-        let moved = a.on_reading(free(101, 0.5)).unwrap().motor;
-        assert_eq!(moved.r_rad, holding_reference(&setup, 0.5, 0.0));
+        // It follows the position with play: within the band the anchor stays...
+        let small = a.on_reading(free(101, 0.32)).unwrap().motor;
+        assert_eq!(small.r_rad, prev.r_rad);
+        // ...beyond, it is dragged along at the band's edge.
+        let moved = a.on_reading(free(102, 0.5)).unwrap().motor;
+        assert_eq!(moved.r_rad, holding_reference(&setup, 0.5 - setup.follow_band_rad, 0.0));
         // A resent reading is not answered again.
-        assert!(a.on_reading(free(101, 0.5)).is_none());
+        assert!(a.on_reading(free(102, 0.5)).is_none());
         assert_eq!(a.stats().free_stale, 1);
     }
 

@@ -11,10 +11,16 @@
 //!
 //! - `track`: between trials the last command is held (before any, the first reading's position at
 //!   `d = 0`, what an unpowered qbmove's motors hold);
-//! - `teach`: `d = d_teach` (the softest input, 0 for a qbmove), no feedback, and `r` follows the
-//!   measured position through the holding law at the model's load `g_hat(q)`: every position is an
-//!   equilibrium up to the model's error, so a hand moves the joint against its inertia and damping
-//!   only, and the joint stays where it is left;
+//! - `teach`: `d = d_teach` (the softest input, 0 for a qbmove), no feedback, and `r` is the
+//!   holding law at an *anchor* `q_a` that follows the measured position with play: `q_a` stays
+//!   put while `|q - q_a| <= band` and is dragged along at `q -+ band` beyond (the play operator of
+//!   hysteresis models), `r = holding_reference(q_a)`. A hand moving the joint drags the anchor,
+//!   against the spring's torque over at most `band` of deflection (`sigma(0, d_teach) band`: 12
+//!   mN·m for a qbmove at `d = 0` and the default 0.015 rad) plus the joint's inertia and friction;
+//!   let go, the joint settles within the band of where it was left, the spring holding whatever
+//!   load the model `g_hat` misses (up to that same torque) instead of letting it drift (a law
+//!   with `q_a = q`, every position an equilibrium, creeps under the smallest model error and ran
+//!   a simulated Delta to the top of its workspace within three minutes);
 //! - `hold`: the holding law at the position measured when the switch began, at the request's `d`.
 //!
 //! A switch blends from the command in force to the new mode's over `ramp_s` with the smooth step
@@ -24,9 +30,9 @@
 use pliant_model::{Spring, SpringModel};
 pub use pliant_msgs::AgentMode;
 
-/// The largest stiffness input `hold` accepts, rad (the co-contraction range of this model's
+/// The largest stiffness input `hold` accepts, rad (the co-contraction range of the
 /// qbmove; a hardware driver will take the device's own from its parameters).
-pub const MAX_HOLD_D_RAD: f64 = 1.0;
+pub const MAX_HOLD_D_RAD: f64 = 0.6;
 
 /// The part of the spring's deflection range the holding law may use: a load the spring cannot
 /// hold within it is held at this fraction of the range (and the joint sags).
@@ -116,6 +122,16 @@ pub struct TeachSetup {
     /// The stiffness input in `teach`, rad (the softest: 0 for a qbmove, whose stiffness grows
     /// with `cosh(a d)`).
     pub teach_d_rad: f64,
+    /// The play of the teach anchor, rad (see the module docs).
+    pub follow_band_rad: f64,
+}
+
+/// The default play of the teach anchor, rad.
+pub const FOLLOW_BAND_RAD: f64 = 0.015;
+
+/// The play operator: `anchor` moved the least so that `|q - anchor| <= band`.
+pub fn follow_with_play(anchor: f64, q_rad: f64, band_rad: f64) -> f64 {
+    anchor.clamp(q_rad - band_rad, q_rad + band_rad)
 }
 
 /// The motor reference that holds the joint at rest at `q_rad` under the load `g_hat(q)` at
@@ -169,7 +185,12 @@ mod tests {
     use pliant_model::QbmoveSpring;
 
     fn setup(holding: HoldingModel) -> TeachSetup {
-        TeachSetup { spring: SpringModel::Qbmove(QbmoveSpring::default()), holding, teach_d_rad: 0.0 }
+        TeachSetup {
+            spring: SpringModel::Qbmove(QbmoveSpring::default()),
+            holding,
+            teach_d_rad: 0.0,
+            follow_band_rad: FOLLOW_BAND_RAD,
+        }
     }
 
     #[test]
@@ -188,6 +209,15 @@ mod tests {
         let heavy = setup(HoldingModel { c0_nm: 50.0, ..HoldingModel::default() });
         let r = holding_reference(&heavy, 0.0, 0.0);
         assert!((r - 0.95 * 0.6).abs() < 1e-12, "{r}");
+    }
+
+    #[test]
+    fn the_anchor_follows_with_play() {
+        let mut a = 0.0;
+        for (q, expected) in [(0.02, 0.0), (0.05, 0.02), (0.04, 0.02), (-0.02, 0.01), (-0.01, 0.01)] {
+            a = follow_with_play(a, q, 0.03);
+            assert!((a - expected).abs() < 1e-15, "q {q}: anchor {a}");
+        }
     }
 
     #[test]

@@ -39,8 +39,11 @@
 //!
 //! # Trimming and segments
 //!
-//! A row is *moving* when any joint's |q'| exceeds `velocity_threshold_rad_per_s` (default
-//! [`TakeSettings::default`]: 0.05 rad/s). The take is trimmed to its first moving row less
+//! A row is *moving* when any joint's mean speed over the last [`MOTION_WINDOW_S`] (0.1 s),
+//! `|q(t) - q(t - 0.1 s)| / 0.1 s` of the measured positions, exceeds
+//! `velocity_threshold_rad_per_s` (default [`TakeSettings::default`]: 0.05 rad/s). Over that
+//! window a 12-bit encoder's one-quantum flicker (1.5 mrad) reads 0.015 rad/s, where the agents'
+//! filtered velocity spikes to some 0.3 rad/s, so a robot left still does not count as moving. The take is trimmed to its first moving row less
 //! `margin_s` and its last moving row plus `margin_s`: rows before are never written, rows after
 //! are held back while the robot is still and dropped at the end (a still stretch longer than
 //! [`MAX_HELD_S`] is written as it goes, and trimmed by the reader). A *pause* is a still stretch
@@ -74,6 +77,38 @@ pub const TRIM_TOPIC: &str = "pliant/take/trim";
 pub const CHUNK_S: f64 = 0.5;
 /// The longest still stretch held back in memory before it is written, s.
 pub const MAX_HELD_S: f64 = 10.0;
+/// The window of the motion test, s (see the module docs).
+pub const MOTION_WINDOW_S: f64 = 0.1;
+
+/// The motion test of the module docs, row by row.
+#[derive(Debug, Clone)]
+struct MotionDetector {
+    threshold: f64,
+    history: VecDeque<(f64, Vec<f64>)>,
+}
+
+impl MotionDetector {
+    fn new(threshold: f64) -> Self {
+        Self { threshold, history: VecDeque::new() }
+    }
+
+    fn moving(&mut self, t_s: f64, q: &[f64]) -> bool {
+        // Keep the newest row at least a window old (the difference's far end) and the newer ones.
+        while self.history.len() >= 2 && t_s - self.history[1].0 >= MOTION_WINDOW_S {
+            self.history.pop_front();
+        }
+        let moving = match self.history.front() {
+            Some((t0, q0)) if t_s > *t0 => {
+                let span = (t_s - t0).max(MOTION_WINDOW_S);
+                q.iter().zip(q0).any(|(a, b)| (a - b).abs() / span > self.threshold)
+            }
+            _ => false,
+        };
+        self.history.push_back((t_s, q.to_vec()));
+        moving
+    }
+}
+
 /// The fewest rows a take must hold (after trimming) to be planned.
 pub const MIN_TAKE_ROWS: usize = 100;
 
@@ -216,11 +251,6 @@ pub struct TakeRow {
     pub hand: Option<HandSample>,
 }
 
-impl TakeRow {
-    fn moving(&self, threshold: f64) -> bool {
-        self.qd_rad_per_s.iter().any(|v| v.abs() > threshold)
-    }
-}
 
 /// A stretch of a take with its label.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -230,29 +260,47 @@ pub struct SegmentSpan {
     pub segment: Segment,
 }
 
-/// The segments of a take (module docs) from its rows' times and whether each moves, within
-/// `[t_start, t_end]`, and its marks `(t_s, label)` in time order.
-pub fn segments(timeline: &[(f64, bool)], marks: &[(f64, Segment)], settings: &TakeSettings) -> Vec<SegmentSpan> {
-    let Some(&(t_first, _)) = timeline.first() else { return Vec::new() };
-    let t_last = timeline[timeline.len() - 1].0;
-    // The pauses: still stretches of at least pause_s between moving rows.
-    let mut cuts = Vec::new();
-    let mut last_moving: Option<f64> = None;
+/// The shortest run of moving rows that counts as motion, s: a shorter one (a hand's tremor, a
+/// joint settling when let go) is still time.
+pub const MIN_MOTION_S: f64 = 0.15;
+
+/// A take's trim window and segments (see the module docs).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Analysis {
+    /// The first motion's start less the margin to the last motion's end plus it, s.
+    pub trim: Option<(f64, f64)>,
+    pub segments: Vec<SegmentSpan>,
+}
+
+/// The runs of moving rows lasting at least [`MIN_MOTION_S`], `(start, end)` in s.
+fn motion_runs(timeline: &[(f64, bool)]) -> Vec<(f64, f64)> {
+    let mut runs = Vec::new();
+    let mut current: Option<(f64, f64)> = None;
     for &(t, moving) in timeline {
-        if moving {
-            if let Some(prev) = last_moving {
-                if t - prev >= settings.pause_s {
-                    // The pause belongs to the segment after it: cut where the motion stopped.
-                    cuts.push(prev);
-                }
-            }
-            last_moving = Some(t);
+        match (moving, current.as_mut()) {
+            (true, Some(run)) => run.1 = t,
+            (true, None) => current = Some((t, t)),
+            (false, Some(_)) => runs.extend(current.take()),
+            (false, None) => {}
         }
     }
-    let mut bounds = vec![t_first];
-    bounds.extend(cuts.iter().copied().filter(|&c| c > t_first && c < t_last));
-    bounds.push(t_last);
-    let mut spans = Vec::new();
+    runs.extend(current);
+    runs.retain(|(a, b)| b - a >= MIN_MOTION_S);
+    runs
+}
+
+/// The trim window and the segments of a take (module docs) from its rows' times and whether
+/// each moves, in time order, and its marks `(t_s, label)` in time order.
+pub fn analyse(timeline: &[(f64, bool)], marks: &[(f64, Segment)], settings: &TakeSettings) -> Analysis {
+    let runs = motion_runs(timeline);
+    let (Some(first), Some(last)) = (runs.first(), runs.last()) else { return Analysis::default() };
+    let trim = (first.0 - settings.margin_s, last.1 + settings.margin_s);
+    // A pause (a gap of at least pause_s between motions) belongs to the segment after it: cut
+    // where the motion before it stopped.
+    let mut bounds = vec![trim.0];
+    bounds.extend(runs.windows(2).filter(|w| w[1].0 - w[0].1 >= settings.pause_s).map(|w| w[0].1));
+    bounds.push(trim.1);
+    let mut segments = Vec::new();
     let mut label = settings.first_segment;
     for w in bounds.windows(2) {
         let segment = if marks.is_empty() {
@@ -262,10 +310,10 @@ pub fn segments(timeline: &[(f64, bool)], marks: &[(f64, Segment)], settings: &T
             let mid = 0.5 * (w[0] + w[1]);
             marks.iter().rev().find(|(t, _)| *t <= mid).map_or(settings.first_segment, |(_, s)| *s)
         };
-        spans.push(SegmentSpan { t_start_s: w[0], t_end_s: w[1], segment });
+        segments.push(SegmentSpan { t_start_s: w[0], t_end_s: w[1], segment });
         label = label.other();
     }
-    spans
+    Analysis { trim: Some(trim), segments }
 }
 
 /// The end effector from the joint positions (base frame, m); `None` where it is not defined.
@@ -306,6 +354,7 @@ pub struct TakeWriter {
     t_origin: Option<f64>,
     /// Still rows not written yet (before the motion: only the margin's worth is kept).
     held: VecDeque<TakeRow>,
+    motion: MotionDetector,
     started: bool,
     /// Written rows: time and whether moving (for the segments at the end).
     timeline: Vec<(f64, bool)>,
@@ -439,6 +488,7 @@ impl TakeWriter {
         .map_err(mcap_err("adding a channel"))?;
         w.write_metadata(&meta.record()).map_err(mcap_err("writing the metadata"))?;
         w.flush().map_err(mcap_err("writing the file's start"))?;
+        let threshold = meta.settings.velocity_threshold_rad_per_s;
         let start_unix_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos().min(u128::from(u64::MAX / 2)) as u64);
@@ -453,6 +503,7 @@ impl TakeWriter {
             start_unix_ns,
             t_origin: None,
             held: VecDeque::new(),
+            motion: MotionDetector::new(threshold),
             started: false,
             timeline: Vec::new(),
             first_moving: None,
@@ -511,9 +562,8 @@ impl TakeWriter {
         written.map_err(|e| self.err(format!("writing a message: {e}")))
     }
 
-    fn write_row(&mut self, row: &TakeRow) -> Result<(), ReportError> {
+    fn write_row(&mut self, row: &TakeRow, moving: bool) -> Result<(), ReportError> {
         let log_time = self.log_time(row.t_s);
-        let moving = row.moving(self.meta.settings.velocity_threshold_rad_per_s);
         for i in 0..self.meta.joints {
             let body = json!({
                 "seq": row.seq, "t_s": row.t_s, "q_rad": row.q_rad[i], "qd_rad_per_s": row.qd_rad_per_s[i],
@@ -550,14 +600,14 @@ impl TakeWriter {
         }
         self.rows_seen += 1;
         let settings = self.meta.settings;
-        if !row.moving(settings.velocity_threshold_rad_per_s) {
+        if !self.motion.moving(row.t_s, &row.q_rad) {
             self.held.push_back(row);
             let newest = self.held.back().map_or(0.0, |r| r.t_s);
             let keep = if self.started { MAX_HELD_S } else { settings.margin_s };
             while self.held.front().is_some_and(|r| newest - r.t_s > keep) {
                 if let Some(old) = self.held.pop_front() {
                     if self.started {
-                        self.write_row(&old)?;
+                        self.write_row(&old, false)?;
                     }
                 }
             }
@@ -565,11 +615,11 @@ impl TakeWriter {
         }
         self.started = true;
         while let Some(old) = self.held.pop_front() {
-            self.write_row(&old)?;
+            self.write_row(&old, false)?;
         }
         self.first_moving.get_or_insert(row.t_s);
         self.last_moving = Some(row.t_s);
-        self.write_row(&row)
+        self.write_row(&row, true)
     }
 
     /// A mark at take time `t_s`: from then on the segment is `segment`.
@@ -586,19 +636,15 @@ impl TakeWriter {
         let trim = self.last_moving.map(|last| last + settings.margin_s);
         while let Some(row) = self.held.pop_front() {
             if self.started && trim.is_some_and(|end| row.t_s <= end) {
-                self.write_row(&row)?;
+                self.write_row(&row, false)?;
             }
         }
-        let window = match (self.first_moving, self.last_moving) {
-            (Some(a), Some(b)) => Some((a - settings.margin_s, b + settings.margin_s)),
-            _ => None,
-        };
-        let inside: Vec<(f64, bool)> = match window {
-            Some((a, b)) => self.timeline.iter().copied().filter(|(t, _)| *t >= a && *t <= b).collect(),
-            None => Vec::new(),
-        };
         self.marks.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let spans = segments(&inside, &self.marks, &settings);
+        let Analysis { trim: window, segments: spans } = analyse(&self.timeline, &self.marks, &settings);
+        let inside = match window {
+            Some((a, b)) => self.timeline.iter().filter(|(t, _)| *t >= a && *t <= b).count(),
+            None => 0,
+        };
         let end_time = self.timeline.last().map_or(0.0, |(t, _)| *t);
         let log_time = self.log_time(end_time);
         for s in &spans {
@@ -606,7 +652,7 @@ impl TakeWriter {
             self.message(self.channels.segment, log_time, &body)?;
         }
         if let Some((a, b)) = window {
-            let body = json!({"t_start_s": a, "t_end_s": b, "rows": inside.len()});
+            let body = json!({"t_start_s": a, "t_end_s": b, "rows": inside});
             self.message(self.channels.trim, log_time, &body)?;
         }
         let partial = self.partial.clone();
@@ -796,19 +842,135 @@ pub fn read_take(path: &Path, recover: bool) -> Result<Take, ReportError> {
     if take.trim.is_none() {
         // Cut short before its end: the same rules over the rows there are.
         let settings = take.meta.settings;
-        let moving: Vec<(f64, bool)> =
-            take.rows.iter().map(|r| (r.t_s, r.moving(settings.velocity_threshold_rad_per_s))).collect();
-        let first = moving.iter().find(|m| m.1).map(|m| m.0);
-        let last = moving.iter().rev().find(|m| m.1).map(|m| m.0);
-        if let (Some(a), Some(b)) = (first, last) {
-            let window = (a - settings.margin_s, b + settings.margin_s);
-            take.trim = Some(window);
-            let inside: Vec<(f64, bool)> = moving.into_iter().filter(|(t, _)| *t >= window.0 && *t <= window.1).collect();
-            marks.sort_by(|a, b| a.0.total_cmp(&b.0));
-            take.segments = segments(&inside, &marks, &settings);
-        }
+        let mut motion = MotionDetector::new(settings.velocity_threshold_rad_per_s);
+        let moving: Vec<(f64, bool)> = take.rows.iter().map(|r| (r.t_s, motion.moving(r.t_s, &r.q_rad))).collect();
+        marks.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let analysis = analyse(&moving, &marks, &settings);
+        take.trim = analysis.trim;
+        take.segments = analysis.segments;
     }
     Ok(take)
+}
+
+/// How many ticks a row may wait for a joint's state before it is given up.
+pub const REORDER_WINDOW: u64 = 200;
+
+/// What [`RowAssembler`] saw.
+#[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize)]
+pub struct AssemblyStats {
+    /// States received per joint (free-running ones, trial 0).
+    pub samples_per_joint: Vec<u64>,
+    /// Per joint, rows given up because its state did not come within [`REORDER_WINDOW`] ticks,
+    /// or came after its row was given up.
+    pub missing_per_joint: Vec<u64>,
+    /// Rows emitted whole.
+    pub rows: u64,
+    /// Free-running ticks between the first row and the last with no row at all (no joint's
+    /// state, or given up).
+    pub ticks_without_row: u64,
+    pub first_seq: Option<u64>,
+    pub last_seq: Option<u64>,
+}
+
+/// Joins every joint's state of one free-running tick into a [`TakeRow`], in `seq` order; a
+/// simulated hand's sample of the same tick joins it.
+#[derive(Debug)]
+pub struct RowAssembler {
+    joints: usize,
+    pending: BTreeMap<u64, (Vec<Option<pliant_msgs::State>>, Option<HandSample>)>,
+    /// Rows at or below this seq are done (emitted or given up).
+    done_through: Option<u64>,
+    stats: AssemblyStats,
+}
+
+impl RowAssembler {
+    pub fn new(joints: usize) -> Self {
+        Self {
+            joints,
+            pending: BTreeMap::new(),
+            done_through: None,
+            stats: AssemblyStats {
+                samples_per_joint: vec![0; joints],
+                missing_per_joint: vec![0; joints],
+                ..AssemblyStats::default()
+            },
+        }
+    }
+
+    pub fn stats(&self) -> &AssemblyStats {
+        &self.stats
+    }
+
+    /// Joint `joint`'s state; returns the rows it completes, in order.
+    pub fn state(&mut self, joint: usize, state: pliant_msgs::State) -> Vec<TakeRow> {
+        if joint >= self.joints || state.trial != 0 {
+            return Vec::new();
+        }
+        self.stats.samples_per_joint[joint] += 1;
+        if self.done_through.is_some_and(|d| state.seq <= d) {
+            self.stats.missing_per_joint[joint] += 1;
+            return Vec::new();
+        }
+        let seq = state.seq;
+        let n = self.joints;
+        self.pending.entry(seq).or_insert_with(|| (vec![None; n], None)).0[joint] = Some(state);
+        self.drain(false)
+    }
+
+    /// A hand sample (joins its tick's row).
+    pub fn hand(&mut self, sample: HandSample) {
+        if self.done_through.is_some_and(|d| sample.seq <= d) {
+            return;
+        }
+        let n = self.joints;
+        self.pending.entry(sample.seq).or_insert_with(|| (vec![None; n], None)).1 = Some(sample);
+    }
+
+    /// The rows still waiting: whole ones emitted, the others given up.
+    pub fn flush(&mut self) -> Vec<TakeRow> {
+        self.drain(true)
+    }
+
+    fn drain(&mut self, all: bool) -> Vec<TakeRow> {
+        let mut out = Vec::new();
+        let newest = self.pending.keys().next_back().copied().unwrap_or(0);
+        while let Some((&seq, (states, _))) = self.pending.iter().next() {
+            let whole = states.iter().all(Option::is_some);
+            if !whole && !all && newest - seq <= REORDER_WINDOW {
+                break;
+            }
+            let Some((states, hand)) = self.pending.remove(&seq) else { break };
+            self.done_through = Some(seq);
+            if !whole {
+                // A hand sample alone (the agents had not answered yet) is no row.
+                if states.iter().any(Option::is_some) {
+                    for (i, s) in states.iter().enumerate() {
+                        if s.is_none() {
+                            self.stats.missing_per_joint[i] += 1;
+                        }
+                    }
+                }
+                continue;
+            }
+            let states: Vec<pliant_msgs::State> = states.into_iter().flatten().collect();
+            if let Some(last) = self.stats.last_seq {
+                self.stats.ticks_without_row += seq.saturating_sub(last + 1);
+            }
+            self.stats.first_seq.get_or_insert(seq);
+            self.stats.last_seq = Some(seq);
+            self.stats.rows += 1;
+            out.push(TakeRow {
+                seq,
+                t_s: states[0].t_s,
+                q_rad: states.iter().map(|s| s.q_rad).collect(),
+                qd_rad_per_s: states.iter().map(|s| s.qd_rad_per_s).collect(),
+                r_rad: states.iter().map(|s| s.r_rad).collect(),
+                d_rad: states.iter().map(|s| s.d_rad).collect(),
+                hand,
+            });
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -828,17 +990,72 @@ mod tests {
         v
     }
 
-    #[test]
-    fn pauses_cut_segments_that_alternate_and_marks_override_them() {
-        let s = TakeSettings::default();
-        let tl = timeline(&[(0.0, 1.0, true), (1.0, 1.2, false), (1.2, 2.0, true), (2.0, 3.0, false), (3.0, 4.0, true)], 0.01);
-        let spans = segments(&tl, &[], &s);
-        // The short still stretch (0.2 s) is no pause; the 1 s one is.
-        assert_eq!(spans.len(), 2, "{spans:?}");
-        assert_eq!((spans[0].segment, spans[1].segment), (Segment::Soft, Segment::Stiff));
-        assert!((spans[0].t_end_s - 1.99).abs() < 1e-9, "{spans:?}");
-        let marked = segments(&tl, &[(0.0, Segment::Stiff), (2.5, Segment::Soft)], &s);
-        assert_eq!((marked[0].segment, marked[1].segment), (Segment::Stiff, Segment::Soft));
-        assert!(segments(&[], &[], &s).is_empty());
+    fn state(seq: u64, q: f64) -> pliant_msgs::State {
+        pliant_msgs::State {
+            trial: 0,
+            seq,
+            t_s: seq as f64 * 1e-3,
+            q_rad: q,
+            qd_rad_per_s: 0.0,
+            r_rad: q,
+            d_rad: 0.0,
+            e_rad: 0.0,
+            e_rate_rad_per_s: 0.0,
+        }
     }
+
+    #[test]
+    fn rows_are_joined_in_order_and_a_missing_state_is_given_up_and_counted() {
+        let mut a = RowAssembler::new(2);
+        assert!(a.state(0, state(1, 0.1)).is_empty());
+        assert!(a.state(0, state(2, 0.2)).is_empty());
+        // Joint 1's state of tick 2 comes first: tick 1 still waits for it.
+        assert!(a.state(1, state(2, 0.2)).is_empty());
+        let rows = a.state(1, state(1, 0.1));
+        assert_eq!(rows.iter().map(|r| r.seq).collect::<Vec<_>>(), vec![1, 2]);
+        // Tick 3 never gets joint 1's: given up once the window has passed.
+        a.state(0, state(3, 0.3));
+        for seq in 4..=(4 + REORDER_WINDOW) {
+            a.state(0, state(seq, 0.0));
+            a.state(1, state(seq, 0.0));
+        }
+        let s = a.stats().clone();
+        assert_eq!(s.missing_per_joint, vec![0, 1]);
+        assert_eq!(s.ticks_without_row, 1);
+        // A late state of a given-up row is counted, not used.
+        a.state(1, state(3, 0.3));
+        assert_eq!(a.stats().missing_per_joint, vec![0, 2]);
+        assert_eq!(a.flush().len(), 0);
+    }
+
+    #[test]
+    fn pauses_cut_segments_that_alternate_blips_do_not_count_and_marks_override() {
+        let s = TakeSettings::default();
+        let tl = timeline(
+            &[
+                (0.0, 0.5, false),
+                (0.5, 1.5, true),
+                (1.5, 1.7, false),
+                (1.7, 2.0, true),
+                (2.0, 2.4, false),
+                // A 50 ms blip inside the pause is no motion.
+                (2.4, 2.45, true),
+                (2.45, 3.0, false),
+                (3.0, 4.0, true),
+                (4.0, 6.0, false),
+            ],
+            0.01,
+        );
+        let a = analyse(&tl, &[], &s);
+        let (t0, t1) = a.trim.unwrap();
+        assert!((t0 - 0.3).abs() < 1e-9 && (t1 - 4.19).abs() < 1e-9, "{a:?}");
+        // The short still stretch (0.2 s) is no pause; the 1 s one is.
+        assert_eq!(a.segments.len(), 2, "{a:?}");
+        assert_eq!((a.segments[0].segment, a.segments[1].segment), (Segment::Soft, Segment::Stiff));
+        assert!((a.segments[0].t_end_s - 1.99).abs() < 1e-9, "{a:?}");
+        let marked = analyse(&tl, &[(0.0, Segment::Stiff), (2.5, Segment::Soft)], &s);
+        assert_eq!((marked.segments[0].segment, marked.segments[1].segment), (Segment::Stiff, Segment::Soft));
+        assert_eq!(analyse(&timeline(&[(0.0, 1.0, false)], 0.01), &[], &s), Analysis::default());
+    }
+
 }

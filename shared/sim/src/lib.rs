@@ -91,6 +91,35 @@ impl RobotParams {
         }
     }
 
+    /// The end effector at joint positions `q` (rad), base frame, m: a chain's tip (its plane's
+    /// x, y; z = 0), a Delta robot's platform centre; `None` where it is not defined (a Delta
+    /// pose whose forearms cannot close, a wrong number of joints).
+    pub fn end_effector_m(&self, q: &[f64]) -> Option<[f64; 3]> {
+        if q.len() != self.dof() {
+            return None;
+        }
+        match self {
+            RobotParams::Chain(c) => {
+                let (mut phi, mut at) = (c.base_angle_rad, [0.0, 0.0, 0.0]);
+                for (link, qi) in c.links.iter().zip(q) {
+                    phi += qi;
+                    at[0] += link.length_m * phi.cos();
+                    at[1] += link.length_m * phi.sin();
+                }
+                Some(at)
+            }
+            RobotParams::Delta(d) => d.geometry.forward([q[0], q[1], q[2]]).ok(),
+        }
+    }
+
+    /// The robot's kind, as configs name it: `chain` or `delta`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            RobotParams::Chain(_) => "chain",
+            RobotParams::Delta(_) => "delta",
+        }
+    }
+
     /// The Delta robot's parameters, if it is one.
     pub fn delta(&self) -> Option<&DeltaParams> {
         match self {

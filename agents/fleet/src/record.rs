@@ -1,0 +1,157 @@
+//! Kinesthetic recording over zenoh: switching a robot's agents between modes (a query on
+//! `.../joint/*/mode` that every agent answers), takes' start, stop and marks on
+//! `.../record/control`, and the feed a recorder writes from: every joint's free-running state
+//! (trial 0) on `.../joint/*/state`, a simulated hand's samples on `.../plant/hand`, and the
+//! control messages, as [`TakeEvent`]s on a channel (the take file itself is
+//! `pliant_report::take`).
+
+use crate::bus::{decode_sample, put, Rejects};
+use crate::error::{FleetError, Result};
+use pliant_msgs::{decode, encode, HandSample, Keys, ModeReply, ModeRequest, RecordControl, State};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::Duration;
+use zenoh::bytes::Encoding;
+use zenoh::query::QueryTarget;
+use zenoh::Session;
+
+/// Asks every agent of `keys`' robot to switch mode; returns the `joints` replies by joint. The
+/// query is repeated (every 200 ms, for the joints that have not answered: a session just opened
+/// learns the agents' queryables a moment later) until every joint answered or `timeout`; then
+/// the joints missing are an error naming them, as is an error reply.
+pub async fn set_modes(
+    session: &Session,
+    keys: &Keys,
+    joints: usize,
+    request: &ModeRequest,
+    timeout: Duration,
+) -> Result<Vec<ModeReply>> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    let mut by_joint: Vec<Option<ModeReply>> = vec![None; joints];
+    loop {
+        let missing: Vec<usize> = (0..joints).filter(|&i| by_joint[i].is_none()).collect();
+        if missing.is_empty() {
+            return Ok(by_joint.into_iter().flatten().collect());
+        }
+        let now = tokio::time::Instant::now();
+        if now >= deadline {
+            return Err(FleetError::Timeout {
+                what: format!("no mode reply from the agents of joints {missing:?} on {}", keys.all_modes()),
+                after: timeout,
+            });
+        }
+        // One query per joint still missing: a joint that answered is not switched twice.
+        for &i in &missing {
+            let key = keys.mode(i);
+            let replies = session
+                .get(key.clone())
+                .payload(encode(request))
+                .encoding(Encoding::APPLICATION_JSON)
+                .target(QueryTarget::All)
+                .timeout((deadline - now).min(Duration::from_secs(2)))
+                .await
+                .map_err(FleetError::zenoh(format!("querying {key}")))?;
+            while let Ok(reply) = replies.recv_async().await {
+                match reply.result() {
+                    Ok(sample) => {
+                        let r = decode::<ModeReply>(&sample.payload().to_bytes()).map_err(|source| {
+                            FleetError::Decode { what: format!("a mode reply on {}", sample.key_expr()), source }
+                        })?;
+                        if r.joint as usize == i {
+                            by_joint[i] = Some(r);
+                        }
+                    }
+                    Err(err) => {
+                        return Err(FleetError::Invalid {
+                            what: format!("the mode request on {key}"),
+                            why: format!("was refused: {}", String::from_utf8_lossy(&err.payload().to_bytes())),
+                        })
+                    }
+                }
+            }
+        }
+        if by_joint.iter().any(Option::is_none) {
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    }
+}
+
+/// Publishes a take's start, stop or mark.
+pub async fn control(session: &Session, keys: &Keys, message: &RecordControl) -> Result<()> {
+    put(session, &keys.record_control(), message).await
+}
+
+/// What a recorder receives.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TakeEvent {
+    /// A joint's free-running state (the joint, the state).
+    State(usize, State),
+    Hand(HandSample),
+    Control(RecordControl),
+}
+
+/// The subscriptions of a recorder; events arrive on [`TakeFeed::events`] until it is dropped.
+#[derive(Debug)]
+pub struct TakeFeed {
+    pub events: mpsc::Receiver<TakeEvent>,
+    /// Malformed payloads on the take's keys.
+    pub rejects: Arc<Rejects>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// Subscribes to the take's keys of `keys`' robot (see the module docs). States of trials (not
+/// trial 0) are left out.
+pub async fn subscribe(session: &Session, keys: &Keys) -> Result<TakeFeed> {
+    let (tx, rx) = mpsc::channel::<TakeEvent>();
+    let rejects = Arc::new(Rejects::default());
+    let mut subscribers = Vec::new();
+    {
+        let (tx, rejects, k) = (tx.clone(), rejects.clone(), keys.clone());
+        let key = keys.all_states();
+        subscribers.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    let Some(joint) = k.joint_of(sample.key_expr().as_str()) else { return };
+                    if let Some(s) = decode_sample::<State>(&sample, &rejects) {
+                        if s.trial == 0 {
+                            let _ = tx.send(TakeEvent::State(joint, s));
+                        }
+                    }
+                })
+                .await
+                .map_err(FleetError::zenoh(format!("subscribing to {key}")))?,
+        );
+    }
+    {
+        let (tx, rejects) = (tx.clone(), rejects.clone());
+        let key = keys.plant_hand();
+        subscribers.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    if let Some(h) = decode_sample::<HandSample>(&sample, &rejects) {
+                        let _ = tx.send(TakeEvent::Hand(h));
+                    }
+                })
+                .await
+                .map_err(FleetError::zenoh(format!("subscribing to {key}")))?,
+        );
+    }
+    {
+        let (tx, rejects) = (tx, rejects.clone());
+        let key = keys.record_control();
+        subscribers.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    if let Some(c) = decode_sample::<RecordControl>(&sample, &rejects) {
+                        let _ = tx.send(TakeEvent::Control(c));
+                    }
+                })
+                .await
+                .map_err(FleetError::zenoh(format!("subscribing to {key}")))?,
+        );
+    }
+    Ok(TakeFeed { events: rx, rejects, _subscribers: subscribers })
+}
