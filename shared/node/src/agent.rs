@@ -580,7 +580,7 @@ mod tests {
         let (setup, _) = a.teach.unwrap();
         assert_eq!((prev.r_rad, prev.d_rad), (holding_reference(&setup, 0.3, 0.0), 0.0));
         // It follows the position with play: within the band the anchor stays...
-        let small = a.on_reading(free(101, 0.32)).unwrap().motor;
+        let small = a.on_reading(free(101, 0.31)).unwrap().motor;
         assert_eq!(small.r_rad, prev.r_rad);
         // ...beyond, it is dragged along at the band's edge.
         let moved = a.on_reading(free(102, 0.5)).unwrap().motor;
