@@ -14,4 +14,5 @@ mod cli {
     pub mod secure;
     pub mod simulate;
     pub mod support;
+    pub mod teach;
 }

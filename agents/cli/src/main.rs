@@ -75,11 +75,17 @@ enum Command {
     /// Example: pliant plan configs/exp4/demo.csv --config configs/exp4.toml --out plan
     Plan {
         /// The demonstration: CSV with t_s,x_m,y_m,z_m and an optional segment column
-        /// (stiff/soft), base frame of the Delta (pliant_planner::demo).
+        /// (stiff/soft), base frame of the Delta (pliant_planner::demo); or a take recorded by
+        /// `pliant record` (.mcap: its trimmed platform path and its segments; its own robot's
+        /// geometry unless --robot or --config names one, which must then match).
         demo: PathBuf,
-        /// A robot file with a `[delta]` table (default: the qbDelta); ignored with --config.
+        /// A robot file with a `[delta]` table (default: the qbDelta, or a take's own robot);
+        /// ignored with --config.
         #[arg(long)]
         robot: Option<PathBuf>,
+        /// Plan a take cut short by a crash (its `.partial` file) up to its last whole chunk.
+        #[arg(long)]
+        recover: bool,
         /// An experiment config of a Delta robot: its geometry, obstacles (drawn), control period
         /// and `[task.planner]` settings are used.
         #[arg(long)]
@@ -439,7 +445,9 @@ fn dispatch(cli: Cli) -> Result<()> {
         }
         Command::Delta { command } => delta_command(command),
         Command::Replay { log, trial, case, config } => replay_command(&log, trial, case.as_deref(), config),
-        Command::Plan { demo, robot, config, out } => plan_command(&demo, robot.as_deref(), config.as_deref(), &out),
+        Command::Plan { demo, robot, config, out, recover } => {
+            plan_command(&demo, robot.as_deref(), config.as_deref(), &out, recover)
+        }
         Command::Simulate { robot, inputs, out, no_limiter } => {
             let r = replay::load_robot(&robot)?;
             let i = replay::load_inputs(&inputs, r.robot.dof())?;
@@ -480,7 +488,8 @@ fn dispatch(cli: Cli) -> Result<()> {
             pliant_fleet::supervisor::die_with_supervisor()?;
             let hand = match hand {
                 Some(path) => {
-                    let size = std::fs::metadata(&path).with_context(|| format!("the hand path {}", path.display()))?.len();
+                    let size =
+                        std::fs::metadata(&path).with_context(|| format!("the hand path {}", path.display()))?.len();
                     if size > 1 << 30 {
                         anyhow::bail!("the hand path {} is {size} bytes: at most 1 GiB", path.display());
                     }
@@ -499,7 +508,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let free = (free_run || hand.is_some()).then(|| pliant_fleet::plant::FreeRun { hand });
+            let free = (free_run || hand.is_some()).then_some(pliant_fleet::plant::FreeRun { hand });
             let default = if clock == pliant_fleet::plant::Clock::Realtime { 50 } else { 0 };
             pliant_fleet::rt::apply(rt_priority.unwrap_or(default), "plant");
             fleet_cmd::plant(&config, &place, &zenoh, clock, free)
@@ -728,8 +737,65 @@ fn replay_command(log: &Path, trial: usize, case: Option<&str>, config: Option<P
     Ok(())
 }
 
-fn plan_command(demo_path: &Path, robot: Option<&Path>, config: Option<&Path>, out: &Path) -> Result<()> {
-    let demo = pliant_planner::Demonstration::read_csv(demo_path)?;
+/// A take's trimmed platform path as a demonstration, and the take's own geometry (see `pliant
+/// plan --help`).
+fn take_demonstration(
+    path: &Path,
+    recover: bool,
+) -> Result<(pliant_planner::Demonstration, pliant_model::delta::DeltaGeometry, String)> {
+    use pliant_report::take::{read_take, Segment, MIN_TAKE_ROWS};
+    let take = read_take(path, recover)?;
+    let bad = |why: String| anyhow::anyhow!("take `{}`: {why}", path.display());
+    if take.meta.robot_kind != "delta" {
+        return Err(bad(format!(
+            "recorded on a {} robot ({}): the planner plans Delta robots' platform paths",
+            take.meta.robot_kind, take.meta.robot_file
+        )));
+    }
+    let geometry: pliant_model::delta::DeltaGeometry = serde_json::from_value(take.meta.geometry.clone())
+        .map_err(|e| bad(format!("its metadata's `geometry` is not a Delta geometry: {e}")))?;
+    let range = take.trimmed();
+    if range.len() < MIN_TAKE_ROWS {
+        return Err(bad(format!(
+            "{} samples of motion (after trimming the idle ends at {} rad/s): at least {MIN_TAKE_ROWS} are needed",
+            range.len(),
+            take.meta.settings.velocity_threshold_rad_per_s
+        )));
+    }
+    let rows = &take.rows[range.clone()];
+    let poses = &take.pose_m[range];
+    if let Some((row, _)) = rows.iter().zip(poses).find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
+        return Err(bad(format!("no platform pose at t = {} s (forward kinematics failed when recording)", row.t_s)));
+    }
+    let t0 = rows[0].t_s;
+    let labels = rows
+        .iter()
+        .map(|r| match take.segment_at(r.t_s) {
+            Some(Segment::Stiff) => pliant_planner::SegmentLabel::Stiff,
+            _ => pliant_planner::SegmentLabel::Soft,
+        })
+        .collect();
+    let demo =
+        pliant_planner::Demonstration::new(rows.iter().map(|r| r.t_s - t0).collect(), poses.to_vec(), Some(labels))
+            .map_err(|e| bad(e.to_string()))?;
+    Ok((demo, geometry, take.meta.robot_file.clone()))
+}
+
+fn plan_command(
+    demo_path: &Path,
+    robot: Option<&Path>,
+    config: Option<&Path>,
+    out: &Path,
+    recover: bool,
+) -> Result<()> {
+    let is_take =
+        demo_path.extension().is_some_and(|e| e == "mcap") || demo_path.to_string_lossy().contains(".mcap.partial-");
+    let (demo, take_robot) = if is_take {
+        let (demo, geometry, robot_file) = take_demonstration(demo_path, recover)?;
+        (demo, Some((geometry, robot_file)))
+    } else {
+        (pliant_planner::Demonstration::read_csv(demo_path)?, None)
+    };
     let (geometry, settings, scene, robot_file) = match config {
         Some(config) => {
             let e = pliant_experiment::load(config)?;
@@ -741,13 +807,28 @@ fn plan_command(demo_path: &Path, robot: Option<&Path>, config: Option<&Path>, o
             let tool = pliant_report::ToolSphere { offset_m: delta.tool_offset_m, radius_m: delta.tool_radius_m };
             (delta.geometry, settings, Some((delta.obstacles.clone(), tool)), config.display().to_string())
         }
-        None => (
-            load_delta(robot)?,
-            pliant_planner::PlanSettings::default(),
-            None,
-            robot.map_or_else(|| "configs/robots/qbdelta.toml (built in)".into(), |r| r.display().to_string()),
-        ),
+        None => match (robot, &take_robot) {
+            (None, Some((g, file))) => {
+                (*g, pliant_planner::PlanSettings::default(), None, format!("{file} (the take's)"))
+            }
+            _ => (
+                load_delta(robot)?,
+                pliant_planner::PlanSettings::default(),
+                None,
+                robot.map_or_else(|| "configs/robots/qbdelta.toml (built in)".into(), |r| r.display().to_string()),
+            ),
+        },
     };
+    if let Some((recorded, file)) = &take_robot {
+        if *recorded != geometry {
+            anyhow::bail!(
+                "take `{}` was recorded on another robot: {file} has geometry {}, but {robot_file} has {}",
+                demo_path.display(),
+                serde_json::to_string(recorded)?,
+                serde_json::to_string(&geometry)?
+            );
+        }
+    }
     let plan = pliant_planner::plan_demonstration(&demo, &geometry, &settings)
         .with_context(|| format!("planning {}", demo_path.display()))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;

@@ -101,7 +101,11 @@ fn check(args: &RecordArgs) -> Result<()> {
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("starting the async runtime")
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
 }
 
 /// Fires on Ctrl-C or SIGTERM.
@@ -153,6 +157,7 @@ fn write_events(
     events: &std::sync::mpsc::Receiver<TakeEvent>,
     mut writer: TakeWriter,
     joints: usize,
+    seen_through: u64,
     stop: &AtomicBool,
     live: &Live,
 ) -> Result<Written> {
@@ -167,6 +172,7 @@ fn write_events(
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         };
         match event {
+            Some(TakeEvent::State(_, s)) if s.seq <= seen_through => {}
             Some(TakeEvent::State(j, s)) => {
                 live.samples.fetch_add(1, Ordering::Relaxed);
                 if let Some(slot) = live.last_state.lock().unwrap_or_else(PoisonError::into_inner).get_mut(j) {
@@ -224,8 +230,8 @@ pub fn record(args: RecordArgs) -> Result<()> {
         margin_s: args.margin_s,
         first_segment: Segment::parse(&args.first_segment).unwrap_or(Segment::Soft),
     };
-    let robot_toml = std::fs::read_to_string(&args.config)
-        .with_context(|| format!("reading {}", args.config.display()))?;
+    let robot_toml =
+        std::fs::read_to_string(&args.config).with_context(|| format!("reading {}", args.config.display()))?;
     let geometry = match e.robot.delta() {
         Some(d) => serde_json::to_value(d.geometry)?,
         None => match &e.robot {
@@ -279,6 +285,33 @@ async fn take(
         // Let the blend finish before the take starts.
         tokio::time::sleep(Duration::from_secs_f64(args.ramp_s)).await;
     }
+    // Before the take: every joint's free-running state must flow (the routes to the agents and
+    // the plant are then known, so the start below reaches a simulated hand too).
+    let deadline = Instant::now() + MODE_TIMEOUT;
+    let mut seen = vec![false; joints];
+    // The take starts after the newest tick seen here (a tick some of whose states were taken
+    // here would be incomplete in the take).
+    let mut seen_through = 0;
+    while seen.iter().any(|s| !s) {
+        match feed.events.try_recv() {
+            Ok(TakeEvent::State(j, state)) if j < joints => {
+                seen[j] = true;
+                seen_through = seen_through.max(state.seq);
+            }
+            Ok(_) => {}
+            Err(std::sync::mpsc::TryRecvError::Empty) => {
+                if Instant::now() > deadline {
+                    let silent: Vec<usize> = (0..joints).filter(|&j| !seen[j]).collect();
+                    bail!(
+                        "no free-running state from joints {silent:?} within {MODE_TIMEOUT:?}: is the robot's plant node \
+                         running in real time with --free-run (or --hand)?"
+                    );
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => bail!("the take's subscriptions closed"),
+        }
+    }
     let writer = TakeWriter::create(&args.out, meta, fk)?;
     let partial = writer.partial_path().to_path_buf();
     if args.wait_start {
@@ -309,11 +342,13 @@ async fn take(
         let (live, stop) = (live.clone(), stop.clone());
         std::thread::Builder::new()
             .name("pliant-take".into())
-            .spawn(move || write_events(&feed.events, writer, joints, &stop, &live))
+            .spawn(move || write_events(&feed.events, writer, joints, seen_through, &stop, &live))
             .context("starting the take's writer thread")?
     };
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new_spinner() };
-    bar.set_style(ProgressStyle::with_template("{spinner} record {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} record {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     let reason = loop {
         tokio::select! {
@@ -378,6 +413,7 @@ async fn take(
         "samples_per_joint": stats.samples_per_joint,
         "missing_per_joint": stats.missing_per_joint,
         "ticks_without_row": stats.ticks_without_row,
+        "rows_cut_at_stop": stats.rows_cut_at_stop,
         "rejected_payloads": rejects.count(),
         "hand_force": hand,
         "bytes": summary.bytes,

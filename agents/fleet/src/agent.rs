@@ -87,7 +87,7 @@ pub async fn run(
         .declare_subscriber(keys.trial())
         .await
         .map_err(FleetError::zenoh(format!("subscribing to {}", keys.trial())))?;
-    let state_publisher = publisher(&session, keys.state(joint), true).await?;
+    let state_publisher = publisher(&session, keys.state(joint), false).await?;
     let state_wanted = Arc::new(AtomicBool::new(false));
     let state_matching = {
         let wanted = state_wanted.clone();

@@ -1,7 +1,7 @@
 //! Every key expression Pliant uses, built in one place. `<fleet>` and `<robot>` are single key
 //! chunks (no `/`, no wildcards); joints are numbered from 0. QoS: reliable everywhere; per-tick
-//! messages (`sensor`, `motor`) use blocking congestion control in lockstep (none may be lost),
-//! `state` drops under congestion (it is for watching).
+//! messages (`sensor`, `motor`, `state`) use blocking congestion control (none may be lost: takes
+//! are recorded from the states).
 //!
 //! | key | publisher -> subscribers | payload | rate |
 //! |---|---|---|---|

@@ -202,7 +202,10 @@ impl JointAgent {
             return refuse(self, format!("trial {trial} is running: modes change between trials or while idle"));
         }
         if request.mode != AgentMode::Track && self.teach.is_none() {
-            return refuse(self, format!("joint {} has no holding model: `{}` is not available", self.joint, request.mode));
+            return refuse(
+                self,
+                format!("joint {} has no holding model: `{}` is not available", self.joint, request.mode),
+            );
         }
         let d_hold = match request.mode {
             AgentMode::Hold => request.d_rad.or(self.last_command.map(|(_, d)| d)).unwrap_or(0.0),
@@ -241,7 +244,9 @@ impl JointAgent {
                 self.free.anchor = Some(anchor);
                 (holding_reference(setup, anchor, setup.teach_d_rad), setup.teach_d_rad)
             }
-            (AgentMode::Hold, Some((setup, _))) => (holding_reference(setup, hold_q, self.free.hold_d), self.free.hold_d),
+            (AgentMode::Hold, Some((setup, _))) => {
+                (holding_reference(setup, hold_q, self.free.hold_d), self.free.hold_d)
+            }
             _ => previous,
         };
         let (r, d) = match self.free.ramp.as_mut() {

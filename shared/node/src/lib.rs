@@ -21,7 +21,7 @@ pub mod local;
 pub mod plant;
 pub mod teach;
 
-pub use agent::{AgentStats, FREE_RUN_TRIAL, JointAgent, PlantLiveliness, Tick, Warning};
+pub use agent::{AgentStats, JointAgent, PlantLiveliness, Tick, Warning, FREE_RUN_TRIAL};
 pub use learner::{LogReceipt, RoundOutcome, TrialRound};
 pub use local::{lockstep_trial, LocalJoint};
 pub use plant::{percentiles, Accept, Clock, PlantCore, PlantError, Schedule, TickEnd};

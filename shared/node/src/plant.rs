@@ -189,14 +189,8 @@ impl<A: Actuator> PlantCore<A> {
             self.held = Some((q0_rad.to_vec(), vec![0.0; n]));
         }
         self.run = None;
-        self.free = Some(FreeRun {
-            seq: 0,
-            dt_s,
-            open: false,
-            have: vec![false; n],
-            readings: Vec::with_capacity(n),
-            late: 0,
-        });
+        self.free =
+            Some(FreeRun { seq: 0, dt_s, open: false, have: vec![false; n], readings: Vec::with_capacity(n), late: 0 });
         Ok(())
     }
 

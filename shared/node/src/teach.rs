@@ -223,7 +223,8 @@ mod tests {
     #[test]
     fn the_fit_recovers_a_sinusoidal_load_and_degrades_to_its_mean() {
         let truth = HoldingModel { c0_nm: 0.02, c_sin_nm: -0.1, c_cos_nm: 0.3, fit_rms_nm: 0.0 };
-        let samples: Vec<(f64, f64)> = (0..40).map(|k| -0.5 + 0.04 * k as f64).map(|q| (q, truth.torque_nm(q))).collect();
+        let samples: Vec<(f64, f64)> =
+            (0..40).map(|k| -0.5 + 0.04 * k as f64).map(|q| (q, truth.torque_nm(q))).collect();
         let fit = HoldingModel::fit(&samples).unwrap();
         for (a, b) in [(fit.c0_nm, 0.02), (fit.c_sin_nm, -0.1), (fit.c_cos_nm, 0.3)] {
             assert!((a - b).abs() < 1e-9, "{fit:?}");
@@ -245,7 +246,8 @@ mod tests {
         let ((r, d), _) = ramp.blend(5.5, (9.0, 9.0), (0.5, 0.0));
         assert!((r - 0.3).abs() < 1e-12 && (d - 0.15).abs() < 1e-12, "{r} {d}");
         // The slope is zero at both ends: the first millisecond moves the command by 3e-6 of the step.
-        let ((r, _), _) = Ramp { from: Some((0.0, 0.0)), t0_s: Some(0.0), duration_s: 1.0 }.blend(1e-3, (0.0, 0.0), (1.0, 0.0));
+        let ((r, _), _) =
+            Ramp { from: Some((0.0, 0.0)), t0_s: Some(0.0), duration_s: 1.0 }.blend(1e-3, (0.0, 0.0), (1.0, 0.0));
         assert!(r < 4e-6, "{r}");
         let ((r, d), done) = ramp.blend(6.0, (9.0, 9.0), (0.7, 0.0));
         assert_eq!((r, d, done), (0.7, 0.0, true));

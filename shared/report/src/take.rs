@@ -251,7 +251,6 @@ pub struct TakeRow {
     pub hand: Option<HandSample>,
 }
 
-
 /// A stretch of a take with its label.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SegmentSpan {
@@ -367,7 +366,8 @@ pub struct TakeWriter {
 }
 
 fn schema(title: &str, description: &str, properties: Value) -> Vec<u8> {
-    let required: Vec<Value> = properties.as_object().map(|o| o.keys().cloned().map(Value::from).collect()).unwrap_or_default();
+    let required: Vec<Value> =
+        properties.as_object().map(|o| o.keys().cloned().map(Value::from).collect()).unwrap_or_default();
     serde_json::to_vec(&json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": title,
@@ -437,7 +437,10 @@ impl TakeWriter {
             .map_err(mcap_err("adding a schema"))?;
         let mut joints = Vec::with_capacity(meta.joints);
         for i in 0..meta.joints {
-            joints.push(w.add_channel(joint_schema, &take_joint_topic(i), "json", &none).map_err(mcap_err("adding a channel"))?);
+            joints.push(
+                w.add_channel(joint_schema, &take_joint_topic(i), "json", &none)
+                    .map_err(mcap_err("adding a channel"))?,
+            );
         }
         let mut channel = |topic: &str, title: &str, description: &str, properties: Value| {
             let id = w.add_schema(title, "jsonschema", &schema(title, description, properties))?;
@@ -586,7 +589,10 @@ impl TakeWriter {
         if row.t_s - self.last_chunk_t >= CHUNK_S {
             self.last_chunk_t = row.t_s;
             if let Some(w) = self.writer.as_mut() {
-                w.flush().map_err(|e| ReportError::Take { path: self.partial.clone(), message: format!("ending a chunk: {e}") })?;
+                w.flush().map_err(|e| ReportError::Take {
+                    path: self.partial.clone(),
+                    message: format!("ending a chunk: {e}"),
+                })?;
             }
         }
         Ok(())
@@ -656,8 +662,12 @@ impl TakeWriter {
             self.message(self.channels.trim, log_time, &body)?;
         }
         let partial = self.partial.clone();
-        let mut w = self.writer.take().ok_or_else(|| ReportError::Take { path: partial.clone(), message: "finished twice".into() })?;
-        w.finish().map_err(|e| ReportError::Take { path: partial.clone(), message: format!("writing the summary: {e}") })?;
+        let mut w = self
+            .writer
+            .take()
+            .ok_or_else(|| ReportError::Take { path: partial.clone(), message: "finished twice".into() })?;
+        w.finish()
+            .map_err(|e| ReportError::Take { path: partial.clone(), message: format!("writing the summary: {e}") })?;
         let file = w.into_inner().into_inner().map_err(|e| ReportError::io(&partial, e.into_error()))?;
         file.sync_all().map_err(|e| ReportError::io(&partial, e))?;
         std::fs::rename(&partial, &self.path).map_err(|e| ReportError::io(&self.path, e))?;
@@ -754,6 +764,9 @@ fn as_vec3(v: &Value, key: &str) -> Option<[f64; 3]> {
     Some([a[0].as_f64()?, a[1].as_f64()?, a[2].as_f64()?])
 }
 
+/// One row as read: per joint `[t, q, q', r, d]`, the pose, the hand.
+type ReadRow = (Vec<Option<[f64; 5]>>, Option<[f64; 3]>, Option<HandSample>);
+
 /// Reads a take. A file that is not MCAP, is cut short or corrupt (unless `recover`: then it is
 /// read up to its last whole chunk and the segments and trim, written only at the end, are worked
 /// out again from its rows), holds no `pliant_take` record, or whose messages do not match their
@@ -774,7 +787,7 @@ pub fn read_take(path: &Path, recover: bool) -> Result<Take, ReportError> {
     })?;
     let meta = TakeMeta::from_record(path, record)?;
     let n = meta.joints;
-    let mut by_seq: BTreeMap<u64, (Vec<Option<[f64; 5]>>, Option<[f64; 3]>, Option<HandSample>)> = BTreeMap::new();
+    let mut by_seq: BTreeMap<u64, ReadRow> = BTreeMap::new();
     let joint_topics: BTreeMap<String, usize> = (0..n).map(|i| (take_joint_topic(i), i)).collect();
     let (mut marks, mut spans, mut trim) = (Vec::new(), Vec::new(), None);
     for m in &contents.messages {
@@ -782,7 +795,13 @@ pub fn read_take(path: &Path, recover: bool) -> Result<Take, ReportError> {
         let malformed = || bad(format!("message {} on `{}` does not match its schema", m.sequence, m.topic));
         let seq = || j.get("seq").and_then(Value::as_u64).ok_or_else(malformed);
         if let Some(&i) = joint_topics.get(&m.topic) {
-            let values = [as_f64(j, "t_s"), as_f64(j, "q_rad"), as_f64(j, "qd_rad_per_s"), as_f64(j, "r_rad"), as_f64(j, "d_rad")];
+            let values = [
+                as_f64(j, "t_s"),
+                as_f64(j, "q_rad"),
+                as_f64(j, "qd_rad_per_s"),
+                as_f64(j, "r_rad"),
+                as_f64(j, "d_rad"),
+            ];
             let [Some(t), Some(q), Some(qd), Some(r), Some(d)] = values else { return Err(malformed()) };
             let entry = by_seq.entry(seq()?).or_insert_with(|| (vec![None; n], None, None));
             entry.0[i] = Some([t, q, qd, r, d]);
@@ -805,7 +824,8 @@ pub fn read_take(path: &Path, recover: bool) -> Result<Take, ReportError> {
             if m.topic == MARK_TOPIC {
                 marks.push((as_f64(j, "t_s").ok_or_else(malformed)?, segment));
             } else {
-                let (a, b) = (as_f64(j, "t_start_s").ok_or_else(malformed)?, as_f64(j, "t_end_s").ok_or_else(malformed)?);
+                let (a, b) =
+                    (as_f64(j, "t_start_s").ok_or_else(malformed)?, as_f64(j, "t_end_s").ok_or_else(malformed)?);
                 spans.push(SegmentSpan { t_start_s: a, t_end_s: b, segment });
             }
         } else if m.topic == TRIM_TOPIC {
@@ -852,8 +872,9 @@ pub fn read_take(path: &Path, recover: bool) -> Result<Take, ReportError> {
     Ok(take)
 }
 
-/// How many ticks a row may wait for a joint's state before it is given up.
-pub const REORDER_WINDOW: u64 = 200;
+/// How many ticks a row may wait for a joint's state before it is given up (5 s at 1 kHz: an agent
+/// descheduled on a loaded machine catches up within it).
+pub const REORDER_WINDOW: u64 = 5000;
 
 /// What [`RowAssembler`] saw.
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize)]
@@ -868,6 +889,9 @@ pub struct AssemblyStats {
     /// Free-running ticks between the first row and the last with no row at all (no joint's
     /// state, or given up).
     pub ticks_without_row: u64,
+    /// Rows still incomplete when the take stopped (the stop fell between two joints' states of
+    /// one tick): cut by the stop, not lost.
+    pub rows_cut_at_stop: u64,
     pub first_seq: Option<u64>,
     pub last_seq: Option<u64>,
 }
@@ -943,7 +967,9 @@ impl RowAssembler {
             self.done_through = Some(seq);
             if !whole {
                 // A hand sample alone (the agents had not answered yet) is no row.
-                if states.iter().any(Option::is_some) {
+                if all {
+                    self.stats.rows_cut_at_stop += u64::from(states.iter().any(Option::is_some));
+                } else if states.iter().any(Option::is_some) {
                     for (i, s) in states.iter().enumerate() {
                         if s.is_none() {
                             self.stats.missing_per_joint[i] += 1;
@@ -1057,5 +1083,4 @@ mod tests {
         assert_eq!((marked.segments[0].segment, marked.segments[1].segment), (Segment::Stiff, Segment::Soft));
         assert_eq!(analyse(&timeline(&[(0.0, 1.0, false)], 0.01), &[], &s), Analysis::default());
     }
-
 }

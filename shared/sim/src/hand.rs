@@ -64,7 +64,11 @@ impl HandParams {
         ];
         for (field, value, ok) in checks {
             if !(value.is_finite() && ok) {
-                return Err(HandError::Parameter { field, value, expected: "finite, > 0 for the stiffness, >= 0 else" });
+                return Err(HandError::Parameter {
+                    field,
+                    value,
+                    expected: "finite, > 0 for the stiffness, >= 0 else",
+                });
             }
         }
         Ok(())
@@ -178,8 +182,11 @@ pub struct HandAction {
 impl Hand {
     pub fn new(path: HandPath, params: HandParams) -> Result<Self, HandError> {
         params.validate()?;
-        let noise = Normal::new(0.0, params.noise_n)
-            .map_err(|_| HandError::Parameter { field: "noise_n", value: params.noise_n, expected: "finite, >= 0" })?;
+        let noise = Normal::new(0.0, params.noise_n).map_err(|_| HandError::Parameter {
+            field: "noise_n",
+            value: params.noise_n,
+            expected: "finite, >= 0",
+        })?;
         Ok(Self { path, params, grabbed_at: None, noise, rng: ChaCha8Rng::seed_from_u64(params.seed) })
     }
 

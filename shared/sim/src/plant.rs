@@ -585,7 +585,8 @@ mod tests {
     fn a_tip_force_bends_the_chain_by_its_lever_arm_and_the_tip_moves_with_the_joints() {
         // One link hanging down (no gravity), linear spring: at rest K q = (tip - p_0) x F.
         let k = 2.0;
-        let p = chain(1, SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: k, max_deflection_rad: 1.0 }), 0.05, 0.0);
+        let p =
+            chain(1, SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: k, max_deflection_rad: 1.0 }), 0.05, 0.0);
         let mut plant = build_plant(&RobotParams::Chain(p), 1e-3, Integration::default()).unwrap();
         plant.reset(&[0.0]).unwrap();
         plant.set_end_effector_force([0.5, 0.0, 9.0]);

@@ -1,0 +1,200 @@
+//! Kinesthetic teaching end to end, with real processes over zenoh on loopback: a real-time plant
+//! node with the scripted hand (configs/teach/hand.csv), three agents, `pliant record`, `pliant
+//! plan` on the take, `pliant run` learning the plan; the learned platform path against the
+//! demonstrated one.
+
+use super::support::{pliant, root, stderr, stdout, write};
+use pliant_report::take::read_take;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+/// The robot's nodes; killed when dropped.
+struct Robot {
+    children: Vec<Child>,
+    connect: String,
+}
+
+impl Drop for Robot {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn spawn(args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(args)
+        .current_dir(root())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// A router, the real-time plant with the hand and `fleet`'s three agents of configs/teach.toml.
+fn robot(fleet: &str) -> Robot {
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let mut robot = Robot { children: vec![spawn(&["router", "--listen", &listen])], connect: listen };
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let c = robot.connect.clone();
+    let common = ["--fleet", fleet, "--connect", &c];
+    let mut plant = vec!["plant", "configs/teach.toml", "--clock", "realtime", "--rt-priority", "0"];
+    plant.extend(["--hand", "configs/teach/hand.csv"]);
+    plant.extend(common);
+    robot.children.push(spawn(&plant));
+    for j in ["0", "1", "2"] {
+        let mut agent = vec!["agent", "configs/teach.toml", "--joint", j];
+        agent.extend(common);
+        robot.children.push(spawn(&agent));
+    }
+    // Held where it sagged to since the plant started, and settled, before any take.
+    let o = pliant(&["mode", "hold", "--joints", "3", "--ramp-s", "0.2", "--fleet", fleet, "--connect", &c]);
+    assert!(o.status.success(), "pliant mode hold failed:\n{}\n{}", stdout(&o), stderr(&o));
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    robot
+}
+
+/// Records a take in `mode` for 13 s; returns the summary.
+fn record(robot: &Robot, fleet: &str, out: &Path, mode: &str) -> serde_json::Value {
+    let o = pliant(&[
+        "record",
+        "--config",
+        "configs/teach.toml",
+        "--out",
+        out.to_str().unwrap(),
+        "--seconds",
+        "13",
+        "--agent-mode",
+        mode,
+        "--quiet",
+        "--fleet",
+        fleet,
+        "--connect",
+        &robot.connect,
+    ]);
+    assert!(o.status.success(), "pliant record failed:\n{}\n{}", stdout(&o), stderr(&o));
+    serde_json::from_str(&stdout(&o)).unwrap()
+}
+
+fn numbers(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+#[test]
+fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstration() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = robot("teach-e2e");
+    let take = dir.path().join("take.mcap");
+    let summary = record(&robot, "teach-e2e", &take, "teach");
+    drop(robot);
+    eprintln!("{summary:#}");
+    // Nothing lost between the agents and the recorder.
+    assert!(numbers(&summary["missing_per_joint"]).iter().all(|&m| m == 0.0), "{summary}");
+    assert_eq!(summary["ticks_without_row"], 0, "{summary}");
+    // The hand's path: three motions cut at the two 0.9 s pauses between them, labelled alternately
+    // from `soft` (its approach to the path's start makes a fourth when a pause separates it from
+    // the first motion, and the robot settling when the hand lets go may make a fifth).
+    let segments: Vec<&str> =
+        summary["segments"].as_array().unwrap().iter().map(|s| s["segment"].as_str().unwrap()).collect();
+    assert!((3..=5).contains(&segments.len()), "{summary}");
+    assert!(segments.iter().enumerate().all(|(i, s)| *s == ["soft", "stiff"][i % 2]), "{summary}");
+    // Teach mode is soft: the hand pulls with about half a newton.
+    let hand_rms = summary["hand_force"]["rms_n"].as_f64().unwrap();
+    assert!(hand_rms < 1.5, "teach-mode hand force {hand_rms} N rms");
+
+    // The file: every channel with its schema, the robot named, idle ends trimmed.
+    let t = read_take(&take, false).unwrap();
+    assert!(t.complete && t.meta.robot_kind == "delta" && t.meta.robot_toml.contains("[robot.delta]"));
+    let (a, b) = t.trim.unwrap();
+    assert!(b - a > 6.0 && b - a < 10.0, "trim {a}..{b}");
+    assert_eq!(t.rows.len() as f64, summary["rows_written"].as_f64().unwrap());
+
+    // Plan the take, then learn the plan.
+    let plan_dir = dir.path().join("plan");
+    let o = pliant(&[
+        "plan",
+        take.to_str().unwrap(),
+        "--config",
+        "configs/teach.toml",
+        "--out",
+        plan_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "pliant plan failed:\n{}\n{}", stdout(&o), stderr(&o));
+    let planned: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(planned["stiffness_source"], "annotations");
+    let samples = planned["samples"].as_u64().unwrap();
+    let config = std::fs::read_to_string(root().join("configs/teach.toml")).unwrap();
+    let (head, tail) = config.split_once("\n[task]\n").unwrap();
+    let (_, controller) = tail.split_once("\n[controller]").unwrap();
+    // The plan's length less a sample (the grid must fit in the plan).
+    let duration = (samples - 2) as f64 * 1e-3;
+    let learn = format!(
+        "{}\n[task]\nplan = \"{}\"\n\n[controller]{}",
+        head.replace("robots/qbdelta.toml", root().join("configs/robots/qbdelta.toml").to_str().unwrap())
+            .replace("duration_s = 2.0", &format!("duration_s = {duration:.3}")),
+        plan_dir.join("plan.csv").display(),
+        controller.replace("max_iterations = 40", "max_iterations = 100"),
+    );
+    let learn_toml = write(dir.path(), "learn.toml", &learn);
+    let out = dir.path().join("learn");
+    let o = pliant(&["run", &learn_toml, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "pliant run failed:\n{}\n{}", stdout(&o), stderr(&o));
+
+    // The learned platform path against the demonstrated one (the take's poses), sample by sample.
+    let paths = std::fs::read_to_string(out.join("cases/R3/paths.csv")).unwrap();
+    let mut lines = paths.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let range = t.trimmed();
+    let t0 = t.rows[range.start].t_s;
+    let deviation = |which: &str| {
+        let (x, y, z) = (col(&format!("{which}_x_m")), col(&format!("{which}_y_m")), col(&format!("{which}_z_m")));
+        let mut errors = Vec::new();
+        for k in range.clone() {
+            let j = ((t.rows[k].t_s - t0) / 1e-3).round() as usize;
+            let Some(r) = rows.get(j) else { continue };
+            let p = t.pose_m[k];
+            errors.push(((p[0] - r[x]).powi(2) + (p[1] - r[y]).powi(2) + (p[2] - r[z]).powi(2)).sqrt());
+        }
+        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        (rms, errors.iter().copied().fold(0.0, f64::max), errors.len())
+    };
+    let (first_rms, first_max, n) = deviation("first");
+    let (last_rms, last_max, _) = deviation("last");
+    eprintln!(
+        "learned path vs the demonstration over {n} samples: first trial rms {:.3} mm (max {:.3}), trial 100 rms {:.3} mm (max {:.3})",
+        first_rms * 1e3,
+        first_max * 1e3,
+        last_rms * 1e3,
+        last_max * 1e3
+    );
+    assert!(n as f64 > 0.95 * range.len() as f64);
+    assert!(
+        last_rms < 0.5e-3 && last_max < 1.5e-3,
+        "learned path off the demonstration: {last_rms} m rms, {last_max} m max"
+    );
+    assert!(first_rms > 5.0 * last_rms, "learning did not close in: {first_rms} -> {last_rms} m rms");
+}
+
+#[test]
+fn the_hand_needs_several_times_the_force_when_the_agents_do_not_teach() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = robot("teach-track");
+    let teach = record(&robot, "teach-track", &dir.path().join("teach.mcap"), "teach");
+    // Back in track: the last command (hold's) is held, the anchor no longer follows.
+    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-track", "--connect", &robot.connect]);
+    assert!(o.status.success(), "pliant mode failed:\n{}\n{}", stdout(&o), stderr(&o));
+    let track = record(&robot, "teach-track", &dir.path().join("track.mcap"), "track");
+    let (soft, stiff) =
+        (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
+    eprintln!("hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
+    assert!(stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
+}
