@@ -198,3 +198,105 @@ fn the_hand_needs_several_times_the_force_when_the_agents_do_not_teach() {
     eprintln!("hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
     assert!(stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
 }
+
+/// A synthetic take of the qbDelta (configs/teach.toml's robot): `moving_s` of motion between
+/// 1 s rests; `fk` maps the joints to the recorded pose.
+fn synthetic_take(path: &Path, moving_s: f64, kind: &str, fk: pliant_report::take::ForwardKinematics) {
+    use pliant_report::take::{TakeMeta, TakeRow, TakeSettings, TakeWriter};
+    let geometry = pliant_model::delta::DeltaGeometry::default();
+    let meta = TakeMeta {
+        robot_file: "configs/teach.toml".into(),
+        robot_toml: std::fs::read_to_string(root().join("configs/teach.toml")).unwrap(),
+        robot_kind: kind.into(),
+        geometry: serde_json::to_value(geometry).unwrap(),
+        joints: 3,
+        dt_s: 1e-3,
+        fleet: "local".into(),
+        robot: "robot0".into(),
+        settings: TakeSettings::default(),
+        pliant_version: "test".into(),
+    };
+    let mut w = TakeWriter::create(path, meta, fk).unwrap();
+    let total = ((2.0 + moving_s) * 1000.0) as u64;
+    for k in 0..total {
+        let t = k as f64 * 1e-3;
+        let u = ((t - 1.0) / moving_s).clamp(0.0, 1.0);
+        let q: Vec<f64> = [0.98, 0.75, 0.41].iter().map(|q0| q0 + 0.15 * u).collect();
+        w.push(TakeRow {
+            seq: k,
+            t_s: t,
+            qd_rad_per_s: vec![0.0; 3],
+            r_rad: q.clone(),
+            d_rad: vec![0.0; 3],
+            q_rad: q,
+            hand: None,
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+fn delta_fk() -> pliant_report::take::ForwardKinematics {
+    let g = pliant_model::delta::DeltaGeometry::default();
+    Box::new(move |q| g.forward([q[0], q[1], q[2]]).ok())
+}
+
+/// `pliant plan` on `take`: fails, saying `expected`, and writes nothing.
+fn plan_refuses(take: &Path, extra: &[&str], expected: &str) {
+    let out = take.with_extension("plan");
+    let mut args = vec!["plan", take.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend(extra);
+    let o = pliant(&args);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "planned {}:\n{}", take.display(), stdout(&o));
+    let name = take.file_name().unwrap().to_str().unwrap();
+    assert!(err.contains(name) && err.contains(expected), "{}: expected `{expected}`:\n{err}", take.display());
+    assert!(!out.exists(), "{} was written", out.display());
+}
+
+#[test]
+fn bad_takes_are_clear_errors_naming_the_file_and_nothing_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.mcap");
+    synthetic_take(&good, 3.0, "delta", delta_fk());
+    let bytes = std::fs::read(&good).unwrap();
+    // Damaged: a byte flipped inside a chunk.
+    let mut flipped = bytes.clone();
+    let middle = flipped.len() / 2;
+    flipped[middle] ^= 0xff;
+    let damaged = dir.path().join("damaged.mcap");
+    std::fs::write(&damaged, flipped).unwrap();
+    plan_refuses(&damaged, &[], "truncated or corrupt");
+    // Cut short (a crash): refused without --recover, planned with it.
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
+    plan_refuses(&cut, &[], "--recover");
+    let recovered = dir.path().join("recovered");
+    let o = pliant(&["plan", cut.to_str().unwrap(), "--recover", "--out", recovered.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Another robot: a geometry other than the take's.
+    let qbdelta = std::fs::read_to_string(root().join("configs/robots/qbdelta.toml")).unwrap();
+    let other = write(dir.path(), "other.toml", &qbdelta.replace("upper_arm_m = 0.090", "upper_arm_m = 0.100"));
+    plan_refuses(&good, &["--robot", &other], "recorded on another robot");
+    // Too little motion.
+    let short = dir.path().join("short.mcap");
+    synthetic_take(&short, 0.05, "delta", delta_fk());
+    plan_refuses(&short, &[], "samples of motion");
+    // A path the robot cannot reach: the poses 0.4 m off to the side.
+    let far = dir.path().join("far.mcap");
+    let g = pliant_model::delta::DeltaGeometry::default();
+    synthetic_take(
+        &far,
+        3.0,
+        "delta",
+        Box::new(move |q| g.forward([q[0], q[1], q[2]]).ok().map(|p| [p[0] + 0.4, p[1], p[2]])),
+    );
+    plan_refuses(&far, &[], "far.mcap");
+    // A chain's take.
+    let chain = dir.path().join("chain.mcap");
+    synthetic_take(&chain, 3.0, "chain", delta_fk());
+    plan_refuses(&chain, &[], "plans Delta robots");
+    // Not a take at all: a CSV named .mcap, an empty file.
+    let junk = write(dir.path(), "junk.mcap", "t_s,x_m,y_m,z_m\n0,0,0,-0.15\n");
+    plan_refuses(Path::new(&junk), &[], "not an MCAP file");
+}

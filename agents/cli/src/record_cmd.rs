@@ -16,6 +16,8 @@ use crate::fleet_cmd::Placement;
 
 /// How long agents get to answer a mode request.
 const MODE_TIMEOUT: Duration = Duration::from_secs(5);
+/// How often the writer thread takes what has come.
+const POLL: Duration = Duration::from_millis(20);
 /// A joint is live on the progress line when its last state is this recent.
 const LIVE: Duration = Duration::from_millis(500);
 
@@ -165,43 +167,54 @@ fn write_events(
     let mut hand_forces_n = Vec::new();
     let mut last_t = 0.0;
     let mut stopped_by_control = false;
+    // Woken every POLL, not per message: at 1 kHz a take brings some 4,000 messages a second, and
+    // a wake-up for each cost more than everything else the recorder does.
     loop {
-        let event = match events.recv_timeout(Duration::from_millis(20)) {
-            Ok(e) => Some(e),
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-        };
-        match event {
-            Some(TakeEvent::State(_, s)) if s.seq <= seen_through => {}
-            Some(TakeEvent::State(j, s)) => {
-                live.samples.fetch_add(1, Ordering::Relaxed);
-                if let Some(slot) = live.last_state.lock().unwrap_or_else(PoisonError::into_inner).get_mut(j) {
-                    *slot = Some(Instant::now());
+        std::thread::sleep(POLL);
+        let mut disconnected = false;
+        loop {
+            let event = match events.try_recv() {
+                Ok(e) => e,
+                Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                    disconnected = true;
+                    break;
                 }
-                last_t = s.t_s;
-                for row in assembler.state(j, s) {
-                    live.rows.fetch_add(1, Ordering::Relaxed);
-                    writer.push(row)?;
-                }
-            }
-            Some(TakeEvent::Hand(h)) => {
-                hand_forces_n.push(h.force_n.iter().map(|f| f * f).sum::<f64>().sqrt());
-                assembler.hand(h);
-            }
-            Some(TakeEvent::Control(c)) => match c.action {
-                RecordAction::Stop => stopped_by_control = true,
-                RecordAction::Mark => {
-                    if let Some(seg) = c.segment.as_deref().and_then(Segment::parse) {
-                        writer.mark(last_t, seg)?;
+            };
+            match event {
+                TakeEvent::State(_, s) if s.seq <= seen_through => {}
+                TakeEvent::State(j, s) => {
+                    live.samples.fetch_add(1, Ordering::Relaxed);
+                    if let Some(slot) = live.last_state.lock().unwrap_or_else(PoisonError::into_inner).get_mut(j) {
+                        *slot = Some(Instant::now());
+                    }
+                    last_t = s.t_s;
+                    for row in assembler.state(j, s) {
+                        live.rows.fetch_add(1, Ordering::Relaxed);
+                        writer.push(row)?;
                     }
                 }
-                RecordAction::Start => {}
-            },
-            None => {}
+                TakeEvent::Hand(h) => {
+                    hand_forces_n.push(h.force_n.iter().map(|f| f * f).sum::<f64>().sqrt());
+                    assembler.hand(h);
+                }
+                TakeEvent::Control(c) => match c.action {
+                    RecordAction::Stop => stopped_by_control = true,
+                    RecordAction::Mark => {
+                        if let Some(seg) = c.segment.as_deref().and_then(Segment::parse) {
+                            writer.mark(last_t, seg)?;
+                        }
+                    }
+                    RecordAction::Start => {}
+                },
+            }
+            // A stop from the control key, or from the caller (Ctrl-C, --seconds): states keep
+            // coming, so stop at once (what came after the stop is not part of the take).
+            if stopped_by_control || stop.load(Ordering::Relaxed) {
+                break;
+            }
         }
-        // A stop from the control key, or from the caller (Ctrl-C, --seconds): states keep
-        // coming, so stop at once (what came after the stop is not part of the take).
-        if stopped_by_control || stop.load(Ordering::Relaxed) {
+        if disconnected || stopped_by_control || stop.load(Ordering::Relaxed) {
             break;
         }
     }
@@ -216,6 +229,17 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
         return f64::NAN;
     }
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// CPU time of this process so far (user + system), s.
+fn cpu_time_s() -> f64 {
+    match nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF) {
+        Ok(u) => {
+            let tv = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+            tv(u.user_time()) + tv(u.system_time())
+        }
+        Err(_) => f64::NAN,
+    }
 }
 
 /// `pliant record` (see the module docs and `pliant record --help`).
@@ -335,6 +359,7 @@ async fn take(
         record::control(session, keys, &RecordControl { action: RecordAction::Start, segment: None }).await?;
     }
     let started = Instant::now();
+    let cpu_at_start = cpu_time_s();
     let live = Arc::new(Live { last_state: Mutex::new(vec![None; joints]), ..Live::default() });
     let stop = Arc::new(AtomicBool::new(false));
     let rejects = feed.rejects.clone();
@@ -380,6 +405,7 @@ async fn take(
     bar.finish_and_clear();
     let written = worker.join().map_err(|_| anyhow::anyhow!("the take's writer thread panicked"))??;
     let elapsed = started.elapsed().as_secs_f64();
+    let cpu_s = cpu_time_s() - cpu_at_start;
     if mode.is_some() {
         let hold = ModeRequest { mode: AgentMode::Hold, d_rad: Some(args.hold_d), ramp_s: args.ramp_s.min(1.0) };
         match switch(session, keys, joints, &hold).await {
@@ -404,6 +430,8 @@ async fn take(
         "take": summary.path,
         "stopped_by": if written.stopped_by_control { "a stop on the control key" } else { reason },
         "wall_s": elapsed,
+        "cpu_s": cpu_s,
+        "cpu_share_of_one_core": cpu_s / elapsed,
         "rows_seen": summary.rows_seen,
         "rows_written": summary.rows_written,
         "trim_s": summary.trim,

@@ -14,10 +14,12 @@
 //! The actuator is chosen with [`ActuatorChoice`]: today the plant node over zenoh; a device
 //! driver on the agent's own node drives the same core through [`pliant_node::LocalJoint`].
 
-use crate::bus::{decode_sample, publisher, put, Rejects};
+use crate::bus::{batched_publisher, decode_sample, publisher, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
-use pliant_msgs::{decode, encode, JointLog, Keys, ModeRequest, Sensor, Table, TrialStart};
+use pliant_msgs::{
+    decode, encode, JointLog, Keys, ModeRequest, Sensor, State, StateBatch, Table, TrialStart, STATE_BATCH,
+};
 use pliant_node::agent::{JointAgent, PlantLiveliness, Tick, Warning};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -41,11 +43,15 @@ struct Node {
     /// Whether anyone subscribes to the state (zenoh's matching status): without subscribers the
     /// state is not even encoded (zenoh would drop it anyway).
     state_wanted: Arc<AtomicBool>,
+    /// The state batches, likewise only while someone subscribes.
+    batches: Publisher<'static>,
+    batch_wanted: Arc<AtomicBool>,
+    batch: Vec<State>,
 }
 
 impl Node {
     /// Publishes what a tick produced; returns the trial's log when it finished.
-    fn publish(&self, tick: Tick) -> Option<JointLog> {
+    fn publish(&mut self, tick: Tick) -> Option<JointLog> {
         let joint = self.agent.joint();
         if let Err(err) = self.motor.put(encode(&tick.motor)).wait() {
             tracing::warn!(joint, %err, "could not publish a command");
@@ -54,6 +60,17 @@ impl Node {
             if let Err(err) = self.state.put(encode(&tick.state)).wait() {
                 tracing::debug!(joint, %err, "could not publish the state");
             }
+        }
+        if self.batch_wanted.load(Ordering::Relaxed) {
+            self.batch.push(tick.state);
+            if self.batch.len() >= STATE_BATCH || tick.finished.is_some() {
+                let batch = StateBatch { states: std::mem::take(&mut self.batch) };
+                if let Err(err) = self.batches.put(encode(&batch)).wait() {
+                    tracing::debug!(joint, %err, "could not publish a state batch");
+                }
+            }
+        } else {
+            self.batch.clear();
         }
         tick.finished
     }
@@ -87,7 +104,7 @@ pub async fn run(
         .declare_subscriber(keys.trial())
         .await
         .map_err(FleetError::zenoh(format!("subscribing to {}", keys.trial())))?;
-    let state_publisher = publisher(&session, keys.state(joint), false).await?;
+    let state_publisher = batched_publisher(&session, keys.state(joint)).await?;
     let state_wanted = Arc::new(AtomicBool::new(false));
     let state_matching = {
         let wanted = state_wanted.clone();
@@ -104,11 +121,24 @@ pub async fn run(
         .declare_queryable(keys.mode(joint))
         .await
         .map_err(FleetError::zenoh(format!("declaring the mode queryable on {}", keys.mode(joint))))?;
+    let batch_publisher = batched_publisher(&session, keys.state_batches(joint)).await?;
+    let batch_wanted = Arc::new(AtomicBool::new(false));
+    let batch_matching = {
+        let wanted = batch_wanted.clone();
+        batch_publisher
+            .matching_listener()
+            .callback(move |m| wanted.store(m.matching(), Ordering::Relaxed))
+            .await
+            .map_err(FleetError::zenoh(format!("declaring a matching listener on {}", keys.state_batches(joint))))?
+    };
     let state = Arc::new(Mutex::new(Node {
         agent: JointAgent::new(joint, e.sensors.clone()).with_teach(setup, e.grid.dt_s),
         motor: publisher(&session, keys.motor(joint), false).await?,
         state: state_publisher,
         state_wanted,
+        batches: batch_publisher,
+        batch_wanted,
+        batch: Vec::with_capacity(STATE_BATCH),
     }));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<JointLog>();
     let _readings = {
@@ -202,10 +232,14 @@ pub async fn run(
             }
         }
     };
-    // The matching listener goes before the publisher it watches (zenoh complains otherwise).
+    // The matching listeners go before the publishers they watch (zenoh complains otherwise).
     state_matching
         .undeclare()
         .await
         .map_err(FleetError::zenoh(format!("undeclaring the matching listener on {}", keys.state(joint))))?;
+    batch_matching
+        .undeclare()
+        .await
+        .map_err(FleetError::zenoh(format!("undeclaring the matching listener on {}", keys.state_batches(joint))))?;
     outcome
 }

@@ -134,6 +134,19 @@ pub async fn publisher(
         .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })
 }
 
+/// A publisher for per-tick messages that are watched rather than waited for (states): reliable
+/// and blocking like the others, but not express, so zenoh batches them (a recorder of a 1 kHz
+/// robot then wakes once per batch, not once per message).
+pub async fn batched_publisher(session: &Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>> {
+    session
+        .declare_publisher(key.clone())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .express(false)
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })
+}
+
 /// Publishes with a declared publisher.
 pub async fn send<M: Message>(publisher: &zenoh::pubsub::Publisher<'static>, message: &M) -> Result<()> {
     publisher

@@ -31,13 +31,16 @@
 //!
 //! A scripted hand ([`pliant_sim::hand`], a simulator's privilege) acts during free runs: it
 //! grabs the end effector when a take starts (a `start` on `.../record/control`) and drags it
-//! along its path; each tick it acts on is published on `.../plant/hand` ([`HandSample`]).
+//! along its path; the ticks it acts on are published on `.../plant/hand`, 20 a message
+//! ([`HandBatch`]).
 
 use crate::bus::{decode_sample, publisher, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_model::actuator::{Actuator, DeflectionLimiter};
-use pliant_msgs::{encode, HandSample, Keys, Motor, PlantLog, RecordAction, RecordControl, TrialStart};
+use pliant_msgs::{
+    encode, HandBatch, HandSample, Keys, Motor, PlantLog, RecordAction, RecordControl, TrialStart, STATE_BATCH,
+};
 use pliant_node::plant::{Accept, PlantCore, Schedule, TickEnd};
 use pliant_sim::hand::{Hand, HandParams, HandPath};
 use pliant_sim::{build_actuator, SimActuator};
@@ -266,7 +269,7 @@ pub async fn run(
             q0: e.q0(),
             dt_s: e.grid.dt_s,
             hand: f.hand,
-            hand_publisher: publisher(&session, keys.plant_hand(), true).await?,
+            hand_publisher: crate::bus::batched_publisher(&session, keys.plant_hand()).await?,
         }),
         None => None,
     };
@@ -503,6 +506,7 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
     shared.lock().plant.free_start(&free.q0, free.dt_s)?;
     let mut schedule = Schedule::new(Instant::now() + Duration::from_millis(20), dt);
     let mut hand: Option<ActiveHand> = None;
+    let mut hand_batch: Vec<HandSample> = Vec::with_capacity(STATE_BATCH);
     tracing::debug!("free run started");
     for tick in 0usize.. {
         let due = schedule.due(tick);
@@ -543,8 +547,12 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
                 let action = active.hand.act(t_s, ee, v);
                 plant.set_end_effector_force(action.force_n);
                 let sample = HandSample { seq, t_s, target_m: action.target_m, ee_m: ee, force_n: action.force_n };
-                if let Err(err) = free.hand_publisher.put(encode(&sample)).wait() {
-                    tracing::debug!(%err, "could not publish the hand sample");
+                hand_batch.push(sample);
+                if hand_batch.len() >= STATE_BATCH || action.released {
+                    let batch = HandBatch { samples: std::mem::take(&mut hand_batch) };
+                    if let Err(err) = free.hand_publisher.put(encode(&batch)).wait() {
+                        tracing::debug!(%err, "could not publish the hand's samples");
+                    }
                 }
                 if action.released {
                     tracing::info!(t_s, "the hand's path is over: it lets go");

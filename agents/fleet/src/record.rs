@@ -1,13 +1,15 @@
 //! Kinesthetic recording over zenoh: switching a robot's agents between modes (a query on
 //! `.../joint/*/mode` that every agent answers), takes' start, stop and marks on
-//! `.../record/control`, and the feed a recorder writes from: every joint's free-running state
-//! (trial 0) on `.../joint/*/state`, a simulated hand's samples on `.../plant/hand`, and the
+//! `.../record/control`, and the feed a recorder writes from: every joint's free-running states
+//! (trial 0) in batches on `.../joint/*/states`, a simulated hand's samples on `.../plant/hand`, and the
 //! control messages, as [`TakeEvent`]s on a channel (the take file itself is
 //! `pliant_report::take`).
 
 use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
-use pliant_msgs::{decode, encode, HandSample, Keys, ModeReply, ModeRequest, RecordControl, State};
+use pliant_msgs::{
+    decode, encode, HandBatch, HandSample, Keys, ModeReply, ModeRequest, RecordControl, State, StateBatch,
+};
 use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::Duration;
@@ -107,14 +109,14 @@ pub async fn subscribe(session: &Session, keys: &Keys) -> Result<TakeFeed> {
     let mut subscribers = Vec::new();
     {
         let (tx, rejects, k) = (tx.clone(), rejects.clone(), keys.clone());
-        let key = keys.all_states();
+        let key = keys.all_state_batches();
         subscribers.push(
             session
                 .declare_subscriber(key.clone())
                 .callback(move |sample| {
                     let Some(joint) = k.joint_of(sample.key_expr().as_str()) else { return };
-                    if let Some(s) = decode_sample::<State>(&sample, &rejects) {
-                        if s.trial == 0 {
+                    if let Some(batch) = decode_sample::<StateBatch>(&sample, &rejects) {
+                        for s in batch.states.into_iter().filter(|s| s.trial == 0) {
                             let _ = tx.send(TakeEvent::State(joint, s));
                         }
                     }
@@ -130,8 +132,10 @@ pub async fn subscribe(session: &Session, keys: &Keys) -> Result<TakeFeed> {
             session
                 .declare_subscriber(key.clone())
                 .callback(move |sample| {
-                    if let Some(h) = decode_sample::<HandSample>(&sample, &rejects) {
-                        let _ = tx.send(TakeEvent::Hand(h));
+                    if let Some(batch) = decode_sample::<HandBatch>(&sample, &rejects) {
+                        for h in batch.samples {
+                            let _ = tx.send(TakeEvent::Hand(h));
+                        }
                     }
                 })
                 .await

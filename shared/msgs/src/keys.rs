@@ -14,9 +14,10 @@
 //! | `pliant/<fleet>/<robot>/joint/<i>/log` | agent i -> learner | [`crate::JointLog`] | per trial |
 //! | `pliant/<fleet>/<robot>/plant/log` | plant -> learner | [`crate::PlantLog`] | per trial |
 //! | `pliant/<fleet>/<robot>/learner/status` | learner -> anyone | [`crate::LearnerStatus`] | per trial |
+//! | `pliant/<fleet>/<robot>/joint/<i>/states` | agent i -> anyone | [`crate::StateBatch`] | every 20 ticks |
 //! | `pliant/<fleet>/<robot>/joint/<i>/mode` | queryable of agent i | [`crate::ModeRequest`] -> [`crate::ModeReply`] | on demand |
 //! | `pliant/<fleet>/<robot>/record/control` | anyone -> recorders, a simulated hand | [`crate::RecordControl`] | per take |
-//! | `pliant/<fleet>/<robot>/plant/hand` | simulated plant -> anyone | [`crate::HandSample`] | per free-running tick |
+//! | `pliant/<fleet>/<robot>/plant/hand` | simulated plant -> anyone | [`crate::HandBatch`] | every 20 free-running ticks |
 //! | `pliant/<fleet>/<robot>/{joint/<i>,plant,learner}/alive` | liveliness tokens | - | - |
 
 /// A name that cannot be one key chunk.
@@ -101,6 +102,14 @@ impl Keys {
     }
     pub fn planner_alive(&self) -> String {
         format!("{}/planner/alive", self.prefix)
+    }
+    /// `.../joint/<i>/states`: agent `i`'s states in batches.
+    pub fn state_batches(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/states", self.prefix)
+    }
+    /// `.../joint/*/states`.
+    pub fn all_state_batches(&self) -> String {
+        format!("{}/joint/*/states", self.prefix)
     }
     /// `.../joint/<i>/mode`: agent `i`'s queryable switching it between track, teach and hold.
     pub fn mode(&self, joint: usize) -> String {

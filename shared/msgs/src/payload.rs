@@ -167,6 +167,30 @@ impl Message for State {
     const KIND: &'static str = "state";
 }
 
+/// The most states a [`StateBatch`] (or samples a [`HandBatch`]) holds.
+pub const MAX_BATCH: usize = 1000;
+
+/// Ticks per [`StateBatch`] and [`HandBatch`].
+pub const STATE_BATCH: usize = 20;
+
+/// Agent `i` -> anyone, on `.../joint/<i>/states`: its last states, oldest first, published every
+/// [`STATE_BATCH`] ticks (and at a trial's end) while anyone subscribes: what a recorder takes,
+/// at a twentieth of the messages of `.../state`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateBatch {
+    pub states: Vec<State>,
+}
+impl Message for StateBatch {
+    const KIND: &'static str = "state_batch";
+    fn check(&self) -> Result<(), String> {
+        if self.states.is_empty() || self.states.len() > MAX_BATCH {
+            return Err(format!("{} states: a batch holds 1 to {MAX_BATCH}", self.states.len()));
+        }
+        Ok(())
+    }
+}
+
 /// Agent `i` -> learner, on `.../joint/<i>/log`: the whole trial, once, at its end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -457,8 +481,8 @@ impl Message for RecordControl {
     }
 }
 
-/// Simulated plant -> anyone, on `.../plant/hand`, per free-running tick while its scripted hand
-/// acts: where the hand pulls the end effector and with what force (base frame, m and N).
+/// One free-running tick of a simulated plant's scripted hand: where the hand pulls the end
+/// effector and with what force (base frame, m and N).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HandSample {
@@ -473,6 +497,20 @@ pub struct HandSample {
     /// The force the hand applies to the end effector, N.
     pub force_n: [f64; 3],
 }
-impl Message for HandSample {
+
+/// Simulated plant -> anyone, on `.../plant/hand`, while its scripted hand acts: the hand's last
+/// samples, oldest first, every [`STATE_BATCH`] ticks and when it lets go.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandBatch {
+    pub samples: Vec<HandSample>,
+}
+impl Message for HandBatch {
     const KIND: &'static str = "hand";
+    fn check(&self) -> Result<(), String> {
+        if self.samples.is_empty() || self.samples.len() > MAX_BATCH {
+            return Err(format!("{} samples: a batch holds 1 to {MAX_BATCH}", self.samples.len()));
+        }
+        Ok(())
+    }
 }
