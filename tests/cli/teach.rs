@@ -203,7 +203,7 @@ fn the_hand_needs_several_times_the_force_when_the_agents_do_not_teach() {
 /// 1 s rests; `fk` maps the joints to the recorded pose.
 fn synthetic_take(path: &Path, moving_s: f64, kind: &str, fk: pliant_report::take::ForwardKinematics) {
     use pliant_report::take::{TakeMeta, TakeRow, TakeSettings, TakeWriter};
-    let geometry = pliant_model::delta::DeltaGeometry::default();
+    let geometry = pliant_model::delta::DeltaGeometry::qb_delta();
     let meta = TakeMeta {
         robot_file: "configs/teach.toml".into(),
         robot_toml: std::fs::read_to_string(root().join("configs/teach.toml")).unwrap(),
@@ -237,7 +237,7 @@ fn synthetic_take(path: &Path, moving_s: f64, kind: &str, fk: pliant_report::tak
 }
 
 fn delta_fk() -> pliant_report::take::ForwardKinematics {
-    let g = pliant_model::delta::DeltaGeometry::default();
+    let g = pliant_model::delta::DeltaGeometry::qb_delta();
     Box::new(move |q| g.forward([q[0], q[1], q[2]]).ok())
 }
 
@@ -284,7 +284,7 @@ fn bad_takes_are_clear_errors_naming_the_file_and_nothing_is_written() {
     plan_refuses(&short, &[], "samples of motion");
     // A path the robot cannot reach: the poses 0.4 m off to the side.
     let far = dir.path().join("far.mcap");
-    let g = pliant_model::delta::DeltaGeometry::default();
+    let g = pliant_model::delta::DeltaGeometry::qb_delta();
     synthetic_take(
         &far,
         3.0,

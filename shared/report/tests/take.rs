@@ -11,7 +11,7 @@ use pliant_report::{read_run_log, ReportError};
 use std::path::Path;
 
 fn meta() -> TakeMeta {
-    let geometry = pliant_model::delta::DeltaGeometry::default();
+    let geometry = pliant_model::delta::DeltaGeometry::qb_delta();
     TakeMeta {
         robot_file: "configs/teach.toml".into(),
         robot_toml: "[robot]\nkind = \"delta\"\n".into(),
@@ -65,7 +65,7 @@ fn rows() -> Vec<TakeRow> {
 }
 
 fn delta_fk() -> pliant_report::take::ForwardKinematics {
-    let g = pliant_model::delta::DeltaGeometry::default();
+    let g = pliant_model::delta::DeltaGeometry::qb_delta();
     Box::new(move |q| g.forward([q[0], q[1], q[2]]).ok())
 }
 
@@ -99,7 +99,7 @@ fn a_take_round_trips_trimmed_and_segmented_with_every_channel_schema() {
     assert_eq!(t.segment_at(2.0), Some(Segment::Soft));
     assert_eq!(t.segment_at(5.0), Some(Segment::Stiff));
     // The pose is the forward kinematics of the joints; the hand's force is its norm.
-    let g = pliant_model::delta::DeltaGeometry::default();
+    let g = pliant_model::delta::DeltaGeometry::qb_delta();
     let r = &t.rows[100];
     assert_eq!(t.pose_m[100], g.forward([r.q_rad[0], r.q_rad[1], r.q_rad[2]]).unwrap());
     let hand = t.hand_force_n().unwrap();
