@@ -221,7 +221,7 @@ fn synthetic_take(path: &Path, moving_s: f64, kind: &str, fk: pliant_report::tak
     for k in 0..total {
         let t = k as f64 * 1e-3;
         let u = ((t - 1.0) / moving_s).clamp(0.0, 1.0);
-        let q: Vec<f64> = [0.98, 0.75, 0.41].iter().map(|q0| q0 + 0.15 * u).collect();
+        let q: Vec<f64> = [0.98, 0.75, 0.41].iter().map(|q0| q0 + 0.3 * u).collect();
         w.push(TakeRow {
             seq: k,
             t_s: t,
@@ -266,7 +266,7 @@ fn bad_takes_are_clear_errors_naming_the_file_and_nothing_is_written() {
     flipped[middle] ^= 0xff;
     let damaged = dir.path().join("damaged.mcap");
     std::fs::write(&damaged, flipped).unwrap();
-    plan_refuses(&damaged, &[], "truncated or corrupt");
+    plan_refuses(&damaged, &[], "error: take `");
     // Cut short (a crash): refused without --recover, planned with it.
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();

@@ -67,7 +67,8 @@ pub(super) fn run_impact(
             case: &case.name,
             case_index: 0,
             kind: TrialKind::Learning,
-            trial: 0,
+            // Trials are 1-based (trial 0 is a plant's free run between trials).
+            trial: 1,
             episode: 1_000_000,
             tables: &tables,
             gains: &gains,
@@ -80,7 +81,7 @@ pub(super) fn run_impact(
         let (trace, force) =
             rig.agent_trial(&trial_start(&plan), trial_tables(&plan), true).map_err(|err| match err {
                 TrialError::Diverged(source) => RunError::Sim { stage: stage.clone(), source },
-                other => RunError::Trial { case: stage.clone(), trial: 0, source: other },
+                other => RunError::Trial { case: stage.clone(), trial: 1, source: other },
             })?;
         out.push(impact_result(
             format!("learned {}", case.name),
