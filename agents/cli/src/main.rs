@@ -2,6 +2,7 @@
 
 mod bench;
 mod bench_fleet;
+mod bench_record;
 mod fleet_cmd;
 mod record_cmd;
 
@@ -280,6 +281,10 @@ enum Command {
         /// With --fleet: length of the real-time trial, s.
         #[arg(long, default_value_t = 60.0, requires = "fleet")]
         seconds: f64,
+        /// The recorder's figures instead: a take of this many seconds of the scripted hand on
+        /// the simulated Delta (configs/teach.toml), samples lost and the recorder's CPU share.
+        #[arg(long, value_name = "SECONDS", conflicts_with = "fleet")]
+        record: Option<f64>,
         /// Internal: the pong side of the round-trip measurement, connecting to this endpoint.
         #[arg(long, hide = true)]
         pong: Option<String>,
@@ -460,6 +465,12 @@ fn dispatch(cli: Cli) -> Result<()> {
         }
         Command::Bench { pong: Some(endpoint), configs, .. } => {
             Ok(pliant_fleet::pingpong::pong(&endpoint, &load(&configs.join("exp1.toml"))?)?)
+        }
+        Command::Bench { record: Some(seconds), configs, .. } => {
+            if !(seconds > 0.0 && seconds.is_finite()) {
+                anyhow::bail!("--record must be a positive number of seconds, got {seconds}");
+            }
+            bench_record::run(&configs, seconds)
         }
         Command::Bench { fleet: true, quick, configs, seconds, .. } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
