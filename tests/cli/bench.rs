@@ -1,4 +1,4 @@
-//! `pliant bench --fleet` end to end (a smoke test: it runs and reports every figure; speeds are
+//! `pliant bench --fleet` and `pliant bench --record` end to end (a smoke test: it runs and reports every figure; speeds are
 //! the benchmark's business, not a test's).
 
 use super::support::{pliant, stderr, stdout};
@@ -24,4 +24,16 @@ fn fleet_bench_reports_every_figure() {
     }
     let o = pliant(&["bench", "--fleet", "--seconds", "0"]);
     assert!(!o.status.success() && stderr(&o).contains("--seconds must be a positive number"), "{}", stderr(&o));
+}
+
+#[test]
+fn record_bench_reports_every_figure() {
+    let o = pliant(&["bench", "--record", "3"]);
+    let text = stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", stderr(&o));
+    for row in ["samples per joint", "missing per joint        [0,0,0]", "ticks without a row      0", "recorder CPU"] {
+        assert!(text.contains(row), "missing `{row}` in:\n{text}");
+    }
+    let o = pliant(&["bench", "--record", "-1"]);
+    assert!(!o.status.success(), "{}", stdout(&o));
 }
