@@ -43,6 +43,10 @@ enum Command {
         /// written as FILE.partial-<pid> and renamed when the run completes.
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Compress the run log's chunks with LZ4 (about 2.2 times smaller, but compressing costs
+        /// more than simulating: +105 % on Experiment 1 against +18 % uncompressed).
+        #[arg(long, requires = "log")]
+        log_lz4: bool,
     },
     /// Regenerate the paper's figures: runs Experiments 1, 2 (1, 2, 3 joints) and 3 from their
     /// configs and writes Figures 3-6 and the Experiment 2 and 3 figures as PNGs.
@@ -428,7 +432,7 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { config, out, quiet, log } => run_command(config, out, quiet, log),
+        Command::Run { config, out, quiet, log, log_lz4 } => run_command(config, out, quiet, log, log_lz4),
         Command::Figures { configs, out } => figures_command(&configs, &out),
         Command::Check { configs } => {
             for c in &configs {
@@ -626,7 +630,7 @@ fn figures_command(configs: &std::path::Path, out: &std::path::Path) -> Result<(
     Ok(())
 }
 
-fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool, log: Option<PathBuf>) -> Result<()> {
+fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool, log: Option<PathBuf>, log_lz4: bool) -> Result<()> {
     let experiment = load(&config)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&experiment.name));
     let progress: Box<dyn Progress> =
@@ -636,7 +640,7 @@ fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool, log: Option<P
         None => (run(&experiment, progress.as_ref()).with_context(running)?, None),
         Some(file) => {
             let meta = pliant_report::RunLogMeta::of(&experiment);
-            let run_log = pliant_report::RunLog::create(file, meta)?;
+            let run_log = pliant_report::RunLog::create_with(file, meta, log_lz4)?;
             let exec = pliant_experiment::InProcess::new(&experiment).with_context(running)?;
             let mut logging = pliant_report::Logging::new(exec, run_log);
             let result =

@@ -10,7 +10,7 @@
 //!
 //! MCAP, written with the `mcap` crate: JSON messages with a JSON Schema (draft 2020-12) per
 //! channel, Foxglove's convention (schema encoding `jsonschema`, message encoding `json`), in
-//! LZ4-compressed chunks (uncompressed with [`RunLog::create_with`]). **Each trial is one chunk**, written out (and flushed) when the trial
+//! uncompressed chunks (LZ4-compressed with [`RunLog::create_with`], `pliant run --log-lz4`). **Each trial is one chunk**, written out (and flushed) when the trial
 //! has been logged, so a run that crashes leaves a file readable, without its summary section, up
 //! to its last whole trial.
 //!
@@ -196,13 +196,14 @@ fn mcap_err(path: &Path, what: &str, err: mcap::McapError) -> ReportError {
 impl RunLog {
     /// Starts a run log to be renamed to `path` on [`RunLog::finish`]: creates the folder of
     /// `path` if needed, the `.partial-<pid>` file beside it, the channels and the metadata
-    /// record, and the writer thread.
+    /// record, and the writer thread. Chunks are not compressed (see [`RunLog::create_with`]).
     pub fn create(path: &Path, meta: RunLogMeta) -> Result<RunLog, ReportError> {
-        Self::create_with(path, meta, true)
+        Self::create_with(path, meta, false)
     }
 
-    /// [`RunLog::create`], with LZ4 chunk compression (`compress`, the default: about 2.2 times
-    /// smaller on Experiment 1, about 1.5 times slower to write) or without.
+    /// [`RunLog::create`], with LZ4 chunk compression (`compress`: about 2.2 times smaller on
+    /// Experiment 1, but compressing costs more than simulating it: +109 % on a 100-trial run
+    /// against +14 % uncompressed, the default) or without.
     pub fn create_with(path: &Path, meta: RunLogMeta, compress: bool) -> Result<RunLog, ReportError> {
         let Some(name) = path.file_name() else {
             return Err(ReportError::InvalidPath { path: path.into(), reason: "a run log needs a file name" });
@@ -307,6 +308,8 @@ impl Drop for RunLog {
 /// The writer thread's state.
 struct Sink {
     writer: mcap::Writer<BufWriter<File>>,
+    /// A second handle on the file, to sync its data after each trial.
+    durable: File,
     partial: PathBuf,
     joint_channels: Vec<u16>,
     trial_channel: u16,
@@ -318,6 +321,20 @@ struct Sink {
     next_start_ns: u64,
     buf: Vec<u8>,
     written: Written,
+}
+
+/// Starts writing `file`'s dirty pages back to the disk without waiting: on Linux
+/// `posix_fadvise(POSIX_FADV_DONTNEED)` starts the writeback of the dirty range (and drops the
+/// clean pages, which the log never reads again); elsewhere nothing (the final sync does it all).
+/// Advisory: the sync before the rename is what makes the file durable.
+fn start_writeback(file: &File) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        let _ = nix::fcntl::posix_fadvise(file.as_raw_fd(), 0, 0, nix::fcntl::PosixFadviseAdvice::POSIX_FADV_DONTNEED);
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = file;
 }
 
 /// Appends `key` (a JSON fragment such as `,"q_rad":`) and `value` as JSON (non-finite floats
@@ -473,8 +490,10 @@ impl Sink {
             writer.add_channel(trial_schema, TRIAL_TOPIC, "json", &none).map_err(err("adding a channel"))?;
         writer.write_metadata(&meta.record()).map_err(err("writing the metadata"))?;
         writer.flush().map_err(err("writing the file's start"))?;
+        let durable = std::fs::OpenOptions::new().write(true).open(partial).map_err(|e| ReportError::io(partial, e))?;
         Ok(Self {
             writer,
+            durable,
             partial: partial.to_path_buf(),
             joint_channels,
             trial_channel,
@@ -596,6 +615,11 @@ impl Sink {
         self.buf = buf;
         // One chunk per trial: a crash loses at most the trial being written.
         self.writer.flush().map_err(|e| mcap_err(&self.partial, "writing a trial's chunk", e))?;
+        // Written back to the disk trial by trial while the run goes on (asynchronously: the
+        // kernel starts the writeback and this thread does not wait), so the sync before the
+        // rename has little left to do: one sync of a whole 100-trial log at the end cost as much
+        // as a third of the run.
+        start_writeback(&self.durable);
         self.next_start_ns = start + len as u64 * dt_ns + TRIAL_GAP_NS;
         self.written.trials += 1;
         Ok(())
