@@ -39,18 +39,23 @@ fn spawn(args: &[&str]) -> Child {
 
 /// A router, the real-time plant with the hand and `fleet`'s three agents of configs/teach.toml.
 fn robot(fleet: &str) -> Robot {
+    robot_of(fleet, "configs/teach.toml", "configs/teach/hand.csv")
+}
+
+/// The same for any 3-joint config and hand path.
+fn robot_of(fleet: &str, config: &str, hand: &str) -> Robot {
     let port = free_port();
     let listen = format!("tcp/127.0.0.1:{port}");
     let mut robot = Robot { children: vec![spawn(&["router", "--listen", &listen])], connect: listen };
     std::thread::sleep(std::time::Duration::from_millis(300));
     let c = robot.connect.clone();
     let common = ["--fleet", fleet, "--connect", &c];
-    let mut plant = vec!["plant", "configs/teach.toml", "--clock", "realtime", "--rt-priority", "0"];
-    plant.extend(["--hand", "configs/teach/hand.csv"]);
+    let mut plant = vec!["plant", config, "--clock", "realtime", "--rt-priority", "0"];
+    plant.extend(["--hand", hand]);
     plant.extend(common);
     robot.children.push(spawn(&plant));
     for j in ["0", "1", "2"] {
-        let mut agent = vec!["agent", "configs/teach.toml", "--joint", j];
+        let mut agent = vec!["agent", config, "--joint", j];
         agent.extend(common);
         robot.children.push(spawn(&agent));
     }
@@ -61,16 +66,20 @@ fn robot(fleet: &str) -> Robot {
     robot
 }
 
-/// Records a take in `mode` for 13 s; returns the summary.
+/// Records a take of configs/teach.toml's robot in `mode` for 13 s; returns the summary.
 fn record(robot: &Robot, fleet: &str, out: &Path, mode: &str) -> serde_json::Value {
+    record_of(robot, fleet, "configs/teach.toml", "13", out, mode)
+}
+
+fn record_of(robot: &Robot, fleet: &str, config: &str, seconds: &str, out: &Path, mode: &str) -> serde_json::Value {
     let o = pliant(&[
         "record",
         "--config",
-        "configs/teach.toml",
+        config,
         "--out",
         out.to_str().unwrap(),
         "--seconds",
-        "13",
+        seconds,
         "--agent-mode",
         mode,
         "--quiet",
@@ -197,6 +206,28 @@ fn the_hand_needs_several_times_the_force_when_the_agents_do_not_teach() {
         (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
     eprintln!("hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
     assert!(stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
+}
+
+#[test]
+fn a_chain_is_taught_by_its_tip_with_a_fraction_of_the_force_it_takes_in_track() {
+    let dir = tempfile::tempdir().unwrap();
+    let (config, hand) = ("configs/exp2-3dof.toml", "configs/teach/hand-chain.csv");
+    let robot = robot_of("teach-chain", config, hand);
+    let teach = record_of(&robot, "teach-chain", config, "9", &dir.path().join("teach.mcap"), "teach");
+    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-chain", "--connect", &robot.connect]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let track = record_of(&robot, "teach-chain", config, "9", &dir.path().join("track.mcap"), "track");
+    assert!(numbers(&teach["missing_per_joint"]).iter().all(|&m| m == 0.0), "{teach}");
+    // Two motions around a pause.
+    assert!(teach["segments"].as_array().unwrap().len() >= 2, "{teach}");
+    let (soft, stiff) =
+        (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
+    eprintln!("chain, hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
+    assert!(soft < 2.5 && stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
+    // The take's pose is the chain's tip, in its plane.
+    let t = read_take(&dir.path().join("teach.mcap"), false).unwrap();
+    assert_eq!(t.meta.robot_kind, "chain");
+    assert!(t.pose_m.iter().all(|p| p[2] == 0.0 && (p[0].hypot(p[1]) - 0.27).abs() < 0.27));
 }
 
 /// A synthetic take of the qbDelta (configs/teach.toml's robot): `moving_s` of motion between
