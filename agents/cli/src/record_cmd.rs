@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use crate::fleet_cmd::Placement;
+use crate::fleet_cmd::{runtime, Placement};
 
 /// How long agents get to answer a mode request.
 const MODE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -100,14 +100,6 @@ fn check(args: &RecordArgs) -> Result<()> {
         bail!("--ramp-s must be at most 60 s, got {}", args.ramp_s);
     }
     Ok(())
-}
-
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
 }
 
 /// Fires on Ctrl-C or SIGTERM.

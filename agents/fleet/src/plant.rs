@@ -440,6 +440,17 @@ fn lockstep_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<Tr
     }
 }
 
+/// Real time: waits until `due`, sleeping, then spinning the last [`SPIN`].
+fn sleep_until(due: Instant) {
+    let now = Instant::now();
+    if due > now + SPIN {
+        std::thread::sleep(due - now - SPIN);
+    }
+    while Instant::now() < due {
+        std::hint::spin_loop();
+    }
+}
+
 /// Real time: one trial on the wall clock (see the module docs).
 fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<TrialStart>) -> TrialRun {
     let dt = Duration::from_secs_f64(start.dt_s);
@@ -451,14 +462,7 @@ fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<Tr
         core.plant.begin(start)?;
     }
     for seq in 0..len {
-        let tick = schedule.due(seq);
-        let now = Instant::now();
-        if tick > now + SPIN {
-            std::thread::sleep(tick - now - SPIN);
-        }
-        while Instant::now() < tick {
-            std::hint::spin_loop();
-        }
+        sleep_until(schedule.due(seq));
         schedule.started(seq, Instant::now());
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(Err(Abort::Stop));
@@ -509,14 +513,7 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
     let mut hand_batch: Vec<HandSample> = Vec::with_capacity(STATE_BATCH);
     tracing::debug!("free run started");
     for tick in 0usize.. {
-        let due = schedule.due(tick);
-        let now = Instant::now();
-        if due > now + SPIN {
-            std::thread::sleep(due - now - SPIN);
-        }
-        while Instant::now() < due {
-            std::hint::spin_loop();
-        }
+        sleep_until(schedule.due(tick));
         schedule.started(tick, Instant::now());
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(None);

@@ -392,7 +392,9 @@ fn tick_properties() -> serde_json::Map<String, Value> {
     p
 }
 
-fn schema(title: &str, description: &str, properties: serde_json::Map<String, Value>) -> Value {
+/// A JSON Schema (draft 2020-12) of an object with `properties`, every one required: what each
+/// MCAP channel of Pliant's (run logs and takes) carries.
+pub(crate) fn schema(title: &str, description: &str, properties: serde_json::Map<String, Value>) -> Value {
     let required: Vec<&String> = properties.keys().collect();
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",

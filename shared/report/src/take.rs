@@ -365,19 +365,14 @@ pub struct TakeWriter {
     buf: Vec<u8>,
 }
 
+/// The run logs' schema of `properties` (every one required), closed to others, as bytes.
 fn schema(title: &str, description: &str, properties: Value) -> Vec<u8> {
-    let required: Vec<Value> =
-        properties.as_object().map(|o| o.keys().cloned().map(Value::from).collect()).unwrap_or_default();
-    serde_json::to_vec(&json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "description": description,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-        "additionalProperties": false,
-    }))
-    .unwrap_or_default()
+    let Value::Object(properties) = properties else { return Vec::new() };
+    let mut schema = crate::run_log::schema(title, description, properties);
+    if let Some(o) = schema.as_object_mut() {
+        o.insert("additionalProperties".into(), Value::Bool(false));
+    }
+    serde_json::to_vec(&schema).unwrap_or_default()
 }
 
 fn num(description: &str) -> Value {
