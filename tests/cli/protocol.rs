@@ -201,6 +201,27 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
     let log: PlantLog = decode(&log.payload().to_bytes()).unwrap();
     assert_eq!((log.trial, log.q_true_rad[0].len(), log.late_commands), (7, len, 0));
     assert!(log.tick_period_us[0] > 0.0 && log.tick_period_us[2] >= log.tick_period_us[1]);
+    // Announcements that would size an allocation or a loop from a lie: rejected and counted, the
+    // plant unharmed (a len of 10^12 used to abort it).
+    for bad in [
+        TrialStart { trial: 8, len: 1_000_000_000_000, ..start.clone() },
+        TrialStart { trial: 8, len: 0, ..start.clone() },
+        TrialStart { trial: 8, dt_s: -1.0, ..start.clone() },
+        TrialStart { trial: 8, dt_s: 1e300, ..start.clone() },
+        TrialStart { trial: 8, q0_rad: vec![f64::NAN], ..start.clone() },
+        TrialStart { trial: 8, q0_rad: vec![0.0, 0.0], ..start.clone() },
+    ] {
+        s.put(keys.trial(), encode(&bad)).wait().unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(plant.try_wait().unwrap().is_none(), "the plant stopped");
+    let good = TrialStart { trial: 9, ..start };
+    s.put(keys.trial(), encode(&good)).wait().unwrap();
+    let mut first = next();
+    while first.trial != 9 {
+        first = next();
+    }
+    assert_eq!(first.seq, 0);
     let _ = plant.kill();
     let _ = plant.wait();
 }

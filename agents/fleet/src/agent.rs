@@ -177,6 +177,11 @@ pub async fn run(
             s = trials.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
                 let Some(start) = decode_sample::<TrialStart>(&sample, &rejects) else { continue };
+                if let Err(why) = start.check_for(e.dof(), e.grid.dt_s) {
+                    rejects.add_one();
+                    tracing::warn!(joint, %why, total = rejects.count(), "rejected a trial announcement");
+                    continue;
+                }
                 let done = {
                     let mut node = lock();
                     let (warnings, tick) = node.agent.on_trial(start);

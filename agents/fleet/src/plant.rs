@@ -226,6 +226,7 @@ pub async fn run(
         .await
         .map_err(FleetError::zenoh(format!("declaring the liveliness token {}", keys.plant_alive())))?;
     let (trial_tx, trial_rx) = mpsc::channel::<TrialStart>();
+    let dt_s = e.grid.dt_s;
     let _trials = {
         let (shared, rejects) = (shared.clone(), rejects.clone());
         let trial_tx = Mutex::new(trial_tx);
@@ -233,6 +234,11 @@ pub async fn run(
             .declare_subscriber(keys.trial())
             .callback(move |sample| {
                 if let Some(s) = decode_sample::<TrialStart>(&sample, &rejects) {
+                    if let Err(why) = s.check_for(n, dt_s) {
+                        rejects.add_one();
+                        tracing::warn!(%why, total = rejects.count(), "rejected a trial announcement");
+                        return;
+                    }
                     let _ = trial_tx.lock().unwrap_or_else(PoisonError::into_inner).send(s);
                     shared.announced.store(true, Ordering::SeqCst);
                     shared.wake.notify_all();

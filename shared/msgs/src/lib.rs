@@ -146,6 +146,24 @@ mod tests {
     }
 
     #[test]
+    fn trial_announcements_are_checked_against_the_node() {
+        let ok = TrialStart { trial: 1, len: 2000, dt_s: 1e-3, q0_rad: vec![0.1, 0.2], episode: 1 };
+        assert!(ok.check_for(2, 1e-3).is_ok());
+        let cases = [
+            (TrialStart { len: 1_000_000_000_000, ..ok.clone() }, "len = 1000000000000"),
+            (TrialStart { len: 0, ..ok.clone() }, "outside 1 to 3600000"),
+            (TrialStart { dt_s: -1.0, ..ok.clone() }, "this node's period is 0.001"),
+            (TrialStart { dt_s: f64::INFINITY, ..ok.clone() }, "dt_s = inf"),
+            (TrialStart { q0_rad: vec![0.0, f64::NAN], ..ok.clone() }, "not finite"),
+            (TrialStart { q0_rad: vec![0.0], ..ok.clone() }, "1 start angles for a 2-joint robot"),
+        ];
+        for (start, expected) in cases {
+            let err = start.check_for(2, 1e-3).unwrap_err();
+            assert!(err.contains(expected), "{err}");
+        }
+    }
+
+    #[test]
     fn checksum_is_fnv1a_over_le_bytes() {
         // FNV-1a of the 8 bytes of 0.0 (all zero).
         let mut h: u64 = 0xcbf29ce484222325;

@@ -24,6 +24,35 @@ impl Message for TrialStart {
     const KIND: &'static str = "trial";
 }
 
+/// The longest trial a node accepts, s of control time (an hour).
+pub const MAX_TRIAL_S: f64 = 3600.0;
+
+impl TrialStart {
+    /// Checks an announcement against the receiving node's own robot and period before anything
+    /// is sized from it: `q0_rad` holds `dof` finite angles, `dt_s` is the node's period `dt_s`
+    /// (to 1e-9 relative), and `len` is 1 to [`MAX_TRIAL_S`]` / dt_s` ticks. A node rejects and
+    /// counts an announcement that fails, like a malformed payload.
+    pub fn check_for(&self, dof: usize, dt_s: f64) -> Result<(), String> {
+        if self.q0_rad.len() != dof {
+            return Err(format!("trial {}: {} start angles for a {dof}-joint robot", self.trial, self.q0_rad.len()));
+        }
+        if let Some(q) = self.q0_rad.iter().find(|q| !q.is_finite()) {
+            return Err(format!("trial {}: start angle {q} is not finite", self.trial));
+        }
+        if !(self.dt_s.is_finite() && (self.dt_s - dt_s).abs() <= 1e-9 * dt_s) {
+            return Err(format!("trial {}: dt_s = {} but this node's period is {dt_s} s", self.trial, self.dt_s));
+        }
+        let max_len = (MAX_TRIAL_S / dt_s).ceil() as u64;
+        if self.len == 0 || self.len > max_len {
+            return Err(format!(
+                "trial {}: len = {} ticks, outside 1 to {max_len} ({MAX_TRIAL_S} s at {dt_s} s)",
+                self.trial, self.len
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Learner -> agent `i`, on `.../joint/<i>/ff`: everything joint `i` needs for trial `trial`:
 /// its feedforward table `r_ff`, online gains (18), reference and stiffness input, per sample.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
