@@ -149,8 +149,6 @@ pub struct JointAgent {
     free: FreeRun,
     /// The last command sent `(r, d)`, rad, in a trial or free-running.
     last_command: Option<(f64, f64)>,
-    /// The last position read.
-    last_q: Option<f64>,
 }
 
 impl JointAgent {
@@ -174,7 +172,6 @@ impl JointAgent {
                 filter: None,
             },
             last_command: None,
-            last_q: None,
         }
     }
 
@@ -260,7 +257,6 @@ impl JointAgent {
             None => target,
         };
         self.last_command = Some((r, d));
-        self.last_q = Some(q);
         self.stats.free_ticks += 1;
         let e = if self.free.mode == AgentMode::Hold { hold_q - q } else { 0.0 };
         let e_rate = if self.free.mode == AgentMode::Hold { -qd } else { 0.0 };
@@ -408,7 +404,6 @@ impl JointAgent {
         run.log.r_ff_rad.push(t.r_ff_rad[j]);
         self.stats.ticks += 1;
         self.last_command = Some((r, t.d_rad[j]));
-        self.last_q = Some(m.q_rad);
         let finished =
             if run.log.q_rad.len() == run.start.len as usize { self.running.take().map(|done| done.log) } else { None };
         Some(Tick { motor, state, finished })

@@ -193,6 +193,30 @@ fn mcap_err(path: &Path, what: &str, err: mcap::McapError) -> ReportError {
     ReportError::RunLog { path: path.to_path_buf(), message: format!("{what}: {err}") }
 }
 
+/// Creates `<name>.partial-<pid>` in the folder of `path` (the folder too, if needed): where a
+/// run log or a take is written until it is whole.
+pub(crate) fn create_partial(path: &Path, name: &std::ffi::OsStr) -> Result<(PathBuf, File), ReportError> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
+    let mut partial_name = name.to_os_string();
+    partial_name.push(format!(".partial-{}", std::process::id()));
+    let partial = dir.join(partial_name);
+    let file = File::create(&partial).map_err(|e| ReportError::io(&partial, e))?;
+    Ok((partial, file))
+}
+
+/// Renames a whole (and synced) `partial` file to `path`, makes the rename durable where the
+/// platform can sync a folder, and returns the file's size.
+pub(crate) fn commit_partial(partial: &Path, path: &Path) -> Result<u64, ReportError> {
+    std::fs::rename(partial, path).map_err(|e| ReportError::io(path, e))?;
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        if let Ok(d) = File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(std::fs::metadata(path).map_err(|e| ReportError::io(path, e))?.len())
+}
+
 impl RunLog {
     /// Starts a run log to be renamed to `path` on [`RunLog::finish`]: creates the folder of
     /// `path` if needed, the `.partial-<pid>` file beside it, the channels and the metadata
@@ -208,12 +232,7 @@ impl RunLog {
         let Some(name) = path.file_name() else {
             return Err(ReportError::InvalidPath { path: path.into(), reason: "a run log needs a file name" });
         };
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
-        let mut partial_name = name.to_os_string();
-        partial_name.push(format!(".partial-{}", std::process::id()));
-        let partial = dir.join(partial_name);
-        let file = File::create(&partial).map_err(|e| ReportError::io(&partial, e))?;
+        let (partial, file) = create_partial(path, name)?;
         let sink = Sink::new(BufWriter::with_capacity(1 << 16, file), &partial, &meta, compress)?;
         let (tx, rx) = sync_channel(QUEUE_TRIALS);
         let worker = std::thread::Builder::new()
@@ -284,14 +303,7 @@ impl RunLog {
     pub fn finish(mut self) -> Result<RunLogSummary, ReportError> {
         self.tx = None;
         let written = self.join()?;
-        std::fs::rename(&self.partial, &self.path).map_err(|e| ReportError::io(&self.path, e))?;
-        if let Some(dir) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            // Make the rename durable; not every platform can sync a folder.
-            if let Ok(d) = File::open(dir) {
-                let _ = d.sync_all();
-            }
-        }
-        let bytes = std::fs::metadata(&self.path).map_err(|e| ReportError::io(&self.path, e))?.len();
+        let bytes = commit_partial(&self.partial, &self.path)?;
         Ok(RunLogSummary { path: self.path.clone(), trials: written.trials, messages: written.messages, bytes })
     }
 }

@@ -395,12 +395,7 @@ impl TakeWriter {
     pub fn create(path: &Path, meta: TakeMeta, fk: ForwardKinematics) -> Result<Self, ReportError> {
         let bad = |message: String| ReportError::Take { path: path.to_path_buf(), message };
         let name = path.file_name().ok_or_else(|| bad("a take needs a file name".into()))?;
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
-        let mut partial_name = name.to_os_string();
-        partial_name.push(format!(".partial-{}", std::process::id()));
-        let partial = dir.join(partial_name);
-        let file = File::create(&partial).map_err(|e| ReportError::io(&partial, e))?;
+        let (partial, file) = crate::run_log::create_partial(path, name)?;
         let mcap_err = |what: &'static str| {
             let partial = partial.clone();
             move |e: mcap::McapError| ReportError::Take { path: partial, message: format!("{what}: {e}") }
@@ -665,13 +660,7 @@ impl TakeWriter {
             .map_err(|e| ReportError::Take { path: partial.clone(), message: format!("writing the summary: {e}") })?;
         let file = w.into_inner().into_inner().map_err(|e| ReportError::io(&partial, e.into_error()))?;
         file.sync_all().map_err(|e| ReportError::io(&partial, e))?;
-        std::fs::rename(&partial, &self.path).map_err(|e| ReportError::io(&self.path, e))?;
-        if let Some(dir) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            if let Ok(d) = File::open(dir) {
-                let _ = d.sync_all();
-            }
-        }
-        let bytes = std::fs::metadata(&self.path).map_err(|e| ReportError::io(&self.path, e))?.len();
+        let bytes = crate::run_log::commit_partial(&partial, &self.path)?;
         Ok(TakeSummary {
             path: self.path.clone(),
             rows_seen: self.rows_seen,
