@@ -9,6 +9,7 @@ mod cli {
     pub mod experiments;
     pub mod figures;
     pub mod fleet;
+    pub mod hostile;
     pub mod netns;
     pub mod protocol;
     pub mod secure;

@@ -110,7 +110,8 @@ impl Demonstration {
     /// Reads a demonstration file (module docs).
     pub fn read_csv(path: &Path) -> Result<Self, DemoError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| DemoError::Io { file: file.clone(), source })?;
+        let text = pliant_model::input::read_text(path, pliant_model::input::MAX_TABLE_BYTES)
+            .map_err(|source| DemoError::Io { file: file.clone(), source })?;
         Self::parse_csv(&text, &file)
     }
 

@@ -204,14 +204,16 @@ pub fn write_plan(csv_path: &Path, table: &PlanTable, meta: &PlanMeta) -> Result
 /// Reads a plan table.
 pub fn read_plan_table(csv_path: &Path) -> Result<PlanTable, PlanFileError> {
     let file = csv_path.display().to_string();
-    let text = std::fs::read_to_string(csv_path).map_err(|source| PlanFileError::Io { file: file.clone(), source })?;
+    let text = pliant_model::input::read_text(csv_path, pliant_model::input::MAX_TABLE_BYTES)
+        .map_err(|source| PlanFileError::Io { file: file.clone(), source })?;
     PlanTable::parse_csv(&text, &file)
 }
 
 /// Reads a plan's sidecar.
 pub fn read_plan_meta(json_path: &Path) -> Result<PlanMeta, PlanFileError> {
     let file = json_path.display().to_string();
-    let text = std::fs::read_to_string(json_path).map_err(|source| PlanFileError::Io { file: file.clone(), source })?;
+    let text = pliant_model::input::read_text(json_path, pliant_model::input::MAX_CONFIG_BYTES)
+        .map_err(|source| PlanFileError::Io { file: file.clone(), source })?;
     let meta: PlanMeta =
         serde_json::from_str(&text).map_err(|e| PlanFileError::Json { file: file.clone(), why: e.to_string() })?;
     if meta.format != "pliant-plan" || meta.version != 1 {

@@ -36,7 +36,7 @@ fn missing_field_is_named() {
 #[test]
 fn non_positive_r_is_rejected() {
     let err = run_broken("r = 3.0", "r = 0.0");
-    assert!(err.contains("cases[1].r") && err.contains("> 0"), "{err}");
+    assert!(err.contains("cases[1].r") && err.contains("must lie in [1e-6, 1e6], got 0"), "{err}");
     let err = run_broken("r = 5.0", "r = -5.0");
     assert!(err.contains("cases[2].r"), "{err}");
 }
@@ -158,6 +158,7 @@ fn rerun_replaces_the_output_folder_atomically() {
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
     std::fs::write(out.join("stale.txt"), "from an older run").unwrap();
+    std::fs::write(out.join("summary.json"), "{}").unwrap();
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
     let text = text.replacen("max_iterations = 100", "max_iterations = 3", 1);
     let cfg = write(dir.path(), "short.toml", &text);

@@ -154,18 +154,26 @@ pub fn planner(place: &Placement, z: &ZenohArgs) -> Result<()> {
     })
 }
 
-pub fn learner(
-    config: &Path,
-    place: &Placement,
-    z: &ZenohArgs,
-    out: Option<PathBuf>,
-    state: Option<PathBuf>,
-    report: bool,
-    log: Option<PathBuf>,
-) -> Result<()> {
-    let mut e = load(config)?;
+/// Where a learner writes, and what it may cost.
+#[derive(Debug)]
+pub struct LearnerOptions {
+    /// Output folder (default out/<name>-fleet).
+    pub out: Option<PathBuf>,
+    /// State folder (default <out>.state).
+    pub state: Option<PathBuf>,
+    /// Print the locators line once the session is open.
+    pub report_locators: bool,
+    /// Run log (MCAP).
+    pub log: Option<PathBuf>,
+    pub limits: crate::limits::LimitArgs,
+}
+
+pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: LearnerOptions) -> Result<()> {
+    let LearnerOptions { out, state, report_locators: report, log, limits } = options;
+    let (mut e, _) = crate::limits::load_within(config, &limits)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
+    pliant_report::check_output_target(&out)?;
     let state = state.unwrap_or_else(|| {
         let mut s = out.clone().into_os_string();
         s.push(".state");
@@ -195,8 +203,9 @@ pub fn learner(
         anyhow::Ok((session, exec, alive))
     })?;
     let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?;
-    let exec =
-        pliant_report::Persisting::new(exec, &state).with_context(|| format!("state folder {}", state.display()))?;
+    let (exec, opened) = pliant_report::Persisting::open(exec, &state, &e.fingerprint())
+        .with_context(|| format!("state folder {}", state.display()))?;
+    eprintln!("learner: {}: {opened}", state.display());
     // With a run log, every trial (those replayed from the state folder too) is logged.
     let (mut result, exec) = match &log {
         None => {
@@ -244,8 +253,26 @@ pub fn is_fleet_file(path: &Path) -> bool {
 }
 
 /// Validates a fleet file and every robot config it names; returns the number of robots.
-pub fn check_fleet(path: &Path) -> Result<usize> {
-    Ok(pliant_fleet::fleet_file::robots(path, "check", "robot0", Path::new("out"))?.len())
+/// Validates a fleet file and every robot's config, and checks each run's estimate against
+/// `limits`; the number of robots.
+pub fn check_fleet(path: &Path, limits: &crate::limits::LimitArgs) -> Result<usize> {
+    let robots = pliant_fleet::fleet_file::robots(path, "check", "robot0", Path::new("out"))?;
+    within_limits(path, &robots, limits)?;
+    Ok(robots.len())
+}
+
+/// Refuses a fleet one of whose robots' runs is estimated over `limits`.
+fn within_limits(
+    path: &Path,
+    robots: &[pliant_fleet::supervisor::RobotPlan],
+    limits: &crate::limits::LimitArgs,
+) -> Result<()> {
+    for r in robots {
+        r.estimate
+            .check(&limits.limits())
+            .map_err(|err| anyhow::anyhow!("{}: robot `{}` ({}): {err}", path.display(), r.name, r.config.display()))?;
+    }
+    Ok(())
 }
 
 pub fn fleet_up(
@@ -255,10 +282,12 @@ pub fn fleet_up(
     clock: pliant_fleet::plant::Clock,
     transport: pliant_fleet::supervisor::Transport,
     log: Option<PathBuf>,
+    limits: &crate::limits::LimitArgs,
 ) -> Result<()> {
     let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("fleet").to_string();
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{stem}-fleet")));
     let mut robots = pliant_fleet::fleet_file::robots(config, &place.fleet, &place.robot, &out)?;
+    within_limits(config, &robots, limits)?;
     if let Some(log) = &log {
         let fleet_file = is_fleet_file(config);
         for r in &mut robots {
@@ -272,6 +301,7 @@ pub fn fleet_up(
         robots,
         clock,
         transport,
+        learner_args: limits.to_args(),
     };
     eprintln!(
         "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({transport:?})",

@@ -4,6 +4,7 @@ mod bench;
 mod bench_fleet;
 mod bench_record;
 mod fleet_cmd;
+mod limits;
 mod record_cmd;
 
 use anyhow::{Context, Result};
@@ -47,6 +48,8 @@ enum Command {
         /// more than simulating: +105 % on Experiment 1 against +18 % uncompressed).
         #[arg(long, requires = "log")]
         log_lz4: bool,
+        #[command(flatten)]
+        limits: limits::LimitArgs,
     },
     /// Regenerate the paper's figures: runs Experiments 1, 2 (1, 2, 3 joints) and 3 from their
     /// configs and writes Figures 3-6 and the Experiment 2 and 3 figures as PNGs.
@@ -60,11 +63,14 @@ enum Command {
         #[arg(long, default_value = "docs/figures")]
         out: PathBuf,
     },
-    /// Validate configs without running anything.
+    /// Validate configs without running anything, and estimate each run's memory and work
+    /// (refused over the limits, as `run` would refuse it).
     Check {
         /// One or more experiment configs.
         #[arg(required = true)]
         configs: Vec<PathBuf>,
+        #[command(flatten)]
+        limits: limits::LimitArgs,
     },
     /// Delta robot kinematics from the shell: `delta fk --q Q0,Q1,Q2` (rad) or `delta ik --p
     /// X,Y,Z` (m) prints the answer as JSON; frames and signs: `pliant_model::delta`.
@@ -261,6 +267,8 @@ enum Command {
         /// Also log every trial, tick by tick, to this MCAP file (README "Run logs").
         #[arg(long)]
         log: Option<PathBuf>,
+        #[command(flatten)]
+        limits: limits::LimitArgs,
     },
     /// A whole fleet on localhost: `fleet up CONFIG` starts learner, plant and agents as OS
     /// processes; `fleet status` lists live nodes and the learner's progress.
@@ -391,6 +399,8 @@ enum FleetCommand {
         /// folder (one `<robot>.mcap` each) for a fleet file.
         #[arg(long)]
         log: Option<PathBuf>,
+        #[command(flatten)]
+        limits: limits::LimitArgs,
     },
     /// List live nodes (liveliness) and the learner's last status.
     Status {
@@ -422,8 +432,15 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err}");
+            // Errors that already quote their cause (`{file}: cannot read: {source}`) do not
+            // repeat it.
+            let mut shown = err.to_string();
             for cause in err.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
+                let text = cause.to_string();
+                if !shown.contains(&text) {
+                    eprintln!("  caused by: {text}");
+                }
+                shown = text;
             }
             ExitCode::FAILURE
         }
@@ -432,22 +449,25 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { config, out, quiet, log, log_lz4 } => run_command(config, out, quiet, log, log_lz4),
+        Command::Run { config, out, quiet, log, log_lz4, limits } => {
+            run_command(config, out, quiet, log, log_lz4, &limits)
+        }
         Command::Figures { configs, out } => figures_command(&configs, &out),
-        Command::Check { configs } => {
+        Command::Check { configs, limits } => {
             for c in &configs {
                 if fleet_cmd::is_fleet_file(c) {
-                    let n = fleet_cmd::check_fleet(c)?;
+                    let n = fleet_cmd::check_fleet(c, &limits)?;
                     println!("{}: ok (fleet of {n} robots)", c.display());
                     continue;
                 }
-                let e = load(c)?;
+                let (e, estimate) = limits::load_within(c, &limits)?;
                 println!(
-                    "{}: ok ({} joints, {} cases, {} samples per trial)",
+                    "{}: ok ({} joints, {} cases, {} samples per trial; {})",
                     c.display(),
                     e.dof(),
                     e.cases.len(),
-                    e.grid.len
+                    e.grid.len,
+                    estimate.describe()
                 );
             }
             Ok(())
@@ -544,12 +564,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             pliant_fleet::supervisor::die_with_supervisor()?;
             fleet_cmd::planner(&place, &zenoh)
         }
-        Command::Learner { config, place, zenoh, out, state, report_locators, log } => {
+        Command::Learner { config, place, zenoh, out, state, report_locators, log, limits } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
-            fleet_cmd::learner(&config, &place, &zenoh, out, state, report_locators, log)
+            let options = fleet_cmd::LearnerOptions { out, state, report_locators, log, limits };
+            fleet_cmd::learner(&config, &place, &zenoh, options)
         }
-        Command::Fleet { command: FleetCommand::Up { config, clock, transport, place, out, log } } => {
-            fleet_cmd::fleet_up(&config, &place, out, clock, transport, log)
+        Command::Fleet { command: FleetCommand::Up { config, clock, transport, place, out, log, limits } } => {
+            fleet_cmd::fleet_up(&config, &place, out, clock, transport, log, &limits)
         }
         Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
     }
@@ -630,9 +651,17 @@ fn figures_command(configs: &std::path::Path, out: &std::path::Path) -> Result<(
     Ok(())
 }
 
-fn run_command(config: PathBuf, out: Option<PathBuf>, quiet: bool, log: Option<PathBuf>, log_lz4: bool) -> Result<()> {
-    let experiment = load(&config)?;
+fn run_command(
+    config: PathBuf,
+    out: Option<PathBuf>,
+    quiet: bool,
+    log: Option<PathBuf>,
+    log_lz4: bool,
+    limits: &limits::LimitArgs,
+) -> Result<()> {
+    let (experiment, _) = limits::load_within(&config, limits)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&experiment.name));
+    pliant_report::check_output_target(&out)?;
     let progress: Box<dyn Progress> =
         if quiet { Box::new(Plain) } else { Box::new(Bars { multi: MultiProgress::new(), current: Mutex::new(None) }) };
     let running = || format!("running {}", config.display());

@@ -55,8 +55,14 @@ pub enum Kind {
 
 /// Whether the TOML at `path` is a fleet file (it has a `robots` key).
 pub fn kind(path: &Path) -> Result<Kind, FleetFileError> {
-    let text = std::fs::read_to_string(path).map_err(|source| FleetFileError::Read { path: path.into(), source })?;
+    let text = read(path)?;
     Ok(kind_of(&text))
+}
+
+/// A fleet file's text (a regular file of at most `MAX_CONFIG_BYTES`).
+fn read(path: &Path) -> Result<String, FleetFileError> {
+    pliant_model::input::read_text(path, pliant_model::input::MAX_CONFIG_BYTES)
+        .map_err(|source| FleetFileError::Read { path: path.into(), source })
 }
 
 fn kind_of(text: &str) -> Kind {
@@ -71,7 +77,7 @@ fn kind_of(text: &str) -> Kind {
 /// validated.
 pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec<RobotPlan>, FleetFileError> {
     let path = config.to_path_buf();
-    let text = std::fs::read_to_string(config).map_err(|source| FleetFileError::Read { path: path.clone(), source })?;
+    let text = read(config)?;
     let (entries, per_robot_out): (Vec<(String, PathBuf)>, bool) = match kind_of(&text) {
         Kind::Fleet => {
             let f: FleetFile =
@@ -98,7 +104,8 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
         })?;
         let robot_out = if per_robot_out { out.join(&name) } else { out.to_path_buf() };
         let planner = e.task_plan.as_ref().is_some_and(|p| p.demonstration.is_some());
-        robots.push(RobotPlan { name, config: cfg, joints: e.dof(), out: robot_out, log: None, planner });
+        let estimate = pliant_experiment::config::RunEstimate::of(&e);
+        robots.push(RobotPlan { name, config: cfg, joints: e.dof(), out: robot_out, log: None, planner, estimate });
     }
     Ok(robots)
 }

@@ -194,8 +194,17 @@ impl FleetExecutor {
                     round.on_plant_log(p)
                 }
             };
-            if receipt == LogReceipt::Ended {
-                break;
+            match receipt {
+                LogReceipt::Ended => break,
+                LogReceipt::Rejected => {
+                    self.rejects.add_one();
+                    tracing::warn!(
+                        total = self.rejects.count(),
+                        trial = start.trial,
+                        "rejected a log of another length or joint count than the trial's"
+                    );
+                }
+                _ => {}
             }
         }
         Ok(round.outcome())

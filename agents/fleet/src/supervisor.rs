@@ -36,6 +36,8 @@ pub struct RobotPlan {
     pub out: PathBuf,
     /// Its learner's run log (MCAP), if any.
     pub log: Option<PathBuf>,
+    /// Its run's estimated cost.
+    pub estimate: pliant_experiment::config::RunEstimate,
     /// Whether it needs a planner node (a Delta robot's task planned from a demonstration: its
     /// learner asks the planner for the plan).
     pub planner: bool,
@@ -52,6 +54,8 @@ pub struct FleetPlan {
     pub clock: crate::plant::Clock,
     /// How the nodes talk.
     pub transport: Transport,
+    /// Extra arguments for every learner (e.g. its run limits).
+    pub learner_args: Vec<String>,
 }
 
 /// How the nodes of a fleet on one host talk.
@@ -374,6 +378,7 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         if let Some(log) = &robot.log {
             args.extend(["--log".into(), log.display().to_string()]);
         }
+        args.extend(plan.learner_args.iter().cloned());
         let node = NodeProcess::start_reporting(&plan.exe, format!("{} learner", robot.name), args)?;
         learners.push((node, None));
     }

@@ -6,20 +6,26 @@
 //! - `schema`: the TOML types as read ([`ExperimentSpec`] and its sections);
 //! - `validate`: their validation, section by section, into an [`Experiment`] ([`validate`]);
 //! - `tables`: reading the CSV tables a profile may name;
-//! - `naming`: case names and their file-system-safe form ([`slug`]).
+//! - `naming`: case names and their file-system-safe form ([`slug`]);
+//! - [`budget`]: a run's memory and work, estimated before it runs, and the limits it must meet.
 
+pub mod budget;
 mod naming;
 mod schema;
 mod tables;
 mod validate;
 
+pub use budget::{BudgetError, Limits, RunEstimate};
 pub use naming::slug;
 pub use schema::{
     CaseSpec, ControllerSpec, DeltaSpec, ExperimentSpec, GuardSpec, IdentificationSpec, ImpactSpec, JointSpec,
     LearningSpec, LevelSpec, ModelSource, ObstacleSpec, ParallelSpringSpec, Plane, ProfileSpec, RobotKind, RobotSpec,
     TaskSpec, TimingSpec,
 };
-pub use validate::{load_delta_geometry, validate};
+pub use validate::{
+    identifier, load_delta_geometry, validate, MAX_ITERATIONS, MAX_NAME_CHARS, MAX_PHASE_S, MAX_TRIAL_SAMPLES,
+    PERIOD_RANGE_S, R_RANGE,
+};
 pub(crate) use validate::{robot_params, Ctx};
 
 use pliant_control::{DeltaDefinition, GainSettings, GuardSettings, LearningSettings, StopRule};
@@ -32,12 +38,37 @@ use std::path::{Path, PathBuf};
 pub enum ConfigError {
     #[error("{file}: cannot read: {source}")]
     Read { file: PathBuf, source: std::io::Error },
-    #[error("{file}: {source}")]
-    Parse { file: PathBuf, source: toml::de::Error },
+    /// TOML syntax or a field of the wrong type; `line` 0 when the parser gives no position.
+    /// The message never quotes the file's text (the path may name a file that is not a config).
+    #[error("{file}{}: {message}", if *line > 0 { format!(", line {line}, column {column}") } else { String::new() })]
+    Parse { file: PathBuf, line: usize, column: usize, message: String },
     #[error("{file}: `{field}`: {message}")]
     Invalid { file: PathBuf, field: String, message: String },
     #[error("{file}, line {line}: {message}")]
     Table { file: PathBuf, line: usize, message: String },
+}
+
+impl ConfigError {
+    /// A TOML error of `file`, whose text is `text`, as a [`ConfigError::Parse`].
+    pub fn parse(file: &Path, text: &str, err: &toml::de::Error) -> Self {
+        let (line, column) = match err.span() {
+            Some(span) => {
+                let before = &text.as_bytes()[..span.start.min(text.len())];
+                let line = before.iter().filter(|b| **b == b'\n').count() + 1;
+                let column = before.iter().rev().take_while(|b| **b != b'\n').count() + 1;
+                (line, column)
+            }
+            None => (0, 0),
+        };
+        Self::Parse { file: file.into(), line, column, message: err.message().trim().to_string() }
+    }
+
+    /// Reads a config or robot file (a regular file of at most
+    /// [`pliant_model::input::MAX_CONFIG_BYTES`]).
+    pub fn read_config(path: &Path) -> Result<String, Self> {
+        pliant_model::input::read_text(path, pliant_model::input::MAX_CONFIG_BYTES)
+            .map_err(|source| ConfigError::Read { file: path.into(), source })
+    }
 }
 
 /// How a case's R is chosen.
@@ -152,6 +183,28 @@ impl Experiment {
         Ok(change)
     }
 
+    /// A fingerprint of everything that determines this experiment's trials: the validated
+    /// config (robot, sensors and their seeds, references, stiffness inputs, timing, controller
+    /// weights, cases, learning, identification, impact) and this build's version. Two runs
+    /// with equal fingerprints run equal trials; a state folder written under another one must
+    /// not be replayed. 16 hex digits (FNV-1a, 64 bit, over the config's full-precision debug
+    /// form, without the file's path and the planner's timings, which vary from run to run).
+    pub fn fingerprint(&self) -> String {
+        let mut e = self.clone();
+        e.source = PathBuf::new();
+        if let Some(plan) = e.task_plan.as_mut() {
+            plan.report = None;
+            plan.source = PathBuf::new();
+        }
+        let text = format!("pliant {} | {e:?}", env!("CARGO_PKG_VERSION"));
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in text.bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        format!("{h:016x}")
+    }
+
     /// The start pose: every reference's first sample, rad.
     pub fn q0(&self) -> Vec<f64> {
         self.references.iter().map(|p| p.value[0]).collect()
@@ -160,8 +213,7 @@ impl Experiment {
 
 /// Reads, parses and validates a config file.
 pub fn load(path: &Path) -> Result<Experiment, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
-    let spec: ExperimentSpec =
-        toml::from_str(&text).map_err(|source| ConfigError::Parse { file: path.into(), source })?;
+    let text = ConfigError::read_config(path)?;
+    let spec: ExperimentSpec = toml::from_str(&text).map_err(|e| ConfigError::parse(path, &text, &e))?;
     validate(spec, path)
 }

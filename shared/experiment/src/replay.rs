@@ -91,10 +91,10 @@ pub enum Limiter {
 
 /// Reads a robot file or an experiment config.
 pub fn load_robot(path: &Path) -> Result<Robot, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
-    let value: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.into(), source: e })?;
+    let text = ConfigError::read_config(path)?;
+    let value: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::parse(path, &text, &e))?;
     let cx = Ctx::new(path);
-    let parse_err = |e: toml::de::Error| ConfigError::Parse { file: path.into(), source: e };
+    let parse_err = |e: toml::de::Error| ConfigError::parse(path, &text, &e);
     let (robot, sim) = if value.contains_key("task") {
         // An experiment config: take its robot and timing.
         #[derive(Deserialize)]
@@ -150,10 +150,9 @@ pub struct Inputs {
 /// Reads an inputs CSV for a robot of `dof` joints.
 pub fn load_inputs(path: &Path, dof: usize) -> Result<Inputs, ConfigError> {
     let err = |line: usize, message: String| ConfigError::Table { file: PathBuf::from(path), line, message };
-    let mut reader = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| ConfigError::Read { file: path.into(), source: std::io::Error::other(e.to_string()) })?;
+    let text = pliant_model::input::read_text(path, pliant_model::input::MAX_TABLE_BYTES)
+        .map_err(|source| ConfigError::Read { file: path.into(), source })?;
+    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
     let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
     let mut expected = vec!["t_s".to_string()];
     expected.extend((0..dof).map(|i| format!("r_{i}")));

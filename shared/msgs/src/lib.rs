@@ -131,6 +131,36 @@ mod tests {
     }
 
     #[test]
+    fn nullable_fields_must_be_present() {
+        let log = PlantLog {
+            trial: 1,
+            len: 1,
+            q_true_rad: vec![vec![0.0]],
+            r_applied_rad: vec![vec![0.0]],
+            contact_force_n: vec![],
+            clamped_ticks: 0,
+            late_commands: 0,
+            deadline_misses: 0,
+            tick_lateness_us: [0.0; 3],
+            tick_period_us: [0.0; 3],
+            blowup: None,
+        };
+        let text = String::from_utf8(encode(&log)).unwrap();
+        assert!(text.contains(r#""blowup":null"#), "{text}");
+        assert_eq!(decode::<PlantLog>(text.as_bytes()).unwrap(), log);
+        let missing = text.replace(r#""blowup":null,"#, "");
+        let err = decode::<PlantLog>(missing.as_bytes()).unwrap_err().to_string();
+        assert!(err.contains("missing field `blowup`"), "{err}");
+        let err = decode::<RecordControl>(br#"{"v":1,"kind":"record_control","action":"start"}"#).unwrap_err();
+        assert!(err.to_string().contains("missing field `segment`"), "{err}");
+        let err = decode::<ModeRequest>(br#"{"v":1,"kind":"mode_request","mode":"teach","ramp_s":1}"#).unwrap_err();
+        assert!(err.to_string().contains("missing field `d_rad`"), "{err}");
+        let err = decode::<ModeReply>(br#"{"v":1,"kind":"mode_reply","joint":0,"mode":"teach","accepted":true}"#)
+            .unwrap_err();
+        assert!(err.to_string().contains("missing field `reason`"), "{err}");
+    }
+
+    #[test]
     fn table_lengths_and_checksum_are_checked() {
         let mut t =
             Table::new(4, 1e-3, vec![0.1; 3], vec![1.0; 3], vec![0.1; 3], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);

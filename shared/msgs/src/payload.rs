@@ -101,6 +101,17 @@ impl Table {
     }
 }
 
+/// A nullable field that must still be present: serde fills a missing `Option` field with `None`
+/// unless its deserializer is named, and the protocol rejects missing fields (`null` is the way
+/// to say "none").
+fn required<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    Option::<T>::deserialize(deserializer)
+}
+
 fn check_lengths(len: u64, arrays: &[(&str, usize)]) -> Result<(), String> {
     for (name, n) in arrays {
         if *n as u64 != len {
@@ -282,6 +293,7 @@ pub struct PlantLog {
     /// Period between successive tick starts, µs: p50, p99, max (both clocks; in lockstep, the
     /// wall time of one simulated tick).
     pub tick_period_us: [f64; 3],
+    #[serde(deserialize_with = "required")]
     pub blowup: Option<Blowup>,
 }
 impl Message for PlantLog {
@@ -444,6 +456,7 @@ impl std::fmt::Display for AgentMode {
 pub struct ModeRequest {
     pub mode: AgentMode,
     /// `hold` only: the stiffness input to hold at, rad (null: the current one).
+    #[serde(deserialize_with = "required")]
     pub d_rad: Option<f64>,
     /// The blend's duration, s (0 to 60).
     pub ramp_s: f64,
@@ -471,6 +484,7 @@ pub struct ModeReply {
     pub joint: u64,
     pub mode: AgentMode,
     pub accepted: bool,
+    #[serde(deserialize_with = "required")]
     pub reason: Option<String>,
 }
 impl Message for ModeReply {
@@ -496,6 +510,7 @@ pub enum RecordAction {
 pub struct RecordControl {
     pub action: RecordAction,
     /// `mark` only: `"stiff"` or `"soft"`.
+    #[serde(deserialize_with = "required")]
     pub segment: Option<String>,
 }
 impl Message for RecordControl {

@@ -3,9 +3,10 @@
 //! learner (`pliant_fleet::learner`) publishes and waits; this decides.
 //!
 //! A trial is [`RoundOutcome::Incomplete`] (nothing is learned from it; the learner runs it again)
-//! when a log shows the joint ran on another table than the one sent, when the plant's log has the
-//! wrong size, when a node of the robot goes away during the trial, or when logs are still missing
-//! at the deadline. A plant log with a blow-up ends it as [`RoundOutcome::Blowup`].
+//! when a log shows the joint ran on another table than the one sent, when a node of the robot
+//! goes away during the trial, or when logs are still missing at the deadline. A plant log with a
+//! blow-up ends it as [`RoundOutcome::Blowup`]. A log of this trial with another length or joint
+//! count than the trial's is [`LogReceipt::Rejected`]: one such message cannot end a round.
 
 use pliant_msgs::{Blowup, JointLog, PlantLog, Table, TableAck, TrialStart};
 
@@ -31,6 +32,10 @@ pub enum LogReceipt {
     Ignored,
     /// The round is over (see [`TrialRound::outcome`]).
     Ended,
+    /// For this trial but not usable (a length other than the trial's, the wrong number of
+    /// joints): dropped and to be counted as a rejected payload; the round keeps waiting for a
+    /// good one.
+    Rejected,
 }
 
 /// One trial of the learner (see the module docs).
@@ -102,6 +107,9 @@ impl TrialRound {
         if log.trial != self.start.trial || joint >= self.tables.len() {
             return LogReceipt::Ignored;
         }
+        if log.len != self.start.len {
+            return LogReceipt::Rejected;
+        }
         if log.table_checksum != self.tables[joint].checksum {
             return self.end(RoundOutcome::Incomplete(format!("joint {joint} ran on another table")));
         }
@@ -117,12 +125,15 @@ impl TrialRound {
         if log.trial != self.start.trial {
             return LogReceipt::Ignored;
         }
-        if let Some(b) = &log.blowup {
-            return self.end(RoundOutcome::Blowup(b.clone()));
+        let n = self.tables.len();
+        if log.q_true_rad.len() != n || log.len != self.start.len {
+            return LogReceipt::Rejected;
         }
-        let (n, len) = (self.tables.len(), self.start.len as usize);
-        if log.q_true_rad.len() != n || log.q_true_rad.iter().any(|q| q.len() != len) {
-            return self.end(RoundOutcome::Incomplete("plant log of the wrong size".into()));
+        if let Some(b) = &log.blowup {
+            if b.joint as usize >= n {
+                return LogReceipt::Rejected;
+            }
+            return self.end(RoundOutcome::Blowup(b.clone()));
         }
         self.plant = Some(log);
         self.receipt()
@@ -216,6 +227,27 @@ mod tests {
     }
 
     #[test]
+    fn logs_of_another_length_are_rejected_and_the_round_goes_on() {
+        let mut r = round();
+        let mut short = joint_log(&table(3, 0.1));
+        (short.len, short.q_rad, short.qd_rad_per_s, short.r_rad, short.r_ff_rad) =
+            (1, vec![0.0], vec![0.0], vec![0.0], vec![0.0]);
+        assert_eq!(r.on_joint_log(0, short), LogReceipt::Rejected);
+        assert_eq!(r.on_plant_log(plant_log(3, 1)), LogReceipt::Rejected);
+        let mut one_joint = plant_log(3, 2);
+        one_joint.q_true_rad.pop();
+        one_joint.r_applied_rad.pop();
+        assert_eq!(r.on_plant_log(one_joint), LogReceipt::Rejected);
+        let mut far = plant_log(3, 2);
+        far.blowup = Some(Blowup { t_s: 0.0, joint: 7, q_rad: 0.0, qd_rad_per_s: 0.0 });
+        assert_eq!(r.on_plant_log(far), LogReceipt::Rejected);
+        assert!(!r.decided());
+        assert_eq!(r.on_joint_log(0, joint_log(&table(3, 0.1))), LogReceipt::Kept);
+        assert_eq!(r.on_plant_log(plant_log(3, 2)), LogReceipt::Kept);
+        assert_eq!(r.on_joint_log(1, joint_log(&table(3, 0.2))), LogReceipt::Complete);
+    }
+
+    #[test]
     fn collects_every_log_and_ignores_other_trials() {
         let mut r = round();
         assert_eq!(r.on_plant_log(plant_log(2, 2)), LogReceipt::Ignored);
@@ -229,15 +261,13 @@ mod tests {
     }
 
     #[test]
-    fn another_table_a_lost_node_or_a_short_plant_log_make_it_incomplete() {
+    fn another_table_a_lost_node_or_missing_logs_make_it_incomplete() {
         let mut r = round();
         assert_eq!(r.on_joint_log(1, joint_log(&table(3, 0.1))), LogReceipt::Ended);
         assert_eq!(r.outcome(), RoundOutcome::Incomplete("joint 1 ran on another table".into()));
         let mut r = round();
         r.on_node_gone("local/robot0/joint/1/alive");
         assert!(matches!(r.outcome(), RoundOutcome::Incomplete(w) if w.contains("joint/1/alive")));
-        let mut r = round();
-        assert_eq!(r.on_plant_log(plant_log(3, 1)), LogReceipt::Ended);
         let r = round();
         assert_eq!(r.outcome(), RoundOutcome::Incomplete("no log from joints [0, 1] nor from the plant".into()));
     }
@@ -245,7 +275,10 @@ mod tests {
     #[test]
     fn a_blowup_ends_the_round() {
         let mut r = round();
-        let mut log = plant_log(3, 1);
+        // The plant announces the trial's length; its arrays stop at the blow-up.
+        let mut log = plant_log(3, 2);
+        log.q_true_rad = vec![vec![0.0]; 2];
+        log.r_applied_rad = vec![vec![0.0]; 2];
         log.blowup = Some(Blowup { t_s: 0.001, joint: 1, q_rad: 1e9, qd_rad_per_s: 1e12 });
         assert_eq!(r.on_plant_log(log), LogReceipt::Ended);
         assert!(matches!(r.outcome(), RoundOutcome::Blowup(b) if b.joint == 1));

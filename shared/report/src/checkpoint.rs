@@ -12,6 +12,12 @@
 //! per joint the arrays `q, qd, r, r_ff, q_true` of `len` f64 each. Written atomically (temporary
 //! file, fsync, rename). Files of another format (e.g. `PLIANT01`) are not replayed: the trial
 //! runs again.
+//!
+//! The folder belongs to one experiment: its file `fingerprint` holds
+//! [`pliant_experiment::Experiment::fingerprint`] of the run that wrote it (config, models,
+//! seeds, gains' settings, version). A run with another fingerprint does not replay it: the old
+//! folder is moved aside whole (to `<state>.superseded-<its fingerprint>`, kept, never deleted)
+//! and the run starts fresh, saying so ([`StateOpen::Superseded`]).
 
 use pliant_control::TrialLog;
 use pliant_experiment::{RealtimeStats, TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
@@ -36,11 +42,70 @@ pub struct Persisting<E> {
     pub replayed: usize,
 }
 
+/// What [`Persisting::open`] found in the state folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StateOpen {
+    /// No state folder (or an empty one): a fresh start.
+    Fresh,
+    /// A folder of this very experiment: its trials are replayed.
+    Resumed,
+    /// A folder of another experiment (or of a build before fingerprints): moved aside to `to`,
+    /// and a fresh start.
+    Superseded { found: Option<String>, to: PathBuf },
+}
+
+impl std::fmt::Display for StateOpen {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Fresh => write!(f, "a new state folder"),
+            Self::Resumed => write!(f, "resuming from the state folder (same fingerprint)"),
+            Self::Superseded { found, to } => write!(
+                f,
+                "the state folder was written by another experiment (fingerprint {}): moved it to {} and starting fresh",
+                found.as_deref().unwrap_or("none"),
+                to.display()
+            ),
+        }
+    }
+}
+
+/// The file of a state folder that names its experiment.
+pub const FINGERPRINT_FILE: &str = "fingerprint";
+
 impl<E: TrialExecutor> Persisting<E> {
-    /// Uses (and creates) `dir` as the state folder.
-    pub fn new(inner: E, dir: &Path) -> std::io::Result<Self> {
-        std::fs::create_dir_all(dir)?;
-        Ok(Self { inner, dir: dir.to_path_buf(), replayed: 0 })
+    /// Uses (and creates) `dir` as the state folder of the experiment of `fingerprint` (module
+    /// docs): replays it if it is this experiment's, moves it aside otherwise.
+    pub fn open(inner: E, dir: &Path, fingerprint: &str) -> Result<(Self, StateOpen), crate::ReportError> {
+        let io = |p: &Path| {
+            let p = p.to_path_buf();
+            move |e| crate::ReportError::io(&p, e)
+        };
+        let stamp = dir.join(FINGERPRINT_FILE);
+        let found = std::fs::read_to_string(&stamp).ok().map(|s| s.trim().to_string());
+        let has_files = std::fs::read_dir(dir).map(|mut d| d.next().is_some()).unwrap_or(false);
+        let opened = match found {
+            Some(f) if f == fingerprint => StateOpen::Resumed,
+            _ if !has_files => StateOpen::Fresh,
+            found => {
+                let mut to = dir.as_os_str().to_owned();
+                to.push(format!(".superseded-{}", found.as_deref().unwrap_or("unknown")));
+                let mut to = PathBuf::from(to);
+                let mut k = 1;
+                while to.exists() {
+                    let mut t = dir.as_os_str().to_owned();
+                    t.push(format!(".superseded-{}-{k}", found.as_deref().unwrap_or("unknown")));
+                    to = PathBuf::from(t);
+                    k += 1;
+                }
+                std::fs::rename(dir, &to).map_err(io(dir))?;
+                StateOpen::Superseded { found, to }
+            }
+        };
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        if opened != StateOpen::Resumed {
+            crate::write_file_atomic(&stamp, format!("{fingerprint}\n").as_bytes())?;
+        }
+        Ok((Self { inner, dir: dir.to_path_buf(), replayed: 0 }, opened))
     }
 
     pub fn inner(&self) -> &E {
@@ -164,5 +229,35 @@ mod tests {
         assert!(decode(&bytes, 43).is_none());
         assert!(decode(&bytes[..bytes.len() - 1], 42).is_none());
         assert!(decode(b"garbage", 42).is_none());
+    }
+
+    #[derive(Debug)]
+    struct Never;
+    impl TrialExecutor for Never {
+        fn run(&mut self, _: &TrialPlan<'_>) -> Result<TrialTrace, TrialError> {
+            unreachable!("not run in this test")
+        }
+    }
+
+    #[test]
+    fn a_state_folder_of_another_experiment_is_moved_aside_not_replayed() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("run.state");
+        let (_, opened) = Persisting::open(Never, &dir, "aaaa").unwrap();
+        assert_eq!(opened, StateOpen::Fresh);
+        std::fs::write(dir.join("case0-trial1.bin"), b"PLIANT02").unwrap();
+        let (_, opened) = Persisting::open(Never, &dir, "aaaa").unwrap();
+        assert_eq!(opened, StateOpen::Resumed);
+        let (_, opened) = Persisting::open(Never, &dir, "bbbb").unwrap();
+        let aside = tmp.path().join("run.state.superseded-aaaa");
+        assert_eq!(opened, StateOpen::Superseded { found: Some("aaaa".into()), to: aside.clone() });
+        assert!(aside.join("case0-trial1.bin").is_file(), "the old trials are kept");
+        assert_eq!(std::fs::read_to_string(dir.join(FINGERPRINT_FILE)).unwrap().trim(), "bbbb");
+        assert!(!dir.join("case0-trial1.bin").exists());
+        // A folder from before fingerprints (trials, no stamp) is not trusted either.
+        std::fs::remove_file(dir.join(FINGERPRINT_FILE)).unwrap();
+        std::fs::write(dir.join("case0-trial1.bin"), b"PLIANT02").unwrap();
+        let (_, opened) = Persisting::open(Never, &dir, "bbbb").unwrap();
+        assert!(matches!(opened, StateOpen::Superseded { found: None, .. }), "{opened:?}");
     }
 }

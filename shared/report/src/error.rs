@@ -27,6 +27,15 @@ pub enum ReportError {
         reason: &'static str,
     },
 
+    /// An output folder would replace something that is not a run's output folder.
+    #[error("`{}` exists and is not a Pliant output folder ({why}): not replacing it; pass another --out or remove it", path.display())]
+    NotAnOutput {
+        /// The folder that would be replaced.
+        path: PathBuf,
+        /// What it holds instead.
+        why: String,
+    },
+
     /// The plotting library failed while drawing or saving `figure`.
     #[error("cannot plot figure \"{figure}\": {message}")]
     Plot {

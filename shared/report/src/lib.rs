@@ -45,4 +45,4 @@ pub use run_log::{
     read_recorded_trial, read_run_log, read_run_log_with, Logging, ReadOptions, RecordedTrial, RunLog, RunLogContents,
     RunLogMeta, RunLogSummary,
 };
-pub use run_output::{write_outputs, SUMMARY_SCHEMA_VERSION};
+pub use run_output::{check_output_target, write_outputs, SUMMARY_SCHEMA_VERSION};

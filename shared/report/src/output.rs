@@ -44,6 +44,7 @@ impl OutputDir {
     pub fn create(final_path: &Path) -> Result<Self, ReportError> {
         let (parent, name) = split_final(final_path)?;
         fs::create_dir_all(&parent).map_err(|e| ReportError::io(&parent, e))?;
+        remove_dead_leftovers(&parent, &name);
 
         let mut guard = active();
         let set = guard.get_or_insert_with(HashSet::new);
@@ -107,18 +108,29 @@ impl OutputDir {
         file.write_all(bytes).and_then(|()| file.sync_all()).map_err(|e| ReportError::io(&path, e))
     }
 
-    /// Renames the temp folder onto `final_path`. If `final_path` exists it is
-    /// first renamed aside (`.<name>.old-<pid>`) and removed after the swap, so
-    /// a crash never leaves a half-written folder under the final name.
+    /// Moves the temp folder onto `final_path`. If `final_path` exists, the two
+    /// are exchanged in one atomic step (Linux `renameat2(RENAME_EXCHANGE)`) and
+    /// the old copy, now under the temp name, is removed: at every instant
+    /// `final_path` holds either the old folder or the complete new one. Where
+    /// the exchange is not supported (another OS, a file system without it), the
+    /// old folder is first renamed aside (`.<name>.old-<pid>-<n>`), which leaves
+    /// a window between two renames; a later run removes the aside copy of a
+    /// process that died in it.
     ///
     /// All folders are fsynced before the rename. Failing to remove the old
-    /// copy after a successful swap is not an error (the aside copy stays).
+    /// copy after a successful swap is not an error (the next run removes it).
     /// Returns the final path.
     pub fn commit(mut self) -> Result<PathBuf, ReportError> {
         sync_tree(&self.temp)?;
         let (parent, name) = split_final(&self.final_path)?;
 
         match fs::symlink_metadata(&self.final_path) {
+            Ok(_) if exchange(&self.temp, &self.final_path) => {
+                self.mark_committed();
+                sync_dir(&parent)?;
+                // The old copy now sits under the temp name.
+                let _ = remove_any(&self.temp);
+            }
             Ok(_) => {
                 let mut aside_name = OsString::from(".");
                 aside_name.push(&name);
@@ -161,6 +173,41 @@ impl Drop for OutputDir {
             let _ = fs::remove_dir_all(&self.temp);
             if let Some(set) = active().as_mut() {
                 set.remove(&self.temp);
+            }
+        }
+    }
+}
+
+/// Exchanges `a` and `b` atomically; false where the system cannot (then nothing changed).
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn exchange(a: &Path, b: &Path) -> bool {
+    nix::fcntl::renameat2(None, a, None, b, nix::fcntl::RenameFlags::RENAME_EXCHANGE).is_ok()
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn exchange(_a: &Path, _b: &Path) -> bool {
+    false
+}
+
+/// Removes `.<name>.partial-<pid>[-n]` and `.<name>.old-<pid>-<n>` siblings left in `parent`
+/// by processes that are gone (no `/proc/<pid>`; on systems without `/proc`, nothing is removed).
+fn remove_dead_leftovers(parent: &Path, name: &std::ffi::OsStr) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Some(name) = name.to_str() else { return };
+    let Ok(entries) = fs::read_dir(parent) else { return };
+    let me = std::process::id();
+    for entry in entries.flatten() {
+        let file_name = entry.file_name();
+        let Some(file) = file_name.to_str() else { continue };
+        let Some(rest) = file.strip_prefix('.').and_then(|f| f.strip_prefix(name)) else { continue };
+        let Some(tail) = rest.strip_prefix(".partial-").or_else(|| rest.strip_prefix(".old-")) else { continue };
+        let Ok(pid) = tail.split('-').next().unwrap_or("").parse::<u32>() else { continue };
+        if pid != me && !Path::new(&format!("/proc/{pid}")).exists() {
+            let path = entry.path();
+            if remove_any(&path).is_ok() {
+                tracing::info!(path = %path.display(), pid, "removed the leftover of a dead run");
             }
         }
     }
@@ -368,6 +415,22 @@ mod tests {
         assert!(names(out.path()).is_empty());
         out.commit().unwrap();
         assert_eq!(names(tmp.path()), vec!["run"]);
+    }
+
+    #[test]
+    fn leftovers_of_dead_processes_are_removed_and_live_ones_kept() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Above the kernel's largest pid (2^22): never a live process.
+        let dead = 4_194_305u32;
+        for name in [format!(".run.partial-{dead}"), format!(".run.old-{dead}-3"), format!(".run.partial-{dead}-1")] {
+            fs::create_dir(tmp.path().join(name)).unwrap();
+        }
+        // pid 1 is alive; another output's leftovers are not this one's.
+        fs::create_dir(tmp.path().join(".run.partial-1")).unwrap();
+        fs::create_dir(tmp.path().join(format!(".other.partial-{dead}"))).unwrap();
+        let out = OutputDir::create(&tmp.path().join("run")).unwrap();
+        out.commit().unwrap();
+        assert_eq!(names(tmp.path()), vec![".other.partial-4194305", ".run.partial-1", "run"]);
     }
 
     #[test]

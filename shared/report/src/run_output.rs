@@ -127,8 +127,28 @@ fn delta_case_outputs(
     Ok(())
 }
 
+/// Whether `path` may receive a run's output folder: it does not exist, or it is an empty folder,
+/// or a previous run's output folder (it holds `summary.json`). Anything else (a file, a folder of
+/// other files) is refused rather than replaced. `pliant run` checks before running, and
+/// [`write_outputs`] again before writing.
+pub fn check_output_target(path: &Path) -> Result<(), ReportError> {
+    let refuse = |why: &str| Err(ReportError::NotAnOutput { path: path.to_path_buf(), why: why.into() });
+    match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(ReportError::io(path, e)),
+        Ok(meta) if meta.file_type().is_symlink() => refuse("a symbolic link"),
+        Ok(meta) if !meta.is_dir() => refuse("a file"),
+        Ok(_) if path.join("summary.json").is_file() => Ok(()),
+        Ok(_) => match std::fs::read_dir(path).map_err(|e| ReportError::io(path, e))?.next() {
+            None => Ok(()),
+            Some(_) => refuse("a folder without summary.json"),
+        },
+    }
+}
+
 /// Writes the whole folder to `final_path` (replacing an older one only once complete).
 pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, ReportError> {
+    check_output_target(final_path)?;
     let out = OutputDir::create(final_path)?;
     let json = serde_json::to_string_pretty(&summary_json(result)).unwrap_or_default();
     out.write_file("summary.json", json.as_bytes())?;

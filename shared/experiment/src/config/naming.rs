@@ -17,6 +17,8 @@ pub fn slug(name: &str) -> String {
     if s.is_empty() {
         s.push_str("case");
     }
+    // Names are at most 64 characters (validated); a slug never grows past that.
+    s.truncate(super::MAX_NAME_CHARS);
     s
 }
 

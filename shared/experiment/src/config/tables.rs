@@ -9,18 +9,30 @@ use std::path::Path;
 /// trial.
 pub(super) fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<CubicSpline, ConfigError> {
     let table_err = |line: usize, message: String| ConfigError::Table { file: path.into(), line, message };
-    let mut reader = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| ConfigError::Read { file: path.into(), source: std::io::Error::other(e) })?;
-    let headers = reader.headers().map_err(|e| table_err(1, e.to_string()))?.clone();
+    let text = pliant_model::input::read_text(path, pliant_model::input::MAX_TABLE_BYTES)
+        .map_err(|source| ConfigError::Read { file: path.into(), source })?;
+    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
+    // Errors name the line and the column asked for, never the file's text (the path may point
+    // at a file that is not a table).
+    let csv_err = |e: csv::Error| {
+        let line = e.position().map_or(0, |p| p.line() as usize);
+        let why = match e.kind() {
+            csv::ErrorKind::UnequalLengths { expected_len, len, .. } => {
+                format!("{len} fields, the header has {expected_len}")
+            }
+            csv::ErrorKind::Utf8 { .. } => "not UTF-8 text".to_string(),
+            _ => "not a readable CSV row".to_string(),
+        };
+        table_err(line, why)
+    };
+    let headers = reader.headers().map_err(csv_err)?.clone();
     let find = |name: &str| {
         headers.iter().position(|h| h == name).ok_or_else(|| {
             table_err(
                 1,
                 format!(
-                    "no column `{name}` in the header (columns: {})",
-                    headers.iter().collect::<Vec<_>>().join(", ")
+                    "the header has no column `{name}` (it needs `t_s` and `{column}`; {} columns found)",
+                    headers.len()
                 ),
             )
         })
@@ -29,14 +41,16 @@ pub(super) fn read_table(path: &Path, column: &str, grid: &Grid) -> Result<Cubic
     let (mut t, mut v) = (Vec::new(), Vec::new());
     for (row, record) in reader.records().enumerate() {
         let line = row + 2;
-        let record = record.map_err(|e| table_err(line, e.to_string()))?;
+        let record = record.map_err(csv_err)?;
         if record.len() != headers.len() {
             return Err(table_err(line, format!("{} fields, the header has {}", record.len(), headers.len())));
         }
         let num = |i: usize| {
-            record[i].parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
-                table_err(line, format!("`{}` in column `{}` is not a finite number", &record[i], &headers[i]))
-            })
+            record[i]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| table_err(line, format!("column `{}` is not a finite number", &headers[i])))
         };
         let (tv, vv) = (num(ti)?, num(vi)?);
         if let Some(&prev) = t.last() {

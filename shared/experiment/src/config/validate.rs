@@ -50,6 +50,15 @@ impl<'a> Ctx<'a> {
         }
     }
 
+    /// `v` if it lies in `[lo, hi]` (`unit` names its unit in the error).
+    pub(crate) fn within(&self, field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, ConfigError> {
+        if v >= lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must lie in [{}, {}]{unit}, got {}", num(lo), num(hi), num(v))))
+        }
+    }
+
     /// `v` if it is finite and >= 0.
     fn non_negative(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
         if v.is_finite() && v >= 0.0 {
@@ -112,9 +121,7 @@ impl<'a> Ctx<'a> {
 /// Validates a parsed spec (`file` names it in errors).
 pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigError> {
     let cx = Ctx { file };
-    if spec.name.trim().is_empty() {
-        return Err(cx.err("name", "must not be empty"));
-    }
+    identifier(&spec.name).map_err(|why| cx.err("name", why))?;
     let grid = timing(&spec.timing, &cx)?;
     let integration = |min_substeps| Integration { min_substeps, stability_bound: spec.timing.stability_bound };
 
@@ -156,12 +163,65 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     Ok(experiment)
 }
 
+/// `v` in a short form: plain for moderate magnitudes, scientific otherwise (`1e300`, not 301
+/// digits).
+fn num(v: f64) -> String {
+    if v == 0.0 || (v.abs() >= 1e-4 && v.abs() < 1e5) || !v.is_finite() {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
+/// An experiment's `name`: it names the default output folder `out/<name>` and the run's files,
+/// so it is an identifier: 1 to [`MAX_NAME_CHARS`] ASCII letters, digits, `-`, `_` or `.`,
+/// starting with a letter or digit (no `/`, no `..`, no spaces).
+pub fn identifier(name: &str) -> Result<&str, String> {
+    let ok_chars = name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    let ok_start = name.chars().next().is_some_and(|c| c.is_ascii_alphanumeric());
+    if ok_chars && ok_start && name.len() <= MAX_NAME_CHARS {
+        Ok(name)
+    } else {
+        Err(format!(
+            "`{}` is not an identifier: use 1 to {MAX_NAME_CHARS} letters, digits, '-', '_' or '.', starting with a letter or digit (it names the output folder out/<name>)",
+            name.escape_debug()
+        ))
+    }
+}
+
+/// Longest experiment or case name, characters.
+pub const MAX_NAME_CHARS: usize = 64;
+
+/// Shortest and longest control period, s (100 kHz to 10 Hz).
+pub const PERIOD_RANGE_S: (f64, f64) = (1e-5, 0.1);
+
+/// Most samples in one trial (of learning, identification or impact): 10^7, 80 MB per array.
+pub const MAX_TRIAL_SAMPLES: usize = 10_000_000;
+
+/// Longest identification phase and impact hold, s.
+pub const MAX_PHASE_S: f64 = 600.0;
+
+/// Most learning trials per case.
+pub const MAX_ITERATIONS: usize = 100_000;
+
+/// The range of `R` of (19) (the paper uses 1 to 5; outside it the gains are degenerate).
+pub const R_RANGE: (f64, f64) = (1e-6, 1e6);
+
 /// `[timing]`: the control grid covering `[0, duration_s)` at `period_s`.
 fn timing(t: &TimingSpec, cx: &Ctx) -> Result<Grid, ConfigError> {
-    let period = cx.positive("timing.period_s", t.period_s)?;
-    let duration = cx.positive("timing.duration_s", t.duration_s)?;
+    let period = cx.within("timing.period_s", t.period_s, PERIOD_RANGE_S.0, PERIOD_RANGE_S.1, " s")?;
+    let duration = cx.within("timing.duration_s", t.duration_s, 0.0, pliant_msgs::MAX_TRIAL_S, " s")?;
     if duration < 10.0 * period {
         return Err(cx.err("timing.duration_s", format!("{duration} s is shorter than 10 control periods")));
+    }
+    if duration / period > MAX_TRIAL_SAMPLES as f64 {
+        return Err(cx.err(
+            "timing.duration_s",
+            format!(
+                "{duration} s at {period} s is {:.0} samples, over the {MAX_TRIAL_SAMPLES} a trial may have",
+                duration / period
+            ),
+        ));
     }
     if t.substeps == 0 || t.substeps > pliant_sim::MAX_SUBSTEPS {
         return Err(cx.err("timing.substeps", format!("must be 1 to {}", pliant_sim::MAX_SUBSTEPS)));
@@ -340,9 +400,9 @@ fn r_choice(
 ) -> Result<Option<RChoice>, ConfigError> {
     match (r, budget) {
         (Some(_), Some(_)) => Err(cx.err(field, "give either `r` or `delta_budget_nm_per_rad`, not both")),
-        (Some(r), None) => Ok(Some(RChoice::Fixed(cx.positive(&format!("{field}.r"), r)?))),
+        (Some(r), None) => Ok(Some(RChoice::Fixed(cx.within(&format!("{field}.r"), r, R_RANGE.0, R_RANGE.1, "")?))),
         (None, Some(b)) => Ok(Some(RChoice::Budget {
-            nm_per_rad: cx.positive(&format!("{field}.delta_budget_nm_per_rad"), b)?,
+            nm_per_rad: cx.within(&format!("{field}.delta_budget_nm_per_rad"), b, 1e-9, 1e6, " N·m/rad")?,
             definition,
         })),
         (None, None) => Ok(None),
@@ -396,6 +456,12 @@ fn cases(
             None => default_stiffness.to_vec(),
         };
         let name = case_name(cs.name.as_deref(), r, cs.stiffness.as_ref().map(|_| &stiffness));
+        if name.trim().is_empty() || name.chars().count() > MAX_NAME_CHARS || name.chars().any(char::is_control) {
+            return Err(cx.err(
+                format!("{field}.name"),
+                format!("must be 1 to {MAX_NAME_CHARS} printable characters (it names the case's output folder)"),
+            ));
+        }
         if cases.iter().any(|c: &Case| c.name == name || slug(&c.name) == slug(&name)) {
             return Err(cx.err(
                 format!("{field}.name"),
@@ -414,8 +480,10 @@ fn learning(
     period: f64,
     cx: &Ctx,
 ) -> Result<(LearningSettings, StopRule, GuardSettings), ConfigError> {
-    if l.max_iterations == 0 {
-        return Err(cx.err("learning.max_iterations", "must be at least 1"));
+    if l.max_iterations == 0 || l.max_iterations > MAX_ITERATIONS {
+        return Err(
+            cx.err("learning.max_iterations", format!("must be 1 to {MAX_ITERATIONS}, got {}", l.max_iterations))
+        );
     }
     if let Some(th) = l.e_threshold_rad {
         cx.positive("learning.e_threshold_rad", th)?;
@@ -451,6 +519,9 @@ fn learning(
 /// `[identification]`: the step, and hold and record phases long enough at the control `period`.
 fn identification(id: &IdentificationSpec, period: f64, cx: &Ctx) -> Result<(), ConfigError> {
     cx.positive("identification.step_rad", id.step_rad)?;
+    for (field, v) in [("identification.settle_s", id.settle_s), ("identification.record_s", id.record_s)] {
+        cx.within(field, v, 0.0, MAX_PHASE_S, " s")?;
+    }
     if !(id.settle_s >= 10.0 * period) {
         return Err(cx.err(
             "identification.settle_s",
@@ -506,7 +577,7 @@ fn impact(
         cx.positive("impact.stiffness_n_per_m1_5", im.stiffness_n_per_m1_5)?,
         cx.non_negative("impact.damping_s_per_m", im.damping_s_per_m)?,
     );
-    let hold = cx.non_negative("impact.hold_s", im.hold_s)?;
+    let hold = cx.within("impact.hold_s", im.hold_s, 0.0, MAX_PHASE_S, " s")?;
     if !(im.pii_tracking_factor >= 1.0 && im.pii_tracking_factor.is_finite()) {
         return Err(cx.err(
             "impact.pii_tracking_factor",
@@ -689,8 +760,8 @@ pub fn load_delta_geometry(path: &Path) -> Result<DeltaGeometry, ConfigError> {
     struct RobotFile {
         delta: Option<DeltaGeometry>,
     }
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.into(), source })?;
-    let file: RobotFile = toml::from_str(&text).map_err(|source| ConfigError::Parse { file: path.into(), source })?;
+    let text = ConfigError::read_config(path)?;
+    let file: RobotFile = toml::from_str(&text).map_err(|e| ConfigError::parse(path, &text, &e))?;
     let geometry = file.delta.ok_or_else(|| ConfigError::Invalid {
         file: path.into(),
         field: "delta".into(),
