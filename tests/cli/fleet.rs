@@ -4,13 +4,13 @@
 use super::support::{e_of, pliant, root, stderr, stdout, write};
 
 /// A shipped config with fewer trials, written to `dir`.
-fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
+pub fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
     let text = std::fs::read_to_string(root().join("configs").join(name)).unwrap();
     let text = text.replacen("max_iterations = 100", &format!("max_iterations = {iterations}"), 1);
     write(dir, name, &text)
 }
 
-fn summary(dir: &std::path::Path) -> serde_json::Value {
+pub fn summary(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
@@ -69,7 +69,7 @@ fn lockstep_fleet_reproduces_the_3_joint_chain() {
 /// `pliant fleet up ARGS` with its stderr read line by line: `wait_trials(n)` blocks until the
 /// learners have reported `n` learning trials (their `learner: <case> trial <k>: E = ...` lines),
 /// an event rather than a poll; `finish()` waits for the exit and returns the whole output.
-struct FleetUp {
+pub struct FleetUp {
     child: std::process::Child,
     lines: std::sync::mpsc::Receiver<String>,
     reader: std::thread::JoinHandle<String>,
@@ -77,7 +77,7 @@ struct FleetUp {
 }
 
 impl FleetUp {
-    fn start(args: &[&str]) -> Self {
+    pub fn start(args: &[&str]) -> Self {
         use std::io::BufRead;
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
             .args(["fleet", "up"])
@@ -103,7 +103,7 @@ impl FleetUp {
 
     /// Blocks until `n` learning trials have been reported in all (generous timeout: the whole
     /// suite runs in parallel on 2 cores); false if the fleet ended or timed out first.
-    fn wait_trials(&mut self, n: usize) -> bool {
+    pub fn wait_trials(&mut self, n: usize) -> bool {
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
         while self.trials < n {
             let left = deadline.saturating_duration_since(std::time::Instant::now());
@@ -118,7 +118,7 @@ impl FleetUp {
         true
     }
 
-    fn finish(self) -> std::process::Output {
+    pub fn finish(self) -> std::process::Output {
         let out = self.child.wait_with_output().unwrap();
         let stderr = self.reader.join().unwrap();
         std::process::Output { status: out.status, stdout: out.stdout, stderr: stderr.into_bytes() }

@@ -161,3 +161,160 @@ fn leftovers_of_a_killed_run_are_removed_by_the_next() {
         std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
 }
+
+/// Where a running `fleet up` lists its endpoints and credentials.
+fn endpoints_file(fleet: &str) -> std::path::PathBuf {
+    let base = std::env::var_os("XDG_RUNTIME_DIR").map(std::path::PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    base.join("pliant").join(format!("{fleet}.json"))
+}
+
+/// A zenoh session from a fleet's per-user config file, `edit`ed; `Err` if the router refuses it.
+fn session_as(config: &Path, edit: &[(&str, &str)]) -> Result<zenoh::Session, String> {
+    use zenoh::Wait;
+    let mut c = zenoh::Config::from_file(config).map_err(|e| e.to_string())?;
+    // Fail fast instead of waiting for the router (the fleet's nodes wait for ever).
+    c.insert_json5("connect/timeout_ms", "3000").unwrap();
+    c.insert_json5("connect/exit_on_failure", "true").unwrap();
+    for (k, v) in edit {
+        c.insert_json5(k, v).unwrap();
+    }
+    zenoh::open(c).wait().map_err(|e| e.to_string())
+}
+
+#[test]
+fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/fleets/chain2.toml")).unwrap();
+    assert!(text.contains("max_iterations = 10"));
+    let cfg = write(dir.path(), "chain2.toml", &text.replacen("max_iterations = 10", "max_iterations = 4", 1));
+    let (inproc, fleet_out) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", inproc.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fleet = "forge";
+    let _ = std::fs::remove_file(endpoints_file(fleet));
+    let mut up = super::fleet::FleetUp::start(&[&cfg, "--fleet", fleet, "--out", fleet_out.to_str().unwrap()]);
+    // The endpoints file names the credentials once the router and learner are started.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let endpoints: serde_json::Value = loop {
+        if let Some(v) = std::fs::read_to_string(endpoints_file(fleet)).ok().and_then(|t| serde_json::from_str(&t).ok())
+        {
+            break v;
+        }
+        assert!(std::time::Instant::now() < deadline, "no endpoints file");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let creds_path = Path::new(endpoints["credentials"].as_str().unwrap()).to_path_buf();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        assert_eq!(std::fs::metadata(&creds_path).unwrap().permissions().mode() & 0o777, 0o600);
+    }
+    let run_dir = creds_path.parent().unwrap().to_path_buf();
+    let user_config = |user: &str| run_dir.join(format!("{user}.json5"));
+
+    // Outsiders are refused: no credentials, a wrong password.
+    let outsider = session_as(&user_config("observer"), &[("transport/auth/usrpwd", "{}")]);
+    assert!(outsider.is_err(), "a session without credentials got in");
+    let wrong = session_as(&user_config("robot0.agent0"), &[("transport/auth/usrpwd/password", "\"guess\"")]);
+    assert!(wrong.is_err(), "a wrong password got in");
+
+    // The observer watches: states and statuses arrive, readings, commands and tables do not.
+    let observer = session_as(&user_config("observer"), &[]).unwrap();
+    let seen: Arc<std::sync::Mutex<std::collections::BTreeMap<String, u64>>> = Arc::default();
+    let seen2 = seen.clone();
+    let _watch = observer
+        .declare_subscriber("pliant/forge/**")
+        .callback(move |s| {
+            let key = s.key_expr().as_str();
+            let kind = key.rsplit('/').next().unwrap_or("").to_string();
+            *seen2.lock().unwrap().entry(kind).or_default() += 1;
+        })
+        .wait()
+        .unwrap();
+
+    // A real node's credential (agent 1) forging what other nodes publish, and the observer
+    // trying to publish, until the fleet ends.
+    let forger = session_as(&user_config("robot0.agent1"), &[]).unwrap();
+    // (Another session: a session delivers its own puts to its own subscribers, router or not.)
+    let observer_forging = session_as(&user_config("observer"), &[]).unwrap();
+    let p = "pliant/forge/robot0";
+    let forged_log = r#"{"v":1,"kind":"log","trial":1,"len":1,"table_checksum":0,"q_rad":[9.0],"qd_rad_per_s":[0.0],"r_rad":[0.0],"r_ff_rad":[0.0]}"#.to_string();
+    let forgeries: Vec<(&zenoh::Session, String, String)> = vec![
+        (&forger, format!("{p}/joint/0/log"), forged_log.clone()),
+        (&forger, format!("{p}/plant/log"), r#"{"v":1,"kind":"plant_log"}"#.into()),
+        (
+            &forger,
+            format!("{p}/joint/0/motor"),
+            r#"{"v":1,"kind":"motor","trial":1,"seq":0,"r_rad":1.0,"d_rad":0.0}"#.into(),
+        ),
+        (
+            &forger,
+            format!("{p}/joint/0/sensor"),
+            r#"{"v":1,"kind":"sensor","trial":1,"seq":0,"t_s":0.0,"q_rad":1.0}"#.into(),
+        ),
+        (
+            &forger,
+            format!("{p}/trial"),
+            r#"{"v":1,"kind":"trial","trial":99,"len":10,"dt_s":0.001,"q0_rad":[0,0],"episode":1}"#.into(),
+        ),
+        (&forger, format!("{p}/joint/0/ff"), "{}".into()),
+        (&forger, format!("{p}/learner/status"), "{}".into()),
+        (&forger, format!("{p}/joint/*/log"), forged_log.clone()),
+        (
+            &observer_forging,
+            format!("{p}/joint/1/motor"),
+            r#"{"v":1,"kind":"motor","trial":1,"seq":0,"r_rad":1.0,"d_rad":0.0}"#.into(),
+        ),
+        (&observer_forging, format!("{p}/trial"), "{}".into()),
+    ];
+    let sent = Arc::new(AtomicU64::new(0));
+    let done = Arc::new(AtomicBool::new(false));
+    std::thread::scope(|scope| {
+        let (sent, stop) = (sent.clone(), done.clone());
+        scope.spawn(move || {
+            while !stop.load(Ordering::SeqCst) {
+                for (s, key, payload) in &forgeries {
+                    s.put(key.as_str(), payload.as_str()).wait().unwrap();
+                    sent.fetch_add(1, Ordering::SeqCst);
+                }
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+        });
+        assert!(up.wait_trials(2), "the fleet did not learn under forgery");
+        done.store(true, Ordering::SeqCst);
+    });
+    let o = up.finish();
+    let err = stderr(&o);
+    assert!(o.status.success(), "fleet up failed:\n{err}");
+    let sent = sent.load(Ordering::SeqCst);
+    assert!(sent >= 10, "{sent}");
+    // Every forgery was refused at the router and counted; none reached a node.
+    let denied: u64 = err
+        .lines()
+        .find_map(|l| l.split("access control denied ").nth(1).filter(|_| l.starts_with("fleet")))
+        .and_then(|t| t.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no denial count:\n{err}"));
+    assert!(denied >= sent, "sent {sent} forgeries, the router denied {denied}");
+    let out = stdout(&o);
+    assert!(out.contains(", 0 payloads rejected)"), "a forgery reached the learner:\n{out}");
+    // E(k) exactly as in process: nothing forged was applied.
+    let (a, b) = (super::fleet::summary(&inproc), super::fleet::summary(&fleet_out));
+    for (x, y) in a["cases"].as_array().unwrap().iter().zip(b["cases"].as_array().unwrap()) {
+        let (ex, ey) = (super::support::e_of(x), super::support::e_of(y));
+        assert_eq!(ex.len(), ey.len());
+        for (p, q) in ex.iter().zip(&ey) {
+            assert!((p - q).abs() <= 1e-9, "E in process {p:e}, fleet {q:e}");
+        }
+    }
+    let seen = seen.lock().unwrap().clone();
+    for kind in ["state", "trial", "log", "status"] {
+        assert!(seen.get(kind).copied().unwrap_or(0) > 0, "the observer saw no {kind}: {seen:?}");
+    }
+    for kind in ["sensor", "motor", "ff"] {
+        assert!(!seen.contains_key(kind), "the observer received {kind}: {seen:?}");
+    }
+    eprintln!("forgeries sent {sent}, denied by the router {denied}, applied 0; observer saw {seen:?}");
+}

@@ -65,12 +65,32 @@ async fn report_locators(session: &zenoh::Session) -> Result<()> {
     Ok(())
 }
 
-pub fn router(z: &ZenohArgs) -> Result<()> {
+/// A zenoh router; with access control in its config, it logs the messages it denies (at most
+/// once a second) and reports their total when it stops (on stderr, and in `stats_file`).
+pub fn router(z: &ZenohArgs, stats_file: Option<&Path>) -> Result<()> {
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
         eprintln!("router up (zid {})", session.zid());
         let mut shutdown = shutdown_on_signal();
-        let _ = shutdown.changed().await;
+        let mut reported = 0;
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        loop {
+            tokio::select! {
+                _ = shutdown.changed() => break,
+                _ = tick.tick() => {
+                    let (denied, latest) = crate::acl_audit::denied();
+                    if denied > reported {
+                        tracing::warn!(denied, latest = latest.as_deref().unwrap_or(""), "access control denied messages");
+                        reported = denied;
+                    }
+                }
+            }
+        }
+        let (denied, _) = crate::acl_audit::denied();
+        eprintln!("router: access control denied {denied} messages");
+        if let Some(path) = stats_file {
+            pliant_fleet::secure::write_private(path, &serde_json::json!({ "denied": denied }).to_string())?;
+        }
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))
     })
 }
@@ -275,15 +295,21 @@ fn within_limits(
     Ok(())
 }
 
-pub fn fleet_up(
-    config: &Path,
-    place: &Placement,
-    out: Option<PathBuf>,
-    clock: pliant_fleet::plant::Clock,
-    transport: pliant_fleet::supervisor::Transport,
-    log: Option<PathBuf>,
-    limits: &crate::limits::LimitArgs,
-) -> Result<()> {
+/// How `fleet up` runs its nodes.
+#[derive(Debug)]
+pub struct FleetUpOptions {
+    pub out: Option<PathBuf>,
+    pub clock: pliant_fleet::plant::Clock,
+    pub transport: pliant_fleet::supervisor::Transport,
+    pub log: Option<PathBuf>,
+    pub limits: crate::limits::LimitArgs,
+    /// No authentication nor access control.
+    pub insecure: bool,
+}
+
+pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Result<()> {
+    let FleetUpOptions { out, clock, transport, log, limits, insecure } = options;
+    let limits = &limits;
     let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("fleet").to_string();
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{stem}-fleet")));
     let mut robots = pliant_fleet::fleet_file::robots(config, &place.fleet, &place.robot, &out)?;
@@ -302,15 +328,28 @@ pub fn fleet_up(
         clock,
         transport,
         learner_args: limits.to_args(),
+        security: if insecure {
+            pliant_fleet::supervisor::Security::Insecure
+        } else {
+            pliant_fleet::supervisor::Security::Authenticated
+        },
     };
     eprintln!(
-        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({transport:?})",
+        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({transport:?}, {})",
         plan.fleet,
         plan.robots.len(),
         plan.robots.len(),
-        plan.robots.len()
+        plan.robots.len(),
+        if insecure {
+            "INSECURE: no authentication nor access control; any local process can join and publish"
+        } else {
+            "authenticated: one credential per node, access control by the fleet's router"
+        }
     );
-    let statuses = pliant_fleet::supervisor::up(&plan)?;
+    let pliant_fleet::supervisor::FleetOutcome { learners: statuses, denied } = pliant_fleet::supervisor::up(&plan)?;
+    if let Some(denied) = denied {
+        eprintln!("fleet `{}`: the router's access control denied {denied} messages", plan.fleet);
+    }
     let failed: Vec<String> = statuses.iter().filter(|(_, s)| !s.success()).map(|(r, s)| format!("{r}: {s}")).collect();
     if !failed.is_empty() {
         anyhow::bail!("learners failed: {}", failed.join(", "));
@@ -322,9 +361,14 @@ pub fn fleet_up(
 pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
     let mut z = z.clone();
     if z.connect.is_empty() && z.config_file.is_none() {
-        // A fleet started by `fleet up` on this machine lists its endpoints.
-        z.connect = pliant_fleet::supervisor::read_endpoints(&place.fleet)
+        // A fleet started by `fleet up` on this machine lists its endpoints (an error if that
+        // `fleet up` is gone); an authenticated one is watched as its observer.
+        let endpoints = pliant_fleet::supervisor::read_endpoints(&place.fleet)
             .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
+        match pliant_fleet::supervisor::observer_config(&place.fleet) {
+            Some(observer) => z.config_file = Some(observer),
+            None => z.connect = endpoints,
+        }
     }
     let rt = runtime()?;
     let robots = rt.block_on(async {

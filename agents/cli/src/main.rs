@@ -1,5 +1,6 @@
 //! `pliant`: run the paper's experiments, replay inputs open loop, benchmark.
 
+mod acl_audit;
 mod bench;
 mod bench_fleet;
 mod bench_record;
@@ -280,6 +281,9 @@ enum Command {
     Router {
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
+        /// When stopping, write `{"denied": N}` (messages its access control denied) to this file.
+        #[arg(long)]
+        stats_file: Option<PathBuf>,
     },
     /// Print speed figures: simulator step, trials, gain design, learning update, whole runs;
     /// with --fleet, the fleet's figures (zenoh round trips, lockstep tick, real-time jitter).
@@ -401,6 +405,11 @@ enum FleetCommand {
         log: Option<PathBuf>,
         #[command(flatten)]
         limits: limits::LimitArgs,
+        /// No authentication nor access control: the nodes join as zenoh peers and believe any
+        /// local process that publishes on their keys (by default every node has its own
+        /// credential and the fleet's router lets it publish only its own keys).
+        #[arg(long)]
+        insecure: bool,
     },
     /// List live nodes (liveliness) and the learner's last status.
     Status {
@@ -421,14 +430,23 @@ const DEFAULT_LOG_FILTER: &str =
     "warn,zenoh_link_unixsock_stream=error,zenoh::net::runtime::orchestrator=error,zenoh::api::admin=error";
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER)),
+    use tracing_subscriber::layer::SubscriberExt as _;
+    use tracing_subscriber::util::SubscriberInitExt as _;
+    use tracing_subscriber::Layer as _;
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
+    // Colour only on a terminal: logs captured to files or pipes stay plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(ansi).with_filter(filter);
+    // Only a router audits its access control (zenoh reports decisions at TRACE level).
+    let audit = matches!(cli.command, Command::Router { .. }).then(|| {
+        acl_audit::AclAudit.with_filter(
+            tracing_subscriber::filter::Targets::new().with_target(acl_audit::ACL_TARGET, tracing::Level::TRACE),
         )
-        .with_writer(std::io::stderr)
-        .init();
-    match dispatch(Cli::parse()) {
+    });
+    tracing_subscriber::registry().with(fmt).with(audit).init();
+    match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err}");
@@ -503,9 +521,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             bench_fleet::run(&configs, quick, seconds)
         }
         Command::Bench { quick, configs, .. } => bench::run(&configs, quick),
-        Command::Router { mut zenoh } => {
+        Command::Router { mut zenoh, stats_file } => {
+            pliant_fleet::supervisor::die_with_supervisor()?;
             zenoh.mode = "router".into();
-            fleet_cmd::router(&zenoh)
+            fleet_cmd::router(&zenoh, stats_file.as_deref())
         }
         Command::Plant {
             config,
@@ -569,8 +588,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             let options = fleet_cmd::LearnerOptions { out, state, report_locators, log, limits };
             fleet_cmd::learner(&config, &place, &zenoh, options)
         }
-        Command::Fleet { command: FleetCommand::Up { config, clock, transport, place, out, log, limits } } => {
-            fleet_cmd::fleet_up(&config, &place, out, clock, transport, log, &limits)
+        Command::Fleet {
+            command: FleetCommand::Up { config, clock, transport, place, out, log, limits, insecure },
+        } => {
+            let options = fleet_cmd::FleetUpOptions { out, clock, transport, log, limits, insecure };
+            fleet_cmd::fleet_up(&config, &place, options)
         }
         Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
     }

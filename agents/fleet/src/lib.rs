@@ -14,6 +14,7 @@
 //! - [`supervisor`]: `pliant fleet up` and the launcher `pliant bench --fleet` shares.
 //! - [`fleet_file`]: fleet files (`[[robots]]`), parsed once and validated.
 //! - [`status`]: the learner's status on the bus and `fleet status`'s query of it.
+//! - [`secure`]: per-node credentials and the access control of an authenticated fleet.
 //! - [`error`]: [`FleetError`], what the library's fallible functions return.
 
 pub mod agent;
@@ -26,6 +27,7 @@ pub mod planner;
 pub mod plant;
 pub mod record;
 pub mod rt;
+pub mod secure;
 pub mod status;
 pub mod supervisor;
 

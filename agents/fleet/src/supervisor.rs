@@ -56,6 +56,20 @@ pub struct FleetPlan {
     pub transport: Transport,
     /// Extra arguments for every learner (e.g. its run limits).
     pub learner_args: Vec<String>,
+    /// Authenticated and access-controlled (the default), or not.
+    pub security: Security,
+}
+
+/// Whether a fleet's nodes prove who they are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Security {
+    /// Per-run credentials, one zenoh user per node, every node a client of one `pliant router`
+    /// that checks passwords and enforces access control ([`crate::secure`]).
+    #[default]
+    Authenticated,
+    /// No authentication nor access control: nodes are zenoh peers on this host, and any local
+    /// process that finds the endpoints can join and publish.
+    Insecure,
 }
 
 /// How the nodes of a fleet on one host talk.
@@ -325,17 +339,29 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
     Ok(endpoints)
 }
 
+/// The zenoh config of a running authenticated fleet's observer (from [`endpoints_path`]), or
+/// `None` for a fleet started with `--insecure`.
+pub fn observer_config(fleet: &str) -> Option<PathBuf> {
+    let text = std::fs::read_to_string(endpoints_path(fleet)).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v["observer_config"].as_str().map(PathBuf::from)
+}
+
 /// Removes the endpoints file when the fleet stops.
 struct EndpointsFile(PathBuf);
 
 impl EndpointsFile {
-    fn write(fleet: &str, endpoints: &[String]) -> Result<Self> {
+    fn write(fleet: &str, endpoints: &[String], files: Option<&crate::secure::RunFiles>) -> Result<Self> {
         let path = endpoints_path(fleet);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir)
                 .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
         }
-        let text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
+        let mut text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
+        if let Some(f) = files {
+            text["credentials"] = f.credentials.display().to_string().into();
+            text["observer_config"] = f.client(crate::secure::OBSERVER).display().to_string().into();
+        }
         let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
         std::fs::write(&tmp, text.to_string())
             .map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
@@ -351,14 +377,92 @@ impl Drop for EndpointsFile {
     }
 }
 
-/// Runs the fleet to the end of learning; returns each robot's learner exit status.
-pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
+/// How the nodes of a running fleet join the bus: peers (insecure) or clients of the fleet's
+/// router, each with its own credential.
+enum Join {
+    Peers,
+    Router { files: crate::secure::RunFiles },
+}
+
+impl Join {
+    /// The arguments that place node `node` (a file-name-safe name) of user `user` on the bus;
+    /// `learners` are the locators of the robot's learner (peers connect to it).
+    fn args(&self, plan: &FleetPlan, node: &str, user: &str, learners: &[String]) -> Vec<String> {
+        match self {
+            Self::Peers => {
+                let mut a = Vec::new();
+                for l in learners {
+                    a.extend(["--connect".into(), l.clone()]);
+                }
+                a.extend(["--listen".into(), plan.transport.listen_endpoint(&plan.fleet, node)]);
+                a
+            }
+            Self::Router { files } => vec!["--zenoh-config".into(), files.client(user).display().to_string()],
+        }
+    }
+}
+
+/// The router's endpoint for `transport`: a socket in the run-time folder, or a free loopback
+/// port (chosen now: clients' configs name it before the router binds it).
+fn router_endpoint(plan: &FleetPlan) -> Result<String> {
+    match plan.transport {
+        Transport::Unix => Ok(plan.transport.listen_endpoint(&plan.fleet, "router")),
+        Transport::Tcp => {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .map_err(|source| FleetError::Io { what: "finding a free loopback port".into(), source })?
+                .port();
+            Ok(format!("tcp/127.0.0.1:{port}"))
+        }
+    }
+}
+
+/// How a fleet ended.
+#[derive(Debug)]
+pub struct FleetOutcome {
+    /// Each robot's learner exit status.
+    pub learners: Vec<(String, ExitStatus)>,
+    /// Messages the router's access control denied (`None` without a router).
+    pub denied: Option<u64>,
+}
+
+/// Runs the fleet to the end of learning.
+pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
+    use crate::secure::{user_name, FleetCredentials, RobotNodes, RunFiles};
     let stop = stop_on_signal();
-    if plan.transport == Transport::Unix {
-        let dir = socket_dir(&plan.fleet);
-        std::fs::create_dir_all(&dir)
+    let dir = socket_dir(&plan.fleet);
+    {
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(&dir)
             .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
     }
+    // An authenticated fleet: credentials and configs, then its router.
+    let mut router = None;
+    let join = match plan.security {
+        Security::Insecure => Join::Peers,
+        Security::Authenticated => {
+            let robots: Vec<RobotNodes> = plan
+                .robots
+                .iter()
+                .map(|r| RobotNodes { name: r.name.clone(), joints: r.joints, planner: r.planner })
+                .collect();
+            let creds = FleetCredentials::generate(&plan.fleet, &robots, false)?;
+            let endpoint = router_endpoint(plan)?;
+            let files = RunFiles::write(&dir, &creds, &endpoint, &endpoint)?;
+            let args = vec![
+                "router".into(),
+                "--zenoh-config".into(),
+                files.router.display().to_string(),
+                "--stats-file".into(),
+                dir.join("router-stats.json").display().to_string(),
+            ];
+            router = Some((NodeProcess::start(&plan.exe, "router", args)?, endpoint));
+            Join::Router { files }
+        }
+    };
     let common = |robot: &RobotPlan, sub: &str| -> Vec<String> {
         vec![
             sub.into(),
@@ -369,59 +473,58 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
             robot.name.clone(),
         ]
     };
-    // Learners first, each on a port of its own choosing (port 0), reported once bound.
+    // Learners first; as peers, each on a port of its own choosing (port 0), reported once bound.
     let mut learners: Vec<(NodeProcess, Option<ExitStatus>)> = Vec::new();
     for robot in &plan.robots {
         let mut args = common(robot, "learner");
-        let listen = plan.transport.listen_endpoint(&plan.fleet, &format!("{}-learner", robot.name));
-        args.extend(["--listen".into(), listen, "--out".into(), robot.out.display().to_string()]);
+        args.extend(["--out".into(), robot.out.display().to_string()]);
         if let Some(log) = &robot.log {
             args.extend(["--log".into(), log.display().to_string()]);
         }
         args.extend(plan.learner_args.iter().cloned());
-        let node = NodeProcess::start_reporting(&plan.exe, format!("{} learner", robot.name), args)?;
+        let node = format!("{}-learner", robot.name);
+        args.extend(join.args(plan, &node, &user_name(&robot.name, "learner"), &[]));
+        let name = format!("{} learner", robot.name);
+        let node = match join {
+            Join::Peers => NodeProcess::start_reporting(&plan.exe, name, args)?,
+            Join::Router { .. } => NodeProcess::start(&plan.exe, name, args)?,
+        };
         learners.push((node, None));
     }
-    let endpoints: Vec<String> = learners.iter().flat_map(|(l, _)| l.locators.iter().cloned()).collect();
-    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints)?;
+    let endpoints: Vec<String> = match &router {
+        Some((_, endpoint)) => vec![endpoint.clone()],
+        None => learners.iter().flat_map(|(l, _)| l.locators.iter().cloned()).collect(),
+    };
+    let files = match &join {
+        Join::Router { files } => Some(files),
+        Join::Peers => None,
+    };
+    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files)?;
     // Per robot: its plant, then its agents (stopped in reverse: agents before their plant).
     let mut nodes = Vec::new();
     for (robot, (learner, _)) in plan.robots.iter().zip(&learners) {
+        let place = |node: &str| {
+            join.args(plan, &format!("{}-{node}", robot.name), &user_name(&robot.name, node), &learner.locators)
+        };
         let mut plant = common(robot, "plant");
-        for l in &learner.locators {
-            plant.extend(["--connect".into(), l.clone()]);
-        }
         if plan.clock == crate::plant::Clock::Realtime {
             plant.extend(["--clock".into(), "realtime".into()]);
         }
-        plant
-            .extend(["--listen".into(), plan.transport.listen_endpoint(&plan.fleet, &format!("{}-plant", robot.name))]);
+        plant.extend(place("plant"));
         nodes.push(NodeProcess::start(&plan.exe, format!("{} plant", robot.name), plant)?);
         if robot.planner {
             let mut planner =
                 vec!["planner".into(), "--fleet".into(), plan.fleet.clone(), "--robot".into(), robot.name.clone()];
-            for l in &learner.locators {
-                planner.extend(["--connect".into(), l.clone()]);
-            }
-            planner.extend([
-                "--listen".into(),
-                plan.transport.listen_endpoint(&plan.fleet, &format!("{}-planner", robot.name)),
-            ]);
+            planner.extend(place("planner"));
             nodes.push(NodeProcess::start(&plan.exe, format!("{} planner", robot.name), planner)?);
         }
         for i in 0..robot.joints {
             let mut a = common(robot, "agent");
             a.extend(["--joint".into(), i.to_string()]);
-            for l in &learner.locators {
-                a.extend(["--connect".into(), l.clone()]);
-            }
             if plan.clock == crate::plant::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
             }
-            a.extend([
-                "--listen".into(),
-                plan.transport.listen_endpoint(&plan.fleet, &format!("{}-agent{i}", robot.name)),
-            ]);
+            a.extend(place(&format!("agent{i}")));
             nodes.push(NodeProcess::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
         }
     }
@@ -437,8 +540,8 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         }
         for (l, status) in learners.iter_mut().filter(|(_, s)| s.is_none()) {
             if let Some(exit) = l.try_wait()? {
-                // Killed by a signal (not a clean exit nor an error it reported): restart it on
-                // the locator it had; it resumes from its state folder.
+                // Killed by a signal (not a clean exit nor an error it reported): restart it (as
+                // a peer on the locator it had); it resumes from its state folder.
                 if exit.code().is_none() && l.restarts < 3 {
                     eprintln!(
                         "fleet: {} killed ({exit}); restarting it (restart {}), it resumes from its state folder",
@@ -458,7 +561,7 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         if learners.iter().all(|(_, s)| s.is_some()) {
             break;
         }
-        for node in nodes.iter_mut() {
+        for node in nodes.iter_mut().chain(router.as_mut().map(|(r, _)| r)) {
             if let Some(exit) = node.try_wait()? {
                 eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts + 1);
                 node.restart(None)?;
@@ -467,11 +570,20 @@ pub fn up(plan: &FleetPlan) -> Result<Vec<(String, ExitStatus)>> {
         std::thread::sleep(Duration::from_millis(100));
     }
     stop_in_order(&mut nodes);
-    if plan.transport == Transport::Unix {
-        // zenoh leaves the `.lock` files; the sockets' directory goes with the fleet.
-        let _ = std::fs::remove_dir_all(socket_dir(&plan.fleet));
-    }
-    Ok(learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect())
+    let denied = router.map(|(mut r, _)| {
+        r.stop();
+        std::fs::read_to_string(dir.join("router-stats.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["denied"].as_u64())
+            .unwrap_or(0)
+    });
+    // zenoh leaves the sockets' `.lock` files; the run-time folder (and the credentials) go with
+    // the fleet.
+    let _ = std::fs::remove_dir_all(&dir);
+    let statuses =
+        learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect();
+    Ok(FleetOutcome { learners: statuses, denied })
 }
 
 /// The listen endpoint of a learner before it has bound: loopback, any port.

@@ -127,6 +127,24 @@ impl Keys {
     pub fn plant_hand(&self) -> String {
         format!("{}/plant/hand", self.prefix)
     }
+    /// `.../joint/*/ff`: every joint's tables.
+    pub fn all_ff(&self) -> String {
+        format!("{}/joint/*/ff", self.prefix)
+    }
+    /// `.../joint/*/sensor`: every joint's readings.
+    pub fn all_sensors(&self) -> String {
+        format!("{}/joint/*/sensor", self.prefix)
+    }
+    /// `.../joint/<i>/stats`, `.../plant/stats`, `.../learner/stats`: a node's counters.
+    pub fn joint_stats(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/stats", self.prefix)
+    }
+    pub fn plant_stats(&self) -> String {
+        format!("{}/plant/stats", self.prefix)
+    }
+    pub fn learner_stats(&self) -> String {
+        format!("{}/learner/stats", self.prefix)
+    }
     /// `.../joint/*/motor`: every joint's commands (the plant subscribes once).
     pub fn all_motors(&self) -> String {
         format!("{}/joint/*/motor", self.prefix)
