@@ -211,9 +211,6 @@ impl FleetCredentials {
         for (k, u) in self.users.iter().enumerate() {
             let id = |what: &str| format!("u{k}-{what}");
             let mut mine = common.clone();
-            let mut put = |rules: &mut Vec<Value>, keys: Vec<String>| {
-                mine.push(rule(rules, id("put"), "ingress", &["put", "delete"], keys));
-            };
             let Rights { put: put_keys, subscribe: sub_keys, serve, query, token } = match &u.role {
                 Role::Learner { robot } | Role::ExternalLearner { robot } => {
                     let k = Keys::new(&self.fleet, robot)?;
@@ -270,7 +267,7 @@ impl FleetCredentials {
                 }
             };
             if !put_keys.is_empty() {
-                put(&mut rules, put_keys);
+                mine.push(rule(&mut rules, id("put"), "ingress", &["put", "delete"], put_keys));
             }
             if !sub_keys.is_empty() {
                 // The subscription may be declared on any key of the fleet (a wildcard); what

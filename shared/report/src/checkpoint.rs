@@ -87,16 +87,16 @@ impl<E: TrialExecutor> Persisting<E> {
             Some(f) if f == fingerprint => StateOpen::Resumed,
             _ if !has_files => StateOpen::Fresh,
             found => {
-                let mut to = dir.as_os_str().to_owned();
-                to.push(format!(".superseded-{}", found.as_deref().unwrap_or("unknown")));
-                let mut to = PathBuf::from(to);
-                let mut k = 1;
-                while to.exists() {
-                    let mut t = dir.as_os_str().to_owned();
-                    t.push(format!(".superseded-{}-{k}", found.as_deref().unwrap_or("unknown")));
-                    to = PathBuf::from(t);
-                    k += 1;
-                }
+                // `<state>.superseded-<fingerprint>`, then `-1`, `-2`... if taken.
+                let aside = |suffix: String| {
+                    let mut p = dir.as_os_str().to_owned();
+                    p.push(format!(".superseded-{}{suffix}", found.as_deref().unwrap_or("unknown")));
+                    PathBuf::from(p)
+                };
+                let to = (0..)
+                    .map(|k| aside(if k == 0 { String::new() } else { format!("-{k}") }))
+                    .find(|p| !p.exists())
+                    .unwrap_or_else(|| aside(format!("-{}", std::process::id())));
                 std::fs::rename(dir, &to).map_err(io(dir))?;
                 StateOpen::Superseded { found, to }
             }
