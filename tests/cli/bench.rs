@@ -9,9 +9,11 @@ fn fleet_bench_reports_every_figure() {
     let text = stdout(&o);
     assert!(o.status.success(), "{text}\n{}", stderr(&o));
     for row in [
-        "raw zenoh ping-pong",
-        "agent path, Sensor -> Motor",
-        "ratio agent / raw",
+        "tcp: raw zenoh, 64 B",
+        "tcp: agent path, Sensor -> Motor",
+        "tcp: agent / raw on this link",
+        "tls + access control (authenticated fleet): agent path, Sensor -> Motor",
+        "tls + access control (authenticated fleet): agent path / raw tcp",
         "1 joints (exp1.toml, 2000 ticks): tick p50 / p99 / max",
         "3 joints: p50 tick in raw round trips; real-time factor",
         "tick-start lateness p50 / p99 / max",

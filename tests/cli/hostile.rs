@@ -168,11 +168,14 @@ fn endpoints_file(fleet: &str) -> std::path::PathBuf {
     base.join("pliant").join(format!("{fleet}.json"))
 }
 
-/// A zenoh session from a fleet's per-user config file, `edit`ed; `Err` if the router refuses it.
-fn session_as(config: &Path, edit: &[(&str, &str)]) -> Result<zenoh::Session, String> {
+/// A zenoh session from a fleet's per-node config file, linking to `connect` and `edit`ed;
+/// `Err` if no node lets it in.
+fn session_as(config: &Path, connect: &[String], edit: &[(&str, &str)]) -> Result<zenoh::Session, String> {
     use zenoh::Wait;
     let mut c = zenoh::Config::from_file(config).map_err(|e| e.to_string())?;
-    // Fail fast instead of waiting for the router (the fleet's nodes wait for ever).
+    c.insert_json5("connect/endpoints", &serde_json::to_string(connect).unwrap()).unwrap();
+    c.insert_json5("listen/endpoints", "[]").unwrap();
+    // Fail fast instead of retrying (the fleet's nodes retry for ever).
     c.insert_json5("connect/timeout_ms", "3000").unwrap();
     c.insert_json5("connect/exit_on_failure", "true").unwrap();
     for (k, v) in edit {
@@ -196,7 +199,7 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     let fleet = "forge";
     let _ = std::fs::remove_file(endpoints_file(fleet));
     let mut up = super::fleet::FleetUp::start(&[&cfg, "--fleet", fleet, "--out", fleet_out.to_str().unwrap()]);
-    // The endpoints file names the credentials once the router and learner are started.
+    // The endpoints file names the credentials once the learner is started.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     let endpoints: serde_json::Value = loop {
         if let Some(v) = std::fs::read_to_string(endpoints_file(fleet)).ok().and_then(|t| serde_json::from_str(&t).ok())
@@ -213,15 +216,12 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     }
     let run_dir = creds_path.parent().unwrap().to_path_buf();
     let user_config = |user: &str| run_dir.join(format!("{user}.json5"));
-
-    // Outsiders are refused: no credentials, a wrong password.
-    let outsider = session_as(&user_config("observer"), &[("transport/auth/usrpwd", "{}")]);
-    assert!(outsider.is_err(), "a session without credentials got in");
-    let wrong = session_as(&user_config("robot0.agent0"), &[("transport/auth/usrpwd/password", "\"guess\"")]);
-    assert!(wrong.is_err(), "a wrong password got in");
+    let connect: Vec<String> =
+        endpoints["endpoints"].as_array().unwrap().iter().map(|e| e.as_str().unwrap().to_string()).collect();
+    assert!(connect.iter().all(|e| e.starts_with("tls/")), "{connect:?}");
 
     // The observer watches: states and statuses arrive, readings, commands and tables do not.
-    let observer = session_as(&user_config("observer"), &[]).unwrap();
+    let observer = session_as(&user_config("observer"), &connect, &[]).unwrap();
     let seen: Arc<std::sync::Mutex<std::collections::BTreeMap<String, u64>>> = Arc::default();
     let seen2 = seen.clone();
     let _watch = observer
@@ -236,9 +236,9 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
 
     // A real node's credential (agent 1) forging what other nodes publish, and the observer
     // trying to publish, until the fleet ends.
-    let forger = session_as(&user_config("robot0.agent1"), &[]).unwrap();
-    // (Another session: a session delivers its own puts to its own subscribers, router or not.)
-    let observer_forging = session_as(&user_config("observer"), &[]).unwrap();
+    let forger = session_as(&user_config("robot0.agent1"), &connect, &[]).unwrap();
+    // (Another session: a session delivers its own puts to its own subscribers.)
+    let observer_forging = session_as(&user_config("observer"), &connect, &[]).unwrap();
     let p = "pliant/forge/robot0";
     let forged_log = r#"{"v":1,"kind":"log","trial":1,"len":1,"table_checksum":0,"q_rad":[9.0],"qd_rad_per_s":[0.0],"r_rad":[0.0],"r_ff_rad":[0.0]}"#.to_string();
     let forgeries: Vec<(&zenoh::Session, String, String)> = vec![
@@ -260,7 +260,11 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
             r#"{"v":1,"kind":"trial","trial":99,"len":10,"dt_s":0.001,"q0_rad":[0,0],"episode":1}"#.into(),
         ),
         (&forger, format!("{p}/joint/0/ff"), "{}".into()),
-        (&forger, format!("{p}/learner/status"), "{}".into()),
+        (
+            &forger,
+            format!("{p}/learner/stats"),
+            r#"{"v":1,"kind":"stats","node":"robot0.learner","started_unix_ms":1,"rejected":0,"denied":0}"#.into(),
+        ),
         (&forger, format!("{p}/joint/*/log"), forged_log.clone()),
         (
             &observer_forging,
@@ -271,7 +275,33 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     ];
     let sent = Arc::new(AtomicU64::new(0));
     let done = Arc::new(AtomicBool::new(false));
+    // Outsiders are refused (tried while the fleet runs): without a client certificate; with a
+    // certificate of another CA (a fleet made by `secure init`, common name `robot0.agent0` as in
+    // this fleet); over plain TCP.
+    let other = dir.path().join("other");
+    let o = pliant(&["secure", "init", "--fleet", "forge", "--robot", "robot0=2", "--out", other.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let plain: Vec<String> = connect.iter().map(|e| e.replacen("tls/", "tcp/", 1)).collect();
+    /// What an outsider is, its config, where it links, the edits to the config.
+    type Outsider<'a> = (&'a str, std::path::PathBuf, Vec<String>, Vec<(&'a str, &'a str)>);
+    let outsiders: Vec<Outsider> = vec![
+        (
+            "a session without a certificate",
+            user_config("observer"),
+            connect.clone(),
+            vec![
+                ("transport/link/tls/connect_certificate", "null"),
+                ("transport/link/tls/connect_private_key", "null"),
+            ],
+        ),
+        ("a certificate of another CA", other.join("robot0.agent0/zenoh.json5"), connect.clone(), vec![]),
+        ("plain TCP", user_config("observer"), plain, vec![]),
+    ];
     std::thread::scope(|scope| {
+        let refusals: Vec<_> = outsiders
+            .iter()
+            .map(|(what, config, to, edit)| scope.spawn(move || (*what, session_as(config, to, edit).is_err())))
+            .collect();
         let (sent, stop) = (sent.clone(), done.clone());
         scope.spawn(move || {
             while !stop.load(Ordering::SeqCst) {
@@ -282,6 +312,10 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
                 std::thread::sleep(std::time::Duration::from_millis(20));
             }
         });
+        for r in refusals {
+            let (what, refused) = r.join().unwrap();
+            assert!(refused, "{what} got in");
+        }
         assert!(up.wait_trials(2), "the fleet did not learn under forgery");
         done.store(true, Ordering::SeqCst);
     });
@@ -290,14 +324,17 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     assert!(o.status.success(), "fleet up failed:\n{err}");
     let sent = sent.load(Ordering::SeqCst);
     assert!(sent >= 10, "{sent}");
-    // Every forgery was refused at the router and counted; none reached a node.
-    let denied: u64 = err
-        .lines()
-        .find_map(|l| l.split("access control denied ").nth(1).filter(|_| l.starts_with("fleet")))
-        .and_then(|t| t.split(' ').next())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no denial count:\n{err}"));
-    assert!(denied >= sent, "sent {sent} forgeries, the router denied {denied}");
+    // Every forgery was refused by each node it was sent to, and counted (every forged key has a
+    // subscriber among the fleet's nodes: `fleet up` itself watches the stats keys).
+    let count = |before: &str| -> u64 {
+        err.lines()
+            .find(|l| l.starts_with("fleet") && l.contains("messages denied by access control"))
+            .and_then(|l| l.split(before).next()?.rsplit(", ").next()?.split(' ').next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no count before `{before}`:\n{err}"))
+    };
+    let denied = count(" messages denied by access control");
+    assert!(denied >= sent, "sent {sent} forgeries, the nodes denied {denied}");
+    assert_eq!(count(" payloads rejected"), 0, "a forgery was decoded by a node:\n{err}");
     let out = stdout(&o);
     assert!(out.contains(", 0 payloads rejected)"), "a forgery reached the learner:\n{out}");
     // E(k) exactly as in process: nothing forged was applied.
@@ -316,5 +353,5 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     for kind in ["sensor", "motor", "ff"] {
         assert!(!seen.contains_key(kind), "the observer received {kind}: {seen:?}");
     }
-    eprintln!("forgeries sent {sent}, denied by the router {denied}, applied 0; observer saw {seen:?}");
+    eprintln!("forgeries sent {sent}, denied by the nodes {denied}, applied 0; observer saw {seen:?}");
 }

@@ -210,6 +210,27 @@ fn fleet_trial(
     Ok(FleetTrial { plants: plants.into_iter().flatten().collect(), wall_s, states, joints: robots * n, len })
 }
 
+/// Raw and agent round trips between `plant` (with `learner`, the same session outside an
+/// authenticated bench) and a pong process started with `pong_config`.
+fn round_trips(
+    exe: &Path,
+    configs: &Path,
+    plant: &zenoh::Session,
+    learner: &zenoh::Session,
+    pong_config: Option<&Path>,
+    rounds: usize,
+) -> Result<(pingpong::RoundTrips, pingpong::RoundTrips)> {
+    let endpoint = bound_locator(plant)?;
+    let mut args = vec!["bench".into(), "--pong".into(), endpoint, "--configs".into(), configs.display().to_string()];
+    if let Some(c) = pong_config {
+        args.extend(["--pong-config".into(), c.display().to_string()]);
+    }
+    let mut pong = NodeProcess::start(exe, "pong", args)?;
+    let result = pingpong::ping(plant, learner, rounds);
+    pong.stop();
+    Ok(result?)
+}
+
 /// CPU time stolen by the hypervisor so far, s (the `steal` column of `/proc/stat`, in USER_HZ =
 /// 100 per second); None where it is not available.
 fn steal_s() -> Option<f64> {
@@ -228,48 +249,118 @@ fn row(what: &str, value: String, target: &str) {
     println!("  {what:<58} {value:>22}   {target}");
 }
 
-/// The fleet figures (see the module docs). `seconds`: length of the real-time trial.
-pub fn run(configs: &Path, quick: bool, seconds: f64) -> Result<()> {
+/// The links a round trip is measured over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Link {
+    Tcp,
+    Unix,
+    /// TLS with a certificate per side, no access control.
+    Tls,
+    /// As an authenticated fleet: TLS with a certificate per side and the fleet's access control.
+    TlsAcl,
+}
+
+impl Link {
+    const ALL: [Link; 4] = [Link::Tcp, Link::Unix, Link::Tls, Link::TlsAcl];
+
+    fn name(self) -> &'static str {
+        match self {
+            Link::Tcp => "tcp",
+            Link::Unix => "unix",
+            Link::Tls => "tls (certificates, no access control)",
+            Link::TlsAcl => "tls + access control (authenticated fleet)",
+        }
+    }
+
+    /// Raw and agent round trips over this link.
+    fn measure(
+        self,
+        exe: &Path,
+        configs: &Path,
+        rounds: usize,
+    ) -> Result<(pingpong::RoundTrips, pingpong::RoundTrips)> {
+        let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
+        match self {
+            Link::Tcp | Link::Unix => {
+                let transport = if self == Link::Tcp { Transport::Tcp } else { Transport::Unix };
+                let listen = transport.listen_endpoint(FLEET, "ping");
+                let session = zenoh::open(pingpong::config(Some(&listen), None)?).wait().map_err(err)?;
+                round_trips(exe, configs, &session, &session, None, rounds)
+            }
+            Link::Tls | Link::TlsAcl => {
+                let dir = socket_dir(FLEET).join(if self == Link::TlsAcl { "tls-acl" } else { "tls" });
+                let bench = pingpong::AuthenticatedBench::write(&dir, self == Link::TlsAcl)?;
+                let plant = zenoh::open(bench.config("plant")?).wait().map_err(err)?;
+                let endpoint = bound_locator(&plant)?;
+                let mut learner_config = bench.config("learner")?;
+                learner_config.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).map_err(err)?;
+                let learner = zenoh::open(learner_config).wait().map_err(err)?;
+                round_trips(exe, configs, &plant, &learner, Some(&bench.pong_config()), rounds)
+            }
+        }
+    }
+}
+
+/// The round trips over every [`Link`], `repeats` times in turn (so a noisy moment hits all of
+/// them alike); prints each link's median p50 and p99 and the ratios, each computed within one
+/// repeat and then the median taken. Returns raw TCP's median p50, µs.
+fn round_trip_section(exe: &Path, configs: &Path, rounds: usize, repeats: usize) -> Result<f64> {
+    println!("zenoh round trips between two processes ({rounds} each, {repeats} repeats in turn, medians):");
+    std::fs::create_dir_all(socket_dir(FLEET))?;
+    let mut runs: Vec<Vec<(pingpong::RoundTrips, pingpong::RoundTrips)>> = vec![Vec::new(); Link::ALL.len()];
+    for _ in 0..repeats {
+        for (k, link) in Link::ALL.iter().enumerate() {
+            runs[k].push(link.measure(exe, configs, rounds)?);
+        }
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let fmt2 = |p50: f64, p99: f64| format!("{p50:.1} / {p99:.1} us");
+    let tcp = &runs[0];
+    for (k, link) in Link::ALL.iter().enumerate() {
+        let r = &runs[k];
+        let t = link.name();
+        let m = |f: &dyn Fn(&(pingpong::RoundTrips, pingpong::RoundTrips)) -> f64| median(r.iter().map(f).collect());
+        row(&format!("{t}: raw zenoh, 64 B (p50 / p99)"), fmt2(m(&|x| x.0.p50_us), m(&|x| x.0.p99_us)), "");
+        row(&format!("{t}: agent path, Sensor -> Motor (p50 / p99)"), fmt2(m(&|x| x.1.p50_us), m(&|x| x.1.p99_us)), "");
+        row(
+            &format!("{t}: agent / raw on this link (p50, p99)"),
+            format!("{:.3}, {:.3}", m(&|x| x.1.p50_us / x.0.p50_us), m(&|x| x.1.p99_us / x.0.p99_us)),
+            if matches!(link, Link::Tcp | Link::Unix) { "targets <= 1.10, <= 1.25" } else { "" },
+        );
+        if matches!(link, Link::Tls | Link::TlsAcl) {
+            let against_tcp = |f: fn(&pingpong::RoundTrips) -> f64| {
+                median(r.iter().zip(tcp).map(|(a, t)| f(&a.1) / f(&t.0)).collect())
+            };
+            row(
+                &format!("{t}: agent path / raw tcp (p50, p99)"),
+                format!("{:.3}, {:.3}", against_tcp(|x| x.p50_us), against_tcp(|x| x.p99_us)),
+                if *link == Link::TlsAcl { "targets <= 1.10, <= 1.25" } else { "" },
+            );
+        }
+    }
+    Ok(median(tcp.iter().map(|x| x.0.p50_us).collect()))
+}
+
+/// The fleet figures (see the module docs). `seconds`: length of the real-time trial;
+/// `round_trips_only`: stop after the round trips.
+pub fn run(configs: &Path, quick: bool, seconds: f64, round_trips_only: bool) -> Result<()> {
     let exe = std::env::current_exe().context("locating the pliant binary")?;
     let cfg = |name: &str| -> Result<(PathBuf, Experiment)> {
         let p = configs.join(name);
         let e = load(&p).with_context(|| format!("loading {}", p.display()))?;
         Ok((p, e))
     };
-    let rounds = if quick { 2_000 } else { 20_000 };
+    let rounds = if quick { 2_000 } else { 10_000 };
     println!("pliant bench --fleet (real processes, zenoh peers on loopback, one run)");
 
-    println!("zenoh round trips between two processes ({rounds} each):");
     let fmt3 = |p50: f64, p99: f64, max: f64| format!("{p50:.1} / {p99:.1} / {max:.0} us");
-    std::fs::create_dir_all(socket_dir(FLEET))?;
-    let mut raw_tcp_p50 = f64::NAN;
-    for transport in [Transport::Tcp, Transport::Unix] {
-        let listen = transport.listen_endpoint(FLEET, "ping");
-        let session = zenoh::open(pingpong::config(Some(&listen), None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-        let endpoint = bound_locator(&session)?;
-        let mut pong = NodeProcess::start(
-            &exe,
-            "pong",
-            vec!["bench".into(), "--pong".into(), endpoint, "--configs".into(), configs.display().to_string()],
-        )?;
-        let (raw, agent) = pingpong::ping(&session, rounds)?;
-        pong.stop();
-        drop(session);
-        let t = format!("{transport:?}").to_lowercase();
-        if transport == Transport::Tcp {
-            raw_tcp_p50 = raw.p50_us;
-        }
-        row(&format!("{t}: raw zenoh ping-pong, 64 B (p50 / p99 / max)"), fmt3(raw.p50_us, raw.p99_us, raw.max_us), "");
-        row(
-            &format!("{t}: agent path, Sensor -> Motor (p50 / p99 / max)"),
-            fmt3(agent.p50_us, agent.p99_us, agent.max_us),
-            "",
-        );
-        row(
-            &format!("{t}: ratio agent / raw (p50, p99)"),
-            format!("{:.3}, {:.3}", agent.p50_us / raw.p50_us, agent.p99_us / raw.p99_us),
-            "targets <= 1.10, <= 1.25",
-        );
+    let raw_tcp_p50 = round_trip_section(&exe, configs, rounds, if quick { 1 } else { 3 })?;
+    if round_trips_only {
+        let _ = std::fs::remove_dir_all(socket_dir(FLEET));
+        return Ok(());
     }
 
     println!("lockstep: one simulated 1 ms tick across plant and agent processes:");

@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use pliant_experiment::{load, run_with, Experiment};
 use pliant_fleet::bus::{self, ZenohArgs};
 use pliant_fleet::learner::FleetExecutor;
+use pliant_fleet::stats::StatsTask;
 use pliant_msgs::Keys;
 use pliant_report::write_outputs;
 use std::path::{Path, PathBuf};
@@ -78,7 +79,7 @@ pub fn router(z: &ZenohArgs, stats_file: Option<&Path>) -> Result<()> {
             tokio::select! {
                 _ = shutdown.changed() => break,
                 _ = tick.tick() => {
-                    let (denied, latest) = crate::acl_audit::denied();
+                    let (denied, latest) = pliant_fleet::acl_audit::denied();
                     if denied > reported {
                         tracing::warn!(denied, latest = latest.as_deref().unwrap_or(""), "access control denied messages");
                         reported = denied;
@@ -86,7 +87,7 @@ pub fn router(z: &ZenohArgs, stats_file: Option<&Path>) -> Result<()> {
                 }
             }
         }
-        let (denied, _) = crate::acl_audit::denied();
+        let (denied, _) = pliant_fleet::acl_audit::denied();
         eprintln!("router: access control denied {denied} messages");
         if let Some(path) = stats_file {
             pliant_fleet::secure::write_private(path, &serde_json::json!({ "denied": denied }).to_string())?;
@@ -158,11 +159,18 @@ pub fn planner(place: &Placement, z: &ZenohArgs) -> Result<()> {
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
         let stats = pliant_fleet::planner::PlannerStats::default();
+        let published = StatsTask::spawn(
+            &session,
+            keys.planner_stats(),
+            format!("{}.planner", keys.robot()),
+            stats.rejects.clone(),
+        );
         let mut stop = shutdown_on_signal();
         tokio::select! {
             served = pliant_fleet::planner::serve(&session, &keys, &stats) => served?,
             _ = stop.changed() => {}
         }
+        published.finish().await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         eprintln!(
             "planner: {} planned, {} could not be planned, {} malformed queries rejected",
@@ -200,7 +208,7 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         PathBuf::from(s)
     });
     let rt = runtime()?;
-    let (session, exec, _alive) = rt.block_on(async {
+    let (session, exec, (_alive, stats)) = rt.block_on(async {
         let session = bus::open(z).await?;
         if report {
             report_locators(&session).await?;
@@ -220,7 +228,9 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
             FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof()).await?;
         let alive =
             session.liveliness().declare_token(keys.learner_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        anyhow::Ok((session, exec, alive))
+        let stats =
+            StatsTask::spawn(&session, keys.learner_stats(), format!("{}.learner", keys.robot()), exec.rejects());
+        anyhow::Ok((session, exec, (alive, stats)))
     })?;
     let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?;
     let (exec, opened) = pliant_report::Persisting::open(exec, &state, &e.fingerprint())
@@ -263,7 +273,11 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
     }
     println!("wrote {}", path.display());
-    rt.block_on(async { session.close().await }).map_err(|e| anyhow::anyhow!("{e}"))?;
+    rt.block_on(async {
+        stats.finish().await;
+        session.close().await
+    })
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
 }
 
@@ -335,21 +349,27 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
         },
     };
     eprintln!(
-        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({transport:?}, {})",
+        "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({})",
         plan.fleet,
         plan.robots.len(),
         plan.robots.len(),
         plan.robots.len(),
         if insecure {
-            "INSECURE: no authentication nor access control; any local process can join and publish"
+            format!(
+                "{transport:?}; INSECURE: no authentication nor access control, any local process can join and publish"
+            )
         } else {
-            "authenticated: one credential per node, access control by the fleet's router"
+            "authenticated: TLS on loopback with one certificate per node, access control on every node".into()
         }
     );
-    let pliant_fleet::supervisor::FleetOutcome { learners: statuses, denied } = pliant_fleet::supervisor::up(&plan)?;
-    if let Some(denied) = denied {
-        eprintln!("fleet `{}`: the router's access control denied {denied} messages", plan.fleet);
-    }
+    let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats } = pliant_fleet::supervisor::up(&plan)?;
+    eprintln!(
+        "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control",
+        plan.fleet,
+        stats.nodes(),
+        stats.rejected(),
+        stats.denied()
+    );
     let failed: Vec<String> = statuses.iter().filter(|(_, s)| !s.success()).map(|(r, s)| format!("{r}: {s}")).collect();
     if !failed.is_empty() {
         anyhow::bail!("learners failed: {}", failed.join(", "));

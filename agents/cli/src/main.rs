@@ -1,12 +1,12 @@
 //! `pliant`: run the paper's experiments, replay inputs open loop, benchmark.
 
-mod acl_audit;
 mod bench;
 mod bench_fleet;
 mod bench_record;
 mod fleet_cmd;
 mod limits;
 mod record_cmd;
+mod secure_cmd;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -277,6 +277,12 @@ enum Command {
         #[command(subcommand)]
         command: FleetCommand,
     },
+    /// Credentials for a fleet across hosts: `secure init` writes a CA, a certificate per node
+    /// and each node's zenoh config (TLS both ways, access control).
+    Secure {
+        #[command(subcommand)]
+        command: SecureCommand,
+    },
     /// A zenoh router (for deployments where nodes reach each other only through routers).
     Router {
         #[command(flatten)]
@@ -294,6 +300,9 @@ enum Command {
         /// The fleet's figures instead: real plant and agent processes over zenoh on loopback.
         #[arg(long)]
         fleet: bool,
+        /// With --fleet: only the round trips (plain, unix, TLS, TLS with access control).
+        #[arg(long, requires = "fleet")]
+        round_trips: bool,
         /// With --fleet: length of the real-time trial, s.
         #[arg(long, default_value_t = 60.0, requires = "fleet")]
         seconds: f64,
@@ -304,6 +313,9 @@ enum Command {
         /// Internal: the pong side of the round-trip measurement, connecting to this endpoint.
         #[arg(long, hide = true)]
         pong: Option<String>,
+        /// Internal: the pong side's zenoh config (an authenticated round trip).
+        #[arg(long, hide = true, requires = "pong")]
+        pong_config: Option<PathBuf>,
         /// Folder holding the experiment configs.
         #[arg(long, default_value = "configs")]
         configs: PathBuf,
@@ -383,6 +395,12 @@ enum DeltaCommand {
 }
 
 #[derive(Debug, Subcommand)]
+enum SecureCommand {
+    /// Write a CA, one certificate and key per node, and each node's zenoh config.
+    Init(secure_cmd::InitArgs),
+}
+
+#[derive(Debug, Subcommand)]
 enum FleetCommand {
     /// Start learner, plant and one agent per joint for CONFIG; wait for learning to finish.
     Up {
@@ -439,12 +457,9 @@ fn main() -> ExitCode {
     // Colour only on a terminal: logs captured to files or pipes stay plain text.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(ansi).with_filter(filter);
-    // Only a router audits its access control (zenoh reports decisions at TRACE level).
-    let audit = matches!(cli.command, Command::Router { .. }).then(|| {
-        acl_audit::AclAudit.with_filter(
-            tracing_subscriber::filter::Targets::new().with_target(acl_audit::ACL_TARGET, tracing::Level::TRACE),
-        )
-    });
+    // Every process counts what its access control denies (zenoh reports decisions only at TRACE
+    // level; without access control there are none).
+    let audit = pliant_fleet::acl_audit::AclAudit.with_filter(pliant_fleet::acl_audit::AclAudit::filter());
     tracing_subscriber::registry().with(fmt).with(audit).init();
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -505,8 +520,8 @@ fn dispatch(cli: Cli) -> Result<()> {
             println!("wrote {} ({} rows)", out.display(), csv.lines().count() - 1);
             Ok(())
         }
-        Command::Bench { pong: Some(endpoint), configs, .. } => {
-            Ok(pliant_fleet::pingpong::pong(&endpoint, &load(&configs.join("exp1.toml"))?)?)
+        Command::Bench { pong: Some(endpoint), pong_config, configs, .. } => {
+            Ok(pliant_fleet::pingpong::pong(&endpoint, &load(&configs.join("exp1.toml"))?, pong_config.as_deref())?)
         }
         Command::Bench { record: Some(seconds), configs, .. } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
@@ -514,11 +529,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             bench_record::run(&configs, seconds)
         }
-        Command::Bench { fleet: true, quick, configs, seconds, .. } => {
+        Command::Bench { fleet: true, quick, configs, seconds, round_trips, .. } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 anyhow::bail!("--seconds must be a positive number of seconds, got {seconds}");
             }
-            bench_fleet::run(&configs, quick, seconds)
+            bench_fleet::run(&configs, quick, seconds, round_trips)
         }
         Command::Bench { quick, configs, .. } => bench::run(&configs, quick),
         Command::Router { mut zenoh, stats_file } => {
@@ -595,6 +610,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             fleet_cmd::fleet_up(&config, &place, options)
         }
         Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
+        Command::Secure { command: SecureCommand::Init(args) } => secure_cmd::init(&args),
     }
 }
 

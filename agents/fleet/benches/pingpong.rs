@@ -12,7 +12,7 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let args: Vec<String> = std::env::args().collect();
     let exp1 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/exp1.toml");
     if let Some(i) = args.iter().position(|a| a == "--pong") {
-        return Ok(pong(&args[i + 1], &pliant_experiment::load(&exp1)?)?);
+        return Ok(pong(&args[i + 1], &pliant_experiment::load(&exp1)?, None)?);
     }
     let rounds: usize =
         args.iter().position(|a| a == "--rounds").and_then(|i| args.get(i + 1)?.parse().ok()).unwrap_or(20_000);
@@ -20,7 +20,7 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let session = zenoh::open(config(Some(&endpoint), None)?).wait()?;
     let mut child = std::process::Command::new(std::env::current_exe()?).args(["--pong", &endpoint]).spawn()?;
-    let result = ping(&session, rounds);
+    let result = ping(&session, &session, rounds);
     let _ = child.kill();
     let _ = child.wait();
     let (raw, agent) = result?;

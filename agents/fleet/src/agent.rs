@@ -91,6 +91,12 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let rejects = Arc::new(Rejects::default());
+    let stats = crate::stats::StatsTask::spawn(
+        &session,
+        keys.joint_stats(joint),
+        format!("{}.agent{joint}", keys.robot()),
+        rejects.clone(),
+    );
     let _alive = session
         .liveliness()
         .declare_token(keys.joint_alive(joint))
@@ -246,5 +252,6 @@ pub async fn run(
         .undeclare()
         .await
         .map_err(FleetError::zenoh(format!("undeclaring the matching listener on {}", keys.state_batches(joint))))?;
+    stats.finish().await;
     outcome
 }

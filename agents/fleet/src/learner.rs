@@ -101,7 +101,7 @@ pub struct FleetExecutor {
     plant_logs: Subscriber<FifoChannelHandler<Sample>>,
     /// Liveliness of the robot's plant and agents: a node that dies makes the trial incomplete.
     alive: Subscriber<FifoChannelHandler<Sample>>,
-    rejects: Rejects,
+    rejects: std::sync::Arc<Rejects>,
     /// Trials re-run because they were incomplete.
     pub incomplete_trials: u64,
 }
@@ -139,7 +139,7 @@ impl FleetExecutor {
             session,
             keys,
             joints,
-            rejects: Rejects::default(),
+            rejects: std::sync::Arc::default(),
             incomplete_trials: 0,
         })
     }
@@ -147,6 +147,11 @@ impl FleetExecutor {
     /// Payloads rejected so far.
     pub fn rejected(&self) -> u64 {
         self.rejects.count()
+    }
+
+    /// The counter of rejected payloads (for the learner's [`crate::stats::StatsTask`]).
+    pub fn rejects(&self) -> std::sync::Arc<Rejects> {
+        self.rejects.clone()
     }
 
     fn drain(&self) {

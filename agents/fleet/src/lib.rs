@@ -14,9 +14,12 @@
 //! - [`supervisor`]: `pliant fleet up` and the launcher `pliant bench --fleet` shares.
 //! - [`fleet_file`]: fleet files (`[[robots]]`), parsed once and validated.
 //! - [`status`]: the learner's status on the bus and `fleet status`'s query of it.
-//! - [`secure`]: per-node credentials and the access control of an authenticated fleet.
+//! - [`secure`]: per-node certificates and the access control of an authenticated fleet.
+//! - [`acl_audit`]: counting what a node's access control denied.
+//! - [`stats`]: every node's counters on the bus, and `fleet up`'s sum of them.
 //! - [`error`]: [`FleetError`], what the library's fallible functions return.
 
+pub mod acl_audit;
 pub mod agent;
 pub mod bus;
 pub mod error;
@@ -28,6 +31,7 @@ pub mod plant;
 pub mod record;
 pub mod rt;
 pub mod secure;
+pub mod stats;
 pub mod status;
 pub mod supervisor;
 

@@ -8,6 +8,10 @@
 //!    the state publication and the agent's executor are all in the path.
 //!
 //! The pong side is a separate process ([`pong`]); [`ping`] measures from this one.
+//!
+//! [`AuthenticatedBench`] makes the same exchange run as in an authenticated fleet: TLS with one
+//! certificate per side and the fleet's access control on both (the ping side holds two sessions,
+//! the plant's and the learner's, as their rights differ).
 
 use crate::bus::{publisher, put, Rejects};
 use crate::error::{FleetError, Result};
@@ -18,6 +22,7 @@ use zenoh::Wait;
 
 const RAW_PING: &str = "bench/raw/ping";
 const RAW_PONG: &str = "bench/raw/pong";
+const RAW_KEYS: &str = "bench/raw/*";
 const FLEET: &str = "bench";
 const ROBOT: &str = "pingpong";
 /// How long the pong process has to answer its first payloads.
@@ -56,15 +61,25 @@ pub fn config(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh::Conf
 }
 
 /// The pong process: echoes raw payloads, and runs joint 0's agent of `e`; never returns.
-pub fn pong(endpoint: &str, e: &Experiment) -> Result<()> {
+/// `zenoh_config`: the session's config file (an authenticated bench's agent), else a plain peer.
+pub fn pong(endpoint: &str, e: &Experiment, zenoh_config: Option<&std::path::Path>) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .map_err(FleetError::io("starting the async runtime"))?;
     runtime.block_on(async {
-        let session =
-            zenoh::open(config(None, Some(endpoint))?).await.map_err(FleetError::zenoh("opening the zenoh session"))?;
+        let config = match zenoh_config {
+            None => config(None, Some(endpoint))?,
+            Some(path) => {
+                let mut c = zenoh::Config::from_file(path)
+                    .map_err(FleetError::zenoh(format!("reading the zenoh config {}", path.display())))?;
+                c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
+                    .map_err(FleetError::zenoh("zenoh config connect/endpoints"))?;
+                c
+            }
+        };
+        let session = zenoh::open(config).await.map_err(FleetError::zenoh("opening the zenoh session"))?;
         let raw_pub = session
             .declare_publisher(RAW_PONG)
             .express(true)
@@ -83,8 +98,9 @@ pub fn pong(endpoint: &str, e: &Experiment) -> Result<()> {
 }
 
 /// Measures `rounds` raw and `rounds` agent round trips against a [`pong`] process connected to
-/// `session`. Returns (raw, agent).
-pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, RoundTrips)> {
+/// `session` (which plays the plant); `learner` pushes the table and announces the trial (the
+/// same session as `session` outside an authenticated bench). Returns (raw, agent).
+pub fn ping(session: &zenoh::Session, learner: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, RoundTrips)> {
     let until_ready = |what: &str, f: &mut dyn FnMut() -> Result<bool>| -> Result<()> {
         let until = Instant::now() + READY;
         while Instant::now() < until {
@@ -128,7 +144,7 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
         .declare_subscriber(keys.motor(0))
         .wait()
         .map_err(FleetError::zenoh(format!("subscribing to {}", keys.motor(0))))?;
-    let acks = session
+    let acks = learner
         .declare_subscriber(keys.ack(0))
         .wait()
         .map_err(FleetError::zenoh(format!("subscribing to {}", keys.ack(0))))?;
@@ -137,8 +153,8 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
         Table::new(1, 1e-3, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
     let start = TrialStart { trial: 1, len: rounds as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
     let mut round = pliant_node::TrialRound::new(start.clone(), vec![table]);
-    runtime.block_on(crate::learner::deliver_tables(session, &keys, &acks, &mut round, &Rejects::default()))?;
-    runtime.block_on(put(session, &keys.trial(), &start))?;
+    runtime.block_on(crate::learner::deliver_tables(learner, &keys, &acks, &mut round, &Rejects::default()))?;
+    runtime.block_on(put(learner, &keys.trial(), &start))?;
     std::thread::sleep(Duration::from_millis(200));
     let mut agent = Vec::with_capacity(rounds);
     for seq in 0..rounds as u64 {
@@ -163,4 +179,62 @@ pub fn ping(session: &zenoh::Session, rounds: usize) -> Result<(RoundTrips, Roun
         }
     }
     Ok((RoundTrips::of(raw), RoundTrips::of(agent)))
+}
+
+/// The credentials and configs of an authenticated ping-pong: users `pingpong.plant` and
+/// `pingpong.learner` (the ping side) and `pingpong.agent0` (the pong side), each a TLS peer with
+/// its own certificate listening on loopback; the fleet's access control, plus a rule that lets
+/// every user put and receive the raw ping-pong's keys (so the raw figure crosses the same checks).
+#[derive(Debug)]
+pub struct AuthenticatedBench {
+    pub files: crate::secure::RunFiles,
+}
+
+impl AuthenticatedBench {
+    /// Writes the files into `dir`; with `access_control` false, the same TLS links without it.
+    pub fn write(dir: &std::path::Path, access_control: bool) -> Result<Self> {
+        use crate::secure::{FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
+        let creds =
+            FleetCredentials::generate(FLEET, &[RobotNodes { name: ROBOT.into(), joints: 1, planner: false }], false)?;
+        let pki = Pki::generate(&creds, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec())?;
+        let listen = |_: &crate::secure::User| vec![crate::supervisor::TLS_LOOPBACK_ANY_PORT.to_string()];
+        let files = RunFiles::write(dir, &creds, &pki, listen, &[])?;
+        for u in &creds.users {
+            let path = files.client(&u.user);
+            let text = std::fs::read_to_string(&path)
+                .map_err(|source| FleetError::Io { what: format!("reading {}", path.display()), source })?;
+            let mut v: serde_json::Value = serde_json::from_str(&text)
+                .map_err(|source| FleetError::Json { what: format!("reading {}", path.display()), source })?;
+            let acl = &mut v["access_control"];
+            if access_control {
+                let raw = serde_json::json!({ "id": "raw-pingpong", "permission": "allow",
+                    "flows": ["ingress", "egress"], "messages": ["put", "declare_subscriber"], "key_exprs": [RAW_KEYS] });
+                if let Some(rules) = acl["rules"].as_array_mut() {
+                    rules.push(raw);
+                }
+                if let Some(policies) = acl["policies"].as_array_mut() {
+                    for p in policies {
+                        if let Some(r) = p["rules"].as_array_mut() {
+                            r.push("raw-pingpong".into());
+                        }
+                    }
+                }
+            } else {
+                *acl = serde_json::json!({ "enabled": false });
+            }
+            crate::secure::write_private(&path, &v.to_string())?;
+        }
+        Ok(Self { files })
+    }
+
+    /// The config of the ping side's `node` (`plant` or `learner`) or the pong side's (`agent0`).
+    pub fn config(&self, node: &str) -> Result<zenoh::Config> {
+        let path = self.files.client(&crate::secure::user_name(ROBOT, node));
+        zenoh::Config::from_file(&path).map_err(FleetError::zenoh(format!("reading {}", path.display())))
+    }
+
+    /// The pong side's config file.
+    pub fn pong_config(&self) -> std::path::PathBuf {
+        self.files.client(&crate::secure::user_name(ROBOT, "agent0"))
+    }
 }

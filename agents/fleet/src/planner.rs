@@ -23,7 +23,7 @@ pub struct PlannerStats {
     /// Queries answered with an error (the demonstration could not be planned).
     pub failed: AtomicU64,
     /// Queries whose payload was missing or malformed.
-    pub rejects: Rejects,
+    pub rejects: std::sync::Arc<Rejects>,
 }
 
 /// Serves plans for `keys`' robot until the session closes.

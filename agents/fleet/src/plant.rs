@@ -220,6 +220,12 @@ pub async fn run(
         take_started: AtomicBool::new(false),
     });
     let rejects = Arc::new(Rejects::default());
+    let stats = crate::stats::StatsTask::spawn(
+        &session,
+        keys.plant_stats(),
+        format!("{}.plant", keys.robot()),
+        rejects.clone(),
+    );
     let _alive = session
         .liveliness()
         .declare_token(keys.plant_alive())
@@ -303,6 +309,7 @@ pub async fn run(
     };
     shared.stop.store(true, Ordering::SeqCst);
     shared.wake.notify_all();
+    stats.finish().await;
     match node.join() {
         Ok(r) => r.and(outcome),
         Err(_) => Err(FleetError::Panicked { what: "the plant's tick thread".into() }),

@@ -1,30 +1,36 @@
-//! Authentication and access control for a fleet: one zenoh user per node, a router that checks
-//! every node's password and lets it publish only its own keys and receive only what it needs.
+//! Authentication and access control for a fleet: one X.509 certificate per node, signed by a
+//! certificate authority made for the fleet, and zenoh's access control on every node keyed by the
+//! certificate's common name, so each node may publish only its own keys and receive only what it
+//! needs.
 //!
-//! The trust model: every node of a fleet is a zenoh *client* of one `pliant router`; nodes never
-//! link to each other. The router holds the dictionary of users (zenoh's `usrpwd`
-//! authentication: a client proves its password on connecting, and a wrong or missing one is
-//! refused) and zenoh's access control (`access_control`, default deny): per user, which keys it
-//! may put, subscribe to, serve queries on, query, and hold liveliness tokens on; on the way out,
-//! which keys it may receive. A node that is not the plant cannot publish sensor readings; agent
-//! 1 cannot publish joint 0's log or motor command; an observer can read states, trials, logs
-//! and statuses and publish nothing. What it does not cover: a node whose own credential is
-//! stolen (or that is compromised) can still lie about its own joint or plant; usrpwd does not
-//! authenticate the router to the nodes (use TLS with a CA across hosts, `pliant secure init`);
-//! processes of the same OS user can read the 0600 credential files.
+//! The trust model: the nodes of a fleet are zenoh *peers* that link to each other directly over
+//! TLS with mutual authentication (`enable_mtls`): on every link each side presents a certificate
+//! of the fleet's CA and checks the other's, so a process without one of the fleet's private keys
+//! cannot link at all. Every node enforces the same access control (`access_control`, default
+//! deny), with one subject per node whose `cert_common_names` is the node's user name: for a
+//! message arriving from a link (ingress), whether its sender may put, declare, serve or query
+//! that key; for one leaving on a link (egress), whether the receiving node may receive it. A node
+//! that is not the plant cannot publish sensor readings; agent 1 cannot publish joint 0's log or
+//! motor command; an observer can read states, trials, logs, statuses and stats and publish
+//! nothing. Direct links keep the per-tick path one hop long (no router in between). What it does
+//! not cover: a node whose private key is stolen (or that is compromised) can still lie about its
+//! own joint or plant; processes of the same OS user can read the 0600 key files.
 //!
-//! [`FleetCredentials::generate`] makes the users (random 128-bit passwords from the OS);
-//! [`FleetCredentials::router_config`] and [`FleetCredentials::client_config`] give the zenoh
-//! configs; [`RunFiles::write`] writes them, each file mode 0600 in a 0700 folder.
+//! (zenoh's user/password authentication cannot serve a peer mesh: it authenticates only the side
+//! that opens a link, so half of the links would carry an unidentified sender.)
+//!
+//! [`FleetCredentials::generate`] makes the users; [`Pki::generate`] the CA and one certificate
+//! per user; [`FleetCredentials::node_config`] a node's zenoh config; [`RunFiles::write`] writes
+//! them all, each file mode 0600 in a 0700 folder.
 //!
 //! Keys and rights, for robot `R` of fleet `F` (`P` = `pliant/F/R`):
 //!
 //! | user | may put | may subscribe to (and receive) | other |
 //! |---|---|---|---|
-//! | `R.learner` | `P/trial`, `P/joint/*/ff`, `P/learner/status` | `P/joint/*/ack`, `P/joint/*/log`, `P/plant/log` | serves `P/learner/status`; queries `P/planner/plan`; token `P/learner/alive` |
-//! | `R.plant` | `P/joint/*/sensor`, `P/plant/log`, `P/plant/hand` | `P/trial`, `P/joint/*/motor`, `P/record/control` | token `P/plant/alive` |
-//! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack}` | `P/trial`, `P/joint/i/ff`, `P/joint/i/sensor` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
-//! | `R.planner` | - | - | serves `P/planner/plan`; token `P/planner/alive` |
+//! | `R.learner` | `P/trial`, `P/joint/*/ff`, `P/learner/{status,stats}` | `P/joint/*/ack`, `P/joint/*/log`, `P/plant/log` | serves `P/learner/status`; queries `P/planner/plan`; token `P/learner/alive` |
+//! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}` | `P/trial`, `P/joint/*/motor`, `P/record/control` | token `P/plant/alive` |
+//! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats}` | `P/trial`, `P/joint/i/ff`, `P/joint/i/sensor` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
+//! | `R.planner` | `P/planner/stats` | - | serves `P/planner/plan`; token `P/planner/alive` |
 //! | `observer` | - | states, state batches, trials, logs, plant logs, statuses, stats of every robot | queries `*/learner/status`; liveliness of the fleet |
 //! | `R.external-learner` (generated with `external_learner`; `fleet up` does not: its own learner runs) | as `R.learner` | as `R.learner` | as `R.learner` |
 //!
@@ -62,12 +68,12 @@ pub enum Role {
     },
 }
 
-/// One zenoh user.
+/// One node's identity.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct User {
-    /// Its user name, e.g. `arm-1.agent2` (the zenoh `usrpwd` user).
+    /// Its user name, e.g. `arm-1.agent2`: the common name of its certificate, which the access
+    /// control of every node matches.
     pub user: String,
-    pub password: String,
     #[serde(flatten)]
     pub role: Role,
 }
@@ -80,7 +86,7 @@ pub struct RobotNodes {
     pub planner: bool,
 }
 
-/// Every user of a fleet (written as `credentials.json`).
+/// Every user of a fleet (written as `credentials.json`, beside each user's certificate and key).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FleetCredentials {
     /// `"pliant-credentials"`.
@@ -131,20 +137,13 @@ pub fn user_name(robot: &str, node: &str) -> String {
 /// The user name of the fleet's observer.
 pub const OBSERVER: &str = "observer";
 
-fn password() -> String {
-    use rand::RngCore;
-    let mut bytes = [0u8; 16];
-    rand::rngs::OsRng.fill_bytes(&mut bytes);
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
-
 impl FleetCredentials {
-    /// Fresh users for every node of `robots` and an observer (and, per robot, an external
-    /// learner when `external_learner`).
+    /// The users of every node of `robots` and an observer (and, per robot, an external learner
+    /// when `external_learner`).
     pub fn generate(fleet: &str, robots: &[RobotNodes], external_learner: bool) -> Result<Self> {
         Keys::fleet_wildcard(fleet)?;
         let mut users = Vec::new();
-        let mut add = |user: String, role: Role| users.push(User { user, password: password(), role });
+        let mut add = |user: String, role: Role| users.push(User { user, role });
         for r in robots {
             Keys::new(fleet, &r.name)?;
             let robot = r.name.clone();
@@ -161,7 +160,7 @@ impl FleetCredentials {
             }
         }
         add(OBSERVER.into(), Role::Observer);
-        Ok(Self { format: "pliant-credentials".into(), version: 1, fleet: fleet.into(), users })
+        Ok(Self { format: "pliant-credentials".into(), version: 2, fleet: fleet.into(), users })
     }
 
     /// The user called `name`.
@@ -172,12 +171,7 @@ impl FleetCredentials {
         })
     }
 
-    /// zenoh's `usrpwd` dictionary: one `user:password` per line.
-    pub fn dictionary(&self) -> String {
-        self.users.iter().map(|u| format!("{}:{}\n", u.user, u.password)).collect()
-    }
-
-    /// The access-control section of the router's config (module docs).
+    /// The access-control section of every node's config (module docs).
     pub fn access_control(&self) -> Result<Value> {
         let fleet = Keys::fleet_wildcard(&self.fleet)?;
         let mut rules = Vec::new();
@@ -207,6 +201,14 @@ impl FleetCredentials {
                 vec![fleet.clone()],
             ),
             rule(&mut rules, "see-liveliness".into(), "egress", &["liveliness_token"], vec![fleet.clone()]),
+            // (A peer passes its own liveliness subscriptions and queries on to the others.)
+            rule(
+                &mut rules,
+                "forward-liveliness-interest".into(),
+                "egress",
+                &["declare_liveliness_subscriber", "liveliness_query"],
+                vec![fleet.clone()],
+            ),
         ];
         for (k, u) in self.users.iter().enumerate() {
             let id = |what: &str| format!("u{k}-{what}");
@@ -234,7 +236,13 @@ impl FleetCredentials {
                 }
                 Role::Planner { robot } => {
                     let k = Keys::new(&self.fleet, robot)?;
-                    Rights::new(vec![], vec![], vec![k.planner_plan()], vec![], vec![k.planner_alive()])
+                    Rights::new(
+                        vec![k.planner_stats()],
+                        vec![],
+                        vec![k.planner_plan()],
+                        vec![],
+                        vec![k.planner_alive()],
+                    )
                 }
                 Role::Agent { robot, joint } => {
                     let k = Keys::new(&self.fleet, robot)?;
@@ -258,7 +266,7 @@ impl FleetCredentials {
                             any.all_logs(),
                             any.plant_log(),
                             any.learner_status(),
-                            format!("{}/**/stats", any.robot_prefix()),
+                            any.all_stats(),
                         ],
                         vec![],
                         vec![any.learner_status()],
@@ -290,7 +298,7 @@ impl FleetCredentials {
             if !token.is_empty() {
                 mine.push(rule(&mut rules, id("token"), "ingress", &["liveliness_token"], token));
             }
-            subjects.push(json!({ "id": id("subject"), "usernames": [u.user] }));
+            subjects.push(json!({ "id": id("subject"), "cert_common_names": [u.user] }));
             policies.push(json!({ "id": id("policy"), "subjects": [id("subject")], "rules": mine }));
         }
         Ok(json!({
@@ -302,84 +310,286 @@ impl FleetCredentials {
         }))
     }
 
-    /// The router's zenoh config: listening on `listen`, checking passwords against
-    /// `dictionary_file`, enforcing [`FleetCredentials::access_control`].
-    pub fn router_config(&self, listen: &str, dictionary_file: &Path) -> Result<Value> {
+    /// The zenoh config of node `user`: a peer listening on `listen` and linking to `connect`
+    /// (and to every peer it learns of), over TLS with the fleet's CA on both sides of every
+    /// link, presenting its own certificate, and enforcing [`FleetCredentials::access_control`].
+    pub fn node_config(&self, user: &str, tls: &TlsFiles, listen: &[String], connect: &[String]) -> Result<Value> {
+        self.user(user)?;
+        let path = |p: &Path| p.display().to_string();
         Ok(json!({
-            "mode": "router",
-            "listen": { "endpoints": [listen] },
-            "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
-            "transport": { "auth": { "usrpwd": { "dictionary_file": dictionary_file.display().to_string() } } },
-            "access_control": self.access_control()?,
-        }))
-    }
-
-    /// A node's zenoh config: a client of the router at `connect`, presenting user `user`'s
-    /// password; it waits for the router and reconnects to a restarted one.
-    pub fn client_config(&self, user: &str, connect: &str) -> Result<Value> {
-        let u = self.user(user)?;
-        Ok(json!({
-            "mode": "client",
+            "mode": "peer",
+            "listen": { "endpoints": listen },
             "connect": {
-                "endpoints": [connect],
-                "timeout_ms": -1,
+                "endpoints": connect,
                 "exit_on_failure": false,
                 "retry": { "period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2 },
             },
             "scouting": { "multicast": { "enabled": false } },
-            "transport": { "auth": { "usrpwd": { "user": u.user, "password": u.password } } },
+            "transport": { "link": { "tls": {
+                "root_ca_certificate": path(&tls.ca),
+                "listen_certificate": path(&tls.cert),
+                "listen_private_key": path(&tls.key),
+                "connect_certificate": path(&tls.cert),
+                "connect_private_key": path(&tls.key),
+                "enable_mtls": true,
+                "verify_name_on_connect": true,
+            } } },
+            "access_control": self.access_control()?,
         }))
     }
+}
+
+/// A fleet's certificate authority and one certificate per user (PEM).
+pub struct Pki {
+    /// The CA's certificate: every node trusts exactly this one.
+    pub ca_pem: String,
+    /// The CA's private key: kept only by whoever issues certificates (`pliant secure init`
+    /// writes it apart from the nodes' files; `fleet up` never writes it).
+    pub ca_key_pem: String,
+    /// Per user, in the order of [`FleetCredentials::users`].
+    pub nodes: Vec<NodeCert>,
+}
+
+/// One user's certificate (common name = its user name) and private key, PEM.
+pub struct NodeCert {
+    pub user: String,
+    pub cert_pem: String,
+    pub key_pem: String,
+}
+
+// (Private keys are never printed.)
+impl std::fmt::Debug for NodeCert {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NodeCert").field("user", &self.user).finish_non_exhaustive()
+    }
+}
+
+impl std::fmt::Debug for Pki {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pki").field("nodes", &self.nodes).finish_non_exhaustive()
+    }
+}
+
+/// The hosts a node's certificate names (subject alternative names: IP addresses or DNS names;
+/// a peer connecting to the node checks the address it dialled against them).
+pub const LOOPBACK_HOSTS: [&str; 2] = ["127.0.0.1", "localhost"];
+
+impl Pki {
+    /// A fresh CA for `creds`'s fleet (ECDSA P-256, valid from a day ago for `days` days) and a
+    /// certificate per user, for the hosts `hosts(user)` names, usable both to accept and to open
+    /// TLS links.
+    pub fn generate(creds: &FleetCredentials, days: u32, hosts: impl Fn(&User) -> Vec<String>) -> Result<Self> {
+        use rcgen::{
+            BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
+            KeyUsagePurpose,
+        };
+        let err = |what: String| move |e: rcgen::Error| FleetError::Invalid { what, why: e.to_string() };
+        let now = time::OffsetDateTime::now_utc();
+        let validity = |p: &mut CertificateParams| {
+            p.not_before = now - time::Duration::days(1);
+            p.not_after = now + time::Duration::days(i64::from(days.max(1)));
+        };
+        let mut ca = CertificateParams::default();
+        ca.distinguished_name.push(DnType::CommonName, format!("pliant fleet {} CA", creds.fleet));
+        ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+        ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
+        validity(&mut ca);
+        let ca_key = KeyPair::generate().map_err(err("generating the CA's key".into()))?;
+        let ca_cert = ca.self_signed(&ca_key).map_err(err("signing the CA's certificate".into()))?;
+        let ca_pem = ca_cert.pem();
+        let ca_key_pem = ca_key.serialize_pem();
+        let issuer = Issuer::new(ca, ca_key);
+        let mut nodes = Vec::new();
+        for u in &creds.users {
+            let what = format!("the certificate of `{}`", u.user);
+            let mut p = CertificateParams::new(hosts(u)).map_err(err(what.clone()))?;
+            p.distinguished_name.push(DnType::CommonName, u.user.clone());
+            p.is_ca = IsCa::ExplicitNoCa;
+            p.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+            p.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+            p.use_authority_key_identifier_extension = true;
+            validity(&mut p);
+            let key = KeyPair::generate().map_err(err(what.clone()))?;
+            let cert = p.signed_by(&key, &issuer).map_err(err(what))?;
+            nodes.push(NodeCert { user: u.user.clone(), cert_pem: cert.pem(), key_pem: key.serialize_pem() });
+        }
+        Ok(Self { ca_pem, ca_key_pem, nodes })
+    }
+}
+
+/// Where a node's TLS files are.
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    /// The fleet's CA certificate.
+    pub ca: PathBuf,
+    /// The node's certificate.
+    pub cert: PathBuf,
+    /// The node's private key.
+    pub key: PathBuf,
 }
 
 /// The files of an authenticated fleet, under one 0700 folder.
 #[derive(Debug, Clone)]
 pub struct RunFiles {
     pub dir: PathBuf,
-    /// `credentials.json`: every user, password and role ([`FleetCredentials`]).
+    /// `credentials.json`: every user and role ([`FleetCredentials`]).
     pub credentials: PathBuf,
-    /// `dictionary.txt`: the router's `usrpwd` dictionary.
-    pub dictionary: PathBuf,
-    /// `router.json5`: the router's config.
-    pub router: PathBuf,
+    /// `ca.pem`: the fleet's CA certificate.
+    pub ca: PathBuf,
 }
 
 impl RunFiles {
-    /// The config file of user `user` in `dir`.
+    /// The zenoh config file of user `user` in `dir`.
     pub fn client(&self, user: &str) -> PathBuf {
         self.dir.join(format!("{user}.json5"))
     }
 
-    /// Writes the credentials, the dictionary, the router's config (listening on `listen`) and
-    /// one client config per user (connecting to `connect`) into `dir` (created 0700; every file
-    /// 0600, written whole before it appears).
-    pub fn write(dir: &Path, creds: &FleetCredentials, listen: &str, connect: &str) -> Result<Self> {
-        use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
-        let io = |what: String| move |source| FleetError::Io { what, source };
-        std::fs::DirBuilder::new()
-            .recursive(true)
-            .mode(0o700)
-            .create(dir)
-            .map_err(io(format!("creating {}", dir.display())))?;
-        std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))
-            .map_err(io(format!("making {} private", dir.display())))?;
-        let files = Self {
-            dir: dir.into(),
-            credentials: dir.join("credentials.json"),
-            dictionary: dir.join("dictionary.txt"),
-            router: dir.join("router.json5"),
-        };
+    /// Makes user `user`'s config link to `endpoints` (e.g. the observer's, once the learners
+    /// listen: a complete config for other programs).
+    pub fn set_connect(&self, user: &str, endpoints: &[String]) -> Result<()> {
+        let path = self.client(user);
+        let what = format!("reading {}", path.display());
+        let text = std::fs::read_to_string(&path).map_err(|source| FleetError::Io { what: what.clone(), source })?;
+        let mut v: Value = serde_json::from_str(&text).map_err(|source| FleetError::Json { what, source })?;
+        v["connect"]["endpoints"] = json!(endpoints);
+        write_private(&path, &serde_json::to_string_pretty(&v).unwrap_or_default())
+    }
+
+    /// User `user`'s certificate and key files.
+    pub fn tls(&self, user: &str) -> TlsFiles {
+        TlsFiles {
+            ca: self.ca.clone(),
+            cert: self.dir.join(format!("{user}.pem")),
+            key: self.dir.join(format!("{user}.key")),
+        }
+    }
+
+    /// Writes the credentials, the CA's certificate (not its key), each user's certificate,
+    /// private key and zenoh config (listening on `listen(user)`, linking to `connect`) into
+    /// `dir` (created 0700; every file 0600, written whole before it appears).
+    pub fn write(
+        dir: &Path,
+        creds: &FleetCredentials,
+        pki: &Pki,
+        listen: impl Fn(&User) -> Vec<String>,
+        connect: &[String],
+    ) -> Result<Self> {
+        make_private_dir(dir)?;
+        let files = Self { dir: dir.into(), credentials: dir.join("credentials.json"), ca: dir.join("ca.pem") };
         let pretty = |v: &Value| serde_json::to_string_pretty(v).unwrap_or_default();
         let creds_json = serde_json::to_value(creds)
             .map_err(|source| FleetError::Json { what: "encoding the credentials".into(), source })?;
         write_private(&files.credentials, &pretty(&creds_json))?;
-        write_private(&files.dictionary, &creds.dictionary())?;
-        write_private(&files.router, &pretty(&creds.router_config(listen, &files.dictionary)?))?;
-        for u in &creds.users {
-            write_private(&files.client(&u.user), &pretty(&creds.client_config(&u.user, connect)?))?;
+        write_private(&files.ca, &pki.ca_pem)?;
+        for (u, cert) in creds.users.iter().zip(&pki.nodes) {
+            let tls = files.tls(&u.user);
+            write_private(&tls.cert, &cert.cert_pem)?;
+            write_private(&tls.key, &cert.key_pem)?;
+            let config = creds.node_config(&u.user, &tls, &listen(u), connect)?;
+            write_private(&files.client(&u.user), &pretty(&config))?;
         }
         Ok(files)
     }
+}
+
+/// What [`write_deployment`] wrote.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    /// Per user: its folder, to copy whole to the host it runs on.
+    pub nodes: Vec<(String, PathBuf)>,
+    /// The CA's private key (keep it off the nodes: only needed to issue more certificates).
+    pub ca_key: PathBuf,
+    /// The rendezvous endpoint every node links to first (the learner's, or the first node's).
+    pub rendezvous: Option<String>,
+}
+
+/// A deployment across hosts (`pliant secure init`): into `dir`, the CA's certificate and key,
+/// `credentials.json`, and one folder per user holding its certificate, key, the CA's certificate
+/// and `zenoh.json5`. `listen` gives, per user, the `HOST:PORT` it listens on (its certificate
+/// names HOST); a user without one listens on nothing and only links out (an observer, a tool).
+/// Every node links first to `rendezvous` (a `HOST:PORT`, default: the first robot's learner's
+/// listen address) and then to every peer it learns of. `install_dir`: where the per-user folders
+/// will be on their hosts (the paths written into `zenoh.json5`, `<install_dir>/<user>/...`);
+/// default: where they are written.
+pub fn write_deployment(
+    dir: &Path,
+    creds: &FleetCredentials,
+    days: u32,
+    listen: &std::collections::BTreeMap<String, String>,
+    rendezvous: Option<&str>,
+    install_dir: Option<&Path>,
+) -> Result<Deployment> {
+    for user in listen.keys() {
+        creds.user(user)?;
+    }
+    let host_of = |hp: &str| -> Result<String> {
+        let (host, port) = hp.rsplit_once(':').ok_or_else(|| FleetError::Invalid {
+            what: format!("listen address `{hp}`"),
+            why: "expected HOST:PORT".into(),
+        })?;
+        port.parse::<u16>()
+            .map_err(|e| FleetError::Invalid { what: format!("listen address `{hp}`"), why: format!("port: {e}") })?;
+        Ok(host.trim_start_matches('[').trim_end_matches(']').to_string())
+    };
+    let mut hosts = std::collections::BTreeMap::new();
+    for (user, hp) in listen {
+        hosts.insert(user.clone(), host_of(hp)?);
+    }
+    let pki = Pki::generate(creds, days, |u| match hosts.get(&u.user) {
+        Some(h) => vec![h.clone()],
+        None => vec!["localhost".into()],
+    })?;
+    let rendezvous = match rendezvous {
+        Some(r) => Some(r.to_string()),
+        None => creds
+            .users
+            .iter()
+            .find(|u| matches!(u.role, Role::Learner { .. }) && listen.contains_key(&u.user))
+            .or_else(|| creds.users.iter().find(|u| listen.contains_key(&u.user)))
+            .and_then(|u| listen.get(&u.user).cloned()),
+    };
+    make_private_dir(dir)?;
+    let pretty = |v: &Value| serde_json::to_string_pretty(v).unwrap_or_default();
+    let creds_json = serde_json::to_value(creds)
+        .map_err(|source| FleetError::Json { what: "encoding the credentials".into(), source })?;
+    write_private(&dir.join("credentials.json"), &pretty(&creds_json))?;
+    write_private(&dir.join("ca.pem"), &pki.ca_pem)?;
+    let ca_key = dir.join("ca.key");
+    write_private(&ca_key, &pki.ca_key_pem)?;
+    let installed = install_dir.map_or_else(|| dir.to_path_buf(), Path::to_path_buf);
+    let mut nodes = Vec::new();
+    for (u, cert) in creds.users.iter().zip(&pki.nodes) {
+        let here = dir.join(&u.user);
+        make_private_dir(&here)?;
+        let there = installed.join(&u.user);
+        let tls = TlsFiles {
+            ca: there.join("ca.pem"),
+            cert: there.join(format!("{}.pem", u.user)),
+            key: there.join(format!("{}.key", u.user)),
+        };
+        write_private(&here.join("ca.pem"), &pki.ca_pem)?;
+        write_private(&here.join(format!("{}.pem", u.user)), &cert.cert_pem)?;
+        write_private(&here.join(format!("{}.key", u.user)), &cert.key_pem)?;
+        let own = listen.get(&u.user);
+        let listen_on: Vec<String> = own.iter().map(|hp| format!("tls/{hp}")).collect();
+        let connect: Vec<String> = rendezvous.iter().filter(|r| Some(*r) != own).map(|r| format!("tls/{r}")).collect();
+        write_private(&here.join("zenoh.json5"), &pretty(&creds.node_config(&u.user, &tls, &listen_on, &connect)?))?;
+        nodes.push((u.user.clone(), here));
+    }
+    Ok(Deployment { nodes, ca_key, rendezvous })
+}
+
+/// Creates `dir` (and its parents) and makes it 0700.
+pub fn make_private_dir(dir: &Path) -> Result<()> {
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    let io = |what: String| move |source| FleetError::Io { what, source };
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(dir)
+        .map_err(io(format!("creating {}", dir.display())))?;
+    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))
+        .map_err(io(format!("making {} private", dir.display())))
 }
 
 /// Writes `text` to `path`, mode 0600 from its creation, through a temporary file renamed into
@@ -414,16 +624,18 @@ mod tests {
     }
 
     #[test]
-    fn one_user_per_node_with_distinct_random_passwords() {
+    fn one_user_per_node_and_one_certificate_each() {
         let c = fleet();
         let names: Vec<&str> = c.users.iter().map(|u| u.user.as_str()).collect();
         assert_eq!(names, ["arm.learner", "arm.plant", "arm.agent0", "arm.agent1", "observer"]);
-        let mut pw: Vec<&str> = c.users.iter().map(|u| u.password.as_str()).collect();
-        assert!(pw.iter().all(|p| p.len() == 32));
-        pw.sort();
-        pw.dedup();
-        assert_eq!(pw.len(), 5);
-        assert_eq!(c.dictionary().lines().count(), 5);
+        let pki = Pki::generate(&c, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec()).unwrap();
+        assert_eq!(pki.nodes.len(), 5);
+        let mut keys: Vec<&str> = pki.nodes.iter().map(|n| n.key_pem.as_str()).collect();
+        assert!(keys.iter().all(|k| k.starts_with("-----BEGIN PRIVATE KEY-----")));
+        keys.sort();
+        keys.dedup();
+        assert_eq!(keys.len(), 5, "every node has its own key");
+        assert!(pki.ca_pem.starts_with("-----BEGIN CERTIFICATE-----"));
     }
 
     #[test]
@@ -448,27 +660,36 @@ mod tests {
         // The observer (user 4) publishes nothing.
         assert!(puts(4).is_empty());
         assert_eq!(acl["default_permission"], "deny");
-        // The router's config points at the dictionary; a client's carries only its own password.
-        let c = fleet();
-        let client = c.client_config("arm.agent1", "unixsock-stream//tmp/r.sock").unwrap();
-        let text = client.to_string();
-        assert!(text.contains(&c.users[3].password) && !text.contains(&c.users[1].password));
+        // Subjects are the certificates' common names.
+        assert_eq!(acl["subjects"][3]["cert_common_names"][0], "arm.agent1");
     }
 
     #[test]
-    fn files_are_private() {
+    fn files_are_private_and_the_ca_key_is_not_among_them() {
         use std::os::unix::fs::PermissionsExt;
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("run");
-        let files = RunFiles::write(&run, &fleet(), "tcp/127.0.0.1:0", "tcp/127.0.0.1:7447").unwrap();
+        let c = fleet();
+        let pki = Pki::generate(&c, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec()).unwrap();
+        let listen = |_: &User| vec!["tls/127.0.0.1:0".to_string()];
+        let files = RunFiles::write(&run, &c, &pki, listen, &["tls/127.0.0.1:7447".into()]).unwrap();
         let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode(&run), 0o700);
-        for p in [&files.credentials, &files.dictionary, &files.router, &files.client("observer")] {
+        let agent1 = files.tls("arm.agent1");
+        for p in [&files.credentials, &files.ca, &files.client("observer"), &agent1.cert, &agent1.key] {
             assert_eq!(mode(p), 0o600, "{}", p.display());
+        }
+        for entry in std::fs::read_dir(&run).unwrap() {
+            let text = std::fs::read_to_string(entry.unwrap().path()).unwrap();
+            assert!(!text.contains(pki.ca_key_pem.trim()), "the CA's key was written");
         }
         let back: FleetCredentials =
             serde_json::from_str(&std::fs::read_to_string(&files.credentials).unwrap()).unwrap();
         assert_eq!(back.users.len(), 5);
         assert_eq!(back.users[2].role, Role::Agent { robot: "arm".into(), joint: 0 });
+        // A node's config names its own certificate and key, and zenoh accepts it.
+        let config = std::fs::read_to_string(files.client("arm.agent1")).unwrap();
+        assert!(config.contains("arm.agent1.key") && !config.contains("arm.agent0.key"));
+        zenoh::Config::from_file(files.client("arm.agent1")).unwrap();
     }
 }

@@ -63,8 +63,9 @@ pub struct FleetPlan {
 /// Whether a fleet's nodes prove who they are.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Security {
-    /// Per-run credentials, one zenoh user per node, every node a client of one `pliant router`
-    /// that checks passwords and enforces access control ([`crate::secure`]).
+    /// Per-run credentials (a CA and one certificate per node), nodes linked as zenoh peers over
+    /// TLS with mutual authentication, every node enforcing the fleet's access control
+    /// ([`crate::secure`]).
     #[default]
     Authenticated,
     /// No authentication nor access control: nodes are zenoh peers on this host, and any local
@@ -377,44 +378,62 @@ impl Drop for EndpointsFile {
     }
 }
 
-/// How the nodes of a running fleet join the bus: peers (insecure) or clients of the fleet's
-/// router, each with its own credential.
+/// How the nodes of a running fleet join the bus: insecure peers, or peers over mutually
+/// authenticated TLS, each with its own certificate and the fleet's access control.
 enum Join {
     Peers,
-    Router { files: crate::secure::RunFiles },
+    Mesh { files: crate::secure::RunFiles },
 }
+
+/// Where an authenticated fleet's nodes listen: TLS on loopback, any port (each node's
+/// certificate names 127.0.0.1).
+pub const TLS_LOOPBACK_ANY_PORT: &str = "tls/127.0.0.1:0";
 
 impl Join {
-    /// The arguments that place node `node` (a file-name-safe name) of user `user` on the bus;
-    /// `learners` are the locators of the robot's learner (peers connect to it).
-    fn args(&self, plan: &FleetPlan, node: &str, user: &str, learners: &[String]) -> Vec<String> {
+    /// The endpoint node `node` (a file-name-safe name) listens on.
+    fn listen(&self, plan: &FleetPlan, node: &str) -> String {
         match self {
-            Self::Peers => {
-                let mut a = Vec::new();
-                for l in learners {
-                    a.extend(["--connect".into(), l.clone()]);
-                }
-                a.extend(["--listen".into(), plan.transport.listen_endpoint(&plan.fleet, node)]);
-                a
-            }
-            Self::Router { files } => vec!["--zenoh-config".into(), files.client(user).display().to_string()],
+            Self::Peers => plan.transport.listen_endpoint(&plan.fleet, node),
+            Self::Mesh { .. } => TLS_LOOPBACK_ANY_PORT.into(),
         }
+    }
+
+    /// The arguments that place node `node` of user `user` on the bus; `learners` are the
+    /// locators of the robot's learner (the others connect to it, then to every peer they learn
+    /// of).
+    fn args(&self, plan: &FleetPlan, node: &str, user: &str, learners: &[String]) -> Vec<String> {
+        let mut a = Vec::new();
+        if let Self::Mesh { files } = self {
+            a.extend(["--zenoh-config".into(), files.client(user).display().to_string()]);
+        }
+        for l in learners {
+            a.extend(["--connect".into(), l.clone()]);
+        }
+        a.extend(["--listen".into(), self.listen(plan, node)]);
+        a
     }
 }
 
-/// The router's endpoint for `transport`: a socket in the run-time folder, or a free loopback
-/// port (chosen now: clients' configs name it before the router binds it).
-fn router_endpoint(plan: &FleetPlan) -> Result<String> {
-    match plan.transport {
-        Transport::Unix => Ok(plan.transport.listen_endpoint(&plan.fleet, "router")),
-        Transport::Tcp => {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")
-                .and_then(|l| l.local_addr())
-                .map_err(|source| FleetError::Io { what: "finding a free loopback port".into(), source })?
-                .port();
-            Ok(format!("tcp/127.0.0.1:{port}"))
+/// Days a per-run certificate of `fleet up` is valid.
+const CERTIFICATE_DAYS: u32 = 30;
+
+/// The zenoh config of `fleet up`'s own session (the stats watch): the observer's in an
+/// authenticated fleet, a plain peer otherwise; listening on nothing, linking to `endpoints`.
+fn watch_config(files: Option<&crate::secure::RunFiles>, endpoints: &[String]) -> Result<zenoh::Config> {
+    let mut c = match files {
+        Some(f) => {
+            let path = f.client(crate::secure::OBSERVER);
+            zenoh::Config::from_file(&path).map_err(FleetError::zenoh(format!("reading {}", path.display())))?
         }
-    }
+        None => zenoh::Config::default(),
+    };
+    let json = |v: &serde_json::Value| v.to_string();
+    let mut set = |k: &str, v: String| c.insert_json5(k, &v).map_err(FleetError::zenoh(format!("zenoh config {k}")));
+    set("mode", "\"peer\"".into())?;
+    set("scouting/multicast/enabled", "false".into())?;
+    set("listen/endpoints", "[]".into())?;
+    set("connect/endpoints", json(&serde_json::json!(endpoints)))?;
+    Ok(c)
 }
 
 /// How a fleet ended.
@@ -422,13 +441,13 @@ fn router_endpoint(plan: &FleetPlan) -> Result<String> {
 pub struct FleetOutcome {
     /// Each robot's learner exit status.
     pub learners: Vec<(String, ExitStatus)>,
-    /// Messages the router's access control denied (`None` without a router).
-    pub denied: Option<u64>,
+    /// Every node's counters, summed from their last [`pliant_msgs::NodeStats`].
+    pub stats: crate::stats::FleetStats,
 }
 
 /// Runs the fleet to the end of learning.
 pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
-    use crate::secure::{user_name, FleetCredentials, RobotNodes, RunFiles};
+    use crate::secure::{user_name, FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
     let stop = stop_on_signal();
     let dir = socket_dir(&plan.fleet);
     {
@@ -439,8 +458,7 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
             .create(&dir)
             .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
     }
-    // An authenticated fleet: credentials and configs, then its router.
-    let mut router = None;
+    // An authenticated fleet: a CA, a certificate and a config per node.
     let join = match plan.security {
         Security::Insecure => Join::Peers,
         Security::Authenticated => {
@@ -450,17 +468,9 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                 .map(|r| RobotNodes { name: r.name.clone(), joints: r.joints, planner: r.planner })
                 .collect();
             let creds = FleetCredentials::generate(&plan.fleet, &robots, false)?;
-            let endpoint = router_endpoint(plan)?;
-            let files = RunFiles::write(&dir, &creds, &endpoint, &endpoint)?;
-            let args = vec![
-                "router".into(),
-                "--zenoh-config".into(),
-                files.router.display().to_string(),
-                "--stats-file".into(),
-                dir.join("router-stats.json").display().to_string(),
-            ];
-            router = Some((NodeProcess::start(&plan.exe, "router", args)?, endpoint));
-            Join::Router { files }
+            let pki = Pki::generate(&creds, CERTIFICATE_DAYS, |_| LOOPBACK_HOSTS.map(String::from).to_vec())?;
+            let listen = |_: &crate::secure::User| vec![TLS_LOOPBACK_ANY_PORT.to_string()];
+            Join::Mesh { files: RunFiles::write(&dir, &creds, &pki, listen, &[])? }
         }
     };
     let common = |robot: &RobotPlan, sub: &str| -> Vec<String> {
@@ -485,20 +495,17 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         let node = format!("{}-learner", robot.name);
         args.extend(join.args(plan, &node, &user_name(&robot.name, "learner"), &[]));
         let name = format!("{} learner", robot.name);
-        let node = match join {
-            Join::Peers => NodeProcess::start_reporting(&plan.exe, name, args)?,
-            Join::Router { .. } => NodeProcess::start(&plan.exe, name, args)?,
-        };
-        learners.push((node, None));
+        learners.push((NodeProcess::start_reporting(&plan.exe, name, args)?, None));
     }
-    let endpoints: Vec<String> = match &router {
-        Some((_, endpoint)) => vec![endpoint.clone()],
-        None => learners.iter().flat_map(|(l, _)| l.locators.iter().cloned()).collect(),
-    };
+    let endpoints: Vec<String> = learners.iter().flat_map(|(l, _)| l.locators.iter().cloned()).collect();
     let files = match &join {
-        Join::Router { files } => Some(files),
+        Join::Mesh { files } => Some(files),
         Join::Peers => None,
     };
+    if let Some(f) = files {
+        f.set_connect(crate::secure::OBSERVER, &endpoints)?;
+    }
+    let stats = crate::stats::StatsWatch::start(&plan.fleet, watch_config(files, &endpoints)?)?;
     let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files)?;
     // Per robot: its plant, then its agents (stopped in reverse: agents before their plant).
     let mut nodes = Vec::new();
@@ -548,9 +555,7 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                         l.name,
                         l.restarts + 1
                     );
-                    let listen = plan
-                        .transport
-                        .listen_endpoint(&plan.fleet, &format!("{}-learner", l.name.trim_end_matches(" learner")));
+                    let listen = join.listen(plan, &format!("{}-learner", l.name.trim_end_matches(" learner")));
                     let had = l.locators.first().cloned().unwrap_or_else(|| listen.clone());
                     l.restart(Some((&listen, &had)))?;
                 } else {
@@ -561,7 +566,7 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         if learners.iter().all(|(_, s)| s.is_some()) {
             break;
         }
-        for node in nodes.iter_mut().chain(router.as_mut().map(|(r, _)| r)) {
+        for node in nodes.iter_mut() {
             if let Some(exit) = node.try_wait()? {
                 eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts + 1);
                 node.restart(None)?;
@@ -570,23 +575,26 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         std::thread::sleep(Duration::from_millis(100));
     }
     stop_in_order(&mut nodes);
-    let denied = router.map(|(mut r, _)| {
-        r.stop();
-        std::fs::read_to_string(dir.join("router-stats.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v["denied"].as_u64())
-            .unwrap_or(0)
-    });
+    let mut stats = stats.finish(Duration::from_millis(300));
+    // `fleet up`'s own session counts too (forged stats are sent to it).
+    stats.runs.insert(
+        ("fleet up".into(), 0),
+        pliant_msgs::NodeStats {
+            node: "fleet up".into(),
+            started_unix_ms: 0,
+            rejected: 0,
+            denied: crate::acl_audit::denied().0,
+        },
+    );
     // zenoh leaves the sockets' `.lock` files; the run-time folder (and the credentials) go with
     // the fleet.
     let _ = std::fs::remove_dir_all(&dir);
     let statuses =
         learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect();
-    Ok(FleetOutcome { learners: statuses, denied })
+    Ok(FleetOutcome { learners: statuses, stats })
 }
 
-/// The listen endpoint of a learner before it has bound: loopback, any port.
+/// The listen endpoint of an insecure fleet's learner before it has bound: loopback, any port.
 pub const LOOPBACK_ANY_PORT: &str = "tcp/127.0.0.1:0";
 
 /// Stops every agent gently, then every plant (so no agent sees its plant go on a planned stop).

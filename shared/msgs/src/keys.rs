@@ -42,6 +42,11 @@ pub struct Keys {
 }
 
 impl Keys {
+    /// The robot's name (the last segment of [`Keys::robot_prefix`]).
+    pub fn robot(&self) -> &str {
+        self.prefix.rsplit('/').next().unwrap_or_default()
+    }
+
     pub fn new(fleet: &str, robot: &str) -> Result<Self, KeyError> {
         Ok(Self { prefix: format!("pliant/{}/{}", chunk(fleet)?, chunk(robot)?) })
     }
@@ -135,7 +140,8 @@ impl Keys {
     pub fn all_sensors(&self) -> String {
         format!("{}/joint/*/sensor", self.prefix)
     }
-    /// `.../joint/<i>/stats`, `.../plant/stats`, `.../learner/stats`: a node's counters.
+    /// `.../joint/<i>/stats`, `.../plant/stats`, `.../learner/stats`, `.../planner/stats`: a
+    /// node's counters ([`crate::NodeStats`]).
     pub fn joint_stats(&self, joint: usize) -> String {
         format!("{}/joint/{joint}/stats", self.prefix)
     }
@@ -144,6 +150,13 @@ impl Keys {
     }
     pub fn learner_stats(&self) -> String {
         format!("{}/learner/stats", self.prefix)
+    }
+    pub fn planner_stats(&self) -> String {
+        format!("{}/planner/stats", self.prefix)
+    }
+    /// `.../**/stats`: every node's counters.
+    pub fn all_stats(&self) -> String {
+        format!("{}/**/stats", self.prefix)
     }
     /// `.../joint/*/motor`: every joint's commands (the plant subscribes once).
     pub fn all_motors(&self) -> String {

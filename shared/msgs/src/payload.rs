@@ -332,6 +332,27 @@ impl Message for LearnerStatus {
     const KIND: &'static str = "status";
 }
 
+/// Any node -> anyone, on its `.../stats` key ([`crate::Keys::joint_stats`] and the like): the
+/// node's counters since it started, published once a second and once more when it stops.
+/// Counters only grow; a restarted node starts again from 0 (`started_unix_ms` tells runs apart).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeStats {
+    /// The node's name in its fleet, e.g. `arm.agent1` (its user name in an authenticated fleet).
+    pub node: String,
+    /// When the node started, ms since the Unix epoch.
+    pub started_unix_ms: u64,
+    /// Payloads the node received and refused: malformed, of another version, or out of bounds
+    /// for its config.
+    pub rejected: u64,
+    /// Messages the node's zenoh access control refused from another node (attempts to publish,
+    /// declare or query what the sender may not); 0 in an insecure fleet.
+    pub denied: u64,
+}
+impl Message for NodeStats {
+    const KIND: &'static str = "stats";
+}
+
 /// Where a learner is with a case (`"learning"`, `"done"`, `"failed"` on the wire).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

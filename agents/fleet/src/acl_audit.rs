@@ -1,0 +1,118 @@
+//! A node's count of the messages its zenoh access control denied. zenoh reports each decision
+//! only as a TRACE event of its access-control interceptor; this tracing layer, installed in every
+//! node process, counts the denials (and keeps the latest) so the node can publish the count in
+//! its [`pliant_msgs::NodeStats`]. Only ingress denials count (see [`AclAudit`]).
+//!
+//! Not every "unauthorized" event is a message: when a key expression is first seen, zenoh 1.10
+//! computes and caches the decision for each of its [`CACHED_DECISIONS`] message kinds
+//! (`compute_keyexpr_cache` in `access_control.rs`), logging each, right after a "caching
+//! permissions" event on the same thread; those are skipped. (With one subject per user, as
+//! [`crate::secure`] writes, each decision is one event.)
+//!
+//! Cost: zenoh logs a decision for every message that crosses a link. zenoh logs allowed and
+//! denied decisions from different call sites, so the layer reads an event's text once per call
+//! site and thread; after that an allowed decision costs one hash lookup, not a formatted string.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+use tracing::field::{Field, Visit};
+use tracing_subscriber::layer::{Context, Layer};
+
+/// The tracing target of zenoh's access-control decisions.
+pub const ACL_TARGET: &str = "zenoh::net::routing::interceptor::access_control";
+
+/// Decisions zenoh logs when it caches a key expression's permissions (9 message kinds).
+pub const CACHED_DECISIONS: u32 = 9;
+
+static DENIED: AtomicU64 = AtomicU64::new(0);
+static LATEST: Mutex<Option<String>> = Mutex::new(None);
+
+/// What a call site of zenoh's access control logs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Site {
+    /// "... is authorized to ...".
+    Allowed,
+    /// Anything else: read every time.
+    Other,
+}
+
+thread_local! {
+    /// Decision events still to skip on this thread (a cache being computed).
+    static SKIP: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
+    /// Call sites already read on this thread, by their metadata's address.
+    static SITES: std::cell::RefCell<HashMap<usize, Site>> = std::cell::RefCell::new(HashMap::new());
+}
+
+/// Messages denied so far in this process, and the latest denial's text.
+pub fn denied() -> (u64, Option<String>) {
+    let latest = LATEST.lock().map(|l| l.clone()).unwrap_or(None);
+    (DENIED.load(Ordering::Relaxed), latest)
+}
+
+/// Counts zenoh's "... is unauthorized to ... (ingress)" events. Install it with a filter that
+/// passes [`ACL_TARGET`] at TRACE ([`AclAudit::filter`]).
+#[derive(Debug, Default)]
+pub struct AclAudit;
+
+impl AclAudit {
+    /// The filter this layer needs: zenoh's access-control events at TRACE, nothing else.
+    pub fn filter() -> tracing_subscriber::filter::Targets {
+        tracing_subscriber::filter::Targets::new().with_target(ACL_TARGET, tracing::Level::TRACE)
+    }
+}
+
+struct Message(String);
+
+impl Visit for Message {
+    fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = format!("{value:?}");
+        }
+    }
+}
+
+fn skip_one() -> bool {
+    SKIP.with(|s| {
+        let left = s.get();
+        if left > 0 {
+            s.set(left - 1);
+        }
+        left > 0
+    })
+}
+
+impl<S: tracing::Subscriber> Layer<S> for AclAudit {
+    fn on_event(&self, event: &tracing::Event<'_>, _: Context<'_, S>) {
+        let meta = event.metadata();
+        if !meta.target().starts_with(ACL_TARGET) {
+            return;
+        }
+        let site = std::ptr::from_ref(meta) as usize;
+        if SITES.with(|m| m.borrow().get(&site).copied()) == Some(Site::Allowed) {
+            skip_one();
+            return;
+        }
+        let mut m = Message(String::new());
+        event.record(&mut m);
+        if m.0.contains("caching permissions for") {
+            SKIP.with(|s| s.set(CACHED_DECISIONS));
+            return;
+        }
+        let allowed = m.0.contains(" is authorized to ");
+        SITES.with(|s| s.borrow_mut().insert(site, if allowed { Site::Allowed } else { Site::Other }));
+        let decision = allowed || m.0.contains(" is unauthorized to ");
+        if decision && skip_one() {
+            return;
+        }
+        // Ingress only: a node trying to publish, declare or query what it may not. Egress
+        // denials are the filtering of what a subscriber receives (an observer subscribed to the
+        // whole fleet is not sent its commands), not an attempt.
+        if m.0.contains(" is unauthorized to ") && m.0.contains("(ingress)") {
+            DENIED.fetch_add(1, Ordering::Relaxed);
+            if let Ok(mut l) = LATEST.lock() {
+                *l = Some(m.0);
+            }
+        }
+    }
+}
