@@ -218,7 +218,7 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     let user_config = |user: &str| run_dir.join(format!("{user}.json5"));
     let connect: Vec<String> =
         endpoints["endpoints"].as_array().unwrap().iter().map(|e| e.as_str().unwrap().to_string()).collect();
-    assert!(connect.iter().all(|e| e.starts_with("tls/")), "{connect:?}");
+    assert!(connect.iter().all(|e| e.starts_with("quic/")), "{connect:?}");
 
     // The observer watches: states and statuses arrive, readings, commands and tables do not.
     let observer = session_as(&user_config("observer"), &connect, &[]).unwrap();
@@ -240,36 +240,36 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     // (Another session: a session delivers its own puts to its own subscribers.)
     let observer_forging = session_as(&user_config("observer"), &connect, &[]).unwrap();
     let p = "pliant/forge/robot0";
-    let forged_log = r#"{"v":1,"kind":"log","trial":1,"len":1,"table_checksum":0,"q_rad":[9.0],"qd_rad_per_s":[0.0],"r_rad":[0.0],"r_ff_rad":[0.0]}"#.to_string();
+    let forged_log = r#"{"v":2,"kind":"log","trial":1,"case":"R=3","phase":"learning","len":1,"table_checksum":"0","q_rad":[9.0],"qd_rad_per_s":[0.0],"r_rad":[0.0],"r_ff_rad":[0.0]}"#.to_string();
     let forgeries: Vec<(&zenoh::Session, String, String)> = vec![
         (&forger, format!("{p}/joint/0/log"), forged_log.clone()),
-        (&forger, format!("{p}/plant/log"), r#"{"v":1,"kind":"plant_log"}"#.into()),
+        (&forger, format!("{p}/plant/log"), r#"{"v":2,"kind":"plant_log"}"#.into()),
         (
             &forger,
             format!("{p}/joint/0/motor"),
-            r#"{"v":1,"kind":"motor","trial":1,"seq":0,"r_rad":1.0,"d_rad":0.0}"#.into(),
+            r#"{"v":2,"kind":"motor","trial":1,"seq":0,"r_rad":1.0,"d_rad":0.0}"#.into(),
         ),
         (
             &forger,
             format!("{p}/joint/0/sensor"),
-            r#"{"v":1,"kind":"sensor","trial":1,"seq":0,"t_s":0.0,"q_rad":1.0}"#.into(),
+            r#"{"v":2,"kind":"sensor","trial":1,"seq":0,"t_s":0.0,"q_rad":1.0}"#.into(),
         ),
         (
             &forger,
             format!("{p}/trial"),
-            r#"{"v":1,"kind":"trial","trial":99,"len":10,"dt_s":0.001,"q0_rad":[0,0],"episode":1}"#.into(),
+            r#"{"v":2,"kind":"trial","trial":99,"case":"R=3","phase":"learning","len":10,"dt_s":0.001,"q0_rad":[0,0],"episode":"1"}"#.into(),
         ),
         (&forger, format!("{p}/joint/0/ff"), "{}".into()),
         (
             &forger,
             format!("{p}/learner/stats"),
-            r#"{"v":1,"kind":"stats","node":"robot0.learner","started_unix_ms":1,"rejected":0,"denied":0}"#.into(),
+            r#"{"v":2,"kind":"stats","node":"robot0.learner","started_unix_ms":1,"rejected":0,"denied":0}"#.into(),
         ),
         (&forger, format!("{p}/joint/*/log"), forged_log.clone()),
         (
             &observer_forging,
             format!("{p}/joint/1/motor"),
-            r#"{"v":1,"kind":"motor","trial":1,"seq":0,"r_rad":1.0,"d_rad":0.0}"#.into(),
+            r#"{"v":2,"kind":"motor","trial":1,"seq":0,"r_rad":1.0,"d_rad":0.0}"#.into(),
         ),
         (&observer_forging, format!("{p}/trial"), "{}".into()),
     ];
@@ -277,11 +277,10 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     let done = Arc::new(AtomicBool::new(false));
     // Outsiders are refused (tried while the fleet runs): without a client certificate; with a
     // certificate of another CA (a fleet made by `secure init`, common name `robot0.agent0` as in
-    // this fleet); over plain TCP.
+    // this fleet).
     let other = dir.path().join("other");
     let o = pliant(&["secure", "init", "--fleet", "forge", "--robot", "robot0=2", "--out", other.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let plain: Vec<String> = connect.iter().map(|e| e.replacen("tls/", "tcp/", 1)).collect();
     /// What an outsider is, its config, where it links, the edits to the config.
     type Outsider<'a> = (&'a str, std::path::PathBuf, Vec<String>, Vec<(&'a str, &'a str)>);
     let outsiders: Vec<Outsider> = vec![
@@ -295,7 +294,6 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
             ],
         ),
         ("a certificate of another CA", other.join("robot0.agent0/zenoh.json5"), connect.clone(), vec![]),
-        ("plain TCP", user_config("observer"), plain, vec![]),
     ];
     std::thread::scope(|scope| {
         let refusals: Vec<_> = outsiders

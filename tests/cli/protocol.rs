@@ -3,7 +3,7 @@
 //! commands. Real agent and plant processes, real zenoh on loopback.
 
 use super::support::{root, write, zenoh_peer};
-use pliant_msgs::{decode, encode, JointLog, Keys, Motor, PlantLog, Sensor, Table, TableAck, TrialStart};
+use pliant_msgs::{decode, encode, JointLog, Keys, Motor, Phase, PlantLog, Sensor, Table, TableAck, TrialStart};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 use zenoh::Wait;
@@ -45,7 +45,7 @@ impl Peer {
 }
 
 #[test]
-fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_last_valid_table() {
+fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_trial_only_on_its_own_table() {
     let p = Peer::new("proto");
     let (s, keys) = (&p.session, &p.keys);
     let mut agent = p.spawn("agent", &["--joint", "0"], Stdio::piped());
@@ -54,10 +54,18 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_
     let logs = s.declare_subscriber(keys.log(0)).wait().unwrap();
 
     let len = 200usize;
+    let start = |trial: u64| TrialStart {
+        trial,
+        case: "R=1".into(),
+        phase: Phase::Learning,
+        len: len as u64,
+        dt_s: 1e-3,
+        q0_rad: vec![0.0],
+        episode: trial,
+    };
     let table = |trial: u64, r: f64| {
         Table::new(
-            trial,
-            1e-3,
+            &start(trial),
             vec![r; len],
             vec![0.3; len],
             vec![0.05; len],
@@ -66,15 +74,19 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_
             vec![0.0; len],
         )
     };
-    // Malformed first: garbage, then a table whose checksum does not match: no ack for either.
+    // Malformed first: garbage, a table whose checksum does not match, one of another period: no
+    // ack for any.
     let mut bad = table(1, 0.0);
     bad.checksum ^= 1;
+    let mut other_period = table(1, 0.0);
+    other_period.dt_s = 2e-3;
     // A valid table, pushed until acknowledged (the agent may still be connecting).
     let good = table(1, 0.0);
     let mut acked = None;
     for _ in 0..100 {
         s.put(keys.ff(0), b"{not json".to_vec()).wait().unwrap();
         s.put(keys.ff(0), encode(&bad)).wait().unwrap();
+        s.put(keys.ff(0), encode(&other_period)).wait().unwrap();
         s.put(keys.ff(0), encode(&good)).wait().unwrap();
         if let Ok(Some(sample)) = acks.recv_timeout(Duration::from_millis(200)) {
             acked = Some(decode::<TableAck>(&sample.payload().to_bytes()).unwrap());
@@ -87,24 +99,24 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_stale_trial_on_its_
         // Every ack is for the valid table: malformed ones are never acknowledged.
         assert_eq!(decode::<TableAck>(&sample.payload().to_bytes()).unwrap().checksum, good.checksum);
     }
-    let run = |trial: u64| -> JointLog {
-        let start = TrialStart { trial, len: len as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: trial };
-        s.put(keys.trial(), encode(&start)).wait().unwrap();
-        let sample = logs.recv_timeout(Duration::from_secs(20)).unwrap().expect("no log");
-        decode::<JointLog>(&sample.payload().to_bytes()).unwrap()
+    let run = |trial: u64, wait: Duration| -> Option<JointLog> {
+        s.put(keys.trial(), encode(&start(trial))).wait().unwrap();
+        let sample = logs.recv_timeout(wait).unwrap()?;
+        Some(decode::<JointLog>(&sample.payload().to_bytes()).unwrap())
     };
-    let first = run(1);
+    let first = run(1, Duration::from_secs(20)).expect("no log");
     assert_eq!((first.trial, first.table_checksum, first.q_rad.len()), (1, good.checksum, len));
-    // Trial 2 is announced without a table for it: the agent runs on its last valid table and
-    // says so through the checksum in its log.
-    let second = run(2);
-    assert_eq!((second.trial, second.table_checksum), (2, good.checksum));
+    assert_eq!((first.case.as_str(), first.phase), ("R=1", Phase::Learning));
+    // Trial 2 is announced without a table for it: the agent sits it out (a table of another
+    // trial is never run), so no log comes.
+    assert!(run(2, Duration::from_secs(3)).is_none(), "trial 2 ran on trial 1's table");
     for p in [&mut agent, &mut plant] {
         let _ = p.kill();
     }
     let err = String::from_utf8_lossy(&agent.wait_with_output().unwrap().stderr).into_owned();
     assert!(err.contains("rejected a payload"), "{err}");
-    assert!(err.contains("running on the last valid one"), "{err}");
+    assert!(err.contains("no table for trial 2 (the latest is for trial 1): sitting it out"), "{err}");
+    assert!(err.contains("rejected a table") && err.contains("this node's period is 0.001"), "{err}");
 }
 
 /// The announcement comes from the learner and the first reading from the plant, on different
@@ -120,9 +132,17 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
     let mut agent = p.spawn("agent", &["--joint", "0"], Stdio::null());
     let acks = s.declare_subscriber(keys.ack(0)).wait().unwrap();
     let motors = s.declare_subscriber(keys.motor(0)).wait().unwrap();
+    let start = TrialStart {
+        trial: 1,
+        case: "R=1".into(),
+        phase: Phase::Learning,
+        len: len as u64,
+        dt_s: 1e-3,
+        q0_rad: vec![0.0],
+        episode: 1,
+    };
     let table = Table::new(
-        1,
-        1e-3,
+        &start,
         vec![0.1; len],
         vec![0.3; len],
         vec![0.05; len],
@@ -143,7 +163,6 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
     s.put(keys.sensor(0), encode(&reading(0))).wait().unwrap();
     std::thread::sleep(Duration::from_millis(200));
     assert!(motors.try_recv().unwrap().is_none(), "the agent answered a reading before its trial started");
-    let start = TrialStart { trial: 1, len: len as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
     s.put(keys.trial(), encode(&start)).wait().unwrap();
     let m = motors.recv_timeout(Duration::from_secs(5)).unwrap().expect("the kept reading was not answered");
     let m: Motor = decode(&m.payload().to_bytes()).unwrap();
@@ -173,7 +192,15 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
         std::thread::sleep(Duration::from_millis(100));
     }
     assert!(alive, "the plant did not come up");
-    let start = TrialStart { trial: 7, len: len as u64, dt_s: 1e-3, q0_rad: vec![0.3], episode: 7 };
+    let start = TrialStart {
+        trial: 7,
+        case: "R=1".into(),
+        phase: Phase::Learning,
+        len: len as u64,
+        dt_s: 1e-3,
+        q0_rad: vec![0.3],
+        episode: 7,
+    };
     s.put(keys.trial(), encode(&start)).wait().unwrap();
     let next = || -> Sensor {
         let sample = sensors.recv_timeout(Duration::from_secs(5)).unwrap().expect("no reading");

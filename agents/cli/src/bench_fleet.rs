@@ -130,14 +130,22 @@ fn fleet_trial(
         }
     }
     // Tables: case 0's designed gains and initial tables (true model), held to `len`.
+    let start = TrialStart {
+        trial: 1,
+        case: e.cases.first().map_or_else(String::new, |c| c.name.clone()),
+        phase: pliant_msgs::Phase::Learning,
+        len: len as u64,
+        dt_s: e.grid.dt_s,
+        q0_rad: e.q0(),
+        episode: 1,
+    };
     let design = TrialBench::new(e)?;
     let tables: Vec<Table> = (0..n)
         .map(|i| {
             let g = &design.gains()[i];
             let h = |v: &[f64]| hold_last(&v[..v.len().min(len)], len.saturating_sub(v.len()));
             Table::new(
-                1,
-                e.grid.dt_s,
+                &start,
                 h(&g.r0),
                 h(&g.kp_on),
                 h(&g.kd_on),
@@ -152,7 +160,7 @@ fn fleet_trial(
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     // 1. Tables out until every agent acknowledges; 2. every plant alive (the learner's steps).
     let rejects = pliant_fleet::bus::Rejects::default();
-    let start = TrialStart { trial: 1, len: len as u64, dt_s: e.grid.dt_s, q0_rad: e.q0(), episode: 1 };
+
     for k in &keys {
         let acks = session.declare_subscriber(k.all_acks()).wait().map_err(err)?;
         let mut round = TrialRound::new(start.clone(), tables.clone());
@@ -254,9 +262,9 @@ fn row(what: &str, value: String, target: &str) {
 enum Link {
     Tcp,
     Unix,
-    /// TLS with a certificate per side, no access control.
+    /// QUIC (TLS 1.3) with a certificate per side, no access control.
     Tls,
-    /// As an authenticated fleet: TLS with a certificate per side and the fleet's access control.
+    /// As an authenticated fleet: QUIC with a certificate per side and the fleet's access control.
     TlsAcl,
 }
 
@@ -267,8 +275,8 @@ impl Link {
         match self {
             Link::Tcp => "tcp",
             Link::Unix => "unix",
-            Link::Tls => "tls (certificates, no access control)",
-            Link::TlsAcl => "tls + access control (authenticated fleet)",
+            Link::Tls => "quic (certificates, no access control)",
+            Link::TlsAcl => "quic + access control (authenticated fleet)",
         }
     }
 

@@ -55,17 +55,6 @@ fn shutdown_on_signal() -> tokio::sync::watch::Receiver<bool> {
 /// How long a node may take to stop after a stop signal.
 const STOP_DEADLINE: std::time::Duration = std::time::Duration::from_millis(1500);
 
-/// Prints the locators `session` listens on as the supervisor expects them
-/// ([`pliant_fleet::supervisor::LOCATORS_LINE`]).
-async fn report_locators(session: &zenoh::Session) -> Result<()> {
-    use std::io::Write;
-    let locators: Vec<String> = session.info().locators().await.iter().map(ToString::to_string).collect();
-    let mut out = std::io::stdout().lock();
-    writeln!(out, "{}{}", pliant_fleet::supervisor::LOCATORS_LINE, serde_json::to_string(&locators)?)?;
-    out.flush()?;
-    Ok(())
-}
-
 /// A zenoh router; with access control in its config, it logs the messages it denies (at most
 /// once a second) and reports their total when it stops (on stderr, and in `stats_file`).
 pub fn router(z: &ZenohArgs, stats_file: Option<&Path>) -> Result<()> {
@@ -171,13 +160,14 @@ pub fn planner(place: &Placement, z: &ZenohArgs) -> Result<()> {
             _ = stop.changed() => {}
         }
         published.finish().await;
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        // (Said before closing: a session's close may outlast the stop's grace.)
         eprintln!(
             "planner: {} planned, {} could not be planned, {} malformed queries rejected",
             stats.planned.load(std::sync::atomic::Ordering::Relaxed),
             stats.failed.load(std::sync::atomic::Ordering::Relaxed),
             stats.rejects.count()
         );
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok(())
     })
 }
@@ -189,15 +179,13 @@ pub struct LearnerOptions {
     pub out: Option<PathBuf>,
     /// State folder (default <out>.state).
     pub state: Option<PathBuf>,
-    /// Print the locators line once the session is open.
-    pub report_locators: bool,
     /// Run log (MCAP).
     pub log: Option<PathBuf>,
     pub limits: crate::limits::LimitArgs,
 }
 
 pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: LearnerOptions) -> Result<()> {
-    let LearnerOptions { out, state, report_locators: report, log, limits } = options;
+    let LearnerOptions { out, state, log, limits } = options;
     let (mut e, _) = crate::limits::load_within(config, &limits)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
@@ -210,9 +198,6 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
     let rt = runtime()?;
     let (session, exec, (_alive, stats)) = rt.block_on(async {
         let session = bus::open(z).await?;
-        if report {
-            report_locators(&session).await?;
-        }
         // A stop signal: leave the fleet cleanly (completed trials are in the state folder).
         let mut stop = shutdown_on_signal();
         let closing = session.clone();
@@ -233,46 +218,53 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         anyhow::Ok((session, exec, (alive, stats)))
     })?;
     let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?;
-    let (exec, opened) = pliant_report::Persisting::open(exec, &state, &e.fingerprint())
-        .with_context(|| format!("state folder {}", state.display()))?;
-    eprintln!("learner: {}: {opened}", state.display());
-    // With a run log, every trial (those replayed from the state folder too) is logged.
-    let (mut result, exec) = match &log {
-        None => {
-            let mut exec = exec;
-            (run_with(&e, &progress, &mut exec)?, exec)
+    // The whole run, then its final status: done once the outputs are written, failed otherwise.
+    let run = || -> Result<()> {
+        let (exec, opened) = pliant_report::Persisting::open(exec, &state, &e.fingerprint())
+            .with_context(|| format!("state folder {}", state.display()))?;
+        eprintln!("learner: {}: {opened}", state.display());
+        // With a run log, every trial (those replayed from the state folder too) is logged.
+        let (mut result, exec) = match &log {
+            None => {
+                let mut exec = exec;
+                (run_with(&e, &progress, &mut exec)?, exec)
+            }
+            Some(file) => {
+                let run_log = pliant_report::RunLog::create(file, pliant_report::RunLogMeta::of(&e))?;
+                let mut logging = pliant_report::Logging::new(exec, run_log);
+                let result = run_with(&e, &progress, &mut logging)?;
+                let (exec, summary) = logging.finish();
+                let s = summary?;
+                eprintln!("learner: logged {} trials, {} messages to {}", s.trials, s.messages, s.path.display());
+                (result, exec)
+            }
+        };
+        if !result.impact.is_empty() {
+            result.impact_ran_on = "the learner's own simulator, not the fleet".into();
         }
-        Some(file) => {
-            let run_log = pliant_report::RunLog::create(file, pliant_report::RunLogMeta::of(&e))?;
-            let mut logging = pliant_report::Logging::new(exec, run_log);
-            let result = run_with(&e, &progress, &mut logging)?;
-            let (exec, summary) = logging.finish();
-            let s = summary?;
-            eprintln!("learner: logged {} trials, {} messages to {}", s.trials, s.messages, s.path.display());
-            (result, exec)
+        let replayed = exec.replayed;
+        if replayed > 0 {
+            eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());
         }
+        let exec = exec.inner();
+        let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+        println!(
+            "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} payloads rejected)",
+            e.name,
+            result.cases.len(),
+            result.wall_time_s,
+            exec.incomplete_trials,
+            exec.rejected()
+        );
+        for c in &result.cases {
+            println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
+        }
+        println!("wrote {}", path.display());
+        Ok(())
     };
-    if !result.impact.is_empty() {
-        result.impact_ran_on = "the learner's own simulator, not the fleet".into();
-    }
-    let replayed = exec.replayed;
-    if replayed > 0 {
-        eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());
-    }
-    let exec = exec.inner();
-    let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
-    println!(
-        "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} payloads rejected)",
-        e.name,
-        result.cases.len(),
-        result.wall_time_s,
-        exec.incomplete_trials,
-        exec.rejected()
-    );
-    for c in &result.cases {
-        println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
-    }
-    println!("wrote {}", path.display());
+    let outcome = run();
+    progress.finish_run(outcome.is_ok());
+    outcome?;
     rt.block_on(async {
         stats.finish().await;
         session.close().await

@@ -261,10 +261,6 @@ enum Command {
         /// from it (default <out>.state).
         #[arg(long)]
         state: Option<PathBuf>,
-        /// Once the session is open, print `pliant-locators: [...]` (a JSON array of the
-        /// locators it listens on) as a line on stdout: how a supervisor learns a port-0 listener.
-        #[arg(long)]
-        report_locators: bool,
         /// Also log every trial, tick by tick, to this MCAP file (README "Run logs").
         #[arg(long)]
         log: Option<PathBuf>,
@@ -443,9 +439,11 @@ enum FleetCommand {
 /// `unicast.rs`, `new_link`) and on every retry of a peer that has left; its orchestrator warns
 /// "scouting delay elapsed" when a node listens before anyone connects; its admin space warns
 /// "unable to find transport for link event" when a link closes while a session is torn down.
-/// Real failures surface as session errors.
-const DEFAULT_LOG_FILTER: &str =
-    "warn,zenoh_link_unixsock_stream=error,zenoh::net::runtime::orchestrator=error,zenoh::api::admin=error";
+/// Real failures surface as session errors. Its access control warns "multiple network
+/// interfaces" for every QUIC link (bound to every interface); pliant's subjects name certificates,
+/// not interfaces, so that does not apply.
+const DEFAULT_LOG_FILTER: &str = "warn,zenoh_link_unixsock_stream=error,zenoh::net::runtime::orchestrator=error,\
+    zenoh::api::admin=error,zenoh::net::routing::interceptor::access_control=error";
 
 fn main() -> ExitCode {
     use tracing_subscriber::layer::SubscriberExt as _;
@@ -598,9 +596,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             pliant_fleet::supervisor::die_with_supervisor()?;
             fleet_cmd::planner(&place, &zenoh)
         }
-        Command::Learner { config, place, zenoh, out, state, report_locators, log, limits } => {
+        Command::Learner { config, place, zenoh, out, state, log, limits } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
-            let options = fleet_cmd::LearnerOptions { out, state, report_locators, log, limits };
+            let options = fleet_cmd::LearnerOptions { out, state, log, limits };
             fleet_cmd::learner(&config, &place, &zenoh, options)
         }
         Command::Fleet {

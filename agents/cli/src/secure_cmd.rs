@@ -86,7 +86,7 @@ pub fn init(args: &InitArgs) -> Result<()> {
         args.days
     );
     match &d.rendezvous {
-        Some(r) => println!("every node links first to tls/{r}"),
+        Some(r) => println!("every node links first to quic/{r}"),
         None => println!("no node listens (--nodes): add --nodes USER=HOST:PORT for the learner at least"),
     }
     println!("copy each folder to its host and start the node with --zenoh-config <folder>/zenoh.json5:");

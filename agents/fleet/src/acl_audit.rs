@@ -3,11 +3,13 @@
 //! node process, counts the denials (and keeps the latest) so the node can publish the count in
 //! its [`pliant_msgs::NodeStats`]. Only ingress denials count (see [`AclAudit`]).
 //!
-//! Not every "unauthorized" event is a message: when a key expression is first seen, zenoh 1.10
-//! computes and caches the decision for each of its [`CACHED_DECISIONS`] message kinds
-//! (`compute_keyexpr_cache` in `access_control.rs`), logging each, right after a "caching
-//! permissions" event on the same thread; those are skipped. (With one subject per user, as
-//! [`crate::secure`] writes, each decision is one event.)
+//! Not every "unauthorized" event is a message: when a key expression is first declared, zenoh
+//! 1.10 computes and caches the decision for each message kind and each subject the link matched
+//! (`compute_keyexpr_cache` in `access_control.rs`; a QUIC link matches one subject per network
+//! interface), logging each, right after a "caching permissions for `K`" event on the same
+//! thread. Those decisions on `K` are skipped until the thread logs anything else; decisions for
+//! messages then come "Using cached result", or, for a key never declared, straight from the
+//! policy.
 //!
 //! Cost: zenoh logs a decision for every message that crosses a link. zenoh logs allowed and
 //! denied decisions from different call sites, so the layer reads an event's text once per call
@@ -22,9 +24,6 @@ use tracing_subscriber::layer::{Context, Layer};
 /// The tracing target of zenoh's access-control decisions.
 pub const ACL_TARGET: &str = "zenoh::net::routing::interceptor::access_control";
 
-/// Decisions zenoh logs when it caches a key expression's permissions (9 message kinds).
-pub const CACHED_DECISIONS: u32 = 9;
-
 static DENIED: AtomicU64 = AtomicU64::new(0);
 static LATEST: Mutex<Option<String>> = Mutex::new(None);
 
@@ -38,8 +37,8 @@ enum Site {
 }
 
 thread_local! {
-    /// Decision events still to skip on this thread (a cache being computed).
-    static SKIP: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
+    /// The key expression whose permissions this thread is caching, if it is.
+    static CACHING: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
     /// Call sites already read on this thread, by their metadata's address.
     static SITES: std::cell::RefCell<HashMap<usize, Site>> = std::cell::RefCell::new(HashMap::new());
 }
@@ -72,16 +71,6 @@ impl Visit for Message {
     }
 }
 
-fn skip_one() -> bool {
-    SKIP.with(|s| {
-        let left = s.get();
-        if left > 0 {
-            s.set(left - 1);
-        }
-        left > 0
-    })
-}
-
 impl<S: tracing::Subscriber> Layer<S> for AclAudit {
     fn on_event(&self, event: &tracing::Event<'_>, _: Context<'_, S>) {
         let meta = event.metadata();
@@ -90,19 +79,26 @@ impl<S: tracing::Subscriber> Layer<S> for AclAudit {
         }
         let site = std::ptr::from_ref(meta) as usize;
         if SITES.with(|m| m.borrow().get(&site).copied()) == Some(Site::Allowed) {
-            skip_one();
             return;
         }
         let mut m = Message(String::new());
         event.record(&mut m);
-        if m.0.contains("caching permissions for") {
-            SKIP.with(|s| s.set(CACHED_DECISIONS));
+        if let Some(key) = m.0.split("caching permissions for `").nth(1).and_then(|k| k.split('`').next()) {
+            CACHING.with(|c| *c.borrow_mut() = Some(key.to_string()));
             return;
         }
         let allowed = m.0.contains(" is authorized to ");
         SITES.with(|s| s.borrow_mut().insert(site, if allowed { Site::Allowed } else { Site::Other }));
-        let decision = allowed || m.0.contains(" is unauthorized to ");
-        if decision && skip_one() {
+        let caching = CACHING.with(|c| {
+            let mut c = c.borrow_mut();
+            let same = !m.0.starts_with("Using cached result")
+                && c.as_ref().is_some_and(|k| m.0.ends_with(&format!(" on {k}")));
+            if !same {
+                *c = None;
+            }
+            same
+        });
+        if caching {
             return;
         }
         // Ingress only: a node trying to publish, declare or query what it may not. Egress

@@ -175,10 +175,15 @@ pub async fn run(
             _ = shutdown.changed() => break Ok(()),
             s = tables.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
-                if let Some(t) = decode_sample::<Table>(&sample, &rejects) {
-                    let ack = lock().agent.on_table(t);
-                    put(&session, &keys.ack(joint), &ack).await?;
+                let Some(t) = decode_sample::<Table>(&sample, &rejects) else { continue };
+                // A table of another period or an unbounded length is refused, not acknowledged.
+                if let Err(why) = t.check_for(e.grid.dt_s) {
+                    rejects.add_one();
+                    tracing::warn!(joint, %why, total = rejects.count(), "rejected a table");
+                    continue;
                 }
+                let ack = lock().agent.on_table(t);
+                put(&session, &keys.ack(joint), &ack).await?;
             }
             s = trials.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };

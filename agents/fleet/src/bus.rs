@@ -1,7 +1,7 @@
 //! zenoh sessions and typed publish/decode.
 
 use crate::error::{FleetError, Result};
-use pliant_msgs::{decode, encode, Message};
+use pliant_msgs::{encode, Message};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use zenoh::bytes::Encoding;
@@ -28,6 +28,10 @@ pub struct ZenohArgs {
     /// Keep multicast scouting on (off by default: explicit endpoints only).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Once the session is open, print `pliant-locators: [...]` (a JSON array of the locators it
+    /// listens on) as a line on stdout: how a supervisor learns a port-0 listener.
+    #[arg(long)]
+    pub report_locators: bool,
 }
 
 /// Opens a session as `args` says.
@@ -74,7 +78,18 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
             r#"{ "period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2 }"#.into(),
         )?;
     }
-    zenoh::open(config).await.map_err(FleetError::zenoh("opening the zenoh session"))
+    let session = zenoh::open(config).await.map_err(FleetError::zenoh("opening the zenoh session"))?;
+    if args.report_locators {
+        use std::io::Write;
+        let locators: Vec<String> = session.info().locators().await.iter().map(ToString::to_string).collect();
+        let line = serde_json::to_string(&locators)
+            .map_err(|source| FleetError::Json { what: "encoding the locators".into(), source })?;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}{line}", crate::supervisor::LOCATORS_LINE)
+            .and_then(|()| out.flush())
+            .map_err(FleetError::io("printing the locators"))?;
+    }
+    Ok(session)
 }
 
 /// Endpoints as the JSON array zenoh's config takes.
@@ -98,9 +113,26 @@ impl Rejects {
 }
 
 /// Decodes a sample's payload as `M`; a malformed one is counted, logged and dropped.
+/// A version 1 payload (an older sender) is decoded, and said so on the first and then every
+/// 1000th.
 pub fn decode_sample<M: Message>(sample: &Sample, rejects: &Rejects) -> Option<M> {
-    match decode::<M>(&sample.payload().to_bytes()) {
-        Ok(m) => Some(m),
+    match pliant_msgs::decode_versioned::<M>(&sample.payload().to_bytes()) {
+        Ok((m, version)) => {
+            if version < pliant_msgs::SCHEMA_VERSION {
+                static OLDER: AtomicU64 = AtomicU64::new(0);
+                let n = OLDER.fetch_add(1, Ordering::Relaxed);
+                if n.is_multiple_of(1000) {
+                    tracing::warn!(
+                        key = %sample.key_expr(),
+                        version,
+                        speaks = pliant_msgs::SCHEMA_VERSION,
+                        total = n + 1,
+                        "decoded a payload from an older sender; upgrade it"
+                    );
+                }
+            }
+            Some(m)
+        }
         Err(err) => {
             rejects.0.fetch_add(1, Ordering::Relaxed);
             tracing::warn!(key = %sample.key_expr(), %err, total = rejects.count(), "rejected a payload");

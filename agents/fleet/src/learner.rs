@@ -229,7 +229,7 @@ impl TrialExecutor for FleetExecutor {
         for attempt in 0..=MAX_RERUNS {
             let runtime = self.runtime.clone();
             match runtime.block_on(self.attempt(plan))? {
-                RoundOutcome::Done { plant, joints } => return Ok(trace_from_logs(plant, joints)),
+                RoundOutcome::Done { plant, joints } => return Ok(trace_from_logs(*plant, joints)),
                 RoundOutcome::Blowup(b) => return Err(diverged(&b)),
                 RoundOutcome::Incomplete(why) => {
                     self.incomplete_trials += 1;

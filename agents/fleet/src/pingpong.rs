@@ -149,9 +149,17 @@ pub fn ping(session: &zenoh::Session, learner: &zenoh::Session, rounds: usize) -
         .wait()
         .map_err(FleetError::zenoh(format!("subscribing to {}", keys.ack(0))))?;
     let zeros = vec![0.0; rounds];
+    let start = TrialStart {
+        trial: 1,
+        case: "bench".into(),
+        phase: pliant_msgs::Phase::Learning,
+        len: rounds as u64,
+        dt_s: 1e-3,
+        q0_rad: vec![0.0],
+        episode: 1,
+    };
     let table =
-        Table::new(1, 1e-3, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
-    let start = TrialStart { trial: 1, len: rounds as u64, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 };
+        Table::new(&start, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);
     let mut round = pliant_node::TrialRound::new(start.clone(), vec![table]);
     runtime.block_on(crate::learner::deliver_tables(learner, &keys, &acks, &mut round, &Rejects::default()))?;
     runtime.block_on(put(learner, &keys.trial(), &start))?;
@@ -197,7 +205,7 @@ impl AuthenticatedBench {
         let creds =
             FleetCredentials::generate(FLEET, &[RobotNodes { name: ROBOT.into(), joints: 1, planner: false }], false)?;
         let pki = Pki::generate(&creds, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec())?;
-        let listen = |_: &crate::secure::User| vec![crate::supervisor::TLS_LOOPBACK_ANY_PORT.to_string()];
+        let listen = |_: &crate::secure::User| vec![crate::supervisor::SECURE_LOOPBACK_ANY_PORT.to_string()];
         let files = RunFiles::write(dir, &creds, &pki, listen, &[])?;
         for u in &creds.users {
             let path = files.client(&u.user);

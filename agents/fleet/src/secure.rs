@@ -4,7 +4,10 @@
 //! needs.
 //!
 //! The trust model: the nodes of a fleet are zenoh *peers* that link to each other directly over
-//! TLS with mutual authentication (`enable_mtls`): on every link each side presents a certificate
+//! QUIC (TLS 1.3 inside; zenoh's `tls/` link is unsound under concurrent reads and writes,
+//! eclipse-zenoh/zenoh#2557, see [`crate::supervisor::SECURE_LOOPBACK_ANY_PORT`]) with mutual
+//! authentication (`enable_mtls`, which zenoh's QUIC link reads from the same `transport/link/tls`
+//! section): on every link each side presents a certificate
 //! of the fleet's CA and checks the other's, so a process without one of the fleet's private keys
 //! cannot link at all. Every node enforces the same access control (`access_control`, default
 //! deny), with one subject per node whose `cert_common_names` is the node's user name: for a
@@ -133,6 +136,9 @@ fn widen(key: &str) -> String {
 pub fn user_name(robot: &str, node: &str) -> String {
     format!("{robot}.{node}")
 }
+
+/// How long a node's links outlive its silence, ms (zenoh's lease).
+pub const NODE_LEASE_MS: u64 = 2000;
 
 /// The user name of the fleet's observer.
 pub const OBSERVER: &str = "observer";
@@ -325,7 +331,9 @@ impl FleetCredentials {
                 "retry": { "period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2 },
             },
             "scouting": { "multicast": { "enabled": false } },
-            "transport": { "link": { "tls": {
+            // A killed peer sends nothing over UDP: it is noticed when its lease runs out (2 s,
+            // keep-alives every 0.5 s; zenoh's default is 10 s).
+            "transport": { "link": { "tx": { "lease": NODE_LEASE_MS, "keep_alive": 4 }, "tls": {
                 "root_ca_certificate": path(&tls.ca),
                 "listen_certificate": path(&tls.cert),
                 "listen_private_key": path(&tls.key),
@@ -571,8 +579,8 @@ pub fn write_deployment(
         write_private(&here.join(format!("{}.pem", u.user)), &cert.cert_pem)?;
         write_private(&here.join(format!("{}.key", u.user)), &cert.key_pem)?;
         let own = listen.get(&u.user);
-        let listen_on: Vec<String> = own.iter().map(|hp| format!("tls/{hp}")).collect();
-        let connect: Vec<String> = rendezvous.iter().filter(|r| Some(*r) != own).map(|r| format!("tls/{r}")).collect();
+        let listen_on: Vec<String> = own.iter().map(|hp| format!("quic/{hp}")).collect();
+        let connect: Vec<String> = rendezvous.iter().filter(|r| Some(*r) != own).map(|r| format!("quic/{r}")).collect();
         write_private(&here.join("zenoh.json5"), &pretty(&creds.node_config(&u.user, &tls, &listen_on, &connect)?))?;
         nodes.push((u.user.clone(), here));
     }
@@ -671,8 +679,8 @@ mod tests {
         let run = dir.path().join("run");
         let c = fleet();
         let pki = Pki::generate(&c, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec()).unwrap();
-        let listen = |_: &User| vec!["tls/127.0.0.1:0".to_string()];
-        let files = RunFiles::write(&run, &c, &pki, listen, &["tls/127.0.0.1:7447".into()]).unwrap();
+        let listen = |_: &User| vec!["quic/127.0.0.1:0".to_string()];
+        let files = RunFiles::write(&run, &c, &pki, listen, &["quic/127.0.0.1:7447".into()]).unwrap();
         let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode(&run), 0o700);
         let agent1 = files.tls("arm.agent1");

@@ -119,9 +119,13 @@ impl StatsWatch {
 
     /// The counters heard so far, after waiting `settle` for the last messages of nodes just
     /// stopped.
+    /// The session closes in the background: a QUIC session whose peers are gone takes seconds
+    /// to close, and nothing waits for it.
     pub fn finish(self, settle: Duration) -> FleetStats {
         std::thread::sleep(settle);
         let seen = self.seen.lock().unwrap_or_else(PoisonError::into_inner).clone();
+        let Self { _session: session, _subscriber: subscriber, .. } = self;
+        std::thread::spawn(move || drop((subscriber, session)));
         seen
     }
 }

@@ -64,6 +64,21 @@ impl StatusBoard {
         Ok(Self { runtime, session, keys, es: Default::default(), latest, _queryable: queryable })
     }
 
+    /// The run is over: republishes the latest status with `run` done (every case finished and
+    /// the outputs written, `ok`) or failed (the learner stops on an error).
+    pub fn finish_run(&self, ok: bool) {
+        let latest = self.latest.lock().unwrap_or_else(PoisonError::into_inner).clone();
+        let mut status = latest.unwrap_or(LearnerStatus {
+            case: String::new(),
+            trial: 0,
+            e_rad: Vec::new(),
+            state: LearnerState::Learning,
+            run: LearnerState::Learning,
+        });
+        status.run = if ok { LearnerState::Done } else { LearnerState::Failed };
+        self.publish(status);
+    }
+
     fn publish(&self, status: LearnerStatus) {
         *self.latest.lock().unwrap_or_else(PoisonError::into_inner) = Some(status.clone());
         let key = self.keys.learner_status();
@@ -86,6 +101,7 @@ impl Progress for StatusBoard {
             trial: k as u64,
             e_rad: self.es.borrow().clone(),
             state: LearnerState::Learning,
+            run: LearnerState::Learning,
         });
     }
     fn case_finished(&self, r: &CaseResult) {
@@ -94,6 +110,7 @@ impl Progress for StatusBoard {
             trial: r.iterations as u64,
             e_rad: r.e.iter().map(|e| e.is_finite().then_some(*e)).collect(),
             state: if r.diverged { LearnerState::Failed } else { LearnerState::Done },
+            run: LearnerState::Learning,
         });
     }
     fn message(&self, text: &str) {

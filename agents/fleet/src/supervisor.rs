@@ -385,16 +385,19 @@ enum Join {
     Mesh { files: crate::secure::RunFiles },
 }
 
-/// Where an authenticated fleet's nodes listen: TLS on loopback, any port (each node's
-/// certificate names 127.0.0.1).
-pub const TLS_LOOPBACK_ANY_PORT: &str = "tls/127.0.0.1:0";
+/// Where an authenticated fleet's nodes listen: QUIC (TLS 1.3 inside) on loopback, any port
+/// (each node's certificate names 127.0.0.1). Not zenoh's `tls/` links: zenoh 1.10's TLS link
+/// reads and writes one rustls stream from two tasks at once (eclipse-zenoh/zenoh#2557), which
+/// corrupted memory within minutes of 1 kHz traffic in both directions here; QUIC keeps the two
+/// directions on separate streams.
+pub const SECURE_LOOPBACK_ANY_PORT: &str = "quic/127.0.0.1:0";
 
 impl Join {
     /// The endpoint node `node` (a file-name-safe name) listens on.
     fn listen(&self, plan: &FleetPlan, node: &str) -> String {
         match self {
             Self::Peers => plan.transport.listen_endpoint(&plan.fleet, node),
-            Self::Mesh { .. } => TLS_LOOPBACK_ANY_PORT.into(),
+            Self::Mesh { .. } => SECURE_LOOPBACK_ANY_PORT.into(),
         }
     }
 
@@ -469,7 +472,7 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                 .collect();
             let creds = FleetCredentials::generate(&plan.fleet, &robots, false)?;
             let pki = Pki::generate(&creds, CERTIFICATE_DAYS, |_| LOOPBACK_HOSTS.map(String::from).to_vec())?;
-            let listen = |_: &crate::secure::User| vec![TLS_LOOPBACK_ANY_PORT.to_string()];
+            let listen = |_: &crate::secure::User| vec![SECURE_LOOPBACK_ANY_PORT.to_string()];
             Join::Mesh { files: RunFiles::write(&dir, &creds, &pki, listen, &[])? }
         }
     };
@@ -518,7 +521,11 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
             plant.extend(["--clock".into(), "realtime".into()]);
         }
         plant.extend(place("plant"));
-        nodes.push(NodeProcess::start(&plan.exe, format!("{} plant", robot.name), plant)?);
+        // The plant reports where it listens, and the agents link to it at once (not only once
+        // they learn of it from the learner): the per-tick link is up before the first trial.
+        let plant = NodeProcess::start_reporting(&plan.exe, format!("{} plant", robot.name), plant)?;
+        let to_both: Vec<String> = learner.locators.iter().chain(&plant.locators).cloned().collect();
+        nodes.push(plant);
         if robot.planner {
             let mut planner =
                 vec!["planner".into(), "--fleet".into(), plan.fleet.clone(), "--robot".into(), robot.name.clone()];
@@ -531,7 +538,8 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
             if plan.clock == crate::plant::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
             }
-            a.extend(place(&format!("agent{i}")));
+            let node = format!("agent{i}");
+            a.extend(join.args(plan, &format!("{}-{node}", robot.name), &user_name(&robot.name, &node), &to_both));
             nodes.push(NodeProcess::start(&plan.exe, format!("{} agent {i}", robot.name), a)?);
         }
     }
@@ -569,7 +577,18 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         for node in nodes.iter_mut() {
             if let Some(exit) = node.try_wait()? {
                 eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts + 1);
-                node.restart(None)?;
+                if let Join::Mesh { .. } = join {
+                    // Over QUIC a killed node's peers notice only when its lease runs out; restart
+                    // it after that, so they see it go (and drop its trial) before it is back.
+                    std::thread::sleep(Duration::from_millis(crate::secure::NODE_LEASE_MS + 500));
+                }
+                // A node that reported its locators (the plant) comes back on the one it had.
+                let had = node.locators.first().cloned();
+                let listen = node.args.iter().position(|a| a == "--listen").and_then(|i| node.args.get(i + 1)).cloned();
+                match (listen, had) {
+                    (Some(listen), Some(had)) => node.restart(Some((&listen, &had)))?,
+                    _ => node.restart(None)?,
+                }
             }
         }
         std::thread::sleep(Duration::from_millis(100));

@@ -3,9 +3,14 @@
 //!
 //! Payloads are JSON objects (zenoh encoding `application/json`) carrying `"v"` (the schema
 //! version, [`SCHEMA_VERSION`]) and `"kind"` next to their fields. Decoding is strict: unknown or
-//! missing fields, a wrong kind, another schema version, trailing bytes and arrays of the wrong
-//! length are rejected with an error that says what and, for versions, which side is older.
-//! Numbers are SI units as the field names say; arrays are plain `f64` lists.
+//! missing fields, a wrong kind, another schema version, trailing bytes, integers beyond
+//! 2^53 - 1 and arrays of the wrong length are rejected with an error that says what and, for
+//! versions, which side is older. Numbers are SI units as the field names say; arrays are plain
+//! `f64` lists.
+//!
+//! Version 1 payloads (an older sender) are still decoded ([`decode_versioned`] says so): they
+//! lack `case` and `phase` (taken as `""` and `"learning"`, `"free_run"` for trial 0) and carry
+//! checksums and episodes as numbers (taken as they are).
 
 pub mod keys;
 pub mod payload;
@@ -17,7 +22,13 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The version of every payload schema in this crate.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
+
+/// The oldest version still decoded (upgraded on the way in).
+pub const OLDEST_DECODED_VERSION: u32 = 1;
+
+/// The largest integer on the wire, 2^53 - 1 (exact in every JSON reader).
+pub const MAX_WIRE_INTEGER: u64 = (1 << 53) - 1;
 
 /// A payload type: its `"kind"` tag and its own consistency check.
 pub trait Message: Serialize + DeserializeOwned {
@@ -35,8 +46,10 @@ pub enum DecodeError {
     Syntax(String),
     #[error("missing or non-integer `v` (schema version)")]
     NoVersion,
-    #[error("schema version {got} but this build speaks {expected}: the {older} side is older")]
-    Version { got: u64, expected: u32, older: &'static str },
+    #[error("schema version {got} but this build speaks {oldest} to {expected}: the {older} side is older")]
+    Version { got: u64, oldest: u32, expected: u32, older: &'static str },
+    #[error("integer {0} is beyond 2^53 - 1 (64-bit values travel as strings)")]
+    Integer(String),
     #[error("kind `{got}` where `{expected}` was expected")]
     Kind { got: String, expected: &'static str },
     #[error("bad `{kind}` payload: {message}")]
@@ -53,14 +66,20 @@ pub fn encode<M: Message>(message: &M) -> Vec<u8> {
     serde_json::to_vec(&value).unwrap_or_default()
 }
 
-/// Decodes a payload of type `M` strictly (see the crate docs).
+/// Decodes a payload of type `M` strictly (see the crate docs); version 1 payloads included.
 pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    decode_versioned(bytes).map(|(m, _)| m)
+}
+
+/// Decodes a payload of type `M` strictly; also returns the version it was sent in (below
+/// [`SCHEMA_VERSION`]: an older sender, upgraded on the way in).
+pub fn decode_versioned<M: Message>(bytes: &[u8]) -> Result<(M, u32), DecodeError> {
     let mut value: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| DecodeError::Syntax(e.to_string()))?;
     let obj = value.as_object_mut().ok_or_else(|| DecodeError::Syntax("not an object".into()))?;
     let v = obj.remove("v").and_then(|v| v.as_u64()).ok_or(DecodeError::NoVersion)?;
-    if v != u64::from(SCHEMA_VERSION) {
+    if v < u64::from(OLDEST_DECODED_VERSION) || v > u64::from(SCHEMA_VERSION) {
         let older = if v < u64::from(SCHEMA_VERSION) { "sending" } else { "receiving" };
-        return Err(DecodeError::Version { got: v, expected: SCHEMA_VERSION, older });
+        return Err(DecodeError::Version { got: v, oldest: OLDEST_DECODED_VERSION, expected: SCHEMA_VERSION, older });
     }
     match obj.remove("kind") {
         Some(serde_json::Value::String(k)) if k == M::KIND => {}
@@ -69,10 +88,63 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
         }
         None => return Err(DecodeError::Kind { got: String::new(), expected: M::KIND }),
     }
+    if v == 1 {
+        upgrade_v1(M::KIND, obj);
+    }
+    check_integers(&value)?;
     let message: M =
         serde_json::from_value(value).map_err(|e| DecodeError::Fields { kind: M::KIND, message: e.to_string() })?;
     message.check().map_err(|message| DecodeError::Fields { kind: M::KIND, message })?;
-    Ok(message)
+    Ok((message, v as u32))
+}
+
+/// Rejects integers beyond ±(2^53 - 1) anywhere in `value`.
+fn check_integers(value: &serde_json::Value) -> Result<(), DecodeError> {
+    match value {
+        serde_json::Value::Number(n) => {
+            let big = n.as_u64().is_some_and(|u| u > MAX_WIRE_INTEGER)
+                || n.as_i64().is_some_and(|i| i.unsigned_abs() > MAX_WIRE_INTEGER);
+            if big {
+                return Err(DecodeError::Integer(n.to_string()));
+            }
+            Ok(())
+        }
+        serde_json::Value::Array(a) => a.iter().try_for_each(check_integers),
+        serde_json::Value::Object(o) => o.values().try_for_each(check_integers),
+        _ => Ok(()),
+    }
+}
+
+/// A version 1 payload made version 2 (see the crate docs).
+fn upgrade_v1(kind: &str, obj: &mut serde_json::Map<String, serde_json::Value>) {
+    use serde_json::Value;
+    fn trial_fields(obj: &mut serde_json::Map<String, Value>) {
+        if obj.contains_key("trial") && !obj.contains_key("case") {
+            let free = obj.get("trial").and_then(Value::as_u64) == Some(0);
+            obj.insert("case".into(), Value::String(String::new()));
+            obj.insert("phase".into(), Value::String(if free { "free_run" } else { "learning" }.into()));
+        }
+        for key in ["episode", "checksum", "table_checksum"] {
+            if let Some(n @ Value::Number(_)) = obj.get(key) {
+                let text = n.to_string();
+                obj.insert(key.into(), Value::String(text));
+            }
+        }
+    }
+    match kind {
+        "trial" | "ff" | "ff_ack" | "state" | "log" | "plant_log" => trial_fields(obj),
+        "state_batch" => {
+            if let Some(Value::Array(states)) = obj.get_mut("states") {
+                for s in states.iter_mut().filter_map(Value::as_object_mut) {
+                    trial_fields(s);
+                }
+            }
+        }
+        "status" if !obj.contains_key("run") => {
+            obj.insert("run".into(), Value::String("learning".into()));
+        }
+        _ => {}
+    }
 }
 
 /// FNV-1a (64 bit) over the little-endian bytes of every `f64` of `arrays`, in order: the
@@ -95,6 +167,11 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// Trial `trial` of case `c`'s learning, `len` ticks of 1 ms, one joint.
+    fn start(trial: u64, len: u64) -> TrialStart {
+        TrialStart { trial, case: "c".into(), phase: Phase::Learning, len, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 }
+    }
+
     fn motor() -> Motor {
         Motor { trial: 3, seq: 17, r_rad: 0.25, d_rad: 0.1 }
     }
@@ -104,29 +181,31 @@ mod tests {
         // Keys are sorted (serde_json's map), so the bytes are stable.
         assert_eq!(
             String::from_utf8(encode(&motor())).unwrap(),
-            r#"{"d_rad":0.1,"kind":"motor","r_rad":0.25,"seq":17,"trial":3,"v":1}"#
+            r#"{"d_rad":0.1,"kind":"motor","r_rad":0.25,"seq":17,"trial":3,"v":2}"#
         );
-        let back: Motor = decode(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#).unwrap();
+        let back: Motor = decode(br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#).unwrap();
         assert_eq!(back, motor());
     }
 
     #[test]
     fn rejects_malformed_payloads() {
-        let cases: [(&[u8], &str); 8] = [
+        let cases: [(&[u8], &str); 10] = [
             (b"not json", "not a JSON object"),
             (br#"[1,2]"#, "not an object"),
             (br#"{"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "schema version"),
-            (br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "receiving side is older"),
+            (br#"{"v":3,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "receiving side is older"),
             (br#"{"v":0,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "sending side is older"),
-            (br#"{"v":1,"kind":"sensor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "kind `sensor`"),
-            (br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1,"x":1}"#, "unknown field"),
-            (br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1} trailing"#, "trailing"),
+            (br#"{"v":2,"kind":"sensor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "kind `sensor`"),
+            (br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1,"x":1}"#, "unknown field"),
+            (br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1} trailing"#, "trailing"),
+            (br#"{"v":2,"kind":"motor","trial":9007199254740992,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "beyond 2^53"),
+            (br#"{"v":2,"kind":"motor","trial":3,"seq":-9007199254740992,"r_rad":0.25,"d_rad":0.1}"#, "beyond 2^53"),
         ];
         for (bytes, expected) in cases {
             let err = decode::<Motor>(bytes).unwrap_err().to_string();
             assert!(err.contains(expected), "{}: {err}", String::from_utf8_lossy(bytes));
         }
-        let err = decode::<Motor>(br#"{"v":1,"kind":"motor","trial":3,"seq":17,"r_rad":0.25}"#).unwrap_err();
+        let err = decode::<Motor>(br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25}"#).unwrap_err();
         assert!(err.to_string().contains("missing field `d_rad`"), "{err}");
     }
 
@@ -134,6 +213,8 @@ mod tests {
     fn nullable_fields_must_be_present() {
         let log = PlantLog {
             trial: 1,
+            case: "c".into(),
+            phase: Phase::Learning,
             len: 1,
             q_true_rad: vec![vec![0.0]],
             r_applied_rad: vec![vec![0.0]],
@@ -151,25 +232,39 @@ mod tests {
         let missing = text.replace(r#""blowup":null,"#, "");
         let err = decode::<PlantLog>(missing.as_bytes()).unwrap_err().to_string();
         assert!(err.contains("missing field `blowup`"), "{err}");
-        let err = decode::<RecordControl>(br#"{"v":1,"kind":"record_control","action":"start"}"#).unwrap_err();
+        let err = decode::<RecordControl>(br#"{"v":2,"kind":"record_control","action":"start"}"#).unwrap_err();
         assert!(err.to_string().contains("missing field `segment`"), "{err}");
-        let err = decode::<ModeRequest>(br#"{"v":1,"kind":"mode_request","mode":"teach","ramp_s":1}"#).unwrap_err();
+        let err = decode::<ModeRequest>(br#"{"v":2,"kind":"mode_request","mode":"teach","ramp_s":1}"#).unwrap_err();
         assert!(err.to_string().contains("missing field `d_rad`"), "{err}");
-        let err = decode::<ModeReply>(br#"{"v":1,"kind":"mode_reply","joint":0,"mode":"teach","accepted":true}"#)
+        let err = decode::<ModeReply>(br#"{"v":2,"kind":"mode_reply","joint":0,"mode":"teach","accepted":true}"#)
             .unwrap_err();
         assert!(err.to_string().contains("missing field `reason`"), "{err}");
     }
 
     #[test]
     fn table_lengths_and_checksum_are_checked() {
-        let mut t =
-            Table::new(4, 1e-3, vec![0.1; 3], vec![1.0; 3], vec![0.1; 3], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
+        let mut t = Table::new(
+            &start(4, 3),
+            vec![0.1; 3],
+            vec![1.0; 3],
+            vec![0.1; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+        );
         assert!(decode::<Table>(&encode(&t)).is_ok());
         t.kp_on.pop();
         let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
         assert!(err.contains("kp_on has 2 values, len is 3"), "{err}");
-        let mut t =
-            Table::new(4, 1e-3, vec![0.1; 3], vec![1.0; 3], vec![0.1; 3], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
+        let mut t = Table::new(
+            &start(4, 3),
+            vec![0.1; 3],
+            vec![1.0; 3],
+            vec![0.1; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+        );
         t.r_ff_rad[1] = 0.2;
         let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
         assert!(err.contains("checksum"), "{err}");
@@ -177,7 +272,7 @@ mod tests {
 
     #[test]
     fn trial_announcements_are_checked_against_the_node() {
-        let ok = TrialStart { trial: 1, len: 2000, dt_s: 1e-3, q0_rad: vec![0.1, 0.2], episode: 1 };
+        let ok = TrialStart { q0_rad: vec![0.1, 0.2], ..start(1, 2000) };
         assert!(ok.check_for(2, 1e-3).is_ok());
         let cases = [
             (TrialStart { len: 1_000_000_000_000, ..ok.clone() }, "len = 1000000000000"),
@@ -191,6 +286,68 @@ mod tests {
             let err = start.check_for(2, 1e-3).unwrap_err();
             assert!(err.contains(expected), "{err}");
         }
+    }
+
+    #[test]
+    fn sixty_four_bit_values_travel_as_strings() {
+        let t = Table::new(
+            &start(4, 3),
+            vec![0.1; 3],
+            vec![1.0; 3],
+            vec![0.1; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+        );
+        assert!(t.checksum > MAX_WIRE_INTEGER, "pick data whose checksum is large");
+        let text = String::from_utf8(encode(&t)).unwrap();
+        assert!(text.contains(&format!(r#""checksum":"{}""#, t.checksum)), "{text}");
+        assert_eq!(decode::<Table>(text.as_bytes()).unwrap(), t);
+        let st = TrialStart { episode: u64::MAX, ..start(1, 10) };
+        let text = String::from_utf8(encode(&st)).unwrap();
+        assert!(text.contains(r#""episode":"18446744073709551615""#), "{text}");
+        for bad in [r#""episode":"-1""#, r#""episode":"1e3""#, r#""episode":"""#, r#""episode":7"#] {
+            let forged = text.replace(r#""episode":"18446744073709551615""#, bad);
+            assert!(decode::<TrialStart>(forged.as_bytes()).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn version_1_payloads_are_decoded_as_from_an_older_sender() {
+        let v1 =
+            br#"{"v":1,"kind":"trial","trial":2,"len":10,"dt_s":0.001,"q0_rad":[0.0],"episode":12345678901234567890}"#;
+        let (st, v) = decode_versioned::<TrialStart>(v1).unwrap();
+        assert_eq!(v, 1);
+        assert_eq!((st.case.as_str(), st.phase, st.episode), ("", Phase::Learning, 12345678901234567890));
+        let v1 = br#"{"v":1,"kind":"state_batch","states":[{"trial":0,"seq":3,"t_s":0.0,"q_rad":0.0,"qd_rad_per_s":0.0,"r_rad":0.0,"d_rad":0.0,"e_rad":0.0,"e_rate_rad_per_s":0.0}]}"#;
+        let (b, _) = decode_versioned::<StateBatch>(v1).unwrap();
+        assert_eq!(b.states[0].phase, Phase::FreeRun);
+        let (m, v) =
+            decode_versioned::<Motor>(br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#)
+                .unwrap();
+        assert_eq!((m, v), (motor(), 2));
+        let err =
+            decode::<Motor>(br#"{"v":0,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#).unwrap_err();
+        assert!(err.to_string().contains("speaks 1 to 2: the sending side is older"), "{err}");
+    }
+
+    #[test]
+    fn tables_are_bound_to_their_trial_and_the_agents_period() {
+        let t = Table::new(
+            &start(4, 3),
+            vec![0.1; 3],
+            vec![1.0; 3],
+            vec![0.1; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+            vec![0.0; 3],
+        );
+        assert!(t.is_for(&start(4, 3)) && t.check_for(1e-3).is_ok());
+        assert!(!t.is_for(&start(5, 3)), "another trial");
+        assert!(!t.is_for(&start(4, 4)), "another length");
+        assert!(!t.is_for(&TrialStart { case: "d".into(), ..start(4, 3) }), "another case");
+        assert!(!t.is_for(&TrialStart { phase: Phase::Identification, ..start(4, 3) }), "another phase");
+        assert!(t.check_for(2e-3).unwrap_err().contains("this node's period is 0.002"));
     }
 
     #[test]

@@ -2,9 +2,61 @@
 //! from 0 within a trial. Trial 0 is the plant's free run between trials (a real-time plant
 //! node with `--free-run`): its `sensor`, `motor` and `state` messages carry `trial` 0 and `seq`
 //! counting the free run's ticks from 0.
+//!
+//! A trial is named by (`case`, `phase`, `trial`): trial numbers restart at 1 for each case and
+//! phase (a case's identification trials and its learning trials are numbered apart). Every
+//! payload of a trial (announcement, tables and their acknowledgements, states, logs) carries the
+//! three, and a node uses a table or a log only for the trial it names.
+//!
+//! Integers on the wire are within 2^53 - 1 (exact in every JSON reader); 64-bit values
+//! (checksums, noise episodes) travel as decimal strings.
 
 use crate::{checksum, Message};
 use serde::{Deserialize, Serialize};
+
+/// Which part of a run a trial belongs to (`"identification"`, `"learning"`, `"impact"`,
+/// `"free_run"` on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// An open-loop identification trial of a case's model (hold, then a step of one joint).
+    Identification,
+    /// A learning trial of a case (iteration `trial` of the learning law).
+    Learning,
+    /// A trial of the impact experiment (today run in the learner's own simulator, never on the
+    /// fleet).
+    Impact,
+    /// The plant's free run between trials (`trial` 0).
+    FreeRun,
+}
+
+impl std::fmt::Display for Phase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Identification => "identification",
+            Self::Learning => "learning",
+            Self::Impact => "impact",
+            Self::FreeRun => "free_run",
+        })
+    }
+}
+
+/// A `u64` as a decimal string on the wire (64-bit values are not exact in every JSON reader).
+mod u64_string {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &u64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&v.to_string())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        let text = String::deserialize(d)?;
+        if text.is_empty() || text.len() > 20 || !text.bytes().all(|b| b.is_ascii_digit()) {
+            return Err(serde::de::Error::custom(format!("`{text}` is not a decimal 64-bit integer")));
+        }
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
 
 /// Learner -> plant and agents, on `.../trial`: trial `trial` starts now (lockstep: when the plant
 /// has the announcement it resets the robot to `q0_rad` at rest and publishes sensor `seq` 0).
@@ -12,12 +64,16 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields)]
 pub struct TrialStart {
     pub trial: u64,
+    /// The case the trial belongs to (its name in the config).
+    pub case: String,
+    pub phase: Phase,
     /// Control ticks in the trial.
     pub len: u64,
     pub dt_s: f64,
     /// Start pose, one per joint, rad.
     pub q0_rad: Vec<f64>,
-    /// Sensor-noise episode (see `Encoder::reseed`).
+    /// Sensor-noise episode (see `Encoder::reseed`); a decimal string on the wire.
+    #[serde(with = "u64_string")]
     pub episode: u64,
 }
 impl Message for TrialStart {
@@ -51,6 +107,11 @@ impl TrialStart {
         }
         Ok(())
     }
+
+    /// Whether a payload naming (`case`, `phase`, `trial`) belongs to this trial.
+    pub fn names(&self, case: &str, phase: Phase, trial: u64) -> bool {
+        self.trial == trial && self.phase == phase && self.case == case
+    }
 }
 
 /// Learner -> agent `i`, on `.../joint/<i>/ff`: everything joint `i` needs for trial `trial`:
@@ -58,7 +119,10 @@ impl TrialStart {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Table {
+    /// The trial the table is for: an agent runs a trial only on its own table.
     pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
     pub len: u64,
     pub dt_s: f64,
     pub r_ff_rad: Vec<f64>,
@@ -68,16 +132,16 @@ pub struct Table {
     pub qhat_rad: Vec<f64>,
     pub qhat_rate_rad_per_s: Vec<f64>,
     pub d_rad: Vec<f64>,
-    /// [`checksum`] over the six arrays in the order above.
+    /// [`checksum`] over the six arrays in the order above; a decimal string on the wire.
+    #[serde(with = "u64_string")]
     pub checksum: u64,
 }
 
 impl Table {
-    /// A table with its checksum computed.
+    /// The table for trial `start`, its checksum computed.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        trial: u64,
-        dt_s: f64,
+        start: &TrialStart,
         r_ff_rad: Vec<f64>,
         kp_on: Vec<f64>,
         kd_on: Vec<f64>,
@@ -87,9 +151,11 @@ impl Table {
     ) -> Self {
         let sum = checksum(&[&r_ff_rad, &kp_on, &kd_on, &qhat_rad, &qhat_rate_rad_per_s, &d_rad]);
         Self {
-            trial,
+            trial: start.trial,
+            case: start.case.clone(),
+            phase: start.phase,
             len: r_ff_rad.len() as u64,
-            dt_s,
+            dt_s: start.dt_s,
             r_ff_rad,
             kp_on,
             kd_on,
@@ -98,6 +164,27 @@ impl Table {
             d_rad,
             checksum: sum,
         }
+    }
+
+    /// Checks a table against the receiving agent's period `dt_s` before it is kept or
+    /// acknowledged: the same period (to 1e-9 relative) and 1 to [`MAX_TRIAL_S`]` / dt_s` samples.
+    pub fn check_for(&self, dt_s: f64) -> Result<(), String> {
+        if !(self.dt_s.is_finite() && (self.dt_s - dt_s).abs() <= 1e-9 * dt_s) {
+            return Err(format!(
+                "table for trial {}: dt_s = {} but this node's period is {dt_s} s",
+                self.trial, self.dt_s
+            ));
+        }
+        let max_len = (MAX_TRIAL_S / dt_s).ceil() as u64;
+        if self.len == 0 || self.len > max_len {
+            return Err(format!("table for trial {}: len = {}, outside 1 to {max_len}", self.trial, self.len));
+        }
+        Ok(())
+    }
+
+    /// Whether the table is the one of trial `start` (case, phase, number and length).
+    pub fn is_for(&self, start: &TrialStart) -> bool {
+        start.names(&self.case, self.phase, self.trial) && self.len == start.len
     }
 }
 
@@ -155,7 +242,10 @@ impl Message for Table {
 #[serde(deny_unknown_fields)]
 pub struct TableAck {
     pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
     pub len: u64,
+    #[serde(with = "u64_string")]
     pub checksum: u64,
 }
 impl Message for TableAck {
@@ -193,6 +283,8 @@ impl Message for Motor {
 #[serde(deny_unknown_fields)]
 pub struct State {
     pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
     pub seq: u64,
     pub t_s: f64,
     pub q_rad: f64,
@@ -236,8 +328,11 @@ impl Message for StateBatch {
 #[serde(deny_unknown_fields)]
 pub struct JointLog {
     pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
     pub len: u64,
-    /// Checksum of the table the trial ran on.
+    /// Checksum of the table the trial ran on; a decimal string on the wire.
+    #[serde(with = "u64_string")]
     pub table_checksum: u64,
     pub q_rad: Vec<f64>,
     pub qd_rad_per_s: Vec<f64>,
@@ -274,6 +369,8 @@ pub struct Blowup {
 #[serde(deny_unknown_fields)]
 pub struct PlantLog {
     pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
     pub len: u64,
     /// True positions per joint and tick, rad (a simulator's privilege).
     pub q_true_rad: Vec<Vec<f64>>,
@@ -322,11 +419,19 @@ impl Message for PlantLog {
 #[serde(deny_unknown_fields)]
 pub struct LearnerStatus {
     pub case: String,
-    /// The last completed trial.
+    /// The last completed learning trial of the case.
     pub trial: u64,
-    /// E(k) of the case so far, rad (`null` for failed trials).
+    /// E(k) of the case so far, k = 1..=trial, rad (`null` for a trial that diverged): the
+    /// paper's (26), `E(k) = sum_i integral_0^tf |qhat_i - q_i^k| dt / (N t_f)`, computed as the
+    /// mean of `|qhat_i[j] - q_i[j]|` over every sample j of the trial and every joint i, with
+    /// `q` the measured (encoder) positions of the joints' logs.
     pub e_rad: Vec<Option<f64>>,
+    /// Where the case is: learning, done (its threshold or trial budget reached) or failed
+    /// (it stopped as diverged).
     pub state: LearnerState,
+    /// Where the whole run is: learning (cases remain), done (every case finished and the outputs
+    /// are written) or failed (the learner stopped on an error; no outputs).
+    pub run: LearnerState,
 }
 impl Message for LearnerStatus {
     const KIND: &'static str = "status";

@@ -7,11 +7,10 @@
 //! Events and what they return:
 //! - [`JointAgent::on_table`]: a decoded [`Table`] (its checksum already verified by decoding)
 //!   becomes the latest; the [`TableAck`] to publish comes back.
-//! - [`JointAgent::on_trial`]: a [`TrialStart`]. The trial runs on the table for that trial; if
-//!   there is none (stale or missing), on the last valid table of the same length, with a
-//!   [`Warning::StaleTable`] (its log's `table_checksum` says which); with no table of that length
-//!   the agent sits the trial out ([`Warning::NoTable`]). A first reading that overtook the
-//!   announcement (see below) is applied at once and its [`Tick`] returned.
+//! - [`JointAgent::on_trial`]: a [`TrialStart`]. The trial runs only on the table for that trial
+//!   (the same case, phase, number and length, [`Table::is_for`]); without it the agent sits the
+//!   trial out ([`Warning::NoTable`]), so a table of another trial is never run. A first reading
+//!   that overtook the announcement (see below) is applied at once and its [`Tick`] returned.
 //! - [`JointAgent::on_reading`]: a [`Sensor`] reading. For the running trial's next tick it returns
 //!   the [`Tick`]: the [`Motor`] command, the [`State`] sample, and the finished [`JointLog`] after
 //!   the last tick. Anything else returns `None` and is counted in [`AgentStats`]: a duplicate or
@@ -33,7 +32,7 @@
 use crate::teach::{follow_with_play, holding_reference, AgentMode, Ramp, TeachSetup, MAX_HOLD_D_RAD};
 use pliant_control::law::online_command;
 use pliant_model::{SensorConfig, VelocityFilter};
-use pliant_msgs::{JointLog, ModeReply, ModeRequest, Motor, Sensor, State, Table, TableAck, TrialStart};
+use pliant_msgs::{JointLog, ModeReply, ModeRequest, Motor, Phase, Sensor, State, Table, TableAck, TrialStart};
 
 /// The `trial` of the plant's free-running readings and the commands that answer them.
 pub const FREE_RUN_TRIAL: u64 = 0;
@@ -53,10 +52,9 @@ pub struct Tick {
 #[derive(Debug, Clone, PartialEq)]
 #[non_exhaustive]
 pub enum Warning {
-    /// No table for this trial: it runs on the last valid one (of trial `table_trial`).
-    StaleTable { trial: u64, table_trial: u64 },
-    /// No valid table of the trial's length: the agent sits the trial out.
-    NoTable { trial: u64, len: u64 },
+    /// No table for this trial (the latest is for trial `table_trial`, if any): the agent sits
+    /// the trial out.
+    NoTable { trial: u64, table_trial: Option<u64> },
     /// The plant went away while trial `trial` ran: dropped.
     PlantLost { trial: u64 },
     /// A new announcement replaced a trial that had not finished.
@@ -68,12 +66,10 @@ pub enum Warning {
 impl std::fmt::Display for Warning {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::StaleTable { trial, table_trial } => {
-                write!(f, "no table for trial {trial}: running on the last valid one (trial {table_trial})")
+            Self::NoTable { trial, table_trial: Some(t) } => {
+                write!(f, "no table for trial {trial} (the latest is for trial {t}): sitting it out")
             }
-            Self::NoTable { trial, len } => {
-                write!(f, "no valid table of length {len} for trial {trial}: sitting it out")
-            }
+            Self::NoTable { trial, table_trial: None } => write!(f, "no table for trial {trial}: sitting it out"),
             Self::PlantLost { trial } => write!(f, "the plant went away during trial {trial}: dropped it"),
             Self::Replaced { running, new } => {
                 write!(f, "trial {new} announced while {running} ran: dropped {running}")
@@ -264,6 +260,8 @@ impl JointAgent {
             motor: Motor { trial: FREE_RUN_TRIAL, seq: m.seq, r_rad: r, d_rad: d },
             state: State {
                 trial: FREE_RUN_TRIAL,
+                case: String::new(),
+                phase: Phase::FreeRun,
                 seq: m.seq,
                 t_s: m.t_s,
                 q_rad: q,
@@ -297,7 +295,13 @@ impl JointAgent {
 
     /// A new table (see the module docs); returns its acknowledgement.
     pub fn on_table(&mut self, table: Table) -> TableAck {
-        let ack = TableAck { trial: table.trial, len: table.len, checksum: table.checksum };
+        let ack = TableAck {
+            trial: table.trial,
+            case: table.case.clone(),
+            phase: table.phase,
+            len: table.len,
+            checksum: table.checksum,
+        };
         self.latest = Some(table);
         self.stats.tables += 1;
         ack
@@ -317,13 +321,9 @@ impl JointAgent {
             }
         }
         let table = match &self.latest {
-            Some(t) if t.trial == start.trial && t.len == start.len => t.clone(),
-            Some(t) if t.len == start.len => {
-                warnings.push(Warning::StaleTable { trial: start.trial, table_trial: t.trial });
-                t.clone()
-            }
-            _ => {
-                warnings.push(Warning::NoTable { trial: start.trial, len: start.len });
+            Some(t) if t.is_for(&start) => t.clone(),
+            other => {
+                warnings.push(Warning::NoTable { trial: start.trial, table_trial: other.as_ref().map(|t| t.trial) });
                 return (warnings, None);
             }
         };
@@ -331,6 +331,8 @@ impl JointAgent {
         self.running = Some(Running {
             log: JointLog {
                 trial: start.trial,
+                case: start.case.clone(),
+                phase: start.phase,
                 len: start.len,
                 table_checksum: table.checksum,
                 q_rad: Vec::with_capacity(len),
@@ -389,6 +391,8 @@ impl JointAgent {
         let motor = Motor { trial: m.trial, seq: m.seq, r_rad: r, d_rad: t.d_rad[j] };
         let state = State {
             trial: m.trial,
+            case: run.start.case.clone(),
+            phase: run.start.phase,
             seq: m.seq,
             t_s: m.t_s,
             q_rad: m.q_rad,
@@ -428,8 +432,7 @@ mod tests {
 
     fn table(trial: u64, len: usize, r_ff: f64) -> Table {
         Table::new(
-            trial,
-            0.001,
+            &start(trial, len as u64),
             vec![r_ff; len],
             vec![0.5; len],
             vec![0.01; len],
@@ -440,7 +443,15 @@ mod tests {
     }
 
     fn start(trial: u64, len: u64) -> TrialStart {
-        TrialStart { trial, len, dt_s: 0.001, q0_rad: vec![0.0], episode: trial }
+        TrialStart {
+            trial,
+            case: "c".into(),
+            phase: pliant_msgs::Phase::Learning,
+            len,
+            dt_s: 0.001,
+            q0_rad: vec![0.0],
+            episode: trial,
+        }
     }
 
     fn reading(trial: u64, seq: u64, q: f64) -> Sensor {
@@ -510,18 +521,26 @@ mod tests {
     }
 
     #[test]
-    fn a_table_for_another_trial_runs_as_stale_and_the_wrong_length_sits_out() {
+    fn a_trial_runs_only_on_its_own_table() {
         let mut a = agent();
         a.on_table(table(2, 3, 0.3));
+        // Another trial number, length, case or phase: sat out, nothing applied.
         let (w, _) = a.on_trial(start(3, 3));
-        assert_eq!(w, vec![Warning::StaleTable { trial: 3, table_trial: 2 }]);
-        let t = a.on_reading(reading(3, 0, 0.0)).unwrap();
-        assert_eq!(t.motor.r_rad, 0.3 + 0.5 * 0.2);
-        let (w, _) = a.on_trial(start(4, 5));
-        assert!(w.contains(&Warning::NoTable { trial: 4, len: 5 }));
-        assert!(w.contains(&Warning::Replaced { running: 3, new: 4 }));
-        assert!(a.on_reading(reading(4, 0, 0.0)).is_none());
+        assert_eq!(w, vec![Warning::NoTable { trial: 3, table_trial: Some(2) }]);
+        assert!(a.on_reading(reading(3, 0, 0.0)).is_none());
+        let (w, _) = a.on_trial(start(2, 5));
+        assert_eq!(w, vec![Warning::NoTable { trial: 2, table_trial: Some(2) }]);
+        let (w, _) = a.on_trial(TrialStart { case: "other".into(), ..start(2, 3) });
+        assert_eq!(w, vec![Warning::NoTable { trial: 2, table_trial: Some(2) }]);
+        let (w, _) = a.on_trial(TrialStart { phase: pliant_msgs::Phase::Identification, ..start(2, 3) });
+        assert_eq!(w, vec![Warning::NoTable { trial: 2, table_trial: Some(2) }]);
         assert_eq!(a.running_trial(), None);
+        // Its own trial runs, and the state names the trial.
+        let (w, _) = a.on_trial(start(2, 3));
+        assert!(w.is_empty(), "{w:?}");
+        let t = a.on_reading(reading(2, 0, 0.0)).unwrap();
+        assert_eq!(t.motor.r_rad, 0.3 + 0.5 * 0.2);
+        assert_eq!((t.state.case.as_str(), t.state.phase), ("c", pliant_msgs::Phase::Learning));
     }
 
     #[test]

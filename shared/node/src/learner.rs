@@ -5,7 +5,8 @@
 //! A trial is [`RoundOutcome::Incomplete`] (nothing is learned from it; the learner runs it again)
 //! when a log shows the joint ran on another table than the one sent, when a node of the robot
 //! goes away during the trial, or when logs are still missing at the deadline. A plant log with a
-//! blow-up ends it as [`RoundOutcome::Blowup`]. A log of this trial with another length or joint
+//! blow-up ends it as [`RoundOutcome::Blowup`]. Acknowledgements and logs count only for the
+//! trial they name (case, phase and number: [`TrialStart::names`]). A log of this trial with another length or joint
 //! count than the trial's is [`LogReceipt::Rejected`]: one such message cannot end a round.
 
 use pliant_msgs::{Blowup, JointLog, PlantLog, Table, TableAck, TrialStart};
@@ -14,7 +15,7 @@ use pliant_msgs::{Blowup, JointLog, PlantLog, Table, TableAck, TrialStart};
 #[derive(Debug, Clone, PartialEq)]
 pub enum RoundOutcome {
     /// Every log in: the plant's and one per joint, in joint order.
-    Done { plant: PlantLog, joints: Vec<JointLog> },
+    Done { plant: Box<PlantLog>, joints: Vec<JointLog> },
     /// The plant blew up.
     Blowup(Blowup),
     /// Not usable; why.
@@ -75,7 +76,7 @@ impl TrialRound {
     /// One for another trial or table (a stale ack) counts for nothing.
     pub fn on_ack(&mut self, joint: usize, ack: &TableAck) -> bool {
         if let Some(t) = self.tables.get(joint) {
-            if ack.trial == t.trial && ack.checksum == t.checksum {
+            if ack.trial == t.trial && ack.case == t.case && ack.phase == t.phase && ack.checksum == t.checksum {
                 self.acked[joint] = true;
             }
         }
@@ -104,7 +105,7 @@ impl TrialRound {
         if self.ended.is_some() {
             return LogReceipt::Ended;
         }
-        if log.trial != self.start.trial || joint >= self.tables.len() {
+        if !self.start.names(&log.case, log.phase, log.trial) || joint >= self.tables.len() {
             return LogReceipt::Ignored;
         }
         if log.len != self.start.len {
@@ -122,7 +123,7 @@ impl TrialRound {
         if self.ended.is_some() {
             return LogReceipt::Ended;
         }
-        if log.trial != self.start.trial {
+        if !self.start.names(&log.case, log.phase, log.trial) {
             return LogReceipt::Ignored;
         }
         let n = self.tables.len();
@@ -160,7 +161,7 @@ impl TrialRound {
         let missing: Vec<usize> = (0..self.joints.len()).filter(|i| self.joints[*i].is_none()).collect();
         match self.plant {
             Some(plant) if missing.is_empty() => {
-                RoundOutcome::Done { plant, joints: self.joints.into_iter().flatten().collect() }
+                RoundOutcome::Done { plant: Box::new(plant), joints: self.joints.into_iter().flatten().collect() }
             }
             plant => RoundOutcome::Incomplete(format!(
                 "no log from joints {missing:?}{}",
@@ -175,18 +176,35 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
 
+    fn start(trial: u64) -> TrialStart {
+        TrialStart {
+            trial,
+            case: "c".into(),
+            phase: pliant_msgs::Phase::Learning,
+            len: 2,
+            dt_s: 0.001,
+            q0_rad: vec![0.0; 2],
+            episode: trial,
+        }
+    }
+
     fn table(trial: u64, v: f64) -> Table {
-        Table::new(trial, 0.001, vec![v; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2])
+        Table::new(&start(trial), vec![v; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2])
+    }
+
+    fn ack(t: &Table) -> TableAck {
+        TableAck { trial: t.trial, case: t.case.clone(), phase: t.phase, len: t.len, checksum: t.checksum }
     }
 
     fn round() -> TrialRound {
-        let start = TrialStart { trial: 3, len: 2, dt_s: 0.001, q0_rad: vec![0.0; 2], episode: 3 };
-        TrialRound::new(start, vec![table(3, 0.1), table(3, 0.2)])
+        TrialRound::new(start(3), vec![table(3, 0.1), table(3, 0.2)])
     }
 
     fn joint_log(t: &Table) -> JointLog {
         JointLog {
             trial: t.trial,
+            case: t.case.clone(),
+            phase: t.phase,
             len: 2,
             table_checksum: t.checksum,
             q_rad: vec![0.0; 2],
@@ -199,6 +217,8 @@ mod tests {
     fn plant_log(trial: u64, len: usize) -> PlantLog {
         PlantLog {
             trial,
+            case: "c".into(),
+            phase: pliant_msgs::Phase::Learning,
             len: len as u64,
             q_true_rad: vec![vec![0.0; len]; 2],
             r_applied_rad: vec![vec![0.0; len]; 2],
@@ -215,15 +235,16 @@ mod tests {
     #[test]
     fn acknowledgements_count_only_for_the_table_sent() {
         let mut r = round();
-        let stale = TableAck { trial: 2, len: 2, checksum: table(2, 0.1).checksum };
-        assert!(!r.on_ack(0, &stale));
-        assert_eq!(r.unacknowledged_joints(), vec![0, 1]);
+        assert!(!r.on_ack(0, &ack(&table(2, 0.1))));
+        // The same trial number and data of another case or phase is not this trial's.
         let t0 = table(3, 0.1);
-        assert!(!r.on_ack(0, &TableAck { trial: 3, len: 2, checksum: t0.checksum }));
+        assert!(!r.on_ack(0, &TableAck { case: "d".into(), ..ack(&t0) }));
+        assert!(!r.on_ack(0, &TableAck { phase: pliant_msgs::Phase::Identification, ..ack(&t0) }));
+        assert_eq!(r.unacknowledged_joints(), vec![0, 1]);
+        assert!(!r.on_ack(0, &ack(&t0)));
         // Joint 1 acknowledging joint 0's table is not joint 1's acknowledgement.
-        assert!(!r.on_ack(1, &TableAck { trial: 3, len: 2, checksum: t0.checksum }));
-        let t1 = table(3, 0.2);
-        assert!(r.on_ack(1, &TableAck { trial: 3, len: 2, checksum: t1.checksum }));
+        assert!(!r.on_ack(1, &ack(&t0)));
+        assert!(r.on_ack(1, &ack(&table(3, 0.2))));
     }
 
     #[test]

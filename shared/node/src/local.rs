@@ -132,11 +132,27 @@ mod tests {
 
     fn table(len: usize) -> Table {
         let ff: Vec<f64> = (0..len).map(|j| 0.01 * j as f64).collect();
-        Table::new(1, 0.001, ff, vec![0.8; len], vec![0.0; len], vec![0.05; len], vec![0.0; len], vec![0.2; len])
+        Table::new(
+            &start(len as u64),
+            ff,
+            vec![0.8; len],
+            vec![0.0; len],
+            vec![0.05; len],
+            vec![0.0; len],
+            vec![0.2; len],
+        )
     }
 
     fn start(len: u64) -> TrialStart {
-        TrialStart { trial: 1, len, dt_s: 0.001, q0_rad: vec![0.0], episode: 1 }
+        TrialStart {
+            trial: 1,
+            case: "c".into(),
+            phase: pliant_msgs::Phase::Learning,
+            len,
+            dt_s: 0.001,
+            q0_rad: vec![0.0],
+            episode: 1,
+        }
     }
 
     #[test]

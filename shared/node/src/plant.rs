@@ -305,6 +305,8 @@ impl<A: Actuator> PlantCore<A> {
             readings: Vec::with_capacity(n),
             log: PlantLog {
                 trial: start.trial,
+                case: start.case.clone(),
+                phase: start.phase,
                 len: start.len,
                 q_true_rad: vec![Vec::with_capacity(len); n],
                 r_applied_rad: vec![Vec::with_capacity(len); n],
@@ -463,7 +465,15 @@ mod tests {
     }
 
     fn start(len: u64) -> TrialStart {
-        TrialStart { trial: 7, len, dt_s: 0.001, q0_rad: vec![0.1, 0.2], episode: 7 }
+        TrialStart {
+            trial: 7,
+            case: "c".into(),
+            phase: pliant_msgs::Phase::Learning,
+            len,
+            dt_s: 0.001,
+            q0_rad: vec![0.1, 0.2],
+            episode: 7,
+        }
     }
 
     fn motor(seq: u64, r: f64) -> Motor {

@@ -1003,6 +1003,8 @@ mod tests {
     fn state(seq: u64, q: f64) -> pliant_msgs::State {
         pliant_msgs::State {
             trial: 0,
+            case: String::new(),
+            phase: pliant_msgs::Phase::FreeRun,
             seq,
             t_s: seq as f64 * 1e-3,
             q_rad: q,

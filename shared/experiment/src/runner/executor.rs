@@ -10,7 +10,7 @@ use pliant_control::law::JointController;
 use pliant_control::TrialLog;
 use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
 use pliant_model::{SampledProfile, VelocityFilter};
-use pliant_msgs::{Blowup, JointLog, PlantLog, Table, TrialStart};
+use pliant_msgs::{Blowup, JointLog, Phase, PlantLog, Table, TrialStart};
 use pliant_node::{lockstep_trial, JointAgent, PlantCore, PlantError, RoundOutcome};
 use pliant_sim::{build_actuator, Integration, SimActuator, SimError};
 
@@ -107,11 +107,11 @@ impl InProcess {
 /// The tables of a trial as the learner sends them to the agents: `Table` `i` holds joint `i`'s
 /// feedforward, gains, reference and stiffness input.
 pub fn trial_tables(plan: &TrialPlan<'_>) -> Vec<Table> {
+    let start = trial_start(plan);
     (0..plan.q0.len())
         .map(|i| {
             Table::new(
-                plan.trial as u64,
-                plan.dt_s,
+                &start,
                 plan.tables[i].clone(),
                 plan.gains[i].kp_on.clone(),
                 plan.gains[i].kd_on.clone(),
@@ -127,6 +127,11 @@ pub fn trial_tables(plan: &TrialPlan<'_>) -> Vec<Table> {
 pub fn trial_start(plan: &TrialPlan<'_>) -> TrialStart {
     TrialStart {
         trial: plan.trial as u64,
+        case: plan.case.to_string(),
+        phase: match plan.kind {
+            TrialKind::Learning => Phase::Learning,
+            TrialKind::Identification => Phase::Identification,
+        },
         len: plan.references.first().map_or(0, |r| r.len()) as u64,
         dt_s: plan.dt_s,
         q0_rad: plan.q0.to_vec(),
@@ -208,7 +213,7 @@ impl Rig {
             other => TrialError::Plant(other),
         })?;
         match outcome {
-            RoundOutcome::Done { plant, joints } => Ok((trace_from_logs(plant, joints), force)),
+            RoundOutcome::Done { plant, joints } => Ok((trace_from_logs(*plant, joints), force)),
             RoundOutcome::Blowup(b) => Err(diverged(&b)),
             RoundOutcome::Incomplete(why) => {
                 Err(TrialError::Incomplete { trial: start.trial as usize, attempts: 0, reason: Some(why) })
