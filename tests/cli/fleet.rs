@@ -250,6 +250,8 @@ fn fleet_status_finds_a_running_fleet_and_lists_its_nodes_and_progress() {
     // No --connect: the running fleet's endpoints are found on this machine.
     let o = pliant(&["fleet", "status", "--fleet", "status-test"]);
     let text = stdout(&o);
+    let e = pliant(&["fleet", "endpoints", "--fleet", "status-test"]);
+    let endpoints: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
     let _ = std::process::Command::new("kill").args(["-INT", &up.child.id().to_string()]).status();
     let stopped = up.finish();
     // Ctrl-C stops every node gently: nothing is killed for overstaying its grace period.
@@ -258,10 +260,14 @@ fn fleet_status_finds_a_running_fleet_and_lists_its_nodes_and_progress() {
     assert!(text.contains("fleet `status-test`: 1 robots, 3 live nodes"), "{text}");
     assert!(text.contains("robot0: live joint 0, learner, plant"), "{text}");
     assert!(text.contains("learner: case `R=1`, trial "), "{text}");
+    assert!(endpoints["endpoints"][0].as_str().unwrap().starts_with("quic/127.0.0.1:"), "{endpoints}");
+    assert!(endpoints["observer_config"].as_str().unwrap().ends_with("observer.json5"), "{endpoints}");
     // Stopped: the endpoints are gone, and status says there is no such fleet.
     let o = pliant(&["fleet", "status", "--fleet", "status-test"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no running fleet `status-test`"), "{}", stderr(&o));
+    let o = pliant(&["fleet", "endpoints", "--fleet", "status-test"]);
+    assert!(!o.status.success() && stderr(&o).contains("no running fleet `status-test`"), "{}", stderr(&o));
 }
 
 /// Command lines of live processes that contain `needle`.

@@ -48,7 +48,8 @@ impl Peer {
 fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_trial_only_on_its_own_table() {
     let p = Peer::new("proto");
     let (s, keys) = (&p.session, &p.keys);
-    let mut agent = p.spawn("agent", &["--joint", "0"], Stdio::piped());
+    // (The agent logs as JSON lines, checked at the end.)
+    let mut agent = p.spawn("agent", &["--joint", "0", "--log-format", "json"], Stdio::piped());
     let mut plant = p.spawn("plant", &[], Stdio::piped());
     let acks = s.declare_subscriber(keys.ack(0)).wait().unwrap();
     let logs = s.declare_subscriber(keys.log(0)).wait().unwrap();
@@ -116,6 +117,10 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_trial_only_on_its_o
     let err = String::from_utf8_lossy(&agent.wait_with_output().unwrap().stderr).into_owned();
     assert!(err.contains("rejected a payload"), "{err}");
     assert!(err.contains("no table for trial 2 (the latest is for trial 1): sitting it out"), "{err}");
+    for line in err.lines().filter(|l| !l.trim().is_empty()) {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"));
+        assert!(v["level"].is_string() && v["fields"].is_object(), "{line}");
+    }
     assert!(err.contains("rejected a table") && err.contains("this node's period is 0.001"), "{err}");
 }
 

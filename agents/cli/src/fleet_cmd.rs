@@ -370,6 +370,17 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
     Ok(())
 }
 
+/// `fleet endpoints`: the running fleet's endpoints file, checked (a stale one is removed and
+/// refused), as it is on disk.
+pub fn fleet_endpoints(place: &Placement) -> Result<()> {
+    pliant_fleet::supervisor::read_endpoints(&place.fleet)?;
+    let path = pliant_fleet::supervisor::endpoints_path(&place.fleet);
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    println!("{}", serde_json::to_string_pretty(&v)?);
+    Ok(())
+}
+
 pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
     let mut z = z.clone();
     if z.connect.is_empty() && z.config_file.is_none() {

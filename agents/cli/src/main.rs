@@ -24,6 +24,18 @@ use std::sync::Mutex;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// How log lines (warnings and node events on stderr) are written: `text`, or `json` (one
+    /// JSON object per line: `timestamp`, `level`, `target`, `fields`). Nodes started by `fleet
+    /// up` inherit it. The commands' own progress and result lines stay text.
+    #[arg(long, global = true, value_enum, env = "PLIANT_LOG_FORMAT", default_value = "text")]
+    log_format: LogFormat,
+}
+
+/// `--log-format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
 }
 
 #[derive(Debug, Subcommand)]
@@ -425,6 +437,13 @@ enum FleetCommand {
         #[arg(long)]
         insecure: bool,
     },
+    /// Print the endpoints file of a fleet running on this machine (JSON, docs/PROTOCOL.md
+    /// "Who may say what"): where to link, and for an authenticated fleet the observer's config.
+    /// Fails if no such fleet runs.
+    Endpoints {
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+    },
     /// List live nodes (liveliness) and the learner's last status.
     Status {
         #[command(flatten)]
@@ -454,7 +473,15 @@ fn main() -> ExitCode {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
     // Colour only on a terminal: logs captured to files or pipes stay plain text.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(ansi).with_filter(filter);
+    let fmt = match cli.log_format {
+        LogFormat::Text => tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(ansi).boxed(),
+        LogFormat::Json => {
+            // The children of `fleet up` take it from the environment.
+            std::env::set_var("PLIANT_LOG_FORMAT", "json");
+            tracing_subscriber::fmt::layer().json().with_writer(std::io::stderr).boxed()
+        }
+    }
+    .with_filter(filter);
     // Every process counts what its access control denies (zenoh reports decisions only at TRACE
     // level; without access control there are none).
     let audit = pliant_fleet::acl_audit::AclAudit.with_filter(pliant_fleet::acl_audit::AclAudit::filter());
@@ -608,6 +635,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             fleet_cmd::fleet_up(&config, &place, options)
         }
         Command::Fleet { command: FleetCommand::Status { place, zenoh } } => fleet_cmd::fleet_status(&place, &zenoh),
+        Command::Fleet { command: FleetCommand::Endpoints { place } } => fleet_cmd::fleet_endpoints(&place),
         Command::Secure { command: SecureCommand::Init(args) } => secure_cmd::init(&args),
     }
 }
