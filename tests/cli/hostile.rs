@@ -64,7 +64,7 @@ fn a_run_estimated_over_the_limits_is_refused_and_the_limit_can_be_raised() {
     );
     let o = pliant(&["check", &cfg]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).contains("of simulation on one core, 300087 trials"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("of simulation on one core, 300083 trials"), "{}", stdout(&o));
     // 200 000 samples per trial (a 10 us period): about 180 MiB, refused under a 0.1 GiB limit.
     let cfg = broken(dir.path(), "period_s = 0.001", "period_s = 0.00001");
     let o = pliant(&["check", &cfg, "--max-memory-gib", "0.1"]);

@@ -6,8 +6,9 @@
 //! The model (an upper-bound estimate, not a measurement):
 //! - trials: per case, the identification's hold passes (2, `settle_s` long) and one step trial
 //!   per joint (`settle_s + record_s`), then up to `max_iterations` learning trials of the grid's
-//!   length; the impact phase runs, per case, the learned controller and the PII variants over the
-//!   trial and its hold, and the PII tuning sweep runs up to [`PII_SWEEP_RUNS`] free trials;
+//!   length; the impact phase runs, over the trial and its hold, each case's learned controller
+//!   and, once per run, the PII variants (tuned, and the paper's gains when asked), and the PII
+//!   tuning sweep runs up to [`PII_SWEEP_RUNS`] free trials;
 //! - work: the sum over trials of ticks x joints x minimum substeps, in joint-substeps, and as
 //!   single-core time at [`NS_PER_JOINT_SUBSTEP`] times the number of joints (a chain's coupled
 //!   dynamics cost grows with the square of its joints; the substeps the stability bound adds are
@@ -128,10 +129,14 @@ impl RunEstimate {
         let mut longest = len.max(settle + record);
         if let Some(im) = &e.impact {
             let impact_len = len + im.hold_len as f64;
-            let variants = 1.0 + if im.pii.is_some_and(|p| p.paper_gains) { 2.0 } else { 1.0 };
+            let pii_variants = match im.pii {
+                Some(p) if p.paper_gains => 2.0,
+                Some(_) => 1.0,
+                None => 0.0,
+            };
             let per_trial = impact_len * n * im.integration.min_substeps as f64;
-            trials += cases * variants;
-            work += cases * variants * per_trial;
+            trials += cases + pii_variants;
+            work += (cases + pii_variants) * per_trial;
             if im.pii.is_some() {
                 trials += PII_SWEEP_RUNS as f64;
                 work += PII_SWEEP_RUNS as f64 * len * n * substeps;
