@@ -1,8 +1,10 @@
 //! A deployment secured through zenoh config files (the way docs/PROTOCOL.md describes): a
-//! `pliant router` listening only on TLS with user/password authentication, and the learner,
-//! plant and agent as clients presenting the CA and their credentials. Experiment 1 runs for two
-//! trials and matches the in-process run; a client with a wrong password, or without TLS, does
-//! not get in. Certificates are made by `openssl` (installed by `.ci/run` where missing).
+//! `pliant router` listening only on QUIC (TLS 1.3; not zenoh's `tls/` link, unsound under
+//! concurrent reads and writes, eclipse-zenoh/zenoh#2557) with user/password authentication, and
+//! the learner, plant and agent as clients presenting the CA and their credentials. Experiment 1
+//! runs for two trials and matches the in-process run; a client with a wrong password, or one
+//! that does not trust the CA, does not get in. Certificates are made by `openssl` (installed by
+//! `.ci/run` where missing).
 
 use super::support::{e_of, pliant, root, stderr, write};
 use std::path::Path;
@@ -97,8 +99,8 @@ fn tls_and_user_password_through_config_files() {
     let d = dir.path();
     certificates(d);
     std::fs::write(d.join("credentials.txt"), "learner:l-secret\nplant:p-secret\nagent:a-secret\n").unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let endpoint = format!("tls/127.0.0.1:{port}");
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("quic/127.0.0.1:{port}");
     let router_cfg = write(
         d,
         "router.json5",
@@ -144,11 +146,14 @@ fn tls_and_user_password_through_config_files() {
     )
     .output()
     .unwrap();
-    // A wrong password, and plain TCP to the TLS port, are refused.
+    // A wrong password, and a client that does not trust the CA (its default roots), are refused.
     let wrong = client_config(d, "wrong.json5", &endpoint, "agent", "not-the-password");
     let refused = pliant(&["fleet", "status", "--fleet", "secure", "--zenoh-config", &wrong]);
-    let plain_cfg = client_config(d, "plain.json5", &format!("tcp/127.0.0.1:{port}"), "agent", "a-secret");
-    let plain = pliant(&["fleet", "status", "--fleet", "secure", "--zenoh-config", &plain_cfg]);
+    let untrusting = client_config(d, "untrusting.json5", &endpoint, "agent", "a-secret");
+    let text = std::fs::read_to_string(&untrusting).unwrap();
+    let text = text.replace(&format!("root_ca_certificate: \"{}\"", d.join("ca.pem").display()), "");
+    std::fs::write(&untrusting, text).unwrap();
+    let plain = pliant(&["fleet", "status", "--fleet", "secure", "--zenoh-config", &untrusting]);
     for p in [&mut plant, &mut agent, &mut router] {
         let _ = p.kill();
         let _ = p.wait();
@@ -162,5 +167,5 @@ fn tls_and_user_password_through_config_files() {
         assert_eq!(e_of(x), e_of(y), "{}", x["name"]);
     }
     assert!(!refused.status.success(), "a wrong password got in: {}", String::from_utf8_lossy(&refused.stdout));
-    assert!(!plain.status.success(), "plain TCP got in: {}", String::from_utf8_lossy(&plain.stdout));
+    assert!(!plain.status.success(), "a client not trusting the CA got in: {}", String::from_utf8_lossy(&plain.stdout));
 }
