@@ -353,3 +353,94 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     }
     eprintln!("forgeries sent {sent}, denied by the nodes {denied}, applied 0; observer saw {seen:?}");
 }
+
+#[test]
+fn one_malformed_log_cannot_stop_an_insecure_fleet() {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/fleets/chain2.toml")).unwrap();
+    let cfg = write(dir.path(), "chain2.toml", &text.replacen("max_iterations = 10", "max_iterations = 4", 1));
+    let (inproc, fleet_out) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", inproc.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fleet = "malformed";
+    let _ = std::fs::remove_file(endpoints_file(fleet));
+    let mut up = super::fleet::FleetUp::start(&[
+        &cfg,
+        "--fleet",
+        fleet,
+        "--out",
+        fleet_out.to_str().unwrap(),
+        "--insecure",
+        "--transport",
+        "tcp",
+    ]);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let endpoints: Vec<String> = loop {
+        if let Some(v) = std::fs::read_to_string(endpoints_file(fleet))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        {
+            break v["endpoints"].as_array().unwrap().iter().map(|e| e.as_str().unwrap().to_string()).collect();
+        }
+        assert!(std::time::Instant::now() < deadline, "no endpoints file");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"peer\"").unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c.insert_json5("listen/endpoints", "[]").unwrap();
+    c.insert_json5("connect/endpoints", &serde_json::to_string(&endpoints).unwrap()).unwrap();
+    let session = zenoh::open(c).wait().unwrap();
+    let p = format!("pliant/{fleet}/robot0");
+    // For every announced trial: a 1-sample log of it from "joint 0" (a log of the trial with
+    // another length), and a plant log without its `blowup` field.
+    let trials = session.declare_subscriber(format!("{p}/trial")).wait().unwrap();
+    let sent = Arc::new(AtomicU64::new(0));
+    let done = Arc::new(AtomicBool::new(false));
+    std::thread::scope(|scope| {
+        let (sent, stop) = (sent.clone(), done.clone());
+        let (session, p, trials) = (&session, &p, &trials);
+        scope.spawn(move || {
+            while !stop.load(Ordering::SeqCst) {
+                let Ok(Some(s)) = trials.recv_timeout(std::time::Duration::from_millis(100)) else { continue };
+                let t: serde_json::Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+                let short = serde_json::json!({"v": 2, "kind": "log", "trial": t["trial"], "case": t["case"],
+                    "phase": t["phase"], "len": 1, "table_checksum": "0", "q_rad": [9.0], "qd_rad_per_s": [0.0],
+                    "r_rad": [0.0], "r_ff_rad": [0.0]});
+                let no_blowup = serde_json::json!({"v": 2, "kind": "plant_log", "trial": t["trial"], "case": t["case"],
+                    "phase": t["phase"], "len": 1, "q_true_rad": [[0.0], [0.0]], "r_applied_rad": [[0.0], [0.0]],
+                    "contact_force_n": [], "clamped_ticks": 0, "late_commands": 0, "deadline_misses": 0,
+                    "tick_lateness_us": [0.0, 0.0, 0.0], "tick_period_us": [0.0, 0.0, 0.0]});
+                for _ in 0..5 {
+                    session.put(format!("{p}/joint/0/log"), short.to_string()).wait().unwrap();
+                    session.put(format!("{p}/plant/log"), no_blowup.to_string()).wait().unwrap();
+                    sent.fetch_add(2, Ordering::SeqCst);
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+            }
+        });
+        assert!(up.wait_trials(4), "the fleet stopped under malformed logs");
+        done.store(true, Ordering::SeqCst);
+    });
+    let o = up.finish();
+    let err = stderr(&o);
+    assert!(o.status.success(), "fleet up failed:\n{err}");
+    let sent = sent.load(Ordering::SeqCst);
+    assert!(sent >= 10, "{sent}");
+    // Counted as rejected by the learner (those that reached it during a round), never applied:
+    // E(k) exactly as in process.
+    let rejected: u64 = err
+        .lines()
+        .find(|l| l.starts_with("fleet") && l.contains(" payloads rejected"))
+        .and_then(|l| l.split(" payloads rejected").next()?.rsplit(", ").next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no rejection count:\n{err}"));
+    assert!(rejected > 0, "sent {sent} malformed logs, none counted:\n{err}");
+    let (a, b) = (super::fleet::summary(&inproc), super::fleet::summary(&fleet_out));
+    for (x, y) in a["cases"].as_array().unwrap().iter().zip(b["cases"].as_array().unwrap()) {
+        assert_eq!(super::support::e_of(x), super::support::e_of(y), "{}", x["name"]);
+    }
+    eprintln!("malformed logs sent {sent}, rejected {rejected}, applied 0");
+}
