@@ -257,3 +257,76 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
     let _ = plant.kill();
     let _ = plant.wait();
 }
+
+/// A version 1 sender (a learner and plant from before payload v2) still drives a v2 agent: its
+/// table, trial and readings are upgraded on receipt (no case, phase "learning", a numeric
+/// checksum), the agent runs the trial and says the sender is older.
+#[test]
+fn a_version_1_sender_still_drives_the_agent_and_is_told_it_is_older() {
+    let p = Peer::new("v1");
+    let (s, keys) = (&p.session, &p.keys);
+    let len = 5usize;
+    let mut agent = p.spawn("agent", &["--joint", "0"], Stdio::piped());
+    let acks = s.declare_subscriber(keys.ack(0)).wait().unwrap();
+    let motors = s.declare_subscriber(keys.motor(0)).wait().unwrap();
+    let logs = s.declare_subscriber(keys.log(0)).wait().unwrap();
+    // A v2 payload made v1: no case or phase, 64-bit values as numbers, "v": 1.
+    let as_v1 = |bytes: Vec<u8>| -> Vec<u8> {
+        let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        let o = v.as_object_mut().unwrap();
+        o.remove("case");
+        o.remove("phase");
+        for key in ["checksum", "episode"] {
+            if let Some(text) = o.get(key).and_then(|t| t.as_str()).map(String::from) {
+                o.insert(key.into(), text.parse::<u64>().unwrap().into());
+            }
+        }
+        o.insert("v".into(), 1.into());
+        serde_json::to_vec(&v).unwrap()
+    };
+    let start = TrialStart {
+        trial: 1,
+        case: String::new(),
+        phase: Phase::Learning,
+        len: len as u64,
+        dt_s: 1e-3,
+        q0_rad: vec![0.0],
+        episode: 1,
+    };
+    let table = Table::new(
+        &start,
+        vec![0.1; len],
+        vec![0.3; len],
+        vec![0.0; len],
+        vec![0.0; len],
+        vec![0.0; len],
+        vec![0.2; len],
+    );
+    let v1_table = as_v1(encode(&table));
+    assert!(String::from_utf8_lossy(&v1_table).contains(&format!("\"checksum\":{}", table.checksum)));
+    let mut ack = None;
+    for _ in 0..100 {
+        s.put(keys.ff(0), v1_table.clone()).wait().unwrap();
+        if let Ok(Some(sample)) = acks.recv_timeout(Duration::from_millis(200)) {
+            ack = Some(decode::<TableAck>(&sample.payload().to_bytes()).unwrap());
+            break;
+        }
+    }
+    let ack = ack.expect("no acknowledgement of the v1 table");
+    assert_eq!((ack.trial, ack.checksum), (1, table.checksum));
+    s.put(keys.trial(), as_v1(encode(&start))).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    for seq in 0..len as u64 {
+        let reading = Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 0.0 };
+        s.put(keys.sensor(0), as_v1(encode(&reading))).wait().unwrap();
+        let m = motors.recv_timeout(Duration::from_secs(5)).unwrap().expect("no command for a v1 reading");
+        assert_eq!(decode::<Motor>(&m.payload().to_bytes()).unwrap().seq, seq);
+    }
+    let log = logs.recv_timeout(Duration::from_secs(5)).unwrap().expect("no log");
+    let log = decode::<JointLog>(&log.payload().to_bytes()).unwrap();
+    assert_eq!((log.trial, log.len, log.case.as_str(), log.phase), (1, len as u64, "", Phase::Learning));
+    assert_eq!(log.table_checksum, table.checksum);
+    let _ = agent.kill();
+    let err = String::from_utf8_lossy(&agent.wait_with_output().unwrap().stderr).into_owned();
+    assert!(err.contains("decoded a payload from an older sender; upgrade it"), "{err}");
+}
