@@ -433,7 +433,8 @@ enum FleetCommand {
         limits: limits::LimitArgs,
         /// No authentication nor access control: the nodes join as zenoh peers and believe any
         /// local process that publishes on their keys (by default every node has its own
-        /// credential and the fleet's router lets it publish only its own keys).
+        /// certificate, links only to the fleet's nodes over QUIC, and every node lets each
+        /// publish only its own keys).
         #[arg(long)]
         insecure: bool,
     },
