@@ -15,6 +15,7 @@ fn fleet_bench_reports_every_figure() {
         "quic + access control (authenticated fleet): agent path, Sensor -> Motor",
         "quic + access control (authenticated fleet): agent path / raw tcp",
         "1 joints (exp1.toml, 2000 ticks): tick p50 / p99 / max",
+        "authenticated (quic + access control), 3 joints: p50 tick in raw round trips",
         "3 joints: p50 tick in raw round trips; real-time factor",
         "tick-start lateness p50 / p99 / max",
         "deadline misses",

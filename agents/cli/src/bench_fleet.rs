@@ -86,6 +86,16 @@ fn bound_locator(session: &zenoh::Session) -> Result<String> {
     session.info().locators().wait().first().map(ToString::to_string).context("the session listens on nothing")
 }
 
+/// How a benchmarked fleet's nodes link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FleetLink {
+    /// Insecure peers over this transport.
+    Plain(Transport),
+    /// As an authenticated fleet (one robot): a certificate per node, QUIC, access control; this
+    /// process is the robot's learner.
+    Authenticated,
+}
+
 /// Starts `robots` copies of the robot of `config` (plant + agents) with `clock`, runs one trial
 /// of `len` ticks on all of them at once, and stops them.
 fn fleet_trial(
@@ -95,14 +105,54 @@ fn fleet_trial(
     robots: usize,
     clock: Clock,
     len: usize,
-    transport: Transport,
+    link: FleetLink,
 ) -> Result<FleetTrial> {
+    use pliant_fleet::secure::{user_name, FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
     let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let n = e.dof();
     std::fs::create_dir_all(socket_dir(FLEET))?;
-    let listen = transport.listen_endpoint(FLEET, "bench");
-    let session = zenoh::open(pingpong::config(Some(&listen), None)?).wait().map_err(err)?;
+    let transport = match link {
+        FleetLink::Plain(t) => t,
+        FleetLink::Authenticated => Transport::Tcp,
+    };
+    let files = match link {
+        FleetLink::Plain(_) => None,
+        FleetLink::Authenticated => {
+            if robots != 1 {
+                bail!("an authenticated benchmark fleet has one robot");
+            }
+            let creds = FleetCredentials::generate(
+                FLEET,
+                &[RobotNodes { name: "r0".into(), joints: n, planner: false }],
+                false,
+            )?;
+            let pki = Pki::generate(&creds, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec())?;
+            let listen =
+                |_: &pliant_fleet::secure::User| vec![pliant_fleet::supervisor::SECURE_LOOPBACK_ANY_PORT.to_string()];
+            Some(RunFiles::write(&socket_dir(FLEET).join("mesh"), &creds, &pki, listen, &[])?)
+        }
+    };
+    let session = match &files {
+        None => zenoh::open(pingpong::config(Some(&transport.listen_endpoint(FLEET, "bench")), None)?),
+        Some(f) => zenoh::open(
+            zenoh::Config::from_file(f.client(&user_name("r0", "learner"))).map_err(|e| anyhow::anyhow!("{e}"))?,
+        ),
+    }
+    .wait()
+    .map_err(err)?;
     let endpoint = bound_locator(&session)?;
+    // A node's own place on the bus: its config (authenticated) and where it listens.
+    let place = |user: &str, node: &str| -> Vec<String> {
+        match &files {
+            None => vec!["--listen".into(), transport.listen_endpoint(FLEET, node)],
+            Some(f) => vec![
+                "--zenoh-config".into(),
+                f.client(user).display().to_string(),
+                "--listen".into(),
+                pliant_fleet::supervisor::SECURE_LOOPBACK_ANY_PORT.into(),
+            ],
+        }
+    };
     let clock_arg = match clock {
         Clock::Lockstep => "lockstep",
         Clock::Realtime => "realtime",
@@ -117,12 +167,16 @@ fn fleet_trial(
         };
         let mut plant = common("plant");
         plant.extend(["--clock".into(), clock_arg.into()]);
-        plant.extend(["--listen".into(), transport.listen_endpoint(FLEET, &format!("{name}-plant"))]);
-        procs.0.push(NodeProcess::start(exe, format!("{name} plant"), plant)?);
+        plant.extend(place(&user_name(name, "plant"), &format!("{name}-plant")));
+        // (Reported, so the agents link to it at once, as `fleet up` does.)
+        let plant = NodeProcess::start_reporting(exe, format!("{name} plant"), plant)?;
+        let to_plant: Vec<String> = plant.locators.iter().flat_map(|l| ["--connect".to_string(), l.clone()]).collect();
+        procs.0.push(plant);
         for i in 0..n {
             let mut agent = common("agent");
             agent.extend(["--joint".into(), i.to_string()]);
-            agent.extend(["--listen".into(), transport.listen_endpoint(FLEET, &format!("{name}-agent{i}"))]);
+            agent.extend(place(&user_name(name, &format!("agent{i}")), &format!("{name}-agent{i}")));
+            agent.extend(to_plant.iter().cloned());
             if clock == Clock::Realtime {
                 agent.extend(["--rt-priority".into(), pliant_fleet::supervisor::AGENT_RT_PRIORITY.to_string()]);
             }
@@ -372,12 +426,15 @@ pub fn run(configs: &Path, quick: bool, seconds: f64, round_trips_only: bool) ->
     }
 
     println!("lockstep: one simulated 1 ms tick across plant and agent processes:");
-    for transport in [Transport::Tcp, Transport::Unix] {
-        let t = format!("{transport:?}").to_lowercase();
+    for link in [FleetLink::Plain(Transport::Tcp), FleetLink::Plain(Transport::Unix), FleetLink::Authenticated] {
+        let t = match link {
+            FleetLink::Plain(transport) => format!("{transport:?}").to_lowercase(),
+            FleetLink::Authenticated => "authenticated (quic + access control)".into(),
+        };
         for name in ["exp1.toml", "exp2-3dof.toml"] {
             let (path, e) = cfg(name)?;
             let len = if quick { 2_000 } else { e.grid.len };
-            let trial = fleet_trial(&exe, &path, &e, 1, Clock::Lockstep, len, transport)?;
+            let trial = fleet_trial(&exe, &path, &e, 1, Clock::Lockstep, len, link)?;
             let p = &trial.plants[0];
             let per_tick_us = trial.wall_s * 1e6 / len as f64;
             row(
@@ -398,7 +455,7 @@ pub fn run(configs: &Path, quick: bool, seconds: f64, round_trips_only: bool) ->
     let len = (seconds / e.grid.dt_s).round() as usize;
     println!("real time at 1 kHz, {seconds:.0} s trial of the {n}-joint chain (exp2-3dof.toml):");
     let steal_before = steal_s();
-    let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len, Transport::default())?;
+    let t = fleet_trial(&exe, &path, &e, 1, Clock::Realtime, len, FleetLink::Plain(Transport::default()))?;
     let stolen = steal_s().zip(steal_before).map(|(a, b)| a - b);
     let p = &t.plants[0];
     row(
@@ -437,7 +494,7 @@ pub fn run(configs: &Path, quick: bool, seconds: f64, round_trips_only: bool) ->
     println!("joints held at 1 kHz in real time: k robots of {n} joints at once, {sweep_s:.0} s each:");
     let mut held = 0;
     for robots in 1..=6 {
-        let t = fleet_trial(&exe, &path, &e, robots, Clock::Realtime, len, Transport::default())?;
+        let t = fleet_trial(&exe, &path, &e, robots, Clock::Realtime, len, FleetLink::Plain(Transport::default()))?;
         let ticks = (robots * len) as f64;
         let miss_rate = t.misses() as f64 / ticks;
         let ok = miss_rate < 1e-3 && t.states_lost() == 0;
