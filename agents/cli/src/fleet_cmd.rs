@@ -351,7 +351,8 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
                 "{transport:?}; INSECURE: no authentication nor access control, any local process can join and publish"
             )
         } else {
-            "authenticated: TLS on loopback with one certificate per node, access control on every node".into()
+            "authenticated: QUIC (TLS 1.3) on loopback with one certificate per node, access control on every node"
+                .into()
         }
     );
     let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats } = pliant_fleet::supervisor::up(&plan)?;
