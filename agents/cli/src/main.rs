@@ -416,8 +416,9 @@ enum FleetCommand {
         /// The plant's clock: lockstep (default) or realtime.
         #[arg(long, value_enum, default_value = "lockstep")]
         clock: pliant_fleet::plant::Clock,
-        /// How the nodes talk on this host: unix (zenoh's unix-socket transport, default) or tcp
-        /// (loopback).
+        /// How the nodes of an `--insecure` fleet talk on this host: unix (zenoh's unix-socket
+        /// transport, default) or tcp (loopback). An authenticated fleet always links over QUIC on
+        /// loopback.
         #[arg(long, value_enum, default_value = "unix")]
         transport: pliant_fleet::supervisor::Transport,
         #[command(flatten)]
