@@ -855,6 +855,35 @@ pub fn read_recorded_trial(path: &Path, case: Option<&str>, trial: usize) -> Res
     Ok(out)
 }
 
+/// The most a chunk may declare it holds uncompressed: 256 times its compressed size plus 1 MiB,
+/// and 1 GiB at most. A damaged chunk header can declare exabytes, which the mcap reader would
+/// try to allocate (and abort the process).
+fn max_chunk_bytes(compressed: usize) -> u64 {
+    (256 * compressed as u64 + (1 << 20)).min(1 << 30)
+}
+
+/// Checks every chunk header's declared size ([`max_chunk_bytes`]) before anything is
+/// decompressed; records it cannot scan are left to the reader, which reports them.
+fn check_chunk_sizes(bytes: &[u8]) -> Result<(), String> {
+    let Ok(scan) = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into()) else {
+        return Ok(());
+    };
+    for (k, record) in scan.enumerate() {
+        match record {
+            Ok(Record::Chunk { header, data }) if header.uncompressed_size > max_chunk_bytes(data.len()) => {
+                return Err(format!(
+                    "damaged: record {k}, a chunk of {} compressed bytes, declares {} bytes uncompressed",
+                    data.len(),
+                    header.uncompressed_size
+                ));
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(())
+}
+
 /// Reads a run log with the `mcap` crate's reader: its metadata, channels with their schemas,
 /// message counts and the decoded JSON of the messages `options.keep` selects. Every message
 /// must be a JSON object on a known channel. A file that is not MCAP, is truncated or corrupt (a
@@ -866,6 +895,7 @@ pub fn read_run_log_with(path: &Path, options: &ReadOptions<'_>) -> Result<RunLo
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(bad("not an MCAP file (no MCAP magic at its start)".into()));
     }
+    check_chunk_sizes(&bytes).map_err(bad)?;
     let summary = if options.recover_truncated {
         None
     } else {
