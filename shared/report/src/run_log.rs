@@ -855,6 +855,39 @@ pub fn read_recorded_trial(path: &Path, case: Option<&str>, trial: usize) -> Res
     Ok(out)
 }
 
+/// The records of an MCAP file, chunks decompressed, with every record length bounded by the
+/// file's size (a damaged length field is an error, never an allocation: the mcap crate's own
+/// chunk readers set no bound). `recover`: no end magic needed, and a chunk's CRC checked before
+/// any of its records is yielded; otherwise chunk CRCs checked as they are read.
+fn mcap_records(bytes: &[u8], recover: bool) -> impl Iterator<Item = mcap::McapResult<Record<'static>>> + '_ {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let options = LinearReaderOptions::default().with_record_length_limit(bytes.len());
+    let options = if recover {
+        options.with_skip_end_magic(true).with_prevalidate_chunk_crcs(true)
+    } else {
+        options.with_validate_chunk_crcs(true)
+    };
+    let mut reader = LinearReader::new_with_options(options);
+    let mut rest = bytes;
+    std::iter::from_fn(move || {
+        while let Some(event) = reader.next_event() {
+            match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let len = need.min(rest.len());
+                    reader.insert(len).copy_from_slice(&rest[..len]);
+                    reader.notify_read(len);
+                    rest = &rest[len..];
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    return Some(mcap::parse_record(opcode, data).map(Record::into_owned))
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        None
+    })
+}
+
 /// The most a chunk may declare it holds uncompressed: 256 times its compressed size plus 1 MiB,
 /// and 1 GiB at most. A damaged chunk header can declare exabytes, which the mcap reader would
 /// try to allocate (and abort the process).
@@ -905,30 +938,9 @@ pub fn read_run_log_with(path: &Path, options: &ReadOptions<'_>) -> Result<RunLo
             Err(e) => return Err(bad(format!("not a complete MCAP file (truncated or corrupt): {e}"))),
         }
     };
-    // A complete file is read with chunk CRCs checked; one cut short chunk by chunk, each chunk
-    // decoded whole before any of its records is used, so that reading stops at the last
-    // complete chunk.
-    let records: Box<dyn Iterator<Item = mcap::McapResult<Record<'_>>> + '_> =
-        if options.recover_truncated {
-            let linear = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-                .map_err(|e| bad(format!("cannot read the MCAP file: {e}")))?;
-            Box::new(linear.flat_map(|record| match record {
-                Ok(Record::Chunk { header, data }) => {
-                    match mcap::read::ChunkReader::new(header, &data).and_then(|chunk| {
-                        chunk.map(|r| r.map(Record::into_owned)).collect::<mcap::McapResult<Vec<_>>>()
-                    }) {
-                        Ok(inner) => inner.into_iter().map(Ok).collect(),
-                        Err(e) => vec![Err(e)],
-                    }
-                }
-                other => vec![other],
-            }))
-        } else {
-            Box::new(
-                mcap::read::ChunkFlattener::new_with_options(&bytes, mcap::read::Options::ValidateChunkCrcs.into())
-                    .map_err(|e| bad(format!("cannot read the MCAP file: {e}")))?,
-            )
-        };
+    // A complete file is read with chunk CRCs checked; one cut short with each chunk validated
+    // whole before any of its records is used, so that reading stops at the last complete chunk.
+    let records = mcap_records(&bytes, options.recover_truncated);
     let mut contents = RunLogContents {
         path: path.to_path_buf(),
         metadata: BTreeMap::new(),

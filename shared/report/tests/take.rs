@@ -209,3 +209,22 @@ print(json.dumps({"counts": counts, "kind": meta["pliant_take"]["robot_kind"]}))
         assert_eq!(report["counts"][topic].as_u64().unwrap_or(0), c.count, "{topic}");
     }
 }
+
+/// A damaged byte anywhere (here: every 1/400th of the file, set to 0xff, which makes any length
+/// field it lands in huge) is an error or a recovered prefix, never an abort: every record length
+/// is bounded by the file's size, and chunk headers are checked before anything is decompressed.
+#[test]
+fn damage_anywhere_is_an_error_never_an_abort() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.mcap");
+    write_take(&good);
+    let bytes = std::fs::read(&good).unwrap();
+    let damaged = dir.path().join("damaged.mcap");
+    for pos in (8..bytes.len()).step_by((bytes.len() / 400).max(1)) {
+        let mut b = bytes.clone();
+        b[pos] = 0xff;
+        std::fs::write(&damaged, &b).unwrap();
+        let _ = read_take(&damaged, false);
+        let _ = read_take(&damaged, true);
+    }
+}
