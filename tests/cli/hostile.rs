@@ -168,6 +168,28 @@ fn endpoints_file(fleet: &str) -> std::path::PathBuf {
     base.join("pliant").join(format!("{fleet}.json"))
 }
 
+/// The endpoints file of running fleet `fleet`, once `fleet up` has written it (60 s at most).
+fn wait_endpoints(fleet: &str) -> serde_json::Value {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        if let Some(v) = std::fs::read_to_string(endpoints_file(fleet)).ok().and_then(|t| serde_json::from_str(&t).ok())
+        {
+            return v;
+        }
+        assert!(std::time::Instant::now() < deadline, "no endpoints file");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// A total of `fleet up`'s last line, e.g. `what` = " payloads rejected" in "fleet `F`: over 5
+/// node runs, 80 payloads rejected, 0 messages denied by access control".
+fn fleet_total(err: &str, what: &str) -> u64 {
+    err.lines()
+        .find(|l| l.starts_with("fleet") && l.contains("messages denied by access control"))
+        .and_then(|l| l.split(what).next()?.rsplit(", ").next()?.split(' ').next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no count before `{what}`:\n{err}"))
+}
+
 /// A zenoh session from a fleet's per-node config file, linking to `connect` and `edit`ed;
 /// `Err` if no node lets it in.
 fn session_as(config: &Path, connect: &[String], edit: &[(&str, &str)]) -> Result<zenoh::Session, String> {
@@ -200,15 +222,7 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     let _ = std::fs::remove_file(endpoints_file(fleet));
     let mut up = super::fleet::FleetUp::start(&[&cfg, "--fleet", fleet, "--out", fleet_out.to_str().unwrap()]);
     // The endpoints file names the credentials once the learner is started.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    let endpoints: serde_json::Value = loop {
-        if let Some(v) = std::fs::read_to_string(endpoints_file(fleet)).ok().and_then(|t| serde_json::from_str(&t).ok())
-        {
-            break v;
-        }
-        assert!(std::time::Instant::now() < deadline, "no endpoints file");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let endpoints = wait_endpoints(fleet);
     let creds_path = Path::new(endpoints["credentials"].as_str().unwrap()).to_path_buf();
     {
         use std::os::unix::fs::PermissionsExt;
@@ -324,12 +338,7 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     assert!(sent >= 10, "{sent}");
     // Every forgery was refused by each node it was sent to, and counted (every forged key has a
     // subscriber among the fleet's nodes: `fleet up` itself watches the stats keys).
-    let count = |before: &str| -> u64 {
-        err.lines()
-            .find(|l| l.starts_with("fleet") && l.contains("messages denied by access control"))
-            .and_then(|l| l.split(before).next()?.rsplit(", ").next()?.split(' ').next()?.parse().ok())
-            .unwrap_or_else(|| panic!("no count before `{before}`:\n{err}"))
-    };
+    let count = |what: &str| fleet_total(&err, what);
     let denied = count(" messages denied by access control");
     assert!(denied >= sent, "sent {sent} forgeries, the nodes denied {denied}");
     assert_eq!(count(" payloads rejected"), 0, "a forgery was decoded by a node:\n{err}");
@@ -377,17 +386,12 @@ fn one_malformed_log_cannot_stop_an_insecure_fleet() {
         "--transport",
         "tcp",
     ]);
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    let endpoints: Vec<String> = loop {
-        if let Some(v) = std::fs::read_to_string(endpoints_file(fleet))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        {
-            break v["endpoints"].as_array().unwrap().iter().map(|e| e.as_str().unwrap().to_string()).collect();
-        }
-        assert!(std::time::Instant::now() < deadline, "no endpoints file");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let endpoints: Vec<String> = wait_endpoints(fleet)["endpoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap().to_string())
+        .collect();
     let mut c = zenoh::Config::default();
     c.insert_json5("mode", "\"peer\"").unwrap();
     c.insert_json5("scouting/multicast/enabled", "false").unwrap();
@@ -432,11 +436,7 @@ fn one_malformed_log_cannot_stop_an_insecure_fleet() {
     assert!(sent >= 10, "{sent}");
     // Counted as rejected by the learner (those that reached it during a round), never applied:
     // E(k) exactly as in process.
-    let rejected: u64 = err
-        .lines()
-        .find(|l| l.starts_with("fleet") && l.contains(" payloads rejected"))
-        .and_then(|l| l.split(" payloads rejected").next()?.rsplit(", ").next()?.parse().ok())
-        .unwrap_or_else(|| panic!("no rejection count:\n{err}"));
+    let rejected = fleet_total(&err, " payloads rejected");
     assert!(rejected > 0, "sent {sent} malformed logs, none counted:\n{err}");
     let (a, b) = (super::fleet::summary(&inproc), super::fleet::summary(&fleet_out));
     for (x, y) in a["cases"].as_array().unwrap().iter().zip(b["cases"].as_array().unwrap()) {
