@@ -438,11 +438,23 @@ fn reply(id: u8, cmd: u8, data: &[u8], out: &mut Vec<u8>) {
 #[derive(Debug, Clone)]
 pub struct EmulatedBus {
     devices: Vec<Device>,
+    /// Devices unplugged: they hear nothing and say nothing.
+    unplugged: Vec<bool>,
 }
 
 impl EmulatedBus {
     pub fn new(devices: Vec<Device>) -> Self {
-        Self { devices }
+        let unplugged = vec![false; devices.len()];
+        Self { devices, unplugged }
+    }
+
+    /// Unplugs (or plugs back) device `id`, as a broken cable would: it hears and says nothing.
+    pub fn set_unplugged(&mut self, id: u8, unplugged: bool) {
+        for (d, u) in self.devices.iter().zip(self.unplugged.iter_mut()) {
+            if d.id() == id {
+                *u = unplugged;
+            }
+        }
     }
 
     pub fn devices(&self) -> &[Device] {
@@ -458,9 +470,11 @@ impl EmulatedBus {
     pub fn receive(&mut self, bytes: &[u8], now_s: f64, out: &mut Vec<u8>) {
         let mut replies: Vec<Vec<u8>> = vec![Vec::new(); self.devices.len()];
         for &b in bytes {
-            for (dev, r) in self.devices.iter_mut().zip(replies.iter_mut()) {
+            for ((dev, r), off) in self.devices.iter_mut().zip(replies.iter_mut()).zip(&self.unplugged) {
                 r.clear();
-                dev.receive(b, now_s, r);
+                if !off {
+                    dev.receive(b, now_s, r);
+                }
             }
             for i in 0..replies.len() {
                 if replies[i].is_empty() {
@@ -468,7 +482,7 @@ impl EmulatedBus {
                 }
                 // The other devices hear this reply too.
                 for (j, other) in self.devices.iter_mut().enumerate() {
-                    if j != i {
+                    if j != i && !self.unplugged[j] {
                         let mut ignored = Vec::new();
                         for &rb in &replies[i] {
                             other.receive(rb, now_s, &mut ignored);

@@ -12,9 +12,12 @@
 //! head, v6.1.6 in its merge's second parent), qbAPI v6 (`qbmove_communications.cpp`) and v7
 //! (`qbrobotics_research_api.cpp`, `qbmove_research_api.cpp`).
 
+pub mod bus;
 pub mod command;
+pub mod emulator;
 pub mod firmware;
 pub mod frame;
+pub mod port;
 pub mod units;
 
 pub use frame::{Decoder, Frame};
