@@ -91,14 +91,30 @@ pub fn plant(
     z: &ZenohArgs,
     clock: pliant_fleet::plant::Clock,
     free: Option<pliant_fleet::plant::FreeRun>,
+    actuator: &pliant_fleet::plant::ActuatorSpec,
 ) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
-        let outcome = pliant_fleet::plant::run(session.clone(), &e, keys, clock, free, shutdown_on_signal()).await;
+        let outcome =
+            pliant_fleet::plant::run(session.clone(), &e, keys, clock, free, actuator, shutdown_on_signal()).await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok(outcome?)
+    })
+}
+
+/// Publishes an emergency stop on the robot's `.../estop`.
+pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
+    let keys = Keys::new(&place.fleet, &place.robot)?;
+    runtime()?.block_on(async {
+        let session = bus::open(z).await?;
+        // Give the session a moment to learn of the plant's subscription.
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        session.put(keys.estop(), "estop").await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
+        println!("emergency stop sent on {}", keys.estop());
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        anyhow::Ok(())
     })
 }
 

@@ -5,6 +5,7 @@ mod bench_fleet;
 mod bench_record;
 mod fleet_cmd;
 mod limits;
+mod qbmove_cmd;
 mod record_cmd;
 mod secure_cmd;
 
@@ -36,6 +37,24 @@ struct Cli {
 enum LogFormat {
     Text,
     Json,
+}
+
+#[derive(Debug, Subcommand)]
+enum QbmoveCommand {
+    /// Lists the devices answering a PING on PORT, with their firmware, resolution, limits and
+    /// max stiffness (JSON, one object per device).
+    Scan {
+        port: PathBuf,
+        /// 2000000 (the qbmove's default) or 460800.
+        #[arg(long, default_value_t = 2_000_000)]
+        baud: u32,
+        /// The highest id tried (from 1).
+        #[arg(long, default_value_t = 255)]
+        max_id: u8,
+        /// How long to wait for each PING's reply, ms.
+        #[arg(long, default_value_t = 5)]
+        timeout_ms: u64,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -183,6 +202,33 @@ enum Command {
         /// The seed of the hand's noise.
         #[arg(long, default_value_t = pliant_sim::HandParams::default().seed)]
         hand_seed: u64,
+        /// What the node drives: `sim` (the config's robot, simulated) or a bus of qbmoves,
+        /// `qbmove:PORT,ids=1,2,3[,baud=2000000|460800][,watchdog_s=0.5]` (joint i is the i-th
+        /// id; lockstep only on a pseudo-terminal, i.e. an emulated bus).
+        #[arg(long, default_value = "sim")]
+        actuator: pliant_fleet::plant::ActuatorSpec,
+        /// Instead of joining a fleet: serve the config's simulated robot as emulated qbmoves
+        /// (ids 1..=N, one per joint, firmware v6.1.2) on a pseudo-terminal linked at this path,
+        /// until Ctrl-C. With --clock lockstep the physics advances one period per driver tick
+        /// (a GET_MEASUREMENTS after SET_INPUTS); with realtime, every period on the wall clock.
+        #[arg(long, value_name = "PATH", conflicts_with_all = ["free_run", "hand"])]
+        serve_qbmove: Option<PathBuf>,
+        /// --serve-qbmove: hold every reply for the wire time at 2 Mbaud (5 us a byte).
+        #[arg(long, requires = "serve_qbmove")]
+        wire_pacing: bool,
+        #[command(flatten)]
+        place: fleet_cmd::Placement,
+        #[command(flatten)]
+        zenoh: pliant_fleet::bus::ZenohArgs,
+    },
+    /// qbmove devices on a serial bus.
+    Qbmove {
+        #[command(subcommand)]
+        command: QbmoveCommand,
+    },
+    /// Sends an emergency stop to a robot (`.../estop`): its plant node switches every motor
+    /// of its device bus off and stops; `fleet up` then stops the fleet.
+    Estop {
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -502,6 +548,9 @@ fn main() -> ExitCode {
                 }
                 shown = text;
             }
+            if err.chain().any(|c| matches!(c.downcast_ref(), Some(pliant_fleet::FleetError::EmergencyStop))) {
+                return ExitCode::from(pliant_fleet::error::EXIT_EMERGENCY_STOP);
+            }
             ExitCode::FAILURE
         }
     }
@@ -578,9 +627,15 @@ fn dispatch(cli: Cli) -> Result<()> {
             hand_damping,
             hand_noise,
             hand_seed,
+            actuator,
+            serve_qbmove,
+            wire_pacing,
             place,
             zenoh,
         } => {
+            if let Some(path) = serve_qbmove {
+                return qbmove_cmd::serve(&config, &path, clock, wire_pacing);
+            }
             pliant_fleet::supervisor::die_with_supervisor()?;
             let hand = match hand {
                 Some(path) => {
@@ -607,8 +662,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             let free = (free_run || hand.is_some()).then_some(pliant_fleet::plant::FreeRun { hand });
             let default = if clock == pliant_fleet::plant::Clock::Realtime { 50 } else { 0 };
             pliant_fleet::rt::apply(rt_priority.unwrap_or(default), "plant");
-            fleet_cmd::plant(&config, &place, &zenoh, clock, free)
+            fleet_cmd::plant(&config, &place, &zenoh, clock, free, &actuator)
         }
+        Command::Qbmove { command: QbmoveCommand::Scan { port, baud, max_id, timeout_ms } } => {
+            qbmove_cmd::scan(&port, baud, max_id, std::time::Duration::from_millis(timeout_ms))
+        }
+        Command::Estop { place, zenoh } => fleet_cmd::estop(&place, &zenoh),
         Command::Record(args) => record_cmd::record(args),
         Command::Mode { target, d, ramp_s, joints, place, zenoh } => {
             record_cmd::mode(target.into(), d, ramp_s, joints, &place, &zenoh)

@@ -85,7 +85,14 @@ pub enum FleetError {
     /// A thread panicked (`what` names it).
     #[error("{what} panicked")]
     Panicked { what: String },
+    /// An emergency stop on `.../estop`: every motor was switched off and the node stopped. It
+    /// exits with [`EXIT_EMERGENCY_STOP`], and `fleet up` does not restart it.
+    #[error("emergency stop: every motor was switched off (restart the node by hand to run again)")]
+    EmergencyStop,
 }
+
+/// The exit code of a node stopped by an emergency stop.
+pub const EXIT_EMERGENCY_STOP: u8 = 3;
 
 impl FleetError {
     /// A `map_err` adapter for zenoh errors; `what` becomes a `String` only on error.

@@ -23,6 +23,8 @@ pub enum FleetFileError {
     Name { path: PathBuf, index: usize, source: pliant_msgs::KeyError },
     #[error("{path}: robots[{index}].name: duplicate robot `{name}`")]
     Duplicate { path: PathBuf, index: usize, name: String },
+    #[error("{path}: robots[{index}].actuator: {why}")]
+    Actuator { path: PathBuf, index: usize, why: String },
     #[error("{path}: robots[{index}] `{name}`: {source}")]
     Config { path: PathBuf, index: usize, name: String, source: Box<pliant_experiment::ConfigError> },
 }
@@ -42,6 +44,9 @@ struct FleetFile {
 struct FleetRobot {
     name: String,
     config: PathBuf,
+    /// What its plant node drives: `sim` (default) or `qbmove:PORT,ids=1,2,3`.
+    #[serde(default)]
+    actuator: Option<String>,
 }
 
 /// What a config file is.
@@ -78,7 +83,8 @@ fn kind_of(text: &str) -> Kind {
 pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec<RobotPlan>, FleetFileError> {
     let path = config.to_path_buf();
     let text = read(config)?;
-    let (entries, per_robot_out): (Vec<(String, PathBuf)>, bool) = match kind_of(&text) {
+    type Entry = (String, PathBuf, Option<String>);
+    let (entries, per_robot_out): (Vec<Entry>, bool) = match kind_of(&text) {
         Kind::Fleet => {
             let f: FleetFile =
                 toml::from_str(&text).map_err(|source| FleetFileError::Parse { path: path.clone(), source })?;
@@ -86,12 +92,20 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
                 return Err(FleetFileError::Empty { path });
             }
             let base = config.parent().unwrap_or(Path::new("."));
-            (f.robots.into_iter().map(|r| (r.name, base.join(r.config))).collect(), true)
+            (f.robots.into_iter().map(|r| (r.name, base.join(r.config), r.actuator)).collect(), true)
         }
-        Kind::Experiment => (vec![(robot.to_string(), path.clone())], false),
+        Kind::Experiment => (vec![(robot.to_string(), path.clone(), None)], false),
     };
     let mut robots: Vec<RobotPlan> = Vec::new();
-    for (index, (name, cfg)) in entries.into_iter().enumerate() {
+    for (index, (name, cfg, actuator)) in entries.into_iter().enumerate() {
+        let actuator = match actuator {
+            Some(a) => Some(a.parse::<crate::plant::ActuatorSpec>().map_err(|why| FleetFileError::Actuator {
+                path: path.clone(),
+                index,
+                why,
+            })?),
+            None => None,
+        };
         Keys::new(fleet, &name).map_err(|source| FleetFileError::Name { path: path.clone(), index, source })?;
         if robots.iter().any(|r| r.name == name) {
             return Err(FleetFileError::Duplicate { path, index, name });
@@ -105,7 +119,25 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
         let robot_out = if per_robot_out { out.join(&name) } else { out.to_path_buf() };
         let planner = e.task_plan.as_ref().is_some_and(|p| p.demonstration.is_some());
         let estimate = pliant_experiment::config::RunEstimate::of(&e);
-        robots.push(RobotPlan { name, config: cfg, joints: e.dof(), out: robot_out, log: None, planner, estimate });
+        if let Some(crate::plant::ActuatorSpec::Qbmove(q)) = &actuator {
+            if q.ids.len() != e.dof() {
+                return Err(FleetFileError::Actuator {
+                    path,
+                    index,
+                    why: format!("{} ids for the {} joints of {}", q.ids.len(), e.dof(), cfg.display()),
+                });
+            }
+        }
+        robots.push(RobotPlan {
+            name,
+            config: cfg,
+            joints: e.dof(),
+            out: robot_out,
+            log: None,
+            planner,
+            estimate,
+            actuator,
+        });
     }
     Ok(robots)
 }

@@ -37,7 +37,7 @@
 use crate::bus::{decode_sample, publisher, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
-use pliant_model::actuator::{Actuator, DeflectionLimiter};
+use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
 use pliant_msgs::{
     encode, HandBatch, HandSample, Keys, Motor, PlantLog, RecordAction, RecordControl, TrialStart, STATE_BATCH,
 };
@@ -79,8 +79,149 @@ pub struct FreeRun {
     pub hand: Option<(HandPath, HandParams)>,
 }
 
-/// The actuator of the simulated plant node: the simulator behind the deflection limiter.
-type SimRobot = DeflectionLimiter<SimActuator>;
+/// What a plant node drives (`pliant plant --actuator`, a fleet file's `actuator`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum ActuatorSpec {
+    /// The simulator of the config's robot (`sim`).
+    #[default]
+    Sim,
+    /// A bus of qbmoves, joint `i` the `i`-th id (`qbmove:PORT,ids=1,2,3`).
+    Qbmove(pliant_qbmove::QbmoveSpec),
+}
+
+impl std::str::FromStr for ActuatorSpec {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        if s == "sim" {
+            return Ok(Self::Sim);
+        }
+        if s.starts_with("qbmove:") {
+            return s.parse().map(Self::Qbmove).map_err(|e: pliant_qbmove::spec::SpecError| e.to_string());
+        }
+        Err(format!("`{s}`: expected `sim` or `qbmove:PORT,ids=1,2,3`"))
+    }
+}
+
+impl std::fmt::Display for ActuatorSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Sim => f.write_str("sim"),
+            Self::Qbmove(q) => q.fmt(f),
+        }
+    }
+}
+
+/// The plant node's actuator, behind the deflection limiter either way: the simulator, or a
+/// device bus.
+#[derive(Debug)]
+pub enum NodeActuator {
+    Sim(DeflectionLimiter<SimActuator>),
+    Device(DeflectionLimiter<Box<dyn Actuator>>),
+}
+
+impl NodeActuator {
+    /// The simulator, when it is one (a scripted hand acts on it).
+    pub fn sim_mut(&mut self) -> Option<&mut SimActuator> {
+        match self {
+            Self::Sim(s) => Some(s.inner_mut()),
+            Self::Device(_) => None,
+        }
+    }
+
+    fn get(&self) -> &dyn Actuator {
+        match self {
+            Self::Sim(s) => s,
+            Self::Device(d) => d,
+        }
+    }
+
+    fn get_mut(&mut self) -> &mut dyn Actuator {
+        match self {
+            Self::Sim(s) => s,
+            Self::Device(d) => d,
+        }
+    }
+}
+
+impl Actuator for NodeActuator {
+    fn dof(&self) -> usize {
+        self.get().dof()
+    }
+    fn prepare(&mut self, q0_rad: &[f64], episode: u64) -> std::result::Result<(), ActuatorError> {
+        self.get_mut().prepare(q0_rad, episode)
+    }
+    fn read_joints(&mut self, out: &mut [f64]) -> std::result::Result<(), ActuatorError> {
+        self.get_mut().read_joints(out)
+    }
+    fn read_motors(&mut self, out: &mut [[f64; 2]]) -> std::result::Result<bool, ActuatorError> {
+        self.get_mut().read_motors(out)
+    }
+    fn true_positions(&self) -> Option<&[f64]> {
+        self.get().true_positions()
+    }
+    fn contact_forces_n(&self) -> Option<&[f64]> {
+        self.get().contact_forces_n()
+    }
+    fn command(&mut self, r: &[f64], d: &[f64]) -> std::result::Result<(), ActuatorError> {
+        self.get_mut().command(r, d)
+    }
+    fn applied_references(&self) -> Option<&[f64]> {
+        self.get().applied_references()
+    }
+    fn advance(&mut self) -> std::result::Result<(), ActuatorError> {
+        self.get_mut().advance()
+    }
+    fn altered_commands(&self) -> u64 {
+        self.get().altered_commands()
+    }
+    fn stop(&mut self) -> std::result::Result<(), ActuatorError> {
+        self.get_mut().stop()
+    }
+    fn halt(&mut self) -> std::result::Result<(), ActuatorError> {
+        self.get_mut().halt()
+    }
+}
+
+/// Builds the node's actuator for `e` and its emergency stop flag (a device bus's).
+fn build_node_actuator(
+    e: &Experiment,
+    spec: &ActuatorSpec,
+    clock: Clock,
+) -> Result<(NodeActuator, Option<Arc<AtomicBool>>)> {
+    match spec {
+        ActuatorSpec::Sim => {
+            Ok((NodeActuator::Sim(build_actuator(&e.robot, e.grid.dt_s, e.integration, &e.sensors)?), None))
+        }
+        ActuatorSpec::Qbmove(q) => {
+            if q.ids.len() != e.dof() {
+                return Err(FleetError::Invalid {
+                    what: "--actuator".into(),
+                    why: format!("{} ids for a robot of {} joints", q.ids.len(), e.dof()),
+                });
+            }
+            if clock == Clock::Lockstep && !q.is_emulated() {
+                return Err(FleetError::Invalid {
+                    what: "--actuator".into(),
+                    why: format!(
+                        "{} is not a pseudo-terminal: hardware does not wait for lockstep ticks; use --clock realtime",
+                        q.port.display()
+                    ),
+                });
+            }
+            let bus = q
+                .open(e.grid.dt_s, clock == Clock::Realtime)
+                .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: format!("{q}: {err}") })?;
+            let estop = bus.emergency_stop();
+            let limits = e.robot.joints().iter().map(|j| pliant_model::Spring::max_deflection(&j.spring)).collect();
+            let limited = DeflectionLimiter::new(Box::new(bus) as Box<dyn Actuator>, limits)
+                .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: err.to_string() })?;
+            Ok((NodeActuator::Device(limited), Some(estop)))
+        }
+    }
+}
+
+/// The actuator of the plant node.
+type SimRobot = NodeActuator;
 
 /// The plant core, its publishers and the state of the trial's end, shared by the motor callback
 /// and the node's thread.
@@ -198,6 +339,7 @@ pub async fn run(
     keys: Keys,
     clock: Clock,
     free_run: Option<FreeRun>,
+    actuator: &ActuatorSpec,
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let n = e.dof();
@@ -207,7 +349,14 @@ pub async fn run(
             why: "needs the real-time clock (--clock realtime): lockstep time stands still between trials".into(),
         });
     }
-    let plant = PlantCore::new(build_actuator(&e.robot, e.grid.dt_s, e.integration, &e.sensors)?);
+    if free_run.as_ref().is_some_and(|f| f.hand.is_some()) && *actuator != ActuatorSpec::Sim {
+        return Err(FleetError::Invalid {
+            what: "--hand".into(),
+            why: "a scripted hand acts on a simulated robot only (on hardware, a hand moves it)".into(),
+        });
+    }
+    let (node_actuator, estop) = build_node_actuator(e, actuator, clock)?;
+    let plant = PlantCore::new(node_actuator);
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
         sensors.push(publisher(&session, keys.sensor(i), false).await?);
@@ -262,6 +411,29 @@ pub async fn run(
             .await
             .map_err(FleetError::zenoh(format!("subscribing to {all_motors}")))?
     };
+    let (estop_tx, mut estop_rx) = tokio::sync::watch::channel(false);
+    let _estop = {
+        let (keys, shared) = (keys.clone(), shared.clone());
+        session
+            .declare_subscriber(keys.estop())
+            .callback(move |sample| {
+                tracing::error!(from = %sample.key_expr(), "emergency stop");
+                let Some(flag) = &estop else {
+                    tracing::warn!("a simulated robot: nothing to switch off");
+                    return;
+                };
+                // The flag stops the bus at its next call even before the lock is free (the
+                // tick thread holds it for at most one tick); then every motor is switched off.
+                flag.store(true, Ordering::SeqCst);
+                let halted = shared.lock().plant.actuator_mut().halt();
+                tracing::error!(ok = halted.is_ok(), "every motor switched off: the node stops");
+                shared.stop.store(true, Ordering::SeqCst);
+                shared.wake.notify_all();
+                let _ = estop_tx.send(true);
+            })
+            .await
+            .map_err(FleetError::zenoh(format!("subscribing to {}", keys.estop())))?
+    };
     let _takes = {
         let (shared, rejects) = (shared.clone(), rejects.clone());
         session
@@ -297,6 +469,7 @@ pub async fn run(
     let outcome = loop {
         tokio::select! {
             _ = shutdown.changed() => break Ok(()),
+            _ = estop_rx.changed() => break Err(FleetError::EmergencyStop),
             log = log_rx.recv() => match log {
                 Some(log) => {
                     put(&session, &keys.plant_log(), &log).await?;
@@ -551,7 +724,10 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
                 }
             }
             if let Some(active) = hand.as_mut() {
-                let plant = core.plant.actuator_mut().inner_mut().plant_mut();
+                let Some(sim) = core.plant.actuator_mut().sim_mut() else {
+                    return Err(FleetError::Invalid { what: "--hand".into(), why: "needs a simulated robot".into() });
+                };
+                let plant = sim.plant_mut();
                 let t_s = (seq - active.since_seq) as f64 * free.dt_s;
                 let (ee, v) = plant.end_effector().map_err(|e| FleetError::Trial { trial: 0, why: e.to_string() })?;
                 let action = active.hand.act(t_s, ee, v);

@@ -223,7 +223,7 @@ impl FleetCredentials {
                 Role::Learner { robot } | Role::ExternalLearner { robot } => {
                     let k = Keys::new(&self.fleet, robot)?;
                     Rights::new(
-                        vec![k.trial(), k.all_ff(), k.learner_status(), k.learner_stats()],
+                        vec![k.trial(), k.all_ff(), k.learner_status(), k.learner_stats(), k.estop()],
                         vec![k.all_acks(), k.all_logs(), k.plant_log()],
                         vec![k.learner_status()],
                         vec![k.planner_plan()],
@@ -234,7 +234,7 @@ impl FleetCredentials {
                     let k = Keys::new(&self.fleet, robot)?;
                     Rights::new(
                         vec![k.all_sensors(), k.plant_log(), k.plant_hand(), k.plant_stats()],
-                        vec![k.trial(), k.all_motors(), k.record_control()],
+                        vec![k.trial(), k.all_motors(), k.record_control(), k.estop()],
                         vec![],
                         vec![],
                         vec![k.plant_alive()],

@@ -41,6 +41,8 @@ pub struct RobotPlan {
     /// Whether it needs a planner node (a Delta robot's task planned from a demonstration: its
     /// learner asks the planner for the plan).
     pub planner: bool,
+    /// What its plant node drives (`None`: the simulator).
+    pub actuator: Option<crate::plant::ActuatorSpec>,
 }
 
 /// What to start.
@@ -520,6 +522,9 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         if plan.clock == crate::plant::Clock::Realtime {
             plant.extend(["--clock".into(), "realtime".into()]);
         }
+        if let Some(a) = &robot.actuator {
+            plant.extend(["--actuator".into(), a.to_string()]);
+        }
         plant.extend(place("plant"));
         // The plant reports where it listens, and the agents link to it at once (not only once
         // they learn of it from the learner): the per-tick link is up before the first trial.
@@ -574,8 +579,17 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         if learners.iter().all(|(_, s)| s.is_some()) {
             break;
         }
+        let mut estopped = None;
         for node in nodes.iter_mut() {
             if let Some(exit) = node.try_wait()? {
+                if exit.code() == Some(i32::from(crate::error::EXIT_EMERGENCY_STOP)) {
+                    eprintln!(
+                        "fleet: {} stopped by an emergency stop: stopping the fleet, restarting nothing",
+                        node.name
+                    );
+                    estopped = Some(node.name.clone());
+                    break;
+                }
                 eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts + 1);
                 if let Join::Mesh { .. } = join {
                     // Over QUIC a killed node's peers notice only when its lease runs out; restart
@@ -590,6 +604,16 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                     _ => node.restart(None)?,
                 }
             }
+        }
+        if let Some(name) = estopped {
+            for (l, _) in learners.iter_mut() {
+                l.stop();
+            }
+            stop_in_order(&mut nodes);
+            return Err(FleetError::Invalid {
+                what: "fleet".into(),
+                why: format!("stopped: emergency stop on {name}"),
+            });
         }
         std::thread::sleep(Duration::from_millis(100));
     }

@@ -8,7 +8,9 @@
 //! A trial ([`Actuator::prepare`]): the motors are switched on only when every measured shaft is
 //! within `activate_within_rad` of the trial's start (ACTIVATE resets the references to the
 //! measured motor positions, so nothing jumps), then the references ramp to the start pose at
-//! `approach_speed_rad_per_s` until every shaft is within `settle_tolerance_rad`.
+//! `approach_speed_rad_per_s`, and their mean is corrected slowly (an integral action, 4 /s)
+//! until every shaft has stayed within `settle_tolerance_rad` of its start for 0.1 s: a load
+//! deflects a soft joint by an amount only a model would know.
 //!
 //! Per tick: [`Actuator::read_joints`] sends GET_MEASUREMENTS to each device in turn and waits for
 //! its reply (half duplex: one device talks at a time), with a per-read timeout and a bounded
@@ -39,6 +41,11 @@ use pliant_model::actuator::{Actuator, ActuatorError};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+/// The integral gain of the correction that brings a loaded shaft to its start pose, 1/s.
+const SETTLE_GAIN_PER_S: f64 = 4.0;
+/// A shaft must stay within the settle tolerance this long before a trial starts, s.
+const SETTLE_HOLD_S: f64 = 0.1;
 
 /// How the bus owner behaves (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
@@ -80,7 +87,7 @@ impl BusOptions {
             max_motor_speed_rad_per_s: 20.0,
             approach_speed_rad_per_s: 0.5,
             activate_within_rad: 0.5,
-            settle_tolerance_rad: 0.02,
+            settle_tolerance_rad: 0.005,
             settle_timeout_s: 10.0,
         }
     }
@@ -617,19 +624,26 @@ impl<P: Port> Actuator for QbmoveBus<P> {
                 });
             }
         }
-        // Ramp from the measured motors to the start pose, both motors at q0 (d = 0).
+        // Ramp from the measured motors to the start pose (d = 0), then correct the motors'
+        // mean slowly until every shaft stays at its start: the load (gravity, a spring's
+        // preload) deflects a soft joint, and nothing here knows the model that would say by how
+        // much.
         let mut m: Vec<[f64; 2]> = self.joints.iter().map(JointDevice::motors_rad).collect();
+        let mut offset = vec![0.0; n];
         let step = self.opts.approach_speed_rad_per_s * self.opts.period_s;
         let max_steps = (self.opts.settle_timeout_s / self.opts.period_s).ceil() as u64;
+        let hold_ticks = (SETTLE_HOLD_S / self.opts.period_s).ceil() as u64;
+        let mut settled_for = 0u64;
         let mut wire = vec![[0i16; 2]; n];
         for _ in 0..max_steps {
             let t0 = Instant::now();
             self.check_running()?;
-            let mut at_target = true;
-            for (i, (mi, q0)) in m.iter_mut().zip(q0_rad).enumerate() {
+            let mut ramped = true;
+            for (i, mi) in m.iter_mut().enumerate() {
+                let target = q0_rad[i] + offset[i];
                 for v in mi.iter_mut() {
-                    *v += (q0 - *v).clamp(-step, step);
-                    at_target &= (*v - q0).abs() < 1e-12;
+                    *v += (target - *v).clamp(-step, step);
+                    ramped &= (*v - target).abs() < 1e-12;
                 }
                 let j = &self.joints[i];
                 wire[i] = [0, 1].map(|k| {
@@ -639,12 +653,17 @@ impl<P: Port> Actuator for QbmoveBus<P> {
             self.send_inputs(&wire).map_err(Self::link)?;
             self.pace(t0);
             self.measure_all().map_err(Self::link)?;
-            let settled = self
-                .joints
-                .iter()
-                .zip(q0_rad)
-                .all(|(j, q0)| j.silent_for == 0 && (j.shaft_rad() - q0).abs() <= self.opts.settle_tolerance_rad);
-            if at_target && settled {
+            let mut within = true;
+            for (i, j) in self.joints.iter().enumerate() {
+                let err = q0_rad[i] - j.shaft_rad();
+                within &= j.silent_for == 0 && err.abs() <= self.opts.settle_tolerance_rad;
+                if ramped {
+                    offset[i] = (offset[i] + SETTLE_GAIN_PER_S * err * self.opts.period_s)
+                        .clamp(-self.opts.activate_within_rad, self.opts.activate_within_rad);
+                }
+            }
+            settled_for = if ramped && within { settled_for + 1 } else { 0 };
+            if settled_for >= hold_ticks {
                 self.applied_r.copy_from_slice(q0_rad);
                 self.altered = 0;
                 return Ok(());
@@ -745,6 +764,11 @@ impl<P: Port> Actuator for QbmoveBus<P> {
         // Hold still where the motors are.
         let hold: Vec<[i16; 2]> = self.joints.iter().map(|j| [j.last[0], j.last[1]]).collect();
         self.send_inputs(&hold).map_err(Self::link)
+    }
+
+    fn halt(&mut self) -> Result<(), ActuatorError> {
+        self.estop.store(true, Ordering::SeqCst);
+        self.shutdown().map_err(Self::link)
     }
 }
 

@@ -18,7 +18,9 @@ pub mod emulator;
 pub mod firmware;
 pub mod frame;
 pub mod port;
+pub mod spec;
 pub mod units;
 
 pub use frame::{Decoder, Frame};
+pub use spec::QbmoveSpec;
 pub use units::Resolution;

@@ -80,6 +80,11 @@ pub trait Actuator: Send + fmt::Debug {
     fn stop(&mut self) -> Result<(), ActuatorError> {
         Ok(())
     }
+    /// An emergency stop: switches the motors off (hardware) and refuses to run after it. By
+    /// default [`Actuator::stop`] (a simulator has nothing to switch off).
+    fn halt(&mut self) -> Result<(), ActuatorError> {
+        self.stop()
+    }
 }
 
 impl<A: Actuator + ?Sized> Actuator for Box<A> {
@@ -115,6 +120,9 @@ impl<A: Actuator + ?Sized> Actuator for Box<A> {
     }
     fn stop(&mut self) -> Result<(), ActuatorError> {
         (**self).stop()
+    }
+    fn halt(&mut self) -> Result<(), ActuatorError> {
+        (**self).halt()
     }
 }
 
@@ -210,5 +218,8 @@ impl<A: Actuator> Actuator for DeflectionLimiter<A> {
     }
     fn stop(&mut self) -> Result<(), ActuatorError> {
         self.inner.stop()
+    }
+    fn halt(&mut self) -> Result<(), ActuatorError> {
+        self.inner.halt()
     }
 }

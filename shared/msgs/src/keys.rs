@@ -124,6 +124,11 @@ impl Keys {
     pub fn all_modes(&self) -> String {
         format!("{}/joint/*/mode", self.prefix)
     }
+    /// `.../estop`: an emergency stop (any payload): the plant node switches every motor of a
+    /// device bus off within one tick and stops (a simulated plant only logs it).
+    pub fn estop(&self) -> String {
+        format!("{}/estop", self.prefix)
+    }
     /// `.../record/control`: start, stop and marks of a kinesthetic take.
     pub fn record_control(&self) -> String {
         format!("{}/record/control", self.prefix)

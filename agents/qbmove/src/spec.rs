@@ -1,0 +1,148 @@
+//! Where a bus of qbmoves is, as one line: `qbmove:PORT,ids=1,2,3[,baud=2000000][,watchdog_s=0.5]`
+//! (the form of `pliant plant --actuator` and of a fleet file's `actuator`). Joint `i` of the
+//! robot is the `i`-th id.
+
+use crate::bus::{BusError, BusOptions, QbmoveBus};
+use crate::port::SerialPort;
+use std::fmt;
+use std::path::PathBuf;
+use std::str::FromStr;
+
+/// A qbmove bus (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct QbmoveSpec {
+    pub port: PathBuf,
+    pub ids: Vec<u8>,
+    pub baud: u32,
+    pub watchdog_s: f64,
+}
+
+/// Why a spec was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{spec}`: {why} (expected qbmove:PORT,ids=1,2,3[,baud=2000000|460800][,watchdog_s=S])")]
+pub struct SpecError {
+    pub spec: String,
+    pub why: String,
+}
+
+impl FromStr for QbmoveSpec {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
+        let err = |why: String| SpecError { spec: s.to_string(), why };
+        let rest = s.strip_prefix("qbmove:").ok_or_else(|| err("does not start with `qbmove:`".into()))?;
+        let mut parts = rest.split(',');
+        let port = parts.next().filter(|p| !p.is_empty()).ok_or_else(|| err("no port".into()))?;
+        let mut spec = QbmoveSpec { port: PathBuf::from(port), ids: Vec::new(), baud: 2_000_000, watchdog_s: 0.5 };
+        let mut key = "";
+        for part in parts {
+            let value = match part.split_once('=') {
+                Some((k, v)) => {
+                    key = match k {
+                        "ids" | "id" | "baud" | "watchdog_s" => k,
+                        other => return Err(err(format!("unknown setting `{other}`"))),
+                    };
+                    v
+                }
+                None if key == "ids" || key == "id" => part,
+                None => return Err(err(format!("`{part}` is not KEY=VALUE"))),
+            };
+            match key {
+                "ids" | "id" => {
+                    let id: u8 = value.parse().map_err(|_| err(format!("id `{value}` is not 1..=255")))?;
+                    if id == 0 {
+                        return Err(err("id 0 is the broadcast id".into()));
+                    }
+                    if spec.ids.contains(&id) {
+                        return Err(err(format!("id {id} is listed twice")));
+                    }
+                    spec.ids.push(id);
+                }
+                "baud" => {
+                    spec.baud = value.parse().map_err(|_| err(format!("baud `{value}`")))?;
+                    if crate::port::baud_rate(spec.baud).is_none() {
+                        return Err(err(format!("baud {}: a qbmove speaks 2000000 or 460800", spec.baud)));
+                    }
+                }
+                _ => {
+                    spec.watchdog_s = value
+                        .parse()
+                        .ok()
+                        .filter(|v: &f64| (0.0..=5.0).contains(v))
+                        .ok_or_else(|| err(format!("watchdog_s `{value}` is not 0..=5")))?;
+                }
+            }
+        }
+        if spec.ids.is_empty() {
+            return Err(err("no ids".into()));
+        }
+        Ok(spec)
+    }
+}
+
+impl fmt::Display for QbmoveSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let ids: Vec<String> = self.ids.iter().map(u8::to_string).collect();
+        write!(
+            f,
+            "qbmove:{},ids={},baud={},watchdog_s={}",
+            self.port.display(),
+            ids.join(","),
+            self.baud,
+            self.watchdog_s
+        )
+    }
+}
+
+impl QbmoveSpec {
+    /// The bus options for control period `period_s`; `pace`: real time (see [`BusOptions::pace`]).
+    pub fn options(&self, period_s: f64, pace: bool) -> BusOptions {
+        let mut o = BusOptions::new(self.ids.clone(), period_s);
+        o.watchdog_s = self.watchdog_s;
+        o.pace = pace;
+        o
+    }
+
+    /// Whether the port is a pseudo-terminal (an emulated bus): `/dev/pts/N`, or a link to one.
+    pub fn is_emulated(&self) -> bool {
+        std::fs::canonicalize(&self.port).is_ok_and(|p| p.starts_with("/dev/pts"))
+    }
+
+    /// Opens the port and starts the bus.
+    pub fn open(&self, period_s: f64, pace: bool) -> Result<QbmoveBus<SerialPort>, BusError> {
+        let port = SerialPort::open(&self.port, self.baud)
+            .map_err(|e| BusError::Io(std::io::Error::new(e.kind(), format!("{}: {e}", self.port.display()))))?;
+        if let crate::port::LowLatency::Failed(why) = &port.low_latency {
+            tracing::warn!(%why, "could not set the USB adapter's latency timer to 1 ms: replies may wait up to 16 ms");
+        }
+        QbmoveBus::open(port, self.options(period_s, pace))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn specs_parse_and_print() {
+        let s: QbmoveSpec = "qbmove:/dev/ttyUSB0,ids=1,2,3,baud=460800".parse().unwrap();
+        assert_eq!(s.ids, [1, 2, 3]);
+        assert_eq!(s.baud, 460_800);
+        assert_eq!(s.to_string().parse::<QbmoveSpec>().unwrap(), s);
+        let one: QbmoveSpec = "qbmove:/dev/ttyUSB0,id=4".parse().unwrap();
+        assert_eq!(one.ids, [4]);
+        for bad in [
+            "qbmove:/dev/x",
+            "qbmove:,ids=1",
+            "qbmove:/dev/x,ids=0",
+            "qbmove:/dev/x,ids=1,1",
+            "qbmove:/dev/x,ids=300",
+            "qbmove:/dev/x,ids=1,baud=9600",
+            "qbmove:/dev/x,ids=1,speed=3",
+            "serial:/dev/x,ids=1",
+            "qbmove:/dev/x,ids=1,watchdog_s=9",
+        ] {
+            assert!(bad.parse::<QbmoveSpec>().is_err(), "{bad}");
+        }
+    }
+}
