@@ -105,10 +105,26 @@ pub fn plant(
 }
 
 /// Publishes an emergency stop on the robot's `.../estop`.
+/// Without --connect or --zenoh-config, a fleet started by `fleet up` on this machine is
+/// reached at its endpoints, as the robot's learner when it is authenticated (the role that may
+/// publish the stop).
 pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
     let keys = Keys::new(&place.fleet, &place.robot)?;
+    let mut z = z.clone();
+    if z.connect.is_empty() && z.config_file.is_none() {
+        z.connect = pliant_fleet::supervisor::read_endpoints(&place.fleet)
+            .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
+        if let Some(observer) = pliant_fleet::supervisor::observer_config(&place.fleet) {
+            let learner = observer.with_file_name(format!("{}.learner.json5", place.robot));
+            if !learner.exists() {
+                anyhow::bail!("{}: no such file (is `{}` a robot of this fleet?)", learner.display(), place.robot);
+            }
+            z.config_file = Some(learner);
+            z.listen = vec![pliant_fleet::supervisor::SECURE_LOOPBACK_ANY_PORT.into()];
+        }
+    }
     runtime()?.block_on(async {
-        let session = bus::open(z).await?;
+        let session = bus::open(&z).await?;
         // Give the session a moment to learn of the plant's subscription.
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
         session.put(keys.estop(), "estop").await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;

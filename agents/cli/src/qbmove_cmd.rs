@@ -67,13 +67,18 @@ pub fn serve(config: &Path, link: &Path, clock: pliant_fleet::plant::Clock, paci
         }
     });
     let steps = served.lock().steps();
-    let counts: Vec<_> = served.lock().bus().devices().iter().map(|d| (d.id(), d.counts())).collect();
+    let counts: Vec<_> = served.lock().bus().devices().iter().map(|d| (d.id(), d.counts(), d.powered())).collect();
     served.stop();
     eprintln!("qbmove emulator: stopped after {steps} physics periods");
-    for (id, c) in counts {
+    for (id, c, on) in counts {
         eprintln!(
-            "  device {id}: {} frames, {} SET_INPUTS, {} GET_MEASUREMENTS, {} bad checksums, {} watchdog expiries",
-            c.frames_for_me, c.set_inputs, c.get_measurements, c.bad_checksums, c.watchdog_expiries
+            "  device {id}: motors {}, {} frames, {} SET_INPUTS, {} GET_MEASUREMENTS, {} bad checksums, {} watchdog expiries",
+            if on { "on" } else { "off" },
+            c.frames_for_me,
+            c.set_inputs,
+            c.get_measurements,
+            c.bad_checksums,
+            c.watchdog_expiries
         );
     }
     Ok(())

@@ -174,6 +174,9 @@ impl Actuator for NodeActuator {
     fn altered_commands(&self) -> u64 {
         self.get().altered_commands()
     }
+    fn stale_readings(&self) -> Option<&[u64]> {
+        self.get().stale_readings()
+    }
     fn stop(&mut self) -> std::result::Result<(), ActuatorError> {
         self.get_mut().stop()
     }

@@ -207,6 +207,8 @@ pub struct QbmoveBus<P: Port> {
     stopped: bool,
     applied_r: Vec<f64>,
     altered: u64,
+    /// Per joint, unanswered reads since the last prepare.
+    stale: Vec<u64>,
     counts: BusCounts,
 }
 
@@ -409,6 +411,7 @@ impl<P: Port> QbmoveBus<P> {
         let mut bus = Self {
             port,
             applied_r: vec![0.0; joints.len()],
+            stale: vec![0; joints.len()],
             joints,
             opts,
             decoder,
@@ -520,6 +523,7 @@ impl<P: Port> QbmoveBus<P> {
                     }
                     j.unanswered += 1;
                     j.silent_for += 1;
+                    self.stale[i] += 1;
                     self.counts.unanswered += 1;
                     if j.silent_for == 1 || j.unanswered.is_multiple_of(1000) {
                         tracing::warn!(
@@ -666,6 +670,7 @@ impl<P: Port> Actuator for QbmoveBus<P> {
             if settled_for >= hold_ticks {
                 self.applied_r.copy_from_slice(q0_rad);
                 self.altered = 0;
+                self.stale.fill(0);
                 return Ok(());
             }
         }
@@ -755,6 +760,10 @@ impl<P: Port> Actuator for QbmoveBus<P> {
 
     fn altered_commands(&self) -> u64 {
         self.altered
+    }
+
+    fn stale_readings(&self) -> Option<&[u64]> {
+        Some(&self.stale)
     }
 
     fn stop(&mut self) -> Result<(), ActuatorError> {

@@ -75,6 +75,11 @@ pub trait Actuator: Send + fmt::Debug {
     fn altered_commands(&self) -> u64 {
         0
     }
+    /// Per joint, readings since [`Actuator::prepare`] that repeat the previous one because the
+    /// device did not answer; `None` where readings cannot go stale (a simulator).
+    fn stale_readings(&self) -> Option<&[u64]> {
+        None
+    }
     /// Stops: holds still where the joints are (a simulator: nothing to do). Called when a trial
     /// is abandoned and when the node stops.
     fn stop(&mut self) -> Result<(), ActuatorError> {
@@ -117,6 +122,9 @@ impl<A: Actuator + ?Sized> Actuator for Box<A> {
     }
     fn altered_commands(&self) -> u64 {
         (**self).altered_commands()
+    }
+    fn stale_readings(&self) -> Option<&[u64]> {
+        (**self).stale_readings()
     }
     fn stop(&mut self) -> Result<(), ActuatorError> {
         (**self).stop()
@@ -215,6 +223,9 @@ impl<A: Actuator> Actuator for DeflectionLimiter<A> {
     }
     fn altered_commands(&self) -> u64 {
         self.clamped.iter().sum::<u64>() + self.inner.altered_commands()
+    }
+    fn stale_readings(&self) -> Option<&[u64]> {
+        self.inner.stale_readings()
     }
     fn stop(&mut self) -> Result<(), ActuatorError> {
         self.inner.stop()

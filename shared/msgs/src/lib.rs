@@ -225,6 +225,7 @@ mod tests {
             tick_lateness_us: [0.0; 3],
             tick_period_us: [0.0; 3],
             blowup: None,
+            stale_readings: Vec::new(),
         };
         let text = String::from_utf8(encode(&log)).unwrap();
         assert!(text.contains(r#""blowup":null"#), "{text}");

@@ -392,6 +392,11 @@ pub struct PlantLog {
     pub tick_period_us: [f64; 3],
     #[serde(deserialize_with = "required")]
     pub blowup: Option<Blowup>,
+    /// Per joint, readings that repeated the previous one because the joint's device did not
+    /// answer (a device bus). Optional: absent or empty means none; the learner does not learn
+    /// from a trial with any.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub stale_readings: Vec<u64>,
 }
 impl Message for PlantLog {
     const KIND: &'static str = "plant_log";

@@ -159,6 +159,11 @@ impl TrialRound {
             return o;
         }
         let missing: Vec<usize> = (0..self.joints.len()).filter(|i| self.joints[*i].is_none()).collect();
+        if let Some(stale) = self.plant.as_ref().map(|p| &p.stale_readings).filter(|s| s.iter().any(|n| *n > 0)) {
+            return RoundOutcome::Incomplete(format!(
+                "stale readings per joint {stale:?}: a device did not answer, not learning from the trial"
+            ));
+        }
         match self.plant {
             Some(plant) if missing.is_empty() => {
                 RoundOutcome::Done { plant: Box::new(plant), joints: self.joints.into_iter().flatten().collect() }
@@ -229,6 +234,7 @@ mod tests {
             tick_lateness_us: [0.0; 3],
             tick_period_us: [0.0; 3],
             blowup: None,
+            stale_readings: Vec::new(),
         }
     }
 
@@ -291,6 +297,24 @@ mod tests {
         assert!(matches!(r.outcome(), RoundOutcome::Incomplete(w) if w.contains("joint/1/alive")));
         let r = round();
         assert_eq!(r.outcome(), RoundOutcome::Incomplete("no log from joints [0, 1] nor from the plant".into()));
+    }
+
+    #[test]
+    fn stale_readings_make_the_round_incomplete() {
+        let mut r = round();
+        let mut log = plant_log(3, 2);
+        log.stale_readings = vec![0, 4];
+        r.on_joint_log(0, joint_log(&table(3, 0.1)));
+        r.on_plant_log(log);
+        r.on_joint_log(1, joint_log(&table(3, 0.2)));
+        assert!(matches!(r.outcome(), RoundOutcome::Incomplete(w) if w.contains("[0, 4]")));
+        let mut r = round();
+        let mut log = plant_log(3, 2);
+        log.stale_readings = vec![0, 0];
+        r.on_joint_log(0, joint_log(&table(3, 0.1)));
+        r.on_plant_log(log);
+        r.on_joint_log(1, joint_log(&table(3, 0.2)));
+        assert!(matches!(r.outcome(), RoundOutcome::Done { .. }));
     }
 
     #[test]

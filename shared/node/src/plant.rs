@@ -317,6 +317,7 @@ impl<A: Actuator> PlantCore<A> {
                 tick_lateness_us: [0.0; 3],
                 tick_period_us: [0.0; 3],
                 blowup: None,
+                stale_readings: Vec::new(),
             },
             periods_us: Vec::with_capacity(len),
             last_start: None,
@@ -444,6 +445,9 @@ impl<A: Actuator> PlantCore<A> {
     pub fn finish(&mut self, schedule: Option<&Schedule>) -> Option<PlantLog> {
         let mut run = self.run.take()?;
         run.log.clamped_ticks = self.actuator.altered_commands();
+        if let Some(stale) = self.actuator.stale_readings().filter(|s| s.iter().any(|n| *n > 0)) {
+            run.log.stale_readings = stale.to_vec();
+        }
         run.log.tick_period_us = percentiles(std::mem::take(&mut run.periods_us));
         if let Some(s) = schedule {
             run.log.deadline_misses = s.misses();
