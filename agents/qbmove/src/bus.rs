@@ -84,10 +84,10 @@ impl BusOptions {
             retries: 2,
             watchdog_s: 0.5,
             pace: true,
-            max_motor_speed_rad_per_s: 20.0,
+            max_motor_speed_rad_per_s: 100.0,
             approach_speed_rad_per_s: 0.5,
             activate_within_rad: 0.5,
-            settle_tolerance_rad: 0.005,
+            settle_tolerance_rad: 0.0016,
             settle_timeout_s: 10.0,
         }
     }

@@ -1,6 +1,8 @@
-//! Where a bus of qbmoves is, as one line: `qbmove:PORT,ids=1,2,3[,baud=2000000][,watchdog_s=0.5]`
+//! Where a bus of qbmoves is, as one line:
+//! `qbmove:PORT,ids=1,2,3[,baud=2000000][,watchdog_s=0.5][,max_speed_rad_per_s=100][,activate_within_rad=0.5]`
 //! (the form of `pliant plant --actuator` and of a fleet file's `actuator`). Joint `i` of the
-//! robot is the `i`-th id.
+//! robot is the `i`-th id; the optional settings are [`BusOptions`]' `watchdog_s`,
+//! `max_motor_speed_rad_per_s` and `activate_within_rad`.
 
 use crate::bus::{BusError, BusOptions, QbmoveBus};
 use crate::port::SerialPort;
@@ -15,6 +17,8 @@ pub struct QbmoveSpec {
     pub ids: Vec<u8>,
     pub baud: u32,
     pub watchdog_s: f64,
+    pub max_speed_rad_per_s: Option<f64>,
+    pub activate_within_rad: Option<f64>,
 }
 
 /// Why a spec was refused.
@@ -32,13 +36,20 @@ impl FromStr for QbmoveSpec {
         let rest = s.strip_prefix("qbmove:").ok_or_else(|| err("does not start with `qbmove:`".into()))?;
         let mut parts = rest.split(',');
         let port = parts.next().filter(|p| !p.is_empty()).ok_or_else(|| err("no port".into()))?;
-        let mut spec = QbmoveSpec { port: PathBuf::from(port), ids: Vec::new(), baud: 2_000_000, watchdog_s: 0.5 };
+        let mut spec = QbmoveSpec {
+            port: PathBuf::from(port),
+            ids: Vec::new(),
+            baud: 2_000_000,
+            watchdog_s: 0.5,
+            max_speed_rad_per_s: None,
+            activate_within_rad: None,
+        };
         let mut key = "";
         for part in parts {
             let value = match part.split_once('=') {
                 Some((k, v)) => {
                     key = match k {
-                        "ids" | "id" | "baud" | "watchdog_s" => k,
+                        "ids" | "id" | "baud" | "watchdog_s" | "max_speed_rad_per_s" | "activate_within_rad" => k,
                         other => return Err(err(format!("unknown setting `{other}`"))),
                     };
                     v
@@ -61,6 +72,18 @@ impl FromStr for QbmoveSpec {
                     spec.baud = value.parse().map_err(|_| err(format!("baud `{value}`")))?;
                     if crate::port::baud_rate(spec.baud).is_none() {
                         return Err(err(format!("baud {}: a qbmove speaks 2000000 or 460800", spec.baud)));
+                    }
+                }
+                "max_speed_rad_per_s" | "activate_within_rad" => {
+                    let v = value
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|v| *v > 0.0 && v.is_finite())
+                        .ok_or_else(|| err(format!("{key} `{value}` is not a positive number")))?;
+                    if key == "max_speed_rad_per_s" {
+                        spec.max_speed_rad_per_s = Some(v);
+                    } else {
+                        spec.activate_within_rad = Some(v);
                     }
                 }
                 _ => {
@@ -89,7 +112,14 @@ impl fmt::Display for QbmoveSpec {
             ids.join(","),
             self.baud,
             self.watchdog_s
-        )
+        )?;
+        if let Some(v) = self.max_speed_rad_per_s {
+            write!(f, ",max_speed_rad_per_s={v}")?;
+        }
+        if let Some(v) = self.activate_within_rad {
+            write!(f, ",activate_within_rad={v}")?;
+        }
+        Ok(())
     }
 }
 
@@ -99,6 +129,12 @@ impl QbmoveSpec {
         let mut o = BusOptions::new(self.ids.clone(), period_s);
         o.watchdog_s = self.watchdog_s;
         o.pace = pace;
+        if let Some(v) = self.max_speed_rad_per_s {
+            o.max_motor_speed_rad_per_s = v;
+        }
+        if let Some(v) = self.activate_within_rad {
+            o.activate_within_rad = v;
+        }
         o
     }
 
@@ -125,7 +161,9 @@ mod tests {
 
     #[test]
     fn specs_parse_and_print() {
-        let s: QbmoveSpec = "qbmove:/dev/ttyUSB0,ids=1,2,3,baud=460800".parse().unwrap();
+        let s: QbmoveSpec =
+            "qbmove:/dev/ttyUSB0,ids=1,2,3,baud=460800,max_speed_rad_per_s=12,activate_within_rad=1".parse().unwrap();
+        assert_eq!(s.options(0.001, true).max_motor_speed_rad_per_s, 12.0);
         assert_eq!(s.ids, [1, 2, 3]);
         assert_eq!(s.baud, 460_800);
         assert_eq!(s.to_string().parse::<QbmoveSpec>().unwrap(), s);
@@ -141,6 +179,7 @@ mod tests {
             "qbmove:/dev/x,ids=1,speed=3",
             "serial:/dev/x,ids=1",
             "qbmove:/dev/x,ids=1,watchdog_s=9",
+            "qbmove:/dev/x,ids=1,max_speed_rad_per_s=-1",
         ] {
             assert!(bad.parse::<QbmoveSpec>().is_err(), "{bad}");
         }

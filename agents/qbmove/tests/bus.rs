@@ -59,6 +59,7 @@ fn options(ids: &[u8]) -> BusOptions {
     let mut o = BusOptions::new(ids.to_vec(), DT);
     o.pace = false;
     o.read_timeout = Duration::from_millis(20);
+    o.max_motor_speed_rad_per_s = 20.0;
     o
 }
 
