@@ -12,6 +12,7 @@ mod cli {
     pub mod hostile;
     pub mod netns;
     pub mod protocol;
+    pub mod qbmove;
     pub mod secure;
     pub mod simulate;
     pub mod support;

@@ -1,0 +1,151 @@
+//! The qbmove stack with no hardware: learner -> agents -> plant node's qbmove driver -> a
+//! pseudo-terminal -> emulated firmware (`pliant plant --serve-qbmove`) -> the simulator's physics.
+
+use super::fleet::{summary, FleetUp};
+use super::support::{e_of, pliant, root, stderr, stdout, write};
+use std::io::BufRead as _;
+use std::path::Path;
+
+/// `pliant plant CONFIG --serve-qbmove LINK`, up once it printed its line.
+struct EmulatedBus {
+    child: std::process::Child,
+}
+
+impl EmulatedBus {
+    fn start(config: &str, link: &Path) -> Self {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+            .args(["plant", config, "--serve-qbmove", link.to_str().unwrap()])
+            .current_dir(root())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        assert!(line.starts_with("qbmove emulator:"), "{line}");
+        Self { child }
+    }
+
+    /// Stops it (SIGTERM) and returns its report.
+    fn stop(self) -> String {
+        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+        nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM).unwrap();
+        let out = self.child.wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    }
+}
+
+/// Experiment 1's learning (no impact phase) with `iterations` trials per case, in `dir`.
+fn exp1_learning(dir: &Path, iterations: usize) -> String {
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text = text[..text.find("[impact]").unwrap()].replacen(
+        "max_iterations = 100",
+        &format!("max_iterations = {iterations}"),
+        1,
+    );
+    write(dir, "exp1.toml", &text)
+}
+
+#[test]
+fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simulated_plant() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = exp1_learning(dir.path(), 8);
+    let link = dir.path().join("bus");
+    let fleet_bus = write(
+        dir.path(),
+        "bus.toml",
+        &format!(
+            "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\nactuator = \"qbmove:{},ids=1\"\n",
+            link.display()
+        ),
+    );
+    let fleet_sim = write(dir.path(), "sim.toml", "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\n");
+    let emulator = EmulatedBus::start(&cfg, &link);
+    let (a, b) = (dir.path().join("bus-out"), dir.path().join("sim-out"));
+    let o = pliant(&["fleet", "up", &fleet_bus, "--fleet", "qbbus", "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let report = emulator.stop();
+    assert!(report.contains("device 1: motors off"), "the fleet's stop switched the motors off: {report}");
+    assert!(report.contains(" 0 bad checksums"), "{report}");
+    let o = pliant(&["fleet", "up", &fleet_sim, "--fleet", "qbsim", "--out", b.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let (sa, sb) = (summary(&a.join("arm")), summary(&b.join("arm")));
+    for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
+        let (bus, sim) = (e_of(x), e_of(y));
+        assert_eq!(bus.len(), 8);
+        let (last_bus, last_sim) = (bus[7], sim[7]);
+        // It learns: E falls by 2x or more over 8 trials (R = 5 learns slowest), and ends within
+        // 1.5x of the simulated plant's E (the bus starts each trial settled at rest, the
+        // simulator exactly at its start; motor references are quantised to wire ticks).
+        assert!(last_bus < 0.5 * bus[0], "{}: E {bus:?}", x["name"]);
+        assert!(last_bus < 1.5 * last_sim && last_sim < 1.5 * last_bus, "{}: bus {bus:?} sim {sim:?}", x["name"]);
+        assert_eq!(x["deflection_limited_ticks"], 0, "the driver's limits did not bite");
+    }
+}
+
+#[test]
+fn an_emergency_stop_switches_the_motors_off_and_stops_the_fleet() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = exp1_learning(dir.path(), 50);
+    let link = dir.path().join("bus");
+    let fleet = write(
+        dir.path(),
+        "bus.toml",
+        &format!(
+            "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\nactuator = \"qbmove:{},ids=1\"\n",
+            link.display()
+        ),
+    );
+    let emulator = EmulatedBus::start(&cfg, &link);
+    let out = dir.path().join("out");
+    let mut up = FleetUp::start(&[&fleet, "--fleet", "qbstop", "--out", out.to_str().unwrap()]);
+    assert!(up.wait_trials(2));
+    let o = pliant(&["estop", "--fleet", "qbstop", "--robot", "arm"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = up.finish();
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("stopped by an emergency stop: stopping the fleet, restarting nothing"), "{err}");
+    assert!(!err.contains("restarting it"), "nothing restarted: {err}");
+    let report = emulator.stop();
+    assert!(report.contains("device 1: motors off"), "{report}");
+}
+
+#[test]
+fn scan_lists_the_emulated_devices_and_bad_actuator_lines_are_refused_before_anything_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("bus");
+    let emulator = EmulatedBus::start("configs/exp2-3dof.toml", &link);
+    let o = pliant(&["qbmove", "scan", link.to_str().unwrap(), "--max-id", "6"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ids: Vec<u64> = stdout(&o)
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, [1, 2, 3]);
+    assert!(stdout(&o).contains("\"max_stiffness_ticks\":3000"));
+    emulator.stop();
+    for (line, says) in [
+        ("qbmove:/dev/null,ids=1,2", "2 ids for the 3 joints"),
+        ("qbmove:/dev/null,ids=1,2,2", "listed twice"),
+        ("serial:/dev/null", "expected `sim` or `qbmove:"),
+    ] {
+        let fleet = write(
+            dir.path(),
+            "f.toml",
+            &format!(
+                "[[robots]]\nname = \"arm\"\nconfig = \"{}\"\nactuator = \"{line}\"\n",
+                root().join("configs/exp2-3dof.toml").display()
+            ),
+        );
+        let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbbad", "--out", dir.path().join("o").to_str().unwrap()]);
+        assert!(!o.status.success());
+        let err = stderr(&o);
+        assert!(err.contains("robots[0].actuator") && err.contains(says), "{line}: {err}");
+    }
+    // Lockstep on a port that is not a pseudo-terminal is refused (hardware does not wait).
+    let o = pliant(&["plant", "configs/exp1.toml", "--actuator", "qbmove:/dev/null,ids=1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));
+}
