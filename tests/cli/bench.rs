@@ -40,3 +40,21 @@ fn record_bench_reports_every_figure() {
     let o = pliant(&["bench", "--record", "-1"]);
     assert!(!o.status.success(), "{}", stdout(&o));
 }
+
+#[test]
+fn qbmove_bench_reports_every_figure() {
+    let o = pliant(&["bench", "--qbmove", "--quick"]);
+    let text = stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", stderr(&o));
+    for row in [
+        "1 device(s), configs/exp1.toml",
+        "3 device(s), configs/exp2-3dof.toml",
+        "wire floor      135 us a tick (27 bytes x 5 us)",
+        "wire floor      405 us a tick (81 bytes x 5 us)",
+        "paced 1000 Hz",
+        "paced 500 Hz",
+        "x ROS's default 100 Hz",
+    ] {
+        assert!(text.contains(row), "missing `{row}` in:\n{text}");
+    }
+}

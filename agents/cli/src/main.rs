@@ -2,6 +2,7 @@
 
 mod bench;
 mod bench_fleet;
+mod bench_qbmove;
 mod bench_record;
 mod fleet_cmd;
 mod limits;
@@ -364,6 +365,10 @@ enum Command {
         /// the simulated Delta (configs/teach.toml), samples lost and the recorder's CPU share.
         #[arg(long, value_name = "SECONDS", conflicts_with = "fleet")]
         record: Option<f64>,
+        /// The qbmove bus owner's figures instead: 1 and 3 emulated devices on a pseudo-terminal
+        /// with 2 Mbaud wire pacing, against the wire's floor and ROS's default 100 Hz.
+        #[arg(long, conflicts_with_all = ["fleet", "record"])]
+        qbmove: bool,
         /// Internal: the pong side of the round-trip measurement, connecting to this endpoint.
         #[arg(long, hide = true)]
         pong: Option<String>,
@@ -605,6 +610,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             bench_record::run(&configs, seconds)
         }
+        Command::Bench { qbmove: true, quick, configs, .. } => bench_qbmove::run(&configs, quick),
         Command::Bench { fleet: true, quick, configs, seconds, round_trips, .. } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 anyhow::bail!("--seconds must be a positive number of seconds, got {seconds}");

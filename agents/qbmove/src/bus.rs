@@ -8,8 +8,9 @@
 //! A trial ([`Actuator::prepare`]): the motors are switched on only when every measured shaft is
 //! within `activate_within_rad` of the trial's start (ACTIVATE resets the references to the
 //! measured motor positions, so nothing jumps), then the references ramp to the start pose at
-//! `approach_speed_rad_per_s`, and their mean is corrected slowly (an integral action, 4 /s)
-//! until every shaft has stayed within `settle_tolerance_rad` of its start for 0.1 s: a load
+//! `approach_speed_rad_per_s`; once every shaft is at rest (its readings within
+//! `settle_tolerance_rad` for 0.2 s), the motors' mean is shifted by the error left and the
+//! wait starts again, until every shaft rests within `settle_tolerance_rad` of its start: a load
 //! deflects a soft joint by an amount only a model would know.
 //!
 //! Per tick: [`Actuator::read_joints`] sends GET_MEASUREMENTS to each device in turn and waits for
@@ -42,10 +43,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// The integral gain of the correction that brings a loaded shaft to its start pose, 1/s.
-const SETTLE_GAIN_PER_S: f64 = 4.0;
-/// A shaft must stay within the settle tolerance this long before a trial starts, s.
-const SETTLE_HOLD_S: f64 = 0.1;
+/// A shaft is at rest when its readings over this long stay within the settle tolerance, s.
+const REST_WINDOW_S: f64 = 0.2;
+/// The largest correction of the motors' mean while settling, rad.
+const SETTLE_MAX_OFFSET_RAD: f64 = 1.5;
 
 /// How the bus owner behaves (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
@@ -88,7 +89,7 @@ impl BusOptions {
             approach_speed_rad_per_s: 0.5,
             activate_within_rad: 0.5,
             settle_tolerance_rad: 0.0016,
-            settle_timeout_s: 10.0,
+            settle_timeout_s: 30.0,
         }
     }
 
@@ -628,16 +629,18 @@ impl<P: Port> Actuator for QbmoveBus<P> {
                 });
             }
         }
-        // Ramp from the measured motors to the start pose (d = 0), then correct the motors'
-        // mean slowly until every shaft stays at its start: the load (gravity, a spring's
-        // preload) deflects a soft joint, and nothing here knows the model that would say by how
-        // much.
+        // Ramp the motors from where they are to the start pose (d = 0) and wait until every
+        // shaft is at rest; a load (gravity, friction, a preloaded spring) leaves a soft joint
+        // off its start by an amount only a model would know, so shift the motors' mean by the
+        // error left and wait again, until every shaft rests within the tolerance. Waiting for
+        // rest before each correction keeps this stable however lightly damped the joints are.
         let mut m: Vec<[f64; 2]> = self.joints.iter().map(JointDevice::motors_rad).collect();
         let mut offset = vec![0.0; n];
         let step = self.opts.approach_speed_rad_per_s * self.opts.period_s;
         let max_steps = (self.opts.settle_timeout_s / self.opts.period_s).ceil() as u64;
-        let hold_ticks = (SETTLE_HOLD_S / self.opts.period_s).ceil() as u64;
-        let mut settled_for = 0u64;
+        let window = ((REST_WINDOW_S / self.opts.period_s).ceil() as usize).max(2);
+        let mut history: Vec<std::collections::VecDeque<f64>> =
+            vec![std::collections::VecDeque::with_capacity(window); n];
         let mut wire = vec![[0i16; 2]; n];
         for _ in 0..max_steps {
             let t0 = Instant::now();
@@ -657,22 +660,36 @@ impl<P: Port> Actuator for QbmoveBus<P> {
             self.send_inputs(&wire).map_err(Self::link)?;
             self.pace(t0);
             self.measure_all().map_err(Self::link)?;
-            let mut within = true;
-            for (i, j) in self.joints.iter().enumerate() {
-                let err = q0_rad[i] - j.shaft_rad();
-                within &= j.silent_for == 0 && err.abs() <= self.opts.settle_tolerance_rad;
-                if ramped {
-                    offset[i] = (offset[i] + SETTLE_GAIN_PER_S * err * self.opts.period_s)
-                        .clamp(-self.opts.activate_within_rad, self.opts.activate_within_rad);
-                }
+            if !ramped {
+                history.iter_mut().for_each(std::collections::VecDeque::clear);
+                continue;
             }
-            settled_for = if ramped && within { settled_for + 1 } else { 0 };
-            if settled_for >= hold_ticks {
+            for (h, j) in history.iter_mut().zip(&self.joints) {
+                if h.len() == window {
+                    h.pop_front();
+                }
+                h.push_back(j.shaft_rad());
+            }
+            let at_rest = history.iter().all(|h| {
+                h.len() == window && {
+                    let (lo, hi) = h.iter().fold((f64::MAX, f64::MIN), |(lo, hi), q| (lo.min(*q), hi.max(*q)));
+                    hi - lo <= self.opts.settle_tolerance_rad
+                }
+            });
+            if !at_rest || self.joints.iter().any(|j| j.silent_for > 0) {
+                continue;
+            }
+            let errors: Vec<f64> = self.joints.iter().zip(q0_rad).map(|(j, q0)| q0 - j.shaft_rad()).collect();
+            if errors.iter().all(|e| e.abs() <= self.opts.settle_tolerance_rad) {
                 self.applied_r.copy_from_slice(q0_rad);
                 self.altered = 0;
                 self.stale.fill(0);
                 return Ok(());
             }
+            for (o, e) in offset.iter_mut().zip(&errors) {
+                *o = (*o + e).clamp(-SETTLE_MAX_OFFSET_RAD, SETTLE_MAX_OFFSET_RAD);
+            }
+            history.iter_mut().for_each(std::collections::VecDeque::clear);
         }
         let worst = self
             .joints
@@ -684,8 +701,8 @@ impl<P: Port> Actuator for QbmoveBus<P> {
         Err(ActuatorError::Fault {
             joint: Some(worst.0),
             message: format!(
-                "did not settle at the start pose within {} s: {:.4} rad off",
-                self.opts.settle_timeout_s, worst.1
+                "did not settle at the start pose within {} s: {:.4} rad off (motor mean corrected by {:.4} rad)",
+                self.opts.settle_timeout_s, worst.1, offset[worst.0]
             ),
         })
     }
