@@ -644,12 +644,13 @@ fn sleep_until(due: Instant) {
 fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<TrialStart>) -> TrialRun {
     let dt = Duration::from_secs_f64(start.dt_s);
     let len = start.len as usize;
-    let mut schedule = Schedule::new(Instant::now() + Duration::from_millis(20), dt);
     {
         let mut core = shared.lock();
         core.ended = None;
         core.plant.begin(start)?;
     }
+    // The clock starts once the robot is at its start (hardware takes a while to get there).
+    let mut schedule = Schedule::new(Instant::now() + Duration::from_millis(20), dt);
     for seq in 0..len {
         sleep_until(schedule.due(seq));
         schedule.started(seq, Instant::now());
