@@ -43,6 +43,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// GET_ACTIVATE asked this many times (2 ms apart) before a device is said to refuse.
+const ACTIVATE_CHECKS: usize = 5;
 /// A shaft is at rest when its readings over this long stay within the settle tolerance, s.
 const REST_WINDOW_S: f64 = 0.2;
 /// The largest correction of the motors' mean while settling, rad.
@@ -605,21 +607,31 @@ impl<P: Port> Actuator for QbmoveBus<P> {
             }
         }
         // ACTIVATE resets the references to the measured motors: switch on (again) and check.
+        // GET_ACTIVATE reports the flag as of the last 1 ms control cycle's end, so it is asked
+        // after 2 ms, and again over a few more cycles.
         self.set_motors(true).map_err(Self::link)?;
         for i in 0..n {
             let id = self.joints[i].id;
-            let f = transact(
-                &mut self.port,
-                &mut self.decoder,
-                id,
-                GET_ACTIVATE,
-                &[],
-                self.opts.read_timeout,
-                self.opts.retries,
-                &mut self.counts,
-            )
-            .map_err(Self::link)?;
-            if f.data.first().copied().unwrap_or(0) == 0 {
+            let mut on = false;
+            for _ in 0..ACTIVATE_CHECKS {
+                std::thread::sleep(Duration::from_millis(2));
+                let f = transact(
+                    &mut self.port,
+                    &mut self.decoder,
+                    id,
+                    GET_ACTIVATE,
+                    &[],
+                    self.opts.read_timeout,
+                    self.opts.retries,
+                    &mut self.counts,
+                )
+                .map_err(Self::link)?;
+                on = f.data.first().copied().unwrap_or(0) != 0;
+                if on {
+                    break;
+                }
+            }
+            if !on {
                 self.set_motors(false).map_err(Self::link)?;
                 return Err(ActuatorError::Fault {
                     joint: Some(i),

@@ -13,6 +13,8 @@
 //!   checksum included), ACTIVATE (references reset to the measured motor positions; refused,
 //!   silently, when a sensor is beyond +-26000 internal ticks), GET_ACTIVATE, SET_INPUTS (negated,
 //!   shifted by the resolution, clamped to the position limits), GET_MEASUREMENTS, SET_WATCHDOG;
+//! - the 1 ms control cycle as far as GET_ACTIVATE sees it: it reports the on/off flag as of the
+//!   last cycle's end, so right after ACTIVATE it may still report the old state;
 //! - the watchdog (`main.c`): any received byte refreshes it; on expiry it only clears the
 //!   software on/off flag that GET_ACTIVATE reports. **The motors stay powered and keep their last
 //!   reference** (position control does not read the flag): a host that wants them off must send
@@ -119,8 +121,13 @@ pub struct DeviceCounts {
 pub struct Device {
     cfg: DeviceConfig,
     rx: Rx,
-    /// `g_ref.onoff`, what GET_ACTIVATE reports.
+    /// `g_ref.onoff`, what GET_ACTIVATE reports: `g_refNew.onoff` as of the last 1 ms control
+    /// cycle's end (`function_scheduler` copies `g_refNew` to `g_ref` there).
     onoff: u8,
+    /// `g_refNew.onoff`.
+    onoff_new: u8,
+    /// The control cycle (1 ms) last ended.
+    cycle: i64,
     /// The `MOTOR_ON_OFF` register: whether the motors are driven.
     powered: bool,
     /// Motor references, internal ticks.
@@ -146,6 +153,8 @@ impl Device {
             cfg,
             rx: Rx::WaitStart { window: [0; 3] },
             onoff: 0,
+            onoff_new: 0,
+            cycle: (now_s * 1000.0).floor() as i64,
             powered: false,
             refs: [0; 2],
             meas: [0; 3],
@@ -191,10 +200,15 @@ impl Device {
     /// Lets time pass to `now_s`: the watchdog may expire (see the module docs).
     pub fn tick(&mut self, now_s: f64) {
         if let Some(period) = self.watchdog_s {
-            if now_s - self.refreshed_at_s > period && self.onoff != 0 {
-                self.onoff = 0;
+            if now_s - self.refreshed_at_s > period && self.onoff_new != 0 {
+                self.onoff_new = 0;
                 self.counts.watchdog_expiries += 1;
             }
+        }
+        let cycle = (now_s * 1000.0).floor() as i64;
+        if cycle != self.cycle {
+            self.cycle = cycle;
+            self.onoff = self.onoff_new;
         }
     }
 
@@ -277,7 +291,7 @@ impl Device {
                 if self.meas.iter().any(|m| m.abs() > ACTIVATE_LIMIT) {
                     onoff = 0;
                 }
-                self.onoff = onoff;
+                self.onoff_new = onoff;
                 self.powered = onoff != 0;
             }
             GET_ACTIVATE => reply(id, GET_ACTIVATE, &[self.onoff], out),
@@ -543,7 +557,10 @@ mod tests {
         assert!(send(&mut bus, Frame::new(1, ACTIVATE, [0x03]), 0.0).is_empty());
         let t = bus.devices()[0].motor_targets_rad().unwrap();
         assert!((t[0] - 0.1).abs() < 0.002 && (t[1] - 0.1).abs() < 0.002, "{t:?}");
-        let (frames, _) = Decoder::decode_all(&send(&mut bus, Frame::new(1, GET_ACTIVATE, []), 0.0));
+        // Within the same 1 ms control cycle GET_ACTIVATE still reports the old state.
+        let (frames, _) = Decoder::decode_all(&send(&mut bus, Frame::new(1, GET_ACTIVATE, []), 0.0005));
+        assert_eq!(frames[0].data, [0x00]);
+        let (frames, _) = Decoder::decode_all(&send(&mut bus, Frame::new(1, GET_ACTIVATE, []), 0.0015));
         assert_eq!(frames[0].data, [0x03]);
     }
 
