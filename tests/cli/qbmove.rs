@@ -13,8 +13,13 @@ struct EmulatedBus {
 
 impl EmulatedBus {
     fn start(config: &str, link: &Path) -> Self {
+        Self::start_with(config, link, &[])
+    }
+
+    fn start_with(config: &str, link: &Path, extra: &[&str]) -> Self {
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
             .args(["plant", config, "--serve-qbmove", link.to_str().unwrap()])
+            .args(extra)
             .current_dir(root())
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
@@ -82,6 +87,35 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
         assert!(last_bus < 1.5 * last_sim && last_sim < 1.5 * last_bus, "{}: bus {bus:?} sim {sim:?}", x["name"]);
         assert_eq!(x["deflection_limited_ticks"], 0, "the driver's limits did not bite");
     }
+}
+
+#[test]
+fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
+    let cfg = write(dir.path(), "chain1.toml", &text.replacen("max_iterations = 10", "max_iterations = 3", 1));
+    let link = dir.path().join("bus");
+    let fleet = write(
+        dir.path(),
+        "bus.toml",
+        &format!(
+            "[[robots]]\nname = \"arm\"\nconfig = \"chain1.toml\"\nactuator = \"qbmove:{},ids=1\"\n",
+            link.display()
+        ),
+    );
+    let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);
+    let out = dir.path().join("out");
+    let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbrt", "--clock", "realtime", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let report = emulator.stop();
+    assert!(report.contains("device 1: motors off"), "{report}");
+    let s = summary(&out.join("arm"));
+    let case = &s["cases"][0];
+    let e = e_of(case);
+    assert_eq!(e.len(), 3);
+    assert!(e[2] < e[0], "learns in real time: {e:?}");
+    // How many came late depends on the machine's load (README "Hardware" gives a measured run).
+    assert!(case["late_commands"].is_number() && case["deadline_misses"].is_number());
 }
 
 #[test]
