@@ -415,6 +415,7 @@ pub async fn run(
             .map_err(FleetError::zenoh(format!("subscribing to {all_motors}")))?
     };
     let (estop_tx, mut estop_rx) = tokio::sync::watch::channel(false);
+    let estopped = estop.clone();
     let _estop = {
         let (keys, shared) = (keys.clone(), shared.clone());
         session
@@ -486,7 +487,16 @@ pub async fn run(
     shared.stop.store(true, Ordering::SeqCst);
     shared.wake.notify_all();
     stats.finish().await;
-    match node.join() {
+    let joined = node.join();
+    // After an emergency stop the tick thread may have failed on the stopped bus first: the stop
+    // is what happened.
+    if *estop_rx.borrow() || estopped.is_some_and(|f| f.load(Ordering::SeqCst)) {
+        // The stop callback holds the core while it switches the motors off and checks: wait
+        // for it before the process ends.
+        drop(shared.lock());
+        return Err(FleetError::EmergencyStop);
+    }
+    match joined {
         Ok(r) => r.and(outcome),
         Err(_) => Err(FleetError::Panicked { what: "the plant's tick thread".into() }),
     }

@@ -43,6 +43,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// The largest write to the bus at once, bytes (the devices' receive buffer holds 32).
+const MAX_BURST: usize = 24;
+/// The pause between bursts, beyond their wire time.
+const BURST_PAUSE: Duration = Duration::from_micros(100);
 /// GET_ACTIVATE asked this many times (2 ms apart) before a device is said to refuse.
 const ACTIVATE_CHECKS: usize = 5;
 /// A shaft is at rest when its readings over this long stay within the settle tolerance, s.
@@ -254,7 +258,9 @@ fn transact<P: Port>(
         if attempt > 0 {
             counts.retries += 1;
         }
+        // A reply that came after an earlier timeout must not answer this request.
         decoder.reset();
+        port.discard_input()?;
         port.write_all(&req)?;
         let deadline = Instant::now() + timeout;
         let mut got: Option<Frame> = None;
@@ -269,7 +275,11 @@ fn transact<P: Port>(
             }
             let before = decoder.counts();
             decoder.push(&buf[..n], |f| {
-                if got.is_none() && f.id == id && f.cmd == cmd {
+                if got.is_none()
+                    && f.id == id
+                    && f.cmd == cmd
+                    && !matches!(reply_len(cmd), Some(n) if f.data.len() != n)
+                {
                     got = Some(f);
                 } else {
                     counts.stray_frames += 1;
@@ -285,6 +295,23 @@ fn transact<P: Port>(
     }
     Err(BusError::Silent { id, what: command_name(cmd) })
 }
+
+/// The data length of `cmd`'s reply frame, where it is fixed (a request echoed by an adapter,
+/// with no data, is not taken for the reply).
+fn reply_len(cmd: u8) -> Option<usize> {
+    match cmd {
+        PING => Some(0),
+        GET_ACTIVATE => Some(1),
+        GET_MEASUREMENTS => Some(6),
+        _ => None,
+    }
+}
+
+/// Bytes that bring every device's receiver back to waiting for a frame, whatever state a
+/// truncated frame or a long reply left it in (`interrupt_manager` has no timeout: a device inside
+/// a frame eats up to 128 bytes). 0xFF: a LEN of 255 is dropped, an id of 255 is skipped, a frame
+/// completed with them has command 0xFF, which nothing handles (0x00 would be a valid PING).
+const FLUSH: [u8; 130] = [0xFF; 130];
 
 fn command_name(cmd: u8) -> &'static str {
     match cmd {
@@ -359,6 +386,8 @@ impl<P: Port> QbmoveBus<P> {
     /// Starts the bus (see the module docs): every device must answer and be usable.
     pub fn open(mut port: P, opts: BusOptions) -> Result<Self, BusError> {
         opts.validate()?;
+        port.write_all(&FLUSH)?;
+        std::thread::sleep(Duration::from_millis(2));
         port.discard_input()?;
         let mut decoder = Decoder::new();
         let mut counts = BusCounts::default();
@@ -366,7 +395,30 @@ impl<P: Port> QbmoveBus<P> {
         for &id in &opts.ids {
             transact(&mut port, &mut decoder, id, PING, &[], opts.read_timeout * 4, opts.retries, &mut counts)?;
             let info = read_info(&mut port, id)?;
+            // The other devices scanned that text for a header: bring them back to waiting.
+            port.write_all(&FLUSH)?;
             let params = read_params(&mut port, id)?;
+            port.write_all(&FLUSH)?;
+            if params.input_mode != 0 {
+                return Err(BusError::Device {
+                    id,
+                    why: format!("input mode {} (0, references from the bus, is needed)", params.input_mode),
+                });
+            }
+            if params.multipliers.iter().any(|m| *m != 1.0) {
+                return Err(BusError::Device {
+                    id,
+                    why: format!(
+                        "measurement multipliers {:?} (1.0 is needed: positions would be scaled)",
+                        params.multipliers
+                    ),
+                });
+            }
+            for (k, [inf, sup]) in params.limits_internal.iter().enumerate() {
+                if params.limits_active && inf > sup {
+                    return Err(BusError::Device { id, why: format!("motor {} limits inf {inf} > sup {sup}", k + 1) });
+                }
+            }
             if params.id != id {
                 return Err(BusError::Device { id, why: format!("its parameter list says ID {}", params.id) });
             }
@@ -384,7 +436,8 @@ impl<P: Port> QbmoveBus<P> {
                 });
             }
             let limits_wire = if params.limits_active {
-                params.limits_internal.map(|[inf, sup]| [-sup, -inf])
+                let wire = |v: i32| v.clamp(i16::MIN as i32 + 1, i16::MAX as i32);
+                params.limits_internal.map(|[inf, sup]| [wire(-sup), wire(-inf)])
             } else {
                 [[i16::MIN as i32, i16::MAX as i32]; 2]
             };
@@ -465,7 +518,7 @@ impl<P: Port> QbmoveBus<P> {
             return Ok(());
         }
         self.stopped = true;
-        self.set_motors(false)
+        self.motors_off_confirmed()
     }
 
     fn set_motors(&mut self, on: bool) -> Result<(), BusError> {
@@ -476,8 +529,77 @@ impl<P: Port> QbmoveBus<P> {
         for j in &self.joints {
             request_into(j.id, ACTIVATE, &[if on { MOTORS_ON } else { 0 }], &mut self.tx);
         }
-        self.port.write_all(&self.tx)?;
+        self.write_bursts()?;
         self.on = on;
+        Ok(())
+    }
+
+    /// Switches every motor off and checks, device by device, that GET_ACTIVATE says so,
+    /// sending ACTIVATE 0 again up to [`ACTIVATE_CHECKS`] times (a device that missed it would keep
+    /// holding its last reference: the watchdog does not switch motors off). The devices that
+    /// still do not confirm are named in the error.
+    fn motors_off_confirmed(&mut self) -> Result<(), BusError> {
+        self.port.write_all(&FLUSH)?;
+        self.set_motors(false)?;
+        let mut unconfirmed = Vec::new();
+        for i in 0..self.joints.len() {
+            let id = self.joints[i].id;
+            let mut off = false;
+            for _ in 0..ACTIVATE_CHECKS {
+                std::thread::sleep(Duration::from_millis(2));
+                let reply = transact(
+                    &mut self.port,
+                    &mut self.decoder,
+                    id,
+                    GET_ACTIVATE,
+                    &[],
+                    self.opts.read_timeout,
+                    0,
+                    &mut self.counts,
+                );
+                if reply.is_ok_and(|f| f.data == [0]) {
+                    off = true;
+                    break;
+                }
+                self.tx.clear();
+                request_into(id, ACTIVATE, &[0], &mut self.tx);
+                self.port.write_all(&self.tx)?;
+            }
+            if !off {
+                unconfirmed.push(id);
+            }
+        }
+        if unconfirmed.is_empty() {
+            Ok(())
+        } else {
+            Err(BusError::Device {
+                id: unconfirmed[0],
+                why: format!("devices {unconfirmed:?} did not confirm their motors off"),
+            })
+        }
+    }
+
+    /// Writes `self.tx` in bursts of at most [`MAX_BURST`] bytes, each after the previous one's
+    /// wire time and a pause: every device receives every byte into a 32-byte buffer, cleared
+    /// whole when it overflows (`main.c`).
+    fn write_bursts(&mut self) -> Result<(), BusError> {
+        let mut rest = &self.tx[..];
+        while !rest.is_empty() {
+            // Frames are cut at frame boundaries: find the last header within the burst.
+            let mut cut = rest.len().min(MAX_BURST);
+            if cut < rest.len() {
+                cut = (1..=cut).rev().find(|&k| rest[k..].starts_with(&crate::frame::HEADER)).unwrap_or(cut);
+            }
+            self.port.write_all(&rest[..cut])?;
+            rest = &rest[cut..];
+            if !rest.is_empty() {
+                let wait = crate::emulator::BYTE_TIME_2MBAUD * cut as u32 + BURST_PAUSE;
+                let until = Instant::now() + wait;
+                while Instant::now() < until {
+                    std::hint::spin_loop();
+                }
+            }
+        }
         Ok(())
     }
 
@@ -501,6 +623,9 @@ impl<P: Port> QbmoveBus<P> {
         for i in 0..self.joints.len() {
             self.counts.reads += 1;
             let id = self.joints[i].id;
+            // A device already silent is asked once a tick, without retries: its timeouts
+            // would take the others' time.
+            let retries = if self.joints[i].silent_for > 0 { 0 } else { self.opts.retries };
             let r = transact(
                 &mut self.port,
                 &mut self.decoder,
@@ -508,7 +633,7 @@ impl<P: Port> QbmoveBus<P> {
                 GET_MEASUREMENTS,
                 &[],
                 self.opts.read_timeout,
-                self.opts.retries,
+                retries,
                 &mut self.counts,
             );
             let j = &mut self.joints[i];
@@ -550,8 +675,7 @@ impl<P: Port> QbmoveBus<P> {
             j.sent = *m;
         }
         self.counts.writes += 1;
-        self.port.write_all(&self.tx)?;
-        Ok(())
+        self.write_bursts()
     }
 
     /// Waits one period on the wall clock when pacing.
@@ -630,6 +754,12 @@ impl<P: Port> Actuator for QbmoveBus<P> {
                 if on {
                     break;
                 }
+                // After a watchdog expiry the firmware clears the flag again until a byte is
+                // handled in its idle loop, which may undo an ACTIVATE: send it again (it
+                // resets the references to the measured motors, so nothing jumps).
+                self.tx.clear();
+                request_into(id, ACTIVATE, &[MOTORS_ON], &mut self.tx);
+                self.port.write_all(&self.tx).map_err(|e| Self::link(e.into()))?;
             }
             if !on {
                 self.set_motors(false).map_err(Self::link)?;

@@ -35,6 +35,8 @@ pub const GET_ACTIVATE: u8 = 0x81;
 pub const SET_INPUTS: u8 = 0x82;
 pub const GET_MEASUREMENTS: u8 = 0x84;
 pub const SET_WATCHDOG: u8 = 0x8F;
+/// 0x90 + `u8` divider: 13 for 460,800 baud, anything else 2,000,000; no reply, not stored.
+pub const SET_BAUDRATE: u8 = 0x90;
 /// The id every device accepts (and answers, with its own id).
 pub const BROADCAST_ID: u8 = 0;
 /// ACTIVATE's data byte for both motors on (the value both qbAPI versions send).
@@ -143,10 +145,13 @@ pub fn parse_info(text: &str) -> Result<DeviceInfo, ReplyError> {
 /// Parameter slot `k` (1-based) starts at payload byte `2 + 50 (k - 1)` (`commands.h:
 /// PARAM_BYTE_SLOT`): type, count, values (big-endian), then its name.
 const PARAM_SLOT: usize = 50;
+/// The parameter list's bytes this driver reads: slots 1 to 11.
+const PARAMS_NEEDED: usize = 2 + PARAM_SLOT * 11;
 /// Slot types (`commands.h: TYPE_*`).
 const TYPE_FLAG: u8 = 0;
 const TYPE_UINT8: u8 = 2;
 const TYPE_INT32: u8 = 5;
+const TYPE_FLOAT: u8 = 7;
 
 /// The payload length (from `CMD` to the last byte) of GET_PARAM_LIST's reply for a device with
 /// `params` parameters: 1151 for 13 (v6.1.2), 1201 for 14 (v6.1.6).
@@ -165,12 +170,17 @@ pub fn param_list_checksum_span(len: usize) -> usize {
 }
 
 /// What GET_PARAM_LIST says (`get_param_list`), the parts a driver uses.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DeviceParams {
     /// Number of parameters (13 or 14).
     pub count: u8,
     /// Slot 1: the device id.
     pub id: u8,
+    /// Slot 5: input mode (0: references from the bus; 1: from the shaft sensor, which makes the
+    /// motors follow the shaft and ignore SET_INPUTS).
+    pub input_mode: u8,
+    /// Slot 9: measurement multipliers of motor 1, motor 2 and the shaft (1.0: unscaled).
+    pub multipliers: [f32; 3],
     /// Slot 6: control mode (0 position, 1 PWM, 2 current, 3 position and current, 4 deflection,
     /// 5 deflection and current).
     pub control_mode: u8,
@@ -193,12 +203,17 @@ pub fn parse_params(payload: &[u8]) -> Result<DeviceParams, ReplyError> {
     }
     let count = payload[1];
     let len = param_list_len(count).ok_or_else(|| bad(format!("{count} parameters (13 or 14 expected)")))?;
-    if payload.len() != len {
-        return Err(bad(format!("{} bytes, {len} expected for {count} parameters", payload.len())));
+    // `get_param_list` clears the UART's transmit FIFO right after `commWrite` returns, which is
+    // as soon as one byte has left: the packet's last few bytes (its checksum among them) are
+    // probably never sent. So the packet may end early, but not before the slots read here.
+    if payload.len() > len || payload.len() < PARAMS_NEEDED {
+        return Err(bad(format!("{} bytes: {PARAMS_NEEDED}..={len} expected for {count} parameters", payload.len())));
     }
-    let span = param_list_checksum_span(len);
-    if crate::frame::checksum(&payload[..span]) != payload[len - 1] {
-        return Err(bad("checksum mismatch".into()));
+    if payload.len() == len {
+        let span = param_list_checksum_span(len);
+        if crate::frame::checksum(&payload[..span]) != payload[len - 1] {
+            return Err(bad("checksum mismatch".into()));
+        }
     }
     let slot = |k: usize, ty: u8, n: u8| -> Result<&[u8], ReplyError> {
         let base = 2 + PARAM_SLOT * (k - 1);
@@ -212,7 +227,10 @@ pub fn parse_params(payload: &[u8]) -> Result<DeviceParams, ReplyError> {
         Ok(&payload[base + 2..base + PARAM_SLOT])
     };
     let id = slot(1, TYPE_UINT8, 1)?[0];
+    let input_mode = slot(5, TYPE_FLAG, 1)?[0];
     let control_mode = slot(6, TYPE_FLAG, 1)?[0];
+    let m = slot(9, TYPE_FLOAT, 3)?;
+    let multipliers = [0, 1, 2].map(|i| f32::from_be_bytes([m[4 * i], m[4 * i + 1], m[4 * i + 2], m[4 * i + 3]]));
     let r = slot(7, TYPE_UINT8, 3)?;
     let mut resolutions = [Resolution::default(); 3];
     for (i, res) in resolutions.iter_mut().enumerate() {
@@ -222,7 +240,7 @@ pub fn parse_params(payload: &[u8]) -> Result<DeviceParams, ReplyError> {
     let l = slot(11, TYPE_INT32, 4)?;
     let v = |i: usize| i32::from_be_bytes([l[4 * i], l[4 * i + 1], l[4 * i + 2], l[4 * i + 3]]);
     let limits_internal = [[v(0), v(1)], [v(2), v(3)]];
-    Ok(DeviceParams { count, id, control_mode, resolutions, limits_active, limits_internal })
+    Ok(DeviceParams { count, id, input_mode, control_mode, multipliers, resolutions, limits_active, limits_internal })
 }
 
 #[cfg(test)]

@@ -140,6 +140,9 @@ pub struct Device {
     counts: DeviceCounts,
 }
 
+/// Bytes of the parameter list's tail the firmware's `UART_RS485_ClearTxBuffer` drops (see
+/// `param_list`; read in the firmware and its UART driver, not measured on a device).
+pub const PARAM_LIST_TAIL_LOST: usize = 3;
 /// The ACTIVATE refusal threshold (`cmd_activate`), internal ticks.
 const ACTIVATE_LIMIT: i32 = 26000;
 /// Internal ticks per radian (65536 per revolution).
@@ -187,7 +190,8 @@ impl Device {
         let q = |rad: f64| -> i32 {
             // 4096 counts per revolution, scaled to 65536 (16 internal ticks per count).
             let counts = (rad / (2.0 * PI) * 4096.0).floor();
-            -((counts.clamp(-1e9, 1e9) as i64 * 16).clamp(i32::MIN as i64, i32::MAX as i64) as i32)
+            let counts = if counts.is_finite() { counts.clamp(-1e8, 1e8) } else { 0.0 };
+            -((counts as i64 * 16).clamp(-(i32::MAX as i64), i32::MAX as i64) as i32)
         };
         self.meas = [q(motors_rad[0]), q(motors_rad[1]), q(shaft_rad)];
     }
@@ -283,12 +287,12 @@ impl Device {
             }
             ACTIVATE => {
                 self.counts.activations += 1;
+                // g_refNew.onoff keeps the byte sent; v6.1.6 writes 0x03 to the motor register
+                // for any non-zero byte, v6.1.2 the byte itself (bit assignment unknown: any
+                // non-zero value powers both motors here).
                 let mut onoff = at(0);
-                if self.cfg.firmware == FirmwareVersion::V6_1_6 && onoff != 0 {
-                    onoff = 0x03;
-                }
                 self.refs = [self.meas[0], self.meas[1]];
-                if self.meas.iter().any(|m| m.abs() > ACTIVATE_LIMIT) {
+                if self.meas.iter().any(|m| m.unsigned_abs() > ACTIVATE_LIMIT as u32) {
                     onoff = 0;
                 }
                 self.onoff_new = onoff;
@@ -301,8 +305,14 @@ impl Device {
                     let wire = i16::from_be_bytes([at(2 * i), at(2 * i + 1)]) as i32;
                     let mut r = -wire << self.cfg.resolutions[i];
                     if self.cfg.limits_active {
+                        // Two `if`s, inf first (so sup wins if they cross).
                         let [inf, sup] = self.cfg.limits_internal[i];
-                        r = r.clamp(inf, sup);
+                        if r < inf {
+                            r = inf;
+                        }
+                        if r > sup {
+                            r = sup;
+                        }
                     }
                     self.refs[i] = r;
                 }
@@ -363,12 +373,29 @@ impl Device {
         line("Current 2 (mA): 0");
         line("");
         line("DEVICE PARAMETERS");
+        line("PID Controller:");
+        for (k, v) in [("P", -0.1), ("I", 0.0), ("D", -0.8)] {
+            line(&format!("{k} -> {v:.6}"));
+        }
+        line("Current PID Controller:");
+        for (k, v) in [("P", 3.0), ("I", 0.0), ("D", 0.0)] {
+            line(&format!("{k} -> {v:.6}"));
+        }
+        line("");
         line("Startup activation: NO");
         line("Input mode: USB");
         line("Control Mode: Position");
         line("Sensor resolution:");
         for i in 0..3 {
             line(&format!("{} -> {}", i + 1, c.resolutions[i]));
+        }
+        line("Measurement Offset:");
+        for i in 0..3 {
+            line(&format!("{} -> 0", i + 1));
+        }
+        line("Measurement Multiplier:");
+        for i in 0..3 {
+            line(&format!("{} -> {:.6}", i + 1, 1.0));
         }
         line(&format!("Position limit active: {}", u8::from(c.limits_active)));
         for i in 0..2 {
@@ -438,7 +465,9 @@ impl Device {
         out.extend_from_slice(&HEADER);
         out.push(self.cfg.id);
         out.push(len as u8);
-        out.extend_from_slice(&p);
+        // `commWrite` returns once one byte has left the shift register, and `get_param_list`
+        // then clears the transmit FIFO (4 bytes, 3 of them not yet sent): the tail is lost.
+        out.extend_from_slice(&p[..len - PARAM_LIST_TAIL_LOST]);
     }
 }
 
@@ -590,8 +619,19 @@ mod tests {
             assert_eq!(info.max_stiffness_ticks, 3000 << 1 >> 2);
             assert_eq!(info.id, 7);
             let raw = send(&mut bus, Frame::new(7, GET_PARAM_LIST, [0, 0]), 0.0);
-            assert_eq!(raw[3], (raw.len() - 4) as u8, "LEN is the length mod 256");
+            // LEN is the whole packet's length mod 256; its last bytes never leave.
+            assert_eq!(raw[3], (raw.len() - 4 + PARAM_LIST_TAIL_LOST) as u8);
             let params = parse_params(&raw[4..]).unwrap();
+            // Were the tail sent, its last byte would be the XOR of the first 126 / 176 bytes:
+            // checked when present.
+            let len = crate::command::param_list_len(raw[5]).unwrap();
+            let mut whole = raw[4..].to_vec();
+            whole.resize(len, 0);
+            whole[len - 1] = checksum(&whole[..crate::command::param_list_checksum_span(len)]);
+            assert_eq!(parse_params(&whole).unwrap(), params);
+            whole[len - 1] ^= 1;
+            assert!(parse_params(&whole).is_err());
+            assert!(parse_params(&raw[4..500]).is_err(), "cut before slot 11");
             assert_eq!(params.resolutions.map(|r| r.get()), [2, 2, 3]);
             assert_eq!(params.limits_internal, [[-7500, 7500], [-7500, 7500]]);
             assert_eq!(params.id, 7);

@@ -123,7 +123,8 @@ pub enum LowLatency {
 }
 
 impl SerialPort {
-    /// Opens `path` raw at `baud` (2,000,000 or 460,800), locks it, drops stale input, and sets
+    /// Opens `path` raw at `baud` (2,000,000 or 460,800: see [`crate::spec::QbmoveSpec::open`]
+    /// for how a bus is brought to 460,800), locks it, drops stale input, and sets
     /// the USB adapter's latency timer to 1 ms where Linux offers it
     /// (`/sys/class/tty/<name>/device/latency_timer`).
     pub fn open(path: &Path, baud: u32) -> io::Result<Self> {
@@ -146,6 +147,14 @@ impl SerialPort {
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Switches this end of the link to `baud` (2,000,000 or 460,800).
+    pub fn set_baud(&mut self, baud: u32) -> io::Result<()> {
+        let rate = baud_rate(baud).ok_or_else(|| {
+            io::Error::new(io::ErrorKind::InvalidInput, format!("baud {baud}: a qbmove speaks 2000000 or 460800"))
+        })?;
+        make_raw(&self.file, Some(rate))
     }
 }
 

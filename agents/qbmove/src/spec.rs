@@ -143,14 +143,30 @@ impl QbmoveSpec {
         std::fs::canonicalize(&self.port).is_ok_and(|p| p.starts_with("/dev/pts"))
     }
 
-    /// Opens the port and starts the bus.
+    /// Opens the port and starts the bus. A qbmove always boots at 2,000,000 baud (SET_BAUDRATE
+    /// is not stored: `cmd_set_baudrate` writes `c_mem` only and `main` never applies it), so for
+    /// 460,800 the port is opened at 2,000,000, SET_BAUDRATE 13 is broadcast (no reply), and the
+    /// port switches; a bus already at 460,800 from an earlier run answers there all the same.
+    /// If the USB adapter's latency timer could not be set to 1 ms, replies may wait up to its
+    /// 16 ms default: the read timeout is raised to 20 ms, and a warning says the control rate
+    /// cannot be kept.
     pub fn open(&self, period_s: f64, pace: bool) -> Result<QbmoveBus<SerialPort>, BusError> {
-        let port = SerialPort::open(&self.port, self.baud)
-            .map_err(|e| BusError::Io(std::io::Error::new(e.kind(), format!("{}: {e}", self.port.display()))))?;
+        let io =
+            |e: std::io::Error| BusError::Io(std::io::Error::new(e.kind(), format!("{}: {e}", self.port.display())));
+        let mut port = SerialPort::open(&self.port, 2_000_000).map_err(io)?;
+        let mut options = self.options(period_s, pace);
         if let crate::port::LowLatency::Failed(why) = &port.low_latency {
-            tracing::warn!(%why, "could not set the USB adapter's latency timer to 1 ms: replies may wait up to 16 ms");
+            tracing::warn!(%why, "could not set the USB adapter's latency timer to 1 ms: replies may wait 16 ms, read timeout raised to 20 ms");
+            options.read_timeout = options.read_timeout.max(std::time::Duration::from_millis(20));
         }
-        QbmoveBus::open(port, self.options(period_s, pace))
+        if self.baud != 2_000_000 {
+            let mut req = Vec::new();
+            crate::command::request_into(crate::command::BROADCAST_ID, crate::command::SET_BAUDRATE, &[13], &mut req);
+            crate::port::Port::write_all(&mut port, &req).map_err(io)?;
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            port.set_baud(self.baud).map_err(io)?;
+        }
+        QbmoveBus::open(port, options)
     }
 }
 
