@@ -67,15 +67,20 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
     );
     let fleet_sim = write(dir.path(), "sim.toml", "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\n");
     let emulator = EmulatedBus::start(&cfg, &link);
-    let (a, b) = (dir.path().join("bus-out"), dir.path().join("sim-out"));
-    let o = pliant(&["fleet", "up", &fleet_bus, "--fleet", "qbbus", "--out", a.to_str().unwrap()]);
+    // Both runs share one output folder: the bus run's state folder must not be replayed into
+    // the simulated one (the actuator is part of its fingerprint).
+    let out = dir.path().join("out");
+    let o = pliant(&["fleet", "up", &fleet_bus, "--fleet", "qbbus", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let report = emulator.stop();
     assert!(report.contains("device 1: motors off"), "the fleet's stop switched the motors off: {report}");
     assert!(report.contains(" 0 bad checksums"), "{report}");
-    let o = pliant(&["fleet", "up", &fleet_sim, "--fleet", "qbsim", "--out", b.to_str().unwrap()]);
+    let sa = summary(&out.join("arm"));
+    let o = pliant(&["fleet", "up", &fleet_sim, "--fleet", "qbsim", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
-    let (sa, sb) = (summary(&a.join("arm")), summary(&b.join("arm")));
+    assert!(stderr(&o).contains("written by another experiment"), "{}", stderr(&o));
+    assert!(stdout(&o).contains("0 trials replayed"), "{}", stdout(&o));
+    let sb = summary(&out.join("arm"));
     for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
         let (bus, sim) = (e_of(x), e_of(y));
         assert_eq!(bus.len(), 8);

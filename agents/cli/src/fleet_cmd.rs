@@ -213,11 +213,32 @@ pub struct LearnerOptions {
     pub state: Option<PathBuf>,
     /// Run log (MCAP).
     pub log: Option<PathBuf>,
+    /// What the plant node drives (part of the state fingerprint).
+    pub plant: pliant_fleet::plant::ActuatorSpec,
     pub limits: crate::limits::LimitArgs,
 }
 
+/// The state folder's fingerprint: the experiment's, and for a device bus its actuator line
+/// without the port (the same devices on another port run the same trials). The simulator's is
+/// the experiment's alone, as before buses existed.
+fn state_fingerprint(e: &Experiment, plant: &pliant_fleet::plant::ActuatorSpec) -> String {
+    match plant {
+        pliant_fleet::plant::ActuatorSpec::Sim => e.fingerprint(),
+        pliant_fleet::plant::ActuatorSpec::Qbmove(q) => {
+            let ids: Vec<String> = q.ids.iter().map(u8::to_string).collect();
+            let text = format!("qbmove ids={} {:?} {:?}", ids.join(","), q.max_speed_rad_per_s, q.activate_within_rad);
+            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+            for b in text.bytes() {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+            format!("{}-{h:016x}", e.fingerprint())
+        }
+    }
+}
+
 pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: LearnerOptions) -> Result<()> {
-    let LearnerOptions { out, state, log, limits } = options;
+    let LearnerOptions { out, state, log, plant, limits } = options;
     let (mut e, _) = crate::limits::load_within(config, &limits)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
@@ -252,7 +273,7 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
     let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?;
     // The whole run, then its final status: done once the outputs are written, failed otherwise.
     let run = || -> Result<()> {
-        let (exec, opened) = pliant_report::Persisting::open(exec, &state, &e.fingerprint())
+        let (exec, opened) = pliant_report::Persisting::open(exec, &state, &state_fingerprint(&e, &plant))
             .with_context(|| format!("state folder {}", state.display()))?;
         eprintln!("learner: {}: {opened}", state.display());
         // With a run log, every trial (those replayed from the state folder too) is logged.

@@ -323,6 +323,11 @@ enum Command {
         /// Also log every trial, tick by tick, to this MCAP file (README "Run logs").
         #[arg(long)]
         log: Option<PathBuf>,
+        /// What the robot's plant node drives (its `--actuator`): part of the state folder's
+        /// fingerprint, so trials run on the simulator are never replayed into a run on hardware
+        /// (or on another bus), and the other way round. `fleet up` passes it.
+        #[arg(long, default_value = "sim")]
+        plant: pliant_fleet::plant::ActuatorSpec,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -690,9 +695,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             pliant_fleet::supervisor::die_with_supervisor()?;
             fleet_cmd::planner(&place, &zenoh)
         }
-        Command::Learner { config, place, zenoh, out, state, log, limits } => {
+        Command::Learner { config, place, zenoh, out, state, log, plant, limits } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
-            let options = fleet_cmd::LearnerOptions { out, state, log, limits };
+            let options = fleet_cmd::LearnerOptions { out, state, log, plant, limits };
             fleet_cmd::learner(&config, &place, &zenoh, options)
         }
         Command::Fleet {

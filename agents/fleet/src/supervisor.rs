@@ -497,6 +497,9 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
             args.extend(["--log".into(), log.display().to_string()]);
         }
         args.extend(plan.learner_args.iter().cloned());
+        if let Some(a) = &robot.actuator {
+            args.extend(["--plant".into(), a.to_string()]);
+        }
         let node = format!("{}-learner", robot.name);
         args.extend(join.args(plan, &node, &user_name(&robot.name, "learner"), &[]));
         let name = format!("{} learner", robot.name);
