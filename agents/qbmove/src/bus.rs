@@ -14,10 +14,17 @@
 //! deflects a soft joint by an amount only a model would know.
 //!
 //! Per tick: [`Actuator::read_joints`] sends GET_MEASUREMENTS to each device in turn and waits for
-//! its reply (half duplex: one device talks at a time), with a per-read timeout and a bounded
-//! number of retries; [`Actuator::command`] writes every device's SET_INPUTS in one write (they
-//! have no reply). A device that does not answer keeps its last reading, is counted per joint and
-//! logged, and the others keep running.
+//! its reply (half duplex: one device talks at a time), stale input dropped first, with a per-read
+//! timeout and a bounded number of retries (none for a device already silent); a reply must have
+//! its command's length. [`Actuator::command`] writes every device's SET_INPUTS (no reply) in
+//! bursts of at most 24 bytes with a pause between them: every device receives every byte into a
+//! 32-byte buffer, which the firmware clears whole when it overflows (`main.c`). A device that
+//! does not answer keeps its last reading, is counted per joint and logged, and the others keep
+//! running.
+//!
+//! The line: 130 bytes of 0xFF at start-up and after each long reply bring every device's
+//! receiver back to waiting for a frame (`interrupt_manager` has no timeout, and the other
+//! devices scan a long reply for a header).
 //!
 //! A command `(r, d)` becomes motor references `m1 = r + d`, `m2 = r - d` (rad) in wire ticks at
 //! the motors' resolution; `|d|` is capped at the device's max stiffness, every motor's step per
@@ -26,8 +33,9 @@
 //! are counted.
 //!
 //! Stopping: an emergency stop ([`QbmoveBus::emergency_stop`], shared with a zenoh subscriber or
-//! a Ctrl-C handler) makes the next call switch every motor off (ACTIVATE 0, broadcast) and fail;
-//! [`QbmoveBus::shutdown`] and dropping the bus switch them off too. On this firmware the
+//! a Ctrl-C handler; or [`Actuator::halt`]) makes the next call switch every motor off (ACTIVATE 0,
+//! broadcast and addressed, confirmed device by device with GET_ACTIVATE and sent again until it
+//! says off) and fail; [`QbmoveBus::shutdown`] and dropping the bus do the same. On this firmware the
 //! watchdog does **not** switch the motors off when it expires (it clears a flag only), so it is
 //! set for what it is worth and never relied on.
 
