@@ -552,28 +552,7 @@ impl<P: Port> QbmoveBus<P> {
         let mut unconfirmed = Vec::new();
         for i in 0..self.joints.len() {
             let id = self.joints[i].id;
-            let mut off = false;
-            for _ in 0..ACTIVATE_CHECKS {
-                std::thread::sleep(Duration::from_millis(2));
-                let reply = transact(
-                    &mut self.port,
-                    &mut self.decoder,
-                    id,
-                    GET_ACTIVATE,
-                    &[],
-                    self.opts.read_timeout,
-                    0,
-                    &mut self.counts,
-                );
-                if reply.is_ok_and(|f| f.data == [0]) {
-                    off = true;
-                    break;
-                }
-                self.tx.clear();
-                request_into(id, ACTIVATE, &[0], &mut self.tx);
-                self.port.write_all(&self.tx)?;
-            }
-            if !off {
+            if !self.confirm_motors(id, false)? {
                 unconfirmed.push(id);
             }
         }
@@ -585,6 +564,37 @@ impl<P: Port> QbmoveBus<P> {
                 why: format!("devices {unconfirmed:?} did not confirm their motors off"),
             })
         }
+    }
+
+    /// Asks device `id` with GET_ACTIVATE until it reports its motors `on` (a non-zero flag) or
+    /// off (zero), 2 ms after the last ACTIVATE (the flag is the last 1 ms control cycle's) and
+    /// at most [`ACTIVATE_CHECKS`] times, sending ACTIVATE again after any other answer or none
+    /// (after a watchdog expiry the firmware clears the flag again until a byte is handled in its
+    /// idle loop, which may undo an ACTIVATE; ACTIVATE resets the references to the measured
+    /// motors, so sending it again moves nothing). Whether the device confirmed.
+    fn confirm_motors(&mut self, id: u8, on: bool) -> Result<bool, BusError> {
+        for _ in 0..ACTIVATE_CHECKS {
+            std::thread::sleep(Duration::from_millis(2));
+            let reply = transact(
+                &mut self.port,
+                &mut self.decoder,
+                id,
+                GET_ACTIVATE,
+                &[],
+                self.opts.read_timeout,
+                self.opts.retries,
+                &mut self.counts,
+            );
+            match reply {
+                Ok(f) if (f.data.first().copied().unwrap_or(0) != 0) == on => return Ok(true),
+                Ok(_) | Err(BusError::Silent { .. }) => {}
+                Err(e) => return Err(e),
+            }
+            self.tx.clear();
+            request_into(id, ACTIVATE, &[if on { MOTORS_ON } else { 0 }], &mut self.tx);
+            self.port.write_all(&self.tx)?;
+        }
+        Ok(false)
     }
 
     /// Writes `self.tx` in bursts of at most [`MAX_BURST`] bytes, each after the previous one's
@@ -744,37 +754,13 @@ impl<P: Port> Actuator for QbmoveBus<P> {
         self.set_motors(true).map_err(Self::link)?;
         for i in 0..n {
             let id = self.joints[i].id;
-            let mut on = false;
-            for _ in 0..ACTIVATE_CHECKS {
-                std::thread::sleep(Duration::from_millis(2));
-                let f = transact(
-                    &mut self.port,
-                    &mut self.decoder,
-                    id,
-                    GET_ACTIVATE,
-                    &[],
-                    self.opts.read_timeout,
-                    self.opts.retries,
-                    &mut self.counts,
-                )
-                .map_err(Self::link)?;
-                on = f.data.first().copied().unwrap_or(0) != 0;
-                if on {
-                    break;
-                }
-                // After a watchdog expiry the firmware clears the flag again until a byte is
-                // handled in its idle loop, which may undo an ACTIVATE: send it again (it
-                // resets the references to the measured motors, so nothing jumps).
-                self.tx.clear();
-                request_into(id, ACTIVATE, &[MOTORS_ON], &mut self.tx);
-                self.port.write_all(&self.tx).map_err(|e| Self::link(e.into()))?;
-            }
+            let on = self.confirm_motors(id, true).map_err(Self::link)?;
             if !on {
                 self.set_motors(false).map_err(Self::link)?;
                 return Err(ActuatorError::Fault {
                     joint: Some(i),
                     message: format!(
-                        "device {id} refused to switch its motors on (a sensor beyond +-26000 internal ticks?)"
+                        "device {id} did not confirm its motors on (GET_ACTIVATE): a sensor beyond +-26000 internal ticks refuses ACTIVATE, or it does not answer"
                     ),
                 });
             }
