@@ -76,6 +76,11 @@ pub struct DeviceConfig {
     /// The watchdog setting at boot (default 250: enabled, with the counter's power-on period of
     /// 127 counts, about 5.2 s, until SET_WATCHDOG sets one).
     pub watchdog_at_boot: u8,
+    /// Input mode (slot 5; default 0, references from the bus). Only reported: the emulated
+    /// motors follow the bus's references whatever it says.
+    pub input_mode: u8,
+    /// Measurement multipliers (slot 9; default 1.0). Only reported.
+    pub multipliers: [f32; 3],
 }
 
 impl DeviceConfig {
@@ -89,6 +94,8 @@ impl DeviceConfig {
             limits_internal: [[-30000, 30000], [-30000, 30000]],
             max_stiffness_internal: 3000 << 1,
             watchdog_at_boot: 250,
+            input_mode: 0,
+            multipliers: [1.0; 3],
         }
     }
 }
@@ -443,11 +450,11 @@ impl Device {
         slot(2, 7, &f32s(&[0.0234, 0.0, 0.0]), "2 - Position PID [P, I, D]:");
         slot(3, 7, &f32s(&[0.0, 0.0, 0.0]), "3 - Current PID [P, I, D]:");
         slot(4, 0, &[0], "4 - Startup Activation: NO");
-        slot(5, 0, &[0], "5 - Input mode:");
+        slot(5, 0, &[c.input_mode], "5 - Input mode:");
         slot(6, 0, &[0], "6 - Control mode:");
         slot(7, 2, &c.resolutions, "7 - Resolutions:");
         slot(8, 3, &[0; 6], "8 - Measurement Offsets:");
-        slot(9, 7, &f32s(&[1.0, 1.0, 1.0]), "9 - Multipliers:");
+        slot(9, 7, &f32s(&c.multipliers), "9 - Multipliers:");
         slot(10, 0, &[u8::from(c.limits_active)], "10 - Pos. limit active:");
         let mut limits = Vec::with_capacity(16);
         for i in 0..2 {

@@ -279,3 +279,20 @@ fn after_the_watchdog_expires_the_next_trial_switches_the_motors_on_again() {
     assert_eq!(served.lock().bus().devices()[0].counts().activations, 6);
     assert!(served.lock().bus().devices()[0].powered());
 }
+
+#[test]
+fn devices_set_up_otherwise_are_refused_at_start_up_saying_why() {
+    for (configure, says) in [
+        (Box::new(|c: &mut DeviceConfig| c.input_mode = 1) as Box<dyn Fn(&mut DeviceConfig)>, "input mode 1"),
+        (Box::new(|c: &mut DeviceConfig| c.multipliers[2] = -1.0), "multipliers"),
+        (Box::new(|c: &mut DeviceConfig| c.limits_internal[1] = [100, -100]), "motor 2 limits"),
+        (Box::new(|c: &mut DeviceConfig| c.resolutions = [1, 2, 1]), "motor resolutions differ"),
+    ] {
+        let served = emulated(&[1], EmulatorClock::Lockstep, configure);
+        let port = SerialPort::open(served.path(), 2_000_000).unwrap();
+        match QbmoveBus::open(port, options(&[1])) {
+            Err(BusError::Device { id: 1, why }) => assert!(why.contains(says), "{why}"),
+            other => panic!("{says}: {other:?}"),
+        }
+    }
+}
