@@ -183,7 +183,23 @@ fn scan_lists_the_emulated_devices_and_bad_actuator_lines_are_refused_before_any
         let err = stderr(&o);
         assert!(err.contains("robots[0].actuator") && err.contains(says), "{line}: {err}");
     }
-    // Lockstep on a port that is not a pseudo-terminal is refused (hardware does not wait).
+    // Lockstep on a port that is not a pseudo-terminal is refused (hardware does not wait), by
+    // `fleet up` before anything starts, and by the plant node itself.
+    let fleet = write(
+        dir.path(),
+        "f.toml",
+        &format!(
+            "[[robots]]\nname = \"arm\"\nconfig = \"{}\"\nactuator = \"qbmove:/dev/null,ids=1\"\n",
+            root().join("configs/exp1.toml").display()
+        ),
+    );
+    let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbbad", "--out", dir.path().join("o").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("not a pseudo-terminal") && !stderr(&o).contains("starting 1 robots"),
+        "{}",
+        stderr(&o)
+    );
     let o = pliant(&["plant", "configs/exp1.toml", "--actuator", "qbmove:/dev/null,ids=1"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));

@@ -373,6 +373,18 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{stem}-fleet")));
     let mut robots = pliant_fleet::fleet_file::robots(config, &place.fleet, &place.robot, &out)?;
     within_limits(config, &robots, limits)?;
+    for r in &robots {
+        if let Some(pliant_fleet::plant::ActuatorSpec::Qbmove(q)) = &r.actuator {
+            if clock == pliant_fleet::plant::Clock::Lockstep && !q.is_emulated() {
+                anyhow::bail!(
+                    "robot `{}`: {} is not a pseudo-terminal (an emulated bus): hardware does not wait for \
+                     lockstep ticks; use --clock realtime",
+                    r.name,
+                    q.port.display()
+                );
+            }
+        }
+    }
     if let Some(log) = &log {
         let fleet_file = is_fleet_file(config);
         for r in &mut robots {
