@@ -204,8 +204,9 @@ enum Command {
         #[arg(long, default_value_t = pliant_sim::HandParams::default().seed)]
         hand_seed: u64,
         /// What the node drives: `sim` (the config's robot, simulated) or a bus of qbmoves,
-        /// `qbmove:PORT,ids=1,2,3[,baud=2000000|460800][,watchdog_s=0.5]` (joint i is the i-th
-        /// id; lockstep only on a pseudo-terminal, i.e. an emulated bus).
+        /// `qbmove:PORT,ids=1,2,3[,baud=2000000|460800][,watchdog_s=0.5][,max_speed_rad_per_s=100]
+        /// [,activate_within_rad=0.5]` (joint i is the i-th id; lockstep only on a pseudo-terminal,
+        /// i.e. an emulated bus; README "Hardware").
         #[arg(long, default_value = "sim")]
         actuator: pliant_fleet::plant::ActuatorSpec,
         /// Instead of joining a fleet: serve the config's simulated robot as emulated qbmoves
