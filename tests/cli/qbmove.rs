@@ -41,6 +41,13 @@ impl EmulatedBus {
     }
 }
 
+/// A fleet file in `dir` of one robot `arm` on `config` (in `dir`), its plant on the bus at `link`.
+fn bus_fleet(dir: &Path, config: &str, link: &Path) -> String {
+    let text =
+        format!("[[robots]]\nname = \"arm\"\nconfig = \"{config}\"\nactuator = \"qbmove:{},ids=1\"\n", link.display());
+    write(dir, "bus.toml", &text)
+}
+
 /// Experiment 1's learning (no impact phase) with `iterations` trials per case, in `dir`.
 fn exp1_learning(dir: &Path, iterations: usize) -> String {
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
@@ -57,14 +64,7 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
     let dir = tempfile::tempdir().unwrap();
     let cfg = exp1_learning(dir.path(), 8);
     let link = dir.path().join("bus");
-    let fleet_bus = write(
-        dir.path(),
-        "bus.toml",
-        &format!(
-            "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\nactuator = \"qbmove:{},ids=1\"\n",
-            link.display()
-        ),
-    );
+    let fleet_bus = bus_fleet(dir.path(), "exp1.toml", &link);
     let fleet_sim = write(dir.path(), "sim.toml", "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\n");
     let emulator = EmulatedBus::start(&cfg, &link);
     // Both runs share one output folder: the bus run's state folder must not be replayed into
@@ -100,14 +100,7 @@ fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
     let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
     let cfg = write(dir.path(), "chain1.toml", &text.replacen("max_iterations = 10", "max_iterations = 3", 1));
     let link = dir.path().join("bus");
-    let fleet = write(
-        dir.path(),
-        "bus.toml",
-        &format!(
-            "[[robots]]\nname = \"arm\"\nconfig = \"chain1.toml\"\nactuator = \"qbmove:{},ids=1\"\n",
-            link.display()
-        ),
-    );
+    let fleet = bus_fleet(dir.path(), "chain1.toml", &link);
     let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);
     let out = dir.path().join("out");
     let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbrt", "--clock", "realtime", "--out", out.to_str().unwrap()]);
@@ -128,14 +121,7 @@ fn an_emergency_stop_switches_the_motors_off_and_stops_the_fleet() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = exp1_learning(dir.path(), 50);
     let link = dir.path().join("bus");
-    let fleet = write(
-        dir.path(),
-        "bus.toml",
-        &format!(
-            "[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\nactuator = \"qbmove:{},ids=1\"\n",
-            link.display()
-        ),
-    );
+    let fleet = bus_fleet(dir.path(), "exp1.toml", &link);
     let emulator = EmulatedBus::start(&cfg, &link);
     let out = dir.path().join("out");
     let mut up = FleetUp::start(&[&fleet, "--fleet", "qbstop", "--out", out.to_str().unwrap()]);

@@ -21,23 +21,6 @@ const BYTES_PER_DEVICE: usize = 10 + 6 + 11;
 /// The qbrobotics ROS stack's default control period (`qb_device_control`'s `control_duration`).
 const ROS_DEFAULT_HZ: f64 = 100.0;
 
-fn pct(mut v: Vec<f64>) -> [f64; 3] {
-    v.sort_by(f64::total_cmp);
-    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    [at(0.5), at(0.99), v[v.len() - 1]]
-}
-
-fn sleep_until(due: Instant) {
-    let spin = Duration::from_micros(200);
-    let now = Instant::now();
-    if due > now + spin {
-        std::thread::sleep(due - now - spin);
-    }
-    while Instant::now() < due {
-        std::hint::spin_loop();
-    }
-}
-
 /// One bus of `config`'s robot: back-to-back ticks, then ticks paced at `rate_hz`.
 fn bench_bus(config: &Path, rate_hz: f64, ticks: usize) -> Result<()> {
     let e = pliant_experiment::load(config)?;
@@ -73,7 +56,7 @@ fn bench_bus(config: &Path, rate_hz: f64, ticks: usize) -> Result<()> {
     let mut late_starts = 0;
     for k in 0..ticks {
         let due = t0 + period * k as u32;
-        sleep_until(due);
+        pliant_fleet::plant::sleep_until(due);
         if Instant::now() > due + period {
             late_starts += 1;
         }
@@ -82,8 +65,8 @@ fn bench_bus(config: &Path, rate_hz: f64, ticks: usize) -> Result<()> {
     let period_us = period.as_secs_f64() * 1e6;
     let overruns = paced.iter().filter(|t| **t > period_us).count();
     let floor_us = (BYTES_PER_DEVICE * n) as f64 * 5.0;
-    let [p50, p99, max] = pct(free);
-    let [pp50, pp99, pmax] = pct(paced);
+    let [p50, p99, max] = pliant_fleet::plant::percentiles(free);
+    let [pp50, pp99, pmax] = pliant_fleet::plant::percentiles(paced);
     let c = bus.counts();
     println!("{n} device(s), {} ({ticks} ticks each, 2 Mbaud pacing on):", config.display());
     println!(

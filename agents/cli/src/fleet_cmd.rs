@@ -32,7 +32,7 @@ pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
 /// A node's stop request: fires on Ctrl-C or `SIGTERM` (the supervisor's stop, or its death
 /// through `PR_SET_PDEATHSIG`). The node then finishes the message in hand, leaves its liveliness
 /// and closes its session; should that take longer than [`STOP_DEADLINE`], the process exits.
-fn shutdown_on_signal() -> tokio::sync::watch::Receiver<bool> {
+pub(crate) fn shutdown_on_signal() -> tokio::sync::watch::Receiver<bool> {
     let (tx, rx) = tokio::sync::watch::channel(false);
     tokio::spawn(async move {
         let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else {
@@ -227,12 +227,7 @@ fn state_fingerprint(e: &Experiment, plant: &pliant_fleet::plant::ActuatorSpec) 
         pliant_fleet::plant::ActuatorSpec::Qbmove(q) => {
             let ids: Vec<String> = q.ids.iter().map(u8::to_string).collect();
             let text = format!("qbmove ids={} {:?} {:?}", ids.join(","), q.max_speed_rad_per_s, q.activate_within_rad);
-            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-            for b in text.bytes() {
-                h ^= u64::from(b);
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
-            format!("{}-{h:016x}", e.fingerprint())
+            format!("{}-{:016x}", e.fingerprint(), pliant_experiment::config::fnv1a64(&text))
         }
     }
 }

@@ -58,13 +58,8 @@ pub fn serve(config: &Path, link: &Path, clock: pliant_fleet::plant::Clock, paci
     let _ = std::io::stdout().flush();
     let rt = crate::fleet_cmd::runtime()?;
     rt.block_on(async {
-        let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else {
-            return;
-        };
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = term.recv() => {}
-        }
+        let mut stop = crate::fleet_cmd::shutdown_on_signal();
+        let _ = stop.changed().await;
     });
     let steps = served.lock().steps();
     let counts: Vec<_> = served.lock().bus().devices().iter().map(|d| (d.id(), d.counts(), d.powered())).collect();

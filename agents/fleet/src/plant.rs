@@ -640,7 +640,7 @@ fn lockstep_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<Tr
 }
 
 /// Real time: waits until `due`, sleeping, then spinning the last [`SPIN`].
-fn sleep_until(due: Instant) {
+pub fn sleep_until(due: Instant) {
     let now = Instant::now();
     if due > now + SPIN {
         std::thread::sleep(due - now - SPIN);

@@ -349,16 +349,23 @@ fn read_until_silence<P: Port>(port: &mut P, max: usize, first: Duration, gap: D
     Ok(out)
 }
 
-/// GET_INFO: raw text, ended by silence (about 1 kB, 5 ms at 2 Mbaud).
-fn read_info<P: Port>(port: &mut P, id: u8) -> Result<DeviceInfo, BusError> {
+/// Sends `cmd` with the `u16` index 0 to `id` and reads its long reply (at most `max` bytes)
+/// until 20 ms pass without a byte; an error if nothing came within 200 ms.
+fn long_reply<P: Port>(port: &mut P, id: u8, cmd: u8, max: usize) -> Result<Vec<u8>, BusError> {
     port.discard_input()?;
     let mut req = Vec::new();
-    request_into(id, GET_INFO, &[0, 0], &mut req);
+    request_into(id, cmd, &[0, 0], &mut req);
     port.write_all(&req)?;
-    let raw = read_until_silence(port, 2048, Duration::from_millis(200), Duration::from_millis(20))?;
+    let raw = read_until_silence(port, max, Duration::from_millis(200), Duration::from_millis(20))?;
     if raw.is_empty() {
-        return Err(BusError::Silent { id, what: "GET_INFO" });
+        return Err(BusError::Silent { id, what: command_name(cmd) });
     }
+    Ok(raw)
+}
+
+/// GET_INFO: raw text, ended by silence (about 1 kB, 5 ms at 2 Mbaud).
+fn read_info<P: Port>(port: &mut P, id: u8) -> Result<DeviceInfo, BusError> {
+    let raw = long_reply(port, id, GET_INFO, 2048)?;
     let text = String::from_utf8_lossy(&raw);
     let info = parse_info(&text).map_err(|e| BusError::Device { id, why: e.to_string() })?;
     if info.id != id {
@@ -370,14 +377,7 @@ fn read_info<P: Port>(port: &mut P, id: u8) -> Result<DeviceInfo, BusError> {
 /// GET_PARAM_LIST index 0: `:: ID LEN` then 1151 or 1201 bytes (the `LEN` byte is their count
 /// mod 256, so it is not trusted; the parameter count in the payload says the length).
 fn read_params<P: Port>(port: &mut P, id: u8) -> Result<DeviceParams, BusError> {
-    port.discard_input()?;
-    let mut req = Vec::new();
-    request_into(id, GET_PARAM_LIST, &[0, 0], &mut req);
-    port.write_all(&req)?;
-    let raw = read_until_silence(port, 4 + 1201, Duration::from_millis(200), Duration::from_millis(20))?;
-    if raw.is_empty() {
-        return Err(BusError::Silent { id, what: "GET_PARAM_LIST" });
-    }
+    let raw = long_reply(port, id, GET_PARAM_LIST, 4 + 1201)?;
     let start = raw
         .windows(5)
         .position(|w| w[..3] == [0x3A, 0x3A, id] && w[4] == GET_PARAM_LIST)

@@ -197,18 +197,23 @@ impl Experiment {
             plan.source = PathBuf::new();
         }
         let text = format!("pliant {} | {e:?}", env!("CARGO_PKG_VERSION"));
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in text.bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        format!("{h:016x}")
+        format!("{:016x}", fnv1a64(&text))
     }
 
     /// The start pose: every reference's first sample, rad.
     pub fn q0(&self) -> Vec<f64> {
         self.references.iter().map(|p| p.value[0]).collect()
     }
+}
+
+/// FNV-1a, 64 bit, of `text` (the fingerprints' hash: stable across builds and platforms).
+pub fn fnv1a64(text: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
 }
 
 /// Reads, parses and validates a config file.

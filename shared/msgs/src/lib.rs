@@ -172,6 +172,11 @@ mod tests {
         TrialStart { trial, case: "c".into(), phase: Phase::Learning, len, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 }
     }
 
+    /// Trial 4's table of 3 samples.
+    fn table_4() -> Table {
+        Table::new(&start(4, 3), vec![0.1; 3], vec![1.0; 3], vec![0.1; 3], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3])
+    }
+
     fn motor() -> Motor {
         Motor { trial: 3, seq: 17, r_rad: 0.25, d_rad: 0.1 }
     }
@@ -244,28 +249,12 @@ mod tests {
 
     #[test]
     fn table_lengths_and_checksum_are_checked() {
-        let mut t = Table::new(
-            &start(4, 3),
-            vec![0.1; 3],
-            vec![1.0; 3],
-            vec![0.1; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-        );
+        let mut t = table_4();
         assert!(decode::<Table>(&encode(&t)).is_ok());
         t.kp_on.pop();
         let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
         assert!(err.contains("kp_on has 2 values, len is 3"), "{err}");
-        let mut t = Table::new(
-            &start(4, 3),
-            vec![0.1; 3],
-            vec![1.0; 3],
-            vec![0.1; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-        );
+        let mut t = table_4();
         t.r_ff_rad[1] = 0.2;
         let err = decode::<Table>(&encode(&t)).unwrap_err().to_string();
         assert!(err.contains("checksum"), "{err}");
@@ -291,15 +280,7 @@ mod tests {
 
     #[test]
     fn sixty_four_bit_values_travel_as_strings() {
-        let t = Table::new(
-            &start(4, 3),
-            vec![0.1; 3],
-            vec![1.0; 3],
-            vec![0.1; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-        );
+        let t = table_4();
         assert!(t.checksum > MAX_WIRE_INTEGER, "pick data whose checksum is large");
         let text = String::from_utf8(encode(&t)).unwrap();
         assert!(text.contains(&format!(r#""checksum":"{}""#, t.checksum)), "{text}");
@@ -334,15 +315,7 @@ mod tests {
 
     #[test]
     fn tables_are_bound_to_their_trial_and_the_agents_period() {
-        let t = Table::new(
-            &start(4, 3),
-            vec![0.1; 3],
-            vec![1.0; 3],
-            vec![0.1; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-            vec![0.0; 3],
-        );
+        let t = table_4();
         assert!(t.is_for(&start(4, 3)) && t.check_for(1e-3).is_ok());
         assert!(!t.is_for(&start(5, 3)), "another trial");
         assert!(!t.is_for(&start(4, 4)), "another length");
