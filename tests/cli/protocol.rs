@@ -164,7 +164,7 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
         }
     }
     assert!(acked, "no acknowledgement from the agent");
-    let reading = |seq: u64| Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 0.01 };
+    let reading = |seq: u64| Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 0.01, stale: false };
     s.put(keys.sensor(0), encode(&reading(0))).wait().unwrap();
     std::thread::sleep(Duration::from_millis(200));
     assert!(motors.try_recv().unwrap().is_none(), "the agent answered a reading before its trial started");
@@ -317,7 +317,7 @@ fn a_version_1_sender_still_drives_the_agent_and_is_told_it_is_older() {
     s.put(keys.trial(), as_v1(encode(&start))).wait().unwrap();
     std::thread::sleep(Duration::from_millis(200));
     for seq in 0..len as u64 {
-        let reading = Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 0.0 };
+        let reading = Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 0.0, stale: false };
         s.put(keys.sensor(0), as_v1(encode(&reading))).wait().unwrap();
         let m = motors.recv_timeout(Duration::from_secs(5)).unwrap().expect("no command for a v1 reading");
         assert_eq!(decode::<Motor>(&m.payload().to_bytes()).unwrap().seq, seq);

@@ -48,6 +48,16 @@ fn bus_fleet(dir: &Path, config: &str, link: &Path) -> String {
     write(dir, "bus.toml", &text)
 }
 
+/// A fleet file in `dir` of one robot `arm` on `config` whose single joint's agent drives the
+/// device with id 1 on the bus at `link` itself (no plant node).
+fn device_fleet(dir: &Path, config: &str, link: &Path) -> String {
+    let text = format!(
+        "[[robots]]\nname = \"arm\"\nconfig = \"{config}\"\njoint_actuators = [\"qbmove:{},id=1\"]\n",
+        link.display()
+    );
+    write(dir, "devices.toml", &text)
+}
+
 /// Experiment 1's learning (no impact phase) with `iterations` trials per case, in `dir`.
 fn exp1_learning(dir: &Path, iterations: usize) -> String {
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
@@ -92,6 +102,20 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
         assert!(last_bus < 1.5 * last_sim && last_sim < 1.5 * last_bus, "{}: bus {bus:?} sim {sim:?}", x["name"]);
         assert_eq!(x["deflection_limited_ticks"], 0, "the driver's limits did not bite");
     }
+    // The same devices driven by the joint's own agent (no plant node), on a fresh emulator:
+    // the same core code in the same order (read, law, command, step), so the same E, bit for bit.
+    let emulator = EmulatedBus::start(&cfg, &link);
+    let fleet_devices = device_fleet(dir.path(), "exp1.toml", &link);
+    let out_devices = dir.path().join("out-devices");
+    let o = pliant(&["fleet", "up", &fleet_devices, "--fleet", "qbdev", "--out", out_devices.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(stderr(&o).contains("(1 learners, 0 plants, 1 agents)"), "{}", stderr(&o));
+    let report = emulator.stop();
+    assert!(report.contains("device 1: motors off") && report.contains(" 0 bad checksums"), "{report}");
+    let sd = summary(&out_devices.join("arm"));
+    for (x, y) in sd["cases"].as_array().unwrap().iter().zip(sa["cases"].as_array().unwrap()) {
+        assert_eq!(e_of(x), e_of(y), "{}: agents with their own devices vs the bus plant node", x["name"]);
+    }
 }
 
 #[test]
@@ -132,6 +156,27 @@ fn an_emergency_stop_switches_the_motors_off_and_stops_the_fleet() {
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");
     assert!(err.contains("stopped by an emergency stop: stopping the fleet, restarting nothing"), "{err}");
+    assert!(!err.contains("restarting it"), "nothing restarted: {err}");
+    let report = emulator.stop();
+    assert!(report.contains("device 1: motors off"), "{report}");
+}
+
+#[test]
+fn an_emergency_stop_switches_off_the_device_of_an_agent_that_drives_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = exp1_learning(dir.path(), 50);
+    let link = dir.path().join("bus");
+    let fleet = device_fleet(dir.path(), "exp1.toml", &link);
+    let emulator = EmulatedBus::start(&cfg, &link);
+    let out = dir.path().join("out");
+    let mut up = FleetUp::start(&[&fleet, "--fleet", "qbdevstop", "--out", out.to_str().unwrap()]);
+    assert!(up.wait_trials(2));
+    let o = pliant(&["estop", "--fleet", "qbdevstop", "--robot", "arm"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = up.finish();
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("arm agent 0 stopped by an emergency stop: stopping the fleet, restarting nothing"), "{err}");
     assert!(!err.contains("restarting it"), "nothing restarted: {err}");
     let report = emulator.stop();
     assert!(report.contains("device 1: motors off"), "{report}");
@@ -187,6 +232,43 @@ fn scan_lists_the_emulated_devices_and_bad_actuator_lines_are_refused_before_any
         stderr(&o)
     );
     let o = pliant(&["plant", "configs/exp1.toml", "--actuator", "qbmove:/dev/null,ids=1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));
+    // Agents that drive their own devices: one device per agent, one per joint, never beside a
+    // plant node's bus; refused before anything starts.
+    let exp2 = root().join("configs/exp2-3dof.toml");
+    for (lines, says) in [
+        ("joint_actuators = [\"qbmove:/dev/null,id=1\"]", "1 devices for the 3 joints"),
+        ("joint_actuators = [\"qbmove:/dev/null,ids=1,2\", \"qbmove:/dev/a,id=3\", \"qbmove:/dev/b,id=4\"]", "[0]"),
+        (
+            "joint_actuators = [\"plant\", \"qbmove:/dev/a,id=3\", \"qbmove:/dev/b,id=4\"]",
+            "[0] `plant`: expected `qbmove:PORT,id=N`",
+        ),
+        ("actuator = \"qbmove:/dev/null,ids=1,2,3\"\njoint_actuators = [\"qbmove:/dev/null,id=1\"]", "not both"),
+    ] {
+        let fleet = write(
+            dir.path(),
+            "f.toml",
+            &format!("[[robots]]\nname = \"arm\"\nconfig = \"{}\"\n{lines}\n", exp2.display()),
+        );
+        let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbbad", "--out", dir.path().join("o").to_str().unwrap()]);
+        assert!(!o.status.success());
+        let err = stderr(&o);
+        assert!(err.contains("robots[0].joint_actuators") && err.contains(says), "{lines}: {err}");
+    }
+    let o = pliant(&["agent", "configs/exp1.toml", "--joint", "0", "--actuator", "qbmove:/dev/null,ids=1,2"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("an agent drives one device"), "{}", stderr(&o));
+    let o = pliant(&[
+        "agent",
+        "configs/exp1.toml",
+        "--joint",
+        "0",
+        "--actuator",
+        "qbmove:/dev/null,id=1",
+        "--clock",
+        "lockstep",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));
 }

@@ -134,15 +134,37 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
     })
 }
 
-pub fn agent(config: &Path, joint: usize, place: &Placement, z: &ZenohArgs) -> Result<()> {
+pub fn agent(
+    config: &Path,
+    joint: usize,
+    place: &Placement,
+    z: &ZenohArgs,
+    actuator: &pliant_fleet::agent::AgentActuator,
+    clock: pliant_fleet::plant::Clock,
+) -> Result<()> {
     let e = load(config)?;
     if joint >= e.dof() {
         anyhow::bail!("--joint {joint}: the robot of {} has joints 0..{}", config.display(), e.dof());
     }
     let keys = Keys::new(&place.fleet, &place.robot)?;
+    // The device is opened (and checked: ping, info, parameters) before joining the fleet.
+    let device = match actuator {
+        pliant_fleet::agent::AgentActuator::Plant => None,
+        pliant_fleet::agent::AgentActuator::Qbmove(q) => Some(
+            pliant_fleet::plant::open_qbmove(&e, q, clock, &[joint])
+                .with_context(|| format!("joint {joint}'s device {q}"))?,
+        ),
+    };
     runtime()?.block_on(async {
         let session = bus::open(z).await?;
-        let outcome = pliant_fleet::agent::run(session.clone(), &e, keys, joint, shutdown_on_signal()).await;
+        let outcome = match device {
+            None => pliant_fleet::agent::run(session.clone(), &e, keys, joint, shutdown_on_signal()).await,
+            Some((device, stop)) => {
+                let shutdown = shutdown_on_signal();
+                pliant_fleet::device_agent::run(session.clone(), &e, keys, joint, device, Some(stop), clock, shutdown)
+                    .await
+            }
+        };
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::Ok(outcome?)
     })
@@ -215,26 +237,64 @@ pub struct LearnerOptions {
     pub log: Option<PathBuf>,
     /// What the plant node drives (part of the state fingerprint).
     pub plant: pliant_fleet::plant::ActuatorSpec,
+    /// Without a plant node: each joint agent's own device, in joint order.
+    pub joint_actuators: Vec<pliant_fleet::agent::AgentActuator>,
     pub limits: crate::limits::LimitArgs,
 }
 
-/// The state folder's fingerprint: the experiment's, and for a device bus its actuator line
-/// without the port (the same devices on another port run the same trials). The simulator's is
-/// the experiment's alone, as before buses existed.
-fn state_fingerprint(e: &Experiment, plant: &pliant_fleet::plant::ActuatorSpec) -> String {
-    match plant {
-        pliant_fleet::plant::ActuatorSpec::Sim => e.fingerprint(),
-        pliant_fleet::plant::ActuatorSpec::Qbmove(q) => {
-            let ids: Vec<String> = q.ids.iter().map(u8::to_string).collect();
-            let text = format!("qbmove ids={} {:?} {:?}", ids.join(","), q.max_speed_rad_per_s, q.activate_within_rad);
-            format!("{}-{:016x}", e.fingerprint(), pliant_experiment::config::fnv1a64(&text))
+/// A qbmove line's part of a fingerprint: its ids and settings, not its port (the same devices
+/// on another port run the same trials).
+fn qbmove_fingerprint(q: &pliant_qbmove::QbmoveSpec) -> String {
+    let ids: Vec<String> = q.ids.iter().map(u8::to_string).collect();
+    format!("qbmove ids={} {:?} {:?}", ids.join(","), q.max_speed_rad_per_s, q.activate_within_rad)
+}
+
+/// The state folder's fingerprint: the experiment's, and for devices their qbmove lines without
+/// the port. The simulator's is the experiment's alone, as before buses existed.
+fn state_fingerprint(
+    e: &Experiment,
+    plant: &pliant_fleet::plant::ActuatorSpec,
+    joints: &[pliant_fleet::agent::AgentActuator],
+) -> String {
+    use pliant_fleet::agent::AgentActuator;
+    let text = match (plant, joints) {
+        (pliant_fleet::plant::ActuatorSpec::Sim, []) => return e.fingerprint(),
+        (pliant_fleet::plant::ActuatorSpec::Qbmove(q), _) => qbmove_fingerprint(q),
+        (_, joints) => {
+            let lines: Vec<String> = joints
+                .iter()
+                .map(|a| match a {
+                    AgentActuator::Plant => "plant".to_string(),
+                    AgentActuator::Qbmove(q) => qbmove_fingerprint(q),
+                })
+                .collect();
+            format!("agents: {}", lines.join("; "))
         }
-    }
+    };
+    format!("{}-{:016x}", e.fingerprint(), pliant_experiment::config::fnv1a64(&text))
 }
 
 pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: LearnerOptions) -> Result<()> {
-    let LearnerOptions { out, state, log, plant, limits } = options;
+    let LearnerOptions { out, state, log, plant, joint_actuators, limits } = options;
     let (mut e, _) = crate::limits::load_within(config, &limits)?;
+    let plant_logs = if joint_actuators.is_empty() {
+        pliant_fleet::learner::PlantLogs::PlantNode
+    } else {
+        if joint_actuators.len() != e.dof() {
+            anyhow::bail!(
+                "--joint-actuator: {} given for the {} joints of {}",
+                joint_actuators.len(),
+                e.dof(),
+                config.display()
+            );
+        }
+        if let Some(i) = joint_actuators.iter().position(|a| *a == pliant_fleet::agent::AgentActuator::Plant) {
+            anyhow::bail!(
+                "--joint-actuator: joint {i} is `plant`, but a robot whose agents drive devices has no plant node"
+            );
+        }
+        pliant_fleet::learner::PlantLogs::Agents
+    };
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
     pliant_report::check_output_target(&out)?;
@@ -258,7 +318,8 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         });
         ask_the_planner(&session, &keys, &mut e).await?;
         let exec =
-            FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof()).await?;
+            FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof(), plant_logs)
+                .await?;
         let alive =
             session.liveliness().declare_token(keys.learner_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         let stats =
@@ -268,8 +329,9 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
     let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?;
     // The whole run, then its final status: done once the outputs are written, failed otherwise.
     let run = || -> Result<()> {
-        let (exec, opened) = pliant_report::Persisting::open(exec, &state, &state_fingerprint(&e, &plant))
-            .with_context(|| format!("state folder {}", state.display()))?;
+        let (exec, opened) =
+            pliant_report::Persisting::open(exec, &state, &state_fingerprint(&e, &plant, &joint_actuators))
+                .with_context(|| format!("state folder {}", state.display()))?;
         eprintln!("learner: {}: {opened}", state.display());
         // With a run log, every trial (those replayed from the state folder too) is logged.
         let (mut result, exec) = match &log {
@@ -369,7 +431,15 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
     let mut robots = pliant_fleet::fleet_file::robots(config, &place.fleet, &place.robot, &out)?;
     within_limits(config, &robots, limits)?;
     for r in &robots {
-        if let Some(pliant_fleet::plant::ActuatorSpec::Qbmove(q)) = &r.actuator {
+        let joint_devices = r.joint_actuators.iter().filter_map(|a| match a {
+            pliant_fleet::agent::AgentActuator::Qbmove(q) => Some(q),
+            pliant_fleet::agent::AgentActuator::Plant => None,
+        });
+        let bus = match &r.actuator {
+            Some(pliant_fleet::plant::ActuatorSpec::Qbmove(q)) => Some(q),
+            _ => None,
+        };
+        for q in bus.into_iter().chain(joint_devices) {
             if clock == pliant_fleet::plant::Clock::Lockstep && !q.is_emulated() {
                 anyhow::bail!(
                     "robot `{}`: {} is not a pseudo-terminal (an emulated bus): hardware does not wait for \
@@ -387,6 +457,7 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
         }
     }
     let joints: usize = robots.iter().map(|r| r.joints).sum();
+    let plants = robots.iter().filter(|r| r.has_plant()).count();
     let plan = pliant_fleet::supervisor::FleetPlan {
         exe: std::env::current_exe().context("locating the pliant executable")?,
         fleet: place.fleet.clone(),
@@ -405,7 +476,7 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
         plan.fleet,
         plan.robots.len(),
         plan.robots.len(),
-        plan.robots.len(),
+        plants,
         if insecure {
             format!(
                 "{transport:?}; INSECURE: no authentication nor access control, any local process can join and publish"

@@ -296,11 +296,18 @@ enum Command {
         /// scheduling; `fleet up --clock realtime` gives agents 49. Needs CAP_SYS_NICE.
         #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
         rt_priority: u8,
-        /// Where the joint's actuator is: `sim-over-zenoh` (the only choice today) takes encoder
-        /// readings from the robot's plant node and sends it commands over zenoh; a device driver
-        /// on this node (a qbmove on a serial bus) will be another choice.
-        #[arg(long, value_enum, default_value = "sim-over-zenoh")]
-        actuator: pliant_fleet::agent::ActuatorChoice,
+        /// Where the joint's actuator is: `plant` (default) takes encoder readings from the
+        /// robot's plant node and sends it commands over zenoh; `qbmove:PORT,id=N` drives one
+        /// qbmove on this node's serial port itself (the robot then has no plant node: run its
+        /// learner with `--joint-actuator`), with the settings of a plant's qbmove line
+        /// (`baud`, `watchdog_s`, `max_speed_rad_per_s`, `activate_within_rad`).
+        #[arg(long, default_value = "plant")]
+        actuator: pliant_fleet::agent::AgentActuator,
+        /// With a device of its own: `realtime` (default) ticks on the wall clock at the control
+        /// rate; `lockstep` ticks as fast as the device answers (an emulated device on a
+        /// pseudo-terminal only, e.g. `pliant plant --serve-qbmove`).
+        #[arg(long, value_enum, default_value = "realtime")]
+        clock: pliant_fleet::plant::Clock,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -329,6 +336,12 @@ enum Command {
         /// (or on another bus), and the other way round. `fleet up` passes it.
         #[arg(long, default_value = "sim")]
         plant: pliant_fleet::plant::ActuatorSpec,
+        /// The robot has no plant node: joint i's agent drives its own device, the i-th of these
+        /// (one per joint, in joint order; each agent's `--actuator`). Trials then wait for every
+        /// agent's `ready` and start on the learner's go; the lines are part of the state
+        /// folder's fingerprint. `fleet up` passes them for a robot with `joint_actuators`.
+        #[arg(long = "joint-actuator", value_name = "SPEC", conflicts_with = "plant")]
+        joint_actuators: Vec<pliant_fleet::agent::AgentActuator>,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -685,20 +698,18 @@ fn dispatch(cli: Cli) -> Result<()> {
             record_cmd::mode(target.into(), d, ramp_s, joints, &place, &zenoh)
         }
         Command::Take { action, segment, place, zenoh } => record_cmd::control(action.into(), segment, &place, &zenoh),
-        Command::Agent { config, joint, rt_priority, actuator, place, zenoh } => {
+        Command::Agent { config, joint, rt_priority, actuator, clock, place, zenoh } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
             pliant_fleet::rt::apply(rt_priority, "agent");
-            match actuator {
-                pliant_fleet::agent::ActuatorChoice::SimOverZenoh => fleet_cmd::agent(&config, joint, &place, &zenoh),
-            }
+            fleet_cmd::agent(&config, joint, &place, &zenoh, &actuator, clock)
         }
         Command::Planner { place, zenoh } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
             fleet_cmd::planner(&place, &zenoh)
         }
-        Command::Learner { config, place, zenoh, out, state, log, plant, limits } => {
+        Command::Learner { config, place, zenoh, out, state, log, plant, joint_actuators, limits } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
-            let options = fleet_cmd::LearnerOptions { out, state, log, plant, limits };
+            let options = fleet_cmd::LearnerOptions { out, state, log, plant, joint_actuators, limits };
             fleet_cmd::learner(&config, &place, &zenoh, options)
         }
         Command::Fleet {

@@ -11,8 +11,9 @@
 //! an error reply saying why). The agent's load model for `teach` and `hold` is fitted at start-up
 //! from the robot file ([`pliant_experiment::teach`]).
 //!
-//! The actuator is chosen with [`ActuatorChoice`]: today the plant node over zenoh; a device
-//! driver on the agent's own node drives the same core through [`pliant_node::LocalJoint`].
+//! The actuator is chosen with [`AgentActuator`]: the plant node over zenoh (this module), or a
+//! device on the agent's own node ([`crate::device_agent`], the same core through
+//! [`pliant_node::LocalJoint`]).
 
 use crate::bus::{batched_publisher, decode_sample, publisher, put, Rejects};
 use crate::error::{FleetError, Result};
@@ -23,47 +24,103 @@ use pliant_msgs::{
 use pliant_node::agent::{JointAgent, PlantLiveliness, Tick, Warning};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
+use zenoh::matching::MatchingListener;
 use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
 /// Where a joint agent's actuator is (`pliant agent --actuator`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum ActuatorChoice {
-    /// The fleet's plant node: encoder readings arrive on `joint/<i>/sensor`, commands leave on
-    /// `joint/<i>/motor` (the simulator, or a driver node that owns a bus of devices).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum AgentActuator {
+    /// The robot's plant node (`plant`; `sim-over-zenoh` is an older name): encoder readings
+    /// arrive on `joint/<i>/sensor`, commands leave on `joint/<i>/motor` (the simulator, or a
+    /// node that owns a bus of devices: `pliant plant --actuator qbmove:...`).
     #[default]
-    SimOverZenoh,
+    Plant,
+    /// One qbmove on this node's own serial port (`qbmove:PORT,id=N[,...]`, the settings of
+    /// [`pliant_qbmove::QbmoveSpec`] with exactly one id), driven by this agent
+    /// ([`crate::device_agent`]); the robot has no plant node.
+    Qbmove(pliant_qbmove::QbmoveSpec),
 }
 
-/// The core and the per-tick publishers, shared by the reading callback and the async loop.
-struct Node {
-    agent: JointAgent,
-    motor: Publisher<'static>,
+impl std::str::FromStr for AgentActuator {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "plant" | "sim-over-zenoh" => Ok(Self::Plant),
+            _ if s.starts_with("qbmove:") => {
+                let q: pliant_qbmove::QbmoveSpec =
+                    s.parse().map_err(|e: pliant_qbmove::spec::SpecError| e.to_string())?;
+                if q.ids.len() != 1 {
+                    return Err(format!(
+                        "`{s}`: an agent drives one device (`id=N`); a node serving several ids on one port is `pliant plant --actuator`"
+                    ));
+                }
+                Ok(Self::Qbmove(q))
+            }
+            _ => Err(format!("`{s}`: expected `plant` or `qbmove:PORT,id=N`")),
+        }
+    }
+}
+
+impl std::fmt::Display for AgentActuator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Plant => f.write_str("plant"),
+            Self::Qbmove(q) => q.fmt(f),
+        }
+    }
+}
+
+/// A joint's `state` and `states` (batch) publishers: each publishes only while someone
+/// subscribes (zenoh's matching status; without subscribers nothing is even encoded).
+pub(crate) struct StateOut {
+    joint: usize,
     state: Publisher<'static>,
-    /// Whether anyone subscribes to the state (zenoh's matching status): without subscribers the
-    /// state is not even encoded (zenoh would drop it anyway).
     state_wanted: Arc<AtomicBool>,
-    /// The state batches, likewise only while someone subscribes.
     batches: Publisher<'static>,
     batch_wanted: Arc<AtomicBool>,
     batch: Vec<State>,
+    listeners: Vec<MatchingListener<()>>,
 }
 
-impl Node {
-    /// Publishes what a tick produced; returns the trial's log when it finished.
-    fn publish(&mut self, tick: Tick) -> Option<JointLog> {
-        let joint = self.agent.joint();
-        if let Err(err) = self.motor.put(encode(&tick.motor)).wait() {
-            tracing::warn!(joint, %err, "could not publish a command");
-        }
+impl StateOut {
+    pub(crate) async fn declare(session: &Session, keys: &Keys, joint: usize) -> Result<Self> {
+        let watched = |publisher: Publisher<'static>, key: String| async move {
+            let wanted = Arc::new(AtomicBool::new(false));
+            let flag = wanted.clone();
+            let listener = publisher
+                .matching_listener()
+                .callback(move |m| flag.store(m.matching(), Ordering::Relaxed))
+                .await
+                .map_err(FleetError::zenoh(format!("declaring a matching listener on {key}")))?;
+            Ok::<_, FleetError>((publisher, wanted, listener))
+        };
+        let (state, state_wanted, l1) =
+            watched(batched_publisher(session, keys.state(joint)).await?, keys.state(joint)).await?;
+        let (batches, batch_wanted, l2) =
+            watched(batched_publisher(session, keys.state_batches(joint)).await?, keys.state_batches(joint)).await?;
+        Ok(Self {
+            joint,
+            state,
+            state_wanted,
+            batches,
+            batch_wanted,
+            batch: Vec::with_capacity(STATE_BATCH),
+            listeners: vec![l1, l2],
+        })
+    }
+
+    /// Publishes a tick's state (`last`: the trial's last tick, which flushes the batch).
+    pub(crate) fn publish(&mut self, state: State, last: bool) {
+        let joint = self.joint;
         if self.state_wanted.load(Ordering::Relaxed) {
-            if let Err(err) = self.state.put(encode(&tick.state)).wait() {
+            if let Err(err) = self.state.put(encode(&state)).wait() {
                 tracing::debug!(joint, %err, "could not publish the state");
             }
         }
         if self.batch_wanted.load(Ordering::Relaxed) {
-            self.batch.push(tick.state);
-            if self.batch.len() >= STATE_BATCH || tick.finished.is_some() {
+            self.batch.push(state);
+            if self.batch.len() >= STATE_BATCH || last {
                 let batch = StateBatch { states: std::mem::take(&mut self.batch) };
                 if let Err(err) = self.batches.put(encode(&batch)).wait() {
                     tracing::debug!(joint, %err, "could not publish a state batch");
@@ -72,6 +129,49 @@ impl Node {
         } else {
             self.batch.clear();
         }
+    }
+
+    /// The matching listeners, to undeclare with [`undeclare_listeners`] before the publishers
+    /// they watch go (zenoh complains otherwise).
+    pub(crate) fn take_listeners(&mut self) -> Vec<MatchingListener<()>> {
+        std::mem::take(&mut self.listeners)
+    }
+}
+
+/// Undeclares matching listeners taken with [`StateOut::take_listeners`].
+pub(crate) async fn undeclare_listeners(listeners: Vec<MatchingListener<()>>) -> Result<()> {
+    {
+        for listener in listeners {
+            listener.undeclare().await.map_err(FleetError::zenoh("undeclaring a matching listener on a state key"))?;
+        }
+        Ok(())
+    }
+}
+
+/// The core and the per-tick publishers, shared by the reading callback and the async loop.
+struct Node {
+    agent: JointAgent,
+    motor: Publisher<'static>,
+    states: StateOut,
+}
+
+impl Node {
+    /// Publishes what a tick produced; returns the trial's log when it finished.
+    fn publish(&mut self, tick: Tick) -> Option<JointLog> {
+        let joint = self.agent.joint();
+        if tick.device_silent {
+            tracing::warn!(
+                joint,
+                trial = tick.motor.trial,
+                seq = tick.motor.seq,
+                total = self.agent.stats().device_stale,
+                "the joint's device did not answer: its last reading is repeated"
+            );
+        }
+        if let Err(err) = self.motor.put(encode(&tick.motor)).wait() {
+            tracing::warn!(joint, %err, "could not publish a command");
+        }
+        self.states.publish(tick.state, tick.finished.is_some());
         tick.finished
     }
 }
@@ -110,16 +210,6 @@ pub async fn run(
         .declare_subscriber(keys.trial())
         .await
         .map_err(FleetError::zenoh(format!("subscribing to {}", keys.trial())))?;
-    let state_publisher = batched_publisher(&session, keys.state(joint)).await?;
-    let state_wanted = Arc::new(AtomicBool::new(false));
-    let state_matching = {
-        let wanted = state_wanted.clone();
-        state_publisher
-            .matching_listener()
-            .callback(move |m| wanted.store(m.matching(), Ordering::Relaxed))
-            .await
-            .map_err(FleetError::zenoh(format!("declaring a matching listener on {}", keys.state(joint))))?
-    };
     let holding = pliant_experiment::teach::holding_models(e)?;
     let setup = pliant_experiment::teach::teach_setup(e, joint, holding[joint]);
     tracing::debug!(joint, model = ?setup.holding, "load model for teach and hold");
@@ -127,24 +217,10 @@ pub async fn run(
         .declare_queryable(keys.mode(joint))
         .await
         .map_err(FleetError::zenoh(format!("declaring the mode queryable on {}", keys.mode(joint))))?;
-    let batch_publisher = batched_publisher(&session, keys.state_batches(joint)).await?;
-    let batch_wanted = Arc::new(AtomicBool::new(false));
-    let batch_matching = {
-        let wanted = batch_wanted.clone();
-        batch_publisher
-            .matching_listener()
-            .callback(move |m| wanted.store(m.matching(), Ordering::Relaxed))
-            .await
-            .map_err(FleetError::zenoh(format!("declaring a matching listener on {}", keys.state_batches(joint))))?
-    };
     let state = Arc::new(Mutex::new(Node {
         agent: JointAgent::new(joint, e.sensors.clone()).with_teach(setup, e.grid.dt_s),
         motor: publisher(&session, keys.motor(joint), false).await?,
-        state: state_publisher,
-        state_wanted,
-        batches: batch_publisher,
-        batch_wanted,
-        batch: Vec::with_capacity(STATE_BATCH),
+        states: StateOut::declare(&session, &keys, joint).await?,
     }));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<JointLog>();
     let _readings = {
@@ -248,15 +324,8 @@ pub async fn run(
             }
         }
     };
-    // The matching listeners go before the publishers they watch (zenoh complains otherwise).
-    state_matching
-        .undeclare()
-        .await
-        .map_err(FleetError::zenoh(format!("undeclaring the matching listener on {}", keys.state(joint))))?;
-    batch_matching
-        .undeclare()
-        .await
-        .map_err(FleetError::zenoh(format!("undeclaring the matching listener on {}", keys.state_batches(joint))))?;
+    let listeners = lock().states.take_listeners();
+    undeclare_listeners(listeners).await?;
     stats.finish().await;
     outcome
 }

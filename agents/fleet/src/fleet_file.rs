@@ -1,7 +1,9 @@
 //! Fleet files: which robots a fleet runs, each with its experiment config.
 //!
 //! A fleet file is TOML with `[[robots]]` entries, each `name` (one key chunk, unique) and
-//! `config` (an experiment config, relative to the fleet file), and an optional `description`.
+//! `config` (an experiment config, relative to the fleet file), and an optional `description`;
+//! optionally `actuator` (what its plant node drives: `sim`, the default, or a qbmove bus line) or
+//! `joint_actuators` (no plant node: one `qbmove:PORT,id=N` per joint, each driven by its agent).
 //! A config without `[[robots]]` is one robot. Every named config is loaded and validated before
 //! anything starts.
 
@@ -25,6 +27,8 @@ pub enum FleetFileError {
     Duplicate { path: PathBuf, index: usize, name: String },
     #[error("{path}: robots[{index}].actuator: {why}")]
     Actuator { path: PathBuf, index: usize, why: String },
+    #[error("{path}: robots[{index}].joint_actuators: {why}")]
+    JointActuators { path: PathBuf, index: usize, why: String },
     #[error("{path}: robots[{index}] `{name}`: {source}")]
     Config { path: PathBuf, index: usize, name: String, source: Box<pliant_experiment::ConfigError> },
 }
@@ -47,6 +51,10 @@ struct FleetRobot {
     /// What its plant node drives: `sim` (default) or `qbmove:PORT,ids=1,2,3`.
     #[serde(default)]
     actuator: Option<String>,
+    /// Instead of a plant node: each joint's agent drives its own device, one
+    /// `qbmove:PORT,id=N` per joint in joint order.
+    #[serde(default)]
+    joint_actuators: Option<Vec<String>>,
 }
 
 /// What a config file is.
@@ -83,7 +91,7 @@ fn kind_of(text: &str) -> Kind {
 pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec<RobotPlan>, FleetFileError> {
     let path = config.to_path_buf();
     let text = read(config)?;
-    type Entry = (String, PathBuf, Option<String>);
+    type Entry = (String, PathBuf, Option<String>, Option<Vec<String>>);
     let (entries, per_robot_out): (Vec<Entry>, bool) = match kind_of(&text) {
         Kind::Fleet => {
             let f: FleetFile =
@@ -92,12 +100,31 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
                 return Err(FleetFileError::Empty { path });
             }
             let base = config.parent().unwrap_or(Path::new("."));
-            (f.robots.into_iter().map(|r| (r.name, base.join(r.config), r.actuator)).collect(), true)
+            (f.robots.into_iter().map(|r| (r.name, base.join(r.config), r.actuator, r.joint_actuators)).collect(), true)
         }
-        Kind::Experiment => (vec![(robot.to_string(), path.clone(), None)], false),
+        Kind::Experiment => (vec![(robot.to_string(), path.clone(), None, None)], false),
     };
     let mut robots: Vec<RobotPlan> = Vec::new();
-    for (index, (name, cfg, actuator)) in entries.into_iter().enumerate() {
+    for (index, (name, cfg, actuator, joint_actuators)) in entries.into_iter().enumerate() {
+        let joint_err = |why: String| FleetFileError::JointActuators { path: path.clone(), index, why };
+        if actuator.is_some() && joint_actuators.is_some() {
+            return Err(joint_err(
+                "a robot has a plant node (`actuator`) or agents driving their own devices (`joint_actuators`), not both"
+                    .into(),
+            ));
+        }
+        let joint_actuators = joint_actuators
+            .unwrap_or_default()
+            .iter()
+            .enumerate()
+            .map(|(i, line)| match line.parse::<crate::agent::AgentActuator>() {
+                Ok(crate::agent::AgentActuator::Plant) => {
+                    Err(joint_err(format!("[{i}] `{line}`: expected `qbmove:PORT,id=N`")))
+                }
+                Ok(a) => Ok(a),
+                Err(why) => Err(joint_err(format!("[{i}] {why}"))),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         let actuator = match actuator {
             Some(a) => Some(a.parse::<crate::plant::ActuatorSpec>().map_err(|why| FleetFileError::Actuator {
                 path: path.clone(),
@@ -128,6 +155,13 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
                 });
             }
         }
+        if !joint_actuators.is_empty() && joint_actuators.len() != e.dof() {
+            return Err(FleetFileError::JointActuators {
+                path,
+                index,
+                why: format!("{} devices for the {} joints of {}", joint_actuators.len(), e.dof(), cfg.display()),
+            });
+        }
         robots.push(RobotPlan {
             name,
             config: cfg,
@@ -137,6 +171,7 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
             planner,
             estimate,
             actuator,
+            joint_actuators,
         });
     }
     Ok(robots)

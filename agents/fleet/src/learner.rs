@@ -8,6 +8,11 @@
 //! than the one sent, is incomplete: nothing is learned from it and it is run again once every
 //! node acknowledges again.
 //!
+//! On a robot whose agents drive their own devices (`pliant learner --joint-actuator`, no plant
+//! node) the announcement is followed by every agent's `ready` (its joint at the start pose), then
+//! the learner's `trial/go`, and each agent uploads its device's one-joint plant log
+//! ([`pliant_node::learner`] merges them).
+//!
 //! Identification trials (open loop: hold, then a step of one joint) run over the fleet like the
 //! learning trials. Not distributed yet (a documented limitation): the impact phase runs on the
 //! learner's own copy of the simulator, built from the same config.
@@ -16,7 +21,7 @@ use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::runner::{diverged, trace_from_logs, trial_start, trial_tables};
 use pliant_experiment::{TrialError, TrialExecutor, TrialPlan};
-use pliant_msgs::{JointLog, Keys, LearnerStatus, PlantLog, TableAck};
+use pliant_msgs::{JointLog, JointReady, Keys, LearnerStatus, PlantLog, TableAck};
 use pliant_node::learner::{LogReceipt, RoundOutcome, TrialRound};
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
@@ -90,6 +95,14 @@ pub async fn wait_alive(session: &Session, key: &str, timeout: Duration) -> Resu
     }
 }
 
+/// The next device log within `left` (never, on a robot with a plant node).
+async fn device_log(devices: Option<&DeviceSubscribers>, left: Duration) -> Option<Sample> {
+    match devices {
+        Some(d) => tokio::time::timeout(left, d.logs.recv_async()).await.ok()?.ok(),
+        None => std::future::pending().await,
+    }
+}
+
 /// Trials over zenoh (see the module docs).
 pub struct FleetExecutor {
     runtime: tokio::runtime::Handle,
@@ -99,11 +112,27 @@ pub struct FleetExecutor {
     acks: Subscriber<FifoChannelHandler<Sample>>,
     logs: Subscriber<FifoChannelHandler<Sample>>,
     plant_logs: Subscriber<FifoChannelHandler<Sample>>,
+    /// With agents driving their own devices: their readiness and device logs.
+    devices: Option<DeviceSubscribers>,
     /// Liveliness of the robot's plant and agents: a node that dies makes the trial incomplete.
     alive: Subscriber<FifoChannelHandler<Sample>>,
     rejects: std::sync::Arc<Rejects>,
     /// Trials re-run because they were incomplete.
     pub incomplete_trials: u64,
+}
+
+struct DeviceSubscribers {
+    ready: Subscriber<FifoChannelHandler<Sample>>,
+    logs: Subscriber<FifoChannelHandler<Sample>>,
+}
+
+/// Where a robot's plant log comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlantLogs {
+    /// The robot's plant node (`.../plant/log`).
+    PlantNode,
+    /// Every agent, from the device it drives (`.../joint/<i>/device_log`), after a ready and a go.
+    Agents,
 }
 
 impl std::fmt::Debug for FleetExecutor {
@@ -117,7 +146,13 @@ impl std::fmt::Debug for FleetExecutor {
 
 impl FleetExecutor {
     /// Declares the learner's subscriptions for a robot of `joints` joints.
-    pub async fn new(runtime: tokio::runtime::Handle, session: Session, keys: Keys, joints: usize) -> Result<Self> {
+    pub async fn new(
+        runtime: tokio::runtime::Handle,
+        session: Session,
+        keys: Keys,
+        joints: usize,
+        plant_logs: PlantLogs,
+    ) -> Result<Self> {
         let sub = |key: String| {
             let session = session.clone();
             async move {
@@ -126,7 +161,15 @@ impl FleetExecutor {
             }
         };
         let alive = format!("{}/**/alive", keys.robot_prefix());
+        let devices = match plant_logs {
+            PlantLogs::PlantNode => None,
+            PlantLogs::Agents => Some(DeviceSubscribers {
+                ready: sub(keys.all_ready()).await?,
+                logs: sub(keys.all_device_logs()).await?,
+            }),
+        };
         Ok(Self {
+            devices,
             acks: sub(keys.all_acks()).await?,
             logs: sub(keys.all_logs()).await?,
             plant_logs: sub(keys.plant_log()).await?,
@@ -159,6 +202,42 @@ impl FleetExecutor {
         while let Ok(Some(_)) = self.logs.try_recv() {}
         while let Ok(Some(_)) = self.plant_logs.try_recv() {}
         while let Ok(Some(_)) = self.alive.try_recv() {}
+        if let Some(d) = &self.devices {
+            while let Ok(Some(_)) = d.ready.try_recv() {}
+            while let Ok(Some(_)) = d.logs.try_recv() {}
+        }
+    }
+
+    /// Agents driving their own devices: waits for every joint's `ready` (at most
+    /// [`ACK_TIMEOUT`]), then sends the go. `Some` outcome when the trial cannot start.
+    async fn ready_and_go(&self, d: &DeviceSubscribers, round: &mut TrialRound) -> Result<Option<RoundOutcome>> {
+        let deadline = Instant::now() + ACK_TIMEOUT;
+        while !round.all_ready() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                let unready = round.unready_joints();
+                return Ok(Some(RoundOutcome::Incomplete(format!(
+                    "joints {unready:?} did not reach the start pose within {ACK_TIMEOUT:?}"
+                ))));
+            }
+            tokio::select! {
+                s = tokio::time::timeout(left, d.ready.recv_async()) => {
+                    let Ok(Ok(sample)) = s else { continue };
+                    let Some(i) = self.keys.joint_of(sample.key_expr().as_str()) else { continue };
+                    if let Some(r) = decode_sample::<JointReady>(&sample, &self.rejects) {
+                        round.on_ready(i, &r);
+                    }
+                }
+                s = self.alive.recv_async() => {
+                    let Ok(sample) = s else { continue };
+                    if sample.kind() != zenoh::sample::SampleKind::Delete { continue }
+                    let what = sample.key_expr().as_str().to_string();
+                    return Ok(Some(RoundOutcome::Incomplete(format!("{what} went away before the trial started"))));
+                }
+            }
+        }
+        put(&self.session, &self.keys.trial_go(), &round.start().go()).await?;
+        Ok(None)
     }
 
     async fn attempt(&self, plan: &TrialPlan<'_>) -> Result<RoundOutcome, TrialError> {
@@ -166,13 +245,24 @@ impl FleetExecutor {
         self.drain();
         let start = trial_start(plan);
         let mut round = TrialRound::new(start.clone(), trial_tables(plan));
+        if self.devices.is_some() {
+            round = round.with_devices();
+        }
         // 1. Tables out, until every agent acknowledges this trial's table.
         deliver_tables(&self.session, &self.keys, &self.acks, &mut round, &self.rejects).await.map_err(fatal)?;
-        // 2. Wait for the plant to be alive (it may be starting, or restarting), then go.
-        wait_alive(&self.session, &self.keys.plant_alive(), ACK_TIMEOUT)
-            .await
-            .map_err(|e| TrialError::Transport { message: format!("the plant: {e}") })?;
+        // 2. Wait for the plant to be alive (it may be starting, or restarting), then go. Agents
+        // with their own devices: announce, wait until every joint is at the start, then go.
+        if self.devices.is_none() {
+            wait_alive(&self.session, &self.keys.plant_alive(), ACK_TIMEOUT)
+                .await
+                .map_err(|e| TrialError::Transport { message: format!("the plant: {e}") })?;
+        }
         put(&self.session, &self.keys.trial(), &start).await.map_err(fatal)?;
+        if let Some(d) = &self.devices {
+            if let Some(outcome) = self.ready_and_go(d, &mut round).await.map_err(fatal)? {
+                return Ok(outcome);
+            }
+        }
         // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node
         // whose liveliness token goes away ends the wait at once.
         let deadline = Instant::now() + Duration::from_secs(10) + Duration::from_millis(5) * start.len as u32;
@@ -197,6 +287,12 @@ impl FleetExecutor {
                     let Ok(Ok(sample)) = s else { continue };
                     let Some(p) = decode_sample::<PlantLog>(&sample, &self.rejects) else { continue };
                     round.on_plant_log(p)
+                }
+                s = device_log(self.devices.as_ref(), left) => {
+                    let Some(sample) = s else { continue };
+                    let Some(i) = self.keys.joint_of(sample.key_expr().as_str()) else { continue };
+                    let Some(p) = decode_sample::<PlantLog>(&sample, &self.rejects) else { continue };
+                    round.on_device_log(i, p)
                 }
             };
             match receipt {

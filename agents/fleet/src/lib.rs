@@ -8,6 +8,7 @@
 //! - [`plant`]: the simulated plant node (lockstep and real-time clocks).
 //! - [`pingpong`]: zenoh round trips, raw and through the real agent (benchmarks).
 //! - [`agent`]: one joint's agent.
+//! - [`device_agent`]: one joint's agent driving its own device (no plant node).
 //! - [`rt`]: `SCHED_FIFO` for real-time nodes.
 //! - [`planner`]: the planner service (a queryable planning a Delta robot's demonstration).
 //! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
@@ -22,6 +23,7 @@
 pub mod acl_audit;
 pub mod agent;
 pub mod bus;
+pub mod device_agent;
 pub mod error;
 pub mod fleet_file;
 pub mod learner;

@@ -166,7 +166,8 @@ pub fn ping(session: &zenoh::Session, learner: &zenoh::Session, rounds: usize) -
     std::thread::sleep(Duration::from_millis(200));
     let mut agent = Vec::with_capacity(rounds);
     for seq in 0..rounds as u64 {
-        let reading = Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 1e-3 * (seq as f64 * 1e-2).sin() };
+        let reading =
+            Sensor { trial: 1, seq, t_s: seq as f64 * 1e-3, q_rad: 1e-3 * (seq as f64 * 1e-2).sin(), stale: false };
         let t = Instant::now();
         sensor
             .put(encode(&reading))

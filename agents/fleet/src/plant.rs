@@ -202,25 +202,51 @@ fn build_node_actuator(
                     why: format!("{} ids for a robot of {} joints", q.ids.len(), e.dof()),
                 });
             }
-            if clock == Clock::Lockstep && !q.is_emulated() {
-                return Err(FleetError::Invalid {
-                    what: "--actuator".into(),
-                    why: format!(
-                        "{} is not a pseudo-terminal: hardware does not wait for lockstep ticks; use --clock realtime",
-                        q.port.display()
-                    ),
-                });
-            }
-            let bus = q
-                .open(e.grid.dt_s, clock == Clock::Realtime)
-                .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: format!("{q}: {err}") })?;
-            let estop = bus.emergency_stop();
-            let limits = e.robot.joints().iter().map(|j| pliant_model::Spring::max_deflection(&j.spring)).collect();
-            let limited = DeflectionLimiter::new(Box::new(bus) as Box<dyn Actuator>, limits)
-                .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: err.to_string() })?;
+            let joints: Vec<usize> = (0..e.dof()).collect();
+            let (limited, estop) = open_qbmove(e, q, clock, &joints)?;
             Ok((NodeActuator::Device(limited), Some(estop)))
         }
     }
+}
+
+/// A qbmove device or bus, behind the deflection limiter of the springs of `joints` of `e`'s
+/// robot (its `i`-th id drives `joints[i]`).
+pub type LimitedDevice = DeflectionLimiter<Box<dyn Actuator>>;
+
+/// Opens the qbmove bus `q` at `e`'s control period (refusing lockstep on a port that is not an
+/// emulator's pseudo-terminal: hardware does not wait) behind the deflection limiter of
+/// `joints`' springs; also returns the bus's emergency stop flag.
+pub fn open_qbmove(
+    e: &Experiment,
+    q: &pliant_qbmove::QbmoveSpec,
+    clock: Clock,
+    joints: &[usize],
+) -> Result<(LimitedDevice, Arc<AtomicBool>)> {
+    if clock == Clock::Lockstep && !q.is_emulated() {
+        return Err(FleetError::Invalid {
+            what: "--actuator".into(),
+            why: format!(
+                "{} is not a pseudo-terminal: hardware does not wait for lockstep ticks; use --clock realtime",
+                q.port.display()
+            ),
+        });
+    }
+    let bus = q
+        .open(e.grid.dt_s, clock == Clock::Realtime)
+        .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: format!("{q}: {err}") })?;
+    let estop = bus.emergency_stop();
+    let springs = e.robot.joints();
+    let limits = joints
+        .iter()
+        .map(|&j| springs.get(j).map(|s| pliant_model::Spring::max_deflection(&s.spring)))
+        .collect::<Option<Vec<f64>>>()
+        .ok_or_else(|| FleetError::Invalid {
+            what: "--actuator".into(),
+            why: format!("joints {joints:?} of a {}-joint robot", springs.len()),
+        })?;
+    let limited = DeflectionLimiter::new(Box::new(bus) as Box<dyn Actuator>, limits)
+        .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: err.to_string() })?;
+    Ok((limited, estop))
 }
 
 /// The actuator of the plant node.

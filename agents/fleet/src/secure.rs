@@ -30,11 +30,11 @@
 //!
 //! | user | may put | may subscribe to (and receive) | other |
 //! |---|---|---|---|
-//! | `R.learner` | `P/trial`, `P/joint/*/ff`, `P/learner/{status,stats}` | `P/joint/*/ack`, `P/joint/*/log`, `P/plant/log` | serves `P/learner/status`; queries `P/planner/plan`; token `P/learner/alive` |
-//! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}` | `P/trial`, `P/joint/*/motor`, `P/record/control` | token `P/plant/alive` |
-//! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats}` | `P/trial`, `P/joint/i/ff`, `P/joint/i/sensor` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
+//! | `R.learner` | `P/trial`, `P/trial/go`, `P/joint/*/ff`, `P/learner/{status,stats}`, `P/estop` | `P/joint/*/{ack,log,ready,device_log}`, `P/plant/log` | serves `P/learner/status`; queries `P/planner/plan`; token `P/learner/alive` |
+//! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}` | `P/trial`, `P/joint/*/motor`, `P/record/control`, `P/estop` | token `P/plant/alive` |
+//! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats,ready,device_log}` | `P/trial`, `P/trial/go`, `P/joint/i/ff`, `P/joint/i/sensor`, `P/estop` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
 //! | `R.planner` | `P/planner/stats` | - | serves `P/planner/plan`; token `P/planner/alive` |
-//! | `observer` | - | states, state batches, trials, logs, plant logs, statuses, stats of every robot | queries `*/learner/status`; liveliness of the fleet |
+//! | `observer` | - | states, state batches, trials, logs, plant logs, device logs, statuses, stats of every robot | queries `*/learner/status`; liveliness of the fleet |
 //! | `R.external-learner` (generated with `external_learner`; `fleet up` does not: its own learner runs) | as `R.learner` | as `R.learner` | as `R.learner` |
 //!
 //! Every user may watch the fleet's liveliness (`pliant/F/**`) and learn of its subscribers and
@@ -223,8 +223,8 @@ impl FleetCredentials {
                 Role::Learner { robot } | Role::ExternalLearner { robot } => {
                     let k = Keys::new(&self.fleet, robot)?;
                     Rights::new(
-                        vec![k.trial(), k.all_ff(), k.learner_status(), k.learner_stats(), k.estop()],
-                        vec![k.all_acks(), k.all_logs(), k.plant_log()],
+                        vec![k.trial(), k.trial_go(), k.all_ff(), k.learner_status(), k.learner_stats(), k.estop()],
+                        vec![k.all_acks(), k.all_logs(), k.plant_log(), k.all_ready(), k.all_device_logs()],
                         vec![k.learner_status()],
                         vec![k.planner_plan()],
                         vec![k.learner_alive()],
@@ -254,8 +254,17 @@ impl FleetCredentials {
                     let k = Keys::new(&self.fleet, robot)?;
                     let j = *joint;
                     Rights::new(
-                        vec![k.motor(j), k.state(j), k.state_batches(j), k.log(j), k.ack(j), k.joint_stats(j)],
-                        vec![k.trial(), k.ff(j), k.sensor(j)],
+                        vec![
+                            k.motor(j),
+                            k.state(j),
+                            k.state_batches(j),
+                            k.log(j),
+                            k.ack(j),
+                            k.joint_stats(j),
+                            k.ready(j),
+                            k.device_log(j),
+                        ],
+                        vec![k.trial(), k.trial_go(), k.ff(j), k.sensor(j), k.estop()],
                         vec![k.mode(j)],
                         vec![],
                         vec![k.joint_alive(j)],
@@ -271,6 +280,7 @@ impl FleetCredentials {
                             any.trial(),
                             any.all_logs(),
                             any.plant_log(),
+                            any.all_device_logs(),
                             any.learner_status(),
                             any.all_stats(),
                         ],

@@ -43,6 +43,16 @@ pub struct RobotPlan {
     pub planner: bool,
     /// What its plant node drives (`None`: the simulator).
     pub actuator: Option<crate::plant::ActuatorSpec>,
+    /// Non-empty: the robot has no plant node, and joint `i`'s agent drives the device
+    /// `joint_actuators[i]` itself.
+    pub joint_actuators: Vec<crate::agent::AgentActuator>,
+}
+
+impl RobotPlan {
+    /// Whether the robot has a plant node (not when its agents drive their own devices).
+    pub fn has_plant(&self) -> bool {
+        self.joint_actuators.is_empty()
+    }
 }
 
 /// What to start.
@@ -500,6 +510,9 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         if let Some(a) = &robot.actuator {
             args.extend(["--plant".into(), a.to_string()]);
         }
+        for a in &robot.joint_actuators {
+            args.extend(["--joint-actuator".into(), a.to_string()]);
+        }
         let node = format!("{}-learner", robot.name);
         args.extend(join.args(plan, &node, &user_name(&robot.name, "learner"), &[]));
         let name = format!("{} learner", robot.name);
@@ -521,19 +534,23 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         let place = |node: &str| {
             join.args(plan, &format!("{}-{node}", robot.name), &user_name(&robot.name, node), &learner.locators)
         };
-        let mut plant = common(robot, "plant");
-        if plan.clock == crate::plant::Clock::Realtime {
-            plant.extend(["--clock".into(), "realtime".into()]);
+        // The agents link to the plant at once (not only once they learn of it from the
+        // learner): the per-tick link is up before the first trial.
+        let mut to_both: Vec<String> = learner.locators.clone();
+        if robot.has_plant() {
+            let mut plant = common(robot, "plant");
+            if plan.clock == crate::plant::Clock::Realtime {
+                plant.extend(["--clock".into(), "realtime".into()]);
+            }
+            if let Some(a) = &robot.actuator {
+                plant.extend(["--actuator".into(), a.to_string()]);
+            }
+            plant.extend(place("plant"));
+            // The plant reports where it listens.
+            let plant = NodeProcess::start_reporting(&plan.exe, format!("{} plant", robot.name), plant)?;
+            to_both.extend(plant.locators.iter().cloned());
+            nodes.push(plant);
         }
-        if let Some(a) = &robot.actuator {
-            plant.extend(["--actuator".into(), a.to_string()]);
-        }
-        plant.extend(place("plant"));
-        // The plant reports where it listens, and the agents link to it at once (not only once
-        // they learn of it from the learner): the per-tick link is up before the first trial.
-        let plant = NodeProcess::start_reporting(&plan.exe, format!("{} plant", robot.name), plant)?;
-        let to_both: Vec<String> = learner.locators.iter().chain(&plant.locators).cloned().collect();
-        nodes.push(plant);
         if robot.planner {
             let mut planner =
                 vec!["planner".into(), "--fleet".into(), plan.fleet.clone(), "--robot".into(), robot.name.clone()];
@@ -543,6 +560,13 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         for i in 0..robot.joints {
             let mut a = common(robot, "agent");
             a.extend(["--joint".into(), i.to_string()]);
+            if let Some(device) = robot.joint_actuators.get(i) {
+                let clock = match plan.clock {
+                    crate::plant::Clock::Realtime => "realtime",
+                    crate::plant::Clock::Lockstep => "lockstep",
+                };
+                a.extend(["--actuator".into(), device.to_string(), "--clock".into(), clock.into()]);
+            }
             if plan.clock == crate::plant::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
             }

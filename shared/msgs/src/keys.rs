@@ -86,6 +86,26 @@ impl Keys {
     pub fn log(&self, joint: usize) -> String {
         format!("{}/joint/{joint}/log", self.prefix)
     }
+    /// `.../trial/go`: the learner's go for a trial on agents that drive their own devices.
+    pub fn trial_go(&self) -> String {
+        format!("{}/trial/go", self.prefix)
+    }
+    /// `.../joint/<i>/ready`: agent `i`'s device is at the trial's start pose.
+    pub fn ready(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/ready", self.prefix)
+    }
+    /// `.../joint/*/ready`.
+    pub fn all_ready(&self) -> String {
+        format!("{}/joint/*/ready", self.prefix)
+    }
+    /// `.../joint/<i>/device_log`: the one-joint `plant_log` of an agent that drives its own device.
+    pub fn device_log(&self, joint: usize) -> String {
+        format!("{}/joint/{joint}/device_log", self.prefix)
+    }
+    /// `.../joint/*/device_log`.
+    pub fn all_device_logs(&self) -> String {
+        format!("{}/joint/*/device_log", self.prefix)
+    }
     pub fn joint_alive(&self, joint: usize) -> String {
         format!("{}/joint/{joint}/alive", self.prefix)
     }

@@ -338,7 +338,7 @@ mod tests {
     proptest! {
         #[test]
         fn floats_round_trip_exactly(q in proptest::num::f64::NORMAL, seq in 0u64..1_000_000, t in 0.0f64..1e4) {
-            let s = Sensor { trial: 1, seq, t_s: t, q_rad: q };
+            let s = Sensor { trial: 1, seq, t_s: t, q_rad: q, stale: false };
             let back: Sensor = decode(&encode(&s)).unwrap();
             prop_assert_eq!(back.q_rad.to_bits(), q.to_bits());
             prop_assert_eq!(back.t_s.to_bits(), t.to_bits());

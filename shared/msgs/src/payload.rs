@@ -252,6 +252,47 @@ impl Message for TableAck {
     const KIND: &'static str = "ff_ack";
 }
 
+/// Agent `i` -> learner, on `.../joint/<i>/ready`: an agent that drives its own device (`pliant
+/// agent --actuator qbmove:...`) has brought its joint to the start pose of this trial and waits
+/// for [`TrialGo`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointReady {
+    pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
+    pub len: u64,
+}
+impl Message for JointReady {
+    const KIND: &'static str = "joint_ready";
+}
+
+/// Learner -> agents, on `.../trial/go`: every agent driving its own device is ready; start the
+/// trial's first tick on receipt (agents of a plant node ignore it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialGo {
+    pub trial: u64,
+    pub case: String,
+    pub phase: Phase,
+    pub len: u64,
+}
+impl Message for TrialGo {
+    const KIND: &'static str = "trial_go";
+}
+
+impl TrialStart {
+    /// The readiness of this trial, as an agent reports it.
+    pub fn ready(&self) -> JointReady {
+        JointReady { trial: self.trial, case: self.case.clone(), phase: self.phase, len: self.len }
+    }
+
+    /// The go of this trial, as the learner sends it.
+    pub fn go(&self) -> TrialGo {
+        TrialGo { trial: self.trial, case: self.case.clone(), phase: self.phase, len: self.len }
+    }
+}
+
 /// Plant -> agent `i`, on `.../joint/<i>/sensor`: the encoder reading at tick `seq`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -260,6 +301,14 @@ pub struct Sensor {
     pub seq: u64,
     pub t_s: f64,
     pub q_rad: f64,
+    /// True when the joint's device did not answer this tick and `q_rad` repeats the previous
+    /// reading (a device bus). Optional: absent means false.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub stale: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 impl Message for Sensor {
     const KIND: &'static str = "sensor";

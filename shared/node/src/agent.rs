@@ -46,6 +46,9 @@ pub struct Tick {
     pub state: State,
     /// The trial's log, after its last tick.
     pub finished: Option<JointLog>,
+    /// The joint's device stopped answering at this tick (the reading is [`Sensor::stale`] and
+    /// the previous one was not): the adapter tells the operator.
+    pub device_silent: bool,
 }
 
 /// Something the agent's operator should hear about.
@@ -107,6 +110,9 @@ pub struct AgentStats {
     pub free_ticks: u64,
     /// Free-running readings not newer than the last one answered (resent, reordered).
     pub free_stale: u64,
+    /// Trial readings that repeated the previous one because the joint's device did not answer
+    /// ([`Sensor::stale`]).
+    pub device_stale: u64,
 }
 
 /// Between trials: the mode, the blend into it, and what the free run has seen.
@@ -129,6 +135,8 @@ struct Running {
     table: Table,
     filter: VelocityFilter,
     log: JointLog,
+    /// Whether the last reading was stale.
+    stale: bool,
 }
 
 /// One joint's agent (see the module docs).
@@ -257,6 +265,7 @@ impl JointAgent {
         let e = if self.free.mode == AgentMode::Hold { hold_q - q } else { 0.0 };
         let e_rate = if self.free.mode == AgentMode::Hold { -qd } else { 0.0 };
         Some(Tick {
+            device_silent: false,
             motor: Motor { trial: FREE_RUN_TRIAL, seq: m.seq, r_rad: r, d_rad: d },
             state: State {
                 trial: FREE_RUN_TRIAL,
@@ -329,6 +338,7 @@ impl JointAgent {
         };
         let len = start.len as usize;
         self.running = Some(Running {
+            stale: false,
             log: JointLog {
                 trial: start.trial,
                 case: start.case.clone(),
@@ -407,10 +417,13 @@ impl JointAgent {
         run.log.r_rad.push(r);
         run.log.r_ff_rad.push(t.r_ff_rad[j]);
         self.stats.ticks += 1;
+        self.stats.device_stale += u64::from(m.stale);
+        let device_silent = m.stale && !run.stale;
+        run.stale = m.stale;
         self.last_command = Some((r, t.d_rad[j]));
         let finished =
             if run.log.q_rad.len() == run.start.len as usize { self.running.take().map(|done| done.log) } else { None };
-        Some(Tick { motor, state, finished })
+        Some(Tick { motor, state, finished, device_silent })
     }
 
     /// The plant's liveliness changed (see the module docs).
@@ -455,7 +468,7 @@ mod tests {
     }
 
     fn reading(trial: u64, seq: u64, q: f64) -> Sensor {
-        Sensor { trial, seq, t_s: seq as f64 * 0.001, q_rad: q }
+        Sensor { trial, seq, t_s: seq as f64 * 0.001, q_rad: q, stale: false }
     }
 
     fn agent() -> JointAgent {
@@ -499,6 +512,21 @@ mod tests {
         b.on_table(table(4, 2, 0.0));
         b.on_reading(reading(4, 1, 0.0));
         assert!(b.on_trial(start(4, 2)).1.is_none());
+    }
+
+    #[test]
+    fn the_first_stale_reading_of_a_silence_is_flagged_and_every_one_counted() {
+        let mut a = JointAgent::new(0, SensorConfig::ideal());
+        a.on_table(table(1, 5, 0.0));
+        a.on_trial(start(1, 5));
+        let stale = |seq, s| Sensor { stale: s, ..reading(1, seq, 0.0) };
+        let flags: Vec<bool> = [false, true, true, false, true]
+            .iter()
+            .enumerate()
+            .map(|(seq, s)| a.on_reading(stale(seq as u64, *s)).unwrap().device_silent)
+            .collect();
+        assert_eq!(flags, [false, true, false, false, true]);
+        assert_eq!(a.stats().device_stale, 3);
     }
 
     #[test]
@@ -570,7 +598,7 @@ mod tests {
     }
 
     fn free(seq: u64, q: f64) -> Sensor {
-        Sensor { trial: FREE_RUN_TRIAL, seq, t_s: seq as f64 * 0.001, q_rad: q }
+        Sensor { trial: FREE_RUN_TRIAL, seq, t_s: seq as f64 * 0.001, q_rad: q, stale: false }
     }
 
     fn mode(mode: AgentMode, d_rad: Option<f64>, ramp_s: f64) -> ModeRequest {

@@ -8,8 +8,15 @@
 //! blow-up ends it as [`RoundOutcome::Blowup`]. Acknowledgements and logs count only for the
 //! trial they name (case, phase and number: [`TrialStart::names`]). A log of this trial with another length or joint
 //! count than the trial's is [`LogReceipt::Rejected`]: one such message cannot end a round.
+//!
+//! On a robot whose agents drive their own devices (no plant node; [`TrialRound::with_devices`])
+//! two steps change: after the announcement every agent brings its own joint to the start pose and
+//! reports [`JointReady`]; once all have, the learner sends [`pliant_msgs::TrialGo`] and every
+//! agent starts its first tick on receipt. Each agent then uploads a one-joint plant log (its
+//! device's view: `device_log`) beside its joint log, and the round merges them into the robot's
+//! [`PlantLog`] ([`merge_device_logs`]).
 
-use pliant_msgs::{Blowup, JointLog, PlantLog, Table, TableAck, TrialStart};
+use pliant_msgs::{Blowup, JointLog, JointReady, PlantLog, Table, TableAck, TrialStart};
 
 /// How a trial round ended.
 #[derive(Debug, Clone, PartialEq)]
@@ -47,14 +54,57 @@ pub struct TrialRound {
     start: TrialStart,
     joints: Vec<Option<JointLog>>,
     plant: Option<PlantLog>,
+    /// With agents driving their own devices: each joint's one-joint plant log, and readiness.
+    devices: Option<Devices>,
     ended: Option<RoundOutcome>,
+}
+
+#[derive(Debug, Clone)]
+struct Devices {
+    logs: Vec<Option<PlantLog>>,
+    ready: Vec<bool>,
 }
 
 impl TrialRound {
     /// A round for `start` with one table per joint (joint `i`'s is `tables[i]`).
     pub fn new(start: TrialStart, tables: Vec<Table>) -> Self {
         let n = tables.len();
-        Self { acked: vec![false; n], joints: vec![None; n], tables, start, plant: None, ended: None }
+        Self { acked: vec![false; n], joints: vec![None; n], tables, start, plant: None, devices: None, ended: None }
+    }
+
+    /// The round of a robot whose agents drive their own devices (see the module docs): every
+    /// agent reports ready before the go, and each uploads its own one-joint plant log.
+    pub fn with_devices(mut self) -> Self {
+        let n = self.tables.len();
+        self.devices = Some(Devices { logs: vec![None; n], ready: vec![false; n] });
+        self
+    }
+
+    /// Joint `joint` is at the start pose of the trial `ready` names; true once every joint is
+    /// (always true on a robot with a plant node).
+    pub fn on_ready(&mut self, joint: usize, ready: &JointReady) -> bool {
+        if let Some(d) = self.devices.as_mut() {
+            if joint < d.ready.len()
+                && self.start.names(&ready.case, ready.phase, ready.trial)
+                && ready.len == self.start.len
+            {
+                d.ready[joint] = true;
+            }
+        }
+        self.all_ready()
+    }
+
+    /// Whether every joint is ready for the go (see [`TrialRound::on_ready`]).
+    pub fn all_ready(&self) -> bool {
+        match &self.devices {
+            Some(d) => d.ready.iter().all(|r| *r),
+            None => true,
+        }
+    }
+
+    /// Joints not ready yet.
+    pub fn unready_joints(&self) -> Vec<usize> {
+        self.devices.as_ref().map_or_else(Vec::new, |d| (0..d.ready.len()).filter(|i| !d.ready[*i]).collect())
     }
 
     /// The announcement to publish once every table is acknowledged.
@@ -93,7 +143,11 @@ impl TrialRound {
     }
 
     fn receipt(&self) -> LogReceipt {
-        if self.plant.is_some() && self.joints.iter().all(Option::is_some) {
+        let plant_in = match &self.devices {
+            Some(d) => d.logs.iter().all(Option::is_some),
+            None => self.plant.is_some(),
+        };
+        if plant_in && self.joints.iter().all(Option::is_some) {
             LogReceipt::Complete
         } else {
             LogReceipt::Kept
@@ -140,6 +194,32 @@ impl TrialRound {
         self.receipt()
     }
 
+    /// Joint `joint`'s one-joint plant log (an agent that drives its own device). Ignored on a
+    /// robot with a plant node.
+    pub fn on_device_log(&mut self, joint: usize, mut log: PlantLog) -> LogReceipt {
+        if self.ended.is_some() {
+            return LogReceipt::Ended;
+        }
+        if self.devices.is_none() || !self.start.names(&log.case, log.phase, log.trial) || joint >= self.tables.len() {
+            return LogReceipt::Ignored;
+        }
+        if log.q_true_rad.len() != 1 || log.len != self.start.len || log.stale_readings.len() > 1 {
+            return LogReceipt::Rejected;
+        }
+        if let Some(b) = log.blowup.as_mut() {
+            if b.joint != 0 {
+                return LogReceipt::Rejected;
+            }
+            b.joint = joint as u64;
+            let b = b.clone();
+            return self.end(RoundOutcome::Blowup(b));
+        }
+        if let Some(d) = self.devices.as_mut() {
+            d.logs[joint] = Some(log);
+        }
+        self.receipt()
+    }
+
     /// A node of the robot (`what`, e.g. its liveliness key) went away during the trial.
     pub fn on_node_gone(&mut self, what: &str) -> LogReceipt {
         if self.ended.is_some() {
@@ -159,12 +239,24 @@ impl TrialRound {
             return o;
         }
         let missing: Vec<usize> = (0..self.joints.len()).filter(|i| self.joints[*i].is_none()).collect();
-        if let Some(stale) = self.plant.as_ref().map(|p| &p.stale_readings).filter(|s| s.iter().any(|n| *n > 0)) {
+        let plant = match self.devices {
+            Some(d) => {
+                let absent: Vec<usize> = (0..d.logs.len()).filter(|i| d.logs[*i].is_none()).collect();
+                if !absent.is_empty() {
+                    return RoundOutcome::Incomplete(format!(
+                        "no log from joints {missing:?}; no device log from joints {absent:?}"
+                    ));
+                }
+                Some(merge_device_logs(&self.start, d.logs.into_iter().flatten().collect()))
+            }
+            None => self.plant,
+        };
+        if let Some(stale) = plant.as_ref().map(|p| &p.stale_readings).filter(|s| s.iter().any(|n| *n > 0)) {
             return RoundOutcome::Incomplete(format!(
                 "stale readings per joint {stale:?}: a device did not answer, not learning from the trial"
             ));
         }
-        match self.plant {
+        match plant {
             Some(plant) if missing.is_empty() => {
                 RoundOutcome::Done { plant: Box::new(plant), joints: self.joints.into_iter().flatten().collect() }
             }
@@ -174,6 +266,46 @@ impl TrialRound {
             )),
         }
     }
+}
+
+/// The robot's plant log from its joints' one-joint logs, in joint order (see the module docs):
+/// positions, applied references and stale readings joint by joint; counts (clamped ticks, late
+/// commands, deadline misses) summed; the timing percentiles are the worst joint's, element by
+/// element; contact forces (a simulator's privilege) are empty.
+pub fn merge_device_logs(start: &TrialStart, logs: Vec<PlantLog>) -> PlantLog {
+    let worst = |f: fn(&PlantLog) -> [f64; 3]| {
+        logs.iter().map(f).fold([0.0f64; 3], |acc, x| [acc[0].max(x[0]), acc[1].max(x[1]), acc[2].max(x[2])])
+    };
+    let tick_lateness_us = worst(|l| l.tick_lateness_us);
+    let tick_period_us = worst(|l| l.tick_period_us);
+    let any_stale = logs.iter().any(|l| l.stale_readings.iter().any(|n| *n > 0));
+    let mut merged = PlantLog {
+        trial: start.trial,
+        case: start.case.clone(),
+        phase: start.phase,
+        len: start.len,
+        q_true_rad: Vec::with_capacity(logs.len()),
+        r_applied_rad: Vec::with_capacity(logs.len()),
+        contact_force_n: Vec::new(),
+        clamped_ticks: 0,
+        late_commands: 0,
+        deadline_misses: 0,
+        tick_lateness_us,
+        tick_period_us,
+        blowup: None,
+        stale_readings: Vec::new(),
+    };
+    for log in logs {
+        merged.clamped_ticks += log.clamped_ticks;
+        merged.late_commands += log.late_commands;
+        merged.deadline_misses += log.deadline_misses;
+        if any_stale {
+            merged.stale_readings.push(log.stale_readings.first().copied().unwrap_or(0));
+        }
+        merged.q_true_rad.extend(log.q_true_rad);
+        merged.r_applied_rad.extend(log.r_applied_rad);
+    }
+    merged
 }
 
 #[cfg(test)]
@@ -326,6 +458,68 @@ mod tests {
         log.r_applied_rad = vec![vec![0.0]; 2];
         log.blowup = Some(Blowup { t_s: 0.001, joint: 1, q_rad: 1e9, qd_rad_per_s: 1e12 });
         assert_eq!(r.on_plant_log(log), LogReceipt::Ended);
+        assert!(matches!(r.outcome(), RoundOutcome::Blowup(b) if b.joint == 1));
+    }
+
+    fn device_log(trial: u64, q: f64, late: u64, lateness: [f64; 3]) -> PlantLog {
+        let mut log = plant_log(trial, 2);
+        log.q_true_rad = vec![vec![q; 2]];
+        log.r_applied_rad = vec![vec![q + 0.1; 2]];
+        log.late_commands = late;
+        log.tick_lateness_us = lateness;
+        log
+    }
+
+    #[test]
+    fn agents_with_devices_are_ready_before_the_go_and_their_device_logs_merge_in_joint_order() {
+        let mut r = round().with_devices();
+        assert!(!r.all_ready());
+        let ready = start(3).ready();
+        assert!(!r.on_ready(1, &ready));
+        // Another trial's readiness counts for nothing.
+        assert!(!r.on_ready(0, &start(2).ready()));
+        assert_eq!(r.unready_joints(), vec![0]);
+        assert!(r.on_ready(0, &ready));
+        // A plant node's log is no part of this round; a two-joint log is not a device's.
+        assert_eq!(r.on_plant_log(plant_log(3, 2)), LogReceipt::Kept);
+        assert_eq!(r.on_device_log(0, plant_log(3, 2)), LogReceipt::Rejected);
+        r.on_joint_log(0, joint_log(&table(3, 0.1)));
+        r.on_joint_log(1, joint_log(&table(3, 0.2)));
+        assert_eq!(r.on_device_log(1, device_log(3, 0.5, 2, [10.0, 40.0, 90.0])), LogReceipt::Kept);
+        assert!(!r.decided());
+        assert_eq!(r.on_device_log(0, device_log(3, 0.25, 1, [20.0, 30.0, 50.0])), LogReceipt::Complete);
+        let RoundOutcome::Done { plant, joints } = r.outcome() else { panic!("not done") };
+        assert_eq!(joints.len(), 2);
+        assert_eq!(plant.q_true_rad, vec![vec![0.25; 2], vec![0.5; 2]]);
+        assert_eq!(plant.r_applied_rad, vec![vec![0.35; 2], vec![0.6; 2]]);
+        assert_eq!(plant.late_commands, 3);
+        assert_eq!(plant.tick_lateness_us, [20.0, 40.0, 90.0]);
+        assert!(plant.stale_readings.is_empty());
+    }
+
+    #[test]
+    fn a_device_that_did_not_answer_or_blew_up_ends_the_device_round() {
+        let mut r = round().with_devices();
+        r.on_joint_log(0, joint_log(&table(3, 0.1)));
+        r.on_joint_log(1, joint_log(&table(3, 0.2)));
+        r.on_device_log(0, device_log(3, 0.0, 0, [0.0; 3]));
+        let mut silent = device_log(3, 0.0, 0, [0.0; 3]);
+        silent.stale_readings = vec![4];
+        r.on_device_log(1, silent);
+        assert!(
+            matches!(r.outcome(), RoundOutcome::Incomplete(why) if why.contains("[0, 4]")),
+            "stale readings name the joint"
+        );
+        // A device log missing at the deadline is named.
+        let mut r = round().with_devices();
+        r.on_joint_log(0, joint_log(&table(3, 0.1)));
+        r.on_device_log(0, device_log(3, 0.0, 0, [0.0; 3]));
+        assert!(matches!(r.outcome(), RoundOutcome::Incomplete(why) if why.contains("no device log from joints [1]")));
+        // A runaway names the joint of the robot, not the device's own index 0.
+        let mut r = round().with_devices();
+        let mut blown = device_log(3, 0.0, 0, [0.0; 3]);
+        blown.blowup = Some(Blowup { t_s: 0.001, joint: 0, q_rad: 9.0, qd_rad_per_s: 1e3 });
+        assert_eq!(r.on_device_log(1, blown), LogReceipt::Ended);
         assert!(matches!(r.outcome(), RoundOutcome::Blowup(b) if b.joint == 1));
     }
 }

@@ -10,9 +10,9 @@
 
 use crate::agent::{JointAgent, Tick, Warning};
 use crate::learner::{RoundOutcome, TrialRound};
-use crate::plant::{Accept, PlantCore, PlantError, TickEnd};
+use crate::plant::{Accept, PlantCore, PlantError, Schedule, TickEnd};
 use pliant_model::actuator::Actuator;
-use pliant_msgs::{Sensor, Table, TrialStart};
+use pliant_msgs::{PlantLog, Sensor, Table, TrialStart};
 use std::time::Instant;
 
 /// Runs trial `start` in process (see the module docs): `tables[i]` goes to `agents[i]`.
@@ -99,26 +99,57 @@ impl<A: Actuator> LocalJoint<A> {
         self.plant.actuator()
     }
 
-    /// Starts `start` on the agent's latest table and brings the joint to its start pose.
+    /// Starts `start` on the agent's latest table and brings the joint to its start pose (an
+    /// actuator of one joint gets the joint's own start angle). The agent may sit the trial out
+    /// (see the warnings); then nothing is prepared and [`LocalJoint::tick`] commands nothing.
     pub fn start(&mut self, start: TrialStart) -> Result<Vec<Warning>, PlantError> {
         let (warnings, _) = self.agent.on_trial(start.clone());
-        self.plant.begin(start)?;
+        if self.agent.running_trial().is_none() {
+            return Ok(warnings);
+        }
+        let mut own = start;
+        if self.plant.dof() == 1 && own.q0_rad.len() > 1 {
+            let q0 = own.q0_rad.get(self.agent.joint()).copied();
+            own.q0_rad = q0.into_iter().collect();
+        }
+        self.plant.begin(own)?;
         Ok(warnings)
     }
 
+    /// Whether a trial is started and has ticks left.
+    pub fn running(&self) -> bool {
+        !self.plant.ended() && self.agent.running_trial().is_some()
+    }
+
     /// One tick at `now`: read the encoder, run the law, command, let the period pass. `None`
-    /// when no trial runs (nothing is commanded).
+    /// when no trial runs (nothing is commanded). After the last tick, [`LocalJoint::finish`]
+    /// gives the actuator's log.
     pub fn tick(&mut self, now: Instant) -> Result<Option<Tick>, PlantError> {
-        if self.plant.ended() || self.agent.running_trial().is_none() {
+        if !self.running() {
             return Ok(None);
         }
         let Some(reading) = self.plant.open_tick(now)?.first().cloned() else { return Ok(None) };
         let Some(tick) = self.agent.on_reading(reading) else { return Ok(None) };
         self.plant.accept(0, &tick.motor);
-        if self.plant.close_tick()? == TickEnd::Ended {
-            self.plant.finish(None);
-        }
+        self.plant.close_tick()?;
         Ok(Some(tick))
+    }
+
+    /// The trial's plant log, as the joint's actuator saw it (real time: with `schedule`'s
+    /// misses and lateness); `None` when no trial ran.
+    pub fn finish(&mut self, schedule: Option<&Schedule>) -> Option<PlantLog> {
+        self.plant.finish(schedule)
+    }
+
+    /// Switches the actuator off at once (an emergency stop; [`Actuator::halt`]).
+    pub fn halt(&mut self) -> Result<(), pliant_model::actuator::ActuatorError> {
+        self.plant.actuator_mut().halt()
+    }
+
+    /// Drops the running trial and stops the actuator (holds still where it is).
+    pub fn abandon(&mut self) {
+        self.plant.abandon();
+        self.agent.on_plant(crate::agent::PlantLiveliness::Gone);
     }
 }
 
@@ -166,6 +197,9 @@ mod tests {
         while let Some(tick) = joint.tick(Instant::now()).unwrap() {
             logs.extend(tick.finished);
         }
+        let plant = joint.finish(None).unwrap();
+        assert_eq!(plant.q_true_rad, vec![readings.to_vec()]);
+        assert_eq!(plant.r_applied_rad[0].len(), 3);
         let cmds = &joint.actuator().commands;
         assert_eq!(cmds.len(), 3);
         // The raw backward difference (ideal sensors): q' = (q_j - q_j-1) / dt.
@@ -200,5 +234,23 @@ mod tests {
             err,
             PlantError::Actuator(ActuatorError::Fault { joint: None, message: "over-current on motor 2".into() })
         );
+    }
+
+    #[test]
+    fn a_local_joint_prepares_its_own_start_angle_and_sits_out_a_trial_without_a_table() {
+        let mut joint = LocalJoint::new(
+            JointAgent::new(1, SensorConfig::ideal()),
+            ScriptedActuator::single_joint(&[0.3, 0.3, 0.3]),
+        );
+        let mut two = start(3);
+        two.q0_rad = vec![0.1, 0.3];
+        // No table yet: the agent sits it out and nothing moves.
+        assert!(!joint.start(two.clone()).unwrap().is_empty());
+        assert!(joint.actuator().prepared.is_empty());
+        assert!(joint.tick(Instant::now()).unwrap().is_none());
+        joint.agent_mut().on_table(table(3));
+        assert!(joint.start(two).unwrap().is_empty());
+        assert_eq!(joint.actuator().prepared, vec![(vec![0.3], 1)]);
+        assert!(joint.running());
     }
 }

@@ -168,12 +168,32 @@ pub struct PlantCore<A> {
     /// The command in force `(r, d)`, once the actuator has been prepared.
     held: Option<(Vec<f64>, Vec<f64>)>,
     q_buf: Vec<f64>,
+    /// Per joint, the actuator's stale-reading count after the last read.
+    stale_seen: Vec<u64>,
+    /// Per joint, whether the last read repeated the previous reading (see [`Sensor::stale`]).
+    stale_now: Vec<bool>,
 }
 
 impl<A: Actuator> PlantCore<A> {
     pub fn new(actuator: A) -> Self {
         let n = actuator.dof();
-        Self { actuator, run: None, free: None, held: None, q_buf: vec![0.0; n] }
+        Self {
+            actuator,
+            run: None,
+            free: None,
+            held: None,
+            q_buf: vec![0.0; n],
+            stale_seen: vec![0; n],
+            stale_now: vec![false; n],
+        }
+    }
+
+    /// Takes the actuator's stale-reading counts as seen (after `prepare`, which may reset them).
+    fn sync_stale(&mut self) {
+        if let Some(counts) = self.actuator.stale_readings() {
+            self.stale_seen.iter_mut().zip(counts).for_each(|(seen, &c)| *seen = c);
+        }
+        self.stale_now.fill(false);
     }
 
     /// Starts a free run (see the module docs): ticks of trial 0 at period `dt_s` from the
@@ -186,6 +206,7 @@ impl<A: Actuator> PlantCore<A> {
                 return Err(PlantError::WrongJoints { trial: 0, got: q0_rad.len(), expected: n });
             }
             self.actuator.prepare(q0_rad, 0)?;
+            self.sync_stale();
             self.held = Some((q0_rad.to_vec(), vec![0.0; n]));
         }
         self.run = None;
@@ -216,12 +237,13 @@ impl<A: Actuator> PlantCore<A> {
 
     /// Reads every encoder for the free run's next tick; the readings (trial 0) to publish.
     pub fn free_open(&mut self) -> Result<&[Sensor], PlantError> {
-        let Some(free) = self.free.as_mut() else { return Ok(&[]) };
-        self.actuator.read_joints(&mut self.q_buf)?;
+        let Self { actuator, free, q_buf, stale_seen, stale_now, .. } = self;
+        let Some(free) = free.as_mut() else { return Ok(&[]) };
+        read_into(actuator, q_buf, stale_seen, stale_now)?;
         let t_s = free.seq as f64 * free.dt_s;
         free.readings.clear();
-        for &q in &self.q_buf {
-            free.readings.push(Sensor { trial: 0, seq: free.seq, t_s, q_rad: q });
+        for (&q, &stale) in q_buf.iter().zip(stale_now.iter()) {
+            free.readings.push(Sensor { trial: 0, seq: free.seq, t_s, q_rad: q, stale });
         }
         free.have.fill(false);
         free.open = true;
@@ -294,6 +316,7 @@ impl<A: Actuator> PlantCore<A> {
         self.held = Some((start.q0_rad.clone(), vec![0.0; n]));
         let len = start.len as usize;
         self.actuator.prepare(&start.q0_rad, start.episode)?;
+        self.sync_stale();
         self.run = Some(Run {
             seq: 0,
             open: false,
@@ -334,13 +357,13 @@ impl<A: Actuator> PlantCore<A> {
         if let Some(prev) = run.last_start.replace(now) {
             run.periods_us.push(now.saturating_duration_since(prev).as_secs_f64() * 1e6);
         }
-        self.actuator.read_joints(&mut self.q_buf)?;
+        read_into(&mut self.actuator, &mut self.q_buf, &mut self.stale_seen, &mut self.stale_now)?;
         let truth = self.actuator.true_positions().unwrap_or(&self.q_buf);
         let t_s = run.seq as f64 * run.start.dt_s;
         run.readings.clear();
-        for (i, &q) in self.q_buf.iter().enumerate() {
+        for (i, (&q, &stale)) in self.q_buf.iter().zip(&self.stale_now).enumerate() {
             run.log.q_true_rad[i].push(truth[i]);
-            run.readings.push(Sensor { trial: run.start.trial, seq: run.seq as u64, t_s, q_rad: q });
+            run.readings.push(Sensor { trial: run.start.trial, seq: run.seq as u64, t_s, q_rad: q, stale });
         }
         run.have.fill(false);
         run.missing = run.have.len();
@@ -455,6 +478,25 @@ impl<A: Actuator> PlantCore<A> {
         }
         Some(run.log)
     }
+}
+
+/// Reads every encoder of `actuator` into `q` and marks in `stale_now` the joints whose device did
+/// not answer (their stale-reading count grew past `stale_seen`).
+fn read_into<A: Actuator>(
+    actuator: &mut A,
+    q: &mut [f64],
+    stale_seen: &mut [u64],
+    stale_now: &mut [bool],
+) -> Result<(), ActuatorError> {
+    actuator.read_joints(q)?;
+    stale_now.fill(false);
+    if let Some(counts) = actuator.stale_readings() {
+        for ((seen, now), &c) in stale_seen.iter_mut().zip(stale_now.iter_mut()).zip(counts) {
+            *now = c > *seen;
+            *seen = c;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -580,6 +622,64 @@ mod tests {
         p.begin(start(3)).unwrap();
         p.open_tick(Instant::now()).unwrap();
         assert!(matches!(p.close_tick(), Err(PlantError::Actuator(ActuatorError::Fault { .. }))));
+    }
+
+    #[test]
+    fn a_reading_the_device_did_not_answer_is_marked_stale_and_prepare_resets_the_count() {
+        /// Joint 1's device is silent on the ticks in `silent`; `prepare` zeroes the counts (as a
+        /// qbmove bus does).
+        #[derive(Debug)]
+        struct Silent {
+            inner: ScriptedActuator,
+            silent: Vec<usize>,
+            reads: usize,
+            stale: Vec<u64>,
+        }
+        impl Actuator for Silent {
+            fn dof(&self) -> usize {
+                2
+            }
+            fn prepare(&mut self, q: &[f64], e: u64) -> Result<(), ActuatorError> {
+                self.stale.fill(0);
+                self.inner.prepare(q, e)
+            }
+            fn read_joints(&mut self, out: &mut [f64]) -> Result<(), ActuatorError> {
+                if self.silent.contains(&self.reads) {
+                    self.stale[1] += 1;
+                }
+                self.reads += 1;
+                self.inner.read_joints(out)
+            }
+            fn command(&mut self, r: &[f64], d: &[f64]) -> Result<(), ActuatorError> {
+                self.inner.command(r, d)
+            }
+            fn advance(&mut self) -> Result<(), ActuatorError> {
+                self.inner.advance()
+            }
+            fn stale_readings(&self) -> Option<&[u64]> {
+                Some(&self.stale)
+            }
+        }
+        let mut p = PlantCore::new(Silent { inner: script(8), silent: vec![1, 2, 4], reads: 0, stale: vec![5, 5] });
+        p.begin(start(3)).unwrap();
+        let mut marks = Vec::new();
+        for seq in 0..3 {
+            let r = p.open_tick(Instant::now()).unwrap().to_vec();
+            marks.push((r[0].stale, r[1].stale));
+            p.accept(0, &motor(seq, 0.0));
+            p.accept(1, &motor(seq, 0.0));
+            p.close_tick().unwrap();
+        }
+        assert_eq!(marks, [(false, false), (false, true), (false, true)]);
+        assert_eq!(p.finish(None).unwrap().stale_readings, vec![0, 2]);
+        // The next trial's prepare zeroes the device's counts: the next silent read is marked.
+        p.begin(start(3)).unwrap();
+        let r = p.open_tick(Instant::now()).unwrap().to_vec();
+        assert!(!r[1].stale);
+        p.accept(0, &motor(0, 0.0));
+        p.accept(1, &motor(0, 0.0));
+        p.close_tick().unwrap();
+        assert!(p.open_tick(Instant::now()).unwrap()[1].stale);
     }
 
     #[test]
