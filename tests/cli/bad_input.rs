@@ -302,3 +302,13 @@ fn a_chain_config_cannot_take_a_demonstration() {
     let err = run_broken("[task]\n", "[task]\ndemonstration = \"demo.csv\"\n");
     assert!(err.contains("Delta"), "{err}");
 }
+
+#[test]
+fn the_offline_law_and_its_gain_are_validated() {
+    let err = run_broken("max_iterations = 100", "max_iterations = 100\nlaw = \"newton\"");
+    assert!(err.contains("learning.law") && err.contains("`newton`: expected \"paper\" or \"inversion\""), "{err}");
+    let err = run_broken("max_iterations = 100", "max_iterations = 100\nlaw = \"inversion\"\ninversion_gain = 2.0");
+    assert!(err.contains("learning.inversion_gain") && err.contains("must lie in (0, 2), got 2"), "{err}");
+    let err = run_broken("max_iterations = 100", "max_iterations = 100\ninversion_gain = 0.5");
+    assert!(err.contains("learning.inversion_gain") && err.contains("the inversion law's"), "{err}");
+}

@@ -1,7 +1,7 @@
 //! The paper's experiments on their default configs (12-bit encoders, identified models): the
 //! acceptance figures of the issue, and the shape of the output folder.
 
-use super::support::{e_of, run_config};
+use super::support::{e_of, pliant, run_config, stderr, stdout};
 
 fn reduction(e: &[f64], at: usize) -> f64 {
     1.0 - e[at - 1] / e[0]
@@ -186,4 +186,33 @@ fn every_shipped_config_validates() {
         let o = super::support::pliant(&["check", p.to_str().unwrap()]);
         assert!(o.status.success(), "{}: {}", p.display(), super::support::stderr(&o));
     }
+}
+
+/// `pliant compare` on Experiment 1: the inversion law reaches twice the encoder floor within 5
+/// trials at R = 5 (the softest case) where the paper's law needs several times more, at the same
+/// online gains; the table is printed and compare.json written.
+#[test]
+fn compare_shows_the_inversion_law_learning_in_a_few_trials_at_the_same_delta() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("cmp");
+    let o = pliant(&["compare", "configs/exp1.toml", "--iterations", "40", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("encoder floor 3.835e-4 rad"), "{}", stdout(&o));
+    let c: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("compare.json")).unwrap()).unwrap();
+    let cases = c["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 3);
+    for x in cases {
+        let (paper, inv) = (&x["paper"], &x["inversion"]);
+        // Both laws start from the same r^0 on the same plant and seeds.
+        assert_eq!(paper["E"][0], inv["E"][0], "{}", x["case"]);
+        let k_inv = inv["iterations_to_2x_floor"].as_u64().expect("the inversion law reaches 2x the floor");
+        assert!(k_inv <= 5, "{}: {k_inv} trials", x["case"]);
+        let k_paper = paper["iterations_to_2x_floor"].as_u64().unwrap_or(41);
+        assert!(k_paper >= 2 * k_inv, "{}: paper {k_paper}, inversion {k_inv}", x["case"]);
+        assert!(inv["in_band_contraction"].as_f64().unwrap() < 0.5, "{}", x["case"]);
+    }
+    let r5 = &cases[2];
+    assert_eq!(r5["case"], "R=5");
+    let k_paper = r5["paper"]["iterations_to_2x_floor"].as_u64();
+    assert!(!matches!(k_paper, Some(k) if k < 15), "{r5}");
 }

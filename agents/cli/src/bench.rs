@@ -110,7 +110,17 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
             TrialLog { q: qhat.value.iter().map(|v| v + 1e-3).collect(), qd: qhat.rate.clone(), r: gains.r0.clone() };
         let learning = LearningSettings::default();
         let t_update = median_s(reps, || {
-            black_box(next_table(&gains.r0, &log, &qhat, &gains, 1.0, &learning, grid.dt_s).expect("update"));
+            black_box(
+                next_table(
+                    &gains.r0,
+                    &log,
+                    &pliant_control::JointPlan { qhat: &qhat, gains: &gains, model: &model },
+                    1.0,
+                    &learning,
+                    grid.dt_s,
+                )
+                .expect("update"),
+            );
         });
         row(
             &format!("gain design (r0, Riccati sweep, K_on, K_off), {duration:.0} s trial"),

@@ -4,6 +4,7 @@ mod bench;
 mod bench_fleet;
 mod bench_qbmove;
 mod bench_record;
+mod compare_cmd;
 mod fleet_cmd;
 mod limits;
 mod qbmove_cmd;
@@ -81,6 +82,23 @@ enum Command {
         /// more than simulating: +105 % on Experiment 1 against +18 % uncompressed).
         #[arg(long, requires = "log")]
         log_lz4: bool,
+        #[command(flatten)]
+        limits: limits::LimitArgs,
+    },
+    /// The paper's offline law against the plant-inversion law (`[learning] law = "inversion"`)
+    /// on the identical simulated plant, sensors and seeds, at the same online gains (the same
+    /// delta): per case, E(1), the best E, the iterations to twice the encoder floor, the
+    /// in-band contraction of each law, and the speed-up to a common E. Writes
+    /// `<out>/compare.json` (default out/<name>-compare). Learning only (no impact phase).
+    ///
+    /// Example: pliant compare configs/exp1.toml --iterations 30
+    Compare {
+        config: PathBuf,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Trials per case and law (default: the config's max_iterations).
+        #[arg(long)]
+        iterations: Option<usize>,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -586,6 +604,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             run_command(config, out, quiet, log, log_lz4, &limits)
         }
         Command::Figures { configs, out } => figures_command(&configs, &out),
+        Command::Compare { config, out, iterations, limits } => {
+            compare_cmd::compare(&config, out.as_deref(), iterations, &limits)
+        }
         Command::Check { configs, limits } => {
             for c in &configs {
                 if fleet_cmd::is_fleet_file(c) {

@@ -37,7 +37,19 @@ fn bench(c: &mut Criterion) {
             TrialLog { q: qhat.value.iter().map(|v| v + 1e-3).collect(), qd: qhat.rate.clone(), r: gains.r0.clone() };
         let learning = LearningSettings::default();
         update.bench_with_input(BenchmarkId::from_parameter(duration), &duration, |b, _| {
-            b.iter(|| black_box(next_table(&gains.r0, &log, &qhat, &gains, 1.0, &learning, grid.dt_s).expect("update")))
+            b.iter(|| {
+                black_box(
+                    next_table(
+                        &gains.r0,
+                        &log,
+                        &pliant_control::JointPlan { qhat: &qhat, gains: &gains, model: &model },
+                        1.0,
+                        &learning,
+                        grid.dt_s,
+                    )
+                    .expect("update"),
+                )
+            })
         });
     }
     update.finish();

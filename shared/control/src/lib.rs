@@ -31,7 +31,10 @@ pub use gains::{
 };
 pub use joint::JointModel;
 pub use law::{OnlineLaw, PiiController};
-pub use learning::{next_table, LearningSettings, QFilter, TrialLog};
+pub use learning::{
+    contraction, inversion_check, next_table, Contraction, JointPlan, LearningSettings, OfflineLaw, QFilter, TrialLog,
+    DEFAULT_INVERSION_GAIN,
+};
 pub use session::{GuardSettings, LearningSession, RollbackEvent, StopRule, TrialDecision};
 
 /// Errors of the control core. Joint indices are 0-based; times are in seconds from trial start.

@@ -38,6 +38,14 @@ impl Default for GuardSettings {
     }
 }
 
+impl GuardSettings {
+    /// The inversion law's default, a monotonic-convergence guard: as soon as E exceeds the best
+    /// so far by 20 %, roll back to the best tables and halve the gain (up to 8 times).
+    pub fn monotonic() -> Self {
+        Self { enabled: true, window: 1, growth_factor: 1.2, gain_reduction: 0.5, max_rollbacks: 8 }
+    }
+}
+
 /// One roll-back of the divergence guard.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RollbackEvent {

@@ -23,6 +23,7 @@ pub use executor::{
     diverged, trace_from_logs, trial_start, trial_tables, InProcess, TrialError, TrialExecutor, TrialKind, TrialPlan,
 };
 pub use impact::hold_last;
+pub use learning::{encoder_floor, first_at_most};
 pub use results::{
     CaseResult, DeltaBudget, DeltaScene, ImpactResult, JointReport, ObstacleReport, PiiFreeRun, PiiReport,
     RealtimeStats, RunResult, StopReason, TrialTrace,

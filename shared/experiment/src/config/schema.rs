@@ -271,56 +271,40 @@ pub struct LearningSpec {
     /// Q-filter cutoff, Hz; `0` turns the filter off (the paper's literal law). Default 10 Hz.
     #[serde(default = "default_q_filter")]
     pub q_filter_hz: f64,
+    /// The offline law: `"paper"` (default, (24)) or `"inversion"` (plant inversion from each
+    /// joint's own model, `pliant_control::learning`).
+    #[serde(default = "default_law")]
+    pub law: String,
+    /// The inversion law's gain gamma, in (0, 2); default 0.8 (`pliant_control::DEFAULT_INVERSION_GAIN`).
+    pub inversion_gain: Option<f64>,
     #[serde(default)]
     pub guard: GuardSpec,
+}
+
+fn default_law() -> String {
+    "paper".into()
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn default_q_filter() -> f64 {
     10.0
 }
 
-/// `[learning.guard]`.
-#[derive(Debug, Clone, Deserialize)]
+/// `[learning.guard]`. Unset fields take the law's defaults: the paper's law window 5, growth
+/// 1.5, reduction 0.5, 4 roll-backs; the inversion law (a monotonic guard: roll back and halve the
+/// gain as soon as E grows past the best by 20 %) window 1, growth 1.2, reduction 0.5, 8
+/// roll-backs.
+#[derive(Debug, Clone, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct GuardSpec {
-    #[serde(default = "yes")]
-    pub enabled: bool,
-    #[serde(default = "default_window")]
-    pub window: usize,
-    #[serde(default = "default_growth")]
-    pub growth_factor: f64,
-    #[serde(default = "default_reduction")]
-    pub gain_reduction: f64,
-    #[serde(default = "default_rollbacks")]
-    pub max_rollbacks: usize,
-}
-
-fn yes() -> bool {
-    true
-}
-fn default_window() -> usize {
-    5
-}
-fn default_growth() -> f64 {
-    1.5
-}
-fn default_reduction() -> f64 {
-    0.5
-}
-fn default_rollbacks() -> usize {
-    4
-}
-
-impl Default for GuardSpec {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            window: default_window(),
-            growth_factor: default_growth(),
-            gain_reduction: default_reduction(),
-            max_rollbacks: default_rollbacks(),
-        }
-    }
+    pub enabled: Option<bool>,
+    pub window: Option<usize>,
+    pub growth_factor: Option<f64>,
+    pub gain_reduction: Option<f64>,
+    pub max_rollbacks: Option<usize>,
 }
 
 /// `[identification]`.

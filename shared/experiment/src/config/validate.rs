@@ -8,7 +8,7 @@ use super::schema::{
     ProfileSpec, RobotKind, RobotSpec, TaskSpec, TimingSpec,
 };
 use super::{tables, Case, ConfigError, Experiment, Impact, PiiPlan, RChoice, TaskPlan};
-use pliant_control::{DeltaDefinition, GainSettings, GuardSettings, LearningSettings, QFilter, StopRule};
+use pliant_control::{DeltaDefinition, GainSettings, GuardSettings, LearningSettings, OfflineLaw, QFilter, StopRule};
 use pliant_model::delta::DeltaGeometry;
 use pliant_model::{Grid, Profile, SampledProfile};
 use pliant_planner::PlanTable;
@@ -493,7 +493,33 @@ fn learning(
     if l.q_filter_hz >= nyquist {
         return Err(cx.err("learning.q_filter_hz", format!("must be below the Nyquist frequency {nyquist} Hz")));
     }
-    let g = &l.guard;
+    let law = match (l.law.as_str(), l.inversion_gain) {
+        ("paper", None) => OfflineLaw::Paper,
+        ("paper", Some(_)) => {
+            return Err(
+                cx.err("learning.inversion_gain", "is the inversion law's: set `law = \"inversion\"` or remove it")
+            )
+        }
+        ("inversion", gamma) => {
+            let gamma = gamma.unwrap_or(pliant_control::DEFAULT_INVERSION_GAIN);
+            if !(gamma > 0.0 && gamma < 2.0) {
+                return Err(cx.err("learning.inversion_gain", format!("must lie in (0, 2), got {gamma}")));
+            }
+            OfflineLaw::Inversion { gamma }
+        }
+        (other, _) => return Err(cx.err("learning.law", format!("`{other}`: expected \"paper\" or \"inversion\""))),
+    };
+    let defaults = match law {
+        OfflineLaw::Paper => GuardSettings::default(),
+        OfflineLaw::Inversion { .. } => GuardSettings::monotonic(),
+    };
+    let g = GuardSettings {
+        enabled: l.guard.enabled.unwrap_or(defaults.enabled),
+        window: l.guard.window.unwrap_or(defaults.window),
+        growth_factor: l.guard.growth_factor.unwrap_or(defaults.growth_factor),
+        gain_reduction: l.guard.gain_reduction.unwrap_or(defaults.gain_reduction),
+        max_rollbacks: l.guard.max_rollbacks.unwrap_or(defaults.max_rollbacks),
+    };
     if g.window == 0 {
         return Err(cx.err("learning.guard.window", "must be at least 1"));
     }
@@ -504,15 +530,9 @@ fn learning(
         return Err(cx.err("learning.guard.gain_reduction", format!("must lie in (0, 1), got {}", g.gain_reduction)));
     }
     Ok((
-        LearningSettings { q_filter: (l.q_filter_hz > 0.0).then_some(QFilter { cutoff_hz: l.q_filter_hz }) },
+        LearningSettings { q_filter: (l.q_filter_hz > 0.0).then_some(QFilter { cutoff_hz: l.q_filter_hz }), law },
         StopRule { max_iterations: l.max_iterations, e_threshold_rad: l.e_threshold_rad },
-        GuardSettings {
-            enabled: g.enabled,
-            window: g.window,
-            growth_factor: g.growth_factor,
-            gain_reduction: g.gain_reduction,
-            max_rollbacks: g.max_rollbacks,
-        },
+        g,
     ))
 }
 

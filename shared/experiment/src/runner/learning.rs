@@ -10,7 +10,9 @@ use crate::config::{Case, Experiment, ModelSource, RChoice};
 use pliant_control::gains::{design_joint, smallest_r_for_delta, Delta, GainSettings, JointGains};
 use pliant_control::ident::StepEstimate;
 use pliant_control::session::{plateaued, LearningSession, TrialDecision};
-use pliant_control::{metrics, next_table, ControlError, JointModel};
+use pliant_control::{
+    contraction, inversion_check, metrics, next_table, ControlError, JointModel, JointPlan, OfflineLaw,
+};
 use pliant_sim::build_model;
 use std::time::Instant;
 
@@ -83,8 +85,14 @@ pub(super) fn run_case(
             (r, Some(DeltaBudget { nm_per_rad, definition }))
         }
     };
-    let gains =
+    let mut gains =
         design_all(e, &models, &d, r).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+    if let OfflineLaw::Inversion { gamma } = e.learning.law {
+        // (21)'s analogue on the controller's own model: |1 - gamma I / I| (K_off is not used).
+        for g in &mut gains {
+            g.checks.offline_max = (1.0 - gamma).abs();
+        }
+    }
     for (i, g) in gains.iter().enumerate() {
         if !g.checks.hold() {
             tracing::warn!(case = %case.name, joint = i, online = g.checks.online_max, offline = g.checks.offline_max, "convergence conditions (16)/(21) do not hold");
@@ -146,8 +154,7 @@ pub(super) fn run_case(
                         next_table(
                             &tables[i],
                             &trace.logs[i],
-                            &e.references[i],
-                            &gains[i],
+                            &JointPlan { qhat: &e.references[i], gains: &gains[i], model: &models[i] },
                             session.gain_scale(),
                             &e.learning,
                             e.grid.dt_s,
@@ -205,12 +212,24 @@ pub(super) fn run_case(
             delta_loaded_max_nm_per_rad: deltas_loaded[i],
             checks: gains[i].checks,
             inertia_ratio: models[i].inertia_kg_m2 / truth[i].inertia_kg_m2,
-            offline_check_on_true_inertia: gains[i]
-                .kd_off
-                .iter()
-                .zip(&gains[i].sigma)
-                .map(|(kd, s)| (1.0 - kd * s / truth[i].inertia_kg_m2).abs())
-                .fold(0.0, f64::max),
+            offline_check_on_true_inertia: match e.learning.law {
+                OfflineLaw::Paper => gains[i]
+                    .kd_off
+                    .iter()
+                    .zip(&gains[i].sigma)
+                    .map(|(kd, s)| (1.0 - kd * s / truth[i].inertia_kg_m2).abs())
+                    .fold(0.0, f64::max),
+                OfflineLaw::Inversion { gamma } => {
+                    inversion_check(gamma, models[i].inertia_kg_m2, truth[i].inertia_kg_m2)
+                }
+            },
+            contraction_on_true_model: contraction(
+                &JointPlan { qhat: &e.references[i], gains: &gains[i], model: &models[i] },
+                &truth[i],
+                &e.learning,
+                1.0,
+                e.grid.dt_s,
+            ),
         })
         .collect();
     let result = CaseResult {
@@ -231,6 +250,9 @@ pub(super) fn run_case(
         diverged: stop_reason == StopReason::Diverged,
         rolled_back: session.rollbacks().to_vec(),
         best_iteration: session.best().map_or(0, |(k, _)| k),
+        learning_law: e.learning.law.name(),
+        encoder_floor_rad: encoder_floor(e),
+        iterations_to_2x_floor: encoder_floor(e).and_then(|f| first_at_most(&es, 2.0 * f)),
         deflection_limited_ticks: limited,
         late_commands: rt.0,
         deadline_misses: rt.1,
@@ -252,4 +274,15 @@ pub(super) fn run_case(
     };
     progress.case_finished(&result);
     Ok(result)
+}
+
+/// The E a perfect tracker shows through `e`'s encoders (see [`CaseResult::encoder_floor_rad`]).
+pub fn encoder_floor(e: &Experiment) -> Option<f64> {
+    let bits = e.sensors.encoder_bits;
+    (bits > 0).then(|| 2.0 * std::f64::consts::PI / f64::from(bits).exp2() / 4.0)
+}
+
+/// The first iteration (1-based) whose E is at most `target`.
+pub fn first_at_most(es: &[f64], target: f64) -> Option<usize> {
+    es.iter().position(|e| *e <= target).map(|k| k + 1)
 }

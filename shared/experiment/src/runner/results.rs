@@ -60,9 +60,13 @@ pub struct JointReport {
     /// Identified over true inertia (1 when the model is the simulator's own).
     pub inertia_ratio: f64,
     /// Condition (21) evaluated with the simulator's inertia instead of the model's:
-    /// `max_t |1 - K_doff sigma / I_true|`; above 1, the learning law is not guaranteed to converge
+    /// `max_t |1 - K_doff sigma / I_true|` for the paper's law, `|1 - gamma I_model / I_true|` for
+    /// the inversion law (its analogue); above 1, the learning law is not guaranteed to converge
     /// on the real joint.
     pub offline_check_on_true_inertia: f64,
+    /// The trial-to-trial error map of the case's law on the simulator's own joint values
+    /// (`pliant_control::contraction`): its worst factor and its worst in the learning band.
+    pub contraction_on_true_model: pliant_control::Contraction,
 }
 
 /// Why learning stopped.
@@ -105,6 +109,13 @@ pub struct CaseResult {
     pub diverged: bool,
     pub rolled_back: Vec<RollbackEvent>,
     pub best_iteration: usize,
+    /// The offline law the case learned with: `paper` or `inversion`.
+    pub learning_law: &'static str,
+    /// The E a perfect tracker shows through the encoders, rad: the mean magnitude of the
+    /// rounding error, a quarter of a step (`2 pi / 2^bits / 4`); `null` without quantisation.
+    pub encoder_floor_rad: Option<f64>,
+    /// The first iteration whose E is at most twice the encoder floor (`null`: none was).
+    pub iterations_to_2x_floor: Option<usize>,
     /// Control ticks, over all trials and joints, on which the deflection limiter changed a
     /// command (the learning law then learns from the applied value).
     pub deflection_limited_ticks: u64,
