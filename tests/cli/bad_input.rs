@@ -312,3 +312,14 @@ fn the_offline_law_and_its_gain_are_validated() {
     let err = run_broken("max_iterations = 100", "max_iterations = 100\ninversion_gain = 0.5");
     assert!(err.contains("learning.inversion_gain") && err.contains("the inversion law's"), "{err}");
 }
+
+#[test]
+fn a_warm_start_model_must_exist_and_be_of_the_config_s_robot() {
+    let err = run_broken("max_iterations = 100", "max_iterations = 100\nwarm_start = \"missing.json\"");
+    assert!(err.contains("learning.warm_start") && err.contains("missing.json"), "{err}");
+    // The chain's model on Experiment 1's single link.
+    let model = root().join("configs/transfer/chain3-ff.json");
+    let line = format!("max_iterations = 100\nwarm_start = \"{}\"", model.display());
+    let err = run_broken("max_iterations = 100", &line);
+    assert!(err.contains("learning.warm_start") && err.contains("3 joints, the config's robot has 1"), "{err}");
+}

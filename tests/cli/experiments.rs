@@ -216,3 +216,39 @@ fn compare_shows_the_inversion_law_learning_in_a_few_trials_at_the_same_delta() 
     let k_paper = r5["paper"]["iterations_to_2x_floor"].as_u64();
     assert!(!matches!(k_paper, Some(k) if k < 15), "{r5}");
 }
+
+/// Feedforward that carries over: a model trained on three tasks of the 3-joint chain
+/// (`configs/transfer/train-*.toml`) warm-starts a held-out task (Experiment 2 time-scaled by
+/// 0.7): E(1) at most half of the cold start's, and twice the encoder floor reached in at least
+/// 3 times fewer trials, on the same plant, seeds and gains.
+#[test]
+fn a_feedforward_model_trained_on_three_tasks_warm_starts_a_held_out_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("chain3-ff.json");
+    let mut args = vec!["train-ff", "--out", model.to_str().unwrap()];
+    args.extend([
+        "configs/transfer/train-exp2.toml",
+        "configs/transfer/train-wide.toml",
+        "configs/transfer/train-fast.toml",
+    ]);
+    let o = pliant(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("joint 2:"), "{}", stdout(&o));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&model).unwrap()).unwrap();
+    assert_eq!(m["format"], "pliant-feedforward-model");
+    assert_eq!(m["trained_on"].as_array().unwrap().len(), 3);
+    let text = std::fs::read_to_string(super::support::root().join("configs/transfer/test-time-0.7x.toml")).unwrap();
+    let cfg = super::support::write(dir.path(), "test.toml", &text);
+    let out = dir.path().join("out");
+    let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let w = &s["cases"][0]["warm_start"];
+    let (cold, warm) = (w["E1_cold"].as_f64().unwrap(), w["E1_warm"].as_f64().unwrap());
+    assert!(warm <= 0.5 * cold, "E(1) warm {warm:e}, cold {cold:e}");
+    let k_cold = w["iterations_to_2x_floor_cold"].as_u64().unwrap();
+    let k_warm = w["iterations_to_2x_floor_warm"].as_u64().unwrap();
+    assert!(3 * k_warm <= k_cold, "to 2x the floor: warm {k_warm}, cold {k_cold}");
+    // The same gains (the warm start changes only the first table): the same delta.
+    assert_eq!(w["E_cold"].as_array().unwrap().len(), s["cases"][0]["E"].as_array().unwrap().len());
+}

@@ -10,6 +10,7 @@ mod limits;
 mod qbmove_cmd;
 mod record_cmd;
 mod secure_cmd;
+mod transfer_cmd;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -99,6 +100,22 @@ enum Command {
         /// Trials per case and law (default: the config's max_iterations).
         #[arg(long)]
         iterations: Option<usize>,
+        #[command(flatten)]
+        limits: limits::LimitArgs,
+    },
+    /// Fits a robot's feedforward model from learned runs of several of its tasks: every case of
+    /// every config is learned (learning only), and each joint fits the load its spring balances
+    /// against its own motion on the last trial of every case (README "Feedforward that carries
+    /// over"). A config with `[learning] warm_start = "MODEL"` then starts from its prediction.
+    ///
+    /// Example: pliant train-ff --out chain3-ff.json configs/transfer/train-*.toml
+    TrainFf {
+        /// The model file to write (JSON, written whole).
+        #[arg(long)]
+        out: PathBuf,
+        /// Configs of one robot (its tasks to train on).
+        #[arg(required = true)]
+        configs: Vec<PathBuf>,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -604,6 +621,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             run_command(config, out, quiet, log, log_lz4, &limits)
         }
         Command::Figures { configs, out } => figures_command(&configs, &out),
+        Command::TrainFf { out, configs, limits } => transfer_cmd::train(&out, &configs, &limits),
         Command::Compare { config, out, iterations, limits } => {
             compare_cmd::compare(&config, out.as_deref(), iterations, &limits)
         }

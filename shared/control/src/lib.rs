@@ -25,6 +25,7 @@ pub mod learning;
 pub mod metrics;
 pub mod riccati;
 pub mod session;
+pub mod transfer;
 
 pub use gains::{
     design_joint, smallest_r_for_delta, ConvergenceChecks, Delta, DeltaDefinition, GainSettings, JointGains,
@@ -36,6 +37,7 @@ pub use learning::{
     DEFAULT_INVERSION_GAIN,
 };
 pub use session::{GuardSettings, LearningSession, RollbackEvent, StopRule, TrialDecision};
+pub use transfer::{JointFeedforwardModel, TorqueSamples};
 
 /// Errors of the control core. Joint indices are 0-based; times are in seconds from trial start.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -64,4 +66,7 @@ pub enum ControlError {
     /// Identification failed (e.g. a degenerate step response).
     #[error("identification of joint {joint} failed: {reason}")]
     Identification { joint: usize, reason: String },
+    /// A feedforward model could not be fitted (see [`transfer`]).
+    #[error("feedforward model: {0}")]
+    Transfer(String),
 }

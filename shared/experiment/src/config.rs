@@ -148,6 +148,9 @@ pub struct Experiment {
     pub learning: LearningSettings,
     pub stop: StopRule,
     pub guard: GuardSettings,
+    /// `[learning] warm_start`: the robot's feedforward model, whose prediction starts each case
+    /// instead of `r^0` (11); the run then learns each case twice, cold and warm.
+    pub warm_start: Option<crate::transfer::FeedforwardModel>,
     pub identification: IdentificationSpec,
     pub cases: Vec<Case>,
     pub impact: Option<Impact>,

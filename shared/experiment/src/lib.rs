@@ -24,3 +24,4 @@ pub use runner::{
 };
 pub mod replay;
 pub mod teach;
+pub mod transfer;

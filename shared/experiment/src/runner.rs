@@ -26,7 +26,7 @@ pub use impact::hold_last;
 pub use learning::{encoder_floor, first_at_most};
 pub use results::{
     CaseResult, DeltaBudget, DeltaScene, ImpactResult, JointReport, ObstacleReport, PiiFreeRun, PiiReport,
-    RealtimeStats, RunResult, StopReason, TrialTrace,
+    RealtimeStats, RunResult, StopReason, TrialTrace, WarmStartReport,
 };
 
 use crate::config::Experiment;
@@ -75,7 +75,16 @@ pub fn run_with(
     let start = Instant::now();
     let mut cases = Vec::with_capacity(e.cases.len());
     for (index, case) in e.cases.iter().enumerate() {
-        cases.push(learning::run_case(e, index, case, progress, executor)?);
+        let Some(model) = &e.warm_start else {
+            cases.push(learning::run_case(e, index, case, progress, executor, None)?);
+            continue;
+        };
+        // Warm start: the case is learned cold first (as `<name>.cold`), for the comparison.
+        let cold_case = crate::config::Case { name: format!("{}.cold", case.name), ..case.clone() };
+        let cold = learning::run_case(e, index, &cold_case, progress, executor, None)?;
+        let mut warm = learning::run_case(e, index, case, progress, executor, Some(model))?;
+        warm.warm_start = Some(results::WarmStartReport::new(model, &cold, &warm));
+        cases.push(warm);
     }
     let pii = match e.impact.as_ref().and_then(|im| im.pii) {
         Some(plan) => Some(pii::tune_pii(e, plan, &cases, progress)?),

@@ -94,6 +94,7 @@ fn case(g: &DeltaGeometry, with_obstacles: bool) -> CaseResult {
         learning_law: "paper",
         encoder_floor_rad: None,
         iterations_to_2x_floor: None,
+        warm_start: None,
         deflection_limited_ticks: 0,
         late_commands: 0,
         deadline_misses: 0,

@@ -275,6 +275,9 @@ pub struct LearningSpec {
     /// joint's own model, `pliant_control::learning`).
     #[serde(default = "default_law")]
     pub law: String,
+    /// A feedforward model file (`pliant train-ff`) of this robot: each case starts from its
+    /// prediction instead of `r^0` (11), and is learned cold too, for the comparison.
+    pub warm_start: Option<PathBuf>,
     /// The inversion law's gain gamma, in (0, 2); default 0.8 (`pliant_control::DEFAULT_INVERSION_GAIN`).
     pub inversion_gain: Option<f64>,
     #[serde(default)]

@@ -155,11 +155,26 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         learning,
         stop,
         guard,
+        warm_start: None,
         identification: spec.identification.clone(),
         cases,
         impact,
     };
     check_reach(&experiment, &cx)?;
+    let mut experiment = experiment;
+    if let Some(path) = &spec.learning.warm_start {
+        let full = cx.relative(path);
+        let model = crate::transfer::FeedforwardModel::read(&full)
+            .and_then(|m| m.check_for(&experiment).map(|()| m))
+            .map_err(|why| cx.err("learning.warm_start", format!("{}: {why}", full.display())))?;
+        for case in &experiment.cases {
+            let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
+            model.warm_tables(&experiment, &d).map_err(|why| {
+                cx.err("learning.warm_start", format!("{}: case `{}`: {why}", full.display(), case.name))
+            })?;
+        }
+        experiment.warm_start = Some(model);
+    }
     Ok(experiment)
 }
 

@@ -57,6 +57,7 @@ pub(super) fn run_case(
     case: &Case,
     progress: &dyn Progress,
     executor: &mut dyn TrialExecutor,
+    warm: Option<&crate::transfer::FeedforwardModel>,
 ) -> Result<CaseResult, RunError> {
     let start = Instant::now();
     let n = e.dof();
@@ -99,7 +100,13 @@ pub(super) fn run_case(
         }
     }
     let q0 = e.q0();
-    let mut session = LearningSession::new(gains.iter().map(|g| g.r0.clone()).collect(), e.stop, e.guard);
+    // The first tables: r^0 (11), or a feedforward model's prediction (the gains, and so delta,
+    // are the same either way: designed along r^0).
+    let initial = match warm {
+        None => gains.iter().map(|g| g.r0.clone()).collect(),
+        Some(m) => m.warm_tables(e, &d).map_err(|source| RunError::Control { case: case.name.clone(), source })?,
+    };
+    let mut session = LearningSession::new(initial, e.stop, e.guard);
     progress.case_started(&case.name, e.stop.max_iterations);
     let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
         (Vec::new(), vec![Vec::new(); n], Vec::new(), Vec::new(), vec![Vec::new(); n]);
@@ -253,6 +260,7 @@ pub(super) fn run_case(
         learning_law: e.learning.law.name(),
         encoder_floor_rad: encoder_floor(e),
         iterations_to_2x_floor: encoder_floor(e).and_then(|f| first_at_most(&es, 2.0 * f)),
+        warm_start: None,
         deflection_limited_ticks: limited,
         late_commands: rt.0,
         deadline_misses: rt.1,

@@ -116,6 +116,9 @@ pub struct CaseResult {
     pub encoder_floor_rad: Option<f64>,
     /// The first iteration whose E is at most twice the encoder floor (`null`: none was).
     pub iterations_to_2x_floor: Option<usize>,
+    /// With `[learning] warm_start`: this case learned cold and warm (the rest of the case is the
+    /// warm run); `null` otherwise.
+    pub warm_start: Option<WarmStartReport>,
     /// Control ticks, over all trials and joints, on which the deflection limiter changed a
     /// command (the learning law then learns from the applied value).
     pub deflection_limited_ticks: u64,
@@ -140,6 +143,36 @@ pub struct CaseResult {
     pub final_tables: Vec<Vec<f64>>,
     #[serde(skip)]
     pub gains: Vec<JointGains>,
+}
+
+/// A case learned from `r^0` (cold) and from a feedforward model's prediction (warm), on the same
+/// plant, sensors, seeds and gains.
+#[derive(Debug, Clone, Serialize)]
+pub struct WarmStartReport {
+    /// What the model was trained on.
+    pub trained_on: Vec<String>,
+    #[serde(rename = "E1_cold")]
+    pub e1_cold: f64,
+    #[serde(rename = "E1_warm")]
+    pub e1_warm: f64,
+    pub iterations_to_2x_floor_cold: Option<usize>,
+    pub iterations_to_2x_floor_warm: Option<usize>,
+    /// The cold run's E(k), rad.
+    #[serde(rename = "E_cold")]
+    pub e_cold: Vec<f64>,
+}
+
+impl WarmStartReport {
+    pub fn new(model: &crate::transfer::FeedforwardModel, cold: &CaseResult, warm: &CaseResult) -> Self {
+        Self {
+            trained_on: model.trained_on.clone(),
+            e1_cold: cold.e.first().copied().unwrap_or(f64::NAN),
+            e1_warm: warm.e.first().copied().unwrap_or(f64::NAN),
+            iterations_to_2x_floor_cold: cold.iterations_to_2x_floor,
+            iterations_to_2x_floor_warm: warm.iterations_to_2x_floor,
+            e_cold: cold.e.clone(),
+        }
+    }
 }
 
 /// Contact with the obstacles of the robot's scene, iteration by iteration (iteration `k` is

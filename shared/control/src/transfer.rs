@@ -1,0 +1,265 @@
+//! A per-joint model of the feedforward that carries over to new tasks (a project addition: the
+//! paper's learned `r^k(t)` is tied to its trajectory and stiffness profile).
+//!
+//! Each joint, from its own data only, fits the load its spring balances as a function of its own
+//! motion: along any trial the joint obeys (4), `-tau(q - r, d) = I q'' + beta q' + D(q, ...)`,
+//! so every sample of a trial gives the torque `u = -tau(q - r, d)` the spring supplied (from the
+//! measured `q`, the applied `r` and the known spring) against the joint's own motion. The model
+//! is linear in physically meaningful features ([`FEATURES`]): inertia (`q''`), viscous damping
+//! (`q'`), a constant load, gravity-like terms of the joint's own angle (`sin q`, `cos q`) and a
+//! smoothed friction sign (`tanh(q' / 0.05 rad/s)`); it is fitted by ridge-regularised least
+//! squares on normalised columns. For a new reference `qhat` and stiffness input `d`, the warm
+//! start is `r^0 = qhat - x` with `tau(x, d) = -u(qhat, qhat', qhat'')`: the initial guess (11)
+//! with the learned load in place of `I qhat'' + beta qhat' + Delta`. What the model cannot see is
+//! the coupling between joints that depends on the others' motion (a chain's).
+
+use crate::filter::zero_phase_lowpass;
+use crate::ControlError;
+use pliant_model::{SampledProfile, Spring};
+use serde::{Deserialize, Serialize};
+
+/// The features, in the order of [`JointFeedforwardModel::theta`].
+pub const FEATURES: [&str; 6] = ["qdd", "qd", "one", "sin_q", "cos_q", "friction_sign"];
+
+/// The velocity scale of the smoothed friction sign, rad/s.
+const FRICTION_SCALE_RAD_PER_S: f64 = 0.05;
+
+/// The ridge weight on the normalised columns (relative to the samples' count).
+const RIDGE: f64 = 1e-6;
+
+fn features(q: f64, qd: f64, qdd: f64) -> [f64; 6] {
+    [qdd, qd, 1.0, q.sin(), q.cos(), (qd / FRICTION_SCALE_RAD_PER_S).tanh()]
+}
+
+/// One joint's fitted model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointFeedforwardModel {
+    /// Feature names, [`FEATURES`].
+    pub features: Vec<String>,
+    /// Coefficients: `u = sum theta_i feature_i`, N·m per feature unit.
+    pub theta: Vec<f64>,
+    /// Samples fitted.
+    pub samples: usize,
+    /// RMS of the fit's residual torque, N·m.
+    pub residual_rms_nm: f64,
+}
+
+/// Samples of one joint: its motion and the torque its spring supplied.
+#[derive(Debug, Clone, Default)]
+pub struct TorqueSamples {
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    qdd: Vec<f64>,
+    u: Vec<f64>,
+}
+
+impl TorqueSamples {
+    pub fn len(&self) -> usize {
+        self.u.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.u.is_empty()
+    }
+
+    /// Adds one trial of the joint: measured positions `q` (rad), applied motor references `r`
+    /// (rad) and stiffness inputs `d` (rad) at period `dt_s`. The positions are zero-phase
+    /// low-passed at `cutoff_hz` (encoder steps) before they are differentiated; the first and
+    /// last `trim` samples are left out (the filter's and the differences' edges).
+    pub fn add_trial<S: Spring + ?Sized>(
+        &mut self,
+        spring: &S,
+        q: &[f64],
+        r: &[f64],
+        d: &[f64],
+        dt_s: f64,
+        cutoff_hz: f64,
+    ) -> Result<(), ControlError> {
+        let n = q.len();
+        for (what, got) in [("r", r.len()), ("d", d.len())] {
+            if got != n {
+                return Err(ControlError::LengthMismatch { what, got, expected: n });
+            }
+        }
+        let trim = ((0.1 / dt_s) as usize).max(2);
+        if n <= 2 * trim + 2 {
+            return Ok(());
+        }
+        let qf = zero_phase_lowpass(q, cutoff_hz, dt_s);
+        for j in trim..n - trim {
+            let qd = (qf[j + 1] - qf[j - 1]) / (2.0 * dt_s);
+            let qdd = (qf[j + 1] - 2.0 * qf[j] + qf[j - 1]) / (dt_s * dt_s);
+            self.q.push(qf[j]);
+            self.qd.push(qd);
+            self.qdd.push(qdd);
+            self.u.push(-spring.torque(qf[j] - r[j], d[j]));
+        }
+        Ok(())
+    }
+
+    /// Fits the model (see the module docs).
+    pub fn fit(&self) -> Result<JointFeedforwardModel, ControlError> {
+        let n = self.len();
+        let p = FEATURES.len();
+        if n < 10 * p {
+            return Err(ControlError::Transfer(format!("{n} samples: at least {} are needed to fit", 10 * p)));
+        }
+        let rows: Vec<[f64; 6]> = (0..n).map(|j| features(self.q[j], self.qd[j], self.qdd[j])).collect();
+        // Normalise each column by its RMS (a column that is zero everywhere keeps scale 1).
+        let scale: Vec<f64> = (0..p)
+            .map(|c| {
+                let rms = (rows.iter().map(|r| r[c] * r[c]).sum::<f64>() / n as f64).sqrt();
+                if rms > 1e-12 {
+                    rms
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let mut ata = nalgebra::DMatrix::<f64>::zeros(p, p);
+        let mut atb = nalgebra::DVector::<f64>::zeros(p);
+        for (row, &u) in rows.iter().zip(&self.u) {
+            let x: Vec<f64> = (0..p).map(|c| row[c] / scale[c]).collect();
+            for a in 0..p {
+                atb[a] += x[a] * u;
+                for b in 0..p {
+                    ata[(a, b)] += x[a] * x[b];
+                }
+            }
+        }
+        for a in 0..p {
+            ata[(a, a)] += RIDGE * n as f64;
+        }
+        let solved = ata
+            .cholesky()
+            .ok_or_else(|| ControlError::Transfer("the normal equations are not positive definite".into()))?
+            .solve(&atb);
+        let theta: Vec<f64> = (0..p).map(|c| solved[c] / scale[c]).collect();
+        let residual = rows
+            .iter()
+            .zip(&self.u)
+            .map(|(row, &u)| {
+                let pred: f64 = row.iter().zip(&theta).map(|(f, t)| f * t).sum();
+                (u - pred).powi(2)
+            })
+            .sum::<f64>();
+        Ok(JointFeedforwardModel {
+            features: FEATURES.iter().map(|s| s.to_string()).collect(),
+            theta,
+            samples: n,
+            residual_rms_nm: (residual / n as f64).sqrt(),
+        })
+    }
+}
+
+impl JointFeedforwardModel {
+    /// Checks the features against this build's ([`FEATURES`]) and the coefficients' count.
+    pub fn check(&self) -> Result<(), String> {
+        if self.features != FEATURES {
+            return Err(format!("features {:?}, but this build fits {FEATURES:?}", self.features));
+        }
+        if self.theta.len() != FEATURES.len() || self.theta.iter().any(|t| !t.is_finite()) {
+            return Err(format!("theta must hold {} finite numbers", FEATURES.len()));
+        }
+        Ok(())
+    }
+
+    /// The load the spring must supply on `qhat` at sample `j`, N·m.
+    pub fn load_nm(&self, qhat: &SampledProfile, j: usize) -> f64 {
+        let f = features(qhat.value[j], qhat.rate[j], qhat.accel[j]);
+        f.iter().zip(&self.theta).map(|(f, t)| f * t).sum()
+    }
+
+    /// The warm start `r^0` of joint `joint` on `qhat` with stiffness inputs `d` (see the module
+    /// docs); a deflection beyond the spring's range is an error, as for (11).
+    pub fn warm_start<S: Spring + ?Sized>(
+        &self,
+        joint: usize,
+        spring: &S,
+        qhat: &SampledProfile,
+        d: &[f64],
+        dt_s: f64,
+    ) -> Result<Vec<f64>, ControlError> {
+        if d.len() != qhat.len() {
+            return Err(ControlError::LengthMismatch {
+                what: "stiffness profile d",
+                got: d.len(),
+                expected: qhat.len(),
+            });
+        }
+        let max = spring.max_deflection();
+        (0..qhat.len())
+            .map(|j| {
+                let torque = -self.load_nm(qhat, j);
+                let x = spring
+                    .deflection_for_torque(torque, d[j])
+                    .map_err(|source| ControlError::Spring { joint, source })?;
+                if x.abs() > max {
+                    return Err(ControlError::UnrealisableReference {
+                        joint,
+                        t_s: j as f64 * dt_s,
+                        deflection_rad: x,
+                        torque_nm: torque,
+                        max_rad: max,
+                    });
+                }
+                Ok(qhat.value[j] - x)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use approx::assert_relative_eq;
+    use pliant_model::{Grid, Profile, SpringModel};
+
+    /// A joint with inertia 0.01, damping 0.02, gravity 0.3 cos q, driven exactly: the fit
+    /// recovers the coefficients, and the warm start on a new reference reproduces the torque.
+    #[test]
+    fn the_fit_recovers_a_joint_s_load_and_warm_starts_a_new_reference() {
+        let spring = SpringModel::default();
+        let dt = 1e-3;
+        let grid = Grid::new(6.0, dt);
+        let load = |q: f64, qd: f64, qdd: f64| 0.01 * qdd + 0.02 * qd + 0.3 * q.cos();
+        let d: Vec<f64> = (0..grid.len).map(|j| 0.1 + 0.05 * (j as f64 * dt).sin()).collect();
+        // Two training tasks: on one sinusoid the acceleration is proportional to the angle, and
+        // inertia and gravity could not be told apart.
+        let mut s = TorqueSamples::default();
+        for (amplitude, omega) in [(0.4, 2.0), (0.25, 5.0)] {
+            let train =
+                Profile::Cosine { amplitude, omega_rad_per_s: omega, phase_rad: 0.0, offset: 0.2 }.sample(&grid);
+            let r: Vec<f64> = (0..grid.len)
+                .map(|j| {
+                    let u = load(train.value[j], train.rate[j], train.accel[j]);
+                    train.value[j] - spring.deflection_for_torque(-u, d[j]).unwrap()
+                })
+                .collect();
+            s.add_trial(&spring, &train.value, &r, &d, dt, 20.0).unwrap();
+        }
+        let m = s.fit().unwrap();
+        assert!(m.residual_rms_nm < 1e-4, "{m:?}");
+        assert_relative_eq!(m.theta[0], 0.01, epsilon = 1e-3);
+        assert_relative_eq!(m.theta[1], 0.02, epsilon = 2e-3);
+        // A new reference, slower and elsewhere: the warm start balances the same load.
+        let test = Profile::Cosine { amplitude: -0.3, omega_rad_per_s: 1.3, phase_rad: 0.5, offset: 0.1 }.sample(&grid);
+        let dn = vec![0.2; grid.len];
+        let r0 = m.warm_start(0, &spring, &test, &dn, dt).unwrap();
+        for j in (0..grid.len).step_by(500) {
+            let u = load(test.value[j], test.rate[j], test.accel[j]);
+            assert_relative_eq!(-spring.torque(test.value[j] - r0[j], dn[j]), u, epsilon = 2e-3);
+        }
+        m.check().unwrap();
+        let mut bad = m.clone();
+        bad.features.pop();
+        assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn too_few_samples_are_refused() {
+        assert!(TorqueSamples::default().fit().is_err());
+    }
+}
