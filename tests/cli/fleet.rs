@@ -311,3 +311,32 @@ fn a_killed_fleet_up_leaves_no_orphan() {
         stderr(&o)
     );
 }
+
+/// A fleet config with `[learning] warm_start` learns each case cold and warm over the fleet,
+/// with the same E(k) as in process.
+#[test]
+fn a_warm_started_fleet_learns_cold_and_warm_as_in_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("exp1-ff.json");
+    let o = pliant(&["train-ff", "--out", model.to_str().unwrap(), "configs/exp1.toml"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text = text[..text.find("[impact]").unwrap()].replacen(
+        "max_iterations = 100",
+        "max_iterations = 3\nwarm_start = \"exp1-ff.json\"",
+        1,
+    );
+    let cfg = write(dir.path(), "warm.toml", &text);
+    let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
+    let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = pliant(&["fleet", "up", &cfg, "--fleet", "warm", "--out", b.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let (sa, sb) = (summary(&a), summary(&b));
+    for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
+        assert_eq!(x["warm_start"], y["warm_start"], "{}", x["name"]);
+        assert_eq!(e_of(x), e_of(y));
+        let w = &x["warm_start"];
+        assert!(w["E1_warm"].as_f64().unwrap() < 0.5 * w["E1_cold"].as_f64().unwrap(), "{w}");
+    }
+}

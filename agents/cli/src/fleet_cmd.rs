@@ -368,6 +368,9 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         );
         for c in &result.cases {
             println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
+            if let Some(w) = &c.warm_start {
+                println!("  {:<10} {}", "", crate::warm_start_line(w));
+            }
         }
         println!("wrote {}", path.display());
         Ok(())

@@ -763,6 +763,19 @@ fn dispatch(cli: Cli) -> Result<()> {
     }
 }
 
+/// A case's cold and warm starts in one line (`pliant run`, the fleet's learner).
+pub(crate) fn warm_start_line(w: &pliant_experiment::runner::WarmStartReport) -> String {
+    let k = |v: Option<usize>| v.map_or("never".to_string(), |k| k.to_string());
+    format!(
+        "warm start: E(1) = {:.3e} rad against {:.3e} cold ({:.1}%); trials to 2x the encoder floor: {} warm, {} cold",
+        w.e1_warm,
+        w.e1_cold,
+        100.0 * w.e1_warm / w.e1_cold,
+        k(w.iterations_to_2x_floor_warm),
+        k(w.iterations_to_2x_floor_cold)
+    )
+}
+
 struct Bars {
     multi: MultiProgress,
     current: Mutex<Option<ProgressBar>>,
@@ -884,6 +897,9 @@ fn run_command(
             c.rms_feedback[0],
             c.rms_feedback[c.iterations - 1],
         );
+        if let Some(w) = &c.warm_start {
+            println!("  {:<10} {}", "", warm_start_line(w));
+        }
     }
     if let Some(p) = &result.pii {
         for (what, run) in [("tuned", &p.tuned), ("paper gains", &p.paper)] {
