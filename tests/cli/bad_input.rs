@@ -323,3 +323,9 @@ fn a_warm_start_model_must_exist_and_be_of_the_config_s_robot() {
     let err = run_broken("max_iterations = 100", &line);
     assert!(err.contains("learning.warm_start") && err.contains("3 joints, the config's robot has 1"), "{err}");
 }
+
+#[test]
+fn the_inversion_law_without_its_q_filter_is_refused() {
+    let err = run_broken("q_filter_hz = 10.0", "q_filter_hz = 0.0\nlaw = \"inversion\"");
+    assert!(err.contains("learning.law") && err.contains("needs the Q-filter"), "{err}");
+}

@@ -8,7 +8,17 @@ use std::path::Path;
 
 /// `pliant plant CONFIG --serve-qbmove LINK`, up once it printed its line.
 struct EmulatedBus {
-    child: std::process::Child,
+    child: Option<std::process::Child>,
+}
+
+/// A test that fails before `stop` leaves no emulator behind.
+impl Drop for EmulatedBus {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
 }
 
 impl EmulatedBus {
@@ -28,14 +38,15 @@ impl EmulatedBus {
         let mut line = String::new();
         std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
         assert!(line.starts_with("qbmove emulator:"), "{line}");
-        Self { child }
+        Self { child: Some(child) }
     }
 
     /// Stops it (SIGTERM) and returns its report.
-    fn stop(self) -> String {
-        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+    fn stop(mut self) -> String {
+        let child = self.child.take().unwrap();
+        let pid = nix::unistd::Pid::from_raw(child.id() as i32);
         nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM).unwrap();
-        let out = self.child.wait_with_output().unwrap();
+        let out = child.wait_with_output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8_lossy(&out.stderr).into_owned()
     }

@@ -60,8 +60,9 @@ fn with_law(e: &Experiment, law: OfflineLaw) -> Experiment {
         };
     }
     x.learning.law = law;
-    // Learning only: the impact phase does not depend on the law's speed.
+    // Learning only (the impact phase does not depend on the law's speed), from r^0 (11).
     x.impact = None;
+    x.warm_start = None;
     x
 }
 

@@ -13,12 +13,13 @@
 //! that trial.
 //!
 //! The device is owned by one thread, which runs the ticks; the async loop only decodes and
-//! publishes. An emergency stop (`.../estop`, or Ctrl-C) sets the device's stop flag (a qbmove bus
-//! switches every motor off at its next call, within one tick, even during the approach to the
-//! start) and the thread halts the actuator; the node exits with
-//! [`crate::error::EXIT_EMERGENCY_STOP`]. A planned stop drops the device (a qbmove bus switches
-//! its motors off on drop). Between trials the device holds its last command; the `teach` and
-//! `hold` modes need a plant node's free run and are refused here, saying so.
+//! publishes. An emergency stop (`.../estop`) sets the device's stop flag (a qbmove bus switches
+//! every motor off at its next call, within one tick, even during the approach to the start) and
+//! the thread halts the actuator; the node exits with [`crate::error::EXIT_EMERGENCY_STOP`]. A
+//! planned stop (Ctrl-C, SIGTERM) sets the same flag, so the motors go off at once there too, and
+//! the thread drops the device; the node exits normally. Between trials the device holds its last
+//! command; the `teach` and `hold` modes need a plant node's free run and are refused here,
+//! saying so.
 
 use crate::agent::{undeclare_listeners, StateOut};
 use crate::bus::{decode_sample, put, Rejects};
@@ -132,7 +133,14 @@ pub async fn run<A: Actuator + Send + 'static>(
     let send = |m: ToDevice| to_device.send(m).is_ok();
     let outcome: Result<()> = loop {
         tokio::select! {
-            _ = shutdown.changed() => break Ok(()),
+            _ = shutdown.changed() => {
+                // A planned stop: the device stops at its next call whatever the thread is doing
+                // (even in the middle of the approach to a start), then the thread drops it.
+                if let Some(flag) = &device_stop {
+                    flag.store(true, Ordering::SeqCst);
+                }
+                break Ok(());
+            }
             s = estops.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
                 tracing::error!(joint, from = %sample.key_expr(), "emergency stop");

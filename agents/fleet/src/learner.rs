@@ -263,9 +263,10 @@ impl FleetExecutor {
                 return Ok(outcome);
             }
         }
-        // 3. Logs in. Lockstep needs a round trip per tick: allow 5 ms per tick plus slack; a node
+        // 3. Logs in. Lockstep needs a round trip per tick: allow 20 ms per tick plus slack (a
+        // loaded host: eight robots' 33 processes on two cores took over 5 ms per tick); a node
         // whose liveliness token goes away ends the wait at once.
-        let deadline = Instant::now() + Duration::from_secs(10) + Duration::from_millis(5) * start.len as u32;
+        let deadline = Instant::now() + Duration::from_secs(10) + Duration::from_millis(20) * start.len as u32;
         while !round.decided() {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {

@@ -23,9 +23,10 @@
 //! linearised spring stiffness along (qhat, r^0). Why: the closed loop from `r_ff` to `q` is
 //! `T = sigma / (I s^2 + (beta + sigma K_d) s + sigma (1 + K_p))`, whose inverse is
 //! `P^-1 + K_on`; `r^k - r_ff^k` already holds `K_on e`, so the update removes a repeating error
-//! in one trial when the model is exact and `gamma = 1`, whatever the feedback gains. Its trial-to-
-//! trial error map is `e^{k+1} = Q (1 - T (K_on + L)) e^k` with `L = gamma P^-1` (the paper's:
-//! `L = K_poff + K_doff s`); [`contraction`] evaluates it. The analogue of (21), its limit at high
+//! in one trial when the model is exact, `gamma = 1` and the error lies well inside the
+//! Q-filter's band, whatever the feedback gains. Its trial-to-trial error map is
+//! `e^{k+1} = Q (1 - s T (K_on + L)) e^k` with `L = gamma P^-1 Q` (the error is filtered before it
+//! is inverted; the paper's: `L = K_poff + K_doff s`); [`contraction`] evaluates it. The analogue of (21), its limit at high
 //! frequency, is `|1 - gamma I_model / I_true| < 1` ((21) is `|1 - K_doff sigma / I| < 1`).
 
 use crate::filter::zero_phase_lowpass;
@@ -243,18 +244,19 @@ pub fn contraction(
             );
             let den = tr * tr + ti * ti;
             let (t_re, t_im) = (sigma * tr / den, -sigma * ti / den);
-            // K_on + L.
+            let q = settings.q_filter.map_or(1.0, |f| f.gain(w));
+            // K_on + L; the inversion is applied to the filtered error, `L = gamma P^-1 Q`.
             let (l_re, l_im) = match settings.law {
                 OfflineLaw::Paper => (g.kp_off[j], w * g.kd_off[j]),
                 OfflineLaw::Inversion { gamma } => {
                     let m = plan.model;
-                    (gamma * (sigma - m.inertia_kg_m2 * w * w) / sigma, gamma * w * m.damping_nms_per_rad / sigma)
+                    let gq = gamma * q;
+                    (gq * (sigma - m.inertia_kg_m2 * w * w) / sigma, gq * w * m.damping_nms_per_rad / sigma)
                 }
             };
             // The guard's scale `s` scales the whole correction, the recorded feedback included.
             let (k_re, k_im) = (gain_scale * (g.kp_on[j] + l_re), gain_scale * (w * g.kd_on[j] + l_im));
             let (p_re, p_im) = (t_re * k_re - t_im * k_im, t_re * k_im + t_im * k_re);
-            let q = settings.q_filter.map_or(1.0, |f| f.gain(w));
             let rho = q * ((1.0 - p_re).powi(2) + p_im.powi(2)).sqrt();
             out.max = out.max.max(rho);
             if w <= band {
@@ -410,7 +412,9 @@ mod tests {
         // The paper's law is not monotonic in this sense: near the joint's resonance one trial can
         // grow an error component ((21) is a condition at high frequency only).
         assert!(exact.max < 1.0, "{exact:?}");
-        assert!(exact.in_band_max < 1e-9, "an exact model and gamma = 1 remove the error in one trial: {exact:?}");
+        // An exact model and gamma = 1 remove the error in one trial but for what the Q-filter
+        // takes off before the inversion (1 - Q: 6 % at half its cutoff).
+        assert!(exact.in_band_max < 0.07, "{exact:?}");
         assert!(paper.in_band_max > 0.5, "{paper:?}");
         // A model that believes the inertia 10 % low still contracts every component (no longer
         // to 0); 30 % low, the joint's resonance moves enough that gamma = 1 grows some, and the

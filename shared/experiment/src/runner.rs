@@ -80,8 +80,10 @@ pub fn run_with(
             continue;
         };
         // Warm start: the case is learned cold first (as `<name>.cold`), for the comparison.
+        // Its trials are stored apart from the warm run's in a state folder (which names them by
+        // case index): the cold run takes index `index + number of cases`.
         let cold_case = crate::config::Case { name: format!("{}.cold", case.name), ..case.clone() };
-        let cold = learning::run_case(e, index, &cold_case, progress, executor, None)?;
+        let cold = learning::run_case(e, index + e.cases.len(), &cold_case, progress, executor, None)?;
         let mut warm = learning::run_case(e, index, case, progress, executor, Some(model))?;
         warm.warm_start = Some(results::WarmStartReport::new(model, &cold, &warm));
         cases.push(warm);

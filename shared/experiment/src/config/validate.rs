@@ -515,6 +515,12 @@ fn learning(
                 cx.err("learning.inversion_gain", "is the inversion law's: set `law = \"inversion\"` or remove it")
             )
         }
+        ("inversion", _) if l.q_filter_hz == 0.0 => {
+            return Err(cx.err(
+                "learning.law",
+                "\"inversion\" differentiates the measured error twice: it needs the Q-filter (q_filter_hz > 0)",
+            ))
+        }
         ("inversion", gamma) => {
             let gamma = gamma.unwrap_or(pliant_control::DEFAULT_INVERSION_GAIN);
             if !(gamma > 0.0 && gamma < 2.0) {
