@@ -63,6 +63,7 @@ fn agent_acks_valid_tables_rejects_malformed_ones_and_runs_a_trial_only_on_its_o
         dt_s: 1e-3,
         q0_rad: vec![0.0],
         episode: trial,
+        attempt: 0,
     };
     let table = |trial: u64, r: f64| {
         Table::new(
@@ -145,6 +146,7 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
         dt_s: 1e-3,
         q0_rad: vec![0.0],
         episode: 1,
+        attempt: 0,
     };
     let table = Table::new(
         &start,
@@ -205,6 +207,7 @@ fn a_reading_that_overtakes_its_announcement_is_answered_and_missing_commands_ar
         dt_s: 1e-3,
         q0_rad: vec![0.3],
         episode: 7,
+        attempt: 0,
     };
     s.put(keys.trial(), encode(&start)).wait().unwrap();
     let next = || -> Sensor {
@@ -292,6 +295,7 @@ fn a_version_1_sender_still_drives_the_agent_and_is_told_it_is_older() {
         dt_s: 1e-3,
         q0_rad: vec![0.0],
         episode: 1,
+        attempt: 0,
     };
     let table = Table::new(
         &start,

@@ -192,6 +192,7 @@ fn fleet_trial(
         dt_s: e.grid.dt_s,
         q0_rad: e.q0(),
         episode: 1,
+        attempt: 0,
     };
     let design = TrialBench::new(e)?;
     let tables: Vec<Table> = (0..n)

@@ -251,7 +251,9 @@ impl<A: Actuator> DeviceThread<A> {
                     ToDevice::Table(t) => self.on_table(t),
                     ToDevice::Trial(start) => prepared = self.prepare(start)?,
                     ToDevice::Go(go) => match prepared.take() {
-                        Some(start) if start.names(&go.case, go.phase, go.trial) => next = self.run_trial(start)?,
+                        Some(start) if start.names(&go.case, go.phase, go.trial) && go.attempt == start.attempt => {
+                            next = self.run_trial(start)?
+                        }
                         other => {
                             tracing::debug!(
                                 joint = self.joint(),

@@ -119,6 +119,8 @@ pub struct FleetExecutor {
     rejects: std::sync::Arc<Rejects>,
     /// Trials re-run because they were incomplete.
     pub incomplete_trials: u64,
+    /// Attempts announced so far (each announcement carries the next: `TrialStart::attempt`).
+    attempts: std::sync::atomic::AtomicU64,
 }
 
 struct DeviceSubscribers {
@@ -184,6 +186,7 @@ impl FleetExecutor {
             joints,
             rejects: std::sync::Arc::default(),
             incomplete_trials: 0,
+            attempts: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -243,7 +246,9 @@ impl FleetExecutor {
     async fn attempt(&self, plan: &TrialPlan<'_>) -> Result<RoundOutcome, TrialError> {
         let fatal = |e: FleetError| TrialError::Transport { message: format!("{e}") };
         self.drain();
-        let start = trial_start(plan);
+        let mut start = trial_start(plan);
+        // Each attempt has its own number: a late message of a failed attempt never counts here.
+        start.attempt = self.attempts.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         let mut round = TrialRound::new(start.clone(), trial_tables(plan));
         if self.devices.is_some() {
             round = round.with_devices();

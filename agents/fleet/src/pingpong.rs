@@ -157,6 +157,7 @@ pub fn ping(session: &zenoh::Session, learner: &zenoh::Session, rounds: usize) -
         dt_s: 1e-3,
         q0_rad: vec![0.0],
         episode: 1,
+        attempt: 0,
     };
     let table =
         Table::new(&start, zeros.clone(), vec![0.4; rounds], vec![0.01; rounds], zeros.clone(), zeros.clone(), zeros);

@@ -169,7 +169,16 @@ mod tests {
 
     /// Trial `trial` of case `c`'s learning, `len` ticks of 1 ms, one joint.
     fn start(trial: u64, len: u64) -> TrialStart {
-        TrialStart { trial, case: "c".into(), phase: Phase::Learning, len, dt_s: 1e-3, q0_rad: vec![0.0], episode: 1 }
+        TrialStart {
+            trial,
+            case: "c".into(),
+            phase: Phase::Learning,
+            len,
+            dt_s: 1e-3,
+            q0_rad: vec![0.0],
+            episode: 1,
+            attempt: 0,
+        }
     }
 
     /// Trial 4's table of 3 samples.
@@ -231,6 +240,7 @@ mod tests {
             tick_period_us: [0.0; 3],
             blowup: None,
             stale_readings: Vec::new(),
+            attempt: 0,
         };
         let text = String::from_utf8(encode(&log)).unwrap();
         assert!(text.contains(r#""blowup":null"#), "{text}");

@@ -75,6 +75,12 @@ pub struct TrialStart {
     /// Sensor-noise episode (see `Encoder::reseed`); a decimal string on the wire.
     #[serde(with = "u64_string")]
     pub episode: u64,
+    /// Which attempt of the trial: the learner numbers its attempts, and a re-run after an
+    /// incomplete attempt has a new number, which readiness, the go and the logs echo, so that a
+    /// late message of a failed attempt never counts for the next. Optional: absent means 0, and
+    /// a log with 0 (an older sender) counts for any attempt.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub attempt: u64,
 }
 impl Message for TrialStart {
     const KIND: &'static str = "trial";
@@ -262,6 +268,9 @@ pub struct JointReady {
     pub case: String,
     pub phase: Phase,
     pub len: u64,
+    /// The attempt of the announcement (see [`TrialStart::attempt`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub attempt: u64,
 }
 impl Message for JointReady {
     const KIND: &'static str = "joint_ready";
@@ -276,6 +285,9 @@ pub struct TrialGo {
     pub case: String,
     pub phase: Phase,
     pub len: u64,
+    /// The attempt of the announcement (see [`TrialStart::attempt`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub attempt: u64,
 }
 impl Message for TrialGo {
     const KIND: &'static str = "trial_go";
@@ -284,12 +296,18 @@ impl Message for TrialGo {
 impl TrialStart {
     /// The readiness of this trial, as an agent reports it.
     pub fn ready(&self) -> JointReady {
-        JointReady { trial: self.trial, case: self.case.clone(), phase: self.phase, len: self.len }
+        JointReady {
+            trial: self.trial,
+            case: self.case.clone(),
+            phase: self.phase,
+            len: self.len,
+            attempt: self.attempt,
+        }
     }
 
     /// The go of this trial, as the learner sends it.
     pub fn go(&self) -> TrialGo {
-        TrialGo { trial: self.trial, case: self.case.clone(), phase: self.phase, len: self.len }
+        TrialGo { trial: self.trial, case: self.case.clone(), phase: self.phase, len: self.len, attempt: self.attempt }
     }
 }
 
@@ -309,6 +327,10 @@ pub struct Sensor {
 
 fn is_false(b: &bool) -> bool {
     !*b
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 impl Message for Sensor {
     const KIND: &'static str = "sensor";
@@ -387,6 +409,9 @@ pub struct JointLog {
     pub qd_rad_per_s: Vec<f64>,
     pub r_rad: Vec<f64>,
     pub r_ff_rad: Vec<f64>,
+    /// The attempt it ran in ([`TrialStart::attempt`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub attempt: u64,
 }
 impl Message for JointLog {
     const KIND: &'static str = "log";
@@ -446,6 +471,9 @@ pub struct PlantLog {
     /// from a trial with any.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub stale_readings: Vec<u64>,
+    /// The attempt it ran in ([`TrialStart::attempt`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub attempt: u64,
 }
 impl Message for PlantLog {
     const KIND: &'static str = "plant_log";

@@ -349,6 +349,7 @@ impl JointAgent {
                 qd_rad_per_s: Vec::with_capacity(len),
                 r_rad: Vec::with_capacity(len),
                 r_ff_rad: Vec::with_capacity(len),
+                attempt: start.attempt,
             },
             filter: VelocityFilter::new(&self.sensors, start.dt_s),
             start,
@@ -464,6 +465,7 @@ mod tests {
             dt_s: 0.001,
             q0_rad: vec![0.0],
             episode: trial,
+            attempt: 0,
         }
     }
 

@@ -6,7 +6,8 @@
 //! when a log shows the joint ran on another table than the one sent, when a node of the robot
 //! goes away during the trial, or when logs are still missing at the deadline. A plant log with a
 //! blow-up ends it as [`RoundOutcome::Blowup`]. Acknowledgements and logs count only for the
-//! trial they name (case, phase and number: [`TrialStart::names`]). A log of this trial with another length or joint
+//! trial they name (case, phase and number: [`TrialStart::names`]) and, for readiness and logs,
+//! only for its attempt ([`TrialStart::attempt`]; a log with attempt 0 counts for any). A log of this trial with another length or joint
 //! count than the trial's is [`LogReceipt::Rejected`]: one such message cannot end a round.
 //!
 //! On a robot whose agents drive their own devices (no plant node; [`TrialRound::with_devices`])
@@ -87,6 +88,7 @@ impl TrialRound {
             if joint < d.ready.len()
                 && self.start.names(&ready.case, ready.phase, ready.trial)
                 && ready.len == self.start.len
+                && ready.attempt == self.start.attempt
             {
                 d.ready[joint] = true;
             }
@@ -137,6 +139,12 @@ impl TrialRound {
         self.acked.iter().all(|a| *a)
     }
 
+    /// Whether a log of `attempt` counts for this round: its own attempt, or 0 (a sender that
+    /// does not echo attempts).
+    fn this_attempt(&self, attempt: u64) -> bool {
+        attempt == 0 || attempt == self.start.attempt
+    }
+
     fn end(&mut self, outcome: RoundOutcome) -> LogReceipt {
         self.ended = Some(outcome);
         LogReceipt::Ended
@@ -159,7 +167,10 @@ impl TrialRound {
         if self.ended.is_some() {
             return LogReceipt::Ended;
         }
-        if !self.start.names(&log.case, log.phase, log.trial) || joint >= self.tables.len() {
+        if !self.start.names(&log.case, log.phase, log.trial)
+            || !self.this_attempt(log.attempt)
+            || joint >= self.tables.len()
+        {
             return LogReceipt::Ignored;
         }
         if log.len != self.start.len {
@@ -177,7 +188,7 @@ impl TrialRound {
         if self.ended.is_some() {
             return LogReceipt::Ended;
         }
-        if !self.start.names(&log.case, log.phase, log.trial) {
+        if !self.start.names(&log.case, log.phase, log.trial) || !self.this_attempt(log.attempt) {
             return LogReceipt::Ignored;
         }
         let n = self.tables.len();
@@ -200,7 +211,11 @@ impl TrialRound {
         if self.ended.is_some() {
             return LogReceipt::Ended;
         }
-        if self.devices.is_none() || !self.start.names(&log.case, log.phase, log.trial) || joint >= self.tables.len() {
+        if self.devices.is_none()
+            || !self.start.names(&log.case, log.phase, log.trial)
+            || !self.this_attempt(log.attempt)
+            || joint >= self.tables.len()
+        {
             return LogReceipt::Ignored;
         }
         if log.q_true_rad.len() != 1 || log.len != self.start.len || log.stale_readings.len() > 1 {
@@ -294,6 +309,7 @@ pub fn merge_device_logs(start: &TrialStart, logs: Vec<PlantLog>) -> PlantLog {
         tick_period_us,
         blowup: None,
         stale_readings: Vec::new(),
+        attempt: start.attempt,
     };
     for log in logs {
         merged.clamped_ticks += log.clamped_ticks;
@@ -322,6 +338,7 @@ mod tests {
             dt_s: 0.001,
             q0_rad: vec![0.0; 2],
             episode: trial,
+            attempt: 0,
         }
     }
 
@@ -348,6 +365,7 @@ mod tests {
             qd_rad_per_s: vec![0.0; 2],
             r_rad: vec![0.0; 2],
             r_ff_rad: vec![0.0; 2],
+            attempt: 0,
         }
     }
 
@@ -367,6 +385,7 @@ mod tests {
             tick_period_us: [0.0; 3],
             blowup: None,
             stale_readings: Vec::new(),
+            attempt: 0,
         }
     }
 
@@ -521,5 +540,33 @@ mod tests {
         blown.blowup = Some(Blowup { t_s: 0.001, joint: 0, q_rad: 9.0, qd_rad_per_s: 1e3 });
         assert_eq!(r.on_device_log(1, blown), LogReceipt::Ended);
         assert!(matches!(r.outcome(), RoundOutcome::Blowup(b) if b.joint == 1));
+    }
+
+    #[test]
+    fn readiness_and_logs_of_another_attempt_count_for_nothing() {
+        let mut second = start(3);
+        second.attempt = 2;
+        let mut r = TrialRound::new(second.clone(), vec![table(3, 0.1), table(3, 0.2)]).with_devices();
+        let mut late = second.ready();
+        late.attempt = 1;
+        assert!(!r.on_ready(0, &late), "a ready of the failed attempt");
+        assert!(!r.on_ready(0, &second.ready()));
+        assert!(r.on_ready(1, &second.ready()));
+        let mut old = device_log(3, 0.9, 0, [0.0; 3]);
+        old.attempt = 1;
+        assert_eq!(r.on_device_log(0, old), LogReceipt::Ignored);
+        let mut old_joint = joint_log(&table(3, 0.1));
+        old_joint.attempt = 1;
+        assert_eq!(r.on_joint_log(0, old_joint), LogReceipt::Ignored);
+        // This attempt's, and an older sender's (attempt 0), count.
+        let mut mine = device_log(3, 0.5, 0, [0.0; 3]);
+        mine.attempt = 2;
+        assert_eq!(r.on_device_log(0, mine), LogReceipt::Kept);
+        r.on_device_log(1, device_log(3, 0.5, 0, [0.0; 3]));
+        r.on_joint_log(0, joint_log(&table(3, 0.1)));
+        assert_eq!(r.on_joint_log(1, joint_log(&table(3, 0.2))), LogReceipt::Complete);
+        let RoundOutcome::Done { plant, .. } = r.outcome() else { panic!("not done") };
+        assert_eq!(plant.q_true_rad[0], vec![0.5; 2]);
+        assert_eq!(plant.attempt, 2);
     }
 }

@@ -183,6 +183,7 @@ mod tests {
             dt_s: 0.001,
             q0_rad: vec![0.0],
             episode: 1,
+            attempt: 0,
         }
     }
 

@@ -341,6 +341,7 @@ impl<A: Actuator> PlantCore<A> {
                 tick_period_us: [0.0; 3],
                 blowup: None,
                 stale_readings: Vec::new(),
+                attempt: start.attempt,
             },
             periods_us: Vec::with_capacity(len),
             last_start: None,
@@ -519,6 +520,7 @@ mod tests {
             dt_s: 0.001,
             q0_rad: vec![0.1, 0.2],
             episode: 7,
+            attempt: 0,
         }
     }
 

@@ -136,6 +136,8 @@ pub fn trial_start(plan: &TrialPlan<'_>) -> TrialStart {
         dt_s: plan.dt_s,
         q0_rad: plan.q0.to_vec(),
         episode: plan.episode,
+        // The fleet learner numbers its attempts; in process there is one.
+        attempt: 0,
     }
 }
 
