@@ -173,19 +173,33 @@ pub fn initial_guess(
     d: &[f64],
     dt: f64,
 ) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
+    let load = |j: usize| {
+        model.inertia_kg_m2 * qhat.accel[j] + model.damping_nms_per_rad * qhat.rate[j] + model.holding_torque_nm
+    };
+    motor_references_for(joint, &model.spring, qhat, d, dt, load)
+}
+
+/// The motor references that make joint `joint`'s spring supply `load(j)` N·m at every sample
+/// `j` of `qhat` (the transmission acts with `-tau`: `tau(x, d) = -load`, `r = qhat - x`), and the
+/// deflections `x`. A deflection beyond the spring's range is [`ControlError::UnrealisableReference`].
+/// The initial guess (11) and a feedforward model's warm start (`crate::transfer`) both use it.
+pub fn motor_references_for<S: pliant_model::Spring + ?Sized>(
+    joint: usize,
+    spring: &S,
+    qhat: &SampledProfile,
+    d: &[f64],
+    dt: f64,
+    load: impl Fn(usize) -> f64,
+) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
     if d.len() != qhat.len() {
         return Err(ControlError::LengthMismatch { what: "stiffness profile d", got: d.len(), expected: qhat.len() });
     }
-    let max = model.spring.max_deflection();
+    let max = spring.max_deflection();
     let mut r0 = Vec::with_capacity(qhat.len());
     let mut x = Vec::with_capacity(qhat.len());
     for j in 0..qhat.len() {
-        let torque =
-            -(model.inertia_kg_m2 * qhat.accel[j] + model.damping_nms_per_rad * qhat.rate[j] + model.holding_torque_nm);
-        let xj = model
-            .spring
-            .deflection_for_torque(torque, d[j])
-            .map_err(|source| ControlError::Spring { joint, source })?;
+        let torque = -load(j);
+        let xj = spring.deflection_for_torque(torque, d[j]).map_err(|source| ControlError::Spring { joint, source })?;
         if xj.abs() > max {
             return Err(ControlError::UnrealisableReference {
                 joint,

@@ -181,32 +181,7 @@ impl JointFeedforwardModel {
         d: &[f64],
         dt_s: f64,
     ) -> Result<Vec<f64>, ControlError> {
-        if d.len() != qhat.len() {
-            return Err(ControlError::LengthMismatch {
-                what: "stiffness profile d",
-                got: d.len(),
-                expected: qhat.len(),
-            });
-        }
-        let max = spring.max_deflection();
-        (0..qhat.len())
-            .map(|j| {
-                let torque = -self.load_nm(qhat, j);
-                let x = spring
-                    .deflection_for_torque(torque, d[j])
-                    .map_err(|source| ControlError::Spring { joint, source })?;
-                if x.abs() > max {
-                    return Err(ControlError::UnrealisableReference {
-                        joint,
-                        t_s: j as f64 * dt_s,
-                        deflection_rad: x,
-                        torque_nm: torque,
-                        max_rad: max,
-                    });
-                }
-                Ok(qhat.value[j] - x)
-            })
-            .collect()
+        crate::gains::motor_references_for(joint, spring, qhat, d, dt_s, |j| self.load_nm(qhat, j)).map(|(r0, _)| r0)
     }
 }
 
