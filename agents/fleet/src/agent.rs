@@ -182,6 +182,62 @@ fn warn(joint: usize, warnings: &[Warning]) {
     }
 }
 
+/// What every joint agent shows the fleet, whatever drives its actuator: its counters on
+/// `joint/<i>/stats` and its liveliness token `joint/<i>/alive`. Dropping the token leaves.
+pub(crate) async fn joint_presence(
+    session: &Session,
+    keys: &Keys,
+    joint: usize,
+    rejects: Arc<Rejects>,
+) -> Result<(crate::stats::StatsTask, zenoh::liveliness::LivelinessToken)> {
+    let stats = crate::stats::StatsTask::spawn(
+        session,
+        keys.joint_stats(joint),
+        format!("{}.agent{joint}", keys.robot()),
+        rejects,
+    );
+    let alive = session
+        .liveliness()
+        .declare_token(keys.joint_alive(joint))
+        .await
+        .map_err(FleetError::zenoh(format!("declaring the liveliness token {}", keys.joint_alive(joint))))?;
+    Ok((stats, alive))
+}
+
+/// Decodes a table and checks it against this node's period and bounds: a table of another
+/// period or an unbounded length is refused (counted, logged), never acknowledged.
+pub(crate) fn accepted_table(
+    sample: &zenoh::sample::Sample,
+    joint: usize,
+    dt_s: f64,
+    rejects: &Rejects,
+) -> Option<Table> {
+    let t = decode_sample::<Table>(sample, rejects)?;
+    if let Err(why) = t.check_for(dt_s) {
+        rejects.add_one();
+        tracing::warn!(joint, %why, total = rejects.count(), "rejected a table");
+        return None;
+    }
+    Some(t)
+}
+
+/// Decodes a trial announcement and checks it against this node's robot and period (refused,
+/// counted and logged otherwise).
+pub(crate) fn accepted_start(
+    sample: &zenoh::sample::Sample,
+    joint: usize,
+    e: &Experiment,
+    rejects: &Rejects,
+) -> Option<TrialStart> {
+    let start = decode_sample::<TrialStart>(sample, rejects)?;
+    if let Err(why) = start.check_for(e.dof(), e.grid.dt_s) {
+        rejects.add_one();
+        tracing::warn!(joint, %why, total = rejects.count(), "rejected a trial announcement");
+        return None;
+    }
+    Some(start)
+}
+
 /// Runs joint `joint`'s agent until the session closes or `shutdown` fires.
 pub async fn run(
     session: Session,
@@ -191,17 +247,7 @@ pub async fn run(
     mut shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> Result<()> {
     let rejects = Arc::new(Rejects::default());
-    let stats = crate::stats::StatsTask::spawn(
-        &session,
-        keys.joint_stats(joint),
-        format!("{}.agent{joint}", keys.robot()),
-        rejects.clone(),
-    );
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.joint_alive(joint))
-        .await
-        .map_err(FleetError::zenoh(format!("declaring the liveliness token {}", keys.joint_alive(joint))))?;
+    let (stats, _alive) = joint_presence(&session, &keys, joint, rejects.clone()).await?;
     let tables = session
         .declare_subscriber(keys.ff(joint))
         .await
@@ -251,24 +297,13 @@ pub async fn run(
             _ = shutdown.changed() => break Ok(()),
             s = tables.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
-                let Some(t) = decode_sample::<Table>(&sample, &rejects) else { continue };
-                // A table of another period or an unbounded length is refused, not acknowledged.
-                if let Err(why) = t.check_for(e.grid.dt_s) {
-                    rejects.add_one();
-                    tracing::warn!(joint, %why, total = rejects.count(), "rejected a table");
-                    continue;
-                }
+                let Some(t) = accepted_table(&sample, joint, e.grid.dt_s, &rejects) else { continue };
                 let ack = lock().agent.on_table(t);
                 put(&session, &keys.ack(joint), &ack).await?;
             }
             s = trials.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
-                let Some(start) = decode_sample::<TrialStart>(&sample, &rejects) else { continue };
-                if let Err(why) = start.check_for(e.dof(), e.grid.dt_s) {
-                    rejects.add_one();
-                    tracing::warn!(joint, %why, total = rejects.count(), "rejected a trial announcement");
-                    continue;
-                }
+                let Some(start) = accepted_start(&sample, joint, e, &rejects) else { continue };
                 let done = {
                     let mut node = lock();
                     let (warnings, tick) = node.agent.on_trial(start);

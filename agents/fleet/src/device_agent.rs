@@ -21,7 +21,7 @@
 //! command; the `teach` and `hold` modes need a plant node's free run and are refused here,
 //! saying so.
 
-use crate::agent::{undeclare_listeners, StateOut};
+use crate::agent::{accepted_start, accepted_table, joint_presence, undeclare_listeners, StateOut};
 use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
 use crate::plant::{sleep_until, Clock};
@@ -80,17 +80,7 @@ pub async fn run<A: Actuator + Send + 'static>(
         });
     }
     let rejects = Arc::new(Rejects::default());
-    let stats = crate::stats::StatsTask::spawn(
-        &session,
-        keys.joint_stats(joint),
-        format!("{}.agent{joint}", keys.robot()),
-        rejects.clone(),
-    );
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.joint_alive(joint))
-        .await
-        .map_err(FleetError::zenoh(format!("declaring the liveliness token {}", keys.joint_alive(joint))))?;
+    let (stats, _alive) = joint_presence(&session, &keys, joint, rejects.clone()).await?;
     let sub = |key: String| {
         let session = session.clone();
         async move {
@@ -151,22 +141,12 @@ pub async fn run<A: Actuator + Send + 'static>(
             }
             s = tables.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
-                let Some(t) = decode_sample::<Table>(&sample, &rejects) else { continue };
-                if let Err(why) = t.check_for(e.grid.dt_s) {
-                    rejects.add_one();
-                    tracing::warn!(joint, %why, total = rejects.count(), "rejected a table");
-                    continue;
-                }
+                let Some(t) = accepted_table(&sample, joint, e.grid.dt_s, &rejects) else { continue };
                 if !send(ToDevice::Table(t)) { break Ok(()) }
             }
             s = trials.recv_async() => {
                 let Ok(sample) = s else { break Ok(()) };
-                let Some(start) = decode_sample::<TrialStart>(&sample, &rejects) else { continue };
-                if let Err(why) = start.check_for(e.dof(), e.grid.dt_s) {
-                    rejects.add_one();
-                    tracing::warn!(joint, %why, total = rejects.count(), "rejected a trial announcement");
-                    continue;
-                }
+                let Some(start) = accepted_start(&sample, joint, e, &rejects) else { continue };
                 if !send(ToDevice::Trial(start)) { break Ok(()) }
             }
             s = gos.recv_async() => {
