@@ -325,6 +325,23 @@ fn a_warm_start_model_must_exist_and_be_of_the_config_s_robot() {
 }
 
 #[test]
+fn a_robot_state_must_be_named_for_the_robot_s_model_and_hold_this_robot_s() {
+    let err = run_broken("max_iterations = 100", "max_iterations = 100\nwarm_start = \"robot\"");
+    assert!(err.contains("learning.warm_start") && err.contains("set `learning.robot_state`"), "{err}");
+    let err = run_broken("max_iterations = 100", "max_iterations = 100\ncold_baseline = false");
+    assert!(err.contains("learning.cold_baseline") && err.contains("warm_start"), "{err}");
+    // A state folder holding the chain's model, for Experiment 1's single link: refused before
+    // anything runs, whether the run would warm-start from it or only add to it.
+    let state = tempfile::tempdir().unwrap();
+    std::fs::copy(root().join("configs/transfer/chain3-ff.json"), state.path().join("feedforward-model.json")).unwrap();
+    for extra in ["", "\nwarm_start = \"robot\""] {
+        let line = format!("max_iterations = 100\nrobot_state = \"{}\"{extra}", state.path().display());
+        let err = run_broken("max_iterations = 100", &line);
+        assert!(err.contains("feedforward-model.json") && err.contains("3 joints, the config's robot has 1"), "{err}");
+    }
+}
+
+#[test]
 fn the_inversion_law_without_its_q_filter_is_refused() {
     let err = run_broken("q_filter_hz = 10.0", "q_filter_hz = 0.0\nlaw = \"inversion\"");
     assert!(err.contains("learning.law") && err.contains("needs the Q-filter"), "{err}");

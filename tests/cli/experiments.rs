@@ -252,3 +252,78 @@ fn a_feedforward_model_trained_on_three_tasks_warm_starts_a_held_out_one() {
     // The same gains (the warm start changes only the first table): the same delta.
     assert_eq!(w["E_cold"].as_array().unwrap().len(), s["cases"][0]["E"].as_array().unwrap().len());
 }
+
+/// A robot's state folder keeps its feedforward model across tasks: each training task run with
+/// `robot_state` adds to it (the first starts it), and what it holds after the three is the
+/// model `pliant train-ff` fits on the same three at once; a held-out task with
+/// `warm_start = "robot"` then starts from it, as from that file, and adds to it in turn.
+#[test]
+fn a_robot_state_folder_keeps_the_feedforward_model_across_tasks() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = super::support::root();
+    let state = dir.path().join("arm-state");
+    let with_state = |name: &str, extra: &str| {
+        let text = std::fs::read_to_string(root.join("configs/transfer").join(name)).unwrap();
+        let text = text.replacen("[learning]\n", &format!("[learning]\nrobot_state = \"arm-state\"\n{extra}"), 1);
+        super::support::write(dir.path(), name, &text)
+    };
+    let trains = ["train-exp2.toml", "train-wide.toml", "train-fast.toml"];
+    for (k, name) in trains.iter().enumerate() {
+        let cfg = with_state(name, "");
+        let out = dir.path().join(format!("out-{k}"));
+        let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let said = if k == 0 { "started the feedforward model in" } else { "grew the feedforward model in" };
+        assert!(stdout(&o).contains(said), "{}", stdout(&o));
+    }
+    let kept = state.join("feedforward-model.json");
+    let read =
+        |p: &std::path::Path| -> serde_json::Value { serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap() };
+    let m = read(&kept);
+    assert_eq!(m["version"], 2);
+    assert_eq!(m["trained_on"].as_array().unwrap().len(), 3);
+    let fitted = dir.path().join("fitted.json");
+    let mut args = vec!["train-ff", "--out", fitted.to_str().unwrap()];
+    let train_paths: Vec<String> =
+        trains.iter().map(|t| root.join("configs/transfer").join(t).display().to_string()).collect();
+    args.extend(train_paths.iter().map(String::as_str));
+    let o = pliant(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let f = read(&fitted);
+    for (a, b) in m["joints"].as_array().unwrap().iter().zip(f["joints"].as_array().unwrap()) {
+        assert_eq!(a["samples"], b["samples"]);
+        for (x, y) in a["theta"].as_array().unwrap().iter().zip(b["theta"].as_array().unwrap()) {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!((x - y).abs() <= 1e-9 * y.abs() + 1e-12, "kept {x:e}, fitted at once {y:e}");
+        }
+    }
+    // A held-out task, warm-started from the state and from the fitted file, without the cold
+    // baseline: the same E(1); the state grows by its case.
+    let test = "test-time-0.7x.toml";
+    let from_state = with_state(test, "cold_baseline = false\n");
+    let text = std::fs::read_to_string(&from_state)
+        .unwrap()
+        .replace("warm_start = \"chain3-ff.json\"", "warm_start = \"robot\"");
+    let from_state = super::support::write(dir.path(), test, &text);
+    let out = dir.path().join("out-state");
+    let o = pliant(&["run", &from_state, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("(no cold baseline)"), "{}", stdout(&o));
+    let s = read(&out.join("summary.json"));
+    let w = &s["cases"][0]["warm_start"];
+    assert!(w["E1_cold"].is_null() && w["E_cold"].as_array().unwrap().is_empty(), "{w}");
+    assert_eq!(s["cases"].as_array().unwrap().len(), 1, "no cold run");
+    let text = std::fs::read_to_string(root.join("configs/transfer").join(test)).unwrap().replace(
+        "warm_start = \"chain3-ff.json\"",
+        &format!("warm_start = \"{}\"\ncold_baseline = false", fitted.display()),
+    );
+    let from_file = super::support::write(dir.path(), "from-file.toml", &text);
+    let out = dir.path().join("out-file");
+    let o = pliant(&["run", &from_file, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let wf = &read(&out.join("summary.json"))["cases"][0]["warm_start"];
+    let (a, b) = (w["E1_warm"].as_f64().unwrap(), wf["E1_warm"].as_f64().unwrap());
+    assert!((a - b).abs() <= 1e-6 * b, "E(1) from the state {a:e}, from the file {b:e}");
+    assert!(w["iterations_to_2x_floor_warm"].as_u64().unwrap() <= 3, "{w}");
+    assert_eq!(read(&kept)["trained_on"].as_array().unwrap().len(), 4);
+}

@@ -326,12 +326,17 @@ fn a_warm_started_fleet_learns_cold_and_warm_as_in_process() {
         "max_iterations = 3\nwarm_start = \"exp1-ff.json\"",
         1,
     );
-    let cfg = write(dir.path(), "warm.toml", &text);
+    // Each keeps what it learned in a robot state folder of its own.
+    let with_state =
+        |state: &str| text.replacen("[learning]\n", &format!("[learning]\nrobot_state = \"{state}\"\n"), 1);
+    let cfg = write(dir.path(), "warm.toml", &with_state("state-inproc"));
+    let cfg_fleet = write(dir.path(), "warm-fleet.toml", &with_state("state-fleet"));
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = pliant(&["fleet", "up", &cfg, "--fleet", "warm", "--out", b.to_str().unwrap()]);
+    let o = pliant(&["fleet", "up", &cfg_fleet, "--fleet", "warm", "--out", b.to_str().unwrap()]);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("started the feedforward model in"), "{}", stdout(&o));
     let (sa, sb) = (summary(&a), summary(&b));
     for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
         assert_eq!(x["warm_start"], y["warm_start"], "{}", x["name"]);
@@ -339,4 +344,9 @@ fn a_warm_started_fleet_learns_cold_and_warm_as_in_process() {
         let w = &x["warm_start"];
         assert!(w["E1_warm"].as_f64().unwrap() < 0.5 * w["E1_cold"].as_f64().unwrap(), "{w}");
     }
+    // The same trials, the same model kept.
+    let kept = |state: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.path().join(state).join("feedforward-model.json")).unwrap()).unwrap()
+    };
+    assert_eq!(kept("state-inproc")["joints"], kept("state-fleet")["joints"]);
 }

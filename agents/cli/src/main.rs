@@ -766,14 +766,20 @@ fn dispatch(cli: Cli) -> Result<()> {
 /// A case's cold and warm starts in one line (`pliant run`, the fleet's learner).
 pub(crate) fn warm_start_line(w: &pliant_experiment::runner::WarmStartReport) -> String {
     let k = |v: Option<usize>| v.map_or("never".to_string(), |k| k.to_string());
-    format!(
-        "warm start: E(1) = {:.3e} rad against {:.3e} cold ({:.1}%); trials to 2x the encoder floor: {} warm, {} cold",
-        w.e1_warm,
-        w.e1_cold,
-        100.0 * w.e1_warm / w.e1_cold,
-        k(w.iterations_to_2x_floor_warm),
-        k(w.iterations_to_2x_floor_cold)
-    )
+    match w.e1_cold {
+        Some(cold) => format!(
+            "warm start: E(1) = {:.3e} rad against {cold:.3e} cold ({:.1}%); trials to 2x the encoder floor: {} warm, {} cold",
+            w.e1_warm,
+            100.0 * w.e1_warm / cold,
+            k(w.iterations_to_2x_floor_warm),
+            k(w.iterations_to_2x_floor_cold)
+        ),
+        None => format!(
+            "warm start: E(1) = {:.3e} rad (no cold baseline); trials to 2x the encoder floor: {}",
+            w.e1_warm,
+            k(w.iterations_to_2x_floor_warm)
+        ),
+    }
 }
 
 struct Bars {
@@ -879,6 +885,7 @@ fn run_command(
         }
     };
     let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+    let kept = transfer_cmd::keep(&experiment, &result)?;
     if let Some(s) = &logged {
         println!("logged {} trials, {} messages ({} bytes) to {}", s.trials, s.messages, s.bytes, s.path.display());
     }
@@ -900,6 +907,9 @@ fn run_command(
         if let Some(w) = &c.warm_start {
             println!("  {:<10} {}", "", warm_start_line(w));
         }
+    }
+    if let Some(k) = &kept {
+        println!("{}", transfer_cmd::kept_line(k));
     }
     if let Some(p) = &result.pii {
         for (what, run) in [("tuned", &p.tuned), ("paper gains", &p.paper)] {

@@ -50,3 +50,66 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
     println!("wrote {} (robot {})", out.display(), model.robot);
     Ok(())
 }
+
+/// What [`keep`] did.
+#[derive(Debug)]
+pub struct Kept {
+    pub path: PathBuf,
+    /// Whether the model was new (the folder held none).
+    pub created: bool,
+    /// Samples per joint now.
+    pub samples: Vec<usize>,
+    /// Cases it has been trained on, in all.
+    pub cases: usize,
+}
+
+/// Keeps the learned feedforward of `result` (a run of `e`) in the robot's state folder
+/// (`[learning] robot_state`; nothing to do without one): the last trial of each case is added
+/// to the model there, or a model is fitted if there is none yet. The folder is locked
+/// meanwhile (runs of several robots of one fleet may share it), and the file is replaced
+/// atomically.
+pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunResult) -> Result<Option<Kept>> {
+    use pliant_experiment::transfer::FeedforwardModel;
+    let Some(state) = &e.robot_state else { return Ok(None) };
+    let dir = &state.dir;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating the robot state folder {}", dir.display()))?;
+    let lock_path = dir.join(".lock");
+    let lock_file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .with_context(|| format!("opening {}", lock_path.display()))?;
+    let _lock = nix::fcntl::Flock::lock(lock_file, nix::fcntl::FlockArg::LockExclusive)
+        .map_err(|(_, errno)| anyhow::anyhow!("locking {}: {errno}", lock_path.display()))?;
+    let path = state.model_path();
+    let (model, created) = match state.read_model(e).map_err(anyhow::Error::msg)? {
+        Some(mut model) => {
+            model
+                .grow(e, result)
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("adding to {}", path.display()))?;
+            (model, false)
+        }
+        None => (FeedforwardModel::from_run(e, result).with_context(|| format!("fitting {}", path.display()))?, true),
+    };
+    let json = serde_json::to_vec_pretty(&model)?;
+    pliant_report::write_file_atomic(&path, &json).with_context(|| format!("writing {}", path.display()))?;
+    Ok(Some(Kept {
+        path,
+        created,
+        samples: model.joints.iter().map(|j| j.samples).collect(),
+        cases: model.trained_on.len(),
+    }))
+}
+
+/// The line a run prints after [`keep`].
+pub fn kept_line(k: &Kept) -> String {
+    format!(
+        "{} the feedforward model in {}: {} samples per joint (joint 0), {} cases trained on",
+        if k.created { "started" } else { "grew" },
+        k.path.display(),
+        k.samples.first().copied().unwrap_or(0),
+        k.cases
+    )
+}

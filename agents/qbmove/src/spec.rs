@@ -123,12 +123,22 @@ impl fmt::Display for QbmoveSpec {
     }
 }
 
+/// How long a lockstep bus waits for a reply (see [`QbmoveSpec::options`]).
+pub const LOCKSTEP_READ_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(250);
+
 impl QbmoveSpec {
     /// The bus options for control period `period_s`; `pace`: real time (see [`BusOptions::pace`]).
+    /// In lockstep (`pace` false: an emulated bus, whose time advances with the commands) a
+    /// reply is waited for [`LOCKSTEP_READ_TIMEOUT`]: waiting moves nothing there, and on a
+    /// loaded machine the emulator may not run for longer than a real bus's few milliseconds,
+    /// which would turn a late reply into a stale reading and change the trial.
     pub fn options(&self, period_s: f64, pace: bool) -> BusOptions {
         let mut o = BusOptions::new(self.ids.clone(), period_s);
         o.watchdog_s = self.watchdog_s;
         o.pace = pace;
+        if !pace {
+            o.read_timeout = LOCKSTEP_READ_TIMEOUT;
+        }
         if let Some(v) = self.max_speed_rad_per_s {
             o.max_motor_speed_rad_per_s = v;
         }

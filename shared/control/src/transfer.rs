@@ -43,24 +43,90 @@ pub struct JointFeedforwardModel {
     pub samples: usize,
     /// RMS of the fit's residual torque, N·m.
     pub residual_rms_nm: f64,
+    /// What the fit was computed from, so that later trials can be added to it (absent in a
+    /// version 1 file, which can warm-start but not grow).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub statistics: Option<TorqueSamples>,
 }
 
-/// Samples of one joint: its motion and the torque its spring supplied.
-#[derive(Debug, Clone, Default)]
+/// One joint's samples, kept as the sufficient statistics of the least-squares fit: with
+/// `phi` the features ([`FEATURES`]) of a sample and `u` its torque, `gram = sum phi phi^T`,
+/// `moment = sum phi u`, `sum_u2 = sum u^2`, `count` the samples. Adding trials, or merging the
+/// statistics of two sets, gives exactly the fit on all their samples together, without keeping
+/// the samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TorqueSamples {
-    q: Vec<f64>,
-    qd: Vec<f64>,
-    qdd: Vec<f64>,
-    u: Vec<f64>,
+    /// `sum phi phi^T`, row-major ([`FEATURES`] order).
+    pub gram: [[f64; 6]; 6],
+    /// `sum phi u`, N·m per feature unit.
+    pub moment: [f64; 6],
+    /// `sum u^2`, (N·m)^2.
+    pub sum_u2: f64,
+    /// Samples.
+    pub count: usize,
+}
+
+impl Default for TorqueSamples {
+    fn default() -> Self {
+        Self { gram: [[0.0; 6]; 6], moment: [0.0; 6], sum_u2: 0.0, count: 0 }
+    }
 }
 
 impl TorqueSamples {
     pub fn len(&self) -> usize {
-        self.u.len()
+        self.count
     }
 
     pub fn is_empty(&self) -> bool {
-        self.u.is_empty()
+        self.count == 0
+    }
+
+    fn push(&mut self, phi: [f64; 6], u: f64) {
+        for a in 0..6 {
+            self.moment[a] += phi[a] * u;
+            for b in 0..6 {
+                self.gram[a][b] += phi[a] * phi[b];
+            }
+        }
+        self.sum_u2 += u * u;
+        self.count += 1;
+    }
+
+    /// Adds `other`'s samples to these.
+    pub fn merge(&mut self, other: &TorqueSamples) {
+        for a in 0..6 {
+            self.moment[a] += other.moment[a];
+            for b in 0..6 {
+                self.gram[a][b] += other.gram[a][b];
+            }
+        }
+        self.sum_u2 += other.sum_u2;
+        self.count += other.count;
+    }
+
+    /// Checks statistics read from a file: finite, a symmetric Gram matrix with a non-negative
+    /// diagonal.
+    pub fn check(&self) -> Result<(), String> {
+        let finite = self.gram.iter().flatten().chain(&self.moment).chain([&self.sum_u2]).all(|v| v.is_finite());
+        if !finite {
+            return Err("statistics must be finite".into());
+        }
+        for a in 0..6 {
+            if self.gram[a][a] < 0.0 {
+                return Err(format!("statistics: gram[{a}][{a}] is negative"));
+            }
+            for b in 0..a {
+                let (x, y) = (self.gram[a][b], self.gram[b][a]);
+                if (x - y).abs() > 1e-9 * (x.abs() + y.abs() + 1e-300) {
+                    return Err(format!("statistics: gram is not symmetric at [{a}][{b}]"));
+                }
+            }
+        }
+        if self.sum_u2 < 0.0 {
+            return Err("statistics: sum_u2 is negative".into());
+        }
+        Ok(())
     }
 
     /// Adds one trial of the joint: measured positions `q` (rad), applied motor references `r`
@@ -90,26 +156,24 @@ impl TorqueSamples {
         for j in trim..n - trim {
             let qd = (qf[j + 1] - qf[j - 1]) / (2.0 * dt_s);
             let qdd = (qf[j + 1] - 2.0 * qf[j] + qf[j - 1]) / (dt_s * dt_s);
-            self.q.push(qf[j]);
-            self.qd.push(qd);
-            self.qdd.push(qdd);
-            self.u.push(-spring.torque(qf[j] - r[j], d[j]));
+            self.push(features(qf[j], qd, qdd), -spring.torque(qf[j] - r[j], d[j]));
         }
         Ok(())
     }
 
-    /// Fits the model (see the module docs).
+    /// Fits the model (see the module docs): ridge-regularised least squares on columns
+    /// normalised by their RMS, from the statistics alone.
     pub fn fit(&self) -> Result<JointFeedforwardModel, ControlError> {
-        let n = self.len();
+        let n = self.count;
         let p = FEATURES.len();
         if n < 10 * p {
             return Err(ControlError::Transfer(format!("{n} samples: at least {} are needed to fit", 10 * p)));
         }
-        let rows: Vec<[f64; 6]> = (0..n).map(|j| features(self.q[j], self.qd[j], self.qdd[j])).collect();
-        // Normalise each column by its RMS (a column that is zero everywhere keeps scale 1).
+        self.check().map_err(ControlError::Transfer)?;
+        // Each column's RMS (a column that is zero everywhere keeps scale 1).
         let scale: Vec<f64> = (0..p)
             .map(|c| {
-                let rms = (rows.iter().map(|r| r[c] * r[c]).sum::<f64>() / n as f64).sqrt();
+                let rms = (self.gram[c][c] / n as f64).sqrt();
                 if rms > 1e-12 {
                     rms
                 } else {
@@ -117,17 +181,8 @@ impl TorqueSamples {
                 }
             })
             .collect();
-        let mut ata = nalgebra::DMatrix::<f64>::zeros(p, p);
-        let mut atb = nalgebra::DVector::<f64>::zeros(p);
-        for (row, &u) in rows.iter().zip(&self.u) {
-            let x: Vec<f64> = (0..p).map(|c| row[c] / scale[c]).collect();
-            for a in 0..p {
-                atb[a] += x[a] * u;
-                for b in 0..p {
-                    ata[(a, b)] += x[a] * x[b];
-                }
-            }
-        }
+        let mut ata = nalgebra::DMatrix::<f64>::from_fn(p, p, |a, b| self.gram[a][b] / (scale[a] * scale[b]));
+        let atb = nalgebra::DVector::<f64>::from_fn(p, |a, _| self.moment[a] / scale[a]);
         for a in 0..p {
             ata[(a, a)] += RIDGE * n as f64;
         }
@@ -136,19 +191,20 @@ impl TorqueSamples {
             .ok_or_else(|| ControlError::Transfer("the normal equations are not positive definite".into()))?
             .solve(&atb);
         let theta: Vec<f64> = (0..p).map(|c| solved[c] / scale[c]).collect();
-        let residual = rows
-            .iter()
-            .zip(&self.u)
-            .map(|(row, &u)| {
-                let pred: f64 = row.iter().zip(&theta).map(|(f, t)| f * t).sum();
-                (u - pred).powi(2)
-            })
-            .sum::<f64>();
+        // sum (u - phi.theta)^2 = sum u^2 - 2 theta.moment + theta^T gram theta.
+        let mut residual = self.sum_u2;
+        for a in 0..p {
+            residual -= 2.0 * theta[a] * self.moment[a];
+            for b in 0..p {
+                residual += theta[a] * self.gram[a][b] * theta[b];
+            }
+        }
         Ok(JointFeedforwardModel {
             features: FEATURES.iter().map(|s| s.to_string()).collect(),
             theta,
             samples: n,
-            residual_rms_nm: (residual / n as f64).sqrt(),
+            residual_rms_nm: (residual.max(0.0) / n as f64).sqrt(),
+            statistics: Some(self.clone()),
         })
     }
 }
@@ -161,6 +217,12 @@ impl JointFeedforwardModel {
         }
         if self.theta.len() != FEATURES.len() || self.theta.iter().any(|t| !t.is_finite()) {
             return Err(format!("theta must hold {} finite numbers", FEATURES.len()));
+        }
+        if let Some(st) = &self.statistics {
+            st.check()?;
+            if st.count != self.samples {
+                return Err(format!("statistics hold {} samples, the model says {}", st.count, self.samples));
+            }
         }
         Ok(())
     }
@@ -231,6 +293,47 @@ mod tests {
         let mut bad = m.clone();
         bad.features.pop();
         assert!(bad.check().is_err());
+    }
+
+    /// Statistics merged from two sets fit exactly what one set holding both samples fits.
+    #[test]
+    fn merged_statistics_fit_as_the_union_of_their_samples() {
+        let spring = SpringModel::default();
+        let dt = 1e-3;
+        let grid = Grid::new(3.0, dt);
+        let d = vec![0.15; grid.len];
+        let trial = |amplitude: f64, omega: f64| {
+            let p = Profile::Cosine { amplitude, omega_rad_per_s: omega, phase_rad: 0.0, offset: 0.1 }.sample(&grid);
+            let r: Vec<f64> =
+                (0..grid.len).map(|j| p.value[j] - 0.05 * (p.value[j] * 7.0).sin() - 0.01 * p.rate[j]).collect();
+            (p.value, r)
+        };
+        let (qa, ra) = trial(0.4, 2.0);
+        let (qb, rb) = trial(0.2, 4.5);
+        let mut both = TorqueSamples::default();
+        both.add_trial(&spring, &qa, &ra, &d, dt, 10.0).unwrap();
+        both.add_trial(&spring, &qb, &rb, &d, dt, 10.0).unwrap();
+        let (mut a, mut b) = (TorqueSamples::default(), TorqueSamples::default());
+        a.add_trial(&spring, &qa, &ra, &d, dt, 10.0).unwrap();
+        b.add_trial(&spring, &qb, &rb, &d, dt, 10.0).unwrap();
+        a.merge(&b);
+        assert_eq!(a.len(), both.len());
+        let (ma, mb) = (a.fit().unwrap(), both.fit().unwrap());
+        for (x, y) in ma.theta.iter().zip(&mb.theta) {
+            assert_relative_eq!(x, y, max_relative = 1e-9, epsilon = 1e-12);
+        }
+        assert_relative_eq!(ma.residual_rms_nm, mb.residual_rms_nm, max_relative = 1e-6);
+        // The statistics survive a round trip through JSON, and a damaged Gram matrix is refused.
+        let text = serde_json::to_string(&ma).unwrap();
+        let back: JointFeedforwardModel = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, ma);
+        back.check().unwrap();
+        let mut bad = back.clone();
+        bad.statistics.as_mut().unwrap().gram[0][1] += 1.0;
+        assert!(bad.check().unwrap_err().contains("symmetric"));
+        let mut bad = back;
+        bad.samples += 1;
+        assert!(bad.check().unwrap_err().contains("samples"));
     }
 
     #[test]

@@ -149,8 +149,14 @@ pub struct Experiment {
     pub stop: StopRule,
     pub guard: GuardSettings,
     /// `[learning] warm_start`: the robot's feedforward model, whose prediction starts each case
-    /// instead of `r^0` (11); the run then learns each case twice, cold and warm.
+    /// instead of `r^0` (11); the run then learns each case twice, cold and warm (unless
+    /// `cold_baseline` is false).
     pub warm_start: Option<crate::transfer::FeedforwardModel>,
+    /// `[learning] cold_baseline` (default true): with a warm start, also learn each case cold.
+    pub cold_baseline: bool,
+    /// `[learning] robot_state`: the folder that keeps the robot's feedforward model across tasks
+    /// (the runs of this config add to it; the caller writes it, the runner does not).
+    pub robot_state: Option<crate::transfer::RobotState>,
     pub identification: IdentificationSpec,
     pub cases: Vec<Case>,
     pub impact: Option<Impact>,
@@ -195,6 +201,8 @@ impl Experiment {
     pub fn fingerprint(&self) -> String {
         let mut e = self.clone();
         e.source = PathBuf::new();
+        // Where the model is kept does not change the trials (the model used, `warm_start`, does).
+        e.robot_state = None;
         if let Some(plan) = e.task_plan.as_mut() {
             plan.report = None;
             plan.source = PathBuf::new();

@@ -79,13 +79,18 @@ pub fn run_with(
             cases.push(learning::run_case(e, index, case, progress, executor, None)?);
             continue;
         };
-        // Warm start: the case is learned cold first (as `<name>.cold`), for the comparison.
+        // Warm start: the case is learned cold first (as `<name>.cold`), for the comparison
+        // (unless `cold_baseline` is false).
         // Its trials are stored apart from the warm run's in a state folder (which names them by
         // case index): the cold run takes index `index + number of cases`.
-        let cold_case = crate::config::Case { name: format!("{}.cold", case.name), ..case.clone() };
-        let cold = learning::run_case(e, index + e.cases.len(), &cold_case, progress, executor, None)?;
+        let cold = if e.cold_baseline {
+            let cold_case = crate::config::Case { name: format!("{}.cold", case.name), ..case.clone() };
+            Some(learning::run_case(e, index + e.cases.len(), &cold_case, progress, executor, None)?)
+        } else {
+            None
+        };
         let mut warm = learning::run_case(e, index, case, progress, executor, Some(model))?;
-        warm.warm_start = Some(results::WarmStartReport::new(model, &cold, &warm));
+        warm.warm_start = Some(results::WarmStartReport::new(model, cold.as_ref(), &warm));
         cases.push(warm);
     }
     let pii = match e.impact.as_ref().and_then(|im| im.pii) {

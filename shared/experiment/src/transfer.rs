@@ -1,29 +1,46 @@
 //! Feedforward that carries over to new tasks: the model file, its training from learned runs,
-//! and the warm start of a config (`[learning] warm_start = "model.json"`). The per-joint model and
-//! its fit are `pliant_control::transfer`'s; this module holds what is tied to a robot and a file.
+//! the robot's state folder that keeps it across tasks, and the warm start of a config
+//! (`[learning] warm_start = "model.json"`, or `"robot"` for the model kept in
+//! `[learning] robot_state`). The per-joint model and its fit are `pliant_control::transfer`'s;
+//! this module holds what is tied to a robot and a file.
 //!
-//! The file (`pliant train-ff` writes it; JSON):
+//! The file (`pliant train-ff` writes it, and so does every run of a config with a
+//! `robot_state`; JSON):
 //!
 //! ```json
-//! {"format": "pliant-feedforward-model", "version": 1, "robot": "9f3c0c7a5be2d611",
+//! {"format": "pliant-feedforward-model", "version": 2, "robot": "9f3c0c7a5be2d611",
 //!  "dt_s": 0.001, "trained_on": ["configs/transfer/train-cos.toml: R=3", "..."],
 //!  "joints": [{"features": ["qdd", "qd", "one", "sin_q", "cos_q", "friction_sign"],
-//!              "theta": [...], "samples": 59800, "residual_rms_nm": 0.0021}, ...]}
+//!              "theta": [...], "samples": 59800, "residual_rms_nm": 0.0021,
+//!              "statistics": {"gram": [[...6], ...6 rows], "moment": [...6],
+//!                             "sum_u2": 12.5, "count": 59800}}, ...]}
 //! ```
 //!
-//! `robot` is the fingerprint of the robot it was trained on ([`robot_fingerprint`]: its links,
-//! joints, springs, damping and gravity, not its task): a config on another robot refuses the file.
+//! - `robot` is the fingerprint of the robot it was trained on ([`robot_fingerprint`]: its
+//!   links, joints, springs, damping and gravity, not its task): a config on another robot
+//!   refuses the file.
+//! - `statistics` (version 2) are the fit's sufficient statistics
+//!   (`pliant_control::TorqueSamples`): the samples of a new run are added to them and the model
+//!   refitted, exactly as if it had been fitted on every run's samples at once. A version 1 file
+//!   (no statistics) still warm-starts a config, but cannot grow.
+//!
+//! A robot's state folder (`[learning] robot_state = "DIR"`) holds its model as
+//! [`ROBOT_STATE_MODEL`]; after every run of the config the last trial of each case is added to it
+//! (any trial is valid data: the torque its spring supplied against its own motion, whether the
+//! trial tracked well or not).
 
 use crate::config::fnv1a64;
 use crate::{Experiment, RunResult};
 use pliant_control::{ControlError, JointFeedforwardModel, TorqueSamples};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The file's `format`.
 pub const FORMAT: &str = "pliant-feedforward-model";
-/// The file's `version`.
-pub const VERSION: u32 = 1;
+/// The version written: 2 (with the fit's statistics). Version 1 files are read too.
+pub const VERSION: u32 = 2;
+/// The model's file name in a robot's state folder.
+pub const ROBOT_STATE_MODEL: &str = "feedforward-model.json";
 /// The largest model file read, bytes.
 const MAX_FILE_BYTES: u64 = 1 << 20;
 /// The cutoff of the position filter before differentiation, Hz (as the default Q-filter).
@@ -51,13 +68,53 @@ impl FeedforwardModel {
     pub fn read(path: &Path) -> Result<Self, String> {
         let text = pliant_model::input::read_text(path, MAX_FILE_BYTES).map_err(|e| e.to_string())?;
         let m: Self = serde_json::from_str(&text).map_err(|e| format!("not a feedforward model: {e}"))?;
-        if m.format != FORMAT || m.version != VERSION {
-            return Err(format!("format `{}` version {}: expected `{FORMAT}` version {VERSION}", m.format, m.version));
+        if m.format != FORMAT || !(1..=VERSION).contains(&m.version) {
+            return Err(format!(
+                "format `{}` version {}: expected `{FORMAT}` version 1 to {VERSION}",
+                m.format, m.version
+            ));
         }
         for (i, j) in m.joints.iter().enumerate() {
             j.check().map_err(|why| format!("joints[{i}]: {why}"))?;
+            if m.version >= 2 && j.statistics.is_none() {
+                return Err(format!("joints[{i}]: a version {} model must hold its statistics", m.version));
+            }
         }
         Ok(m)
+    }
+
+    /// Whether runs can be added to the model: every joint must hold its statistics (version 2).
+    pub fn can_grow(&self) -> Result<(), String> {
+        match self.joints.iter().position(|j| j.statistics.is_none()) {
+            None => Ok(()),
+            Some(i) => Err(format!(
+                "joints[{i}] has no statistics (a version {} model): it can warm-start a config but not grow; refit it with `pliant train-ff`",
+                self.version
+            )),
+        }
+    }
+
+    /// Fits a new model on the last trial of every case of `result` (a run of `e`).
+    pub fn from_run(e: &Experiment, result: &RunResult) -> Result<Self, ControlError> {
+        let mut samples = vec![TorqueSamples::default(); e.dof()];
+        collect(e, result, &mut samples)?;
+        fit(e, &samples, run_names(e, result))
+    }
+
+    /// Adds the last trial of every case of `result` (a run of `e`, this model's robot) to the
+    /// model's statistics and refits it.
+    pub fn grow(&mut self, e: &Experiment, result: &RunResult) -> Result<(), String> {
+        self.check_for(e)?;
+        self.can_grow()?;
+        let mut samples: Vec<TorqueSamples> =
+            self.joints.iter().map(|j| j.statistics.clone().unwrap_or_default()).collect();
+        collect(e, result, &mut samples).map_err(|err| err.to_string())?;
+        let joints =
+            samples.iter().map(TorqueSamples::fit).collect::<Result<Vec<_>, _>>().map_err(|err| err.to_string())?;
+        self.joints = joints;
+        self.version = VERSION;
+        self.trained_on.extend(run_names(e, result));
+        Ok(())
     }
 
     /// Checks that the model is for `e`'s robot.
@@ -82,6 +139,38 @@ impl FeedforwardModel {
             .map(|i| self.joints[i].warm_start(i, &springs[i].spring, &e.references[i], &d[i], e.grid.dt_s))
             .collect()
     }
+}
+
+/// A robot's state folder (`[learning] robot_state`): where its feedforward model is kept across
+/// tasks (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotState {
+    /// The folder (created when the model is first kept).
+    pub dir: PathBuf,
+}
+
+impl RobotState {
+    /// The model's file, [`ROBOT_STATE_MODEL`] in the folder.
+    pub fn model_path(&self) -> PathBuf {
+        self.dir.join(ROBOT_STATE_MODEL)
+    }
+
+    /// The model kept for `e`'s robot: `None` while nothing has been kept; an error for a file
+    /// that is not a model, or another robot's.
+    pub fn read_model(&self, e: &Experiment) -> Result<Option<FeedforwardModel>, String> {
+        let path = self.model_path();
+        if !path.exists() {
+            return Ok(None);
+        }
+        // Every run of a config with a state folder adds to its model: it must be able to grow.
+        let model = FeedforwardModel::read(&path).and_then(|m| m.check_for(e).and_then(|()| m.can_grow()).map(|()| m));
+        model.map(Some).map_err(|why| format!("{}: {why}", path.display()))
+    }
+}
+
+/// How the cases of a run of `e` are named in a model's `trained_on`.
+fn run_names(e: &Experiment, result: &RunResult) -> Vec<String> {
+    result.cases.iter().map(|c| format!("{}: {}", e.source.display(), c.name)).collect()
 }
 
 /// Collects, per joint, the torque samples of the last trial of every case of `result` (a run of

@@ -275,9 +275,16 @@ pub struct LearningSpec {
     /// joint's own model, `pliant_control::learning`).
     #[serde(default = "default_law")]
     pub law: String,
-    /// A feedforward model file (`pliant train-ff`) of this robot: each case starts from its
-    /// prediction instead of `r^0` (11), and is learned cold too, for the comparison.
+    /// A feedforward model file (`pliant train-ff`) of this robot, or `"robot"` for the model kept
+    /// in `robot_state`: each case starts from its prediction instead of `r^0` (11), and is learned
+    /// cold too, for the comparison (unless `cold_baseline = false`).
     pub warm_start: Option<PathBuf>,
+    /// The robot's state folder: its feedforward model is kept there across tasks, every run
+    /// adding the last trial of each case to it (`pliant_experiment::transfer`).
+    pub robot_state: Option<PathBuf>,
+    /// With a warm start, also learn each case cold (as `<case>.cold`) for the report's
+    /// comparison; default true.
+    pub cold_baseline: Option<bool>,
     /// The inversion law's gain gamma, in (0, 2); default 0.8 (`pliant_control::DEFAULT_INVERSION_GAIN`).
     pub inversion_gain: Option<f64>,
     #[serde(default)]

@@ -156,24 +156,52 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         stop,
         guard,
         warm_start: None,
+        cold_baseline: true,
+        robot_state: None,
         identification: spec.identification.clone(),
         cases,
         impact,
     };
     check_reach(&experiment, &cx)?;
     let mut experiment = experiment;
+    experiment.robot_state =
+        spec.learning.robot_state.as_ref().map(|dir| crate::transfer::RobotState { dir: cx.relative(dir) });
+    experiment.cold_baseline = spec.learning.cold_baseline.unwrap_or(true);
+    // A model kept in the state folder is grown by this run: it must be this robot's, readable
+    // and able to grow, now rather than after the learning.
+    let kept = match &experiment.robot_state {
+        Some(state) => state.read_model(&experiment).map_err(|why| cx.err("learning.robot_state", why))?,
+        None => None,
+    };
     if let Some(path) = &spec.learning.warm_start {
-        let full = cx.relative(path);
-        let model = crate::transfer::FeedforwardModel::read(&full)
-            .and_then(|m| m.check_for(&experiment).map(|()| m))
-            .map_err(|why| cx.err("learning.warm_start", format!("{}: {why}", full.display())))?;
-        for case in &experiment.cases {
-            let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
-            model.warm_tables(&experiment, &d).map_err(|why| {
-                cx.err("learning.warm_start", format!("{}: case `{}`: {why}", full.display(), case.name))
-            })?;
+        // `"robot"`: the model kept in the robot's state folder (none yet: the run starts cold).
+        let (full, model) = if path.as_os_str() == "robot" {
+            let Some(state) = &experiment.robot_state else {
+                return Err(cx.err(
+                    "learning.warm_start",
+                    "`robot` takes the model kept in the robot's state folder: set `learning.robot_state` too",
+                ));
+            };
+            (state.model_path(), kept)
+        } else {
+            let full = cx.relative(path);
+            let model = crate::transfer::FeedforwardModel::read(&full)
+                .and_then(|m| m.check_for(&experiment).map(|()| m))
+                .map_err(|why| cx.err("learning.warm_start", format!("{}: {why}", full.display())))?;
+            (full, Some(model))
+        };
+        if let Some(model) = model {
+            for case in &experiment.cases {
+                let d: Vec<Vec<f64>> = case.stiffness.iter().map(|p| p.value.clone()).collect();
+                model.warm_tables(&experiment, &d).map_err(|why| {
+                    cx.err("learning.warm_start", format!("{}: case `{}`: {why}", full.display(), case.name))
+                })?;
+            }
+            experiment.warm_start = Some(model);
         }
-        experiment.warm_start = Some(model);
+    }
+    if spec.learning.cold_baseline.is_some() && spec.learning.warm_start.is_none() {
+        return Err(cx.err("learning.cold_baseline", "only means something with `warm_start`"));
     }
     Ok(experiment)
 }

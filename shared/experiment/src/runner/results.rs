@@ -145,32 +145,33 @@ pub struct CaseResult {
     pub gains: Vec<JointGains>,
 }
 
-/// A case learned from `r^0` (cold) and from a feedforward model's prediction (warm), on the same
-/// plant, sensors, seeds and gains.
+/// A case learned from a feedforward model's prediction (warm) and, unless `cold_baseline` is
+/// false, from `r^0` (cold), on the same plant, sensors, seeds and gains. The cold fields are
+/// `null` without the cold baseline.
 #[derive(Debug, Clone, Serialize)]
 pub struct WarmStartReport {
     /// What the model was trained on.
     pub trained_on: Vec<String>,
     #[serde(rename = "E1_cold")]
-    pub e1_cold: f64,
+    pub e1_cold: Option<f64>,
     #[serde(rename = "E1_warm")]
     pub e1_warm: f64,
     pub iterations_to_2x_floor_cold: Option<usize>,
     pub iterations_to_2x_floor_warm: Option<usize>,
-    /// The cold run's E(k), rad.
+    /// The cold run's E(k), rad (empty without the cold baseline).
     #[serde(rename = "E_cold")]
     pub e_cold: Vec<f64>,
 }
 
 impl WarmStartReport {
-    pub fn new(model: &crate::transfer::FeedforwardModel, cold: &CaseResult, warm: &CaseResult) -> Self {
+    pub fn new(model: &crate::transfer::FeedforwardModel, cold: Option<&CaseResult>, warm: &CaseResult) -> Self {
         Self {
             trained_on: model.trained_on.clone(),
-            e1_cold: cold.e.first().copied().unwrap_or(f64::NAN),
+            e1_cold: cold.and_then(|c| c.e.first().copied()),
             e1_warm: warm.e.first().copied().unwrap_or(f64::NAN),
-            iterations_to_2x_floor_cold: cold.iterations_to_2x_floor,
+            iterations_to_2x_floor_cold: cold.and_then(|c| c.iterations_to_2x_floor),
             iterations_to_2x_floor_warm: warm.iterations_to_2x_floor,
-            e_cold: cold.e.clone(),
+            e_cold: cold.map(|c| c.e.clone()).unwrap_or_default(),
         }
     }
 }
