@@ -93,6 +93,7 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
     let out = dir.path().join("out");
     let o = pliant(&["fleet", "up", &fleet_bus, "--fleet", "qbbus", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains(" 0 incomplete trials re-run"), "{}", stdout(&o));
     let report = emulator.stop();
     assert!(report.contains("device 1: motors off"), "the fleet's stop switched the motors off: {report}");
     assert!(report.contains(" 0 bad checksums"), "{report}");
@@ -114,28 +115,22 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
         assert_eq!(x["deflection_limited_ticks"], 0, "the driver's limits did not bite");
     }
     // The same devices driven by the joint's own agent (no plant node), on a fresh emulator:
-    // the same core code in the same order (read, law, command, step), so the same E (bit for bit
-    // on an idle machine; on a loaded one the emulator's wall-clock watchdog and the driver's read
-    // timeouts can change where a trial starts, so the test allows 10 %).
+    // the same core code in the same order (read, law, command, step), so the same E, bit for
+    // bit (a lockstep bus waits long enough for a reply that a loaded machine cannot turn a late
+    // one into a stale reading and a re-run trial).
     let emulator = EmulatedBus::start(&cfg, &link);
     let fleet_devices = device_fleet(dir.path(), "exp1.toml", &link);
     let out_devices = dir.path().join("out-devices");
     let o = pliant(&["fleet", "up", &fleet_devices, "--fleet", "qbdev", "--out", out_devices.to_str().unwrap()]);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     assert!(stderr(&o).contains("(1 learners, 0 plants, 1 agents)"), "{}", stderr(&o));
+    assert!(stdout(&o).contains(" 0 incomplete trials re-run"), "{}", stdout(&o));
     let report = emulator.stop();
     assert!(report.contains("device 1: motors off") && report.contains(" 0 bad checksums"), "{report}");
     let sd = summary(&out_devices.join("arm"));
     for (x, y) in sd["cases"].as_array().unwrap().iter().zip(sa["cases"].as_array().unwrap()) {
         let (dev, bus) = (e_of(x), e_of(y));
-        assert_eq!(dev.len(), bus.len());
-        for (a, b) in dev.iter().zip(&bus) {
-            assert!(
-                (a - b).abs() <= 0.1 * b,
-                "{}: agents with their own devices {dev:?} vs the bus plant node {bus:?}",
-                x["name"]
-            );
-        }
+        assert_eq!(dev, bus, "{}: agents with their own devices vs the bus plant node", x["name"]);
     }
 }
 
