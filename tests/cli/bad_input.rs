@@ -342,6 +342,29 @@ fn a_robot_state_must_be_named_for_the_robot_s_model_and_hold_this_robot_s() {
 }
 
 #[test]
+fn a_robot_state_refuses_trials_too_short_to_start_its_model() {
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    // 0.21 s: 210 samples a trial, 10 once 0.1 s at each end are left out, 30 for the 3 cases.
+    let text = text[..text.find("[impact]").unwrap()]
+        .replacen("duration_s = 2.0\n", "duration_s = 0.21\n", 1)
+        .replacen("max_iterations = 100", "max_iterations = 100\nrobot_state = \"arm\"", 1);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "short.toml", &text);
+    let out = dir.path().join("out");
+    let o = pliant(&["run", &cfg, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("short.toml")
+            && err.contains("learning.robot_state")
+            && err.contains("(3 cases: 30")
+            && err.contains("a model needs 60"),
+        "{err}"
+    );
+    assert!(!out.exists() && !dir.path().join("arm").exists());
+}
+
+#[test]
 fn the_inversion_law_without_its_q_filter_is_refused() {
     let err = run_broken("q_filter_hz = 10.0", "q_filter_hz = 0.0\nlaw = \"inversion\"");
     assert!(err.contains("learning.law") && err.contains("needs the Q-filter"), "{err}");

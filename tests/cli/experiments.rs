@@ -312,7 +312,6 @@ fn a_robot_state_folder_keeps_the_feedforward_model_across_tasks() {
     let s = read(&out.join("summary.json"));
     let w = &s["cases"][0]["warm_start"];
     assert!(w["E1_cold"].is_null() && w["E_cold"].as_array().unwrap().is_empty(), "{w}");
-    assert_eq!(s["cases"].as_array().unwrap().len(), 1, "no cold run");
     let text = std::fs::read_to_string(root.join("configs/transfer").join(test)).unwrap().replace(
         "warm_start = \"chain3-ff.json\"",
         &format!("warm_start = \"{}\"\ncold_baseline = false", fitted.display()),
@@ -326,4 +325,12 @@ fn a_robot_state_folder_keeps_the_feedforward_model_across_tasks() {
     assert!((a - b).abs() <= 1e-6 * b, "E(1) from the state {a:e}, from the file {b:e}");
     assert!(w["iterations_to_2x_floor_warm"].as_u64().unwrap() <= 3, "{w}");
     assert_eq!(read(&kept)["trained_on"].as_array().unwrap().len(), 4);
+    // The same training task again: the same trials, which the model already holds.
+    let before = std::fs::read(&kept).unwrap();
+    let out = dir.path().join("out-again");
+    let o =
+        pliant(&["run", &dir.path().join(trains[2]).display().to_string(), "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("unchanged (it already holds this run's trials)"), "{}", stdout(&o));
+    assert_eq!(std::fs::read(&kept).unwrap(), before);
 }

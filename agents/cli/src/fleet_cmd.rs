@@ -358,7 +358,6 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         }
         let exec = exec.inner();
         let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
-        let kept = crate::transfer_cmd::keep(&e, &result)?;
         println!(
             "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} payloads rejected)",
             e.name,
@@ -373,8 +372,8 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
                 println!("  {:<10} {}", "", crate::warm_start_line(w));
             }
         }
-        if let Some(k) = &kept {
-            println!("{}", crate::transfer_cmd::kept_line(k));
+        if let Some(k) = crate::transfer_cmd::keep(&e, &result)? {
+            println!("{}", crate::transfer_cmd::kept_line(&k));
         }
         println!("wrote {}", path.display());
         Ok(())

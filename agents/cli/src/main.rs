@@ -885,7 +885,6 @@ fn run_command(
         }
     };
     let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
-    let kept = transfer_cmd::keep(&experiment, &result)?;
     if let Some(s) = &logged {
         println!("logged {} trials, {} messages ({} bytes) to {}", s.trials, s.messages, s.bytes, s.path.display());
     }
@@ -908,8 +907,8 @@ fn run_command(
             println!("  {:<10} {}", "", warm_start_line(w));
         }
     }
-    if let Some(k) = &kept {
-        println!("{}", transfer_cmd::kept_line(k));
+    if let Some(k) = transfer_cmd::keep(&experiment, &result)? {
+        println!("{}", transfer_cmd::kept_line(&k));
     }
     if let Some(p) = &result.pii {
         for (what, run) in [("tuned", &p.tuned), ("paper gains", &p.paper)] {

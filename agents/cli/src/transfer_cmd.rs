@@ -13,6 +13,7 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
     let mut first = None;
     let mut samples: Vec<TorqueSamples> = Vec::new();
     let mut trained_on = Vec::new();
+    let mut kept_runs = Vec::new();
     for config in configs {
         let (mut e, _) = crate::limits::load_within(config, limits)?;
         e.impact = None;
@@ -38,14 +39,23 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
             trained_on.push(format!("{}: {}", config.display(), c.name));
         }
         collect(&e, &result, &mut samples).with_context(|| format!("the trials of {}", config.display()))?;
+        kept_runs.push(pliant_experiment::transfer::trials_fingerprint(&result));
     }
     let Some((first, _)) = first else { anyhow::bail!("no configs to train on") };
-    let model = fit(&first, &samples, trained_on).context("fitting the feedforward model")?;
+    let mut model = fit(&first, &samples, trained_on).context("fitting the feedforward model")?;
+    model.kept_runs = kept_runs;
     for (i, j) in model.joints.iter().enumerate() {
         let theta: Vec<String> = j.features.iter().zip(&j.theta).map(|(f, t)| format!("{f} {t:.4e}")).collect();
         println!("joint {i}: {} samples, residual {:.3e} N·m; {}", j.samples, j.residual_rms_nm, theta.join(", "));
     }
     let json = serde_json::to_vec_pretty(&model)?;
+    // Into a robot state folder: under its lock, as the runs that keep a model there.
+    let _lock = match (out.file_name(), out.parent()) {
+        (Some(name), Some(dir)) if name == pliant_experiment::transfer::ROBOT_STATE_MODEL => {
+            Some(lock_folder(if dir.as_os_str().is_empty() { Path::new(".") } else { dir })?)
+        }
+        _ => None,
+    };
     pliant_report::write_file_atomic(out, &json).with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {} (robot {})", out.display(), model.robot);
     Ok(())
@@ -55,23 +65,29 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
 #[derive(Debug)]
 pub struct Kept {
     pub path: PathBuf,
-    /// Whether the model was new (the folder held none).
-    pub created: bool,
+    /// What happened to the model.
+    pub change: KeptChange,
     /// Samples per joint now.
     pub samples: Vec<usize>,
     /// Cases it has been trained on, in all.
     pub cases: usize,
 }
 
-/// Keeps the learned feedforward of `result` (a run of `e`) in the robot's state folder
-/// (`[learning] robot_state`; nothing to do without one): the last trial of each case is added
-/// to the model there, or a model is fitted if there is none yet. The folder is locked
-/// meanwhile (runs of several robots of one fleet may share it), and the file is replaced
-/// atomically.
-pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunResult) -> Result<Option<Kept>> {
-    use pliant_experiment::transfer::FeedforwardModel;
-    let Some(state) = &e.robot_state else { return Ok(None) };
-    let dir = &state.dir;
+/// How [`keep`] changed the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeptChange {
+    /// The folder held none: started from this run (and the config's `warm_start` model, when
+    /// that one can grow).
+    Started,
+    /// This run was added.
+    Grew,
+    /// The model already held this run's trials: unchanged.
+    AlreadyKept,
+}
+
+/// Holds an exclusive lock on `dir/.lock` (creating `dir`) until dropped: runs of several robots
+/// of one fleet, and `pliant train-ff`, may write one state folder.
+fn lock_folder(dir: &Path) -> Result<nix::fcntl::Flock<std::fs::File>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating the robot state folder {}", dir.display()))?;
     let lock_path = dir.join(".lock");
     let lock_file = std::fs::OpenOptions::new()
@@ -80,24 +96,40 @@ pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunRe
         .write(true)
         .open(&lock_path)
         .with_context(|| format!("opening {}", lock_path.display()))?;
-    let _lock = nix::fcntl::Flock::lock(lock_file, nix::fcntl::FlockArg::LockExclusive)
-        .map_err(|(_, errno)| anyhow::anyhow!("locking {}: {errno}", lock_path.display()))?;
+    nix::fcntl::Flock::lock(lock_file, nix::fcntl::FlockArg::LockExclusive)
+        .map_err(|(_, errno)| anyhow::anyhow!("locking {}: {errno}", lock_path.display()))
+}
+
+/// Keeps the learned feedforward of `result` (a run of `e`) in the robot's state folder
+/// (`[learning] robot_state`; nothing to do without one): the last trial of each case is added
+/// to the model there, once (a run whose trials it already holds leaves it unchanged); an empty
+/// folder's model starts from the config's `warm_start` model when that one can grow, else from
+/// this run alone. The folder is locked meanwhile and the file replaced atomically.
+pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunResult) -> Result<Option<Kept>> {
+    use pliant_experiment::transfer::FeedforwardModel;
+    let Some(state) = &e.robot_state else { return Ok(None) };
+    let _lock = lock_folder(&state.dir)?;
     let path = state.model_path();
-    let (model, created) = match state.read_model(e).map_err(anyhow::Error::msg)? {
-        Some(mut model) => {
-            model
-                .grow(e, result)
-                .map_err(anyhow::Error::msg)
-                .with_context(|| format!("adding to {}", path.display()))?;
-            (model, false)
+    let adding = || format!("adding this run to {}", path.display());
+    let seed = e.warm_start.clone().filter(|m| m.can_grow().is_ok());
+    let (model, change) = match (state.read_model(e).map_err(anyhow::Error::msg)?, seed) {
+        (Some(mut model), _) => {
+            let grew = model.grow(e, result).map_err(anyhow::Error::msg).with_context(adding)?;
+            (model, if grew { KeptChange::Grew } else { KeptChange::AlreadyKept })
         }
-        None => (FeedforwardModel::from_run(e, result).with_context(|| format!("fitting {}", path.display()))?, true),
+        (None, Some(mut model)) => {
+            model.grow(e, result).map_err(anyhow::Error::msg).with_context(adding)?;
+            (model, KeptChange::Started)
+        }
+        (None, None) => (FeedforwardModel::from_run(e, result).with_context(adding)?, KeptChange::Started),
     };
-    let json = serde_json::to_vec_pretty(&model)?;
-    pliant_report::write_file_atomic(&path, &json).with_context(|| format!("writing {}", path.display()))?;
+    if change != KeptChange::AlreadyKept {
+        let json = serde_json::to_vec_pretty(&model)?;
+        pliant_report::write_file_atomic(&path, &json).with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(Some(Kept {
         path,
-        created,
+        change,
         samples: model.joints.iter().map(|j| j.samples).collect(),
         cases: model.trained_on.len(),
     }))
@@ -105,9 +137,13 @@ pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunRe
 
 /// The line a run prints after [`keep`].
 pub fn kept_line(k: &Kept) -> String {
+    let what = match k.change {
+        KeptChange::Started => "started the feedforward model in",
+        KeptChange::Grew => "grew the feedforward model in",
+        KeptChange::AlreadyKept => "unchanged (it already holds this run's trials): the feedforward model in",
+    };
     format!(
-        "{} the feedforward model in {}: {} samples per joint (joint 0), {} cases trained on",
-        if k.created { "started" } else { "grew" },
+        "{what} {}: {} samples per joint (joint 0), {} cases trained on",
         k.path.display(),
         k.samples.first().copied().unwrap_or(0),
         k.cases

@@ -24,6 +24,9 @@ pub const FEATURES: [&str; 6] = ["qdd", "qd", "one", "sin_q", "cos_q", "friction
 /// The velocity scale of the smoothed friction sign, rad/s.
 const FRICTION_SCALE_RAD_PER_S: f64 = 0.05;
 
+/// The fewest samples a fit takes (ten per feature).
+pub const MIN_SAMPLES: usize = 10 * FEATURES.len();
+
 /// The ridge weight on the normalised columns (relative to the samples' count).
 const RIDGE: f64 = 1e-6;
 
@@ -126,7 +129,30 @@ impl TorqueSamples {
         if self.sum_u2 < 0.0 {
             return Err("statistics: sum_u2 is negative".into());
         }
+        // Two features whose sums are known from the count: the constant (sum 1 = count) and
+        // sin^2 + cos^2 = 1.
+        let n = self.count as f64;
+        let tol = 1e-9 * n.max(1.0);
+        if (self.gram[2][2] - n).abs() > tol || (self.gram[3][3] + self.gram[4][4] - n).abs() > tol {
+            return Err(format!(
+                "statistics: gram[2][2] and gram[3][3] + gram[4][4] must equal count {} (they are {} and {})",
+                self.count,
+                self.gram[2][2],
+                self.gram[3][3] + self.gram[4][4]
+            ));
+        }
         Ok(())
+    }
+
+    /// The samples one trial of `len` samples at period `dt_s` gives ([`Self::add_trial`] leaves
+    /// out its edges; a trial too short gives none).
+    pub fn samples_of_trial(len: usize, dt_s: f64) -> usize {
+        let trim = ((0.1 / dt_s) as usize).max(2);
+        if len <= 2 * trim + 2 {
+            0
+        } else {
+            len - 2 * trim
+        }
     }
 
     /// Adds one trial of the joint: measured positions `q` (rad), applied motor references `r`
@@ -148,10 +174,10 @@ impl TorqueSamples {
                 return Err(ControlError::LengthMismatch { what, got, expected: n });
             }
         }
-        let trim = ((0.1 / dt_s) as usize).max(2);
-        if n <= 2 * trim + 2 {
+        if Self::samples_of_trial(n, dt_s) == 0 {
             return Ok(());
         }
+        let trim = ((0.1 / dt_s) as usize).max(2);
         let qf = zero_phase_lowpass(q, cutoff_hz, dt_s);
         for j in trim..n - trim {
             let qd = (qf[j + 1] - qf[j - 1]) / (2.0 * dt_s);
@@ -166,8 +192,8 @@ impl TorqueSamples {
     pub fn fit(&self) -> Result<JointFeedforwardModel, ControlError> {
         let n = self.count;
         let p = FEATURES.len();
-        if n < 10 * p {
-            return Err(ControlError::Transfer(format!("{n} samples: at least {} are needed to fit", 10 * p)));
+        if n < MIN_SAMPLES {
+            return Err(ControlError::Transfer(format!("{n} samples: at least {MIN_SAMPLES} are needed to fit")));
         }
         self.check().map_err(ControlError::Transfer)?;
         // Each column's RMS (a column that is zero everywhere keeps scale 1).
@@ -331,9 +357,16 @@ mod tests {
         let mut bad = back.clone();
         bad.statistics.as_mut().unwrap().gram[0][1] += 1.0;
         assert!(bad.check().unwrap_err().contains("symmetric"));
-        let mut bad = back;
+        let mut bad = back.clone();
         bad.samples += 1;
         assert!(bad.check().unwrap_err().contains("samples"));
+        // A count that does not match the constant feature's sum.
+        let mut bad = back;
+        let st = bad.statistics.as_mut().unwrap();
+        st.count += 1;
+        bad.samples += 1;
+        assert!(bad.check().unwrap_err().contains("must equal count"));
+        assert_eq!(TorqueSamples::samples_of_trial(qa.len(), dt), a.len() / 2);
     }
 
     #[test]

@@ -27,7 +27,9 @@
 //! A robot's state folder (`[learning] robot_state = "DIR"`) holds its model as
 //! [`ROBOT_STATE_MODEL`]; after every run of the config the last trial of each case is added to it
 //! (any trial is valid data: the torque its spring supplied against its own motion, whether the
-//! trial tracked well or not).
+//! trial tracked well or not), once: `kept_runs` holds a fingerprint of each run's trials
+//! ([`trials_fingerprint`]), and a run already there is not added again. An empty folder is
+//! started from the config's `warm_start` model, when that one can grow, plus the run.
 
 use crate::config::fnv1a64;
 use crate::{Experiment, RunResult};
@@ -41,8 +43,9 @@ pub const FORMAT: &str = "pliant-feedforward-model";
 pub const VERSION: u32 = 2;
 /// The model's file name in a robot's state folder.
 pub const ROBOT_STATE_MODEL: &str = "feedforward-model.json";
-/// The largest model file read, bytes.
-const MAX_FILE_BYTES: u64 = 1 << 20;
+/// The largest model file read, bytes (a model is about 8 KB, plus some 60 bytes per case it was
+/// trained on: room for some 250 000 cases).
+const MAX_FILE_BYTES: u64 = 16 << 20;
 /// The cutoff of the position filter before differentiation, Hz (as the default Q-filter).
 const CUTOFF_HZ: f64 = 10.0;
 
@@ -56,6 +59,29 @@ pub struct FeedforwardModel {
     pub dt_s: f64,
     pub trained_on: Vec<String>,
     pub joints: Vec<JointFeedforwardModel>,
+    /// Fingerprints of the runs added ([`trials_fingerprint`]): a run whose trials are already in
+    /// the model (the same run kept again, a learner that replayed its trials) is not added twice.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kept_runs: Vec<String>,
+}
+
+/// A fingerprint of the trials a run adds to a model: FNV-1a (64 bit) over the bits of the
+/// positions and applied references of each case's last trial. Equal trials, equal fingerprint;
+/// a new run on hardware (new measurements) differs.
+pub fn trials_fingerprint(result: &RunResult) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |v: f64| {
+        for b in v.to_bits().to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for case in &result.cases {
+        for log in &case.last_trial.logs {
+            log.q.iter().chain(&log.r).for_each(|v| eat(*v));
+        }
+    }
+    format!("{h:016x}")
 }
 
 /// The fingerprint of `e`'s robot alone (not its task, gains or sensors).
@@ -88,7 +114,7 @@ impl FeedforwardModel {
         match self.joints.iter().position(|j| j.statistics.is_none()) {
             None => Ok(()),
             Some(i) => Err(format!(
-                "joints[{i}] has no statistics (a version {} model): it can warm-start a config but not grow; refit it with `pliant train-ff`",
+                "joints[{i}] has no statistics (a version {} model): it can warm-start a config (`warm_start = \"FILE\"`) but not grow; move it out of the robot state folder (a model `pliant train-ff` fits can take its place)",
                 self.version
             )),
         }
@@ -98,23 +124,33 @@ impl FeedforwardModel {
     pub fn from_run(e: &Experiment, result: &RunResult) -> Result<Self, ControlError> {
         let mut samples = vec![TorqueSamples::default(); e.dof()];
         collect(e, result, &mut samples)?;
-        fit(e, &samples, run_names(e, result))
+        let mut model = fit(e, &samples, run_names(e, result))?;
+        model.kept_runs.push(trials_fingerprint(result));
+        Ok(model)
     }
 
     /// Adds the last trial of every case of `result` (a run of `e`, this model's robot) to the
-    /// model's statistics and refits it.
-    pub fn grow(&mut self, e: &Experiment, result: &RunResult) -> Result<(), String> {
+    /// model's statistics and refits it. `false`: the model already holds these trials
+    /// ([`Self::kept_runs`]), and nothing changed.
+    pub fn grow(&mut self, e: &Experiment, result: &RunResult) -> Result<bool, String> {
         self.check_for(e)?;
         self.can_grow()?;
+        let fingerprint = trials_fingerprint(result);
+        if self.kept_runs.contains(&fingerprint) {
+            return Ok(false);
+        }
         let mut samples: Vec<TorqueSamples> =
             self.joints.iter().map(|j| j.statistics.clone().unwrap_or_default()).collect();
         collect(e, result, &mut samples).map_err(|err| err.to_string())?;
-        let joints =
-            samples.iter().map(TorqueSamples::fit).collect::<Result<Vec<_>, _>>().map_err(|err| err.to_string())?;
+        let mut joints = Vec::with_capacity(samples.len());
+        for (i, s) in samples.iter().enumerate() {
+            joints.push(s.fit().map_err(|err| format!("joint {i}: {err}"))?);
+        }
         self.joints = joints;
         self.version = VERSION;
         self.trained_on.extend(run_names(e, result));
-        Ok(())
+        self.kept_runs.push(fingerprint);
+        Ok(true)
     }
 
     /// Checks that the model is for `e`'s robot.
@@ -201,5 +237,6 @@ pub fn fit(
         dt_s: first.grid.dt_s,
         trained_on,
         joints,
+        kept_runs: Vec::new(),
     })
 }

@@ -173,6 +173,22 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         Some(state) => state.read_model(&experiment).map_err(|why| cx.err("learning.robot_state", why))?,
         None => None,
     };
+    if experiment.robot_state.is_some() {
+        // Each case adds its last trial: a run that would start the model must give enough.
+        let per_case = pliant_control::TorqueSamples::samples_of_trial(experiment.grid.len, experiment.grid.dt_s);
+        let samples = per_case * experiment.cases.len();
+        let needed = pliant_control::transfer::MIN_SAMPLES;
+        if per_case == 0 || (kept.is_none() && samples < needed) {
+            return Err(cx.err(
+                "learning.robot_state",
+                format!(
+                    "a trial of {} samples gives {per_case} samples per joint to the model ({} cases: {samples}; 0.1 s at each end are left out); a model needs {needed}",
+                    experiment.grid.len,
+                    experiment.cases.len()
+                ),
+            ));
+        }
+    }
     if let Some(path) = &spec.learning.warm_start {
         // `"robot"`: the model kept in the robot's state folder (none yet: the run starts cold).
         let (full, model) = if path.as_os_str() == "robot" {

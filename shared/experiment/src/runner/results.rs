@@ -146,8 +146,9 @@ pub struct CaseResult {
 }
 
 /// A case learned from a feedforward model's prediction (warm) and, unless `cold_baseline` is
-/// false, from `r^0` (cold), on the same plant, sensors, seeds and gains. The cold fields are
-/// `null` without the cold baseline.
+/// false, from `r^0` (cold), on the same plant, sensors, seeds and gains. Without the cold
+/// baseline `E1_cold` and `iterations_to_2x_floor_cold` are `null` and `E_cold` is empty (with it,
+/// a `null` `iterations_to_2x_floor_cold` means the cold run never reached twice the floor).
 #[derive(Debug, Clone, Serialize)]
 pub struct WarmStartReport {
     /// What the model was trained on.
