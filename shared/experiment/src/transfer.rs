@@ -69,16 +69,12 @@ pub struct FeedforwardModel {
 /// positions and applied references of each case's last trial. Equal trials, equal fingerprint;
 /// a new run on hardware (new measurements) differs.
 pub fn trials_fingerprint(result: &RunResult) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |v: f64| {
-        for b in v.to_bits().to_le_bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    };
+    let mut h = crate::config::FNV1A64_OFFSET;
     for case in &result.cases {
         for log in &case.last_trial.logs {
-            log.q.iter().chain(&log.r).for_each(|v| eat(*v));
+            for v in log.q.iter().chain(&log.r) {
+                h = crate::config::fnv1a64_update(h, &v.to_bits().to_le_bytes());
+            }
         }
     }
     format!("{h:016x}")
