@@ -7,10 +7,12 @@ mod cli {
     pub mod delta;
     pub mod exp4;
     pub mod experiments;
+    pub mod failures;
     pub mod figures;
     pub mod fleet;
     pub mod hostile;
     pub mod netns;
+    pub mod observer;
     pub mod protocol;
     pub mod qbmove;
     pub mod secure;

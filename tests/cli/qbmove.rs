@@ -288,3 +288,72 @@ fn scan_lists_the_emulated_devices_and_bad_actuator_lines_are_refused_before_any
     assert!(!o.status.success());
     assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));
 }
+
+/// A device that is not on the bus: the plant node's setup is wrong, and no restart can fix it.
+/// The plant exits with code 78 and `fleet up` stops at once with its error, restarting nothing.
+#[test]
+fn a_device_that_is_not_on_the_bus_stops_the_fleet_at_once_with_its_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = exp1_learning(dir.path(), 3);
+    let link = dir.path().join("bus");
+    // The emulator serves id 1; the fleet asks for id 7.
+    let emulator = EmulatedBus::start(&cfg, &link);
+    let text =
+        format!("[[robots]]\nname = \"arm\"\nconfig = \"exp1.toml\"\nactuator = \"qbmove:{},ids=7\"\n", link.display());
+    let fleet = write(dir.path(), "bus.toml", &text);
+    let started = std::time::Instant::now();
+    let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbmissing", "--out", dir.path().join("o").to_str().unwrap()]);
+    let took = started.elapsed();
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("arm plant failed with an error a restart cannot fix"), "{err}");
+    assert!(err.contains("(exit status: 78)") && err.contains("device 7"), "{err}");
+    assert!(!err.contains("restarting it"), "{err}");
+    assert!(took < std::time::Duration::from_secs(30), "took {took:?}");
+    drop(emulator);
+}
+
+/// A real-time plant times its bus before the first trial (300 ticks of its I/O, motors off)
+/// and refuses a period the bus cannot hold, naming both figures and the period it can: here
+/// three devices paced on the wire at 2 kHz.
+#[test]
+fn a_real_time_bus_too_slow_for_its_period_is_refused_at_start_up_naming_both_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/exp2-3dof.toml")).unwrap();
+    let text =
+        text.replacen("period_s = 0.001", "period_s = 0.0005", 1).replacen("duration_s = 20.0", "duration_s = 2.0", 1);
+    let cfg = write(dir.path(), "fast3.toml", &text);
+    let link = dir.path().join("bus");
+    let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);
+    let fleet = write(
+        dir.path(),
+        "bus3.toml",
+        &format!(
+            "[[robots]]\nname = \"arm\"\nconfig = \"fast3.toml\"\nactuator = \"qbmove:{},ids=1,2,3\"\n",
+            link.display()
+        ),
+    );
+    let started = std::time::Instant::now();
+    let o = pliant(&[
+        "fleet",
+        "up",
+        &fleet,
+        "--fleet",
+        "qbslow",
+        "--clock",
+        "realtime",
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("arm plant failed with an error a restart cannot fix"), "{err}");
+    assert!(err.contains("the bus of 3 devices on") && err.contains("of the 0.50 ms period"), "{err}");
+    let at = err.find("set [timing] period_s >= ").unwrap() + "set [timing] period_s >= ".len();
+    let suggested: f64 = err[at..].split(|c: char| c != '.' && !c.is_ascii_digit()).next().unwrap().parse().unwrap();
+    assert!(suggested > 0.0005, "suggests {suggested} s");
+    eprintln!("{}", err.lines().find(|l| l.contains("the bus of 3 devices")).unwrap_or_default());
+    assert!(!err.contains("restarting it"), "{err}");
+    assert!(started.elapsed() < std::time::Duration::from_secs(30), "took {:?}", started.elapsed());
+    drop(emulator);
+}

@@ -45,15 +45,40 @@ pub(crate) fn shutdown_on_signal() -> tokio::sync::watch::Receiver<bool> {
         let _ = tx.send(true);
         std::thread::spawn(|| {
             std::thread::sleep(STOP_DEADLINE);
-            eprintln!("pliant: not stopped {STOP_DEADLINE:?} after the signal: exiting");
+            say(&format!("pliant: not stopped {STOP_DEADLINE:?} after the signal: exiting"));
             std::process::exit(143);
         });
     });
     rx
 }
 
-/// How long a node may take to stop after a stop signal.
-const STOP_DEADLINE: std::time::Duration = std::time::Duration::from_millis(1500);
+/// A line on stderr that cannot panic: a node's stderr is a pipe to its supervisor, gone once the
+/// supervisor is (`eprintln!` would panic on the broken pipe, and a stop path must not).
+pub(crate) fn say(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+}
+
+/// How long a node may take to stop after a stop signal (under the supervisor's grace,
+/// [`pliant_fleet::supervisor::STOP_GRACE`]).
+const STOP_DEADLINE: std::time::Duration = std::time::Duration::from_millis(2500);
+
+/// How long a node waits for its zenoh session to close once its work is done. Closing an
+/// authenticated (QUIC) session whose peers are stopping too can take seconds; everything the
+/// node owed the fleet (its last log, stats and liveliness) is out by then, and the process's
+/// exit closes the sockets anyway.
+const CLOSE_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(1000);
+
+/// Closes a node's session, waiting at most [`CLOSE_TIMEOUT`].
+pub(crate) async fn close_session(session: &zenoh::Session) -> Result<()> {
+    match tokio::time::timeout(CLOSE_TIMEOUT, session.close()).await {
+        Ok(closed) => closed.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}")),
+        Err(_) => {
+            tracing::debug!(after = ?CLOSE_TIMEOUT, "the zenoh session is still closing: exiting anyway");
+            Ok(())
+        }
+    }
+}
 
 /// A zenoh router; with access control in its config, it logs the messages it denies (at most
 /// once a second) and reports their total when it stops (on stderr, and in `stats_file`).
@@ -81,7 +106,7 @@ pub fn router(z: &ZenohArgs, stats_file: Option<&Path>) -> Result<()> {
         if let Some(path) = stats_file {
             pliant_fleet::secure::write_private(path, &serde_json::json!({ "denied": denied }).to_string())?;
         }
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))
+        close_session(&session).await
     })
 }
 
@@ -99,7 +124,7 @@ pub fn plant(
         let session = bus::open(z).await?;
         let outcome =
             pliant_fleet::plant::run(session.clone(), &e, keys, clock, free, actuator, shutdown_on_signal()).await;
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        close_session(&session).await?;
         anyhow::Ok(outcome?)
     })
 }
@@ -127,9 +152,15 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
         let session = bus::open(&z).await?;
         // Give the session a moment to learn of the plant's subscription.
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
-        session.put(keys.estop(), "estop").await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
+        session
+            .put(keys.estop(), "estop")
+            .priority(zenoh::qos::Priority::RealTime)
+            .express(true)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
         println!("emergency stop sent on {}", keys.estop());
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        close_session(&session).await?;
         anyhow::Ok(())
     })
 }
@@ -144,7 +175,11 @@ pub fn agent(
 ) -> Result<()> {
     let e = load(config)?;
     if joint >= e.dof() {
-        anyhow::bail!("--joint {joint}: the robot of {} has joints 0..{}", config.display(), e.dof());
+        return Err(pliant_fleet::FleetError::Setup {
+            what: format!("--joint {joint}"),
+            why: format!("the robot of {} has joints 0..{}", config.display(), e.dof()),
+        }
+        .into());
     }
     let keys = Keys::new(&place.fleet, &place.robot)?;
     // The device is opened (and checked: ping, info, parameters) before joining the fleet.
@@ -165,7 +200,7 @@ pub fn agent(
                     .await
             }
         };
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        close_session(&session).await?;
         anyhow::Ok(outcome?)
     })
 }
@@ -221,7 +256,7 @@ pub fn planner(place: &Placement, z: &ZenohArgs) -> Result<()> {
             stats.failed.load(std::sync::atomic::Ordering::Relaxed),
             stats.rejects.count()
         );
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        close_session(&session).await?;
         anyhow::Ok(())
     })
 }
@@ -312,21 +347,23 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         tokio::spawn(async move {
             if stop.changed().await.is_ok() {
                 let _ = closing.close().await;
-                eprintln!("learner: stopped by a signal; completed trials are in the state folder");
+                say("learner: stopped by a signal; completed trials are in the state folder");
                 std::process::exit(143);
             }
         });
         ask_the_planner(&session, &keys, &mut e).await?;
         let exec =
             FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof(), plant_logs)
-                .await?;
+                .await?
+                .with_admission(e.admission);
         let alive =
             session.liveliness().declare_token(keys.learner_alive()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         let stats =
             StatsTask::spawn(&session, keys.learner_stats(), format!("{}.learner", keys.robot()), exec.rejects());
         anyhow::Ok((session, exec, (alive, stats)))
     })?;
-    let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?;
+    let progress = pliant_fleet::status::StatusBoard::new(rt.handle().clone(), session.clone(), keys.clone())?
+        .with_refusals(exec.refusals());
     // The whole run, then its final status: done once the outputs are written, failed otherwise.
     let run = || -> Result<()> {
         let (exec, opened) =
@@ -357,13 +394,15 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
             eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());
         }
         let exec = exec.inner();
+        result.refused_trials = exec.refused.clone();
         let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
         println!(
-            "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} payloads rejected)",
+            "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} refused trials re-run, {} payloads rejected)",
             e.name,
             result.cases.len(),
             result.wall_time_s,
             exec.incomplete_trials,
+            exec.refused.len(),
             exec.rejected()
         );
         for c in &result.cases {
@@ -383,10 +422,8 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
     outcome?;
     rt.block_on(async {
         stats.finish().await;
-        session.close().await
+        close_session(&session).await
     })
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
 }
 
 /// Whether `path` is a fleet file (it has `[[robots]]`).
@@ -446,6 +483,16 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
             _ => None,
         };
         for q in bus.into_iter().chain(joint_devices) {
+            // Before any node starts: a port that is not there fails now, not as a node that
+            // restarts.
+            if std::fs::metadata(&q.port).is_err() {
+                anyhow::bail!(
+                    "robot `{}`: serial port {} does not exist (is the adapter plugged in? `ls /dev/serial/by-id`; an \
+                     emulator prints its port when it starts)",
+                    r.name,
+                    q.port.display()
+                );
+            }
             if clock == pliant_fleet::plant::Clock::Lockstep && !q.is_emulated() {
                 anyhow::bail!(
                     "robot `{}`: {} is not a pseudo-terminal (an emulated bus): hardware does not wait for \
@@ -492,7 +539,8 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
                 .into()
         }
     );
-    let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats } = pliant_fleet::supervisor::up(&plan)?;
+    let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats, stopped_by_signal } =
+        pliant_fleet::supervisor::up(&plan)?;
     eprintln!(
         "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control",
         plan.fleet,
@@ -500,6 +548,12 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
         stats.rejected(),
         stats.denied()
     );
+    if stopped_by_signal && statuses.iter().any(|(_, s)| !s.success()) {
+        anyhow::bail!(
+            "stopped by a signal before every learner finished: completed trials are in the learners' state folders \
+             (run `fleet up` again to resume)"
+        );
+    }
     let failed: Vec<String> = statuses.iter().filter(|(_, s)| !s.success()).map(|(r, s)| format!("{r}: {s}")).collect();
     if !failed.is_empty() {
         anyhow::bail!("learners failed: {}", failed.join(", "));
@@ -520,6 +574,8 @@ pub fn fleet_endpoints(place: &Placement) -> Result<()> {
 }
 
 pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
+    // A killed `fleet up` left its run-time folder (with the nodes' keys): remove it.
+    pliant_fleet::supervisor::remove_dead_run_dirs();
     let mut z = z.clone();
     if z.connect.is_empty() && z.config_file.is_none() {
         // A fleet started by `fleet up` on this machine lists its endpoints (an error if that
@@ -536,7 +592,7 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         let session = bus::open(&z).await?;
         // Let the session meet the fleet's peers before asking.
         let robots = pliant_fleet::status::query(&session, &place.fleet, std::time::Duration::from_millis(500)).await?;
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        close_session(&session).await?;
         anyhow::Ok(robots)
     })?;
     let live: usize = robots.values().map(|r| r.nodes.len()).sum();
@@ -546,7 +602,12 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         match r.learner {
             Some(s) => {
                 let e = s.e_rad.last().copied().flatten().map_or("failed".to_string(), |e| format!("{e:.4e} rad"));
-                println!("    learner: case `{}`, trial {} ({}), E({}) = {e}", s.case, s.trial, s.state, s.trial);
+                let refused =
+                    if s.refused > 0 { format!("; {} trials refused and run again", s.refused) } else { String::new() };
+                println!(
+                    "    learner: case `{}`, trial {} ({}), E({}) = {e}{refused}",
+                    s.case, s.trial, s.state, s.trial
+                );
             }
             None => println!("    learner: no status yet"),
         }

@@ -593,6 +593,11 @@ fn main() -> ExitCode {
     // level; without access control there are none).
     let audit = pliant_fleet::acl_audit::AclAudit.with_filter(pliant_fleet::acl_audit::AclAudit::filter());
     tracing_subscriber::registry().with(fmt).with(audit).init();
+    // A node of a fleet (what `fleet up` starts and restarts).
+    let node = matches!(
+        cli.command,
+        Command::Plant { .. } | Command::Agent { .. } | Command::Learner { .. } | Command::Planner { .. }
+    );
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
@@ -609,6 +614,14 @@ fn main() -> ExitCode {
             }
             if err.chain().any(|c| matches!(c.downcast_ref(), Some(pliant_fleet::FleetError::EmergencyStop))) {
                 return ExitCode::from(pliant_fleet::error::EXIT_EMERGENCY_STOP);
+            }
+            // A node whose setup is wrong: `fleet up` stops the fleet rather than restart it.
+            let setup = |c: &(dyn std::error::Error + 'static)| {
+                matches!(c.downcast_ref(), Some(pliant_fleet::FleetError::Setup { .. }))
+                    || c.downcast_ref::<pliant_experiment::ConfigError>().is_some()
+            };
+            if node && err.chain().any(setup) {
+                return ExitCode::from(pliant_fleet::error::EXIT_SETUP);
             }
             ExitCode::FAILURE
         }
@@ -1020,6 +1033,20 @@ fn take_demonstration(
     }
     let rows = &take.rows[range.clone()];
     let poses = &take.pose_m[range];
+    // A whole take has a row for every tick of its motion: a gap in `seq` is a sample lost (a
+    // joint's state that never reached the recorder), and a plan over it would interpolate what
+    // the hand did.
+    let gaps: Vec<(u64, f64)> =
+        rows.windows(2).filter(|w| w[1].seq > w[0].seq + 1).map(|w| (w[1].seq - w[0].seq - 1, w[0].t_s)).collect();
+    if !gaps.is_empty() {
+        let lost: u64 = gaps.iter().map(|g| g.0).sum();
+        let (longest, at) = gaps.iter().copied().fold((0, 0.0), |a, g| if g.0 > a.0 { g } else { a });
+        return Err(bad(format!(
+            "{lost} samples of its motion are missing ({} gaps in `seq`, the longest {longest} ticks after t = {at:.3} s): \
+             states were lost on the way to the recorder; record the take again",
+            gaps.len()
+        )));
+    }
     if let Some((row, _)) = rows.iter().zip(poses).find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
         return Err(bad(format!("no platform pose at t = {} s (forward kinematics failed when recording)", row.t_s)));
     }

@@ -439,6 +439,17 @@ async fn take(
         "bytes": summary.bytes,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
+    // A take that lost samples is not a whole demonstration: say so, and fail (the file is kept
+    // for a look; `pliant plan` refuses it, naming the gaps).
+    let lost: u64 = stats.missing_per_joint.iter().sum();
+    if lost > 0 {
+        bail!(
+            "the take lost {lost} samples (per joint {:?}) on their way to the recorder: {} is written but not whole, \
+             and `pliant plan` refuses it; record it again (with nothing CPU-bound beside the recorder)",
+            stats.missing_per_joint,
+            summary.path.display()
+        );
+    }
     Ok(())
 }
 

@@ -15,7 +15,7 @@
 //! device on the agent's own node ([`crate::device_agent`], the same core through
 //! [`pliant_node::LocalJoint`]).
 
-use crate::bus::{batched_publisher, decode_sample, publisher, put, Rejects};
+use crate::bus::{control_publisher, decode_sample, put, telemetry_publisher, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_msgs::{
@@ -71,16 +71,21 @@ impl std::fmt::Display for AgentActuator {
     }
 }
 
-/// A joint's `state` and `states` (batch) publishers: each publishes only while someone
-/// subscribes (zenoh's matching status; without subscribers nothing is even encoded).
+/// Telemetry buffer of a joint's states (a few seconds at 1 kHz): what a congested watcher has not
+/// taken by then is dropped, and counted.
+pub(crate) const STATE_BUFFER: usize = 4096;
+
+/// A joint's `state` and `states` (batch) telemetry: published by a thread of its own
+/// ([`crate::bus::Telemetry`]) and only while someone subscribes (zenoh's matching status;
+/// without subscribers nothing is even copied). The control thread only offers each tick's state
+/// to a bounded buffer: a slow or stuck watcher never delays a command.
 pub(crate) struct StateOut {
-    joint: usize,
-    state: Publisher<'static>,
     state_wanted: Arc<AtomicBool>,
-    batches: Publisher<'static>,
     batch_wanted: Arc<AtomicBool>,
-    batch: Vec<State>,
+    stream: crate::bus::Telemetry<(State, bool)>,
     listeners: Vec<MatchingListener<()>>,
+    joint: usize,
+    reported_dropped: u64,
 }
 
 impl StateOut {
@@ -95,39 +100,57 @@ impl StateOut {
                 .map_err(FleetError::zenoh(format!("declaring a matching listener on {key}")))?;
             Ok::<_, FleetError>((publisher, wanted, listener))
         };
-        let (state, state_wanted, l1) =
-            watched(batched_publisher(session, keys.state(joint)).await?, keys.state(joint)).await?;
+        // Per-tick states are dropped under congestion; batches (what recorders take) are not:
+        // they block the telemetry thread, whose bounded buffer then drops (a gap in `seq`).
+        let (state_pub, state_wanted, l1) =
+            watched(telemetry_publisher(session, keys.state(joint), true).await?, keys.state(joint)).await?;
         let (batches, batch_wanted, l2) =
-            watched(batched_publisher(session, keys.state_batches(joint)).await?, keys.state_batches(joint)).await?;
-        Ok(Self {
-            joint,
-            state,
-            state_wanted,
-            batches,
-            batch_wanted,
-            batch: Vec::with_capacity(STATE_BATCH),
-            listeners: vec![l1, l2],
-        })
+            watched(telemetry_publisher(session, keys.state_batches(joint), false).await?, keys.state_batches(joint))
+                .await?;
+        let (want_state, want_batch) = (state_wanted.clone(), batch_wanted.clone());
+        let mut batch: Vec<State> = Vec::with_capacity(STATE_BATCH);
+        let stream = crate::bus::Telemetry::spawn(
+            format!("joint {joint} telemetry"),
+            STATE_BUFFER,
+            move |(state, last): (State, bool)| {
+                if want_batch.load(Ordering::Relaxed) {
+                    batch.push(state.clone());
+                    if batch.len() >= STATE_BATCH || last {
+                        let full = StateBatch { states: std::mem::take(&mut batch) };
+                        if let Err(err) = batches.put(encode(&full)).wait() {
+                            tracing::debug!(joint, %err, "could not publish a state batch");
+                        }
+                    }
+                } else {
+                    batch.clear();
+                }
+                if want_state.load(Ordering::Relaxed) {
+                    if let Err(err) = state_pub.put(encode(&state)).wait() {
+                        tracing::debug!(joint, %err, "could not publish the state");
+                    }
+                }
+            },
+        )?;
+        Ok(Self { state_wanted, batch_wanted, stream, listeners: vec![l1, l2], joint, reported_dropped: 0 })
     }
 
-    /// Publishes a tick's state (`last`: the trial's last tick, which flushes the batch).
+    /// Offers a tick's state to the telemetry thread (`last`: the trial's last tick, which
+    /// flushes the batch). Never blocks.
     pub(crate) fn publish(&mut self, state: State, last: bool) {
-        let joint = self.joint;
-        if self.state_wanted.load(Ordering::Relaxed) {
-            if let Err(err) = self.state.put(encode(&state)).wait() {
-                tracing::debug!(joint, %err, "could not publish the state");
+        if self.state_wanted.load(Ordering::Relaxed) || self.batch_wanted.load(Ordering::Relaxed) {
+            let (trial, joint) = (state.trial, self.joint);
+            self.stream.offer((state, last));
+            let dropped = self.stream.dropped();
+            if last && dropped > self.reported_dropped {
+                tracing::info!(
+                    joint,
+                    trial,
+                    dropped = dropped - self.reported_dropped,
+                    total = dropped,
+                    "a watcher too slow for the rate: states dropped from the telemetry buffer (control unaffected)"
+                );
+                self.reported_dropped = dropped;
             }
-        }
-        if self.batch_wanted.load(Ordering::Relaxed) {
-            self.batch.push(state);
-            if self.batch.len() >= STATE_BATCH || last {
-                let batch = StateBatch { states: std::mem::take(&mut self.batch) };
-                if let Err(err) = self.batches.put(encode(&batch)).wait() {
-                    tracing::debug!(joint, %err, "could not publish a state batch");
-                }
-            }
-        } else {
-            self.batch.clear();
         }
     }
 
@@ -265,7 +288,7 @@ pub async fn run(
         .map_err(FleetError::zenoh(format!("declaring the mode queryable on {}", keys.mode(joint))))?;
     let state = Arc::new(Mutex::new(Node {
         agent: JointAgent::new(joint, e.sensors.clone()).with_teach(setup, e.grid.dt_s),
-        motor: publisher(&session, keys.motor(joint), false).await?,
+        motor: control_publisher(&session, keys.motor(joint)).await?,
         states: StateOut::declare(&session, &keys, joint).await?,
     }));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<JointLog>();

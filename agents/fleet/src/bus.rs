@@ -5,7 +5,7 @@ use pliant_msgs::{encode, Message};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use zenoh::bytes::Encoding;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::Session;
 
@@ -141,42 +141,133 @@ pub fn decode_sample<M: Message>(sample: &Sample, rejects: &Rejects) -> Option<M
     }
 }
 
-/// Publishes one payload (JSON, reliable, blocking under congestion: nothing may be lost).
+// Quality of service: two paths that never share a queue (see `docs/PROTOCOL.md`, "Quality of
+// service"). zenoh keeps one transmission queue per priority on every link and drains them in
+// priority order, so a congested watcher's link fills only the telemetry queues.
+//
+// - The control path (encoder readings, motor commands, the trial's go, the emergency stop):
+//   priority `RealTime`, express (never batched), blocking under congestion: a lost one would be a
+//   lost tick, and nothing but control traffic shares its queue.
+// - Coordination (tables, acknowledgements, trial announcements, logs): priority `Data`,
+//   blocking: per trial, and the learner waits for them.
+// - Telemetry for watchers (states, state batches, statuses, stats, the simulated hand): priority
+//   `DataLow`, published off the control thread ([`Telemetry`]); per-tick states are dropped
+//   under congestion, batches block only their own telemetry thread (a bounded buffer: what does
+//   not fit is dropped and counted, and a watcher sees the gap in `seq`).
+
+/// The control path's priority.
+pub const CONTROL_PRIORITY: Priority = Priority::RealTime;
+/// Telemetry's priority.
+pub const TELEMETRY_PRIORITY: Priority = Priority::DataLow;
+
+/// Publishes one coordination payload (JSON, reliable, priority `Data`, blocking under
+/// congestion: nothing may be lost).
 pub async fn put<M: Message>(session: &Session, key: &str, message: &M) -> Result<()> {
     session
         .put(key, encode(message))
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Block)
+        .priority(Priority::Data)
         .await
         .map_err(|source| FleetError::Zenoh { what: format!("publishing on {key}"), source })
 }
 
-/// A declared publisher for per-tick traffic (express: not batched).
-pub async fn publisher(
-    session: &Session,
-    key: String,
-    drop_when_congested: bool,
-) -> Result<zenoh::pubsub::Publisher<'static>> {
+/// Publishes one control-path payload once (the trial's go, the emergency stop): priority
+/// `RealTime`, express, blocking.
+pub async fn put_control<M: Message>(session: &Session, key: &str, message: &M) -> Result<()> {
+    session
+        .put(key, encode(message))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .priority(CONTROL_PRIORITY)
+        .express(true)
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("publishing on {key}"), source })
+}
+
+/// Publishes one telemetry payload (a status, a node's stats): priority `DataLow`; `droppable`:
+/// dropped rather than waited for when a watcher's link is congested.
+pub async fn put_telemetry<M: Message>(session: &Session, key: &str, message: &M, droppable: bool) -> Result<()> {
+    session
+        .put(key, encode(message))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(if droppable { CongestionControl::Drop } else { CongestionControl::Block })
+        .priority(TELEMETRY_PRIORITY)
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("publishing on {key}"), source })
+}
+
+/// A declared publisher on the control path (per-tick readings and commands): priority
+/// `RealTime`, express, blocking.
+pub async fn control_publisher(session: &Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>> {
     session
         .declare_publisher(key.clone())
         .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(if drop_when_congested { CongestionControl::Drop } else { CongestionControl::Block })
+        .congestion_control(CongestionControl::Block)
+        .priority(CONTROL_PRIORITY)
         .express(true)
         .await
         .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })
 }
 
-/// A publisher for per-tick messages that are watched rather than waited for (states): reliable
-/// and blocking like the others, but not express, so zenoh batches them (a recorder of a 1 kHz
-/// robot then wakes once per batch, not once per message).
-pub async fn batched_publisher(session: &Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>> {
+/// A declared telemetry publisher: priority `DataLow`, batched by zenoh (not express); per-tick
+/// messages are `droppable` (dropped under congestion), batches meant for recorders are not
+/// (they block their [`Telemetry`] thread, never the control path).
+pub async fn telemetry_publisher(
+    session: &Session,
+    key: String,
+    droppable: bool,
+) -> Result<zenoh::pubsub::Publisher<'static>> {
     session
         .declare_publisher(key.clone())
         .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
+        .congestion_control(if droppable { CongestionControl::Drop } else { CongestionControl::Block })
+        .priority(TELEMETRY_PRIORITY)
         .express(false)
         .await
         .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })
+}
+
+/// A telemetry stream off the control thread: the control thread [`Telemetry::offer`]s items
+/// (never blocking: an item that does not fit the bounded buffer is dropped and counted), a
+/// thread of its own hands them to `publish` (which may block on a congested watcher).
+#[derive(Debug)]
+pub struct Telemetry<T> {
+    tx: std::sync::mpsc::SyncSender<T>,
+    dropped: std::sync::Arc<AtomicU64>,
+}
+
+impl<T: Send + 'static> Telemetry<T> {
+    /// Starts the thread `name` with a buffer of `capacity` items; it ends once the stream is
+    /// dropped and its buffer drained.
+    pub fn spawn(name: String, capacity: usize, mut publish: impl FnMut(T) + Send + 'static) -> Result<Self> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<T>(capacity);
+        std::thread::Builder::new()
+            .name(name)
+            .spawn(move || {
+                for item in rx {
+                    publish(item);
+                }
+            })
+            .map_err(FleetError::io("starting a telemetry thread"))?;
+        Ok(Self { tx, dropped: std::sync::Arc::default() })
+    }
+
+    /// Hands `item` to the thread; false (and counted) when the buffer is full.
+    pub fn offer(&self, item: T) -> bool {
+        match self.tx.try_send(item) {
+            Ok(()) => true,
+            Err(_) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Items dropped so far because the buffer was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
 }
 
 /// Publishes with a declared publisher.

@@ -63,9 +63,6 @@ pub enum FleetError {
     /// Something did not happen in time (`what` says what, e.g. ``"`<key>` did not come up"``).
     #[error("{what} within {after:?}")]
     Timeout { what: String, after: Duration },
-    /// A node exited before reporting its locators.
-    #[error("{node} exited ({status}) before reporting its locators")]
-    NodeExited { node: String, status: ExitStatus },
     /// A node reported that it listens on nothing.
     #[error("{node} listens on nothing")]
     NoLocators { node: String },
@@ -89,10 +86,23 @@ pub enum FleetError {
     /// exits with [`EXIT_EMERGENCY_STOP`], and `fleet up` does not restart it.
     #[error("emergency stop: every motor was switched off (restart the node by hand to run again)")]
     EmergencyStop,
+    /// An error a restart cannot fix: the node's setup is wrong (a port or device that is not
+    /// there, a device that refuses to run, an argument that does not fit the config). The node
+    /// exits with [`EXIT_SETUP`], and `fleet up` stops the fleet at once instead of restarting it.
+    #[error("{what}: {why}")]
+    Setup { what: String, why: String },
+    /// A node of a fleet failed and was not restarted (`why`: a restart cannot fix it, or it
+    /// failed too often in a row); `last_error` is the last error it printed.
+    #[error("{node} {why} ({status}){}", last_error.as_deref().map(|e| format!(": {e}")).unwrap_or_default())]
+    NodeFailed { node: String, status: ExitStatus, why: String, last_error: Option<String> },
 }
 
 /// The exit code of a node stopped by an emergency stop.
 pub const EXIT_EMERGENCY_STOP: u8 = 3;
+
+/// The exit code of a node whose setup is wrong ([`FleetError::Setup`], a config that does not
+/// validate): `fleet up` does not restart it. 78 is sysexits' `EX_CONFIG`.
+pub const EXIT_SETUP: u8 = 78;
 
 impl FleetError {
     /// A `map_err` adapter for zenoh errors; `what` becomes a `String` only on error.

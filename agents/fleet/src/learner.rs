@@ -119,6 +119,10 @@ pub struct FleetExecutor {
     rejects: std::sync::Arc<Rejects>,
     /// Trials re-run because they were incomplete.
     pub incomplete_trials: u64,
+    /// Trials refused by [`Self::admission`] (and run again), in order.
+    pub refused: Vec<pliant_experiment::runner::RefusedTrial>,
+    refused_count: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    admission: pliant_node::Admission,
     /// Attempts announced so far (each announcement carries the next: `TrialStart::attempt`).
     attempts: std::sync::atomic::AtomicU64,
 }
@@ -186,8 +190,22 @@ impl FleetExecutor {
             joints,
             rejects: std::sync::Arc::default(),
             incomplete_trials: 0,
+            refused: Vec::new(),
+            refused_count: std::sync::Arc::default(),
+            admission: pliant_node::Admission::default(),
             attempts: std::sync::atomic::AtomicU64::new(0),
         })
+    }
+
+    /// The bounds a trial must keep to be learned from (the config's `[admission]`).
+    pub fn with_admission(mut self, admission: pliant_node::Admission) -> Self {
+        self.admission = admission;
+        self
+    }
+
+    /// The count of refused trials, as it grows (for the learner's status).
+    pub fn refusals(&self) -> std::sync::Arc<std::sync::atomic::AtomicU64> {
+        self.refused_count.clone()
     }
 
     /// Payloads rejected so far.
@@ -239,7 +257,7 @@ impl FleetExecutor {
                 }
             }
         }
-        put(&self.session, &self.keys.trial_go(), &round.start().go()).await?;
+        crate::bus::put_control(&self.session, &self.keys.trial_go(), &round.start().go()).await?;
         Ok(None)
     }
 
@@ -249,7 +267,7 @@ impl FleetExecutor {
         let mut start = trial_start(plan);
         // Each attempt has its own number: a late message of a failed attempt never counts here.
         start.attempt = self.attempts.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        let mut round = TrialRound::new(start.clone(), trial_tables(plan));
+        let mut round = TrialRound::new(start.clone(), trial_tables(plan)).with_admission(self.admission);
         if self.devices.is_some() {
             round = round.with_devices();
         }
@@ -320,7 +338,7 @@ impl FleetExecutor {
     /// Publishes the learner's status (best effort).
     pub fn publish_status(&self, status: &LearnerStatus) {
         let key = self.keys.learner_status();
-        if let Err(err) = self.runtime.block_on(put(&self.session, &key, status)) {
+        if let Err(err) = self.runtime.block_on(crate::bus::put_telemetry(&self.session, &key, status, true)) {
             tracing::warn!(%err, "could not publish the learner status");
         }
     }
@@ -328,17 +346,52 @@ impl FleetExecutor {
 
 impl TrialExecutor for FleetExecutor {
     fn run(&mut self, plan: &TrialPlan<'_>) -> Result<pliant_experiment::TrialTrace, TrialError> {
-        for attempt in 0..=MAX_RERUNS {
+        // Incomplete trials and refused ones are counted apart: a refusal in a row of
+        // `admission.max_refusals` stops the run with its diagnosis.
+        let (mut incomplete, mut refusals) = (0usize, 0usize);
+        loop {
             let runtime = self.runtime.clone();
             match runtime.block_on(self.attempt(plan))? {
                 RoundOutcome::Done { plant, joints } => return Ok(trace_from_logs(*plant, joints)),
                 RoundOutcome::Blowup(b) => return Err(diverged(&b)),
                 RoundOutcome::Incomplete(why) => {
                     self.incomplete_trials += 1;
-                    tracing::warn!(case = plan.case, trial = plan.trial, attempt, %why, "trial incomplete: not learning from it, running it again");
+                    incomplete += 1;
+                    tracing::warn!(case = plan.case, trial = plan.trial, attempt = incomplete, %why, "trial incomplete: not learning from it, running it again");
+                    if incomplete > MAX_RERUNS {
+                        return Err(TrialError::Incomplete {
+                            trial: plan.trial,
+                            attempts: MAX_RERUNS,
+                            reason: Some(why),
+                        });
+                    }
+                }
+                RoundOutcome::Refused(refusal) => {
+                    refusals += 1;
+                    let attempt = self.attempts.load(std::sync::atomic::Ordering::Relaxed);
+                    tracing::warn!(
+                        case = plan.case,
+                        trial = plan.trial,
+                        attempt,
+                        refusals,
+                        diagnosis = %refusal.diagnosis,
+                        "trial refused ({refusal}): not learning from a disturbed trial"
+                    );
+                    self.refused_count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    self.refused.push(pliant_experiment::runner::RefusedTrial {
+                        case: plan.case.to_string(),
+                        phase: trial_start(plan).phase.to_string(),
+                        trial: plan.trial,
+                        attempt,
+                        why: refusal.broken.clone(),
+                        diagnosis: refusal.diagnosis.clone(),
+                        figures: refusal.figures.clone(),
+                    });
+                    if refusals >= self.admission.max_refusals {
+                        return Err(TrialError::Refused { trial: plan.trial, refusals, last: refusal });
+                    }
                 }
             }
         }
-        Err(TrialError::Incomplete { trial: plan.trial, attempts: MAX_RERUNS, reason: None })
     }
 }

@@ -13,7 +13,7 @@
 //! certificate per side and the fleet's access control on both (the ping side holds two sessions,
 //! the plant's and the learner's, as their rights differ).
 
-use crate::bus::{publisher, put, Rejects};
+use crate::bus::{control_publisher, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_msgs::{decode, encode, Keys, Motor, Sensor, Table, TrialStart};
@@ -139,7 +139,7 @@ pub fn ping(session: &zenoh::Session, learner: &zenoh::Session, rounds: usize) -
         .enable_all()
         .build()
         .map_err(FleetError::io("starting the async runtime"))?;
-    let sensor = runtime.block_on(publisher(session, keys.sensor(0), false))?;
+    let sensor = runtime.block_on(control_publisher(session, keys.sensor(0)))?;
     let motors = session
         .declare_subscriber(keys.motor(0))
         .wait()

@@ -34,7 +34,7 @@
 //! along its path; the ticks it acts on are published on `.../plant/hand`, 20 a message
 //! ([`HandBatch`]).
 
-use crate::bus::{decode_sample, publisher, put, Rejects};
+use crate::bus::{control_publisher, decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_experiment::Experiment;
 use pliant_model::actuator::{Actuator, ActuatorError, DeflectionLimiter};
@@ -197,7 +197,7 @@ fn build_node_actuator(
         }
         ActuatorSpec::Qbmove(q) => {
             if q.ids.len() != e.dof() {
-                return Err(FleetError::Invalid {
+                return Err(FleetError::Setup {
                     what: "--actuator".into(),
                     why: format!("{} ids for a robot of {} joints", q.ids.len(), e.dof()),
                 });
@@ -223,7 +223,7 @@ pub fn open_qbmove(
     joints: &[usize],
 ) -> Result<(LimitedDevice, Arc<AtomicBool>)> {
     if clock == Clock::Lockstep && !q.is_emulated() {
-        return Err(FleetError::Invalid {
+        return Err(FleetError::Setup {
             what: "--actuator".into(),
             why: format!(
                 "{} is not a pseudo-terminal: hardware does not wait for lockstep ticks; use --clock realtime",
@@ -231,9 +231,43 @@ pub fn open_qbmove(
             ),
         });
     }
-    let bus = q
+    let mut bus = q
         .open(e.grid.dt_s, clock == Clock::Realtime)
-        .map_err(|err| FleetError::Invalid { what: "--actuator".into(), why: format!("{q}: {err}") })?;
+        .map_err(|err| FleetError::Setup { what: "--actuator".into(), why: format!("{q}: {err}") })?;
+    if clock == Clock::Realtime {
+        // What the bus holds, before the first trial: a period it cannot hold is refused now,
+        // not found out as trials refused one after another.
+        let probe = bus.probe(pliant_qbmove::bus::PROBE_CYCLES).map_err(|err| FleetError::Setup {
+            what: "--actuator".into(),
+            why: format!("{q}: probing the bus: {err}"),
+        })?;
+        tracing::info!(
+            devices = probe.devices,
+            p50_ms = probe.p50_s * 1e3,
+            p99_ms = probe.p99_s * 1e3,
+            max_ms = probe.max_s * 1e3,
+            shortest_period_s = probe.shortest_period_s(),
+            "the bus's I/O per tick"
+        );
+        if !probe.holds(e.grid.dt_s) {
+            return Err(FleetError::Setup {
+                what: "[timing] period_s".into(),
+                why: format!(
+                    "the bus of {} devices on {} takes {:.2} ms per tick (p50 of {} ticks; p99 {:.2} ms), more than {:.0} % \
+                     of the {:.2} ms period (the rest is the agents' round trip and the step): set [timing] period_s >= {}, \
+                     or give each joint its own port",
+                    probe.devices,
+                    q.port.display(),
+                    probe.p50_s * 1e3,
+                    probe.cycles,
+                    probe.p99_s * 1e3,
+                    pliant_qbmove::bus::BUS_SHARE_OF_PERIOD * 100.0,
+                    e.grid.dt_s * 1e3,
+                    probe.shortest_period_s()
+                ),
+            });
+        }
+    }
     let estop = bus.emergency_stop();
     let springs = e.robot.joints();
     let limits = joints
@@ -388,7 +422,7 @@ pub async fn run(
     let plant = PlantCore::new(node_actuator);
     let mut sensors = Vec::with_capacity(n);
     for i in 0..n {
-        sensors.push(publisher(&session, keys.sensor(i), false).await?);
+        sensors.push(control_publisher(&session, keys.sensor(i)).await?);
     }
     let shared = Arc::new(Shared {
         core: Mutex::new(Core { plant, sensors, clock, ended: None }),
@@ -448,13 +482,13 @@ pub async fn run(
             .declare_subscriber(keys.estop())
             .callback(move |sample| {
                 tracing::error!(from = %sample.key_expr(), "emergency stop");
-                let Some(flag) = &estop else {
-                    tracing::warn!("a simulated robot: nothing to switch off");
-                    return;
-                };
-                // The flag stops the bus at its next call even before the lock is free (the
-                // tick thread holds it for at most one tick); then every motor is switched off.
-                flag.store(true, Ordering::SeqCst);
+                // A device bus: the flag stops it at its next call even before the lock is free
+                // (the tick thread holds it for at most one tick); then every motor is switched
+                // off. A simulated robot stops the same way (its motors go slack): the safety
+                // chain is tested before the hardware.
+                if let Some(flag) = &estop {
+                    flag.store(true, Ordering::SeqCst);
+                }
                 let halted = shared.lock().plant.actuator_mut().halt();
                 tracing::error!(ok = halted.is_ok(), "every motor switched off: the node stops");
                 shared.stop.store(true, Ordering::SeqCst);
@@ -483,7 +517,15 @@ pub async fn run(
             q0: e.q0(),
             dt_s: e.grid.dt_s,
             hand: f.hand,
-            hand_publisher: crate::bus::batched_publisher(&session, keys.plant_hand()).await?,
+            hand_out: {
+                // The hand's samples are telemetry: published off the tick thread.
+                let publisher = crate::bus::telemetry_publisher(&session, keys.plant_hand(), false).await?;
+                crate::bus::Telemetry::spawn("plant hand telemetry".into(), 256, move |batch: HandBatch| {
+                    if let Err(err) = publisher.put(encode(&batch)).wait() {
+                        tracing::debug!(%err, "could not publish the hand's samples");
+                    }
+                })?
+            },
         }),
         None => None,
     };
@@ -720,7 +762,7 @@ struct FreeTicks {
     q0: Vec<f64>,
     dt_s: f64,
     hand: Option<(HandPath, HandParams)>,
-    hand_publisher: Publisher<'static>,
+    hand_out: crate::bus::Telemetry<HandBatch>,
 }
 
 /// A hand at work: since which free-running tick.
@@ -776,8 +818,11 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
                 hand_batch.push(sample);
                 if hand_batch.len() >= STATE_BATCH || action.released {
                     let batch = HandBatch { samples: std::mem::take(&mut hand_batch) };
-                    if let Err(err) = free.hand_publisher.put(encode(&batch)).wait() {
-                        tracing::debug!(%err, "could not publish the hand's samples");
+                    if !free.hand_out.offer(batch) {
+                        tracing::debug!(
+                            dropped = free.hand_out.dropped(),
+                            "the hand's telemetry buffer is full: dropped a batch"
+                        );
                     }
                 }
                 if action.released {

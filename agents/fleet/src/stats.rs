@@ -2,7 +2,7 @@
 //! once a second and once more when it stops ([`StatsTask`]); `fleet up` watches them all and sums
 //! the last of each ([`StatsWatch`], [`FleetStats`]).
 
-use crate::bus::{put, Rejects};
+use crate::bus::{put_telemetry, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_msgs::{decode, Keys, NodeStats};
 use std::collections::BTreeMap;
@@ -44,11 +44,13 @@ impl StatsTask {
                     _ = every.tick() => {}
                     _ = &mut stopped => break,
                 }
-                if let Err(err) = put(&session, &key, &stats()).await {
+                // Telemetry: dropped rather than waited for on a congested watcher's link.
+                if let Err(err) = put_telemetry(&session, &key, &stats(), true).await {
                     tracing::debug!(%err, "publishing the node's stats");
                 }
             }
-            if let Err(err) = put(&session, &key, &stats()).await {
+            // The last counts are waited for (`fleet up` sums them).
+            if let Err(err) = put_telemetry(&session, &key, &stats(), false).await {
                 tracing::debug!(%err, "publishing the node's last stats");
             }
         });
@@ -68,16 +70,19 @@ impl StatsTask {
 pub struct FleetStats {
     /// By (key, start time).
     pub runs: BTreeMap<(String, u64), NodeStats>,
+    /// Messages the watcher's own session (`fleet up`'s) denied: counted in [`Self::denied`],
+    /// but no node run.
+    pub watcher_denied: u64,
 }
 
 impl FleetStats {
     /// Payloads rejected, over every node.
     pub fn rejected(&self) -> u64 {
-        self.runs.values().map(|s| s.rejected).sum()
+        self.runs.values().fold(0u64, |a, s| a.saturating_add(s.rejected))
     }
     /// Messages denied by access control, over every node.
     pub fn denied(&self) -> u64 {
-        self.runs.values().map(|s| s.denied).sum()
+        self.runs.values().fold(self.watcher_denied, |a, s| a.saturating_add(s.denied))
     }
     /// Node runs heard from.
     pub fn nodes(&self) -> usize {

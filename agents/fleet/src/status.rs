@@ -29,6 +29,8 @@ pub struct StatusBoard {
     keys: Keys,
     es: std::cell::RefCell<Vec<Option<f64>>>,
     latest: Arc<Mutex<Option<LearnerStatus>>>,
+    /// Trials refused so far (the executor counts them: [`crate::learner::FleetExecutor::refusals`]).
+    refused: Arc<std::sync::atomic::AtomicU64>,
     _queryable: Queryable<()>,
 }
 
@@ -61,7 +63,21 @@ impl StatusBoard {
                 .wait()
                 .map_err(StatusError::Zenoh)?
         };
-        Ok(Self { runtime, session, keys, es: Default::default(), latest, _queryable: queryable })
+        Ok(Self {
+            runtime,
+            session,
+            keys,
+            es: Default::default(),
+            latest,
+            refused: Arc::default(),
+            _queryable: queryable,
+        })
+    }
+
+    /// Reports `refused` (a counter of refused trials) in every status.
+    pub fn with_refusals(mut self, refused: Arc<std::sync::atomic::AtomicU64>) -> Self {
+        self.refused = refused;
+        self
     }
 
     /// The run is over: republishes the latest status with `run` done (every case finished and
@@ -74,15 +90,17 @@ impl StatusBoard {
             e_rad: Vec::new(),
             state: LearnerState::Learning,
             run: LearnerState::Learning,
+            refused: 0,
         });
         status.run = if ok { LearnerState::Done } else { LearnerState::Failed };
         self.publish(status);
     }
 
-    fn publish(&self, status: LearnerStatus) {
+    fn publish(&self, mut status: LearnerStatus) {
+        status.refused = self.refused.load(std::sync::atomic::Ordering::Relaxed);
         *self.latest.lock().unwrap_or_else(PoisonError::into_inner) = Some(status.clone());
         let key = self.keys.learner_status();
-        if let Err(err) = self.runtime.block_on(bus::put(&self.session, &key, &status)) {
+        if let Err(err) = self.runtime.block_on(bus::put_telemetry(&self.session, &key, &status, true)) {
             tracing::warn!(%err, "could not publish the learner status");
         }
     }
@@ -102,6 +120,7 @@ impl Progress for StatusBoard {
             e_rad: self.es.borrow().clone(),
             state: LearnerState::Learning,
             run: LearnerState::Learning,
+            refused: 0,
         });
     }
     fn case_finished(&self, r: &CaseResult) {
@@ -111,6 +130,7 @@ impl Progress for StatusBoard {
             e_rad: r.e.iter().map(|e| e.is_finite().then_some(*e)).collect(),
             state: if r.diverged { LearnerState::Failed } else { LearnerState::Done },
             run: LearnerState::Learning,
+            refused: 0,
         });
     }
     fn message(&self, text: &str) {

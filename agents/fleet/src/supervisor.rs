@@ -160,24 +160,92 @@ pub struct NodeProcess {
     child: Child,
     /// Times it was restarted.
     pub restarts: u32,
+    /// Restarts in a row, each after a run shorter than [`RESTART_RESET`].
+    quick_restarts: u32,
+    started: Instant,
     /// The locators it reported (with [`NodeProcess::start_reporting`]).
     pub locators: Vec<String>,
+    /// The last error it printed (its `error: ...` line and causes), from its stderr, which is
+    /// passed through to this process's.
+    last_error: Arc<std::sync::Mutex<Option<String>>>,
+}
+
+/// Restarts of a node in a row (each after a run shorter than [`RESTART_RESET`]) before the
+/// fleet stops with its last error.
+pub const MAX_QUICK_RESTARTS: u32 = 5;
+/// A node that ran this long before it died starts its count of restarts again.
+pub const RESTART_RESET: Duration = Duration::from_secs(60);
+
+/// How long to wait before restart `n` (0-based) of a node in a row: 0.25 s doubling, at most 4 s.
+pub fn restart_backoff(n: u32) -> Duration {
+    Duration::from_millis(250u64.saturating_mul(1u64 << n.min(4)))
 }
 
 fn command(exe: &Path, args: &[String]) -> Command {
     let mut c = Command::new(exe);
-    c.args(args).env(SUPERVISOR_ENV, std::process::id().to_string()).stdin(Stdio::null());
+    c.args(args).env(SUPERVISOR_ENV, std::process::id().to_string()).stdin(Stdio::null()).stderr(Stdio::piped());
     c
+}
+
+/// Passes `child`'s stderr through to this process's, line by line, keeping its last error (a
+/// line starting `error: ` and the `caused by:` lines after it).
+fn forward_stderr(child: &mut Child) -> Arc<std::sync::Mutex<Option<String>>> {
+    let last: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
+    if let Some(err) = child.stderr.take() {
+        let into = last.clone();
+        std::thread::spawn(move || {
+            use std::io::Write;
+            let mut in_error = false;
+            for line in std::io::BufReader::new(err).lines() {
+                let Ok(line) = line else { break };
+                let _ = writeln!(std::io::stderr().lock(), "{line}");
+                let mut slot = into.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                if let Some(e) = line.strip_prefix("error: ") {
+                    *slot = Some(e.to_string());
+                    in_error = true;
+                } else if let (true, Some(cause)) = (in_error, line.trim_start().strip_prefix("caused by: ")) {
+                    if let Some(s) = slot.as_mut() {
+                        s.push_str(": ");
+                        s.push_str(cause);
+                    }
+                } else {
+                    in_error = false;
+                }
+            }
+        });
+    }
+    last
 }
 
 impl NodeProcess {
     /// Starts `exe args` (its stdout and stderr are this process's).
     pub fn start(exe: &Path, name: impl Into<String>, args: Vec<String>) -> Result<Self> {
-        let child = command(exe, &args).spawn().map_err(|source| FleetError::Io {
+        let mut child = command(exe, &args).spawn().map_err(|source| FleetError::Io {
             what: format!("starting {} {}", exe.display(), args.join(" ")),
             source,
         })?;
-        Ok(Self { name: name.into(), args, exe: exe.to_path_buf(), child, restarts: 0, locators: Vec::new() })
+        let last_error = forward_stderr(&mut child);
+        Ok(Self {
+            name: name.into(),
+            args,
+            exe: exe.to_path_buf(),
+            child,
+            restarts: 0,
+            quick_restarts: 0,
+            started: Instant::now(),
+            locators: Vec::new(),
+            last_error,
+        })
+    }
+
+    /// The last error the node printed, if any.
+    pub fn last_error(&self) -> Option<String> {
+        self.last_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone()
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
     }
 
     /// Starts `exe args --report-locators` and waits until it reports the locators it listens on
@@ -190,11 +258,22 @@ impl NodeProcess {
             what: format!("starting {} {}", exe.display(), args.join(" ")),
             source,
         })?;
+        let last_error = forward_stderr(&mut child);
         let locators = match child.stdout.take() {
-            Some(out) => wait_for_locators(out, &name, &mut child)?,
+            Some(out) => wait_for_locators(out, &name, &mut child, &last_error)?,
             None => return Err(FleetError::NoStdout { node: name }),
         };
-        Ok(Self { name, args, exe: exe.to_path_buf(), child, restarts: 0, locators })
+        Ok(Self {
+            name,
+            args,
+            exe: exe.to_path_buf(),
+            child,
+            restarts: 0,
+            quick_restarts: 0,
+            started: Instant::now(),
+            locators,
+            last_error,
+        })
     }
 
     /// The exit status, if it has exited.
@@ -211,14 +290,17 @@ impl NodeProcess {
             }
         }
         self.restarts += 1;
+        self.quick_restarts = if self.started.elapsed() >= RESTART_RESET { 1 } else { self.quick_restarts + 1 };
         let mut c = command(&self.exe, &self.args);
         if self.args.iter().any(|a| a == "--report-locators") {
             c.stdout(Stdio::piped());
         }
         self.child =
             c.spawn().map_err(|source| FleetError::Io { what: format!("restarting {}", self.name), source })?;
+        self.started = Instant::now();
+        self.last_error = forward_stderr(&mut self.child);
         if let Some(out) = self.child.stdout.take() {
-            self.locators = wait_for_locators(out, &self.name, &mut self.child)?;
+            self.locators = wait_for_locators(out, &self.name, &mut self.child, &self.last_error)?;
         }
         Ok(())
     }
@@ -236,7 +318,12 @@ impl NodeProcess {
 }
 
 /// Reads `out` until the locators line; passes every other line through to this process's stdout.
-fn wait_for_locators(out: std::process::ChildStdout, name: &str, child: &mut Child) -> Result<Vec<String>> {
+fn wait_for_locators(
+    out: std::process::ChildStdout,
+    name: &str,
+    child: &mut Child,
+    last_error: &std::sync::Mutex<Option<String>>,
+) -> Result<Vec<String>> {
     let (tx, rx) = mpsc::channel::<Vec<String>>();
     std::thread::spawn(move || {
         let mut tx = Some(tx);
@@ -257,7 +344,15 @@ fn wait_for_locators(out: std::process::ChildStdout, name: &str, child: &mut Chi
         Ok(_) => Err(FleetError::NoLocators { node: name.into() }),
         Err(mpsc::RecvTimeoutError::Disconnected) => {
             let status = child.wait().map_err(FleetError::io(format!("waiting for {name}")))?;
-            Err(FleetError::NodeExited { node: name.into(), status })
+            // Its stderr may still be on its way through the forwarding thread.
+            std::thread::sleep(Duration::from_millis(50));
+            let last_error = last_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+            Err(FleetError::NodeFailed {
+                node: name.into(),
+                status,
+                why: "exited before reporting its locators".into(),
+                last_error,
+            })
         }
         Err(mpsc::RecvTimeoutError::Timeout) => {
             let _ = child.kill();
@@ -313,6 +408,42 @@ pub fn stop_on_signal() -> Arc<AtomicBool> {
         });
     });
     stop
+}
+
+/// Removes a run-time folder (sockets, zenoh's `.lock` files, the fleet's credentials) when
+/// dropped.
+struct RunDir(PathBuf);
+
+impl Drop for RunDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Removes the run-time folders of supervisors that are gone (a `fleet up` killed by `SIGKILL`
+/// could not remove its own): every `<fleet>-<pid>` folder beside [`socket_dir`]'s whose pid is
+/// not a live process of this user. Returns how many it removed.
+pub fn remove_dead_run_dirs() -> usize {
+    let Some(base) = socket_dir("x").parent().map(Path::to_path_buf) else { return 0 };
+    let Ok(entries) = std::fs::read_dir(&base) else { return 0 };
+    if !Path::new("/proc/self").exists() {
+        return 0;
+    }
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.rsplit_once('-')).and_then(|(_, p)| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            if std::fs::remove_dir_all(entry.path()).is_ok() {
+                eprintln!("fleet: removed {}, left by a `fleet up` (pid {pid}) that is gone", entry.path().display());
+                removed += 1;
+            }
+        }
+    }
+    removed
 }
 
 /// Where a running `fleet up` lists its learners' endpoints, for `fleet status` on the same
@@ -458,12 +589,16 @@ pub struct FleetOutcome {
     pub learners: Vec<(String, ExitStatus)>,
     /// Every node's counters, summed from their last [`pliant_msgs::NodeStats`].
     pub stats: crate::stats::FleetStats,
+    /// Whether the fleet was stopped by Ctrl-C or `SIGTERM` (the learners then exit 143, their
+    /// completed trials in their state folders).
+    pub stopped_by_signal: bool,
 }
 
 /// Runs the fleet to the end of learning.
 pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
     use crate::secure::{user_name, FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
     let stop = stop_on_signal();
+    remove_dead_run_dirs();
     let dir = socket_dir(&plan.fleet);
     {
         use std::os::unix::fs::DirBuilderExt;
@@ -473,6 +608,10 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
             .create(&dir)
             .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
     }
+    // The run-time folder holds every node's private key: it goes on every way out of here (an
+    // error, an emergency stop, a normal end); a SIGKILLed supervisor's is removed by the next
+    // `fleet up` or `fleet status` ([`remove_dead_run_dirs`]).
+    let _run_dir = RunDir(dir.clone());
     // An authenticated fleet: a CA, a certificate and a config per node.
     let join = match plan.security {
         Security::Insecure => Join::Peers,
@@ -607,6 +746,7 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
             break;
         }
         let mut estopped = None;
+        let mut failed = None;
         for node in nodes.iter_mut() {
             if let Some(exit) = node.try_wait()? {
                 if exit.code() == Some(i32::from(crate::error::EXIT_EMERGENCY_STOP)) {
@@ -617,12 +757,42 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                     estopped = Some(node.name.clone());
                     break;
                 }
-                eprintln!("fleet: {} exited ({exit}); restarting it (restart {})", node.name, node.restarts + 1);
+                // Its last lines may still be on their way through the forwarding thread.
+                std::thread::sleep(Duration::from_millis(50));
+                let permanent = exit.code() == Some(i32::from(crate::error::EXIT_SETUP));
+                let quick = node.started.elapsed() < RESTART_RESET;
+                if permanent || (quick && node.quick_restarts >= MAX_QUICK_RESTARTS) {
+                    let why = if permanent {
+                        "failed with an error a restart cannot fix".to_string()
+                    } else {
+                        format!(
+                            "failed {} times in a row, each within {RESTART_RESET:?} of its start",
+                            node.quick_restarts + 1
+                        )
+                    };
+                    eprintln!("fleet: {} {why}: stopping the fleet", node.name);
+                    failed = Some(FleetError::NodeFailed {
+                        node: node.name.clone(),
+                        status: exit,
+                        why,
+                        last_error: node.last_error(),
+                    });
+                    break;
+                }
+                let in_a_row = if quick { node.quick_restarts } else { 0 };
+                let mut wait = restart_backoff(in_a_row);
                 if let Join::Mesh { .. } = join {
                     // Over QUIC a killed node's peers notice only when its lease runs out; restart
                     // it after that, so they see it go (and drop its trial) before it is back.
-                    std::thread::sleep(Duration::from_millis(crate::secure::NODE_LEASE_MS + 500));
+                    wait = wait.max(Duration::from_millis(crate::secure::NODE_LEASE_MS + 500));
                 }
+                eprintln!(
+                    "fleet: {} exited ({exit}); restarting it in {wait:?} (restart {}, {} in a row of at most {MAX_QUICK_RESTARTS})",
+                    node.name,
+                    node.restarts + 1,
+                    in_a_row + 1
+                );
+                std::thread::sleep(wait);
                 // A node that reported its locators (the plant) comes back on the one it had.
                 let had = node.locators.first().cloned();
                 let listen = node.args.iter().position(|a| a == "--listen").and_then(|i| node.args.get(i + 1)).cloned();
@@ -642,26 +812,22 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                 why: format!("stopped: emergency stop on {name}"),
             });
         }
+        if let Some(err) = failed {
+            for (l, _) in learners.iter_mut().filter(|(_, s)| s.is_none()) {
+                l.stop();
+            }
+            stop_in_order(&mut nodes);
+            return Err(err);
+        }
         std::thread::sleep(Duration::from_millis(100));
     }
     stop_in_order(&mut nodes);
     let mut stats = stats.finish(Duration::from_millis(300));
-    // `fleet up`'s own session counts too (forged stats are sent to it).
-    stats.runs.insert(
-        ("fleet up".into(), 0),
-        pliant_msgs::NodeStats {
-            node: "fleet up".into(),
-            started_unix_ms: 0,
-            rejected: 0,
-            denied: crate::acl_audit::denied().0,
-        },
-    );
-    // zenoh leaves the sockets' `.lock` files; the run-time folder (and the credentials) go with
-    // the fleet.
-    let _ = std::fs::remove_dir_all(&dir);
+    // `fleet up`'s own session counts too (forged stats are sent to it), but is no node run.
+    stats.watcher_denied = crate::acl_audit::denied().0;
     let statuses =
         learners.into_iter().zip(&plan.robots).map(|((_, s), r)| (r.name.clone(), s.unwrap_or_default())).collect();
-    Ok(FleetOutcome { learners: statuses, stats })
+    Ok(FleetOutcome { learners: statuses, stats, stopped_by_signal: stop.load(Ordering::SeqCst) })
 }
 
 /// The listen endpoint of an insecure fleet's learner before it has bound: loopback, any port.

@@ -195,6 +195,37 @@ impl JointDevice {
     }
 }
 
+/// What [`QbmoveBus::probe`] measured: the time of one tick's bus I/O, s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusProbe {
+    pub cycles: usize,
+    pub devices: usize,
+    pub p50_s: f64,
+    pub p99_s: f64,
+    pub max_s: f64,
+}
+
+impl BusProbe {
+    /// The shortest control period this bus holds: its p99 tick over the share of a period the
+    /// bus may take ([`BUS_SHARE_OF_PERIOD`]), rounded up to 0.1 ms.
+    pub fn shortest_period_s(&self) -> f64 {
+        (self.p99_s / BUS_SHARE_OF_PERIOD * 1e4).ceil() / 1e4
+    }
+
+    /// Whether a control period of `period_s` leaves the bus its share on a typical tick (p50:
+    /// the machine's scheduling spikes are the trials' deadline misses, which admission bounds).
+    pub fn holds(&self, period_s: f64) -> bool {
+        self.p50_s <= BUS_SHARE_OF_PERIOD * period_s
+    }
+}
+
+/// The share of a control period the bus's I/O may take: the rest is the agents' round trip
+/// for the commands and the plant's step.
+pub const BUS_SHARE_OF_PERIOD: f64 = 0.7;
+
+/// Ticks [`QbmoveBus::probe`] times at start-up of a real-time node.
+pub const PROBE_CYCLES: usize = 300;
+
 /// Counters of the bus since start-up.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BusCounts {
@@ -394,18 +425,84 @@ impl<P: Port> QbmoveBus<P> {
     /// Starts the bus (see the module docs): every device must answer and be usable.
     pub fn open(mut port: P, opts: BusOptions) -> Result<Self, BusError> {
         opts.validate()?;
+        let mut decoder = Decoder::new();
+        let mut counts = BusCounts::default();
+        let joints = match Self::find_devices(&mut port, &opts, &mut decoder, &mut counts) {
+            Ok(joints) => joints,
+            Err(err) => {
+                // A device refused (or one did not answer) after the port opened: a device whose
+                // firmware activates its motors at power-on must not be left powered. Switched off
+                // unconfirmed (broadcast, then each id): the bus is not usable to confirm it.
+                let mut off = Vec::with_capacity(8 * (opts.ids.len() + 1));
+                request_into(BROADCAST_ID, ACTIVATE, &[0], &mut off);
+                for &id in &opts.ids {
+                    request_into(id, ACTIVATE, &[0], &mut off);
+                }
+                if let Err(e) = port.write_all(&off) {
+                    tracing::error!(%e, "could not send ACTIVATE 0 after a failed start-up");
+                } else {
+                    tracing::info!(ids = ?opts.ids, "start-up failed: ACTIVATE 0 sent to every device");
+                }
+                return Err(err);
+            }
+        };
+        let mut bus = Self {
+            port,
+            applied_r: vec![0.0; joints.len()],
+            stale: vec![0; joints.len()],
+            joints,
+            opts,
+            decoder,
+            tx: Vec::with_capacity(64),
+            on: false,
+            estop: Arc::new(AtomicBool::new(false)),
+            stopped: false,
+            altered: 0,
+            counts,
+        };
+        // From here the bus exists: any failure drops it, and dropping switches every motor off.
+        bus.set_motors(false)?;
+        let v = command::watchdog_setting(bus.opts.watchdog_s);
+        bus.tx.clear();
+        request_into(BROADCAST_ID, SET_WATCHDOG, &[v], &mut bus.tx);
+        bus.port.write_all(&bus.tx)?;
+        bus.measure_all()?;
+        Ok(bus)
+    }
+
+    /// Start-up's checks (see the module docs): every device answers, and is usable.
+    fn find_devices(
+        port: &mut P,
+        opts: &BusOptions,
+        decoder: &mut Decoder,
+        counts: &mut BusCounts,
+    ) -> Result<Vec<JointDevice>, BusError> {
         port.write_all(&FLUSH)?;
         std::thread::sleep(Duration::from_millis(2));
         port.discard_input()?;
-        let mut decoder = Decoder::new();
-        let mut counts = BusCounts::default();
         let mut joints = Vec::with_capacity(opts.ids.len());
         for &id in &opts.ids {
-            transact(&mut port, &mut decoder, id, PING, &[], opts.read_timeout * 4, opts.retries, &mut counts)?;
-            let info = read_info(&mut port, id)?;
+            transact(port, decoder, id, PING, &[], opts.read_timeout * 4, opts.retries, counts)?;
+            let info = read_info(port, id)?;
             // The other devices scanned that text for a header: bring them back to waiting.
             port.write_all(&FLUSH)?;
-            let params = read_params(&mut port, id)?;
+            // Lockstep (the driver does not pace the ticks) waits for the bus before the physics
+            // moves: only Pliant's emulator on its lockstep clock does; a device on the wall
+            // clock, as real firmware is, would run on while the fleet waits.
+            if !opts.pace && info.emulator.as_deref() != Some("lockstep") {
+                return Err(BusError::Device {
+                    id,
+                    why: format!(
+                        "runs on the wall clock ({}): lockstep needs Pliant's emulator on its lockstep clock \
+                         (`pliant plant CONFIG --serve-qbmove PATH`); use --clock realtime",
+                        match &info.emulator {
+                            Some(clock) => format!("Pliant's emulator on its {clock} clock"),
+                            None => "its info names no emulator: real firmware".into(),
+                        }
+                    ),
+                });
+            }
+            let params = read_params(port, id)?;
             port.write_all(&FLUSH)?;
             if params.input_mode != 0 {
                 return Err(BusError::Device {
@@ -472,27 +569,7 @@ impl<P: Port> QbmoveBus<P> {
                 silent_for: 0,
             });
         }
-        let mut bus = Self {
-            port,
-            applied_r: vec![0.0; joints.len()],
-            stale: vec![0; joints.len()],
-            joints,
-            opts,
-            decoder,
-            tx: Vec::with_capacity(64),
-            on: false,
-            estop: Arc::new(AtomicBool::new(false)),
-            stopped: false,
-            altered: 0,
-            counts,
-        };
-        bus.set_motors(false)?;
-        let v = command::watchdog_setting(bus.opts.watchdog_s);
-        bus.tx.clear();
-        request_into(BROADCAST_ID, SET_WATCHDOG, &[v], &mut bus.tx);
-        bus.port.write_all(&bus.tx)?;
-        bus.measure_all()?;
-        Ok(bus)
+        Ok(joints)
     }
 
     /// What start-up found, per joint.
@@ -621,11 +698,14 @@ impl<P: Port> QbmoveBus<P> {
         Ok(())
     }
 
-    /// Emergency stop or shutdown: motors off, an error.
+    /// A stop request (an emergency stop, or a planned stop of the node that owns the bus: the
+    /// node says which) or a shutdown: motors off, an error.
     fn check_running(&mut self) -> Result<(), ActuatorError> {
         if self.estop.load(Ordering::SeqCst) && !self.stopped {
-            let off = self.shutdown();
-            tracing::error!(ok = off.is_ok(), "emergency stop: every motor switched off");
+            match self.shutdown() {
+                Ok(()) => tracing::info!("stop requested: every motor switched off"),
+                Err(err) => tracing::error!(%err, "stop requested: could not confirm every motor off"),
+            }
         }
         if self.stopped {
             return Err(ActuatorError::Fault {
@@ -683,6 +763,36 @@ impl<P: Port> QbmoveBus<P> {
             }
         }
         Ok(())
+    }
+
+    /// Times `cycles` ticks' worth of the bus's I/O before any trial, with the motors off:
+    /// GET_MEASUREMENTS from every device, then SET_INPUTS holding every motor where it was
+    /// measured (nothing moves: the motors are off, and ACTIVATE resets the references to the
+    /// measured motors anyway). What a control period must leave room for. The stale-reading
+    /// counts are reset afterwards.
+    pub fn probe(&mut self, cycles: usize) -> Result<BusProbe, BusError> {
+        let mut took = Vec::with_capacity(cycles);
+        for _ in 0..cycles.max(1) {
+            let start = Instant::now();
+            self.measure_all()?;
+            let hold: Vec<[i16; 2]> = self
+                .joints
+                .iter()
+                .map(|j| {
+                    let m = j.motors_rad();
+                    [0, 1].map(|k| {
+                        let t = j.motor_res.to_ticks(m[k]) as i32;
+                        t.clamp(j.limits_wire[k][0], j.limits_wire[k][1]) as i16
+                    })
+                })
+                .collect();
+            self.send_inputs(&hold)?;
+            took.push(start.elapsed().as_secs_f64());
+        }
+        self.stale.fill(0);
+        took.sort_by(f64::total_cmp);
+        let at = |p: f64| took[((took.len() - 1) as f64 * p).round() as usize];
+        Ok(BusProbe { cycles: took.len(), devices: self.joints.len(), p50_s: at(0.5), p99_s: at(0.99), max_s: at(1.0) })
     }
 
     /// Writes every joint's references `m` (wire ticks) in one write.

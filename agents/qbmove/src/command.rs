@@ -110,6 +110,9 @@ pub struct DeviceInfo {
     pub max_stiffness_ticks: i32,
     /// `Motor enabled: YES|NO`.
     pub motors_enabled: bool,
+    /// `Emulator: pliant <clock>`: Pliant's emulator, and its clock (`lockstep`: its physics
+    /// waits for the bus); `None` for real firmware.
+    pub emulator: Option<String>,
 }
 
 /// Parses GET_INFO's text: the lines `Firmware version:`, `ID:`, `Max stiffness:` and
@@ -139,7 +142,12 @@ pub fn parse_info(text: &str) -> Result<DeviceInfo, ReplyError> {
         "NO" => false,
         _ => return Err(ReplyError::BadInfo { line: format!("Motor enabled: {enabled}"), why: "neither YES nor NO" }),
     };
-    Ok(DeviceInfo { firmware, id, max_stiffness_ticks, motors_enabled })
+    let emulator = text
+        .lines()
+        .map(str::trim)
+        .find_map(|l| l.strip_prefix(crate::firmware::EMULATOR_INFO_PREFIX))
+        .map(|clock| clock.trim().to_string());
+    Ok(DeviceInfo { firmware, id, max_stiffness_ticks, motors_enabled, emulator })
 }
 
 /// Parameter slot `k` (1-based) starts at payload byte `2 + 50 (k - 1)` (`commands.h:

@@ -120,8 +120,13 @@ pub struct Emulator<Ph> {
 
 impl<Ph: Physics> Emulator<Ph> {
     /// `bus`'s device `i` is joint `i` of `physics`.
-    pub fn new(bus: EmulatedBus, physics: Ph, clock: EmulatorClock) -> Self {
+    pub fn new(mut bus: EmulatedBus, physics: Ph, clock: EmulatorClock) -> Self {
         let n = physics.dof();
+        // Said on the wire: the driver allows lockstep only against an emulator on lockstep.
+        bus.mark_emulated(match clock {
+            EmulatorClock::Lockstep => "lockstep",
+            EmulatorClock::Realtime => "realtime",
+        });
         let mut e = Self {
             bus,
             physics,

@@ -81,6 +81,14 @@ pub struct DeviceConfig {
     pub input_mode: u8,
     /// Measurement multipliers (slot 9; default 1.0). Only reported.
     pub multipliers: [f32; 3],
+    /// Startup activation (default no): the motors are powered at boot, as the firmware's
+    /// `activate_on_startup` does.
+    pub startup_activation: bool,
+    /// Set by Pliant's emulator ([`crate::emulator::Emulator`]): an `Emulator: pliant <clock>`
+    /// line at the end of the info text (`lockstep` or `realtime`), how the driver tells an
+    /// emulator whose physics waits for the bus from a device on the wall clock. Real firmware
+    /// prints no such line.
+    pub emulator: Option<&'static str>,
 }
 
 impl DeviceConfig {
@@ -96,9 +104,14 @@ impl DeviceConfig {
             watchdog_at_boot: 250,
             input_mode: 0,
             multipliers: [1.0; 3],
+            startup_activation: false,
+            emulator: None,
         }
     }
 }
+
+/// The info line of Pliant's emulator, followed by its clock (`lockstep` or `realtime`).
+pub const EMULATOR_INFO_PREFIX: &str = "Emulator: pliant";
 
 /// Receive states (`globals.h`: `WAIT_START` .. `UNLOAD`).
 #[derive(Debug, Clone)]
@@ -156,16 +169,18 @@ const ACTIVATE_LIMIT: i32 = 26000;
 const INTERNAL_PER_RAD: f64 = 32768.0 / PI;
 
 impl Device {
-    /// A device just powered on at time `now_s`, motors off, its encoders at 0.
+    /// A device just powered on at time `now_s`, its encoders at 0, its motors off (on with
+    /// [`DeviceConfig::startup_activation`]).
     pub fn new(cfg: DeviceConfig, now_s: f64) -> Self {
         let watchdog_s = (cfg.watchdog_at_boot != 0).then_some(127.0 / WATCHDOG_CLOCK_HZ);
+        let on = if cfg.startup_activation { 0x03 } else { 0 };
         Self {
+            powered: cfg.startup_activation,
             cfg,
             rx: Rx::WaitStart { window: [0; 3] },
-            onoff: 0,
-            onoff_new: 0,
+            onoff: on,
+            onoff_new: on,
             cycle: (now_s * 1000.0).floor() as i64,
-            powered: false,
             refs: [0; 2],
             meas: [0; 3],
             watchdog_s,
@@ -389,7 +404,7 @@ impl Device {
             line(&format!("{k} -> {v:.6}"));
         }
         line("");
-        line("Startup activation: NO");
+        line(&format!("Startup activation: {}", yes_no(c.startup_activation)));
         line("Input mode: USB");
         line("Control Mode: Position");
         line("Sensor resolution:");
@@ -420,6 +435,9 @@ impl Device {
             line("Max pwm rate: 100");
         }
         line("debug: 0");
+        if let Some(clock) = c.emulator {
+            line(&format!("{EMULATOR_INFO_PREFIX} {clock}"));
+        }
         out.extend_from_slice(s.as_bytes());
     }
 
@@ -496,6 +514,14 @@ impl EmulatedBus {
     pub fn new(devices: Vec<Device>) -> Self {
         let unplugged = vec![false; devices.len()];
         Self { devices, unplugged }
+    }
+
+    /// Every device says in its info text that it is Pliant's emulator on `clock`
+    /// ([`DeviceConfig::emulator`]).
+    pub fn mark_emulated(&mut self, clock: &'static str) {
+        for d in &mut self.devices {
+            d.cfg.emulator = Some(clock);
+        }
     }
 
     /// Unplugs (or plugs back) device `id`, as a broken cable would: it hears and says nothing.
@@ -625,6 +651,8 @@ mod tests {
             let info = parse_info(std::str::from_utf8(&text).unwrap()).unwrap();
             assert_eq!(info.max_stiffness_ticks, 3000 << 1 >> 2);
             assert_eq!(info.id, 7);
+            // A device on its own (no emulator around it) names none, as real firmware.
+            assert_eq!(info.emulator, None);
             let raw = send(&mut bus, Frame::new(7, GET_PARAM_LIST, [0, 0]), 0.0);
             // LEN is the whole packet's length mod 256; its last bytes never leave.
             assert_eq!(raw[3], (raw.len() - 4 + PARAM_LIST_TAIL_LOST) as u8);

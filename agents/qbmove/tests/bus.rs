@@ -296,3 +296,42 @@ fn devices_set_up_otherwise_are_refused_at_start_up_saying_why() {
         }
     }
 }
+
+/// A device refused at start-up whose firmware powered its motors at boot is switched off
+/// before the driver gives up: any exit after the port opened leaves every motor off.
+#[test]
+fn a_device_refused_at_start_up_is_not_left_powered() {
+    let served = emulated(&[1], EmulatorClock::Lockstep, |c| {
+        c.input_mode = 1;
+        c.startup_activation = true;
+    });
+    assert!(served.lock().bus().devices()[0].powered(), "powered at boot");
+    let port = SerialPort::open(served.path(), 2_000_000).unwrap();
+    match QbmoveBus::open(port, options(&[1])) {
+        Err(BusError::Device { id: 1, why }) => assert!(why.contains("input mode 1"), "{why}"),
+        other => panic!("{other:?}"),
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(!served.lock().bus().devices()[0].powered(), "left powered after a refusal at start-up");
+}
+
+/// Lockstep (the driver does not pace: the physics must wait for the bus) is allowed only
+/// against Pliant's emulator on its lockstep clock, which says so in its info text; a device on
+/// the wall clock (the emulator in real time here, as real firmware is) is refused, saying why.
+#[test]
+fn lockstep_is_refused_against_a_device_on_the_wall_clock() {
+    let served = emulated(&[1], EmulatorClock::Realtime, |_| {});
+    let port = SerialPort::open(served.path(), 2_000_000).unwrap();
+    match QbmoveBus::open(port, options(&[1])) {
+        Err(BusError::Device { id: 1, why }) => {
+            assert!(why.contains("runs on the wall clock (Pliant's emulator on its realtime clock)"), "{why}")
+        }
+        other => panic!("{other:?}"),
+    }
+    // The same device, paced on the wall clock by the driver: fine.
+    let port = SerialPort::open(served.path(), 2_000_000).unwrap();
+    let mut opts = options(&[1]);
+    opts.pace = true;
+    let bus = QbmoveBus::open(port, opts).unwrap();
+    assert_eq!(bus.devices()[0].info.emulator.as_deref(), Some("realtime"));
+}

@@ -160,6 +160,9 @@ pub struct Experiment {
     pub identification: IdentificationSpec,
     pub cases: Vec<Case>,
     pub impact: Option<Impact>,
+    /// `[admission]`: the bounds a fleet's trial must keep to be learned from (they decide which
+    /// trials are kept, not what a trial does: no part of the fingerprint).
+    pub admission: pliant_node::Admission,
 }
 
 impl Experiment {
@@ -203,6 +206,7 @@ impl Experiment {
         e.source = PathBuf::new();
         // Where the model is kept does not change the trials (the model used, `warm_start`, does).
         e.robot_state = None;
+        e.admission = pliant_node::Admission::default();
         if let Some(plan) = e.task_plan.as_mut() {
             plan.report = None;
             plan.source = PathBuf::new();

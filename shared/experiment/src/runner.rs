@@ -26,7 +26,7 @@ pub use impact::hold_last;
 pub use learning::{encoder_floor, first_at_most};
 pub use results::{
     CaseResult, DeltaBudget, DeltaScene, ImpactResult, JointReport, ObstacleReport, PiiFreeRun, PiiReport,
-    RealtimeStats, RunResult, StopReason, TrialTrace, WarmStartReport,
+    RealtimeStats, RefusedTrial, RunResult, StopReason, TrialTrace, WarmStartReport,
 };
 
 use crate::config::Experiment;
@@ -108,6 +108,7 @@ pub fn run_with(
         impact,
         pii,
         impact_ran_on: "in-process simulator".into(),
+        refused_trials: Vec::new(),
         wall_time_s: start.elapsed().as_secs_f64(),
         t_s: e.grid.times(),
         delta_scene: DeltaScene::of(e),

@@ -514,6 +514,10 @@ pub struct LearnerStatus {
     /// Where the whole run is: learning (cases remain), done (every case finished and the outputs
     /// are written) or failed (the learner stopped on an error; no outputs).
     pub run: LearnerState,
+    /// Trials refused so far in the run (their integrity figures were past the bounds of the
+    /// config's `[admission]`; each was run again). Absent when none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub refused: u64,
 }
 impl Message for LearnerStatus {
     const KIND: &'static str = "status";

@@ -17,6 +17,7 @@
 //! device's view: `device_log`) beside its joint log, and the round merges them into the robot's
 //! [`PlantLog`] ([`merge_device_logs`]).
 
+use crate::admission::{Admission, Integrity, Refusal};
 use pliant_msgs::{Blowup, JointLog, JointReady, PlantLog, Table, TableAck, TrialStart};
 
 /// How a trial round ended.
@@ -28,6 +29,9 @@ pub enum RoundOutcome {
     Blowup(Blowup),
     /// Not usable; why.
     Incomplete(String),
+    /// Complete, but its integrity figures are past the bounds of [`Admission`]: not learned
+    /// from (the learner runs it again).
+    Refused(Box<Refusal>),
 }
 
 /// What a log did to the round.
@@ -58,6 +62,7 @@ pub struct TrialRound {
     /// With agents driving their own devices: each joint's one-joint plant log, and readiness.
     devices: Option<Devices>,
     ended: Option<RoundOutcome>,
+    admission: Admission,
 }
 
 #[derive(Debug, Clone)]
@@ -70,7 +75,22 @@ impl TrialRound {
     /// A round for `start` with one table per joint (joint `i`'s is `tables[i]`).
     pub fn new(start: TrialStart, tables: Vec<Table>) -> Self {
         let n = tables.len();
-        Self { acked: vec![false; n], joints: vec![None; n], tables, start, plant: None, devices: None, ended: None }
+        Self {
+            acked: vec![false; n],
+            joints: vec![None; n],
+            tables,
+            start,
+            plant: None,
+            devices: None,
+            ended: None,
+            admission: Admission::default(),
+        }
+    }
+
+    /// The bounds a complete trial must keep to be learned from (default [`Admission::default`]).
+    pub fn with_admission(mut self, admission: Admission) -> Self {
+        self.admission = admission;
+        self
     }
 
     /// The round of a robot whose agents drive their own devices (see the module docs): every
@@ -254,6 +274,7 @@ impl TrialRound {
             return o;
         }
         let missing: Vec<usize> = (0..self.joints.len()).filter(|i| self.joints[*i].is_none()).collect();
+        let clocks = self.devices.as_ref().map_or(1, |d| d.logs.len());
         let plant = match self.devices {
             Some(d) => {
                 let absent: Vec<usize> = (0..d.logs.len()).filter(|i| d.logs[*i].is_none()).collect();
@@ -266,13 +287,12 @@ impl TrialRound {
             }
             None => self.plant,
         };
-        if let Some(stale) = plant.as_ref().map(|p| &p.stale_readings).filter(|s| s.iter().any(|n| *n > 0)) {
-            return RoundOutcome::Incomplete(format!(
-                "stale readings per joint {stale:?}: a device did not answer, not learning from the trial"
-            ));
-        }
         match plant {
             Some(plant) if missing.is_empty() => {
+                let figures = Integrity::of(&plant, self.joints.len(), clocks, self.start.dt_s);
+                if let Err(refusal) = self.admission.check(&figures) {
+                    return RoundOutcome::Refused(Box::new(refusal));
+                }
                 RoundOutcome::Done { plant: Box::new(plant), joints: self.joints.into_iter().flatten().collect() }
             }
             plant => RoundOutcome::Incomplete(format!(
@@ -451,14 +471,14 @@ mod tests {
     }
 
     #[test]
-    fn stale_readings_make_the_round_incomplete() {
+    fn stale_readings_refuse_the_round() {
         let mut r = round();
         let mut log = plant_log(3, 2);
         log.stale_readings = vec![0, 4];
         r.on_joint_log(0, joint_log(&table(3, 0.1)));
         r.on_plant_log(log);
         r.on_joint_log(1, joint_log(&table(3, 0.2)));
-        assert!(matches!(r.outcome(), RoundOutcome::Incomplete(w) if w.contains("[0, 4]")));
+        assert!(matches!(r.outcome(), RoundOutcome::Refused(w) if w.broken[0].contains("per joint [0, 4]")));
         let mut r = round();
         let mut log = plant_log(3, 2);
         log.stale_readings = vec![0, 0];
@@ -466,6 +486,33 @@ mod tests {
         r.on_plant_log(log);
         r.on_joint_log(1, joint_log(&table(3, 0.2)));
         assert!(matches!(r.outcome(), RoundOutcome::Done { .. }));
+    }
+
+    #[test]
+    fn a_complete_trial_past_the_admission_bounds_is_refused_with_its_figures() {
+        // 2 ticks x 2 joints: one late command is 25 % of the commands.
+        let mut log = plant_log(3, 2);
+        log.late_commands = 1;
+        log.tick_period_us = [1000.0, 1000.0, 1000.0];
+        let run = |log: PlantLog, admission: Admission| {
+            let mut r = round().with_admission(admission);
+            r.on_joint_log(0, joint_log(&table(3, 0.1)));
+            r.on_plant_log(log);
+            r.on_joint_log(1, joint_log(&table(3, 0.2)));
+            r.outcome()
+        };
+        match run(log.clone(), Admission::default()) {
+            RoundOutcome::Refused(r) => {
+                assert_eq!(r.figures.late_commands, 1);
+                assert_eq!(r.figures.ticks * r.figures.joints, 4);
+                assert!(r.broken[0].starts_with("late commands 25.0 % of 4"), "{:?}", r.broken);
+                assert!(r.diagnosis.contains("1 of 4 commands missed their tick"), "{}", r.diagnosis);
+            }
+            other => panic!("{other:?}"),
+        }
+        // Looser bounds admit the same trial.
+        let lenient = Admission { max_late_commands: 0.25, ..Admission::default() };
+        assert!(matches!(run(log, lenient), RoundOutcome::Done { .. }));
     }
 
     #[test]
@@ -491,7 +538,15 @@ mod tests {
 
     #[test]
     fn agents_with_devices_are_ready_before_the_go_and_their_device_logs_merge_in_joint_order() {
-        let mut r = round().with_devices();
+        // Admission takes every figure here: this test is about the merge (a two-tick trial with
+        // three late commands would be refused).
+        let lenient = Admission {
+            max_late_commands: 1.0,
+            max_deadline_misses: 1.0,
+            max_tick_lateness_p99: 100.0,
+            ..Admission::default()
+        };
+        let mut r = round().with_devices().with_admission(lenient);
         assert!(!r.all_ready());
         let ready = start(3).ready();
         assert!(!r.on_ready(1, &ready));
@@ -526,7 +581,7 @@ mod tests {
         silent.stale_readings = vec![4];
         r.on_device_log(1, silent);
         assert!(
-            matches!(r.outcome(), RoundOutcome::Incomplete(why) if why.contains("[0, 4]")),
+            matches!(r.outcome(), RoundOutcome::Refused(why) if why.broken[0].contains("per joint [0, 4]")),
             "stale readings name the joint"
         );
         // A device log missing at the deadline is named.

@@ -10,17 +10,21 @@
 //!   [`Actuator`](pliant_model::Actuator), for both clocks.
 //! - [`learner`]: the learner's sequence for one trial ([`TrialRound`]): acknowledgements, logs,
 //!   completeness.
+//! - [`admission`]: whether a complete trial is fit to learn from (its integrity figures against
+//!   the bounds of `[admission]`), and what to change when it is not.
 //! - [`teach`]: what an agent commands between trials (`track`, `teach`, `hold`) and how it
 //!   blends from one mode to the next.
 //! - [`local`]: the cores wired in one process: a lockstep trial, and one joint driving its own
 //!   actuator.
 
+pub mod admission;
 pub mod agent;
 pub mod learner;
 pub mod local;
 pub mod plant;
 pub mod teach;
 
+pub use admission::{Admission, Integrity, Refusal};
 pub use agent::{AgentStats, JointAgent, PlantLiveliness, Tick, Warning, FREE_RUN_TRIAL};
 pub use learner::{LogReceipt, RoundOutcome, TrialRound};
 pub use local::{lockstep_trial, LocalJoint};

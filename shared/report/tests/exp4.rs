@@ -128,6 +128,7 @@ fn run(delta: bool) -> RunResult {
         impact: vec![],
         pii: None,
         impact_ran_on: String::new(),
+        refused_trials: Vec::new(),
         wall_time_s: 0.2,
         t_s: (0..N).map(|j| j as f64 * DT).collect(),
         delta_scene: delta.then(|| DeltaScene {

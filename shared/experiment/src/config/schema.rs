@@ -416,4 +416,25 @@ pub struct ExperimentSpec {
     #[serde(default)]
     pub cases: Vec<CaseSpec>,
     pub impact: Option<ImpactSpec>,
+    /// `[admission]`: the bounds a fleet's trial must keep to be learned from.
+    #[serde(default)]
+    pub admission: AdmissionSpec,
+}
+
+/// `[admission]` (every field optional; defaults in [`pliant_node::Admission`]): a fleet's
+/// learner learns from a trial only within these bounds, runs a refused one again, and stops
+/// after `max_refusals` refusals of one trial in a row.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdmissionSpec {
+    /// Late commands, as a fraction of the trial's commands (ticks × joints).
+    pub max_late_commands: Option<f64>,
+    /// Ticks started more than a period late, as a fraction of the trial's ticks.
+    pub max_deadline_misses: Option<f64>,
+    /// p99 of the tick-start lateness, as a fraction of the period.
+    pub max_tick_lateness_p99: Option<f64>,
+    /// Readings a device did not answer, per trial.
+    pub max_stale_readings: Option<u64>,
+    /// Refusals of one trial in a row before the run stops.
+    pub max_refusals: Option<usize>,
 }

@@ -4,8 +4,8 @@
 
 use super::naming::{case_name, slug};
 use super::schema::{
-    ControllerSpec, ExperimentSpec, IdentificationSpec, ImpactSpec, JointSpec, LearningSpec, ObstacleSpec, Plane,
-    ProfileSpec, RobotKind, RobotSpec, TaskSpec, TimingSpec,
+    AdmissionSpec, ControllerSpec, ExperimentSpec, IdentificationSpec, ImpactSpec, JointSpec, LearningSpec,
+    ObstacleSpec, Plane, ProfileSpec, RobotKind, RobotSpec, TaskSpec, TimingSpec,
 };
 use super::{tables, Case, ConfigError, Experiment, Impact, PiiPlan, RChoice, TaskPlan};
 use pliant_control::{DeltaDefinition, GainSettings, GuardSettings, LearningSettings, OfflineLaw, QFilter, StopRule};
@@ -118,6 +118,39 @@ impl<'a> Ctx<'a> {
     }
 }
 
+/// `[admission]` over the defaults: fractions in [0, 1], the lateness bound positive, at least
+/// one refusal and at most 100 before the run stops.
+fn admission(spec: &AdmissionSpec, cx: &Ctx<'_>) -> Result<pliant_node::Admission, ConfigError> {
+    let d = pliant_node::Admission::default();
+    let fraction = |v: Option<f64>, default: f64, field: &str| match v {
+        None => Ok(default),
+        Some(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        Some(x) => Err(cx.err(format!("admission.{field}"), format!("must be a fraction in [0, 1], got {x}"))),
+    };
+    let lateness = match spec.max_tick_lateness_p99 {
+        None => d.max_tick_lateness_p99,
+        Some(x) if x.is_finite() && x > 0.0 && x <= 100.0 => x,
+        Some(x) => {
+            return Err(cx.err(
+                "admission.max_tick_lateness_p99",
+                format!("must be a fraction of the period in (0, 100], got {x}"),
+            ))
+        }
+    };
+    let max_refusals = match spec.max_refusals {
+        None => d.max_refusals,
+        Some(n @ 1..=100) => n,
+        Some(n) => return Err(cx.err("admission.max_refusals", format!("must be 1 to 100, got {n}"))),
+    };
+    Ok(pliant_node::Admission {
+        max_late_commands: fraction(spec.max_late_commands, d.max_late_commands, "max_late_commands")?,
+        max_deadline_misses: fraction(spec.max_deadline_misses, d.max_deadline_misses, "max_deadline_misses")?,
+        max_tick_lateness_p99: lateness,
+        max_stale_readings: spec.max_stale_readings.unwrap_or(d.max_stale_readings),
+        max_refusals,
+    })
+}
+
 /// Validates a parsed spec (`file` names it in errors).
 pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigError> {
     let cx = Ctx { file };
@@ -135,6 +168,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     let cases = cases(&spec, n, &grid, &default_stiffness, &cx)?;
     let (learning, stop, guard) = learning(&spec.learning, grid.dt_s, &cx)?;
     identification(&spec.identification, grid.dt_s, &cx)?;
+    let admission = admission(&spec.admission, &cx)?;
     let impact = match &spec.impact {
         None => None,
         Some(im) => Some(impact(im, &spec.robot, &references, &grid, integration(im.substeps), &cx)?),
@@ -161,6 +195,7 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         identification: spec.identification.clone(),
         cases,
         impact,
+        admission,
     };
     check_reach(&experiment, &cx)?;
     let mut experiment = experiment;

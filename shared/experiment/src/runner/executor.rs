@@ -62,6 +62,14 @@ pub enum TrialError {
     /// `reason` says why the last run was incomplete, where the executor knows it.
     #[error("{}", incomplete_message(*.trial, *.attempts, .reason.as_deref()))]
     Incomplete { trial: usize, attempts: usize, reason: Option<String> },
+    /// Trial `trial` was refused `refusals` times in a row (`[admission]`): its integrity
+    /// figures were past the bounds each time; `last` holds the last refusal's figures and the
+    /// diagnosis.
+    #[error(
+        "trial {trial} refused {refusals} times in a row ({last}): not learning from a disturbed trial. {}",
+        .last.diagnosis
+    )]
+    Refused { trial: usize, refusals: usize, last: Box<pliant_node::Refusal> },
     /// The trial ran but could not be stored in the state folder (`source`: the storage's error,
     /// e.g. a `pliant_report::ReportError` from `pliant_report::Persisting`).
     #[error("persisting trial {trial}: {source}")]
@@ -219,6 +227,9 @@ impl Rig {
             RoundOutcome::Blowup(b) => Err(diverged(&b)),
             RoundOutcome::Incomplete(why) => {
                 Err(TrialError::Incomplete { trial: start.trial as usize, attempts: 0, reason: Some(why) })
+            }
+            RoundOutcome::Refused(refusal) => {
+                Err(TrialError::Refused { trial: start.trial as usize, refusals: 1, last: refusal })
             }
         }
     }

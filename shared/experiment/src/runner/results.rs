@@ -295,6 +295,22 @@ pub struct ImpactResult {
     pub force_n: Vec<f64>,
 }
 
+/// A trial a fleet's learner refused and ran again (see [`pliant_node::admission`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RefusedTrial {
+    pub case: String,
+    /// `learning` or `identification`.
+    pub phase: String,
+    pub trial: usize,
+    /// The refused attempt's number (`TrialStart::attempt`).
+    pub attempt: u64,
+    /// Each bound it broke.
+    pub why: Vec<String>,
+    /// What to change.
+    pub diagnosis: String,
+    pub figures: pliant_node::Integrity,
+}
+
 /// A whole run.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunResult {
@@ -308,6 +324,9 @@ pub struct RunResult {
     /// Where the impact phase ran: the in-process simulator (`pliant run`, and the learner's own
     /// copy of it in a fleet: the impact phase is not run on the fleet's plant).
     pub impact_ran_on: String,
+    /// Trials a fleet's learner refused (`[admission]`: their integrity figures were past the
+    /// bounds) and ran again; empty in process and in lockstep on the simulator.
+    pub refused_trials: Vec<RefusedTrial>,
     pub wall_time_s: f64,
     #[serde(skip)]
     pub t_s: Vec<f64>,

@@ -1,0 +1,144 @@
+//! A failure stops fast, says why, and leaves nothing behind: a serial port that is not there,
+//! an emergency stop of a simulated real-time fleet, and the run-time folder (the nodes' keys)
+//! on every way out of `fleet up`.
+
+use super::fleet::short_config;
+use super::support::{root, stderr, write};
+use std::io::BufRead as _;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// `pliant ARGS` with `XDG_RUNTIME_DIR` set to `run` (where `fleet up` keeps its run-time folder
+/// and endpoints file).
+fn pliant_in(run: &Path, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(args)
+        .current_dir(root())
+        .env("XDG_RUNTIME_DIR", run)
+        .output()
+        .unwrap()
+}
+
+/// `fleet up ARGS` in `run`, its stderr forwarded line by line.
+fn fleet_up_in(run: &Path, args: &[&str]) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(["fleet", "up"])
+        .args(args)
+        .current_dir(root())
+        .env("XDG_RUNTIME_DIR", run)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    (child, rx)
+}
+
+/// Waits for a line containing `needle`; all lines read so far.
+fn wait_line(rx: &std::sync::mpsc::Receiver<String>, needle: &str, seen: &mut String) -> bool {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while let Ok(line) = rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+        seen.push_str(&line);
+        seen.push('\n');
+        if line.contains(needle) {
+            return true;
+        }
+    }
+    false
+}
+
+/// The run-time folders of fleet `fleet` under `run` (`pliant/<fleet>-<pid>`).
+fn run_dirs(run: &Path, fleet: &str) -> Vec<String> {
+    let Ok(d) = std::fs::read_dir(run.join("pliant")) else { return vec![] };
+    d.flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&format!("{fleet}-")))
+        .collect()
+}
+
+#[test]
+fn a_serial_port_that_is_not_there_fails_before_any_node_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let fleet = write(
+        dir.path(),
+        "f.toml",
+        &format!(
+            "[[robots]]\nname = \"arm\"\nconfig = \"{}\"\nactuator = \"qbmove:/dev/ttyPLIANT-NOT-THERE,ids=1\"\n",
+            root().join("configs/exp1.toml").display()
+        ),
+    );
+    let started = Instant::now();
+    let o = pliant_in(dir.path(), &["fleet", "up", &fleet, "--fleet", "noport", "--clock", "realtime"]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("robot `arm`: serial port /dev/ttyPLIANT-NOT-THERE does not exist"), "{err}");
+    assert!(!err.contains("starting 1 robots") && !err.contains("restarting"), "{err}");
+    assert!(started.elapsed() < Duration::from_secs(20), "took {:?}", started.elapsed());
+    assert!(run_dirs(dir.path(), "noport").is_empty());
+}
+
+#[test]
+fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let out = dir.path().join("out");
+    let (mut child, lines) =
+        fleet_up_in(&run, &[&cfg, "--fleet", "simstop", "--clock", "realtime", "--out", out.to_str().unwrap()]);
+    let mut seen = String::new();
+    assert!(wait_line(&lines, ": E = ", &mut seen), "no first trial:\n{seen}");
+    // While it runs, the run-time folder holds the nodes' private keys.
+    let dirs = run_dirs(&run, "simstop");
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    let keys = std::fs::read_dir(run.join("pliant").join(&dirs[0])).unwrap().count();
+    assert!(keys > 0);
+    let o = pliant_in(&run, &["estop", "--fleet", "simstop"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let sent = Instant::now();
+    let status = child.wait().unwrap();
+    let stopped_in = sent.elapsed();
+    while let Ok(line) = lines.recv_timeout(Duration::from_secs(2)) {
+        seen.push_str(&line);
+        seen.push('\n');
+    }
+    assert!(!status.success(), "fleet up exited 0 after an emergency stop:\n{seen}");
+    assert!(
+        seen.contains("robot0 plant stopped by an emergency stop: stopping the fleet, restarting nothing"),
+        "{seen}"
+    );
+    assert!(!seen.contains("restarting it"), "{seen}");
+    assert!(stopped_in < Duration::from_secs(15), "stopped {stopped_in:?} after the stop");
+    assert!(
+        run_dirs(&run, "simstop").is_empty(),
+        "the run-time folder (keys) is left: {:?}",
+        run_dirs(&run, "simstop")
+    );
+    assert!(!run.join("pliant/simstop.json").exists(), "the endpoints file is left");
+}
+
+#[test]
+fn a_killed_fleet_ups_run_time_folder_is_removed_by_the_next_status() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let out = dir.path().join("out");
+    let (mut child, lines) = fleet_up_in(&run, &[&cfg, "--fleet", "killed", "--out", out.to_str().unwrap()]);
+    let mut seen = String::new();
+    assert!(wait_line(&lines, ": E = ", &mut seen), "no first trial:\n{seen}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    assert_eq!(run_dirs(&run, "killed").len(), 1, "SIGKILL leaves the folder (nothing can remove it then)");
+    let o = pliant_in(&run, &["fleet", "status", "--fleet", "killed"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("left by a `fleet up` (pid"), "{}", stderr(&o));
+    assert!(run_dirs(&run, "killed").is_empty(), "{:?}", run_dirs(&run, "killed"));
+}

@@ -1,0 +1,156 @@
+//! Watchers never disturb control: a real-time fleet, authenticated as `fleet up` starts it, with
+//! a slow observer (2 ms per state) and a stuck one (subscribes, never reads) beside it, against
+//! the same fleet without them. Each observer joins with the fleet's `observer` credential, as
+//! the docs tell other programs to.
+
+use super::fleet::{summary, FleetUp};
+use super::support::{e_of, pliant, root, stdout, write};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// Experiment 1's first case (R = 1), `trials` learning trials.
+fn one_case(dir: &std::path::Path, trials: usize) -> String {
+    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+    let text = text.split("[[cases]]\nr = 3.0").next().unwrap().replacen(
+        "max_iterations = 100",
+        &format!("max_iterations = {trials}"),
+        1,
+    );
+    write(dir, "rt.toml", &text)
+}
+
+/// An observer session of the running fleet `fleet` (its endpoints file names the observer's
+/// credential and the nodes' endpoints).
+fn observer(fleet: &str) -> zenoh::Session {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let v: serde_json::Value = loop {
+        let o = pliant(&["fleet", "endpoints", "--fleet", fleet]);
+        if o.status.success() {
+            break serde_json::from_slice(&o.stdout).unwrap();
+        }
+        assert!(Instant::now() < deadline, "fleet `{fleet}` never wrote its endpoints");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut c = zenoh::Config::from_file(v["observer_config"].as_str().unwrap()).unwrap();
+    c.insert_json5("connect/endpoints", &v["endpoints"].to_string()).unwrap();
+    c.insert_json5("listen/endpoints", r#"["quic/127.0.0.1:0"]"#).unwrap();
+    zenoh::open(c).wait().unwrap()
+}
+
+/// States seen and lost (gaps in `seq` within a trial) by a watcher.
+#[derive(Default)]
+struct Seen {
+    states: AtomicU64,
+    lost: AtomicU64,
+}
+
+/// What one run gave: E(k), late commands, deadline misses.
+struct Run {
+    e: Vec<f64>,
+    late: u64,
+    misses: u64,
+}
+
+enum Watcher {
+    None,
+    /// Sleeps this long per state message, counting states and gaps.
+    Slow(Duration),
+    /// Subscribes to every state key and never takes a sample.
+    Stuck,
+}
+
+fn run(dir: &std::path::Path, name: &str, watcher: Watcher, seen: &Arc<Seen>) -> Run {
+    let cfg = one_case(dir, 6);
+    let out = dir.join(name);
+    let up = FleetUp::start(&[&cfg, "--clock", "realtime", "--fleet", name, "--out", out.to_str().unwrap()]);
+    // Joined during identification: every learning trial is watched.
+    let session = match watcher {
+        Watcher::None => None,
+        _ => Some(observer(name)),
+    };
+    let key = format!("pliant/{name}/robot0/joint/*/state");
+    let _sub: Option<Box<dyn std::any::Any>> = match (&watcher, &session) {
+        (Watcher::Slow(pause), Some(s)) => {
+            let (seen, pause) = (seen.clone(), *pause);
+            let last = std::sync::Mutex::new((0u64, 0u64));
+            let sub = s
+                .declare_subscriber(&key)
+                .callback(move |sample| {
+                    let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                    let (trial, seq) = (v["trial"].as_u64().unwrap(), v["seq"].as_u64().unwrap());
+                    let mut l = last.lock().unwrap();
+                    if trial == l.0 && seq > l.1 + 1 {
+                        seen.lost.fetch_add(seq - l.1 - 1, Ordering::Relaxed);
+                    }
+                    *l = (trial, seq);
+                    seen.states.fetch_add(1, Ordering::Relaxed);
+                    std::thread::sleep(pause);
+                })
+                .wait()
+                .unwrap();
+            Some(Box::new(sub))
+        }
+        (Watcher::Stuck, Some(s)) => {
+            // The default handler: a bounded channel nobody drains.
+            let a = s.declare_subscriber(&key).wait().unwrap();
+            let b = s.declare_subscriber(format!("pliant/{name}/robot0/joint/*/states")).wait().unwrap();
+            let c = s.declare_subscriber(format!("pliant/{name}/robot0/learner/status")).wait().unwrap();
+            Some(Box::new((a, b, c)))
+        }
+        _ => None,
+    };
+    let o = up.finish();
+    assert!(o.status.success(), "fleet `{name}`:\n{}\n{}", stdout(&o), String::from_utf8_lossy(&o.stderr));
+    drop(_sub);
+    if let Some(s) = session {
+        let _ = s.close().wait();
+    }
+    let case = summary(&out)["cases"][0].clone();
+    Run {
+        e: e_of(&case),
+        late: case["late_commands"].as_u64().unwrap(),
+        misses: case["deadline_misses"].as_u64().unwrap(),
+    }
+}
+
+#[test]
+fn a_slow_or_stuck_observer_never_disturbs_a_real_time_fleet() {
+    let dir = tempfile::tempdir().unwrap();
+    let none = Arc::new(Seen::default());
+    let base = run(dir.path(), "obs-none", Watcher::None, &none);
+    let slow_seen = Arc::new(Seen::default());
+    let slow = run(dir.path(), "obs-slow", Watcher::Slow(Duration::from_millis(2)), &slow_seen);
+    let stuck = run(dir.path(), "obs-stuck", Watcher::Stuck, &Arc::new(Seen::default()));
+    // 6 trials of 2 s at 1 kHz, plus the identification trials.
+    let ticks = 6 * 2000;
+    eprintln!(
+        "late commands / deadline misses / E(6): none {} / {} / {:.3e}; slow {} / {} / {:.3e} (saw {} states, lost {}); stuck {} / {} / {:.3e}",
+        base.late,
+        base.misses,
+        base.e[5],
+        slow.late,
+        slow.misses,
+        slow.e[5],
+        slow_seen.states.load(Ordering::Relaxed),
+        slow_seen.lost.load(Ordering::Relaxed),
+        stuck.late,
+        stuck.misses,
+        stuck.e[5],
+    );
+    for (what, r) in [("slow", &slow), ("stuck", &stuck)] {
+        // Within 2x of the run without a watcher; a floor of 0.5 % of the ticks for the noise of a
+        // shared 2-core machine (a watcher that pushes back makes most commands late).
+        let bound = 2 * base.late + ticks / 200;
+        assert!(r.late <= bound, "{what} observer: {} late commands against {} without one", r.late, base.late);
+        assert!(r.misses <= 2 * base.misses + ticks / 200, "{what} observer: {} deadline misses", r.misses);
+        assert!(r.e[5] < 0.5 * r.e[0], "{what} observer: learning did not halve E: {:?}", r.e);
+        assert!(r.e[5] < 2.0 * base.e[5] + 1e-3, "{what} observer: E(6) {:e} against {:e}", r.e[5], base.e[5]);
+    }
+    // The slow observer saw states, and knows how many it lost (a gap in `seq`): at 2 ms a state
+    // it can take at most half of the 1 kHz stream.
+    let (states, lost) = (slow_seen.states.load(Ordering::Relaxed), slow_seen.lost.load(Ordering::Relaxed));
+    assert!(states > 1000, "the slow observer saw {states} states");
+    assert!(lost > 0, "the slow observer lost nothing at 2 ms a state?");
+}
