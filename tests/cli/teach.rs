@@ -233,6 +233,17 @@ fn a_chain_is_taught_by_its_tip_with_a_fraction_of_the_force_it_takes_in_track()
 /// A synthetic take of the qbDelta (configs/teach.toml's robot): `moving_s` of motion between
 /// 1 s rests; `fk` maps the joints to the recorded pose.
 fn synthetic_take(path: &Path, moving_s: f64, kind: &str, fk: pliant_report::take::ForwardKinematics) {
+    synthetic_take_losing(path, moving_s, kind, fk, 0..0);
+}
+
+/// [`synthetic_take`] whose ticks `lost` never reached the recorder.
+fn synthetic_take_losing(
+    path: &Path,
+    moving_s: f64,
+    kind: &str,
+    fk: pliant_report::take::ForwardKinematics,
+    lost: std::ops::Range<u64>,
+) {
     use pliant_report::take::{TakeMeta, TakeRow, TakeSettings, TakeWriter};
     let geometry = pliant_model::delta::DeltaGeometry::qb_delta();
     let meta = TakeMeta {
@@ -249,7 +260,7 @@ fn synthetic_take(path: &Path, moving_s: f64, kind: &str, fk: pliant_report::tak
     };
     let mut w = TakeWriter::create(path, meta, fk).unwrap();
     let total = ((2.0 + moving_s) * 1000.0) as u64;
-    for k in 0..total {
+    for k in (0..total).filter(|k| !lost.contains(k)) {
         let t = k as f64 * 1e-3;
         let u = ((t - 1.0) / moving_s).clamp(0.0, 1.0);
         let q: Vec<f64> = [0.98, 0.75, 0.41].iter().map(|q0| q0 + 0.3 * u).collect();
@@ -309,6 +320,14 @@ fn bad_takes_are_clear_errors_naming_the_file_and_nothing_is_written() {
     let qbdelta = std::fs::read_to_string(root().join("configs/robots/qbdelta.toml")).unwrap();
     let other = write(dir.path(), "other.toml", &qbdelta.replace("upper_arm_m = 0.090", "upper_arm_m = 0.100"));
     plan_refuses(&good, &["--robot", &other], "recorded on another robot");
+    // Samples lost on the way to the recorder (40 ticks in the middle of the motion).
+    let gappy = dir.path().join("gappy.mcap");
+    synthetic_take_losing(&gappy, 3.0, "delta", delta_fk(), 2000..2040);
+    plan_refuses(
+        &gappy,
+        &[],
+        "40 samples of its motion are missing (1 gap in `seq`, the longest 40 ticks after t = 1.999 s)",
+    );
     // Too little motion.
     let short = dir.path().join("short.mcap");
     synthetic_take(&short, 0.05, "delta", delta_fk());

@@ -1042,9 +1042,9 @@ fn take_demonstration(
         let lost: u64 = gaps.iter().map(|g| g.0).sum();
         let (longest, at) = gaps.iter().copied().fold((0, 0.0), |a, g| if g.0 > a.0 { g } else { a });
         return Err(bad(format!(
-            "{lost} samples of its motion are missing ({} gaps in `seq`, the longest {longest} ticks after t = {at:.3} s): \
+            "{lost} samples of its motion are missing ({} in `seq`, the longest {longest} ticks after t = {at:.3} s): \
              states were lost on the way to the recorder; record the take again",
-            gaps.len()
+            if gaps.len() == 1 { "1 gap".to_string() } else { format!("{} gaps", gaps.len()) }
         )));
     }
     if let Some((row, _)) = rows.iter().zip(poses).find(|(_, p)| p.iter().any(|v| !v.is_finite())) {

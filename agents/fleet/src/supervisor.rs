@@ -422,7 +422,7 @@ impl Drop for RunDir {
 
 /// Removes the run-time folders of supervisors that are gone (a `fleet up` killed by `SIGKILL`
 /// could not remove its own): every `<fleet>-<pid>` folder beside [`socket_dir`]'s whose pid is
-/// not a live process of this user. Returns how many it removed.
+/// not a live process. Returns how many it removed.
 pub fn remove_dead_run_dirs() -> usize {
     let Some(base) = socket_dir("x").parent().map(Path::to_path_buf) else { return 0 };
     let Ok(entries) = std::fs::read_dir(&base) else { return 0 };
@@ -436,11 +436,10 @@ pub fn remove_dead_run_dirs() -> usize {
             continue;
         };
         let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
-        if is_dir && pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
-            if std::fs::remove_dir_all(entry.path()).is_ok() {
-                eprintln!("fleet: removed {}, left by a `fleet up` (pid {pid}) that is gone", entry.path().display());
-                removed += 1;
-            }
+        let dead = is_dir && pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists();
+        if dead && std::fs::remove_dir_all(entry.path()).is_ok() {
+            eprintln!("fleet: removed {}, left by a `fleet up` (pid {pid}) that is gone", entry.path().display());
+            removed += 1;
         }
     }
     removed

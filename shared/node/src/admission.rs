@@ -123,7 +123,7 @@ impl std::fmt::Display for Refusal {
 
 impl Admission {
     /// `Ok` when `figures` keep every bound; otherwise the refusal with its diagnosis.
-    pub fn check(&self, figures: &Integrity) -> Result<(), Refusal> {
+    pub fn check(&self, figures: &Integrity) -> Result<(), Box<Refusal>> {
         let mut broken = Vec::new();
         let pct = |x: f64| 100.0 * x;
         if figures.stale_readings > self.max_stale_readings {
@@ -161,7 +161,7 @@ impl Admission {
         if broken.is_empty() {
             return Ok(());
         }
-        Err(Refusal { figures: figures.clone(), diagnosis: diagnosis(figures), broken })
+        Err(Box::new(Refusal { figures: figures.clone(), diagnosis: diagnosis(figures), broken }))
     }
 }
 

@@ -291,7 +291,7 @@ impl TrialRound {
             Some(plant) if missing.is_empty() => {
                 let figures = Integrity::of(&plant, self.joints.len(), clocks, self.start.dt_s);
                 if let Err(refusal) = self.admission.check(&figures) {
-                    return RoundOutcome::Refused(Box::new(refusal));
+                    return RoundOutcome::Refused(refusal);
                 }
                 RoundOutcome::Done { plant: Box::new(plant), joints: self.joints.into_iter().flatten().collect() }
             }
