@@ -1,5 +1,5 @@
 //! Watchers never disturb control: a real-time fleet, authenticated as `fleet up` starts it, with
-//! a slow observer (2 ms per state) and a stuck one (subscribes, never reads) beside it, against
+//! a slow observer (5 ms per state) and a stuck one (subscribes, never reads) beside it, against
 //! the same fleet without them. Each observer joins with the fleet's `observer` credential, as
 //! the docs tell other programs to.
 
@@ -46,11 +46,13 @@ struct Seen {
     lost: AtomicU64,
 }
 
-/// What one run gave: E(k), late commands, deadline misses.
+/// What one run gave: E(k), late commands, deadline misses, trials refused (a disturbed trial
+/// is refused and run again, so its figures are not in the case's totals).
 struct Run {
     e: Vec<f64>,
     late: u64,
     misses: u64,
+    refused: usize,
 }
 
 enum Watcher {
@@ -107,11 +109,13 @@ fn run(dir: &std::path::Path, name: &str, watcher: Watcher, seen: &Arc<Seen>) ->
     if let Some(s) = session {
         let _ = s.close().wait();
     }
-    let case = summary(&out)["cases"][0].clone();
+    let s = summary(&out);
+    let case = s["cases"][0].clone();
     Run {
         e: e_of(&case),
         late: case["late_commands"].as_u64().unwrap(),
         misses: case["deadline_misses"].as_u64().unwrap(),
+        refused: s["refused_trials"].as_array().unwrap().len(),
     }
 }
 
@@ -121,23 +125,26 @@ fn a_slow_or_stuck_observer_never_disturbs_a_real_time_fleet() {
     let none = Arc::new(Seen::default());
     let base = run(dir.path(), "obs-none", Watcher::None, &none);
     let slow_seen = Arc::new(Seen::default());
-    let slow = run(dir.path(), "obs-slow", Watcher::Slow(Duration::from_millis(2)), &slow_seen);
+    let slow = run(dir.path(), "obs-slow", Watcher::Slow(Duration::from_millis(5)), &slow_seen);
     let stuck = run(dir.path(), "obs-stuck", Watcher::Stuck, &Arc::new(Seen::default()));
     // 6 trials of 2 s at 1 kHz, plus the identification trials.
     let ticks = 6 * 2000;
     eprintln!(
-        "late commands / deadline misses / E(6): none {} / {} / {:.3e}; slow {} / {} / {:.3e} (saw {} states, lost {}); stuck {} / {} / {:.3e}",
+        "late commands / deadline misses / E(6) / refused: none {} / {} / {:.3e} / {}; slow {} / {} / {:.3e} / {} (saw {} states, lost {}); stuck {} / {} / {:.3e} / {}",
         base.late,
         base.misses,
         base.e[5],
+        base.refused,
         slow.late,
         slow.misses,
         slow.e[5],
+        slow.refused,
         slow_seen.states.load(Ordering::Relaxed),
         slow_seen.lost.load(Ordering::Relaxed),
         stuck.late,
         stuck.misses,
         stuck.e[5],
+        stuck.refused,
     );
     for (what, r) in [("slow", &slow), ("stuck", &stuck)] {
         // Within 2x of the run without a watcher; a floor of 0.5 % of the ticks for the noise of a
@@ -147,9 +154,15 @@ fn a_slow_or_stuck_observer_never_disturbs_a_real_time_fleet() {
         assert!(r.misses <= 2 * base.misses + ticks / 200, "{what} observer: {} deadline misses", r.misses);
         assert!(r.e[5] < 0.5 * r.e[0], "{what} observer: learning did not halve E: {:?}", r.e);
         assert!(r.e[5] < 2.0 * base.e[5] + 1e-3, "{what} observer: E(6) {:e} against {:e}", r.e[5], base.e[5]);
+        assert!(
+            r.refused <= base.refused,
+            "{what} observer: {} trials refused, {} without one",
+            r.refused,
+            base.refused
+        );
     }
-    // The slow observer saw states, and knows how many it lost (a gap in `seq`): at 2 ms a state
-    // it can take at most half of the 1 kHz stream.
+    // The slow observer saw states, and knows how many it lost (a gap in `seq`): at 5 ms a state
+    // it can take at most a fifth of the 1 kHz stream.
     let (states, lost) = (slow_seen.states.load(Ordering::Relaxed), slow_seen.lost.load(Ordering::Relaxed));
     assert!(states > 1000, "the slow observer saw {states} states");
     assert!(lost > 0, "the slow observer lost nothing at 2 ms a state?");

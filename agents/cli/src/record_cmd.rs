@@ -442,11 +442,13 @@ async fn take(
     // A take that lost samples is not a whole demonstration: say so, and fail (the file is kept
     // for a look; `pliant plan` refuses it, naming the gaps).
     let lost: u64 = stats.missing_per_joint.iter().sum();
-    if lost > 0 {
+    if lost > 0 || stats.ticks_without_row > 0 {
         bail!(
-            "the take lost {lost} samples (per joint {:?}) on their way to the recorder: {} is written but not whole, \
-             and `pliant plan` refuses it; record it again (with nothing CPU-bound beside the recorder)",
+            "the take lost samples on their way to the recorder ({lost} states given up, per joint {:?}; {} ticks with no \
+             state at all): {} is written but not whole, and `pliant plan` refuses it; record it again (with nothing \
+             CPU-bound beside the recorder)",
             stats.missing_per_joint,
+            stats.ticks_without_row,
             summary.path.display()
         );
     }

@@ -114,6 +114,14 @@ impl StateOut {
             STATE_BUFFER,
             move |(state, last): (State, bool)| {
                 if want_batch.load(Ordering::Relaxed) {
+                    // A trial's last state may have been dropped: its batch goes before the next
+                    // trial's first state, never mixed with it.
+                    if batch.first().is_some_and(|s: &State| s.trial != state.trial) {
+                        let full = StateBatch { states: std::mem::take(&mut batch) };
+                        if let Err(err) = batches.put(encode(&full)).wait() {
+                            tracing::debug!(joint, %err, "could not publish a state batch");
+                        }
+                    }
                     batch.push(state.clone());
                     if batch.len() >= STATE_BATCH || last {
                         let full = StateBatch { states: std::mem::take(&mut batch) };
@@ -141,7 +149,8 @@ impl StateOut {
             let (trial, joint) = (state.trial, self.joint);
             self.stream.offer((state, last));
             let dropped = self.stream.dropped();
-            if last && dropped > self.reported_dropped {
+            // Said at a trial's end, and every 1000 during a free run (a take).
+            if dropped > self.reported_dropped && (last || dropped - self.reported_dropped >= 1000) {
                 tracing::info!(
                     joint,
                     trial,

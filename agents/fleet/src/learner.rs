@@ -346,7 +346,7 @@ impl FleetExecutor {
 
 impl TrialExecutor for FleetExecutor {
     fn run(&mut self, plan: &TrialPlan<'_>) -> Result<pliant_experiment::TrialTrace, TrialError> {
-        // Incomplete trials and refused ones are counted apart: a refusal in a row of
+        // Incomplete runs and refused ones of this trial are counted apart:
         // `admission.max_refusals` stops the run with its diagnosis.
         let (mut incomplete, mut refusals) = (0usize, 0usize);
         loop {

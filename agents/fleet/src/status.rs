@@ -93,14 +93,19 @@ impl StatusBoard {
             refused: 0,
         });
         status.run = if ok { LearnerState::Done } else { LearnerState::Failed };
-        self.publish(status);
+        // The last status is waited for (a watcher learns the run's end from it).
+        self.publish_with(status, false);
     }
 
-    fn publish(&self, mut status: LearnerStatus) {
+    fn publish(&self, status: LearnerStatus) {
+        self.publish_with(status, true);
+    }
+
+    fn publish_with(&self, mut status: LearnerStatus, droppable: bool) {
         status.refused = self.refused.load(std::sync::atomic::Ordering::Relaxed);
         *self.latest.lock().unwrap_or_else(PoisonError::into_inner) = Some(status.clone());
         let key = self.keys.learner_status();
-        if let Err(err) = self.runtime.block_on(bus::put_telemetry(&self.session, &key, &status, true)) {
+        if let Err(err) = self.runtime.block_on(bus::put_telemetry(&self.session, &key, &status, droppable)) {
             tracing::warn!(%err, "could not publish the learner status");
         }
     }

@@ -196,8 +196,16 @@ fn forward_stderr(child: &mut Child) -> Arc<std::sync::Mutex<Option<String>>> {
         std::thread::spawn(move || {
             use std::io::Write;
             let mut in_error = false;
-            for line in std::io::BufReader::new(err).lines() {
-                let Ok(line) = line else { break };
+            let mut reader = std::io::BufReader::new(err);
+            let mut raw = Vec::new();
+            // Read to the end whatever the bytes are (a pipe left unread would block the node).
+            loop {
+                raw.clear();
+                match reader.read_until(b'\n', &mut raw) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {}
+                }
+                let line = String::from_utf8_lossy(&raw).trim_end_matches(['\n', '\r']).to_string();
                 let _ = writeln!(std::io::stderr().lock(), "{line}");
                 let mut slot = into.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                 if let Some(e) = line.strip_prefix("error: ") {
@@ -218,7 +226,8 @@ fn forward_stderr(child: &mut Child) -> Arc<std::sync::Mutex<Option<String>>> {
 }
 
 impl NodeProcess {
-    /// Starts `exe args` (its stdout and stderr are this process's).
+    /// Starts `exe args`: its stdout is this process's, its stderr is passed through to this
+    /// process's line by line, keeping its last error ([`NodeProcess::last_error`]).
     pub fn start(exe: &Path, name: impl Into<String>, args: Vec<String>) -> Result<Self> {
         let mut child = command(exe, &args).spawn().map_err(|source| FleetError::Io {
             what: format!("starting {} {}", exe.display(), args.join(" ")),
@@ -290,7 +299,6 @@ impl NodeProcess {
             }
         }
         self.restarts += 1;
-        self.quick_restarts = if self.started.elapsed() >= RESTART_RESET { 1 } else { self.quick_restarts + 1 };
         let mut c = command(&self.exe, &self.args);
         if self.args.iter().any(|a| a == "--report-locators") {
             c.stdout(Stdio::piped());
@@ -778,7 +786,10 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
                     });
                     break;
                 }
+                // A node that ran long before it died starts its count again.
                 let in_a_row = if quick { node.quick_restarts } else { 0 };
+                // Failures in a row are quick ones: a run that lasted does not count.
+                node.quick_restarts = if quick { in_a_row + 1 } else { 0 };
                 let mut wait = restart_backoff(in_a_row);
                 if let Join::Mesh { .. } = join {
                     // Over QUIC a killed node's peers notice only when its lease runs out; restart

@@ -433,7 +433,8 @@ impl<P: Port> QbmoveBus<P> {
                 // A device refused (or one did not answer) after the port opened: a device whose
                 // firmware activates its motors at power-on must not be left powered. Switched off
                 // unconfirmed (broadcast, then each id): the bus is not usable to confirm it.
-                let mut off = Vec::with_capacity(8 * (opts.ids.len() + 1));
+                // FLUSH first: a device left mid-frame by the failed exchange would swallow it.
+                let mut off = FLUSH.to_vec();
                 request_into(BROADCAST_ID, ACTIVATE, &[0], &mut off);
                 for &id in &opts.ids {
                     request_into(id, ACTIVATE, &[0], &mut off);
@@ -789,7 +790,13 @@ impl<P: Port> QbmoveBus<P> {
             self.send_inputs(&hold)?;
             took.push(start.elapsed().as_secs_f64());
         }
-        self.stale.fill(0);
+        if let Some(i) = self.stale.iter().position(|n| *n > 0) {
+            let (id, n) = (self.joints[i].id, self.stale[i]);
+            return Err(BusError::Device {
+                id,
+                why: format!("did not answer {n} of {} readings while the bus was timed", took.len()),
+            });
+        }
         took.sort_by(f64::total_cmp);
         let at = |p: f64| took[((took.len() - 1) as f64 * p).round() as usize];
         Ok(BusProbe { cycles: took.len(), devices: self.joints.len(), p50_s: at(0.5), p99_s: at(0.99), max_s: at(1.0) })

@@ -311,7 +311,10 @@ fn a_device_refused_at_start_up_is_not_left_powered() {
         Err(BusError::Device { id: 1, why }) => assert!(why.contains("input mode 1"), "{why}"),
         other => panic!("{other:?}"),
     }
-    std::thread::sleep(Duration::from_millis(50));
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    while served.lock().bus().devices()[0].powered() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     assert!(!served.lock().bus().devices()[0].powered(), "left powered after a refusal at start-up");
 }
 

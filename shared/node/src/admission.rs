@@ -2,7 +2,7 @@
 //! carries its integrity figures in the plant log ([`Integrity::of`]: late commands, deadline
 //! misses, the tick-start lateness and period, stale readings); the learner learns only from a
 //! trial within the bounds of `[admission]` ([`Admission`]), runs a refused one again, and stops
-//! after [`Admission::max_refusals`] refusals of one trial in a row, with a diagnosis that says
+//! after [`Admission::max_refusals`] refusals of one trial, with a diagnosis that says
 //! what to change ([`Refusal::diagnosis`]).
 //!
 //! A lockstep trial has no lateness (each tick waits for every command), so only stale readings
@@ -29,7 +29,7 @@ pub struct Admission {
     /// Readings a device did not answer (the previous one was repeated), over every joint.
     /// Default 0.
     pub max_stale_readings: u64,
-    /// Refusals of one trial in a row before the run stops with the diagnosis. Default 3.
+    /// Refusals of one trial before the run stops with the diagnosis. Default 3.
     pub max_refusals: usize,
 }
 
@@ -178,7 +178,10 @@ pub fn diagnosis(f: &Integrity) -> String {
         );
     }
     // The actuator's I/O holds the tick longer than a period: tick starts slip one after another.
-    if f.tick_period_p50_us > 1.05 * f.period_us {
+    // (Only on the wall clock: a lockstep tick's period is the simulation's pace, and no tick
+    // is ever late.)
+    let wall_clock = f.tick_lateness_max_us > 0.0 || f.deadline_misses > 0 || f.late_commands > 0;
+    if wall_clock && f.tick_period_p50_us > 1.05 * f.period_us {
         let suggest_s = (f.tick_period_p99_us * 1.1 / 1e6 * 1e4).ceil() / 1e4;
         advice.push(format!(
             "the plant holds {:.2} ms per tick (p50; p99 {:.2} ms) against a period of {period_ms:.2} ms with {} joints: \
@@ -195,7 +198,7 @@ pub fn diagnosis(f: &Integrity) -> String {
             f.tick_lateness_p99_us, f.tick_lateness_max_us
         ));
     }
-    if f.late_fraction() > 0.0 && f.tick_period_p50_us <= 1.05 * f.period_us {
+    if f.late_fraction() > 0.0 && !(wall_clock && f.tick_period_p50_us > 1.05 * f.period_us) {
         advice.push(format!(
             "{} of {} commands missed their tick: the agents, or their link to the plant, are too slow for a period of \
              {period_ms:.2} ms; run no CPU-bound work beside the fleet, run the agents on the plant's host, or set a \

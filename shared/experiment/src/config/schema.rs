@@ -423,7 +423,7 @@ pub struct ExperimentSpec {
 
 /// `[admission]` (every field optional; defaults in [`pliant_node::Admission`]): a fleet's
 /// learner learns from a trial only within these bounds, runs a refused one again, and stops
-/// after `max_refusals` refusals of one trial in a row.
+/// after `max_refusals` refusals of one trial.
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdmissionSpec {
@@ -435,6 +435,6 @@ pub struct AdmissionSpec {
     pub max_tick_lateness_p99: Option<f64>,
     /// Readings a device did not answer, per trial.
     pub max_stale_readings: Option<u64>,
-    /// Refusals of one trial in a row before the run stops.
+    /// Refusals of one trial before the run stops.
     pub max_refusals: Option<usize>,
 }

@@ -62,11 +62,11 @@ pub enum TrialError {
     /// `reason` says why the last run was incomplete, where the executor knows it.
     #[error("{}", incomplete_message(*.trial, *.attempts, .reason.as_deref()))]
     Incomplete { trial: usize, attempts: usize, reason: Option<String> },
-    /// Trial `trial` was refused `refusals` times in a row (`[admission]`): its integrity
+    /// Trial `trial` was refused `refusals` times (`[admission]`): its integrity
     /// figures were past the bounds each time; `last` holds the last refusal's figures and the
     /// diagnosis.
     #[error(
-        "trial {trial} refused {refusals} times in a row ({last}): not learning from a disturbed trial. {}",
+        "trial {trial} refused {refusals} times ({last}): not learning from a disturbed trial. {}",
         .last.diagnosis
     )]
     Refused { trial: usize, refusals: usize, last: Box<pliant_node::Refusal> },
