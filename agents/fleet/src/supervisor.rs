@@ -234,17 +234,29 @@ impl NodeProcess {
             source,
         })?;
         let last_error = forward_stderr(&mut child);
-        Ok(Self {
-            name: name.into(),
+        Ok(Self::started(name.into(), args, exe, child, Vec::new(), last_error))
+    }
+
+    /// A node just started.
+    fn started(
+        name: String,
+        args: Vec<String>,
+        exe: &Path,
+        child: Child,
+        locators: Vec<String>,
+        last_error: Arc<std::sync::Mutex<Option<String>>>,
+    ) -> Self {
+        Self {
+            name,
             args,
             exe: exe.to_path_buf(),
             child,
             restarts: 0,
             quick_restarts: 0,
             started: Instant::now(),
-            locators: Vec::new(),
+            locators,
             last_error,
-        })
+        }
     }
 
     /// The last error the node printed, if any.
@@ -272,17 +284,7 @@ impl NodeProcess {
             Some(out) => wait_for_locators(out, &name, &mut child, &last_error)?,
             None => return Err(FleetError::NoStdout { node: name }),
         };
-        Ok(Self {
-            name,
-            args,
-            exe: exe.to_path_buf(),
-            child,
-            restarts: 0,
-            quick_restarts: 0,
-            started: Instant::now(),
-            locators,
-            last_error,
-        })
+        Ok(Self::started(name, args, exe, child, locators, last_error))
     }
 
     /// The exit status, if it has exited.
