@@ -113,7 +113,7 @@ pub fn plan_demonstration(
         let t = joints.time(i);
         d.push(stiffness.eval(t).value);
         let q = [joints.q[0][i], joints.q[1][i], joints.q[2][i]];
-        p_m.push(geometry.forward(q).map_err(|source| PlanError::Kinematics { t_s: t, source })?);
+        p_m.push(geometry.forward_any(q).map_err(|source| PlanError::Kinematics { t_s: t, source })?);
     }
     Ok(Plan {
         joints,

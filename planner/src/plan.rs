@@ -13,8 +13,7 @@
 //! period, starting at the demonstration's first time):
 //! - `t_s`: time, s;
 //! - `q0_rad .. q2_rad`: joint references `q̂_i`, rad, in the Delta's kinematic convention
-//!   ([`pliant_model::delta`]: the upper arm's angle below the horizontal; `q = q_motor +
-//!   motor_zero_rad`);
+//!   ([`pliant_model::delta`]: the upper arm's angle below the horizontal, 0 when level);
 //! - `qd*_rad_per_s`, `qdd*_rad_per_s2`: their first and second time derivatives (analytic, from
 //!   the C2 spline);
 //! - `d0_rad .. d2_rad`: stiffness inputs `d_i(t)` of the three qbmoves, rad;

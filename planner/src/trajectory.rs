@@ -23,7 +23,10 @@
 //!   over the demonstration's span. The target at each one comes from the raw samples by a local
 //!   weighted linear fit over the window `±h` (tricube weights `(1 - |Δt/h|^3)^3`), which averages
 //!   the noise and copes with uneven sampling; with fewer than 3 samples inside the window it falls
-//!   back to linear interpolation between the neighbouring samples.
+//!   back to linear interpolation between the neighbouring samples; the report counts those
+//!   targets (`interpolated_targets`, the first at `first_interpolated_t_s`; the two end targets,
+//!   whose windows are one-sided, are not counted), and `pliant plan` warns about them: there the
+//!   demonstration is too sparse for the fit to average its noise.
 //! - **Initial iterate.** Per-point inverse kinematics ([`DeltaGeometry::inverse`], elbow out) of
 //!   every raw sample (to name the first unreachable one) and of every target.
 //! - **Gauss-Newton iteration.** Forward kinematics is linearised at the current joint values
@@ -37,11 +40,15 @@
 //!   constant and only `q = P c~` changes.
 //!   The first iteration linearises at the IK of the targets with `c~ = 0`.
 //! - **Constraints.** Position limits by the convex-hull property of B-splines: every control
-//!   point within `[q_min, q_max]` (from the geometry) keeps `q(t)` within them everywhere. Velocity
-//!   limits by the derivative spline, a quadratic B-spline with control points
-//!   `(c_{k+1} - c_k) / h`: `|c_{k+1} - c_k| <= v_max h` keeps `|q'(t)| <= v_max` everywhere.
+//!   point within `[q_min, q_max]` (from the geometry) keeps `q(t)` within them everywhere.
 //!   Optional rest-to-rest (default on): `c_0 = c_1 = c_2` and the last three equal, so `q'` and
 //!   `q''` vanish at both ends.
+//! - **Velocity limit: checked on the plan.** The velocity limit is not a constraint of the QP (a
+//!   plan slowed down by it would leave the demonstrated path, silently). Once converged, the
+//!   plan's exact peak `|q_j'(t)|` is found per segment (the derivative spline is quadratic: its
+//!   ends and its vertex), reported as `peak_velocity_rad_per_s`, and a peak above `v_max` is an
+//!   error naming the joint, the time and the nearest demonstration sample. A plan within the
+//!   limit is therefore the optimum of the objective, exactly as if the limit were absent.
 //! - **Solver reuse.** The sparsity of `A` never changes: each iteration rewrites `A`'s values
 //!   (the Jacobians), `b` and `q` in place (`update_A`, `update_b`, `update_q`, presolve off) on
 //!   the one solver built in the first iteration.
@@ -49,9 +56,8 @@
 //!   is below `linearisation_tol_m` and the step is below `step_tol_rad` (the largest control-point
 //!   change; in the first iteration, the largest change of the joint values at the evaluation
 //!   points from the per-point IK), at most `max_iterations` iterations.
-//! - **Checks first.** Demonstrated joint velocities (finite differences of the per-point IK of
-//!   the targets over one knot spacing) above `v_max` are an error naming the first sample and
-//!   joint; a QP that clarabel finds infeasible is an error too.
+//! - **Checks first.** Every raw sample must be a pose within the limits (the first that is not
+//!   is an error naming it); a QP that clarabel finds infeasible is an error too.
 //!
 //! The report gives the iterations, each solve's time, and the path residual (rms and max, m) of
 //! the final forward kinematics against the targets at the evaluation points and, at the full
@@ -154,8 +160,9 @@ pub enum TrajectoryError {
     /// A smoothed target that the robot cannot reach although the raw samples are reachable.
     #[error("the smoothed target at t = {t_s} s (nearest sample {sample}): {source}")]
     TargetUnreachable { sample: usize, t_s: f64, source: DeltaError },
-    /// The demonstration moves a joint faster than the limit (over one knot spacing).
-    #[error("demonstration sample {sample} (t = {t_s} s): joint {joint} needs {needed_rad_per_s:.4} rad/s over one knot spacing, beyond the velocity limit {limit_rad_per_s} rad/s")]
+    /// The plan moves a joint faster than the limit: `needed_rad_per_s` is the plan's peak speed of
+    /// that joint, at `t_s` (nearest demonstration sample `sample`).
+    #[error("joint {joint} of the plan peaks at {needed_rad_per_s:.4} rad/s at t = {t_s} s (nearest demonstration sample {sample}), beyond the velocity limit {limit_rad_per_s} rad/s: the demonstration is too fast there")]
     Velocity { sample: usize, t_s: f64, joint: usize, needed_rad_per_s: f64, limit_rad_per_s: f64 },
     #[error("Gauss-Newton iteration {iteration}: clarabel finds the QP infeasible ({status})")]
     Infeasible { iteration: usize, status: String },
@@ -212,8 +219,33 @@ pub struct TrajectoryReport {
     /// Path residual at the control rate against the linearly interpolated raw demonstration, m.
     pub residual_full_rms_m: f64,
     pub residual_full_max_m: f64,
+    /// Per joint: the plan's peak `|q'(t)|`, rad/s (exact, over the whole spline).
+    #[serde(default)]
+    pub peak_velocity_rad_per_s: [f64; 3],
+    /// Targets that fell back to linear interpolation (fewer than 3 samples within `±h`; the two
+    /// end targets not counted), and the time of the first, s.
+    #[serde(default)]
+    pub interpolated_targets: usize,
+    #[serde(default)]
+    pub first_interpolated_t_s: Option<f64>,
     /// Wall time of the whole trajectory IK, s.
     pub total_time_s: f64,
+}
+
+impl TrajectoryReport {
+    /// A warning for targets that fell back to interpolation (`None` without any): where, how
+    /// many, and why it matters.
+    pub fn sparse_warning(&self) -> Option<String> {
+        let first = self.first_interpolated_t_s?;
+        Some(format!(
+            "{} of {} path targets (the first at t = {first:.3} s) had fewer than 3 demonstration samples \
+             within +-{:.0} ms: they follow the samples by linear interpolation, unsmoothed (record \
+             the demonstration more densely there, or raise knot_spacing_s)",
+            self.interpolated_targets,
+            self.eval_points,
+            1e3 * self.knot_spacing_s
+        ))
+    }
 }
 
 /// Joint references sampled at the control period: sample `i` at `t0_s + i dt_s`, covering the
@@ -282,6 +314,36 @@ fn basis_dd(u: f64) -> [f64; 4] {
 }
 
 impl CubicBSpline {
+    /// The exact peak of `|q'(t)|` over the spline's span and the time it is reached first, per s
+    /// and s. In a segment `q'` is the quadratic `(a2 u^2 + a1 u + a0) / h`, whose extremes on
+    /// `[0, 1]` are at its ends or its vertex.
+    pub fn peak_rate(&self) -> (f64, f64) {
+        let (mut peak, mut at) = (0.0_f64, self.t0_s);
+        for s in 0..self.segments {
+            let [c0, c1, c2, c3] = [self.c[s], self.c[s + 1], self.c[s + 2], self.c[s + 3]];
+            let a2 = -0.5 * c0 + 1.5 * c1 - 1.5 * c2 + 0.5 * c3;
+            let a1 = c0 - 2.0 * c1 + c2;
+            let a0 = 0.5 * (c2 - c0);
+            let rate = |u: f64| ((a2 * u + a1) * u + a0).abs() / self.h_s;
+            let mut candidates = [0.0, 1.0, 0.0];
+            let vertex = if a2 != 0.0 { -a1 / (2.0 * a2) } else { -1.0 };
+            let n = if vertex > 0.0 && vertex < 1.0 {
+                candidates[2] = vertex;
+                3
+            } else {
+                2
+            };
+            for &u in &candidates[..n] {
+                let r = rate(u);
+                if r > peak {
+                    peak = r;
+                    at = self.t0_s + (s as f64 + u) * self.h_s;
+                }
+            }
+        }
+        (peak, at)
+    }
+
     /// `(q, q', q'')` at `t` (units of `c`, per s, per s^2).
     pub fn eval(&self, t: f64) -> (f64, f64, f64) {
         let (s, u) = locate(self.t0_s, self.h_s, self.segments, t);
@@ -297,12 +359,14 @@ impl CubicBSpline {
     }
 }
 
-/// Targets at the evaluation times: local weighted linear fit over `±h` (module docs).
-fn targets(demo: &Demonstration, times: &[f64], h: f64) -> Vec<[f64; 3]> {
+/// Targets at the evaluation times: local weighted linear fit over `±h` (module docs), with the
+/// indices of those that fell back to linear interpolation.
+fn targets(demo: &Demonstration, times: &[f64], h: f64) -> (Vec<[f64; 3]>, Vec<usize>) {
     let (ts, ps) = (demo.times(), demo.positions());
     let mut lo = 0;
     let mut out = Vec::with_capacity(times.len());
-    for &tau in times {
+    let mut interpolated = Vec::new();
+    for (m, &tau) in times.iter().enumerate() {
         while lo < ts.len() && ts[lo] <= tau - h {
             lo += 1;
         }
@@ -334,10 +398,15 @@ fn targets(demo: &Demonstration, times: &[f64], h: f64) -> Vec<[f64; 3]> {
                 (s2 * t0[2] - s1 * t1[2]) / det,
             ]);
         } else {
+            // The two end targets sit on the demonstration's ends, where the window is one-sided
+            // (and the rest-to-rest ends hold anyway): those are not counted.
+            if m > 0 && m + 1 < times.len() {
+                interpolated.push(m);
+            }
             out.push(demo.interpolate(tau));
         }
     }
-    out
+    (out, interpolated)
 }
 
 fn status_name(s: SolverStatus) -> String {
@@ -404,7 +473,7 @@ impl Layout {
         3 * self.m + if self.rest { 12 } else { 0 }
     }
     fn n_rows(&self) -> usize {
-        self.n_eq() + 6 * self.k + 6 * (self.k - 1)
+        self.n_eq() + 6 * self.k
     }
     fn col_c(&self, j: usize, k: usize) -> usize {
         j * self.k + k
@@ -446,15 +515,6 @@ impl Layout {
                 }
             }
         }
-        for sign in [1.0, -1.0] {
-            for j in 0..3 {
-                for k in 0..self.k - 1 {
-                    f(row, self.col_c(j, k + 1), sign);
-                    f(row, self.col_c(j, k), -sign);
-                    row += 1;
-                }
-            }
-        }
     }
 
     /// The right-hand side `b` for the linearisation (`q_lin`, `p_lin`, `jac`) about `c~`.
@@ -466,10 +526,10 @@ impl Layout {
         p_lin: &[[f64; 3]],
         jac: &[[[f64; 3]; 3]],
         y: &[[f64; 3]],
-        limits: (f64, f64, f64),
+        limits: (f64, f64),
         b: &mut [f64],
     ) {
-        let (q_min, q_max, dq_max) = limits;
+        let (q_min, q_max) = limits;
         for m in 0..self.m {
             let mut dq = [0.0; 3];
             for j in 0..3 {
@@ -497,16 +557,6 @@ impl Layout {
             for k in 0..self.k {
                 b[row] = q_max - c[self.col_c(j, k)];
                 b[row + 3 * self.k] = c[self.col_c(j, k)] - q_min;
-                row += 1;
-            }
-        }
-        row += 3 * self.k;
-        let n = 3 * (self.k - 1);
-        for j in 0..3 {
-            for k in 0..self.k - 1 {
-                let diff = c[self.col_c(j, k + 1)] - c[self.col_c(j, k)];
-                b[row] = dq_max - diff;
-                b[row + n] = dq_max + diff;
                 row += 1;
             }
         }
@@ -582,7 +632,7 @@ pub fn plan_trajectory(
     let m_pts = segments * n_eval + 1;
     let times: Vec<f64> =
         (0..m_pts).map(|m| if m + 1 == m_pts { tb } else { ta + m as f64 * h / n_eval as f64 }).collect();
-    let y = targets(demo, &times, h);
+    let (y, interpolated) = targets(demo, &times, h);
     let mut q_lin = Vec::with_capacity(m_pts);
     for (m, p) in y.iter().enumerate() {
         let q = geometry.inverse(*p).map_err(|source| TrajectoryError::TargetUnreachable {
@@ -592,23 +642,6 @@ pub fn plan_trajectory(
         })?;
         q_lin.push(q);
     }
-    // Demonstrated velocities over one knot spacing.
-    for m in 0..m_pts.saturating_sub(n_eval) {
-        for j in 0..3 {
-            let v = (q_lin[m + n_eval][j] - q_lin[m][j]) / h;
-            if v.abs() > settings.v_max_rad_per_s {
-                let sample = demo.nearest_sample(times[m]);
-                return Err(TrajectoryError::Velocity {
-                    sample,
-                    t_s: demo.times()[sample],
-                    joint: j,
-                    needed_rad_per_s: v.abs(),
-                    limit_rad_per_s: settings.v_max_rad_per_s,
-                });
-            }
-        }
-    }
-
     let k = segments + 3;
     let mut seg = Vec::with_capacity(m_pts);
     let mut w = Vec::with_capacity(m_pts);
@@ -691,7 +724,11 @@ pub fn plan_trajectory(
         q.iter()
             .enumerate()
             .map(|(m, qm)| {
-                geometry.forward(*qm).map_err(|source| TrajectoryError::Kinematics { iteration, t_s: times[m], source })
+                geometry.forward_any(*qm).map_err(|source| TrajectoryError::Kinematics {
+                    iteration,
+                    t_s: times[m],
+                    source,
+                })
             })
             .collect()
     };
@@ -709,7 +746,7 @@ pub fn plan_trajectory(
     let mut a_nz = vec![0.0; a_values.len()];
     a_pattern.scatter(&a_values, &mut a_nz);
     let mut b = vec![0.0; n_rows];
-    let limits = (q_min, q_max, settings.v_max_rad_per_s * h);
+    let limits = (q_min, q_max);
     layout.fill_b(&c, &q_lin, &p_lin, &jac, &y, limits, &mut b);
     let mut qv = vec![0.0; n];
     fill_q(&c, &mut qv);
@@ -738,6 +775,9 @@ pub fn plan_trajectory(
         residual_eval_max_m: 0.0,
         residual_full_rms_m: 0.0,
         residual_full_max_m: 0.0,
+        peak_velocity_rad_per_s: [0.0; 3],
+        interpolated_targets: interpolated.len(),
+        first_interpolated_t_s: interpolated.first().map(|&m| times[m]),
         total_time_s: 0.0,
     };
 
@@ -832,6 +872,20 @@ pub fn plan_trajectory(
 
     let spline: [CubicBSpline; 3] =
         std::array::from_fn(|j| CubicBSpline { t0_s: ta, h_s: h, segments, c: c[j * k..(j + 1) * k].to_vec() });
+    // The velocity limit, on the plan itself (module docs).
+    for (j, sp) in spline.iter().enumerate() {
+        let (peak, t_peak) = sp.peak_rate();
+        report.peak_velocity_rad_per_s[j] = peak;
+        if peak > settings.v_max_rad_per_s {
+            return Err(TrajectoryError::Velocity {
+                sample: demo.nearest_sample(t_peak),
+                t_s: t_peak,
+                joint: j,
+                needed_rad_per_s: peak,
+                limit_rad_per_s: settings.v_max_rad_per_s,
+            });
+        }
+    }
     let dt = settings.control_period_s;
     let len = ((duration / dt) * (1.0 + 1e-12)).floor() as usize + 1;
     let mut q_out: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(len));
@@ -848,7 +902,7 @@ pub fn plan_trajectory(
             qd_out[j].push(vd);
             qdd_out[j].push(vdd);
         }
-        let p = geometry.forward(q).map_err(|source| TrajectoryError::Kinematics {
+        let p = geometry.forward_any(q).map_err(|source| TrajectoryError::Kinematics {
             iteration: report.iterations,
             t_s: t,
             source,
@@ -899,6 +953,25 @@ mod tests {
         assert!(
             (left.0 - right.0).abs() < 1e-15 && (left.1 - right.1).abs() < 1e-15 && (left.2 - right.2).abs() < 1e-14
         );
+    }
+
+    #[test]
+    fn the_peak_rate_is_the_densely_sampled_maximum_of_the_derivative() {
+        let s = CubicBSpline { t0_s: 0.5, h_s: 0.1, segments: 4, c: vec![0.0, 0.3, -0.2, 0.5, 0.1, 0.4, 0.2] };
+        let (peak, at) = s.peak_rate();
+        let n = 400_000;
+        let (mut dense, mut dense_at) = (0.0_f64, 0.0);
+        for i in 0..=n {
+            let t = 0.5 + 0.4 * i as f64 / n as f64;
+            let v = s.eval(t).1.abs();
+            if v > dense {
+                (dense, dense_at) = (v, t);
+            }
+        }
+        // The dense maximum is below the exact one, by at most the sampling's second-order error.
+        assert!(dense <= peak * (1.0 + 1e-12) && peak - dense < 1e-6 * peak, "{peak} vs {dense}");
+        assert!((at - dense_at).abs() < 1e-5, "{at} vs {dense_at}");
+        assert!((s.eval(at).1.abs() - peak).abs() < 1e-12 * peak);
     }
 
     #[test]

@@ -145,17 +145,33 @@ fn an_unreachable_sample_is_named() {
 }
 
 #[test]
-fn a_path_too_fast_for_the_velocity_limit_names_the_first_sample_and_joint() {
+fn the_velocity_limit_is_checked_on_the_plan_itself() {
     let g = DeltaGeometry::qb_delta();
-    let settings = TrajectorySettings { v_max_rad_per_s: 0.3, ..Default::default() };
-    let e = plan_trajectory(&clean_demo(), &g, &settings).unwrap_err();
-    let TrajectoryError::Velocity { sample, t_s, joint, needed_rad_per_s, .. } = e else { panic!("{e}") };
-    assert!(needed_rad_per_s > 0.3 && joint < 3);
-    // The move is slow at its start: the violation is found later, and it is the first one.
-    assert!(t_s > 0.5 && t_s < 2.5, "sample {sample} at {t_s} s");
-    eprintln!("first violation: sample {sample} at {t_s} s, joint {joint}, {needed_rad_per_s} rad/s");
-    // The same path within the default limit plans.
-    assert!(plan_trajectory(&clean_demo(), &g, &TrajectorySettings::default()).is_ok());
+    let plan = plan_trajectory(&clean_demo(), &g, &TrajectorySettings::default()).unwrap();
+    let peak = plan.report.peak_velocity_rad_per_s;
+    // The report's peak is the plan's: no control-rate sample exceeds it, and one comes close.
+    for j in 0..3 {
+        let sampled = plan.qd[j].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        assert!(
+            sampled <= peak[j] * (1.0 + 1e-12) && sampled > peak[j] * (1.0 - 1e-3),
+            "joint {j}: {sampled} vs {}",
+            peak[j]
+        );
+    }
+    let (joint, top) = (0..3).map(|j| (j, peak[j])).fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    // A limit just above the peak plans, and the plan is the unlimited one exactly.
+    let above = TrajectorySettings { v_max_rad_per_s: top * 1.001, ..Default::default() };
+    let limited = plan_trajectory(&clean_demo(), &g, &above).unwrap();
+    assert_eq!(limited.q, plan.q);
+    // Just below it is an error naming the joint, the time of the peak and the figure.
+    let below = TrajectorySettings { v_max_rad_per_s: top * 0.999, ..Default::default() };
+    let e = plan_trajectory(&clean_demo(), &g, &below).unwrap_err();
+    let text = e.to_string();
+    let TrajectoryError::Velocity { sample, t_s, joint: j, needed_rad_per_s, .. } = e else { panic!("{text}") };
+    assert_eq!((j, needed_rad_per_s), (joint, top), "{text}");
+    let at = ((t_s - plan.t0_s) / plan.dt_s).round() as usize;
+    assert!((plan.qd[j][at].abs() - top).abs() < 1e-3 * top, "{text}");
+    eprintln!("peak {top} rad/s on joint {joint} at {t_s} s (sample {sample}): {text}");
 }
 
 #[test]
@@ -214,4 +230,38 @@ fn the_plan_file_round_trips_and_bad_lines_are_rejected() {
         let e = PlanTable::parse_csv(&text, "plan.csv").unwrap_err().to_string();
         assert!(e.starts_with("plan.csv") && e.contains(place) && e.contains(why), "{e}");
     }
+}
+
+#[test]
+fn a_sample_above_the_motor_plane_is_unreachable_not_a_fast_move() {
+    // Issue 24: one sample held at (0, 0, 0.08) m, where each arm's equation has a root but no
+    // pose exists, is named as unreachable, not planned (nor reported as a velocity).
+    let clean = clean_demo();
+    let mut p = clean.positions().to_vec();
+    p[300] = [0.0, 0.0, 0.08];
+    let demo = Demonstration::new(clean.times().to_vec(), p, None).unwrap();
+    let text =
+        plan_trajectory(&demo, &DeltaGeometry::qb_delta(), &TrajectorySettings::default()).unwrap_err().to_string();
+    assert!(text.contains("demonstration sample 300") && text.contains("mm away"), "{text}");
+}
+
+#[test]
+fn sparse_samples_are_counted_where_targets_fall_back_to_interpolation() {
+    let g = DeltaGeometry::qb_delta();
+    let dense = plan_trajectory(&clean_demo(), &g, &TrajectorySettings::default()).unwrap();
+    assert_eq!((dense.report.interpolated_targets, dense.report.first_interpolated_t_s), (0, None));
+    // Drop the samples between 2.0 and 2.1 s: the windows of +-20 ms around the targets there hold
+    // fewer than 3 samples.
+    let clean = clean_demo();
+    let keep: Vec<usize> = (0..clean.len()).filter(|&i| !(2.0..2.1).contains(&clean.times()[i])).collect();
+    let demo = Demonstration::new(
+        keep.iter().map(|&i| clean.times()[i]).collect(),
+        keep.iter().map(|&i| clean.positions()[i]).collect(),
+        None,
+    )
+    .unwrap();
+    let r = plan_trajectory(&demo, &g, &TrajectorySettings::default()).unwrap().report;
+    assert!(r.interpolated_targets > 0, "{r:?}");
+    let first = r.first_interpolated_t_s.unwrap();
+    assert!((1.97..2.11).contains(&first), "{first}");
 }

@@ -31,6 +31,24 @@ fn fk_and_ik_agree_through_the_shell_and_errors_name_the_arm() {
     assert!(stderr(&o).contains("unreachable by arm 0"), "{}", stderr(&o));
     let o = pliant(&["delta", "fk", "--q", "0.1,0.2"]);
     assert!(!o.status.success() && stderr(&o).contains("--q takes 3"), "{}", stderr(&o));
+    // Issue 24: answers are poses. Above the motor plane each arm has a root but no pose exists;
+    // angles beyond the limits and NaN are refused, and agree with `delta workspace`.
+    for (args, says) in [
+        (["delta", "ik", "--p", "0,0,0.1"], "137.8 mm away"),
+        (["delta", "fk", "--q", "3,3,3"], "joint 0 at 3 rad is outside the limits [-0.5, 1.5]"),
+        (["delta", "fk", "--q", "0.2,NaN,0.2"], "joint 1's angle is not finite"),
+        (["delta", "ik", "--p", "0,NaN,-0.14"], "coordinate y is not finite"),
+    ] {
+        let o = pliant(&args);
+        assert!(!o.status.success() && stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let shifted = dir.path().join("shifted.toml");
+    let text = std::fs::read_to_string(robot).unwrap().replace("q_min_rad", "motor_zero_rad = 0.3\nq_min_rad");
+    std::fs::write(&shifted, text).unwrap();
+    let o = pliant(&["delta", "fk", "--robot", shifted.to_str().unwrap(), "--q", "0.3,0.3,0.3"]);
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("shifted.toml") && err.contains("`motor_zero_rad` = 0.3"), "{err}");
 }
 
 #[test]

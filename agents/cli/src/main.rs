@@ -1133,6 +1133,9 @@ fn plan_command(
         out,
     )?;
     let r = &plan.joints.report;
+    if let Some(warning) = r.sparse_warning() {
+        eprintln!("warning: {}: {warning}", demo_path.display());
+    }
     let json = serde_json::json!({
         "plan": csv,
         "metadata": pliant_planner::plan::sidecar_path(&csv),
@@ -1142,6 +1145,8 @@ fn plan_command(
         "gauss_newton_iterations": r.iterations,
         "residual_full_rate_rms_m": r.residual_full_rms_m,
         "residual_full_rate_max_m": r.residual_full_max_m,
+        "peak_velocity_rad_per_s": r.peak_velocity_rad_per_s,
+        "interpolated_targets": r.interpolated_targets,
         "time_s": r.total_time_s,
         "stiffness_source": plan.stiffness_source,
     });

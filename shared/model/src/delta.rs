@@ -8,7 +8,7 @@
 //!   the centre towards its motor axis, which is tangent to the base circle at `base_radius * u_i`.
 //! - The kinematic joint angle `q_i` (rad) is the upper arm's angle **below** the horizontal: at
 //!   `q_i = 0` the upper arm points radially outward, level with the base; a positive `q_i` moves
-//!   the elbow down. The motor's own zero may differ: `q = q_motor + motor_zero_rad`.
+//!   the elbow down. The joint's encoder must read the same zero (the actuator's calibration).
 //! - The platform stays parallel to the base (the forearms are parallelograms); the point `P`
 //!   (m) is the platform's centre. Forearm `i` joins the elbow
 //!   `E_i = (R + L cos q_i) u_i - L sin q_i z` to `P + r u_i`, so `|P - C_i| = l` with the virtual
@@ -24,8 +24,13 @@ pub mod workspace;
 pub use workspace::{DeltaWorkspace, SectionRow, WorkspaceOptions, WorkspaceSlice};
 
 /// A Delta robot's dimensions (see the module docs for the frames).
+///
+/// Read from a robot file's `[delta]` table or a plan request's `geometry` (unknown fields are
+/// refused). Older files may still carry `motor_zero_rad`: it never had an effect, so it is
+/// accepted only as 0 and refused otherwise (a joint's angles are the kinematic ones: a motor whose
+/// zero differs must be zeroed so that `q = 0` holds its upper arm level).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "GeometryFields")]
 pub struct DeltaGeometry {
     /// Distance from the base centre to each motor axis, m.
     pub base_radius_m: f64,
@@ -37,11 +42,47 @@ pub struct DeltaGeometry {
     pub forearm_m: f64,
     /// Arm angles `phi_i` about `z` from `+x`, rad.
     pub arm_angles_rad: [f64; 3],
-    /// `q = q_motor + motor_zero_rad`.
-    pub motor_zero_rad: f64,
     /// Joint limits on `q`, rad.
     pub q_min_rad: f64,
     pub q_max_rad: f64,
+}
+
+/// [`DeltaGeometry`] as written, with the retired `motor_zero_rad`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GeometryFields {
+    base_radius_m: f64,
+    platform_radius_m: f64,
+    upper_arm_m: f64,
+    forearm_m: f64,
+    arm_angles_rad: [f64; 3],
+    #[serde(default)]
+    motor_zero_rad: Option<f64>,
+    q_min_rad: f64,
+    q_max_rad: f64,
+}
+
+impl TryFrom<GeometryFields> for DeltaGeometry {
+    type Error = String;
+
+    fn try_from(f: GeometryFields) -> Result<Self, String> {
+        if let Some(zero) = f.motor_zero_rad.filter(|z| *z != 0.0) {
+            return Err(format!(
+                "`motor_zero_rad` = {zero} is not supported: it never changed the kinematics, and joint \
+                 angles are the kinematic ones (q = 0: the upper arm level); zero the motor there, and \
+                 remove the field (0 is accepted for older files)"
+            ));
+        }
+        Ok(Self {
+            base_radius_m: f.base_radius_m,
+            platform_radius_m: f.platform_radius_m,
+            upper_arm_m: f.upper_arm_m,
+            forearm_m: f.forearm_m,
+            arm_angles_rad: f.arm_angles_rad,
+            q_min_rad: f.q_min_rad,
+            q_max_rad: f.q_max_rad,
+        })
+    }
 }
 
 impl DeltaGeometry {
@@ -58,7 +99,6 @@ impl DeltaGeometry {
             upper_arm_m: 0.090,
             forearm_m: 0.156,
             arm_angles_rad: [0.0, third, 2.0 * third],
-            motor_zero_rad: 0.0,
             q_min_rad: -0.5,
             q_max_rad: 1.5,
         }
@@ -123,8 +163,36 @@ impl DeltaGeometry {
         [radial * u[0], radial * u[1], -self.upper_arm_m * q.sin()]
     }
 
-    /// Forward kinematics: the platform centre (m) for joint angles `q` (rad).
+    /// Forward kinematics: the platform centre (m) for joint angles `q` (rad), which must be
+    /// finite and within `[q_min_rad, q_max_rad]` (an error names the joint otherwise).
     pub fn forward(&self, q: [f64; 3]) -> Result<[f64; 3], DeltaError> {
+        self.check_angles(q)?;
+        self.forward_any(q)
+    }
+
+    /// Whether `q` (rad) is a set of finite joint angles within the limits; the error names the
+    /// first joint that is not.
+    pub fn check_angles(&self, q: [f64; 3]) -> Result<(), DeltaError> {
+        for (i, &qi) in q.iter().enumerate() {
+            let why = if !qi.is_finite() {
+                format!("joint {i}'s angle is not finite")
+            } else if qi < self.q_min_rad || qi > self.q_max_rad {
+                format!("joint {i} at {qi} rad is outside the limits [{}, {}]", self.q_min_rad, self.q_max_rad)
+            } else {
+                continue;
+            };
+            return Err(DeltaError::Angles { q_rad: q, joint: i, why });
+        }
+        Ok(())
+    }
+
+    /// Forward kinematics for any finite joint angles, limits not checked: what the simulator's
+    /// dynamics use, whose soft joints may pass a limit for a moment. Non-finite angles are an
+    /// error.
+    pub fn forward_any(&self, q: [f64; 3]) -> Result<[f64; 3], DeltaError> {
+        if let Some(i) = q.iter().position(|v| !v.is_finite()) {
+            return Err(DeltaError::Angles { q_rad: q, joint: i, why: format!("joint {i}'s angle is not finite") });
+        }
         let c = [self.centre(0, q[0]), self.centre(1, q[1]), self.centre(2, q[2])];
         let l = self.forearm_m;
         // Trilateration in the frame of the three centres (equal radii l).
@@ -192,9 +260,21 @@ impl DeltaGeometry {
         Ok(if q1.cos() >= q2.cos() { q1 } else { q2 })
     }
 
-    /// Inverse kinematics: the joint angles (rad) placing the platform at `p` (m), elbow out,
-    /// checked against the joint limits.
+    /// Inverse kinematics: the joint angles (rad) placing the platform at `p` (m), elbow out.
+    ///
+    /// An answer is a pose: every angle is within the joint limits and the forward kinematics of
+    /// the answer gives `p` back (to [`Self::pose_tolerance_m`]). Each arm's equation alone can
+    /// have a root where no pose exists (above the plane of the sphere centres, where the three
+    /// spheres meet on the other branch than the one the forearms assemble on): such a point is an
+    /// error naming it, the angles and where they would put the platform. Never NaN.
     pub fn inverse(&self, p: [f64; 3]) -> Result<[f64; 3], DeltaError> {
+        if let Some(k) = p.iter().position(|v| !v.is_finite()) {
+            return Err(DeltaError::Unreachable {
+                what: format!("point {p:?} m"),
+                arm: None,
+                why: format!("its coordinate {} is not finite", ["x", "y", "z"][k]),
+            });
+        }
         let mut q = [0.0; 3];
         for (i, qi) in q.iter_mut().enumerate() {
             *qi = self.inverse_arm(i, p)?;
@@ -209,13 +289,40 @@ impl DeltaGeometry {
                 });
             }
         }
-        Ok(q)
+        let tolerance = self.pose_tolerance_m();
+        let unposed = |why: String| DeltaError::Unreachable { what: format!("point {p:?} m"), arm: None, why };
+        match self.forward_any(q) {
+            Ok(back) if (0..3).all(|k| (back[k] - p[k]).abs() <= tolerance) => Ok(q),
+            Ok(back) => Err(unposed(format!(
+                "each arm reaches it alone (q = [{:.6}, {:.6}, {:.6}] rad), but together those angles hold \
+                 the platform at [{:.6}, {:.6}, {:.6}] m, {:.1} mm away: the point lies on the other \
+                 branch of the forearms' spheres, where no pose of this robot puts the platform",
+                q[0],
+                q[1],
+                q[2],
+                back[0],
+                back[1],
+                back[2],
+                1e3 * norm(sub(back, p))
+            ))),
+            Err(e) => Err(unposed(format!(
+                "each arm reaches it alone (q = [{:.6}, {:.6}, {:.6}] rad), but not together: {e}",
+                q[0], q[1], q[2]
+            ))),
+        }
+    }
+
+    /// How far the forward kinematics of an inverse-kinematics answer may land from the point
+    /// asked for: `1e-9` of [`Self::max_horizontal_reach_m`] (0.3 nm on the qbDelta), m. The
+    /// workspace's membership test uses the same figure.
+    pub fn pose_tolerance_m(&self) -> f64 {
+        1e-9 * self.max_horizontal_reach_m()
     }
 
     /// The Jacobian `dP/dq` (m/rad, row = coordinate, column = joint) at `q`, from differentiating
     /// `|P - C_i(q_i)|^2 = l^2`: `(P - C_i)^T dP = (P - C_i) . C_i'(q_i) dq_i`.
     pub fn jacobian(&self, q: [f64; 3]) -> Result<[[f64; 3]; 3], DeltaError> {
-        let p = self.forward(q)?;
+        let p = self.forward_any(q)?;
         let mut a = [[0.0; 3]; 3];
         let mut b = [0.0; 3];
         for i in 0..3 {
@@ -244,6 +351,9 @@ pub enum DeltaError {
     /// No configuration reaches it (`arm`: the arm that cannot, for inverse kinematics).
     #[error("{what} is unreachable{}: {why}", arm.map(|a| format!(" by arm {a}")).unwrap_or_default())]
     Unreachable { what: String, arm: Option<usize>, why: String },
+    /// Joint angles that are not finite, or beyond the limits (`joint`: the first such).
+    #[error("joint angles {q_rad:?} rad: {why}")]
+    Angles { q_rad: [f64; 3], joint: usize, why: String },
     /// A singular configuration.
     #[error("singular configuration at q = {q_rad:?} rad: {why}")]
     Singular { q_rad: [f64; 3], why: &'static str },

@@ -129,7 +129,7 @@ fn forward_kinematics_errors_exactly_where_the_forearms_cannot_meet() {
                 if (rho - g.forearm_m).abs() < 1e-9 {
                     continue;
                 }
-                match g.forward(q) {
+                match g.forward_any(q) {
                     Ok(p) => {
                         assert!(rho < g.forearm_m, "q = {q:?}: circumradius {rho} > l, yet FK gives {p:?}");
                         assert!(p.iter().all(|v| v.is_finite()));
@@ -214,4 +214,102 @@ fn along_a_ray_ik_fails_once_where_a_reach_ends_or_a_limit_binds() {
     let wide = DeltaGeometry { q_min_rad: -1.2, q_max_rad: 2.2, ..DeltaGeometry::qb_delta() };
     let (reach_ends, limit_binds) = ray_boundaries(&wide);
     assert!(reach_ends > 0, "{reach_ends} reach ends, {limit_binds} limits");
+}
+
+/// An inverse-kinematics answer is a pose (issue 24): over a box reaching above the motor plane,
+/// every answer lies within the limits and its forward kinematics is the point again, and where
+/// the three arms each have a root but no pose exists (above the plane of the sphere centres,
+/// near the axis) the answer is an error naming the point and how far those angles would put the
+/// platform. The per-arm roots there are real: that region is what the check refuses.
+#[test]
+fn ik_answers_only_poses_and_refuses_the_region_above_the_plane() {
+    let g = DeltaGeometry::qb_delta();
+    let tolerance = g.pose_tolerance_m();
+    let reach = g.max_horizontal_reach_m();
+    let n = 30;
+    let (mut poses, mut other_branch) = (0, 0);
+    for ix in -n..=n {
+        for iy in -n..=n {
+            for iz in -n..=n {
+                let p = [reach * ix as f64 / n as f64, reach * iy as f64 / n as f64, reach * iz as f64 / n as f64];
+                let arms: Vec<_> = (0..3).map(|i| g.inverse_arm(i, p)).collect();
+                match g.inverse(p) {
+                    Ok(q) => {
+                        assert!(q.iter().all(|v| *v >= g.q_min_rad && *v <= g.q_max_rad), "{p:?} -> {q:?}");
+                        let back = g.forward(q).unwrap();
+                        assert!((0..3).all(|k| (back[k] - p[k]).abs() <= tolerance), "{p:?} -> {q:?} -> {back:?}");
+                        assert!(g.reachable(p));
+                        poses += 1;
+                    }
+                    Err(DeltaError::Unreachable { arm: None, what, why }) => {
+                        // Only the pose check says no arm: every arm solved, within its limits.
+                        assert!(arms.iter().all(|a| a.is_ok()), "{p:?}: {why}");
+                        assert!(what.contains(&format!("{p:?}")) && why.contains("mm away"), "{what}: {why}");
+                        assert!(!g.reachable(p));
+                        other_branch += 1;
+                    }
+                    Err(DeltaError::Unreachable { arm: Some(_), .. }) => assert!(!g.reachable(p)),
+                    Err(other) => panic!("{p:?}: {other}"),
+                }
+            }
+        }
+    }
+    let cell = (reach / n as f64).powi(3) * 1e6;
+    eprintln!(
+        "{poses} poses, {other_branch} points refused on the other branch (about {:.0} cm^3)",
+        other_branch as f64 * cell
+    );
+    assert!(poses > 1000 && other_branch > 50, "{poses} poses, {other_branch} refused on the other branch");
+
+    // The issue's point: 10 cm above the plane on the axis, each arm's root q = -0.353 rad, whose
+    // pose is 137.8 mm away.
+    let above = [0.0, 0.0, 0.1];
+    let q_arm = g.inverse_arm(0, above).unwrap();
+    assert!((q_arm + 0.353).abs() < 1e-3, "{q_arm}");
+    let text = g.inverse(above).unwrap_err().to_string();
+    assert!(text.contains("[0.0, 0.0, 0.1]") && text.contains("137.8 mm away"), "{text}");
+    // Nothing above the plane is in the workspace slice either: the two commands agree.
+    for z in [0.04, 0.08, 0.12] {
+        let slice = g.workspace_slice(z, &options()).unwrap();
+        assert!(!slice.axis_reachable(), "z = {z}");
+    }
+}
+
+#[test]
+fn fk_checks_the_limits_and_nan_is_named_not_computed() {
+    let g = DeltaGeometry::qb_delta();
+    let text = g.forward([3.0, 3.0, 3.0]).unwrap_err().to_string();
+    assert!(text.contains("joint 0 at 3 rad is outside the limits [-0.5, 1.5]"), "{text}");
+    let text = g.forward([0.2, 1.6, 0.2]).unwrap_err().to_string();
+    assert!(text.contains("joint 1 at 1.6 rad"), "{text}");
+    // The geometry alone (the simulator's soft joints may pass a limit) still answers.
+    assert!(g.forward_any([0.2, 1.6, 0.2]).is_ok());
+    for q in [[f64::NAN, 0.2, 0.2], [0.2, 0.2, f64::INFINITY]] {
+        for result in [g.forward(q), g.forward_any(q)] {
+            let text = result.unwrap_err().to_string();
+            assert!(text.contains("is not finite") && !text.contains("short"), "{text}");
+        }
+    }
+    for p in [[f64::NAN, 0.0, -0.15], [0.0, 0.0, f64::NEG_INFINITY]] {
+        let text = g.inverse(p).unwrap_err().to_string();
+        assert!(text.contains("is not finite"), "{text}");
+        assert!(!g.reachable(p));
+    }
+}
+
+#[test]
+fn the_retired_motor_zero_is_refused_unless_zero() {
+    let table = |extra: &str| {
+        format!(
+            "base_radius_m = 0.1\nplatform_radius_m = 0.0445\nupper_arm_m = 0.09\nforearm_m = 0.156\n\
+             arm_angles_rad = [0.0, 2.0943951023931953, 4.1887902047863905]\nq_min_rad = -0.5\nq_max_rad = 1.5\n{extra}"
+        )
+    };
+    let parse = |extra: &str| toml::from_str::<DeltaGeometry>(&table(extra));
+    assert_eq!(parse("").unwrap(), DeltaGeometry::qb_delta());
+    assert_eq!(parse("motor_zero_rad = 0.0").unwrap(), DeltaGeometry::qb_delta());
+    let text = parse("motor_zero_rad = 0.3").unwrap_err().to_string();
+    assert!(text.contains("`motor_zero_rad` = 0.3 is not supported"), "{text}");
+    let text = parse("motor_zero = 0.0").unwrap_err().to_string();
+    assert!(text.contains("unknown field `motor_zero`"), "{text}");
 }

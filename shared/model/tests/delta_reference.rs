@@ -27,8 +27,8 @@
 //!   arm's direction, so `platform_radius_m = u_P` (a platform vertex, not w_P).
 //! - Angles: his knee is A_1 = (0, -w_B - L cos theta_1, -L sin theta_1), i.e. theta_i is the upper
 //!   leg's angle below the horizontal, 0 when level and pointing outward, positive down: our q_i,
-//!   with `motor_zero_rad = 0`. His "kinked out" IPK branch is our elbow-out branch; his FPK "below
-//!   the base" is our lower branch.
+//!   zero at the level arm. His "kinked out" IPK branch is our elbow-out branch; his FPK "below the
+//!   base" is our lower branch.
 //! - w_B and u_P are computed from s_B and s_P by his formulas (his table rounds them to mm:
 //!   w_B = 164, u_P = 44 mm; the April 2015 table misprints w_P = 65 and u_P = 131 mm, which are not
 //!   the formulas' values for s_P = 76 mm).
@@ -54,7 +54,6 @@ fn flexpicker() -> DeltaGeometry {
         upper_arm_m: 0.524,
         forearm_m: 1.244,
         arm_angles_rad: [(-90f64).to_radians(), 30f64.to_radians(), 150f64.to_radians()],
-        motor_zero_rad: 0.0,
         q_min_rad: -std::f64::consts::FRAC_PI_2,
         q_max_rad: std::f64::consts::FRAC_PI_2,
     }

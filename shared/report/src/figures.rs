@@ -171,7 +171,7 @@ pub fn true_platform_path(scene: &DeltaScene, trace: &TrialTrace, len: usize) ->
     (0..len)
         .map(|j| {
             let q = [0, 1, 2].map(|i| trace.q_true.get(i).and_then(|q| q.get(j)).copied().unwrap_or(f64::NAN));
-            scene.geometry.forward(q).unwrap_or([f64::NAN; 3])
+            scene.geometry.forward_any(q).unwrap_or([f64::NAN; 3])
         })
         .collect()
 }

@@ -159,7 +159,7 @@ impl DeltaBody {
             let joint = (0..3).find(|&i| !(q[i].is_finite() && qd[i].is_finite())).unwrap_or(0);
             SimError::Diverged { t_s, joint, q: q[joint], qd: qd[joint] }
         };
-        let p = Vector3::from(g.forward([q[0], q[1], q[2]]).map_err(|_| fail())?);
+        let p = Vector3::from(g.forward_any([q[0], q[1], q[2]]).map_err(|_| fail())?);
         let mut a = Matrix3::zeros();
         let mut b = Vector3::zeros();
         let mut centres = [[Vector3::zeros(); 3]; 3];

@@ -108,7 +108,7 @@ impl RobotParams {
                 }
                 Some(at)
             }
-            RobotParams::Delta(d) => d.geometry.forward([q[0], q[1], q[2]]).ok(),
+            RobotParams::Delta(d) => d.geometry.forward_any([q[0], q[1], q[2]]).ok(),
         }
     }
 

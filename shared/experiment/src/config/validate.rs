@@ -371,6 +371,9 @@ fn planned_task(task: &TaskSpec, robot: &RobotParams, grid: &Grid, cx: &Ctx) -> 
             settings.trajectory.control_period_s = grid.dt_s;
             let plan = pliant_planner::plan_demonstration(&demo, &delta.geometry, &settings)
                 .map_err(|e| cx.err("task.demonstration", format!("{}: {e}", path.display())))?;
+            if let Some(warning) = plan.joints.report.sparse_warning() {
+                tracing::warn!("{}: {warning}", path.display());
+            }
             let table = plan.table();
             let info = TaskPlan {
                 source: path,

@@ -135,14 +135,10 @@ impl DeltaGeometry {
         (self.base_radius_m - self.platform_radius_m).abs() + self.upper_arm_m + self.forearm_m
     }
 
-    /// Whether `p` is in the workspace (module docs): the inverse kinematics solves it (elbow out,
-    /// within the joint limits) and the forward kinematics of the answer is `p` again.
+    /// Whether `p` is in the workspace (module docs): [`Self::inverse`] solves it, which means
+    /// elbow out, within the joint limits, and the forward kinematics of the answer is `p` again.
     pub fn reachable(&self, p: [f64; 3]) -> bool {
-        let tolerance = 1e-9 * self.max_horizontal_reach_m();
-        match self.inverse(p).and_then(|q| self.forward(q)) {
-            Ok(back) => (0..3).all(|k| (back[k] - p[k]).abs() <= tolerance),
-            Err(_) => false,
-        }
+        self.inverse(p).is_ok()
     }
 
     /// The horizontal section of the workspace at height `z_m` (module docs).
