@@ -17,25 +17,39 @@ pub fn request(demo: &Demonstration, geometry: &DeltaGeometry, settings: &PlanSe
     }
 }
 
-/// Plans a request; the error is the text the planner replies with (what is wrong and where).
-pub fn answer(req: &PlanRequest) -> Result<PlanReply, String> {
+/// Why a request got no plan: its text is what the planner replies with (what is wrong and where).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AnswerError {
+    /// The request breaks the protocol (a field inside `geometry` or `settings` unknown or of the
+    /// wrong type, a bad label, times not increasing): the planner counts it as rejected.
+    #[error("{0}")]
+    Malformed(String),
+    /// A well-formed demonstration that cannot be planned (unreachable, too fast, the solver).
+    #[error("{0}")]
+    Unplannable(String),
+}
+
+/// Plans a request.
+pub fn answer(req: &PlanRequest) -> Result<PlanReply, AnswerError> {
+    let malformed = AnswerError::Malformed;
     let geometry: DeltaGeometry =
-        serde_json::from_value(req.geometry.clone()).map_err(|e| format!("`geometry`: {e}"))?;
-    geometry.validate().map_err(|e| format!("`geometry`: {e}"))?;
+        serde_json::from_value(req.geometry.clone()).map_err(|e| malformed(format!("`geometry`: {e}")))?;
+    geometry.validate().map_err(|e| malformed(format!("`geometry`: {e}")))?;
     let settings: PlanSettings =
-        serde_json::from_value(req.settings.clone()).map_err(|e| format!("`settings`: {e}"))?;
+        serde_json::from_value(req.settings.clone()).map_err(|e| malformed(format!("`settings`: {e}")))?;
+    settings.trajectory.validate().map_err(|e| malformed(format!("`settings`: {e}")))?;
     let labels = if req.segment.is_empty() {
         None
     } else {
         let parse = |(k, s): (usize, &String)| match s.as_str() {
             "stiff" => Ok(SegmentLabel::Stiff),
             "soft" => Ok(SegmentLabel::Soft),
-            other => Err(format!("`segment[{k}]` is `{other}`: expected `stiff` or `soft`")),
+            other => Err(malformed(format!("`segment[{k}]` is `{other}`: expected `stiff` or `soft`"))),
         };
         Some(req.segment.iter().enumerate().map(parse).collect::<Result<Vec<_>, _>>()?)
     };
-    let demo = Demonstration::new(req.t_s.clone(), req.p_m.clone(), labels).map_err(|e| e.to_string())?;
-    let plan = plan_demonstration(&demo, &geometry, &settings).map_err(|e| e.to_string())?;
+    let demo = Demonstration::new(req.t_s.clone(), req.p_m.clone(), labels).map_err(|e| malformed(e.to_string()))?;
+    let plan = plan_demonstration(&demo, &geometry, &settings).map_err(|e| AnswerError::Unplannable(e.to_string()))?;
     Ok(reply(&plan))
 }
 
@@ -96,33 +110,45 @@ mod tests {
         let (g, settings) = (DeltaGeometry::qb_delta(), PlanSettings::default());
         let mut req = request(&demo(), &g, &settings);
         req.segment[3] = "wobbly".into();
-        assert!(answer(&req).unwrap_err().contains("segment[3]"));
+        assert!(answer(&req).unwrap_err().to_string().contains("segment[3]"));
         let mut req = request(&demo(), &g, &settings);
         req.geometry["forearm_m"] = serde_json::json!(-1.0);
-        assert!(answer(&req).unwrap_err().contains("forearm_m"));
+        assert!(answer(&req).unwrap_err().to_string().contains("forearm_m"));
         let mut req = request(&demo(), &g, &settings);
         req.settings["trajectory"]["knot_spacing_s"] = serde_json::json!(-1.0);
-        assert!(!answer(&req).unwrap_err().is_empty());
+        assert!(matches!(answer(&req).unwrap_err(), AnswerError::Malformed(why) if why.contains("knot_spacing_s")));
         // Requests sized to exhaust the planner are refused before anything is allocated.
         let mut req = request(&demo(), &g, &settings);
         req.settings["trajectory"]["knot_spacing_s"] = serde_json::json!(1e-9);
-        assert!(answer(&req).unwrap_err().contains("spline segments"), "{}", answer(&req).unwrap_err());
+        assert!(answer(&req).unwrap_err().to_string().contains("spline segments"), "{}", answer(&req).unwrap_err());
         let mut req = request(&demo(), &g, &settings);
         req.settings["trajectory"]["control_period_s"] = serde_json::json!(1e-12);
-        assert!(answer(&req).unwrap_err().contains("plan samples"));
+        assert!(answer(&req).unwrap_err().to_string().contains("plan samples"));
         let mut req = request(&demo(), &g, &settings);
         req.settings["trajectory"]["eval_per_knot"] = serde_json::json!(1_000_000_000u64);
-        assert!(answer(&req).unwrap_err().contains("evaluation points"));
+        assert!(answer(&req).unwrap_err().to_string().contains("evaluation points"));
         let mut req = request(&demo(), &g, &settings);
         req.settings["trajectory"]["max_iterations"] = serde_json::json!(1_000_000u64);
-        assert!(answer(&req).unwrap_err().contains("max_iterations"));
+        assert!(answer(&req).unwrap_err().to_string().contains("max_iterations"));
         let mut req = request(&demo(), &g, &settings);
         req.t_s.push(1e12);
         req.p_m.push([0.0, 0.0, -0.15]);
         req.segment.push("soft".into());
-        assert!(answer(&req).unwrap_err().contains("beyond the planner's bound"), "{}", answer(&req).unwrap_err());
+        assert!(
+            answer(&req).unwrap_err().to_string().contains("beyond the planner's bound"),
+            "{}",
+            answer(&req).unwrap_err()
+        );
         let mut req = request(&demo(), &g, &settings);
         req.p_m[10] = [0.0, 0.0, -1.0];
-        assert!(answer(&req).unwrap_err().contains("sample 10"), "{}", answer(&req).unwrap_err());
+        assert!(answer(&req).unwrap_err().to_string().contains("sample 10"), "{}", answer(&req).unwrap_err());
+        // Which of the two: what breaks the protocol is malformed (counted as rejected), a
+        // demonstration that cannot be planned is not.
+        assert!(matches!(answer(&req).unwrap_err(), AnswerError::Unplannable(_)));
+        let mut req = request(&demo(), &g, &settings);
+        req.settings["stiffness"]["d_stiff"] = serde_json::json!(0.4);
+        assert!(
+            matches!(answer(&req).unwrap_err(), AnswerError::Malformed(why) if why.contains("unknown field `d_stiff`"))
+        );
     }
 }

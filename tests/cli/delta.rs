@@ -44,7 +44,9 @@ fn fk_and_ik_agree_through_the_shell_and_errors_name_the_arm() {
     }
     let dir = tempfile::tempdir().unwrap();
     let shifted = dir.path().join("shifted.toml");
-    let text = std::fs::read_to_string(robot).unwrap().replace("q_min_rad", "motor_zero_rad = 0.3\nq_min_rad");
+    let text = std::fs::read_to_string(super::support::root().join(robot))
+        .unwrap()
+        .replace("q_min_rad", "motor_zero_rad = 0.3\nq_min_rad");
     std::fs::write(&shifted, text).unwrap();
     let o = pliant(&["delta", "fk", "--robot", shifted.to_str().unwrap(), "--q", "0.3,0.3,0.3"]);
     let err = stderr(&o);

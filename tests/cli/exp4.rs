@@ -176,7 +176,7 @@ fn the_planner_service_plans_rejects_malformed_queries_and_says_why_it_cannot_pl
     let s = zenoh_peer(&endpoint);
     let keys = Keys::new("plansvc", "d0").unwrap();
     let planner = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
-        .args(["planner", "--fleet", "plansvc", "--robot", "d0", "--connect", &endpoint])
+        .args(["planner", "--fleet", "plansvc", "--robot", "d0", "--connect", &endpoint, "--insecure"])
         .env("RUST_LOG", "warn")
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -202,6 +202,11 @@ fn the_planner_service_plans_rejects_malformed_queries_and_says_why_it_cannot_pl
     wrong["kind"] = "plan_request".into();
     wrong.as_object_mut().unwrap().remove("geometry");
     assert!(query(&s, &keys.planner_plan(), serde_json::to_vec(&wrong).unwrap()).unwrap_err().contains("geometry"));
+    // An unknown field inside `settings` is malformed too (counted), not "could not plan".
+    let mut odd: serde_json::Value = serde_json::from_slice(&encode(&request)).unwrap();
+    odd["settings"] = serde_json::json!({ "trajectory": { "knot_spacing": 0.02 } });
+    let why = query(&s, &keys.planner_plan(), serde_json::to_vec(&odd).unwrap()).unwrap_err();
+    assert!(why.contains("`settings`") && why.contains("unknown field `knot_spacing`"), "{why}");
     // Well formed but unplannable: a sample out of reach.
     let mut far: PlanRequest = request.clone();
     far.p_m[7] = [0.0, 0.0, -1.0];
@@ -210,7 +215,7 @@ fn the_planner_service_plans_rejects_malformed_queries_and_says_why_it_cannot_pl
     let _ = std::process::Command::new("kill").args(["-TERM", &planner.id().to_string()]).status();
     let out = planner.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("planner: 1 planned, 1 could not be planned, 3 malformed queries rejected"), "{err}");
+    assert!(err.contains("planner: 1 planned, 1 could not be planned, 4 malformed queries rejected"), "{err}");
 }
 
 #[test]
@@ -261,4 +266,129 @@ fn a_run_log_holds_every_trial_of_the_delta_with_its_contact_forces() {
     );
     let o = pliant(&["replay", cfg.as_str(), "--trial", "1"]);
     assert!(!o.status.success() && stderr(&o).contains("not an MCAP file"), "{}", stderr(&o));
+}
+
+/// The planner is a node like the others (issue 24): it refuses to start unauthenticated unless
+/// told `--insecure`; with `secure init`'s credentials only its robot's `planner-client` (and
+/// learner) may ask it, from Rust and from Python's `eclipse-zenoh`; the observer's query is
+/// dropped by access control and gets no answer.
+#[test]
+fn the_planner_runs_authenticated_and_answers_only_its_clients() {
+    let dir = tempfile::tempdir().unwrap();
+    // No credentials, or a config that authenticates no one: refused at once, exit 78.
+    let o = pliant(&["planner", "--fleet", "plansec", "--robot", "d0", "--listen", "tcp/127.0.0.1:0"]);
+    assert_eq!(o.status.code(), Some(78), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("runs authenticated by default") && stderr(&o).contains("--insecure"),
+        "{}",
+        stderr(&o)
+    );
+    let open = write(dir.path(), "open.json5", r#"{ mode: "peer", scouting: { multicast: { enabled: false } } }"#);
+    let o = pliant(&["planner", "--fleet", "plansec", "--robot", "d0", "--zenoh-config", &open]);
+    assert_eq!(o.status.code(), Some(78), "{}", stderr(&o));
+    assert!(stderr(&o).contains("open.json5") && stderr(&o).contains("authenticates no one"), "{}", stderr(&o));
+
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let creds = dir.path().join("creds");
+    let o = pliant(&[
+        "secure",
+        "init",
+        "--fleet",
+        "plansec",
+        "--robot",
+        "d0=3",
+        "--planner",
+        "d0",
+        "--nodes",
+        &format!("d0.planner=127.0.0.1:{port}"),
+        "--out",
+        creds.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = |user: &str| creds.join(user).join("zenoh.json5");
+    assert!(config("d0.planner-client").exists(), "{}", stdout(&o));
+    let mut planner = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(["planner", "--fleet", "plansec", "--robot", "d0", "--zenoh-config"])
+        .arg(config("d0.planner"))
+        .env("RUST_LOG", "warn")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let session = |user: &str| zenoh::open(zenoh::Config::from_file(config(user)).unwrap()).wait().unwrap();
+    let client = session("d0.planner-client");
+    let keys = Keys::new("plansec", "d0").unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while client.liveliness().get(keys.planner_alive()).wait().unwrap().recv().is_err() {
+        assert!(std::time::Instant::now() < deadline, "the planner did not come up");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let demo = pliant_planner::Demonstration::read_csv(&root().join("configs/exp4/demo.csv")).unwrap();
+    let geometry = pliant_model::delta::DeltaGeometry::qb_delta();
+    let request = pliant_planner::wire::request(&demo, &geometry, &pliant_planner::PlanSettings::default());
+    let reply: PlanReply = decode(&query(&client, &keys.planner_plan(), encode(&request)).unwrap()).unwrap();
+    assert_eq!(reply.len, 6001);
+    // The observer may watch, not plan: its query is dropped, no reply comes.
+    let observer = session("observer");
+    std::thread::sleep(Duration::from_millis(500));
+    let replies =
+        observer.get(keys.planner_plan()).payload(encode(&request)).timeout(Duration::from_secs(3)).wait().unwrap();
+    assert!(replies.recv().is_err(), "the observer got an answer from the planner");
+
+    // From Python, with the client's config file alone (docs/PROTOCOL.md's client).
+    let py = std::env::var("PLIANT_PYTHON").unwrap_or_else(|_| "python3".into());
+    let has_zenoh =
+        std::process::Command::new(&py).args(["-c", "import zenoh"]).output().is_ok_and(|o| o.status.success());
+    if has_zenoh {
+        let script = r#"
+import csv, json, sys, zenoh
+rows = list(csv.DictReader(open("configs/exp4/demo.csv")))
+request = {"v": 2, "kind": "plan_request",
+           "t_s": [float(r["t_s"]) for r in rows],
+           "p_m": [[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in rows],
+           "segment": [r["segment"] for r in rows],
+           "geometry": {"base_radius_m": 0.1, "platform_radius_m": 0.0445, "upper_arm_m": 0.09,
+                        "forearm_m": 0.156, "arm_angles_rad": [0.0, 2.0943951023931953, 4.1887902047863905],
+                        "q_min_rad": -0.5, "q_max_rad": 1.5},
+           "settings": {}}
+with zenoh.open(zenoh.Config.from_file(sys.argv[1])) as s:
+    got = []
+    for _ in range(100):
+        if list(s.liveliness().get("pliant/plansec/d0/planner/alive", timeout=1.0)):
+            break
+    for reply in s.get("pliant/plansec/d0/planner/plan", payload=json.dumps(request), timeout=float(sys.argv[2])):
+        if reply.ok:
+            plan = json.loads(reply.ok.payload.to_bytes())
+            got.append(f"plan {plan['len']} {plan['report']['peak_velocity_rad_per_s'][1]:.4f}")
+        else:
+            got.append("error " + reply.err.payload.to_string())
+    print(got[0] if got else "no reply")
+"#;
+        let run = |user: &str, timeout: &str| {
+            let o = std::process::Command::new(&py)
+                .args(["-c", script])
+                .arg(config(user))
+                .arg(timeout)
+                .current_dir(root())
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "python as {user}: {}", String::from_utf8_lossy(&o.stderr));
+            String::from_utf8_lossy(&o.stdout).trim().to_string()
+        };
+        let answer = run("d0.planner-client", "30");
+        assert_eq!(answer, "plan 6001 1.0663", "python as the planner client");
+        assert_eq!(run("observer", "3"), "no reply", "python as the observer");
+        eprintln!("python (eclipse-zenoh) as d0.planner-client: {answer}; as the observer: no reply");
+    } else {
+        eprintln!(
+            "SKIPPED the Python client: `{py} -c \"import zenoh\"` failed (set PLIANT_PYTHON to a python with \
+             `pip install eclipse-zenoh==1.10.2`; .ci/run installs it)"
+        );
+    }
+    let _ = std::process::Command::new("kill").args(["-TERM", &planner.id().to_string()]).status();
+    let status = planner.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(planner.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{err}");
+    let planned = if has_zenoh { 2 } else { 1 };
+    assert!(err.contains(&format!("planner: {planned} planned, 0 could not be planned, 0 malformed")), "{err}");
 }

@@ -61,6 +61,76 @@ fn lockstep_fleet_reproduces_experiment_1() {
     fleet_matches_in_process("exp1.toml", 3);
 }
 
+/// Trials are named uniquely from a watcher's view (issue 24): over an Experiment 1 fleet (its
+/// three cases, each identified then learned), an observer that joins with the fleet's credential
+/// sees every announcement on `.../trial` and every trial record of the run log once per
+/// (case, phase, trial) (a re-announced trial keeps its name and carries a new `attempt`), and
+/// every case's identification trials carry the case's name.
+#[test]
+fn a_watcher_sees_each_trial_of_an_experiment_1_fleet_named_once() {
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path(), "exp1.toml", 3);
+    let (out, log) = (dir.path().join("fleet"), dir.path().join("run.mcap"));
+    let up =
+        FleetUp::start(&[&cfg, "--fleet", "names", "--out", out.to_str().unwrap(), "--log", log.to_str().unwrap()]);
+    let session = super::observer::observer("names");
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let sink = seen.clone();
+    let _sub = session
+        .declare_subscriber("pliant/names/*/trial")
+        .callback(move |sample| {
+            let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+            let key = (
+                v["case"].as_str().unwrap().to_string(),
+                v["phase"].as_str().unwrap().to_string(),
+                v["trial"].as_u64().unwrap(),
+            );
+            sink.lock().unwrap().push((key, v["attempt"].as_u64().unwrap_or(0)));
+        })
+        .wait()
+        .unwrap();
+    let o = up.finish();
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let cases: Vec<String> =
+        summary(&out)["cases"].as_array().unwrap().iter().map(|c| c["name"].as_str().unwrap().to_string()).collect();
+    assert_eq!(cases.len(), 3);
+    let seen = seen.lock().unwrap().clone();
+    let mut names = std::collections::BTreeSet::new();
+    for (key, attempt) in &seen {
+        assert!(cases.contains(&key.0), "announcement {key:?} names no case of the run");
+        assert!(names.insert((key.clone(), *attempt)), "{key:?} attempt {attempt} announced twice");
+    }
+    let unique: std::collections::BTreeSet<_> = seen.iter().map(|(k, _)| k.clone()).collect();
+    // Joined before the second case began: its and the third case's every trial was seen.
+    for case in &cases[1..] {
+        for (phase, n) in [("identification", 3), ("learning", 3)] {
+            for trial in 1..=n {
+                assert!(unique.contains(&(case.clone(), phase.to_string(), trial)), "{case} {phase} {trial} not seen");
+            }
+        }
+    }
+    // The run log: each trial once, identification under its case's name.
+    let contents = pliant_report::read_run_log(&log).unwrap();
+    let mut logged = std::collections::BTreeSet::new();
+    for m in contents.messages.iter().filter(|m| m.topic == "pliant/trial") {
+        let key = (
+            m.json["case"].as_str().unwrap().to_string(),
+            m.json["kind"].as_str().unwrap().to_string(),
+            m.json["trial"].as_u64().unwrap(),
+        );
+        assert!(cases.contains(&key.0), "logged trial {key:?} names no case");
+        assert!(logged.insert(key.clone()), "trial {key:?} logged twice");
+    }
+    assert_eq!(logged.len(), 3 * 6, "{logged:?}");
+    eprintln!(
+        "{} announcements seen ({} distinct trials), {} trials logged, every one named once",
+        seen.len(),
+        unique.len(),
+        logged.len()
+    );
+}
+
 #[test]
 fn lockstep_fleet_reproduces_the_3_joint_chain() {
     fleet_matches_in_process("exp2-3dof.toml", 2);

@@ -118,7 +118,7 @@ fn nodes_in_separate_namespaces_through_a_router_match_the_loopback_run() {
         }
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    let place = ["--fleet", "netns", "--robot", "r0", "--mode", "client"];
+    let place = ["--fleet", "netns", "--robot", "r0", "--mode", "client", "--insecure"];
     let connect = |k: usize| format!("tcp/10.213.{}.1:7447", k + 1);
     let mut plant =
         in_ns(&nodes[1].1, &[s(&["plant", &cfg]), s(&place), s(&["--connect", &connect(1)])].concat()).spawn().unwrap();

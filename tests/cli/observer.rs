@@ -23,7 +23,7 @@ fn one_case(dir: &std::path::Path, trials: usize) -> String {
 
 /// An observer session of the running fleet `fleet` (its endpoints file names the observer's
 /// credential and the nodes' endpoints).
-fn observer(fleet: &str) -> zenoh::Session {
+pub fn observer(fleet: &str) -> zenoh::Session {
     let deadline = Instant::now() + Duration::from_secs(60);
     let v: serde_json::Value = loop {
         let o = pliant(&["fleet", "endpoints", "--fleet", fleet]);

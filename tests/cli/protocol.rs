@@ -35,7 +35,7 @@ impl Peer {
         Command::new(env!("CARGO_BIN_EXE_pliant"))
             .args([node, self.cfg.as_str()])
             .args(extra)
-            .args(["--fleet", self.fleet, "--robot", "r0", "--connect", &self.endpoint])
+            .args(["--fleet", self.fleet, "--robot", "r0", "--connect", &self.endpoint, "--insecure"])
             .current_dir(root())
             .env("RUST_LOG", "warn")
             .stderr(err)

@@ -247,7 +247,7 @@ fn scan_lists_the_emulated_devices_and_bad_actuator_lines_are_refused_before_any
         "{}",
         stderr(&o)
     );
-    let o = pliant(&["plant", "configs/exp1.toml", "--actuator", "qbmove:/dev/null,ids=1"]);
+    let o = pliant(&["plant", "configs/exp1.toml", "--actuator", "qbmove:/dev/null,ids=1", "--insecure"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));
     // Agents that drive their own devices: one device per agent, one per joint, never beside a
@@ -284,6 +284,7 @@ fn scan_lists_the_emulated_devices_and_bad_actuator_lines_are_refused_before_any
         "qbmove:/dev/null,id=1",
         "--clock",
         "lockstep",
+        "--insecure",
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("not a pseudo-terminal"), "{}", stderr(&o));

@@ -49,14 +49,14 @@ fn robot_of(fleet: &str, config: &str, hand: &str) -> Robot {
     let mut robot = Robot { children: vec![spawn(&["router", "--listen", &listen])], connect: listen };
     std::thread::sleep(std::time::Duration::from_millis(300));
     let c = robot.connect.clone();
-    let common = ["--fleet", fleet, "--connect", &c];
+    let node = ["--fleet", fleet, "--connect", &c, "--insecure"];
     let mut plant = vec!["plant", config, "--clock", "realtime", "--rt-priority", "0"];
     plant.extend(["--hand", hand]);
-    plant.extend(common);
+    plant.extend(node);
     robot.children.push(spawn(&plant));
     for j in ["0", "1", "2"] {
         let mut agent = vec!["agent", config, "--joint", j];
-        agent.extend(common);
+        agent.extend(node);
         robot.children.push(spawn(&agent));
     }
     // Held where it sagged to since the plant started, and settled, before any take.

@@ -144,7 +144,7 @@ fn fleet_trial(
     // A node's own place on the bus: its config (authenticated) and where it listens.
     let place = |user: &str, node: &str| -> Vec<String> {
         match &files {
-            None => vec!["--listen".into(), transport.listen_endpoint(FLEET, node)],
+            None => vec!["--insecure".into(), "--listen".into(), transport.listen_endpoint(FLEET, node)],
             Some(f) => vec![
                 "--zenoh-config".into(),
                 f.client(user).display().to_string(),

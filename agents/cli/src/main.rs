@@ -257,6 +257,8 @@ enum Command {
         place: fleet_cmd::Placement,
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
+        #[command(flatten)]
+        security: pliant_fleet::bus::NodeSecurity,
     },
     /// qbmove devices on a serial bus.
     Qbmove {
@@ -320,6 +322,8 @@ enum Command {
         place: fleet_cmd::Placement,
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
+        #[command(flatten)]
+        security: pliant_fleet::bus::NodeSecurity,
     },
     /// One joint's agent, over zenoh.
     Agent {
@@ -347,6 +351,8 @@ enum Command {
         place: fleet_cmd::Placement,
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
+        #[command(flatten)]
+        security: pliant_fleet::bus::NodeSecurity,
     },
     /// The learner service of one robot: runs the learning trials over zenoh and writes the same
     /// output folder as `pliant run`.
@@ -356,6 +362,8 @@ enum Command {
         place: fleet_cmd::Placement,
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
+        #[command(flatten)]
+        security: pliant_fleet::bus::NodeSecurity,
         /// Output folder (default out/<name>-fleet).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -709,11 +717,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             wire_pacing,
             place,
             zenoh,
+            security,
         } => {
             if let Some(path) = serve_qbmove {
                 return qbmove_cmd::serve(&config, &path, clock, wire_pacing);
             }
             pliant_fleet::supervisor::die_with_supervisor()?;
+            security.check(&zenoh, "the plant")?;
             let hand = match hand {
                 Some(path) => {
                     let size =
@@ -750,17 +760,20 @@ fn dispatch(cli: Cli) -> Result<()> {
             record_cmd::mode(target.into(), d, ramp_s, joints, &place, &zenoh)
         }
         Command::Take { action, segment, place, zenoh } => record_cmd::control(action.into(), segment, &place, &zenoh),
-        Command::Agent { config, joint, rt_priority, actuator, clock, place, zenoh } => {
+        Command::Agent { config, joint, rt_priority, actuator, clock, place, zenoh, security } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
+            security.check(&zenoh, &format!("agent {joint}"))?;
             pliant_fleet::rt::apply(rt_priority, "agent");
             fleet_cmd::agent(&config, joint, &place, &zenoh, &actuator, clock)
         }
-        Command::Planner { place, zenoh } => {
+        Command::Planner { place, zenoh, security } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
+            security.check(&zenoh, "the planner")?;
             fleet_cmd::planner(&place, &zenoh)
         }
-        Command::Learner { config, place, zenoh, out, state, log, plant, joint_actuators, limits } => {
+        Command::Learner { config, place, zenoh, security, out, state, log, plant, joint_actuators, limits } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
+            security.check(&zenoh, "the learner")?;
             let options = fleet_cmd::LearnerOptions { out, state, log, plant, joint_actuators, limits };
             fleet_cmd::learner(&config, &place, &zenoh, options)
         }

@@ -34,6 +34,54 @@ pub struct ZenohArgs {
     pub report_locators: bool,
 }
 
+/// A node's security (`pliant plant|agent|learner|planner`): authenticated unless `--insecure`.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct NodeSecurity {
+    /// Join without authentication: any process that reaches this node's endpoints may then talk
+    /// to it as any node (what `fleet up --insecure` gives its nodes). Without it, a node needs a
+    /// `--zenoh-config` that authenticates (mutual TLS, as `pliant secure init` writes, or zenoh's
+    /// user/password).
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+impl NodeSecurity {
+    /// Refuses to start node `node` (e.g. "the planner") unauthenticated unless `--insecure`: its
+    /// session must come from a config file that enables mutual TLS
+    /// (`transport/link/tls/enable_mtls`) or user/password authentication
+    /// (`transport/auth/usrpwd/user`). A [`FleetError::Setup`]: the node exits at once.
+    pub fn check(&self, args: &ZenohArgs, node: &str) -> Result<()> {
+        if self.insecure {
+            return Ok(());
+        }
+        let advice = "pass --zenoh-config FOLDER/zenoh.json5 (`pliant secure init` writes one per node: its \
+                      certificate, the fleet's CA and access control), or --insecure to run without \
+                      authentication";
+        let Some(path) = &args.config_file else {
+            return Err(FleetError::Setup {
+                what: format!("{node} without --zenoh-config"),
+                why: format!("a node runs authenticated by default: {advice}"),
+            });
+        };
+        let config = zenoh::Config::from_file(path)
+            .map_err(FleetError::zenoh(format!("reading zenoh config {}", path.display())))?;
+        let get = |key: &str| config.get_json(key).ok().unwrap_or_default();
+        let mtls = get("transport/link/tls/enable_mtls") == "true";
+        let user = get("transport/auth/usrpwd/user");
+        let password = !user.is_empty() && user != "null";
+        if mtls || password {
+            return Ok(());
+        }
+        Err(FleetError::Setup {
+            what: format!("{node}'s zenoh config {}", path.display()),
+            why: format!(
+                "it authenticates no one (neither `transport/link/tls/enable_mtls: true` nor \
+                 `transport/auth/usrpwd`): {advice}"
+            ),
+        })
+    }
+}
+
 /// Opens a session as `args` says.
 pub async fn open(args: &ZenohArgs) -> Result<Session> {
     let mut config = match &args.config_file {

@@ -3,9 +3,10 @@
 //! the stiffness profile) and replies with the plan, and the learner's side of it,
 //! [`request_plan`]. The node announces itself on `.../planner/alive`.
 //!
-//! A query without a payload, or whose payload is not a valid `plan_request`, is counted as
-//! rejected and answered with an error reply saying why; so is a demonstration the planner cannot
-//! plan (an unreachable sample, a velocity limit that cannot hold).
+//! A query without a payload, or whose payload is not a valid `plan_request` (to the last field
+//! inside `geometry` and `settings`), is counted as rejected and answered with an error reply
+//! saying why; a demonstration the planner cannot plan (an unreachable sample, a plan too fast for
+//! the velocity limit) is answered the same way and counted as failed.
 
 use crate::bus::Rejects;
 use crate::error::{FleetError, Result};
@@ -48,7 +49,8 @@ pub async fn serve(session: &Session, keys: &Keys, stats: &PlannerStats) -> Resu
                 let planned = tokio::task::spawn_blocking(move || pliant_planner::wire::answer(&req)).await;
                 match planned {
                     Ok(Ok(reply)) => Ok(reply),
-                    Ok(Err(why)) => Err((why, false)),
+                    Ok(Err(pliant_planner::wire::AnswerError::Malformed(why))) => Err((why, true)),
+                    Ok(Err(pliant_planner::wire::AnswerError::Unplannable(why))) => Err((why, false)),
                     Err(join) => Err((format!("the planner failed: {join}"), false)),
                 }
             }

@@ -34,6 +34,7 @@
 //! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}` | `P/trial`, `P/joint/*/motor`, `P/record/control`, `P/estop` | token `P/plant/alive` |
 //! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats,ready,device_log}` | `P/trial`, `P/trial/go`, `P/joint/i/ff`, `P/joint/i/sensor`, `P/estop` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
 //! | `R.planner` | `P/planner/stats` | - | serves `P/planner/plan`; token `P/planner/alive` |
+//! | `R.planner-client` (with every planner: for programs outside the fleet that plan) | - | - | queries `P/planner/plan` |
 //! | `observer` | - | states, state batches, trials, logs, plant logs, device logs, statuses, stats of every robot | queries `*/learner/status`; liveliness of the fleet |
 //! | `R.external-learner` (generated with `external_learner`; `fleet up` does not: its own learner runs) | as `R.learner` | as `R.learner` | as `R.learner` |
 //!
@@ -62,6 +63,11 @@ pub enum Role {
     Agent {
         robot: String,
         joint: usize,
+    },
+    /// A program outside the fleet that asks `robot`'s planner for plans: may query
+    /// `.../planner/plan`, nothing else (made with every planner).
+    PlannerClient {
+        robot: String,
     },
     /// Read-only on the whole fleet.
     Observer,
@@ -143,6 +149,9 @@ pub const NODE_LEASE_MS: u64 = 2000;
 /// The user name of the fleet's observer.
 pub const OBSERVER: &str = "observer";
 
+/// The node part of a planner client's user name: `<robot>.planner-client`.
+pub const PLANNER_CLIENT: &str = "planner-client";
+
 impl FleetCredentials {
     /// The users of every node of `robots` and an observer (and, per robot, an external learner
     /// when `external_learner`).
@@ -157,6 +166,7 @@ impl FleetCredentials {
             add(user_name(&robot, "plant"), Role::Plant { robot: robot.clone() });
             if r.planner {
                 add(user_name(&robot, "planner"), Role::Planner { robot: robot.clone() });
+                add(user_name(&robot, PLANNER_CLIENT), Role::PlannerClient { robot: robot.clone() });
             }
             for joint in 0..r.joints {
                 add(user_name(&robot, &format!("agent{joint}")), Role::Agent { robot: robot.clone(), joint });
@@ -249,6 +259,10 @@ impl FleetCredentials {
                         vec![],
                         vec![k.planner_alive()],
                     )
+                }
+                Role::PlannerClient { robot } => {
+                    let k = Keys::new(&self.fleet, robot)?;
+                    Rights::new(vec![], vec![], vec![], vec![k.planner_plan()], vec![])
                 }
                 Role::Agent { robot, joint } => {
                     let k = Keys::new(&self.fleet, robot)?;

@@ -504,7 +504,12 @@ pub fn observer_config(fleet: &str) -> Option<PathBuf> {
 struct EndpointsFile(PathBuf);
 
 impl EndpointsFile {
-    fn write(fleet: &str, endpoints: &[String], files: Option<&crate::secure::RunFiles>) -> Result<Self> {
+    fn write(
+        fleet: &str,
+        endpoints: &[String],
+        files: Option<&crate::secure::RunFiles>,
+        planners: &[&str],
+    ) -> Result<Self> {
         let path = endpoints_path(fleet);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir)
@@ -514,6 +519,16 @@ impl EndpointsFile {
         if let Some(f) = files {
             text["credentials"] = f.credentials.display().to_string().into();
             text["observer_config"] = f.client(crate::secure::OBSERVER).display().to_string().into();
+            let clients: serde_json::Map<String, serde_json::Value> = planners
+                .iter()
+                .map(|r| {
+                    let user = crate::secure::user_name(r, crate::secure::PLANNER_CLIENT);
+                    (r.to_string(), f.client(&user).display().to_string().into())
+                })
+                .collect();
+            if !clients.is_empty() {
+                text["planner_client_configs"] = clients.into();
+            }
         }
         let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
         std::fs::write(&tmp, text.to_string())
@@ -558,8 +573,9 @@ impl Join {
     /// of).
     fn args(&self, plan: &FleetPlan, node: &str, user: &str, learners: &[String]) -> Vec<String> {
         let mut a = Vec::new();
-        if let Self::Mesh { files } = self {
-            a.extend(["--zenoh-config".into(), files.client(user).display().to_string()]);
+        match self {
+            Self::Mesh { files } => a.extend(["--zenoh-config".into(), files.client(user).display().to_string()]),
+            Self::Peers => a.push("--insecure".into()),
         }
         for l in learners {
             a.extend(["--connect".into(), l.clone()]);
@@ -671,11 +687,16 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         Join::Mesh { files } => Some(files),
         Join::Peers => None,
     };
+    let planners: Vec<&str> = plan.robots.iter().filter(|r| r.planner).map(|r| r.name.as_str()).collect();
     if let Some(f) = files {
+        // The configs other programs use: complete once the learners listen.
         f.set_connect(crate::secure::OBSERVER, &endpoints)?;
+        for r in &planners {
+            f.set_connect(&user_name(r, crate::secure::PLANNER_CLIENT), &endpoints)?;
+        }
     }
     let stats = crate::stats::StatsWatch::start(&plan.fleet, watch_config(files, &endpoints)?)?;
-    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files)?;
+    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files, &planners)?;
     // Per robot: its plant, then its agents (stopped in reverse: agents before their plant).
     let mut nodes = Vec::new();
     for (robot, (learner, _)) in plan.robots.iter().zip(&learners) {

@@ -34,9 +34,10 @@
 //!
 //! # Channels
 //!
-//! All numbers are JSON numbers; `case` is the case's name (`identification` for the
-//! identification trials of a case), `kind` is `learning` or `identification`, `trial` the
-//! 1-based trial number within the case and kind, `seq` the 0-based tick index `j`.
+//! All numbers are JSON numbers; `case` is the case's name (a case's identification trials carry
+//! it too), `kind` is `learning` or `identification`, `trial` the 1-based trial number within the
+//! case and kind (so (case, kind, trial) names one trial of the run), `seq` the 0-based tick index
+//! `j`.
 //!
 //! - `pliant/joint/<i>` (schema `pliant.JointTick`), one channel per joint `i` (0-based), one
 //!   message per tick: `case`, `kind`, `trial`, `seq`, `t_s` (s), `qhat_rad` (the reference
@@ -381,7 +382,7 @@ fn common_properties() -> serde_json::Map<String, Value> {
     let mut p = serde_json::Map::new();
     p.insert(
         "case".into(),
-        json!({"type": "string", "description": "the case's name (`identification` for a case's identification trials)"}),
+        json!({"type": "string", "description": "the case's name (its identification trials carry it too)"}),
     );
     p.insert(
         "kind".into(),

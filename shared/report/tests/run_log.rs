@@ -114,7 +114,8 @@ fn a_small_exp1_run_logs_every_trial_on_documented_channels() {
     let trials: Vec<&Value> = log.messages.iter().filter(|m| m.topic == TRIAL_TOPIC).map(|m| &m.json).collect();
     assert_eq!(summary.trials, trials.len());
     for case in &result.cases {
-        let learning: Vec<&&Value> = trials.iter().filter(|t| t["case"] == case.name.as_str()).collect();
+        let learning: Vec<&&Value> =
+            trials.iter().filter(|t| t["case"] == case.name.as_str() && t["kind"] == "learning").collect();
         let numbers: Vec<u64> = learning.iter().map(|t| t["trial"].as_u64().unwrap()).collect();
         assert_eq!(numbers, [1, 2, 3], "case {}", case.name);
         for t in &learning {
@@ -127,6 +128,18 @@ fn a_small_exp1_run_logs_every_trial_on_documented_channels() {
     }
     let identification = trials.iter().filter(|t| t["kind"] == "identification").count();
     assert!(identification > 0, "exp1 identifies its joint: its trials are logged too");
+    // (case, kind, trial) names each trial once (issue 24): a case's identification trials carry
+    // its name, not a shared "identification".
+    let mut keys = std::collections::BTreeSet::new();
+    for t in &trials {
+        let key = (t["case"].as_str().unwrap(), t["kind"].as_str().unwrap(), t["trial"].as_u64().unwrap());
+        assert!(keys.insert(key), "trial {key:?} is logged twice");
+        assert!(result.cases.iter().any(|c| c.name == key.0), "trial {key:?} names no case");
+    }
+    for case in &result.cases {
+        let ident = trials.iter().filter(|t| t["case"] == case.name.as_str() && t["kind"] == "identification").count();
+        assert_eq!(ident, 3, "case {}: two holds and one step", case.name);
+    }
     assert_eq!(trials.len(), identification + 3 * result.cases.len());
     let ticks: u64 = trials.iter().map(|t| t["len"].as_u64().unwrap()).sum();
     assert_eq!(log.channels[&joint_topic(0)].count, ticks);
@@ -163,7 +176,12 @@ fn a_small_exp1_run_logs_every_trial_on_documented_channels() {
     let last_trial: Vec<&Value> = log
         .messages
         .iter()
-        .filter(|m| m.topic == joint_topic(0) && m.json["case"] == case.name.as_str() && m.json["trial"] == 3)
+        .filter(|m| {
+            m.topic == joint_topic(0)
+                && m.json["case"] == case.name.as_str()
+                && m.json["kind"] == "learning"
+                && m.json["trial"] == 3
+        })
         .map(|m| &m.json)
         .collect();
     assert_eq!(last_trial.len(), e.grid.len);

@@ -12,9 +12,11 @@ use pliant_model::{SampledProfile, Spring};
 /// simulator in process, the plant and agents in a fleet): `Delta_i` from the resting deflection
 /// at the start pose (two hold trials: the second with the reference corrected so the rest pose is
 /// near `q0`), then `I_i`, `beta_i` from a step of joint i's reference after a hold, the others
-/// held (one trial per joint). Trials are numbered 1, 2, then 3 + i.
+/// held (one trial per joint). Trials are numbered 1, 2, then 3 + i, and carry the case's name
+/// (`case`) with the identification phase: (case, phase, trial) names each trial of a run once.
 pub(super) fn identify(
     e: &Experiment,
+    case: &str,
     case_index: usize,
     d0: &[f64],
     executor: &mut dyn TrialExecutor,
@@ -32,7 +34,7 @@ pub(super) fn identify(
         let stiffness: Vec<Vec<f64>> = d0.iter().map(|&d| vec![d; len]).collect();
         let gains: Vec<JointGains> = (0..n).map(|_| JointGains::open_loop(len)).collect();
         let plan = TrialPlan {
-            case: "identification",
+            case,
             case_index,
             kind: TrialKind::Identification,
             trial,
@@ -46,7 +48,7 @@ pub(super) fn identify(
         };
         executor.run(&plan).map_err(|err| match err {
             TrialError::Diverged(source) => RunError::Sim { stage: format!("identification trial {trial}"), source },
-            other => RunError::Trial { case: "identification".into(), trial, source: other },
+            other => RunError::Trial { case: case.into(), trial, source: other },
         })
     };
     // Hold with r = q0, measure the rest deflection, correct r once so the rest pose is near q0.
@@ -63,7 +65,7 @@ pub(super) fn identify(
         for i in 0..n {
             let spring = &e.robot.joints()[i].spring;
             let x = spring.deflection_for_torque(-delta[i], d0[i]).map_err(|source| RunError::Control {
-                case: "identification".into(),
+                case: case.into(),
                 source: ControlError::Spring { joint: i, source },
             })?;
             r_hold[i] = q0[i] - x;
@@ -87,7 +89,7 @@ pub(super) fn identify(
         let ds = vec![d0[i]; record];
         let spring = e.robot.joints()[i].spring;
         let est = fit_step_response(i, &spring, q, &rs, &ds, e.grid.dt_s)
-            .map_err(|source| RunError::Control { case: "identification".into(), source })?;
+            .map_err(|source| RunError::Control { case: case.into(), source })?;
         tracing::debug!(
             joint = i,
             inertia = est.inertia_kg_m2,

@@ -67,7 +67,7 @@ pub(super) fn run_case(
     let (models, fits): (Vec<JointModel>, Vec<Option<StepEstimate>>) = match e.model {
         ModelSource::True => (truth.clone(), vec![None; n]),
         ModelSource::Identified => {
-            identify(e, case_index, &d0, executor)?.into_iter().map(|(m, f)| (m, Some(f))).unzip()
+            identify(e, &case.name, case_index, &d0, executor)?.into_iter().map(|(m, f)| (m, Some(f))).unzip()
         }
     };
     let (r, delta_budget) = match case.r {
