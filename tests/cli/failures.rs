@@ -99,8 +99,18 @@ fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
     assert_eq!(dirs.len(), 1, "{dirs:?}");
     let keys = std::fs::read_dir(run.join("pliant").join(&dirs[0])).unwrap().count();
     assert!(keys > 0);
+    // One `fleet up` per name: a second is refused, naming the running one.
+    let o =
+        pliant_in(&run, &["fleet", "up", &cfg, "--fleet", "simstop", "--out", dir.path().join("o2").to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("fleet `simstop`: already running (fleet up pid ") && err.contains(&child.id().to_string()),
+        "{err}"
+    );
     let o = pliant_in(&run, &["estop", "--fleet", "simstop"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("acknowledged by robot0.plant: motors off"), "{:?}", o);
     let sent = Instant::now();
     let status = child.wait().unwrap();
     let stopped_in = sent.elapsed();
@@ -141,4 +151,58 @@ fn a_killed_fleet_ups_run_time_folder_is_removed_by_the_next_status() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("left by a `fleet up` (pid"), "{}", stderr(&o));
     assert!(run_dirs(&run, "killed").is_empty(), "{:?}", run_dirs(&run, "killed"));
+}
+
+/// Trust on disk (issue 31): the fleets' folder and the files in it must be this user's alone.
+/// A folder of ours with wide access is narrowed to 0700; an endpoints file others may write is
+/// refused by `fleet status` and `estop` (never taken for a fleet); a folder of another user is
+/// refused by every command (checked when the test runs as root, which can hand it to `nobody`);
+/// an emergency stop that no plant acknowledges exits 1 and says so.
+#[test]
+fn the_fleets_folder_must_be_this_users_and_an_unacknowledged_stop_fails() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path();
+    let folder = run.join("pliant");
+    std::fs::create_dir(&folder).unwrap();
+    std::fs::set_permissions(&folder, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let o = pliant_in(run, &["fleet", "status", "--fleet", "nothere"]);
+    assert!(!o.status.success() && stderr(&o).contains("no running fleet `nothere`"), "{}", stderr(&o));
+    assert_eq!(std::fs::metadata(&folder).unwrap().mode() & 0o777, 0o700, "narrowed");
+    // A forged endpoints file: any other user could have written it.
+    let forged = folder.join("forged.json");
+    let pid = std::process::id();
+    std::fs::write(&forged, format!(r#"{{"fleet": "forged", "pid": {pid}, "endpoints": ["tcp/127.0.0.1:9"]}}"#))
+        .unwrap();
+    std::fs::set_permissions(&forged, std::fs::Permissions::from_mode(0o666)).unwrap();
+    for args in [&["fleet", "status", "--fleet", "forged"][..], &["estop", "--fleet", "forged"][..]] {
+        let o = pliant_in(run, args);
+        let err = stderr(&o);
+        assert!(!o.status.success() && err.contains("forged.json") && err.contains("mode 666"), "{args:?}: {err}");
+        assert!(!String::from_utf8_lossy(&o.stdout).contains("acknowledged"), "{args:?}");
+    }
+    // Another user's folder.
+    let me = std::fs::metadata(&folder).unwrap().uid();
+    if me == 0 {
+        std::os::unix::fs::chown(&folder, Some(65534), None).unwrap();
+        for args in
+            [&["fleet", "status", "--fleet", "x"][..], &["fleet", "up", "configs/exp1.toml", "--fleet", "x"][..]]
+        {
+            let o = pliant_in(run, args);
+            let err = stderr(&o);
+            assert!(!o.status.success() && err.contains("belongs to uid 65534, not to this user"), "{args:?}: {err}");
+        }
+        std::os::unix::fs::chown(&folder, Some(0), None).unwrap();
+    } else {
+        eprintln!("SKIPPED the other user's folder: it needs root to hand a folder to another user");
+    }
+    // An emergency stop no plant acknowledges (a bare zenoh peer, no robot): exit 1, saying so.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let _peer = super::support::zenoh_peer(&endpoint);
+    let o = pliant_in(run, &["estop", "--fleet", "lonely", "--connect", &endpoint]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no plant or device agent of `robot0` acknowledged the emergency stop within 3 s"), "{err}");
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("acknowledged by"), "{err}");
 }

@@ -266,6 +266,21 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
         assert_eq!(e_of(x), e_of(y));
         assert_eq!(x["rolled_back"], y["rolled_back"]);
     }
+    // Stored state proves itself (issue 31): one flipped bit of a stored trial's q is found, the
+    // file kept aside, the trial run again, and the results are still the in-process ones.
+    let stored = dir.path().join("fleet.state/case0-trial2.bin");
+    let mut bytes = std::fs::read(&stored).unwrap();
+    bytes[8 + 64 + 8 * 100] ^= 0x01;
+    std::fs::write(&stored, &bytes).unwrap();
+    let o = pliant(&["fleet", "up", &cfg, "--fleet", "resume", "--out", b.to_str().unwrap()]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("case0-trial2.bin was damaged (its checksum does not match its contents)"), "{err}");
+    assert_eq!(std::fs::read(dir.path().join("fleet.state/case0-trial2.bin.damaged")).unwrap(), bytes);
+    let sb = summary(&b);
+    for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
+        assert_eq!(e_of(x), e_of(y));
+    }
 }
 
 #[test]

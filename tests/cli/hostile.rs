@@ -126,6 +126,30 @@ fn names_are_identifiers_and_outputs_never_leave_out_or_replace_foreign_folders(
     assert!(!o.status.success());
     assert!(stderr(&o).contains("is not a Pliant output folder"), "{}", stderr(&o));
     assert_eq!(std::fs::read_to_string(precious.join("chapter1.tex")).unwrap(), "years of work");
+    // Even with a file named summary.json in it (issue 31): only a folder Pliant marked is replaced.
+    std::fs::write(precious.join("summary.json"), "not json at all").unwrap();
+    let o = pliant(&["run", &cfg, "--quiet", "--out", precious.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("holds a summary.json but no .pliant-output marker"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(precious.join("chapter1.tex")).unwrap(), "years of work");
+    // `plan --out` never writes into a folder of the user's either.
+    let mine = dir.path().join("mine");
+    std::fs::create_dir(&mine).unwrap();
+    std::fs::write(mine.join("plan.csv"), "my own plan").unwrap();
+    let o = pliant(&["plan", "configs/exp4/demo.csv", "--out", mine.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("is not a Pliant output folder"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(mine.join("plan.csv")).unwrap(), "my own plan");
+    // A run's own folder is replaced by the next run (its marker says it is Pliant's).
+    let ours = dir.path().join("ours");
+    for _ in 0..2 {
+        let o = pliant(&["run", &cfg, "--quiet", "--out", ours.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let marker: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ours.join(".pliant-output")).unwrap()).unwrap();
+    assert_eq!((marker["format"].as_str(), marker["kind"].as_str()), (Some("pliant-output"), Some("run")));
+    assert_eq!(marker["fingerprint"].as_str().map(str::len), Some(16), "{marker}");
     // A long case name still gives short file names.
     let long = "x".repeat(64);
     let cfg = broken(dir.path(), "max_iterations = 100", "max_iterations = 2");

@@ -168,6 +168,7 @@ fn an_emergency_stop_switches_the_motors_off_and_stops_the_fleet() {
     assert!(up.wait_trials(2));
     let o = pliant(&["estop", "--fleet", "qbstop", "--robot", "arm"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("emergency stop acknowledged by arm.plant: motors off"), "{}", stdout(&o));
     let o = up.finish();
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");
@@ -189,6 +190,7 @@ fn an_emergency_stop_switches_off_the_device_of_an_agent_that_drives_it() {
     assert!(up.wait_trials(2));
     let o = pliant(&["estop", "--fleet", "qbdevstop", "--robot", "arm"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("emergency stop acknowledged by arm.agent0: motors off"), "{}", stdout(&o));
     let o = up.finish();
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");

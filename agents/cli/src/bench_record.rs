@@ -67,12 +67,14 @@ pub fn run(configs: &Path, seconds: f64) -> Result<()> {
     let mut nodes = Nodes(vec![spawn(&["router", "--listen", &endpoint])?]);
     std::thread::sleep(Duration::from_millis(300));
     let common = ["--fleet", "bench-record", "--connect", &endpoint];
+    // The bench's own nodes on loopback, behind its own router.
+    let node = ["--fleet", "bench-record", "--connect", &endpoint, "--insecure"];
     let mut plant = vec!["plant", config_s, "--clock", "realtime", "--hand", hand_s];
-    plant.extend(common);
+    plant.extend(node);
     nodes.0.push(spawn(&plant)?);
     for j in ["0", "1", "2"] {
         let mut agent = vec!["agent", config_s, "--joint", j];
-        agent.extend(common);
+        agent.extend(node);
         nodes.0.push(spawn(&agent)?);
     }
     let take = dir.path().join("take.mcap");

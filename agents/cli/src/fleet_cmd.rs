@@ -139,17 +139,23 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
     if z.connect.is_empty() && z.config_file.is_none() {
         z.connect = pliant_fleet::supervisor::read_endpoints(&place.fleet)
             .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
-        if let Some(observer) = pliant_fleet::supervisor::observer_config(&place.fleet) {
+        if let Some(observer) = pliant_fleet::supervisor::observer_config(&place.fleet)? {
             let learner = observer.with_file_name(format!("{}.learner.json5", place.robot));
             if !learner.exists() {
                 anyhow::bail!("{}: no such file (is `{}` a robot of this fleet?)", learner.display(), place.robot);
             }
+            pliant_fleet::supervisor::read_own_file(&learner)
+                .with_context(|| format!("the config of `{}`'s learner is not trusted", place.robot))?;
             z.config_file = Some(learner);
             z.listen = vec![pliant_fleet::supervisor::SECURE_LOOPBACK_ANY_PORT.into()];
         }
     }
     runtime()?.block_on(async {
         let session = bus::open(&z).await?;
+        let acks = session
+            .declare_subscriber(keys.all_estop_acks())
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all_estop_acks()))?;
         // Give the session a moment to learn of the plant's subscription.
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
         session
@@ -159,11 +165,45 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
-        println!("emergency stop sent on {}", keys.estop());
+        eprintln!("emergency stop published on {}: waiting for the robot's acknowledgements", keys.estop());
+        // Every node that drives motors (the plant, or each device agent) acknowledges once its
+        // motors are off: wait up to ESTOP_ACK_TIMEOUT for the first, then a little for others.
+        let mut deadline = tokio::time::Instant::now() + ESTOP_ACK_TIMEOUT;
+        let (mut off, mut failed) = (Vec::new(), Vec::new());
+        let rejects = pliant_fleet::bus::Rejects::default();
+        while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, acks.recv_async()).await {
+            let Some(ack) = bus::decode_sample::<pliant_msgs::EstopAck>(&sample, &rejects) else { continue };
+            let who = format!("{}.{}", place.robot, ack.node);
+            if ack.motors_off {
+                println!("emergency stop acknowledged by {who}: motors off");
+                off.push(who);
+            } else {
+                println!("emergency stop reached {who}, but its motors may be on: {}", ack.why.unwrap_or_default());
+                failed.push(who);
+            }
+            deadline = deadline.min(tokio::time::Instant::now() + Duration::from_millis(500));
+        }
         close_session(&session).await?;
+        if !failed.is_empty() {
+            anyhow::bail!(
+                "{} could not switch its motors off: switch the robot off at its power supply",
+                failed.join(", ")
+            );
+        }
+        if off.is_empty() {
+            anyhow::bail!(
+                "no plant or device agent of `{}` acknowledged the emergency stop within {} s: it may not have reached \
+                 the robot; switch the robot off at its power supply",
+                place.robot,
+                ESTOP_ACK_TIMEOUT.as_secs_f64()
+            );
+        }
         anyhow::Ok(())
     })
 }
+
+/// How long `pliant estop` waits for the first acknowledgement.
+const ESTOP_ACK_TIMEOUT: Duration = Duration::from_secs(3);
 
 pub fn agent(
     config: &Path,
@@ -393,6 +433,13 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         if replayed > 0 {
             eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());
         }
+        for (file, why) in &exec.damaged {
+            eprintln!(
+                "learner: {} was damaged ({why}): kept as {}.damaged, the trial ran again",
+                file.display(),
+                file.display()
+            );
+        }
         let exec = exec.inner();
         result.refused_trials = exec.refused.clone();
         let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
@@ -542,11 +589,12 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
     let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats, stopped_by_signal } =
         pliant_fleet::supervisor::up(&plan)?;
     eprintln!(
-        "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control",
+        "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control{}",
         plan.fleet,
         stats.nodes(),
         stats.rejected(),
-        stats.denied()
+        stats.denied(),
+        if stats.ignored > 0 { format!(" ({} stats messages not believed)", stats.ignored) } else { String::new() }
     );
     if stopped_by_signal && statuses.iter().any(|(_, s)| !s.success()) {
         anyhow::bail!(
@@ -567,7 +615,7 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
 pub fn fleet_endpoints(place: &Placement) -> Result<()> {
     pliant_fleet::supervisor::read_endpoints(&place.fleet)?;
     let path = pliant_fleet::supervisor::endpoints_path(&place.fleet);
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let text = pliant_fleet::supervisor::read_own_file(&path)?;
     let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
     println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())
@@ -582,7 +630,7 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         // `fleet up` is gone); an authenticated one is watched as its observer.
         let endpoints = pliant_fleet::supervisor::read_endpoints(&place.fleet)
             .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
-        match pliant_fleet::supervisor::observer_config(&place.fleet) {
+        match pliant_fleet::supervisor::observer_config(&place.fleet)? {
             Some(observer) => z.config_file = Some(observer),
             None => z.connect = endpoints,
         }

@@ -1125,9 +1125,11 @@ fn plan_command(
             );
         }
     }
+    // A folder of the user's is never written into (a marker says which folders are Pliant's).
+    pliant_report::check_output_folder(out, "plan")?;
     let plan = pliant_planner::plan_demonstration(&demo, &geometry, &settings)
         .with_context(|| format!("planning {}", demo_path.display()))?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    pliant_report::claim_output_folder(out, "plan", &demo_path.display().to_string(), &robot_file)?;
     let csv = out.join("plan.csv");
     plan.write(&csv, Some(&robot_file)).with_context(|| format!("writing {}", csv.display()))?;
     let t_s: Vec<f64> = (0..plan.joints.len()).map(|j| plan.joints.time(j)).collect();

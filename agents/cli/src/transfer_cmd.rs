@@ -48,7 +48,8 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
         let theta: Vec<String> = j.features.iter().zip(&j.theta).map(|(f, t)| format!("{f} {t:.4e}")).collect();
         println!("joint {i}: {} samples, residual {:.3e} N·m; {}", j.samples, j.residual_rms_nm, theta.join(", "));
     }
-    let json = serde_json::to_vec_pretty(&model)?;
+    let json =
+        model.to_file_bytes().map_err(anyhow::Error::msg).with_context(|| format!("writing {}", out.display()))?;
     // Into a robot state folder: under its lock, as the runs that keep a model there.
     let _lock = match (out.file_name(), out.parent()) {
         (Some(name), Some(dir)) if name == pliant_experiment::transfer::ROBOT_STATE_MODEL => {
@@ -124,7 +125,7 @@ pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunRe
         (None, None) => (FeedforwardModel::from_run(e, result).with_context(adding)?, KeptChange::Started),
     };
     if change != KeptChange::AlreadyKept {
-        let json = serde_json::to_vec_pretty(&model)?;
+        let json = model.to_file_bytes().map_err(anyhow::Error::msg).with_context(adding)?;
         pliant_report::write_file_atomic(&path, &json).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(Some(Kept {

@@ -99,18 +99,20 @@ pub async fn run<A: Actuator + Send + 'static>(
     let mut states = StateOut::declare(&session, &keys, joint).await?;
     let listeners = states.take_listeners();
     let estop = Arc::new(AtomicBool::new(false));
+    // Why switching the motors off failed, after an emergency stop (acknowledged to its sender).
+    let halt_error: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
     let (to_device, device_rx) = mpsc::channel::<ToDevice>();
     let (device_tx, mut from_device) = tokio::sync::mpsc::unbounded_channel::<FromDevice>();
     let device = {
         let agent = JointAgent::new(joint, e.sensors.clone());
         let local = LocalJoint::new(agent, actuator);
         let dt = Duration::from_secs_f64(e.grid.dt_s);
-        let estop = estop.clone();
+        let (estop, halt_error) = (estop.clone(), halt_error.clone());
         std::thread::Builder::new()
             .name(format!("joint {joint} device"))
             .spawn(move || {
                 let mut thread =
-                    DeviceThread { local, states, dt, clock, estop, out: device_tx.clone(), rx: device_rx };
+                    DeviceThread { local, states, dt, clock, estop, halt_error, out: device_tx.clone(), rx: device_rx };
                 let outcome = thread.serve();
                 let _ = device_tx.send(FromDevice::Stopped(outcome));
                 // The device goes (a qbmove bus: motors off); the publishers are handed back.
@@ -193,6 +195,13 @@ pub async fn run<A: Actuator + Send + 'static>(
     drop(states);
     stats.finish().await;
     if estop.load(Ordering::SeqCst) {
+        // The device thread has stopped and dropped the device: say so to the stop's sender.
+        let why = halt_error.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let node = format!("agent{joint}");
+        let ack = pliant_msgs::EstopAck { node: node.clone(), motors_off: why.is_none(), why };
+        if let Err(err) = crate::bus::put_control(&session, &keys.estop_ack(&node), &ack).await {
+            tracing::error!(%err, "could not acknowledge the emergency stop");
+        }
         return Err(FleetError::EmergencyStop);
     }
     outcome.and(undeclared)
@@ -205,6 +214,7 @@ struct DeviceThread<A> {
     dt: Duration,
     clock: Clock,
     estop: Arc<AtomicBool>,
+    halt_error: Arc<std::sync::Mutex<Option<String>>>,
     out: tokio::sync::mpsc::UnboundedSender<FromDevice>,
     rx: mpsc::Receiver<ToDevice>,
 }
@@ -254,6 +264,9 @@ impl<A: Actuator> DeviceThread<A> {
         }
         let halted = self.local.halt();
         tracing::error!(joint = self.joint(), ok = halted.is_ok(), "every motor switched off: the agent stops");
+        if let Err(e) = halted {
+            *self.halt_error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e.to_string());
+        }
         Err(FleetError::EmergencyStop)
     }
 

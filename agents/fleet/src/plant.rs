@@ -476,8 +476,10 @@ pub async fn run(
     };
     let (estop_tx, mut estop_rx) = tokio::sync::watch::channel(false);
     let estopped = estop.clone();
+    // What switching the motors off gave (acknowledged to the stop's sender).
+    let halt_result: std::sync::Arc<std::sync::Mutex<Option<String>>> = std::sync::Arc::default();
     let _estop = {
-        let (keys, shared) = (keys.clone(), shared.clone());
+        let (keys, shared, halt_result) = (keys.clone(), shared.clone(), halt_result.clone());
         session
             .declare_subscriber(keys.estop())
             .callback(move |sample| {
@@ -491,6 +493,9 @@ pub async fn run(
                 }
                 let halted = shared.lock().plant.actuator_mut().halt();
                 tracing::error!(ok = halted.is_ok(), "every motor switched off: the node stops");
+                if let Err(e) = &halted {
+                    *halt_result.lock().unwrap_or_else(|p| p.into_inner()) = Some(e.to_string());
+                }
                 shared.stop.store(true, Ordering::SeqCst);
                 shared.wake.notify_all();
                 let _ = estop_tx.send(true);
@@ -560,8 +565,13 @@ pub async fn run(
     // is what happened.
     if *estop_rx.borrow() || estopped.is_some_and(|f| f.load(Ordering::SeqCst)) {
         // The stop callback holds the core while it switches the motors off and checks: wait
-        // for it before the process ends.
+        // for it before the process ends, then say what became of the motors.
         drop(shared.lock());
+        let why = halt_result.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let ack = pliant_msgs::EstopAck { node: "plant".into(), motors_off: why.is_none(), why };
+        if let Err(err) = crate::bus::put_control(&session, &keys.estop_ack("plant"), &ack).await {
+            tracing::error!(%err, "could not acknowledge the emergency stop");
+        }
         return Err(FleetError::EmergencyStop);
     }
     match joined {

@@ -30,9 +30,9 @@
 //!
 //! | user | may put | may subscribe to (and receive) | other |
 //! |---|---|---|---|
-//! | `R.learner` | `P/trial`, `P/trial/go`, `P/joint/*/ff`, `P/learner/{status,stats}`, `P/estop` | `P/joint/*/{ack,log,ready,device_log}`, `P/plant/log` | serves `P/learner/status`; queries `P/planner/plan`; token `P/learner/alive` |
-//! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}` | `P/trial`, `P/joint/*/motor`, `P/record/control`, `P/estop` | token `P/plant/alive` |
-//! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats,ready,device_log}` | `P/trial`, `P/trial/go`, `P/joint/i/ff`, `P/joint/i/sensor`, `P/estop` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
+//! | `R.learner` | `P/trial`, `P/trial/go`, `P/joint/*/ff`, `P/learner/{status,stats}`, `P/estop` | `P/joint/*/{ack,log,ready,device_log}`, `P/plant/log`, `P/estop/ack/*` | serves `P/learner/status`; queries `P/planner/plan`; token `P/learner/alive` |
+//! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}`, `P/estop/ack/plant` | `P/trial`, `P/joint/*/motor`, `P/record/control`, `P/estop` | token `P/plant/alive` |
+//! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats,ready,device_log}`, `P/estop/ack/agent<i>` | `P/trial`, `P/trial/go`, `P/joint/i/ff`, `P/joint/i/sensor`, `P/estop` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
 //! | `R.planner` | `P/planner/stats` | - | serves `P/planner/plan`; token `P/planner/alive` |
 //! | `R.planner-client` (with every planner: for programs outside the fleet that plan) | - | - | queries `P/planner/plan` |
 //! | `observer` | - | states, state batches, trials, logs, plant logs, device logs, statuses, stats of every robot | queries `*/learner/status`; liveliness of the fleet |
@@ -234,7 +234,14 @@ impl FleetCredentials {
                     let k = Keys::new(&self.fleet, robot)?;
                     Rights::new(
                         vec![k.trial(), k.trial_go(), k.all_ff(), k.learner_status(), k.learner_stats(), k.estop()],
-                        vec![k.all_acks(), k.all_logs(), k.plant_log(), k.all_ready(), k.all_device_logs()],
+                        vec![
+                            k.all_acks(),
+                            k.all_logs(),
+                            k.plant_log(),
+                            k.all_ready(),
+                            k.all_device_logs(),
+                            k.all_estop_acks(),
+                        ],
                         vec![k.learner_status()],
                         vec![k.planner_plan()],
                         vec![k.learner_alive()],
@@ -243,7 +250,7 @@ impl FleetCredentials {
                 Role::Plant { robot } => {
                     let k = Keys::new(&self.fleet, robot)?;
                     Rights::new(
-                        vec![k.all_sensors(), k.plant_log(), k.plant_hand(), k.plant_stats()],
+                        vec![k.all_sensors(), k.plant_log(), k.plant_hand(), k.plant_stats(), k.estop_ack("plant")],
                         vec![k.trial(), k.all_motors(), k.record_control(), k.estop()],
                         vec![],
                         vec![],
@@ -277,6 +284,7 @@ impl FleetCredentials {
                             k.joint_stats(j),
                             k.ready(j),
                             k.device_log(j),
+                            k.estop_ack(&format!("agent{j}")),
                         ],
                         vec![k.trial(), k.trial_go(), k.ff(j), k.sensor(j), k.estop()],
                         vec![k.mode(j)],
@@ -297,6 +305,7 @@ impl FleetCredentials {
                             any.all_device_logs(),
                             any.learner_status(),
                             any.all_stats(),
+                            any.all_estop_acks(),
                         ],
                         vec![],
                         vec![any.learner_status()],
@@ -683,7 +692,10 @@ mod tests {
         };
         // agent 1 (user 3): only joint 1's keys.
         let agent1 = puts(3);
-        assert!(agent1.iter().all(|k| k.starts_with("pliant/lab/arm/joint/1/")), "{agent1:?}");
+        assert!(
+            agent1.iter().all(|k| k.starts_with("pliant/lab/arm/joint/1/") || k == "pliant/lab/arm/estop/ack/agent1"),
+            "{agent1:?}"
+        );
         assert!(agent1.contains(&"pliant/lab/arm/joint/1/log".to_string()));
         // The plant (user 1) publishes sensors, never motor commands or logs of joints.
         let plant = puts(1);

@@ -73,7 +73,15 @@ pub struct FleetStats {
     /// Messages the watcher's own session (`fleet up`'s) denied: counted in [`Self::denied`],
     /// but no node run.
     pub watcher_denied: u64,
+    /// Stats messages not counted: a run beyond [`MAX_RUNS_PER_NODE`] of one key, or one whose
+    /// start time is not within this fleet's life (a node's key cannot invent runs to inflate or
+    /// wrap the sums).
+    pub ignored: u64,
 }
+
+/// The most runs counted per stats key (a node restarted more often in one fleet is not
+/// believed: the supervisor stops a node failing 5 times in a row).
+pub const MAX_RUNS_PER_NODE: usize = 64;
 
 impl FleetStats {
     /// Payloads rejected, over every node.
@@ -87,6 +95,26 @@ impl FleetStats {
     /// Node runs heard from.
     pub fn nodes(&self) -> usize {
         self.runs.len()
+    }
+
+    /// Counts `stats` heard on `key` (at `now_ms`, by a watch started at `watch_started_ms`),
+    /// or ignores it (false, counted in [`Self::ignored`]). A run is named by its key (which
+    /// access control lets only that node publish), not by the `node` it claims; a key has at
+    /// most [`MAX_RUNS_PER_NODE`] runs, each started within the watch's life (a minute's slack
+    /// for clocks).
+    pub fn record(&mut self, key: String, stats: NodeStats, watch_started_ms: u64, now_ms: u64) -> bool {
+        const SLACK_MS: u64 = 60_000;
+        let started = stats.started_unix_ms;
+        let known = self.runs.contains_key(&(key.clone(), started));
+        let runs = self.runs.range((key.clone(), 0)..=(key.clone(), u64::MAX)).count();
+        let in_life =
+            started.saturating_add(SLACK_MS) >= watch_started_ms && started <= now_ms.saturating_add(SLACK_MS);
+        if !known && (runs >= MAX_RUNS_PER_NODE || !in_life) {
+            self.ignored = self.ignored.saturating_add(1);
+            return false;
+        }
+        self.runs.insert((key, started), stats);
+        true
     }
 }
 
@@ -107,6 +135,7 @@ impl StatsWatch {
         let key = Keys::any_robot(fleet)?.all_stats();
         let seen: Arc<Mutex<FleetStats>> = Arc::default();
         let into = seen.clone();
+        let watch_started = now_unix_ms();
         let subscriber = session
             .declare_subscriber(key.clone())
             .callback(move |s| {
@@ -114,8 +143,11 @@ impl StatsWatch {
                     tracing::warn!(key = %s.key_expr(), "ignored malformed node stats");
                     return;
                 };
+                let key = s.key_expr().as_str().to_string();
                 let mut seen = into.lock().unwrap_or_else(PoisonError::into_inner);
-                seen.runs.insert((s.key_expr().as_str().to_string(), stats.started_unix_ms), stats);
+                if !seen.record(key.clone(), stats, watch_started, now_unix_ms()) && seen.ignored.is_power_of_two() {
+                    tracing::warn!(%key, ignored = seen.ignored, "ignored node stats: too many runs of one node, or a start outside the fleet's life");
+                }
             })
             .wait()
             .map_err(FleetError::zenoh(format!("subscribing to {key}")))?;
@@ -132,5 +164,39 @@ impl StatsWatch {
         let Self { _session: session, _subscriber: subscriber, .. } = self;
         std::thread::spawn(move || drop((subscriber, session)));
         seen
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stats(started: u64, rejected: u64) -> NodeStats {
+        NodeStats { node: "robot0.agent0".into(), started_unix_ms: started, rejected, denied: 0 }
+    }
+
+    /// Counters that cannot be faked (issue 31): one node's key inventing runs is bounded, runs
+    /// outside the fleet's life are not counted, a run's last stats replace its earlier ones,
+    /// and the sums saturate instead of wrapping.
+    #[test]
+    fn a_node_cannot_invent_runs_or_wrap_the_sums() {
+        let (t0, now) = (1_000_000_000, 1_000_100_000);
+        let mut f = FleetStats::default();
+        let key = "pliant/f/robot0/joint/0/stats".to_string();
+        for k in 0..2048 {
+            f.record(key.clone(), stats(t0 + k, u64::MAX / 8), t0, now);
+        }
+        assert_eq!(f.nodes(), MAX_RUNS_PER_NODE);
+        assert_eq!(f.ignored, 2048 - MAX_RUNS_PER_NODE as u64);
+        assert_eq!(f.rejected(), u64::MAX, "saturated, not wrapped");
+        // Another node's key counts apart; a run's later stats replace its earlier ones.
+        let other = "pliant/f/robot0/plant/stats".to_string();
+        assert!(f.record(other.clone(), stats(t0 + 5, 3), t0, now));
+        assert!(f.record(other.clone(), stats(t0 + 5, 4), t0, now));
+        assert_eq!(f.runs[&(other.clone(), t0 + 5)].rejected, 4);
+        // Started long before the fleet, or in the future: not believed.
+        assert!(!f.record(other.clone(), stats(t0 - 120_000, 1), t0, now));
+        assert!(!f.record(other, stats(now + 120_000, 1), t0, now));
+        assert_eq!(f.nodes(), MAX_RUNS_PER_NODE + 1);
     }
 }

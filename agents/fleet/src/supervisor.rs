@@ -111,8 +111,128 @@ impl Transport {
 /// `<robot>-<node>.sock` per node (zenoh keeps a `.lock` beside it). The pid keeps two fleets of
 /// the same name on one host apart.
 pub fn socket_dir(fleet: &str) -> PathBuf {
+    run_root().join(format!("{fleet}-{}", std::process::id()))
+}
+
+/// The folder of this user's fleets on this machine: `$XDG_RUNTIME_DIR/pliant`, or
+/// `<temporary directory>/pliant` without `XDG_RUNTIME_DIR`. It holds each fleet's run-time
+/// folder, endpoints file and lock; see [`own_run_root`] for what makes it trusted.
+pub fn run_root() -> PathBuf {
     let base = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
-    base.join("pliant").join(format!("{fleet}-{}", std::process::id()))
+    base.join("pliant")
+}
+
+/// [`run_root`], made (with `create`) or found, and checked to be this user's alone: a real
+/// folder (not a link), owned by the effective user, with no access for group or others. A folder
+/// of ours with wider access (older versions made it 0755) is narrowed to 0700; one owned by
+/// another user (who could replace the endpoints file and the configs in it: in a shared
+/// `/tmp`, whoever makes `/tmp/pliant` first) is refused, naming its owner and mode.
+pub fn own_run_root(create: bool) -> Result<PathBuf> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    let root = run_root();
+    if create {
+        match std::fs::DirBuilder::new().mode(0o700).create(&root) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(source) => return Err(FleetError::Io { what: format!("creating {}", root.display()), source }),
+        }
+    }
+    let meta = std::fs::symlink_metadata(&root)
+        .map_err(|source| FleetError::Io { what: format!("no fleet folder {}", root.display()), source })?;
+    let me = nix::unistd::geteuid().as_raw();
+    let refuse = |why: String| {
+        FleetError::Setup {
+        what: format!("the fleets' folder {}", root.display()),
+        why: format!("{why}: another user could replace the fleets' endpoints and configs in it; remove it, or set XDG_RUNTIME_DIR to a folder of your own"),
+    }
+    };
+    if meta.file_type().is_symlink() || !meta.is_dir() {
+        return Err(refuse("is not a folder (a link or a file)".into()));
+    }
+    if meta.uid() != me {
+        return Err(refuse(format!("belongs to uid {}, not to this user (uid {me})", meta.uid())));
+    }
+    if meta.mode() & 0o077 != 0 {
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700))
+            .map_err(|source| FleetError::Io { what: format!("narrowing {} to mode 0700", root.display()), source })?;
+        tracing::info!(folder = %root.display(), was = format!("{:o}", meta.mode() & 0o777), "narrowed the fleets' folder to mode 0700");
+    }
+    Ok(root)
+}
+
+/// Reads `path`, a file `fleet up` wrote for this user: inside [`own_run_root`], a regular file
+/// (opened without following a link), owned by the effective user and writable by no one else.
+pub fn read_own_file(path: &Path) -> Result<String> {
+    use std::io::Read;
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
+    let root = own_run_root(false)?;
+    let refuse = |why: String| FleetError::Setup { what: path.display().to_string(), why };
+    if !path.starts_with(&root) {
+        return Err(refuse(format!("is outside this user's fleets' folder {}", root.display())));
+    }
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
+        .open(path)
+        .map_err(|source| FleetError::Io { what: format!("reading {}", path.display()), source })?;
+    let meta =
+        file.metadata().map_err(|source| FleetError::Io { what: format!("reading {}", path.display()), source })?;
+    let me = nix::unistd::geteuid().as_raw();
+    if !meta.is_file() || meta.uid() != me || meta.mode() & 0o022 != 0 {
+        return Err(refuse(format!(
+            "is not a file of this user's alone (uid {}, mode {:o}): not trusting it",
+            meta.uid(),
+            meta.mode() & 0o777
+        )));
+    }
+    let mut text = String::new();
+    file.take(1 << 20)
+        .read_to_string(&mut text)
+        .map_err(|source| FleetError::Io { what: format!("reading {}", path.display()), source })?;
+    Ok(text)
+}
+
+/// The lock `fleet up` holds on its fleet's name for as long as it runs (`<run root>/<fleet>.lock`,
+/// an exclusive `flock`, released by the kernel however the process ends; the file keeps the
+/// holder's pid).
+#[derive(Debug)]
+pub struct FleetLock(#[allow(dead_code)] std::fs::File);
+
+impl FleetLock {
+    /// Takes the lock of `fleet`, or says which `fleet up` holds it.
+    pub fn take(fleet: &str) -> Result<Self> {
+        use std::io::{Read, Seek, Write};
+        use std::os::unix::fs::OpenOptionsExt;
+        let path = own_run_root(true)?.join(format!("{fleet}.lock"));
+        let io = |source| FleetError::Io { what: format!("locking {}", path.display()), source };
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .mode(0o600)
+            .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
+            .open(&path)
+            .map_err(io)?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                return Err(FleetError::Setup {
+                    what: format!("fleet `{fleet}`"),
+                    why: format!(
+                        "already running (fleet up pid {}): stop it first, or pass another --fleet",
+                        holder.trim()
+                    ),
+                });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
+        }
+        file.set_len(0).and_then(|()| file.rewind()).map_err(io)?;
+        write!(file, "{}", std::process::id()).and_then(|()| file.flush()).map_err(io)?;
+        Ok(Self(file))
+    }
 }
 
 /// `SCHED_FIFO` priority of agents in a real-time fleet (the plant takes 50: a tick start
@@ -459,17 +579,23 @@ pub fn remove_dead_run_dirs() -> usize {
 /// machine: `$XDG_RUNTIME_DIR/pliant/<fleet>.json` (or the temporary directory), a JSON object
 /// `{"fleet": ..., "pid": ..., "endpoints": ["tcp/127.0.0.1:PORT", ...]}`. Removed at the end.
 pub fn endpoints_path(fleet: &str) -> PathBuf {
-    let base = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
-    base.join("pliant").join(format!("{fleet}.json"))
+    run_root().join(format!("{fleet}.json"))
 }
 
 /// The endpoints of a running fleet, from [`endpoints_path`].
 pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
     let path = endpoints_path(fleet);
-    let text = std::fs::read_to_string(&path).map_err(|source| FleetError::Io {
-        what: format!("no running fleet `{fleet}` found on this machine (reading {})", path.display()),
-        source,
-    })?;
+    // The folder is checked (and narrowed) even when the fleet is not there.
+    if run_root().exists() {
+        own_run_root(false)?;
+    }
+    if !path.exists() {
+        return Err(FleetError::Io {
+            what: format!("no running fleet `{fleet}` found on this machine (reading {})", path.display()),
+            source: std::io::Error::from(std::io::ErrorKind::NotFound),
+        });
+    }
+    let text = read_own_file(&path)?;
     let v: serde_json::Value = serde_json::from_str(&text)
         .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })?;
     let endpoints: Vec<String> = v["endpoints"]
@@ -494,10 +620,18 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
 
 /// The zenoh config of a running authenticated fleet's observer (from [`endpoints_path`]), or
 /// `None` for a fleet started with `--insecure`.
-pub fn observer_config(fleet: &str) -> Option<PathBuf> {
-    let text = std::fs::read_to_string(endpoints_path(fleet)).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    v["observer_config"].as_str().map(PathBuf::from)
+///
+/// An error when the endpoints file or the config it names is not this user's own
+/// ([`read_own_file`]): a forged file is refused, never taken for an insecure fleet.
+pub fn observer_config(fleet: &str) -> Result<Option<PathBuf>> {
+    let path = endpoints_path(fleet);
+    let text = read_own_file(&path)?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })?;
+    let Some(config) = v["observer_config"].as_str().map(PathBuf::from) else { return Ok(None) };
+    // The config too must be this user's, in a run-time folder of this user's fleets.
+    read_own_file(&config)?;
+    Ok(Some(config))
 }
 
 /// Removes the endpoints file when the fleet stops.
@@ -511,10 +645,7 @@ impl EndpointsFile {
         planners: &[&str],
     ) -> Result<Self> {
         let path = endpoints_path(fleet);
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir)
-                .map_err(|source| FleetError::Io { what: format!("creating {}", dir.display()), source })?;
-        }
+        own_run_root(true)?;
         let mut text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
         if let Some(f) = files {
             text["credentials"] = f.credentials.display().to_string().into();
@@ -531,8 +662,20 @@ impl EndpointsFile {
             }
         }
         let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
-        std::fs::write(&tmp, text.to_string())
-            .map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
+        {
+            use std::io::Write;
+            use std::os::unix::fs::OpenOptionsExt;
+            let _ = std::fs::remove_file(&tmp);
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .mode(0o600)
+                .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
+                .open(&tmp)
+                .and_then(|mut f| f.write_all(text.to_string().as_bytes()).map(|()| f))
+                .map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
+            f.flush().map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
+        }
         std::fs::rename(&tmp, &path)
             .map_err(|source| FleetError::Io { what: format!("writing {}", path.display()), source })?;
         Ok(Self(path))
@@ -623,6 +766,8 @@ pub struct FleetOutcome {
 pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
     use crate::secure::{user_name, FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
     let stop = stop_on_signal();
+    // One `fleet up` per fleet name (held until this returns), in a folder of this user's alone.
+    let _lock = FleetLock::take(&plan.fleet)?;
     remove_dead_run_dirs();
     let dir = socket_dir(&plan.fleet);
     {

@@ -225,6 +225,13 @@ impl TorqueSamples {
                 residual += theta[a] * self.gram[a][b] * theta[b];
             }
         }
+        // Statistics near the edge of f64 (1e308) pass `check` yet overflow the solve: a fit
+        // that is not finite is an error, never a model with `null` coefficients.
+        if !(theta.iter().all(|t| t.is_finite()) && residual.is_finite()) {
+            return Err(ControlError::Transfer(format!(
+                "the fit is not finite (theta {theta:?}, residual {residual}): the statistics are out of range"
+            )));
+        }
         Ok(JointFeedforwardModel {
             features: FEATURES.iter().map(|s| s.to_string()).collect(),
             theta,
@@ -319,6 +326,14 @@ mod tests {
         let mut bad = m.clone();
         bad.features.pop();
         assert!(bad.check().is_err());
+        // Statistics of 1e308 pass the file check but overflow the fit: an error, never a model
+        // with non-finite coefficients (issue 31).
+        let mut huge = s.clone();
+        huge.moment[0] = 1e308;
+        huge.sum_u2 = 1e308;
+        huge.check().unwrap();
+        let why = huge.fit().unwrap_err().to_string();
+        assert!(why.contains("the fit is not finite"), "{why}");
     }
 
     /// Statistics merged from two sets fit exactly what one set holding both samples fits.

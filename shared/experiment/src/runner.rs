@@ -104,6 +104,7 @@ pub fn run_with(
     Ok(RunResult {
         name: e.name.clone(),
         config: e.source.display().to_string(),
+        fingerprint: e.fingerprint(),
         cases,
         impact,
         pii,

@@ -90,19 +90,41 @@ impl FeedforwardModel {
     pub fn read(path: &Path) -> Result<Self, String> {
         let text = pliant_model::input::read_text(path, MAX_FILE_BYTES).map_err(|e| e.to_string())?;
         let m: Self = serde_json::from_str(&text).map_err(|e| format!("not a feedforward model: {e}"))?;
-        if m.format != FORMAT || !(1..=VERSION).contains(&m.version) {
+        m.check()?;
+        Ok(m)
+    }
+
+    /// What [`Self::read`] checks of a model (format, version, every joint's coefficients and
+    /// statistics finite and consistent): a model that fails is never written
+    /// ([`Self::to_file_bytes`]).
+    pub fn check(&self) -> Result<(), String> {
+        if self.format != FORMAT || !(1..=VERSION).contains(&self.version) {
             return Err(format!(
                 "format `{}` version {}: expected `{FORMAT}` version 1 to {VERSION}",
-                m.format, m.version
+                self.format, self.version
             ));
         }
-        for (i, j) in m.joints.iter().enumerate() {
+        for (i, j) in self.joints.iter().enumerate() {
             j.check().map_err(|why| format!("joints[{i}]: {why}"))?;
-            if m.version >= 2 && j.statistics.is_none() {
-                return Err(format!("joints[{i}]: a version {} model must hold its statistics", m.version));
+            if self.version >= 2 && j.statistics.is_none() {
+                return Err(format!("joints[{i}]: a version {} model must hold its statistics", self.version));
             }
         }
-        Ok(m)
+        Ok(())
+    }
+
+    /// The model file's bytes, only for a model that reads back: checked ([`Self::check`]), and
+    /// the JSON parsed again and compared, so a number that JSON cannot hold (`inf`, `NaN`,
+    /// written as `null`) is an error here instead of a file the next run refuses.
+    pub fn to_file_bytes(&self) -> Result<Vec<u8>, String> {
+        self.check().map_err(|why| format!("refusing to write a model that would not load: {why}"))?;
+        let json = serde_json::to_vec_pretty(self).map_err(|e| format!("encoding the model: {e}"))?;
+        let back: Self =
+            serde_json::from_slice(&json).map_err(|e| format!("refusing to write a model that would not load: {e}"))?;
+        if back != *self {
+            return Err("refusing to write a model that would not load: it does not read back as written".into());
+        }
+        Ok(json)
     }
 
     /// Whether runs can be added to the model: every joint must hold its statistics (version 2).

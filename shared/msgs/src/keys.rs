@@ -17,6 +17,8 @@
 //! | `pliant/<fleet>/<robot>/joint/<i>/states` | agent i -> anyone | [`crate::StateBatch`] | every 20 ticks |
 //! | `pliant/<fleet>/<robot>/joint/<i>/mode` | queryable of agent i | [`crate::ModeRequest`] -> [`crate::ModeReply`] | on demand |
 //! | `pliant/<fleet>/<robot>/record/control` | anyone -> recorders, a simulated hand | [`crate::RecordControl`] | per take |
+//! | `pliant/<fleet>/<robot>/estop` | the robot's learner (or operator) -> plant, device agents | any payload | on demand |
+//! | `pliant/<fleet>/<robot>/estop/ack/<node>` | plant (`plant`), device agent i (`agent<i>`) -> the stop's sender | [`crate::EstopAck`] | per stop |
 //! | `pliant/<fleet>/<robot>/plant/hand` | simulated plant -> anyone | [`crate::HandBatch`] | every 20 free-running ticks |
 //! | `pliant/<fleet>/<robot>/{joint/<i>,plant,learner}/alive` | liveliness tokens | - | - |
 
@@ -148,6 +150,14 @@ impl Keys {
     /// device bus off within one tick and stops (a simulated plant only logs it).
     pub fn estop(&self) -> String {
         format!("{}/estop", self.prefix)
+    }
+    /// `.../estop/ack/<node>`: node `node` (`plant`, `agent<i>`) acknowledges an emergency stop.
+    pub fn estop_ack(&self, node: &str) -> String {
+        format!("{}/estop/ack/{node}", self.prefix)
+    }
+    /// `.../estop/ack/*`: every node's acknowledgement.
+    pub fn all_estop_acks(&self) -> String {
+        format!("{}/estop/ack/*", self.prefix)
     }
     /// `.../record/control`: start, stop and marks of a kinesthetic take.
     pub fn record_control(&self) -> String {

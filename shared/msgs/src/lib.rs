@@ -74,9 +74,13 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
 /// Decodes a payload of type `M` strictly; also returns the version it was sent in (below
 /// [`SCHEMA_VERSION`]: an older sender, upgraded on the way in).
 pub fn decode_versioned<M: Message>(bytes: &[u8]) -> Result<(M, u32), DecodeError> {
-    let mut value: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| DecodeError::Syntax(e.to_string()))?;
+    let StrictValue(mut value) = serde_json::from_slice(bytes).map_err(|e| DecodeError::Syntax(e.to_string()))?;
     let obj = value.as_object_mut().ok_or_else(|| DecodeError::Syntax("not an object".into()))?;
     let v = obj.remove("v").and_then(|v| v.as_u64()).ok_or(DecodeError::NoVersion)?;
+    // (Version 1 sent 64-bit checksums and episodes as numbers; they are upgraded below.)
+    if v >= 2 {
+        check_integer_literals(bytes)?;
+    }
     if v < u64::from(OLDEST_DECODED_VERSION) || v > u64::from(SCHEMA_VERSION) {
         let older = if v < u64::from(SCHEMA_VERSION) { "sending" } else { "receiving" };
         return Err(DecodeError::Version { got: v, oldest: OLDEST_DECODED_VERSION, expected: SCHEMA_VERSION, older });
@@ -96,6 +100,114 @@ pub fn decode_versioned<M: Message>(bytes: &[u8]) -> Result<(M, u32), DecodeErro
         serde_json::from_value(value).map_err(|e| DecodeError::Fields { kind: M::KIND, message: e.to_string() })?;
     message.check().map_err(|message| DecodeError::Fields { kind: M::KIND, message })?;
     Ok((message, v as u32))
+}
+
+/// Rejects an integer literal (digits without a fraction or exponent) beyond ±(2^53 - 1) in the
+/// raw text, strings aside: parsed, one of 2^64 or more would become a float and slip past
+/// [`check_integers`].
+fn check_integer_literals(bytes: &[u8]) -> Result<(), DecodeError> {
+    let (mut i, mut in_string) = (0, false);
+    while i < bytes.len() {
+        let b = bytes[i];
+        if in_string {
+            match b {
+                b'\\' => i += 1,
+                b'"' => in_string = false,
+                _ => {}
+            }
+            i += 1;
+            continue;
+        }
+        if b == b'"' {
+            in_string = true;
+            i += 1;
+            continue;
+        }
+        if b == b'-' || b.is_ascii_digit() {
+            let start = i;
+            while i < bytes.len() && matches!(bytes[i], b'-' | b'+' | b'.' | b'e' | b'E' | b'0'..=b'9') {
+                i += 1;
+            }
+            let token = &bytes[start..i];
+            if !token.iter().any(|c| matches!(c, b'.' | b'e' | b'E')) {
+                let digits = token.strip_prefix(b"-").unwrap_or(token);
+                let big = digits.len() > 16
+                    || std::str::from_utf8(digits)
+                        .ok()
+                        .and_then(|d| d.parse::<u64>().ok())
+                        .is_some_and(|v| v > MAX_WIRE_INTEGER);
+                if big {
+                    return Err(DecodeError::Integer(String::from_utf8_lossy(token).into_owned()));
+                }
+            }
+            continue;
+        }
+        i += 1;
+    }
+    Ok(())
+}
+
+/// A JSON value parsed with every object's keys unique: a key given twice is an error (plain
+/// parsing keeps the last, so two readers could see two messages).
+struct StrictValue(serde_json::Value);
+
+impl<'de> serde::Deserialize<'de> for StrictValue {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(StrictVisitor).map(StrictValue)
+    }
+}
+
+struct StrictVisitor;
+
+impl<'de> serde::de::Visitor<'de> for StrictVisitor {
+    type Value = serde_json::Value;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a JSON value")
+    }
+    fn visit_bool<E>(self, v: bool) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_i64<E>(self, v: i64) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_u64<E>(self, v: u64) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Self::Value, E> {
+        serde_json::Number::from_f64(v)
+            .map(serde_json::Value::Number)
+            .ok_or_else(|| E::custom("a number that is not finite"))
+    }
+    fn visit_str<E>(self, v: &str) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_string<E>(self, v: String) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_unit<E>(self) -> Result<Self::Value, E> {
+        Ok(serde_json::Value::Null)
+    }
+    fn visit_none<E>(self) -> Result<Self::Value, E> {
+        Ok(serde_json::Value::Null)
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+        let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 16));
+        while let Some(StrictValue(v)) = seq.next_element()? {
+            out.push(v);
+        }
+        Ok(serde_json::Value::Array(out))
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        let mut out = serde_json::Map::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let StrictValue(v) = map.next_value()?;
+            if out.insert(key.clone(), v).is_some() {
+                return Err(serde::de::Error::custom(format!("the key `{key}` is given twice")));
+            }
+        }
+        Ok(serde_json::Value::Object(out))
+    }
 }
 
 /// Rejects integers beyond ±(2^53 - 1) anywhere in `value`.
@@ -203,7 +315,7 @@ mod tests {
 
     #[test]
     fn rejects_malformed_payloads() {
-        let cases: [(&[u8], &str); 10] = [
+        let cases: [(&[u8], &str); 16] = [
             (b"not json", "not a JSON object"),
             (br#"[1,2]"#, "not an object"),
             (br#"{"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "schema version"),
@@ -214,11 +326,41 @@ mod tests {
             (br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1} trailing"#, "trailing"),
             (br#"{"v":2,"kind":"motor","trial":9007199254740992,"seq":17,"r_rad":0.25,"d_rad":0.1}"#, "beyond 2^53"),
             (br#"{"v":2,"kind":"motor","trial":3,"seq":-9007199254740992,"r_rad":0.25,"d_rad":0.1}"#, "beyond 2^53"),
+            // Issue 31: 2^64 and beyond (a float once parsed), even in a float field; 1e30 where
+            // an integer is due; a key given twice (plain parsing keeps the last).
+            (
+                br#"{"v":2,"kind":"motor","trial":18446744073709551616,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "beyond 2^53",
+            ),
+            (
+                br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":100000000000000000000000,"d_rad":0.1}"#,
+                "beyond 2^53",
+            ),
+            (
+                br#"{"v":2,"kind":"motor","trial":1e30,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "invalid type: floating point",
+            ),
+            (
+                br#"{"v":2,"kind":"motor","trial":3.0,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "invalid type: floating point",
+            ),
+            (
+                br#"{"v":2,"kind":"motor","trial":3,"trial":4,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "`trial` is given twice",
+            ),
+            (
+                br#"{"v":2,"kind":"motor","kind":"motor","trial":3,"seq":17,"r_rad":0.25,"d_rad":0.1}"#,
+                "`kind` is given twice",
+            ),
         ];
         for (bytes, expected) in cases {
             let err = decode::<Motor>(bytes).unwrap_err().to_string();
             assert!(err.contains(expected), "{}: {err}", String::from_utf8_lossy(bytes));
         }
+        // Digits inside strings are not numbers; an exponent makes a float (allowed where one is due).
+        let named: Motor = decode(br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":2.5e-1,"d_rad":0.1}"#).unwrap();
+        assert_eq!(named, motor());
+        assert!(check_integer_literals(br#"{"case":"99999999999999999999","x":"\"123456789012345678"}"#).is_ok());
         let err = decode::<Motor>(br#"{"v":2,"kind":"motor","trial":3,"seq":17,"r_rad":0.25}"#).unwrap_err();
         assert!(err.to_string().contains("missing field `d_rad`"), "{err}");
     }

@@ -703,6 +703,28 @@ impl Message for ModeReply {
     const KIND: &'static str = "mode_reply";
 }
 
+/// Plant or device agent -> the stop's sender, on `.../estop/ack/<node>`: an emergency stop
+/// arrived and what became of the motors. `node` is the sender's node (`plant`, `agent<i>`);
+/// `motors_off` whether switching them off succeeded (a simulated plant's motors go slack:
+/// true), `why` the failure otherwise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstopAck {
+    pub node: String,
+    pub motors_off: bool,
+    #[serde(deserialize_with = "required")]
+    pub why: Option<String>,
+}
+impl Message for EstopAck {
+    const KIND: &'static str = "estop_ack";
+    fn check(&self) -> Result<(), String> {
+        if self.node.is_empty() || self.node.len() > 64 {
+            return Err("node must be 1 to 64 characters".into());
+        }
+        Ok(())
+    }
+}
+
 /// What a [`RecordControl`] asks of a recorder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -45,4 +45,7 @@ pub use run_log::{
     read_recorded_trial, read_run_log, read_run_log_with, Logging, ReadOptions, RecordedTrial, RunLog, RunLogContents,
     RunLogMeta, RunLogSummary,
 };
-pub use run_output::{check_output_target, write_outputs, SUMMARY_SCHEMA_VERSION};
+pub use run_output::{
+    check_output_folder, check_output_target, claim_output_folder, output_marker, write_outputs, OUTPUT_MARKER,
+    SUMMARY_SCHEMA_VERSION,
+};

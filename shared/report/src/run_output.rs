@@ -127,29 +127,80 @@ fn delta_case_outputs(
     Ok(())
 }
 
-/// Whether `path` may receive a run's output folder: it does not exist, or it is an empty folder,
-/// or a previous run's output folder (it holds `summary.json`). Anything else (a file, a folder of
-/// other files) is refused rather than replaced. `pliant run` checks before running, and
-/// [`write_outputs`] again before writing.
-pub fn check_output_target(path: &Path) -> Result<(), ReportError> {
-    let refuse = |why: &str| Err(ReportError::NotAnOutput { path: path.to_path_buf(), why: why.into() });
+/// The file that marks a folder as Pliant's own output: JSON `{"format": "pliant-output",
+/// "version": 1, "kind": "run" | "plan", "name": ..., "fingerprint": ...}` (the experiment's
+/// fingerprint for a run, the demonstration's file for a plan). Only a folder holding it is ever
+/// replaced or written into.
+pub const OUTPUT_MARKER: &str = ".pliant-output";
+
+/// The marker's JSON for an output of `kind` (`run`, `plan`).
+pub fn output_marker(kind: &str, name: &str, fingerprint: &str) -> String {
+    serde_json::json!({
+        "format": "pliant-output",
+        "version": 1,
+        "kind": kind,
+        "name": name,
+        "fingerprint": fingerprint,
+    })
+    .to_string()
+}
+
+/// Whether `path` may become (or be replaced by) a Pliant output folder of `kind`: it does not
+/// exist, is an empty folder, or is a folder Pliant wrote (its [`OUTPUT_MARKER`] says so, for the
+/// same `kind`). Anything else (a file, a link, a folder of the user's, even one holding a
+/// `summary.json`) is refused, saying why: replacing it would delete its files.
+pub fn check_output_folder(path: &Path, kind: &str) -> Result<(), ReportError> {
+    let refuse = |why: String| Err(ReportError::NotAnOutput { path: path.to_path_buf(), why });
     match std::fs::symlink_metadata(path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-        Err(e) => Err(ReportError::io(path, e)),
-        Ok(meta) if meta.file_type().is_symlink() => refuse("a symbolic link"),
-        Ok(meta) if !meta.is_dir() => refuse("a file"),
-        Ok(_) if path.join("summary.json").is_file() => Ok(()),
-        Ok(_) => match std::fs::read_dir(path).map_err(|e| ReportError::io(path, e))?.next() {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(ReportError::io(path, e)),
+        Ok(meta) if meta.file_type().is_symlink() => return refuse("a symbolic link".into()),
+        Ok(meta) if !meta.is_dir() => return refuse("a file".into()),
+        Ok(_) => {}
+    }
+    let marker = path.join(OUTPUT_MARKER);
+    match std::fs::symlink_metadata(&marker) {
+        Ok(meta) if meta.is_file() && meta.len() <= 4096 => {
+            let text = std::fs::read_to_string(&marker).unwrap_or_default();
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+            if v["format"] != "pliant-output" {
+                return refuse(format!("its {OUTPUT_MARKER} is not a Pliant marker"));
+            }
+            if v["kind"] != kind {
+                return refuse(format!("it holds a Pliant {} output, not a {kind}", v["kind"].as_str().unwrap_or("?")));
+            }
+            Ok(())
+        }
+        Ok(_) => refuse(format!("its {OUTPUT_MARKER} is not a small regular file")),
+        Err(_) => match std::fs::read_dir(path).map_err(|e| ReportError::io(path, e))?.next() {
             None => Ok(()),
-            Some(_) => refuse("a folder without summary.json"),
+            Some(_) if path.join("summary.json").exists() => refuse(format!(
+                "it holds a summary.json but no {OUTPUT_MARKER} marker: written by an older Pliant, or not by Pliant"
+            )),
+            Some(_) => refuse(format!("a folder of other files, without Pliant's {OUTPUT_MARKER} marker")),
         },
     }
+}
+
+/// Whether `path` may receive a run's output folder ([`check_output_folder`] for `run`):
+/// `run --out` and `fleet up --out` call it before anything runs.
+pub fn check_output_target(path: &Path) -> Result<(), ReportError> {
+    check_output_folder(path, "run")
+}
+
+/// Makes `path` a Pliant output folder of `kind` to write files into (a plan's folder): checked
+/// as [`check_output_folder`] says, created if missing, and marked.
+pub fn claim_output_folder(path: &Path, kind: &str, name: &str, fingerprint: &str) -> Result<(), ReportError> {
+    check_output_folder(path, kind)?;
+    std::fs::create_dir_all(path).map_err(|e| ReportError::io(path, e))?;
+    crate::write_file_atomic(&path.join(OUTPUT_MARKER), output_marker(kind, name, fingerprint).as_bytes())
 }
 
 /// Writes the whole folder to `final_path` (replacing an older one only once complete).
 pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, ReportError> {
     check_output_target(final_path)?;
     let out = OutputDir::create(final_path)?;
+    out.write_file(OUTPUT_MARKER, output_marker("run", &result.name, &result.fingerprint).as_bytes())?;
     let json = serde_json::to_string_pretty(&summary_json(result)).unwrap_or_default();
     out.write_file("summary.json", json.as_bytes())?;
     let plots = out.path().join("plots");
@@ -201,4 +252,44 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         }
     }
     out.commit()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Outputs never delete a user's files (issue 31): only a missing or empty folder, or one
+    /// Pliant marked as its own of the same kind, may be replaced or written into.
+    #[test]
+    fn only_a_folder_pliant_marked_is_replaced() {
+        let tmp = tempfile::tempdir().unwrap();
+        let at = |name: &str| tmp.path().join(name);
+        assert!(check_output_target(&at("new")).is_ok());
+        std::fs::create_dir(at("empty")).unwrap();
+        assert!(check_output_target(&at("empty")).is_ok());
+        // A user's folder holding a file named summary.json (not even JSON) and other files.
+        std::fs::create_dir(at("mine")).unwrap();
+        std::fs::write(at("mine/summary.json"), "not json at all").unwrap();
+        std::fs::write(at("mine/thesis.tex"), "years of work").unwrap();
+        let why = check_output_target(&at("mine")).unwrap_err().to_string();
+        assert!(why.contains("mine") && why.contains("no .pliant-output marker"), "{why}");
+        std::fs::create_dir(at("other")).unwrap();
+        std::fs::write(at("other/plan.csv"), "t_s\n").unwrap();
+        let why = check_output_folder(&at("other"), "plan").unwrap_err().to_string();
+        assert!(why.contains("without Pliant's .pliant-output marker"), "{why}");
+        std::fs::write(at("file"), "x").unwrap();
+        assert!(check_output_target(&at("file")).unwrap_err().to_string().contains("a file"));
+        std::os::unix::fs::symlink(at("mine"), at("link")).unwrap();
+        assert!(check_output_target(&at("link")).unwrap_err().to_string().contains("symbolic link"));
+        // Marked: a plan folder may be written again, but not replaced by a run, and a fake
+        // marker is not a marker.
+        claim_output_folder(&at("plan"), "plan", "demo.csv", "robot.toml").unwrap();
+        assert!(check_output_folder(&at("plan"), "plan").is_ok());
+        let why = check_output_target(&at("plan")).unwrap_err().to_string();
+        assert!(why.contains("a Pliant plan output, not a run"), "{why}");
+        std::fs::write(at("mine/.pliant-output"), "{}").unwrap();
+        assert!(check_output_target(&at("mine")).unwrap_err().to_string().contains("not a Pliant marker"));
+        assert!(claim_output_folder(&at("other"), "plan", "d", "r").is_err());
+        assert_eq!(std::fs::read_to_string(at("other/plan.csv")).unwrap(), "t_s\n");
+    }
 }

@@ -124,6 +124,7 @@ fn run(delta: bool) -> RunResult {
     RunResult {
         name: "exp4".into(),
         config: "exp4.toml".into(),
+        fingerprint: "0123456789abcdef".into(),
         cases: vec![case(&g, delta)],
         impact: vec![],
         pii: None,

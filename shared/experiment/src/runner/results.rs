@@ -316,6 +316,10 @@ pub struct RefusedTrial {
 pub struct RunResult {
     pub name: String,
     pub config: String,
+    /// The experiment's fingerprint ([`crate::Experiment::fingerprint`]), recorded in the output
+    /// folder's marker (not in summary.json).
+    #[serde(skip)]
+    pub fingerprint: String,
     pub cases: Vec<CaseResult>,
     pub impact: Vec<ImpactResult>,
     /// The PII baseline's tuning and its free-trajectory figures (with an impact phase that
