@@ -159,6 +159,8 @@ fn rerun_replaces_the_output_folder_atomically() {
     std::fs::create_dir_all(&out).unwrap();
     std::fs::write(out.join("stale.txt"), "from an older run").unwrap();
     std::fs::write(out.join("summary.json"), "{}").unwrap();
+    // A previous run's folder says so with its marker (without it, the folder is refused).
+    std::fs::write(out.join(".pliant-output"), pliant_report::output_marker("run", "exp1", "0")).unwrap();
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
     let text = text.replacen("max_iterations = 100", "max_iterations = 3", 1);
     let cfg = write(dir.path(), "short.toml", &text);

@@ -28,7 +28,9 @@ fn fleet_matches_in_process(name: &str, iterations: usize) {
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = pliant(&["fleet", "up", &cfg, "--fleet", "test", "--out", b.to_str().unwrap()]);
+    // A fleet name per config: two of these tests may run at once, and a name is one fleet's.
+    let fleet = format!("test-{}", name.trim_end_matches(".toml"));
+    let o = pliant(&["fleet", "up", &cfg, "--fleet", &fleet, "--out", b.to_str().unwrap()]);
     assert!(o.status.success(), "fleet up failed:\n{}\n{}", stdout(&o), stderr(&o));
     // A planned stop is quiet: no agent takes it for a lost plant, no node logs an error.
     let err = stderr(&o);

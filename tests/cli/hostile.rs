@@ -468,3 +468,85 @@ fn one_malformed_log_cannot_stop_an_insecure_fleet() {
     }
     eprintln!("malformed logs sent {sent}, rejected {rejected}, applied 0");
 }
+
+/// Limits that hold (issue 31): what would take minutes or fail only after the whole run is
+/// refused by `check` (and `run`) before anything runs, naming the field.
+#[test]
+fn limits_hold_before_anything_runs() {
+    // robot_state: empty, under /proc or /dev, a regular file.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("a-file"), "x").unwrap();
+    for (state, expected) in [
+        ("", "`learning.robot_state`: must not be empty"),
+        ("/proc", "is under /proc"),
+        ("/dev/null", "is under /dev"),
+        ("a-file", "exists and is not a folder"),
+    ] {
+        let cfg = broken(dir.path(), "[learning]", &format!("[learning]\nrobot_state = \"{state}\""));
+        refused(dir.path(), &cfg, expected);
+    }
+    // 65 obstacles in a Delta scene.
+    // (Written beside the test's other files: the robot file and demonstration by absolute path.)
+    let exp4 = std::fs::read_to_string(root().join("configs/exp4.toml"))
+        .unwrap()
+        .replacen(
+            "\"robots/qbdelta.toml\"",
+            &format!("\"{}\"", root().join("configs/robots/qbdelta.toml").display()),
+            1,
+        )
+        .replacen("\"exp4/demo.csv\"", &format!("\"{}\"", root().join("configs/exp4/demo.csv").display()), 1);
+    let block = "[[robot.obstacles]]\nname = \"pin\"\nshape = \"column\"\ncentre_m = [0.2, 0.2]\nradius_m = 0.001\ntop_z_m = -0.3\nstiffness_n_per_m1_5 = 1e6\ndamping_s_per_m = 0.5\n\n";
+    let many = exp4.replacen("[[robot.obstacles]]", &format!("{}[[robot.obstacles]]", block.repeat(62)), 1);
+    let cfg = write(dir.path(), "obstacles.toml", &many);
+    let check = pliant(&["check", &cfg]);
+    assert!(
+        !check.status.success() && stderr(&check).contains("`robot.obstacles`: 65 obstacles, at most 64"),
+        "{}",
+        stderr(&check)
+    );
+    // A plan file beyond the joint limits.
+    let plan_dir = dir.path().join("plan");
+    let o = pliant(&[
+        "plan",
+        "configs/exp4/demo.csv",
+        "--config",
+        "configs/exp4.toml",
+        "--out",
+        plan_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(plan_dir.join("plan.csv")).unwrap();
+    let mut lines: Vec<String> = csv.lines().map(String::from).collect();
+    let mut fields: Vec<String> = lines[101].split(',').map(String::from).collect();
+    fields[1] = "10".into();
+    lines[101] = fields.join(",");
+    std::fs::write(plan_dir.join("bad.csv"), lines.join("\n") + "\n").unwrap();
+    let (a, b) = (exp4.find("[task.planner.trajectory]").unwrap(), exp4.find("[controller]").unwrap());
+    let planned = format!("{}{}", &exp4[..a], &exp4[b..]).replacen(
+        &format!("demonstration = \"{}\"", root().join("configs/exp4/demo.csv").display()),
+        &format!("plan = \"{}\"", plan_dir.join("bad.csv").display()),
+        1,
+    );
+    let cfg = write(dir.path(), "planned.toml", &planned);
+    let check = pliant(&["check", &cfg]);
+    assert!(
+        !check.status.success()
+            && stderr(&check).contains("row 102")
+            && stderr(&check).contains("q0_rad = 10 rad is outside the joint limits"),
+        "{}",
+        stderr(&check)
+    );
+    // A fleet of 65 robots; a fleet name that is not a key chunk is named as --fleet.
+    let robots: String = (0..65)
+        .map(|i| format!("[[robots]]\nname = \"r{i}\"\nconfig = \"{}\"\n", root().join("configs/exp1.toml").display()))
+        .collect();
+    let fleet = write(dir.path(), "big.toml", &robots);
+    let o = pliant(&["fleet", "up", &fleet, "--fleet", "big"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("65 robots") && stderr(&o).contains("at most 64 robots"),
+        "{}",
+        stderr(&o)
+    );
+    let o = pliant(&["fleet", "up", "configs/exp1.toml", "--fleet", "a.b"]);
+    assert!(!o.status.success() && stderr(&o).contains("--fleet: `a.b` cannot be a key chunk"), "{}", stderr(&o));
+}

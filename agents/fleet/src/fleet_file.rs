@@ -31,7 +31,16 @@ pub enum FleetFileError {
     JointActuators { path: PathBuf, index: usize, why: String },
     #[error("{path}: robots[{index}] `{name}`: {source}")]
     Config { path: PathBuf, index: usize, name: String, source: Box<pliant_experiment::ConfigError> },
+    #[error("--fleet: {source}")]
+    FleetName { source: pliant_msgs::KeyError },
+    #[error("{path}: {robots} robots, {processes} node processes: beyond what one `fleet up` starts on a host (at most {MAX_ROBOTS} robots and {MAX_PROCESSES} processes); split the fleet")]
+    TooLarge { path: PathBuf, robots: usize, processes: usize },
 }
+
+/// The most robots one fleet file may hold.
+pub const MAX_ROBOTS: usize = 64;
+/// The most node processes one `fleet up` starts (learners, plants, planners and agents).
+pub const MAX_PROCESSES: usize = 256;
 
 /// The file's schema.
 #[derive(Debug, serde::Deserialize)]
@@ -90,6 +99,7 @@ fn kind_of(text: &str) -> Kind {
 /// validated.
 pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec<RobotPlan>, FleetFileError> {
     let path = config.to_path_buf();
+    Keys::fleet_wildcard(fleet).map_err(|source| FleetFileError::FleetName { source })?;
     let text = read(config)?;
     type Entry = (String, PathBuf, Option<String>, Option<Vec<String>>);
     let (entries, per_robot_out): (Vec<Entry>, bool) = match kind_of(&text) {
@@ -98,6 +108,11 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
                 toml::from_str(&text).map_err(|source| FleetFileError::Parse { path: path.clone(), source })?;
             if f.robots.is_empty() {
                 return Err(FleetFileError::Empty { path });
+            }
+            if f.robots.len() > MAX_ROBOTS {
+                // Refused before any config is loaded.
+                let robots = f.robots.len();
+                return Err(FleetFileError::TooLarge { path, robots, processes: 2 * robots });
             }
             let base = config.parent().unwrap_or(Path::new("."));
             (f.robots.into_iter().map(|r| (r.name, base.join(r.config), r.actuator, r.joint_actuators)).collect(), true)
@@ -173,6 +188,11 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
             actuator,
             joint_actuators,
         });
+    }
+    let processes: usize =
+        robots.iter().map(|r| 1 + usize::from(r.has_plant()) + usize::from(r.planner) + r.joints).sum();
+    if processes > MAX_PROCESSES {
+        return Err(FleetFileError::TooLarge { path, robots: robots.len(), processes });
     }
     Ok(robots)
 }

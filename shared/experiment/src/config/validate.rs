@@ -199,8 +199,10 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     };
     check_reach(&experiment, &cx)?;
     let mut experiment = experiment;
-    experiment.robot_state =
-        spec.learning.robot_state.as_ref().map(|dir| crate::transfer::RobotState { dir: cx.relative(dir) });
+    experiment.robot_state = match spec.learning.robot_state.as_ref() {
+        Some(dir) => Some(crate::transfer::RobotState { dir: robot_state_dir(dir, &cx)? }),
+        None => None,
+    };
     experiment.cold_baseline = spec.learning.cold_baseline.unwrap_or(true);
     // A model kept in the state folder is grown by this run: it must be this robot's, readable
     // and able to grow, now rather than after the learning.
@@ -393,6 +395,27 @@ fn planned_task(task: &TaskSpec, robot: &RobotParams, grid: &Grid, cx: &Ctx) -> 
             }
             let path = cx.relative(plan_path);
             let table = pliant_planner::plan::read_plan_table(&path).map_err(|e| cx.err("task.plan", e.to_string()))?;
+            // A plan file is used as written: its joint references must lie within the robot's
+            // joint limits (the planner's own plans do, by construction).
+            let g = &delta.geometry;
+            let tolerance = 1e-9;
+            for (j, q) in table.q_rad.iter().enumerate() {
+                if let Some((i, v)) =
+                    q.iter().enumerate().find(|(_, v)| **v < g.q_min_rad - tolerance || **v > g.q_max_rad + tolerance)
+                {
+                    return Err(cx.err(
+                        "task.plan",
+                        format!(
+                            "{}: row {} (t = {} s): q{j}_rad = {v} rad is outside the joint limits [{}, {}]",
+                            path.display(),
+                            i + 2,
+                            table.t_s[i],
+                            g.q_min_rad,
+                            g.q_max_rad
+                        ),
+                    ));
+                }
+            }
             let info = TaskPlan {
                 source: path,
                 planned_p_m: table.p_m.clone(),
@@ -837,6 +860,17 @@ fn delta_params(robot: &RobotSpec, cx: &Ctx) -> Result<DeltaParams, ConfigError>
             Err(cx.err(f(name), "must be finite"))
         }
     };
+    // Every substep tests the tool against every obstacle: a scene is a few of them, not a
+    // point cloud (10,000 took a 6 s run from seconds to minutes).
+    if robot.obstacles.len() > MAX_OBSTACLES {
+        return Err(cx.err(
+            "robot.obstacles",
+            format!(
+                "{} obstacles, at most {MAX_OBSTACLES}: model the scene with fewer, larger shapes",
+                robot.obstacles.len()
+            ),
+        ));
+    }
     let mut obstacles = Vec::with_capacity(robot.obstacles.len());
     for (k, o) in robot.obstacles.iter().enumerate() {
         let field = format!("robot.obstacles[{k}]");
@@ -916,4 +950,31 @@ fn check_reach(e: &Experiment, cx: &Ctx) -> Result<(), ConfigError> {
         })?;
     }
     Ok(())
+}
+
+/// The most obstacles a Delta robot's scene may hold.
+pub const MAX_OBSTACLES: usize = 64;
+
+/// `[learning] robot_state`, checked now rather than after the run: a folder path (not empty),
+/// outside the kernel's and devices' trees, and either absent (it is created when the model is
+/// first kept) or a folder (not a file, not a device).
+fn robot_state_dir(dir: &std::path::Path, cx: &Ctx) -> Result<std::path::PathBuf, ConfigError> {
+    let field = "learning.robot_state";
+    if dir.as_os_str().is_empty() {
+        return Err(cx.err(field, "must not be empty (give the folder, e.g. \"state/arm\")"));
+    }
+    let path = cx.relative(dir);
+    let absolute = std::path::absolute(&path).unwrap_or_else(|_| path.clone());
+    for system in ["/proc", "/sys", "/dev"] {
+        if absolute.starts_with(system) {
+            return Err(
+                cx.err(field, format!("{} is under {system}, not a folder for the robot's model", path.display()))
+            );
+        }
+    }
+    match std::fs::metadata(&path) {
+        Ok(meta) if !meta.is_dir() => Err(cx.err(field, format!("{} exists and is not a folder", path.display()))),
+        Ok(meta) if meta.permissions().readonly() => Err(cx.err(field, format!("{} is not writable", path.display()))),
+        _ => Ok(path),
+    }
 }
