@@ -179,14 +179,18 @@ pub enum TrajectoryError {
     TooLarge { what: &'static str, got: f64, max: usize },
 }
 
-/// The most demonstration samples the planner takes (about 17 minutes at 1 kHz).
-pub const MAX_DEMO_SAMPLES: usize = 1_000_000;
-/// The most spline segments (knot intervals): 50,000 is 1,000 s at the default 20 ms.
-pub const MAX_SEGMENTS: usize = 50_000;
-/// The most samples of a plan at the control rate (1,000 s at 1 kHz; 128 MB of plan table).
-pub const MAX_PLAN_SAMPLES: usize = 1_000_000;
+// The bounds hold the planner's memory: its peak grows about 1 kB per plan sample (the plan,
+// its CSV or reply text, the figures, the QP); a 900 s plan at 1 kHz peaked at 964 MB. At these
+// bounds (300 s at 1 kHz) a whole `pliant plan` stays near a third of that.
+
+/// The most demonstration samples the planner takes (5 minutes at 1 kHz).
+pub const MAX_DEMO_SAMPLES: usize = 300_000;
+/// The most spline segments (knot intervals): 15,000 is 300 s at the default 20 ms.
+pub const MAX_SEGMENTS: usize = 15_000;
+/// The most samples of a plan at the control rate (300 s at 1 kHz; 38 MB of plan table).
+pub const MAX_PLAN_SAMPLES: usize = 300_000;
 /// The most evaluation points of the path residual (the QP's residual variables are 3 per point).
-pub const MAX_EVAL_POINTS: usize = 200_000;
+pub const MAX_EVAL_POINTS: usize = 60_000;
 /// The most Gauss-Newton iterations a request may ask for (each is one QP solve).
 pub const MAX_GN_ITERATIONS: usize = 100;
 
