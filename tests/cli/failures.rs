@@ -203,6 +203,6 @@ fn the_fleets_folder_must_be_this_users_and_an_unacknowledged_stop_fails() {
     let o = pliant_in(run, &["estop", "--fleet", "lonely", "--connect", &endpoint]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(err.contains("no plant or device agent of `robot0` acknowledged the emergency stop within 3 s"), "{err}");
+    assert!(err.contains("no plant or device agent of `robot0` acknowledged the emergency stop within 5 s"), "{err}");
     assert!(!String::from_utf8_lossy(&o.stdout).contains("acknowledged by"), "{err}");
 }

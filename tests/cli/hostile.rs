@@ -365,6 +365,7 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     let count = |what: &str| fleet_total(&err, what);
     let denied = count(" messages denied by access control");
     assert!(denied >= sent, "sent {sent} forgeries, the nodes denied {denied}");
+    eprintln!("forgeries: {sent} sent, {denied} denied by the nodes' access control");
     assert_eq!(count(" payloads rejected"), 0, "a forgery was decoded by a node:\n{err}");
     let out = stdout(&o);
     assert!(out.contains(", 0 payloads rejected)"), "a forgery reached the learner:\n{out}");

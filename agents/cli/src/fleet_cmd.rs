@@ -203,7 +203,7 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
 }
 
 /// How long `pliant estop` waits for the first acknowledgement.
-const ESTOP_ACK_TIMEOUT: Duration = Duration::from_secs(3);
+const ESTOP_ACK_TIMEOUT: Duration = Duration::from_secs(5);
 
 pub fn agent(
     config: &Path,

@@ -476,8 +476,26 @@ pub async fn run(
     };
     let (estop_tx, mut estop_rx) = tokio::sync::watch::channel(false);
     let estopped = estop.clone();
+    let acknowledged = {
+        // Acknowledged as soon as the motors are off (the stop callback switched them off before
+        // it signals), whatever the tick thread is doing.
+        let (session, keys, mut stopped) = (session.clone(), keys.clone(), estop_rx.clone());
+        let halt_result = halt_result_slot();
+        let result = halt_result.clone();
+        let task = tokio::spawn(async move {
+            if stopped.wait_for(|s| *s).await.is_err() {
+                return;
+            }
+            let why = result.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            let ack = pliant_msgs::EstopAck { node: "plant".into(), motors_off: why.is_none(), why };
+            if let Err(err) = crate::bus::put_control(&session, &keys.estop_ack("plant"), &ack).await {
+                tracing::error!(%err, "could not acknowledge the emergency stop");
+            }
+        });
+        (task, halt_result)
+    };
     // What switching the motors off gave (acknowledged to the stop's sender).
-    let halt_result: std::sync::Arc<std::sync::Mutex<Option<String>>> = std::sync::Arc::default();
+    let (ack_task, halt_result) = acknowledged;
     let _estop = {
         let (keys, shared, halt_result) = (keys.clone(), shared.clone(), halt_result.clone());
         session
@@ -567,11 +585,8 @@ pub async fn run(
         // The stop callback holds the core while it switches the motors off and checks: wait
         // for it before the process ends, then say what became of the motors.
         drop(shared.lock());
-        let why = halt_result.lock().unwrap_or_else(|p| p.into_inner()).clone();
-        let ack = pliant_msgs::EstopAck { node: "plant".into(), motors_off: why.is_none(), why };
-        if let Err(err) = crate::bus::put_control(&session, &keys.estop_ack("plant"), &ack).await {
-            tracing::error!(%err, "could not acknowledge the emergency stop");
-        }
+        // The acknowledgement is out before the session closes.
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), ack_task).await;
         return Err(FleetError::EmergencyStop);
     }
     match joined {
@@ -858,4 +873,10 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
         }
     }
     Ok(None)
+}
+
+/// Where the emergency stop's callback leaves why switching the motors off failed (`None`: it
+/// did not).
+fn halt_result_slot() -> std::sync::Arc<std::sync::Mutex<Option<String>>> {
+    std::sync::Arc::default()
 }
