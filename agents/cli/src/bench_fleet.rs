@@ -110,6 +110,8 @@ fn fleet_trial(
     use pliant_fleet::secure::{user_name, FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
     let err = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let n = e.dof();
+    // In the user's own fleets' folder (0700), as `fleet up` keeps its files.
+    pliant_fleet::supervisor::own_run_root(true)?;
     std::fs::create_dir_all(socket_dir(FLEET))?;
     let transport = match link {
         FleetLink::Plain(t) => t,
@@ -369,6 +371,8 @@ impl Link {
 /// repeat and then the median taken. Returns raw TCP's median p50, µs.
 fn round_trip_section(exe: &Path, configs: &Path, rounds: usize, repeats: usize) -> Result<f64> {
     println!("zenoh round trips between two processes ({rounds} each, {repeats} repeats in turn, medians):");
+    // In the user's own fleets' folder (0700), as `fleet up` keeps its files.
+    pliant_fleet::supervisor::own_run_root(true)?;
     std::fs::create_dir_all(socket_dir(FLEET))?;
     let mut runs: Vec<Vec<(pingpong::RoundTrips, pingpong::RoundTrips)>> = vec![Vec::new(); Link::ALL.len()];
     for _ in 0..repeats {

@@ -131,7 +131,8 @@ pub fn own_run_root(create: bool) -> Result<PathBuf> {
     use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
     let root = run_root();
     if create {
-        match std::fs::DirBuilder::new().mode(0o700).create(&root) {
+        // (Recursive: an `XDG_RUNTIME_DIR` that does not exist yet is made too, 0700.)
+        match std::fs::DirBuilder::new().recursive(true).mode(0o700).create(&root) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
             Err(source) => return Err(FleetError::Io { what: format!("creating {}", root.display()), source }),
