@@ -38,7 +38,12 @@ pub async fn set_modes(
         let now = tokio::time::Instant::now();
         if now >= deadline {
             return Err(FleetError::Timeout {
-                what: format!("no mode reply from the agents of joints {missing:?} on {}", keys.all_modes()),
+                what: format!(
+                    "no mode reply from the agents of joints {missing:?} on {} (are they running and reachable? In an \
+                     authenticated fleet, access control drops the query silently when the credential used may not \
+                     ask for modes: no role of `fleet up` may yet)",
+                    keys.all_modes()
+                ),
                 after: timeout,
             });
         }
