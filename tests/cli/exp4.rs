@@ -169,6 +169,15 @@ fn query(s: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Vec<u8>, Str
     }
 }
 
+/// Waits (20 s at most) for the planner of `keys`' robot to show its liveliness token to `s`.
+fn wait_for_planner(s: &zenoh::Session, keys: &Keys) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while s.liveliness().get(keys.planner_alive()).wait().unwrap().recv().is_err() {
+        assert!(std::time::Instant::now() < deadline, "the planner did not come up");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 #[test]
 fn the_planner_service_plans_rejects_malformed_queries_and_says_why_it_cannot_plan() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
@@ -181,12 +190,7 @@ fn the_planner_service_plans_rejects_malformed_queries_and_says_why_it_cannot_pl
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait for its liveliness token.
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    while s.liveliness().get(keys.planner_alive()).wait().unwrap().recv().is_err() {
-        assert!(std::time::Instant::now() < deadline, "the planner did not come up");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_planner(&s, &keys);
     let demo = pliant_planner::Demonstration::read_csv(&root().join("configs/exp4/demo.csv")).unwrap();
     let geometry = pliant_model::delta::DeltaGeometry::qb_delta();
     let settings = pliant_planner::PlanSettings::default();
@@ -317,11 +321,7 @@ fn the_planner_runs_authenticated_and_answers_only_its_clients() {
     let session = |user: &str| zenoh::open(zenoh::Config::from_file(config(user)).unwrap()).wait().unwrap();
     let client = session("d0.planner-client");
     let keys = Keys::new("plansec", "d0").unwrap();
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    while client.liveliness().get(keys.planner_alive()).wait().unwrap().recv().is_err() {
-        assert!(std::time::Instant::now() < deadline, "the planner did not come up");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_planner(&client, &keys);
     let demo = pliant_planner::Demonstration::read_csv(&root().join("configs/exp4/demo.csv")).unwrap();
     let geometry = pliant_model::delta::DeltaGeometry::qb_delta();
     let request = pliant_planner::wire::request(&demo, &geometry, &pliant_planner::PlanSettings::default());

@@ -648,6 +648,8 @@ pub fn write_private(path: &Path, text: &str) -> Result<()> {
         .create(true)
         .truncate(true)
         .mode(0o600)
+        // A link planted at the temporary name is not followed.
+        .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
         .open(&tmp)
         .map_err(io("creating", &tmp))?;
     f.write_all(text.as_bytes()).and_then(|()| f.sync_all()).map_err(io("writing", &tmp))?;

@@ -662,23 +662,7 @@ impl EndpointsFile {
                 text["planner_client_configs"] = clients.into();
             }
         }
-        let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
-        {
-            use std::io::Write;
-            use std::os::unix::fs::OpenOptionsExt;
-            let _ = std::fs::remove_file(&tmp);
-            let mut f = std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .mode(0o600)
-                .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
-                .open(&tmp)
-                .and_then(|mut f| f.write_all(text.to_string().as_bytes()).map(|()| f))
-                .map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
-            f.flush().map_err(|source| FleetError::Io { what: format!("writing {}", tmp.display()), source })?;
-        }
-        std::fs::rename(&tmp, &path)
-            .map_err(|source| FleetError::Io { what: format!("writing {}", path.display()), source })?;
+        crate::secure::write_private(&path, &text.to_string())?;
         Ok(Self(path))
     }
 }
