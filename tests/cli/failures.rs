@@ -196,10 +196,18 @@ fn the_fleets_folder_must_be_this_users_and_an_unacknowledged_stop_fails() {
     } else {
         eprintln!("SKIPPED the other user's folder: it needs root to hand a folder to another user");
     }
-    // An emergency stop no plant acknowledges (a bare zenoh peer, no robot): exit 1, saying so.
+    // An emergency stop no node subscribes to (a bare zenoh peer, no robot): exit 1, saying so.
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let _peer = super::support::zenoh_peer(&endpoint);
+    let peer = super::support::zenoh_peer(&endpoint);
+    let o = pliant_in(run, &["estop", "--fleet", "lonely", "--connect", &endpoint]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no node of `robot0` subscribed to pliant/lonely/robot0/estop within 5 s"), "{err}");
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("acknowledged by"), "{err}");
+    // One that hears the stop but never acknowledges it (no motors switched off): exit 1 too.
+    use zenoh::Wait;
+    let _deaf = peer.declare_subscriber("pliant/lonely/robot0/estop").wait().unwrap();
     let o = pliant_in(run, &["estop", "--fleet", "lonely", "--connect", &endpoint]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");

@@ -156,15 +156,27 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
             .declare_subscriber(keys.all_estop_acks())
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all_estop_acks()))?;
-        // Give the session a moment to learn of the plant's subscription.
-        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
-        session
-            .put(keys.estop(), "estop")
+        // Published once this session knows a subscriber of the stop (the plant's, or each
+        // device agent's): a put made before would be dropped here, unseen.
+        let stop = session
+            .declare_publisher(keys.estop())
             .priority(zenoh::qos::Priority::RealTime)
             .express(true)
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
-            .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
+            .map_err(|e| anyhow::anyhow!("declaring a publisher on {}: {e}", keys.estop()))?;
+        let heard = pliant_fleet::bus::wait_for_subscriber(&stop, ESTOP_ACK_TIMEOUT).await?;
+        stop.put("estop").await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
+        if !heard {
+            close_session(&session).await?;
+            anyhow::bail!(
+                "no node of `{}` subscribed to {} within {} s (is the fleet running, and reachable?): the stop was \
+                 published but no one may have heard it; switch the robot off at its power supply",
+                place.robot,
+                keys.estop(),
+                ESTOP_ACK_TIMEOUT.as_secs_f64()
+            );
+        }
         eprintln!("emergency stop published on {}: waiting for the robot's acknowledgements", keys.estop());
         // Every node that drives motors (the plant, or each device agent) acknowledges once its
         // motors are off: wait up to ESTOP_ACK_TIMEOUT for the first, then a little for others.

@@ -233,6 +233,59 @@ pub async fn put_control<M: Message>(session: &Session, key: &str, message: &M) 
         .map_err(|source| FleetError::Zenoh { what: format!("publishing on {key}"), source })
 }
 
+/// How long a node that stopped its motors on an emergency stop waits for the stop's sender's
+/// subscription before it publishes its acknowledgement (the sender subscribes before it sends).
+pub const ESTOP_ACK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Publishes one control payload as [`put_control`] does, but first waits (at most `wait`) until
+/// zenoh knows a subscriber of `key` (the publisher's matching status). A put made before a new
+/// subscription has reached this session is dropped at the source; an acknowledgement published
+/// just after its requester subscribed is such a put. Returns whether a subscriber was known.
+pub async fn put_control_when_heard<M: Message>(
+    session: &Session,
+    key: &str,
+    message: &M,
+    wait: std::time::Duration,
+) -> Result<bool> {
+    let publisher = session
+        .declare_publisher(key.to_owned())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .priority(CONTROL_PRIORITY)
+        .express(true)
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })?;
+    let heard = wait_for_subscriber(&publisher, wait).await?;
+    publisher
+        .put(encode(message))
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("publishing on {key}"), source })?;
+    publisher
+        .undeclare()
+        .await
+        .map_err(|source| FleetError::Zenoh { what: format!("undeclaring the publisher on {key}"), source })?;
+    Ok(heard)
+}
+
+/// Waits until `publisher` has a matching subscriber (polled every 5 ms), at most `wait`; returns
+/// whether it has one.
+pub async fn wait_for_subscriber(publisher: &zenoh::pubsub::Publisher<'_>, wait: std::time::Duration) -> Result<bool> {
+    let deadline = tokio::time::Instant::now() + wait;
+    loop {
+        let status = publisher.matching_status().await.map_err(|source| FleetError::Zenoh {
+            what: format!("reading the matching status of {}", publisher.key_expr()),
+            source,
+        })?;
+        if status.matching() {
+            return Ok(true);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            return Ok(false);
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+}
+
 /// Publishes one telemetry payload (a status, a node's stats): priority `DataLow`; `droppable`:
 /// dropped rather than waited for when a watcher's link is congested.
 pub async fn put_telemetry<M: Message>(session: &Session, key: &str, message: &M, droppable: bool) -> Result<()> {

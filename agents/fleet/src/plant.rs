@@ -488,7 +488,10 @@ pub async fn run(
             }
             let why = result.lock().unwrap_or_else(|p| p.into_inner()).clone();
             let ack = pliant_msgs::EstopAck { node: "plant".into(), motors_off: why.is_none(), why };
-            if let Err(err) = crate::bus::put_control(&session, &keys.estop_ack("plant"), &ack).await {
+            if let Err(err) =
+                crate::bus::put_control_when_heard(&session, &keys.estop_ack("plant"), &ack, crate::bus::ESTOP_ACK_WAIT)
+                    .await
+            {
                 tracing::error!(%err, "could not acknowledge the emergency stop");
             }
         });
@@ -586,7 +589,7 @@ pub async fn run(
         // for it before the process ends, then say what became of the motors.
         drop(shared.lock());
         // The acknowledgement is out before the session closes.
-        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), ack_task).await;
+        let _ = tokio::time::timeout(crate::bus::ESTOP_ACK_WAIT + std::time::Duration::from_secs(1), ack_task).await;
         return Err(FleetError::EmergencyStop);
     }
     match joined {
