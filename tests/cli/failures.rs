@@ -108,6 +108,12 @@ fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
         err.contains("fleet `simstop`: already running (fleet up pid ") && err.contains(&child.id().to_string()),
         "{err}"
     );
+    // The robot's operator (what `mode`, `record`, `take` and `estop` join a fleet of this
+    // machine as) may ask the agents for modes: they answer (`track` changes nothing; refused
+    // while a trial runs), access control drops nothing.
+    let o = pliant_in(&run, &["mode", "track", "--joints", "1", "--fleet", "simstop"]);
+    let replies: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+    assert_eq!(replies[0]["joint"], 0, "{}", stderr(&o));
     let o = pliant_in(&run, &["estop", "--fleet", "simstop"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("acknowledged by robot0.plant: motors off"), "{:?}", o);

@@ -11,7 +11,8 @@ use std::process::{Child, Command, Stdio};
 /// The robot's nodes; killed when dropped.
 struct Robot {
     children: Vec<Child>,
-    connect: String,
+    /// How `mode` and `record` join: `--connect` to the router, or the operator's config.
+    client: Vec<String>,
 }
 
 impl Drop for Robot {
@@ -46,21 +47,65 @@ fn robot(fleet: &str) -> Robot {
 fn robot_of(fleet: &str, config: &str, hand: &str) -> Robot {
     let port = free_port();
     let listen = format!("tcp/127.0.0.1:{port}");
-    let mut robot = Robot { children: vec![spawn(&["router", "--listen", &listen])], connect: listen };
+    let router = spawn(&["router", "--listen", &listen]);
     std::thread::sleep(std::time::Duration::from_millis(300));
-    let c = robot.connect.clone();
-    let node = ["--fleet", fleet, "--connect", &c, "--insecure"];
-    let mut plant = vec!["plant", config, "--clock", "realtime", "--rt-priority", "0"];
-    plant.extend(["--hand", hand]);
-    plant.extend(node);
-    robot.children.push(spawn(&plant));
+    let node = |_: &str| vec!["--connect".to_string(), listen.clone(), "--insecure".into()];
+    start(fleet, config, hand, vec![router], node, vec!["--connect".into(), listen.clone()])
+}
+
+/// The same robot authenticated as a lab deploys one (`pliant secure init` into `creds`: each
+/// node with its certificate, listening on its own port), `mode` and `record` as its operator.
+fn secure_robot(fleet: &str, creds: &Path) -> Robot {
+    let nodes: Vec<String> = ["plant", "agent0", "agent1", "agent2"]
+        .iter()
+        .map(|n| format!("robot0.{n}=127.0.0.1:{}", free_port()))
+        .collect();
+    let o = pliant(&[
+        "secure",
+        "init",
+        "--fleet",
+        fleet,
+        "--robot",
+        "robot0=3",
+        "--nodes",
+        &nodes.join(","),
+        "--out",
+        creds.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = |user: &str| creds.join(user).join("zenoh.json5").display().to_string();
+    let node = |user: &str| vec!["--zenoh-config".to_string(), config(&format!("robot0.{user}"))];
+    let operator = vec!["--zenoh-config".to_string(), config("robot0.operator")];
+    start(fleet, "configs/teach.toml", "configs/teach/hand.csv", Vec::new(), node, operator)
+}
+
+/// Starts the plant (real time, with the hand) and the three agents, each joining with
+/// `node(its name)`; then holds the robot (as `client`) where it sagged to and lets it settle.
+fn start(
+    fleet: &str,
+    config: &str,
+    hand: &str,
+    children: Vec<Child>,
+    node: impl Fn(&str) -> Vec<String>,
+    client: Vec<String>,
+) -> Robot {
+    let mut robot = Robot { children, client };
+    let args = |head: &[&str], who: &str| -> Vec<String> {
+        let mut a: Vec<String> = head.iter().map(|s| s.to_string()).collect();
+        a.extend(["--fleet".to_string(), fleet.to_string()]);
+        a.extend(node(who));
+        a
+    };
+    let plant = args(&["plant", config, "--clock", "realtime", "--rt-priority", "0", "--hand", hand], "plant");
+    robot.children.push(spawn(&plant.iter().map(String::as_str).collect::<Vec<_>>()));
     for j in ["0", "1", "2"] {
-        let mut agent = vec!["agent", config, "--joint", j];
-        agent.extend(node);
-        robot.children.push(spawn(&agent));
+        let agent = args(&["agent", config, "--joint", j], &format!("agent{j}"));
+        robot.children.push(spawn(&agent.iter().map(String::as_str).collect::<Vec<_>>()));
     }
     // Held where it sagged to since the plant started, and settled, before any take.
-    let o = pliant(&["mode", "hold", "--joints", "3", "--ramp-s", "0.2", "--fleet", fleet, "--connect", &c]);
+    let mut hold = vec!["mode", "hold", "--joints", "3", "--ramp-s", "0.2", "--fleet", fleet];
+    hold.extend(robot.client.iter().map(String::as_str));
+    let o = pliant(&hold);
     assert!(o.status.success(), "pliant mode hold failed:\n{}\n{}", stdout(&o), stderr(&o));
     std::thread::sleep(std::time::Duration::from_secs(2));
     robot
@@ -72,7 +117,7 @@ fn record(robot: &Robot, fleet: &str, out: &Path, mode: &str) -> serde_json::Val
 }
 
 fn record_of(robot: &Robot, fleet: &str, config: &str, seconds: &str, out: &Path, mode: &str) -> serde_json::Value {
-    let o = pliant(&[
+    let mut args = vec![
         "record",
         "--config",
         config,
@@ -85,11 +130,66 @@ fn record_of(robot: &Robot, fleet: &str, config: &str, seconds: &str, out: &Path
         "--quiet",
         "--fleet",
         fleet,
-        "--connect",
-        &robot.connect,
-    ]);
+    ];
+    args.extend(robot.client.iter().map(String::as_str));
+    let o = pliant(&args);
     assert!(o.status.success(), "pliant record failed:\n{}\n{}", stdout(&o), stderr(&o));
     serde_json::from_str(&stdout(&o)).unwrap()
+}
+
+/// Records a 13 s take with `record --wait-start`, started by `take start` once the recorder
+/// waits; a `mark` published meanwhile with the observer's credential (which may not) is dropped
+/// by access control, and `take` says that no recorder acknowledged it. Returns the summary.
+fn record_on_start(robot: &Robot, fleet: &str, out: &Path, creds: &Path) -> serde_json::Value {
+    use std::io::BufRead;
+    let mut args = vec!["record", "--config", "configs/teach.toml", "--out", out.to_str().unwrap()];
+    args.extend(["--seconds", "13", "--wait-start", "--quiet", "--fleet", fleet]);
+    args.extend(robot.client.iter().map(String::as_str));
+    // The operator's config listens nowhere (it links to the plant): the recorder listens, so
+    // that `take` (another peer) can link to it.
+    args.extend(["--listen", "quic/127.0.0.1:0"]);
+    let mut recorder = Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(&args)
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(recorder.stderr.take().unwrap()).lines();
+    let mut seen = String::new();
+    for line in err.by_ref() {
+        let line = line.unwrap();
+        seen.push_str(&line);
+        seen.push('\n');
+        if line.contains("waiting for a `start`") {
+            break;
+        }
+    }
+    assert!(seen.contains("waiting for a `start`"), "the recorder never waited:\n{seen}");
+    let rest = std::thread::spawn(move || err.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
+    let operator: Vec<&str> = robot.client.iter().map(String::as_str).collect();
+    let mut start = vec!["take", "start", "--fleet", fleet];
+    start.extend(&operator);
+    let o = pliant(&start);
+    assert!(o.status.success(), "take start failed:\n{}", stderr(&o));
+    assert!(
+        stdout(&o).contains(&format!("take start acknowledged by the recorder of {}", out.display())),
+        "{}",
+        stdout(&o)
+    );
+    let observer = creds.join("observer/zenoh.json5");
+    let o =
+        pliant(&["take", "mark", "--segment", "stiff", "--fleet", fleet, "--zenoh-config", observer.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no recorder acknowledged `mark` within 5 s") && stderr(&o).contains("access control"),
+        "{}",
+        stderr(&o)
+    );
+    let output = recorder.wait_with_output().unwrap();
+    let rest = rest.join().unwrap();
+    assert!(output.status.success(), "pliant record failed:\n{seen}{rest}");
+    serde_json::from_slice(&output.stdout).unwrap()
 }
 
 fn numbers(v: &serde_json::Value) -> Vec<f64> {
@@ -98,10 +198,13 @@ fn numbers(v: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstration() {
+    // The robot as a lab deploys one: authenticated, each node with its own certificate, the
+    // take recorded and controlled with the operator's.
     let dir = tempfile::tempdir().unwrap();
-    let robot = robot("teach-e2e");
+    let creds = dir.path().join("creds");
+    let robot = secure_robot("teach-e2e", &creds);
     let take = dir.path().join("take.mcap");
-    let summary = record(&robot, "teach-e2e", &take, "teach");
+    let summary = record_on_start(&robot, "teach-e2e", &take, &creds);
     drop(robot);
     eprintln!("{summary:#}");
     // Nothing lost between the agents and the recorder.
@@ -156,6 +259,28 @@ fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstr
     let o = pliant(&["run", &learn_toml, "--quiet", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "pliant run failed:\n{}\n{}", stdout(&o), stderr(&o));
 
+    // Its first 2 s learned on an authenticated lockstep fleet (`fleet up`'s default) as in
+    // process: identification, then a trial, E(1) the same.
+    let short = learn
+        .replace(&format!("duration_s = {duration:.3}"), "duration_s = 2.000")
+        .replace("max_iterations = 100", "max_iterations = 1");
+    let short_toml = write(dir.path(), "short.toml", &short);
+    let (a, b) = (dir.path().join("short-inproc"), dir.path().join("short-fleet"));
+    let o = pliant(&["run", &short_toml, "--quiet", "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "pliant run failed:\n{}", stderr(&o));
+    let o = pliant(&["fleet", "up", &short_toml, "--fleet", "teach-learn", "--out", b.to_str().unwrap()]);
+    assert!(o.status.success(), "fleet up failed:\n{}", stderr(&o));
+    let e = |dir: &Path| {
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        v["cases"].as_array().unwrap().iter().map(super::support::e_of).collect::<Vec<_>>()
+    };
+    let (ea, eb) = (e(&a), e(&b));
+    assert!(!ea.is_empty() && ea.iter().all(|c| c.len() == 1), "{ea:?}");
+    for (x, y) in ea.iter().zip(&eb) {
+        assert!((x[0] - y[0]).abs() <= 1e-9 * x[0], "E(1) in process {x:?}, on the fleet {y:?}");
+    }
+
     // The learned platform path against the demonstrated one (the take's poses), sample by sample.
     let paths = std::fs::read_to_string(out.join("cases/R3/paths.csv")).unwrap();
     let mut lines = paths.lines();
@@ -199,7 +324,7 @@ fn the_hand_needs_several_times_the_force_when_the_agents_do_not_teach() {
     let robot = robot("teach-track");
     let teach = record(&robot, "teach-track", &dir.path().join("teach.mcap"), "teach");
     // Back in track: the last command (hold's) is held, the anchor no longer follows.
-    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-track", "--connect", &robot.connect]);
+    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-track", &robot.client[0], &robot.client[1]]);
     assert!(o.status.success(), "pliant mode failed:\n{}\n{}", stdout(&o), stderr(&o));
     let track = record(&robot, "teach-track", &dir.path().join("track.mcap"), "track");
     let (soft, stiff) =
@@ -214,7 +339,7 @@ fn a_chain_is_taught_by_its_tip_with_a_fraction_of_the_force_it_takes_in_track()
     let (config, hand) = ("configs/exp2-3dof.toml", "configs/teach/hand-chain.csv");
     let robot = robot_of("teach-chain", config, hand);
     let teach = record_of(&robot, "teach-chain", config, "9", &dir.path().join("teach.mcap"), "teach");
-    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-chain", "--connect", &robot.connect]);
+    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-chain", &robot.client[0], &robot.client[1]]);
     assert!(o.status.success(), "{}", stderr(&o));
     let track = record_of(&robot, "teach-chain", config, "9", &dir.path().join("track.mcap"), "track");
     assert!(numbers(&teach["missing_per_joint"]).iter().all(|&m| m == 0.0), "{teach}");

@@ -129,27 +129,31 @@ pub fn plant(
     })
 }
 
-/// Publishes an emergency stop on the robot's `.../estop`.
-/// Without --connect or --zenoh-config, a fleet started by `fleet up` on this machine is
-/// reached at its endpoints, as the robot's learner when it is authenticated (the role that may
-/// publish the stop).
-pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
-    let keys = Keys::new(&place.fleet, &place.robot)?;
+/// How `pliant mode`, `record`, `take` and `estop` join a fleet: as given (`--connect`,
+/// `--zenoh-config`), or, with neither, a fleet that `fleet up` started on this machine at its
+/// endpoints: as the robot's operator when it is authenticated (the role with these commands'
+/// rights), as a plain peer when it runs `--insecure`.
+pub fn as_operator(place: &Placement, z: &ZenohArgs) -> Result<ZenohArgs> {
     let mut z = z.clone();
     if z.connect.is_empty() && z.config_file.is_none() {
-        z.connect = pliant_fleet::supervisor::read_endpoints(&place.fleet)
+        let endpoints = pliant_fleet::supervisor::read_endpoints(&place.fleet)
             .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
-        if let Some(observer) = pliant_fleet::supervisor::observer_config(&place.fleet)? {
-            let learner = observer.with_file_name(format!("{}.learner.json5", place.robot));
-            if !learner.exists() {
-                anyhow::bail!("{}: no such file (is `{}` a robot of this fleet?)", learner.display(), place.robot);
-            }
-            pliant_fleet::supervisor::read_own_file(&learner)
-                .with_context(|| format!("the config of `{}`'s learner is not trusted", place.robot))?;
-            z.config_file = Some(learner);
-            z.listen = vec![pliant_fleet::supervisor::SECURE_LOOPBACK_ANY_PORT.into()];
+        match pliant_fleet::supervisor::operator_config(&place.fleet, &place.robot)
+            .with_context(|| format!("the operator's config of fleet `{}` is not usable", place.fleet))?
+        {
+            Some(operator) => z.config_file = Some(operator),
+            None => z.connect = endpoints,
         }
     }
+    Ok(z)
+}
+
+/// Publishes an emergency stop on the robot's `.../estop`.
+/// Without --connect or --zenoh-config, a fleet started by `fleet up` on this machine is
+/// reached at its endpoints ([`as_operator`]).
+pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
+    let keys = Keys::new(&place.fleet, &place.robot)?;
+    let z = as_operator(place, z)?;
     runtime()?.block_on(async {
         let session = bus::open(&z).await?;
         let acks = session

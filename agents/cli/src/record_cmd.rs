@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use pliant_fleet::bus::{self, ZenohArgs};
 use pliant_fleet::record::{self, TakeEvent};
-use pliant_msgs::{AgentMode, Keys, ModeRequest, RecordAction, RecordControl};
+use pliant_msgs::{AgentMode, Keys, ModeRequest, RecordAck, RecordAction, RecordControl};
 use pliant_report::take::{RowAssembler, Segment, TakeMeta, TakeSettings, TakeWriter};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -154,6 +154,7 @@ fn write_events(
     seen_through: u64,
     stop: &AtomicBool,
     live: &Live,
+    applied: &std::sync::mpsc::Sender<RecordAction>,
 ) -> Result<Written> {
     let mut assembler = RowAssembler::new(joints);
     let mut hand_forces_n = Vec::new();
@@ -191,10 +192,14 @@ fn write_events(
                     assembler.hand(h);
                 }
                 TakeEvent::Control(c) => match c.action {
-                    RecordAction::Stop => stopped_by_control = true,
+                    RecordAction::Stop => {
+                        stopped_by_control = true;
+                        let _ = applied.send(RecordAction::Stop);
+                    }
                     RecordAction::Mark => {
                         if let Some(seg) = c.segment.as_deref().and_then(Segment::parse) {
                             writer.mark(last_t, seg)?;
+                            let _ = applied.send(RecordAction::Mark);
                         }
                     }
                     RecordAction::Start => {}
@@ -273,7 +278,7 @@ pub fn record(args: RecordArgs) -> Result<()> {
     let robot = e.robot.clone();
     let fk: pliant_report::take::ForwardKinematics = Box::new(move |q| robot.end_effector_m(q));
     runtime()?.block_on(async {
-        let session = bus::open(&args.zenoh).await?;
+        let session = bus::open(&crate::fleet_cmd::as_operator(&args.place, &args.zenoh)?).await?;
         let outcome = take(&session, &keys, &args, joints, meta, fk).await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         outcome
@@ -289,7 +294,29 @@ async fn take(
     fk: pliant_report::take::ForwardKinematics,
 ) -> Result<()> {
     let mut stop_rx = stop_signal();
+    let ack = |action| RecordAck { action, take: args.out.display().to_string() };
     let feed = record::subscribe(session, keys).await?;
+    // Announced (with the take's file) from now on, so that `pliant take` finds this recorder.
+    let recording = Arc::new(AtomicBool::new(false));
+    let status = record::announce(session.clone(), keys.clone(), args.out.display().to_string(), recording.clone());
+    let outcome = take_announced(session, keys, args, joints, meta, fk, &mut stop_rx, feed, &recording, ack).await;
+    status.abort();
+    outcome
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn take_announced(
+    session: &zenoh::Session,
+    keys: &Keys,
+    args: &RecordArgs,
+    joints: usize,
+    meta: TakeMeta,
+    fk: pliant_report::take::ForwardKinematics,
+    stop_rx: &mut tokio::sync::watch::Receiver<bool>,
+    feed: record::TakeFeed,
+    recording: &AtomicBool,
+    ack: impl Fn(RecordAction) -> RecordAck,
+) -> Result<()> {
     let mode = match args.agent_mode {
         TakeMode::Teach => Some(ModeRequest { mode: AgentMode::Teach, d_rad: None, ramp_s: args.ramp_s }),
         TakeMode::Hold => Some(ModeRequest { mode: AgentMode::Hold, d_rad: Some(args.hold_d), ramp_s: args.ramp_s }),
@@ -341,25 +368,41 @@ async fn take(
                 }
                 _ = tokio::time::sleep(Duration::from_millis(20)) => {}
             }
-            match feed.events.try_recv() {
-                Ok(TakeEvent::Control(c)) if c.action == RecordAction::Start => break,
-                Ok(_) | Err(std::sync::mpsc::TryRecvError::Empty) => {}
-                Err(std::sync::mpsc::TryRecvError::Disconnected) => bail!("the take's subscriptions closed"),
+            // Everything that came meanwhile (states come some 150 times a second): the take
+            // starts after the newest tick seen before its start, as above.
+            let mut started = false;
+            loop {
+                match feed.events.try_recv() {
+                    Ok(TakeEvent::Control(c)) if c.action == RecordAction::Start => {
+                        started = true;
+                        break;
+                    }
+                    Ok(TakeEvent::State(_, state)) => seen_through = seen_through.max(state.seq),
+                    Ok(_) => {}
+                    Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => bail!("the take's subscriptions closed"),
+                }
+            }
+            if started {
+                record::acknowledge(session, keys, &ack(RecordAction::Start)).await?;
+                break;
             }
         }
     } else {
         record::control(session, keys, &RecordControl { action: RecordAction::Start, segment: None }).await?;
     }
+    recording.store(true, Ordering::SeqCst);
     let started = Instant::now();
     let cpu_at_start = cpu_time_s();
     let live = Arc::new(Live { last_state: Mutex::new(vec![None; joints]), ..Live::default() });
     let stop = Arc::new(AtomicBool::new(false));
     let rejects = feed.rejects.clone();
+    let (applied_tx, applied) = std::sync::mpsc::channel();
     let worker = {
         let (live, stop) = (live.clone(), stop.clone());
         std::thread::Builder::new()
             .name("pliant-take".into())
-            .spawn(move || write_events(&feed.events, writer, joints, seen_through, &stop, &live))
+            .spawn(move || write_events(&feed.events, writer, joints, seen_through, &stop, &live, &applied_tx))
             .context("starting the take's writer thread")?
     };
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new_spinner() };
@@ -371,6 +414,10 @@ async fn take(
         tokio::select! {
             _ = stop_rx.changed() => break "interrupted",
             _ = tick.tick() => {}
+        }
+        // Marks (and a stop) the writer applied are acknowledged to their senders.
+        while let Ok(action) = applied.try_recv() {
+            record::acknowledge(session, keys, &ack(action)).await?;
         }
         if worker.is_finished() {
             break "a stop on the control key";
@@ -396,6 +443,9 @@ async fn take(
     stop.store(true, Ordering::Relaxed);
     bar.finish_and_clear();
     let written = worker.join().map_err(|_| anyhow::anyhow!("the take's writer thread panicked"))??;
+    while let Ok(action) = applied.try_recv() {
+        record::acknowledge(session, keys, &ack(action)).await?;
+    }
     let elapsed = started.elapsed().as_secs_f64();
     let cpu_s = cpu_time_s() - cpu_at_start;
     if mode.is_some() {
@@ -467,8 +517,9 @@ pub fn mode(
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let request = ModeRequest { mode, d_rad, ramp_s };
     pliant_msgs::Message::check(&request).map_err(|why| anyhow::anyhow!("{why}"))?;
+    let z = crate::fleet_cmd::as_operator(place, z)?;
     runtime()?.block_on(async {
-        let session = bus::open(z).await?;
+        let session = bus::open(&z).await?;
         let replies = record::set_modes(&session, &keys, joints, &request, MODE_TIMEOUT).await;
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         let replies = replies?;
@@ -480,14 +531,49 @@ pub fn mode(
     })
 }
 
-/// `pliant take start|stop|mark`: publishes a take's control message.
+/// `pliant take start|stop|mark`: publishes a take's control message and waits for a recorder to
+/// acknowledge it (exit 1 when none does: no recorder waits, or the message was dropped).
 pub fn control(action: RecordAction, segment: Option<String>, place: &Placement, z: &ZenohArgs) -> Result<()> {
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let message = RecordControl { action, segment };
     pliant_msgs::Message::check(&message).map_err(|why| anyhow::anyhow!("{why}"))?;
+    let z = crate::fleet_cmd::as_operator(place, z)?;
+    let name = serde_json::to_value(action)?.as_str().unwrap_or("?").to_string();
     runtime()?.block_on(async {
-        let session = bus::open(z).await?;
-        record::control(&session, &keys, &message).await?;
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))
+        let session = bus::open(&z).await?;
+        let outcome = record::control_acknowledged(&session, &keys, &message, MODE_TIMEOUT).await;
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        match outcome? {
+            record::ControlOutcome::NoRecorder { seen } => {
+                let state = if action == RecordAction::Start { "waits for a start" } else { "records" };
+                let others: Vec<String> = seen.iter().map(|s| s.take.clone()).collect();
+                let seen = if others.is_empty() {
+                    "none announced itself (is `pliant record` running for this robot, and reachable? One whose zenoh \
+                     config listens nowhere needs `--listen`, so that other programs can link to it)"
+                        .to_string()
+                } else {
+                    format!("the recorder of {} does not", others.join(", "))
+                };
+                bail!(
+                    "no recorder of robot `{}` of fleet `{}` {state} within {} s: {seen}; nothing was published",
+                    place.robot,
+                    place.fleet,
+                    MODE_TIMEOUT.as_secs_f64()
+                )
+            }
+            record::ControlOutcome::Acknowledged(acks) if acks.is_empty() => bail!(
+                "no recorder acknowledged `{name}` within {} s, although one announced itself ready: access control \
+                 dropped the message (in an authenticated fleet only the robot's operator may publish on {}: the \
+                 default for a fleet `fleet up` started here), or the recorder ended meanwhile",
+                MODE_TIMEOUT.as_secs_f64(),
+                keys.record_control()
+            ),
+            record::ControlOutcome::Acknowledged(acks) => {
+                for a in acks {
+                    println!("take {name} acknowledged by the recorder of {}", a.take);
+                }
+                Ok(())
+            }
+        }
     })
 }

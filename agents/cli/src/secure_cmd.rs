@@ -22,7 +22,9 @@ pub struct InitArgs {
     #[arg(long)]
     pub external_learner: bool,
     /// Where nodes listen: `USER=HOST:PORT`, comma-separated or repeated (e.g.
-    /// `arm.learner=10.0.0.1:7447,arm.plant=10.0.0.2:7447`). A node's certificate names its HOST.
+    /// `arm.learner=10.0.0.1:7447,arm.plant=10.0.0.2:7447`). A node's certificate names its HOST
+    /// (a user not listed: 127.0.0.1 and localhost, where a tool may listen for others of its
+    /// machine).
     /// Nodes not listed listen on nothing and only link out.
     #[arg(long = "nodes", value_name = "USER=HOST:PORT,...", value_delimiter = ',')]
     pub nodes: Vec<String>,

@@ -237,22 +237,24 @@ pub async fn put_control<M: Message>(session: &Session, key: &str, message: &M) 
 /// subscription before it publishes its acknowledgement (the sender subscribes before it sends).
 pub const ESTOP_ACK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
-/// Publishes one control payload as [`put_control`] does, but first waits (at most `wait`) until
-/// zenoh knows a subscriber of `key` (the publisher's matching status). A put made before a new
-/// subscription has reached this session is dropped at the source; an acknowledgement published
-/// just after its requester subscribed is such a put. Returns whether a subscriber was known.
-pub async fn put_control_when_heard<M: Message>(
+/// Publishes one payload (JSON, reliable, blocking under congestion; express at `RealTime`) once
+/// zenoh knows a subscriber of `key` (the publisher's matching status), waiting at most `wait`.
+/// A put made before a new subscription has reached this session is dropped at the source; an
+/// acknowledgement published just after its requester subscribed is such a put. Returns whether
+/// a subscriber was known.
+pub async fn put_when_heard<M: Message>(
     session: &Session,
     key: &str,
     message: &M,
+    priority: Priority,
     wait: std::time::Duration,
 ) -> Result<bool> {
     let publisher = session
         .declare_publisher(key.to_owned())
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Block)
-        .priority(CONTROL_PRIORITY)
-        .express(true)
+        .priority(priority)
+        .express(priority == CONTROL_PRIORITY)
         .await
         .map_err(|source| FleetError::Zenoh { what: format!("declaring a publisher on {key}"), source })?;
     let heard = wait_for_subscriber(&publisher, wait).await?;

@@ -199,8 +199,14 @@ pub async fn run<A: Actuator + Send + 'static>(
         let why = halt_error.lock().unwrap_or_else(|p| p.into_inner()).clone();
         let node = format!("agent{joint}");
         let ack = pliant_msgs::EstopAck { node: node.clone(), motors_off: why.is_none(), why };
-        if let Err(err) =
-            crate::bus::put_control_when_heard(&session, &keys.estop_ack(&node), &ack, crate::bus::ESTOP_ACK_WAIT).await
+        if let Err(err) = crate::bus::put_when_heard(
+            &session,
+            &keys.estop_ack(&node),
+            &ack,
+            crate::bus::CONTROL_PRIORITY,
+            crate::bus::ESTOP_ACK_WAIT,
+        )
+        .await
         {
             tracing::error!(%err, "could not acknowledge the emergency stop");
         }

@@ -488,9 +488,14 @@ pub async fn run(
             }
             let why = result.lock().unwrap_or_else(|p| p.into_inner()).clone();
             let ack = pliant_msgs::EstopAck { node: "plant".into(), motors_off: why.is_none(), why };
-            if let Err(err) =
-                crate::bus::put_control_when_heard(&session, &keys.estop_ack("plant"), &ack, crate::bus::ESTOP_ACK_WAIT)
-                    .await
+            if let Err(err) = crate::bus::put_when_heard(
+                &session,
+                &keys.estop_ack("plant"),
+                &ack,
+                crate::bus::CONTROL_PRIORITY,
+                crate::bus::ESTOP_ACK_WAIT,
+            )
+            .await
             {
                 tracing::error!(%err, "could not acknowledge the emergency stop");
             }

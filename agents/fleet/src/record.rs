@@ -8,7 +8,8 @@
 use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
 use pliant_msgs::{
-    decode, encode, HandBatch, HandSample, Keys, ModeReply, ModeRequest, RecordControl, State, StateBatch,
+    decode, encode, HandBatch, HandSample, Keys, ModeReply, ModeRequest, RecordAck, RecordAction, RecordControl,
+    RecordStatus, State, StateBatch,
 };
 use std::sync::mpsc;
 use std::sync::Arc;
@@ -41,7 +42,7 @@ pub async fn set_modes(
                 what: format!(
                     "no mode reply from the agents of joints {missing:?} on {} (are they running and reachable? In an \
                      authenticated fleet, access control drops the query silently when the credential used may not \
-                     ask for modes: no role of `fleet up` may yet)",
+                     ask for modes: the robot's operator may, the default for a fleet `fleet up` started here)",
                     keys.all_modes()
                 ),
                 after: timeout,
@@ -86,6 +87,91 @@ pub async fn set_modes(
 /// Publishes a take's start, stop or mark.
 pub async fn control(session: &Session, keys: &Keys, message: &RecordControl) -> Result<()> {
     put(session, &keys.record_control(), message).await
+}
+
+/// How a take's control went ([`control_acknowledged`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControlOutcome {
+    /// No recorder that could apply the control announced itself (nothing was published): the
+    /// recorders seen are in the other state (recording for a `start`, waiting for a `stop` or
+    /// `mark`), or none is reachable.
+    NoRecorder { seen: Vec<RecordStatus> },
+    /// Published; these recorders acknowledged it (none: access control, or the recorder, dropped
+    /// it).
+    Acknowledged(Vec<RecordAck>),
+}
+
+/// Publishes a take's start, stop or mark for a recorder that can apply it: first waits (at most
+/// `wait`) for a recorder's status (`.../record/status`) in the state the action needs (waiting
+/// for a `start`; recording for a `stop` or `mark`): heard, it is linked, so it receives what is
+/// published now. Then publishes the control and collects the acknowledgements of that action
+/// (`.../record/ack`) for at most `wait` (and 300 ms after the first, for other recorders).
+pub async fn control_acknowledged(
+    session: &Session,
+    keys: &Keys,
+    message: &RecordControl,
+    wait: Duration,
+) -> Result<ControlOutcome> {
+    let subscribe = |key: String| async move {
+        session.declare_subscriber(key.clone()).await.map_err(FleetError::zenoh(format!("subscribing to {key}")))
+    };
+    let acks = subscribe(keys.record_ack()).await?;
+    let statuses = subscribe(keys.record_status()).await?;
+    let rejects = Rejects::default();
+    let wanted = message.action != RecordAction::Start;
+    let deadline = tokio::time::Instant::now() + wait;
+    let mut seen: Vec<RecordStatus> = Vec::new();
+    loop {
+        let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, statuses.recv_async()).await else {
+            return Ok(ControlOutcome::NoRecorder { seen });
+        };
+        let Some(status) = decode_sample::<RecordStatus>(&sample, &rejects) else { continue };
+        if status.recording == wanted {
+            break;
+        }
+        if !seen.contains(&status) {
+            seen.push(status);
+        }
+    }
+    put(session, &keys.record_control(), message).await?;
+    let mut deadline = tokio::time::Instant::now() + wait;
+    let mut got = Vec::new();
+    while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, acks.recv_async()).await {
+        let Some(ack) = decode_sample::<RecordAck>(&sample, &rejects) else { continue };
+        if ack.action == message.action {
+            got.push(ack);
+            deadline = deadline.min(tokio::time::Instant::now() + Duration::from_millis(300));
+        }
+    }
+    Ok(ControlOutcome::Acknowledged(got))
+}
+
+/// A recorder's status every 200 ms on `.../record/status` (`take`, and `recording` as it is at
+/// each publication) until the task is aborted.
+pub fn announce(
+    session: Session,
+    keys: Keys,
+    take: String,
+    recording: Arc<std::sync::atomic::AtomicBool>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(Duration::from_millis(200));
+        loop {
+            every.tick().await;
+            let status =
+                RecordStatus { take: take.clone(), recording: recording.load(std::sync::atomic::Ordering::SeqCst) };
+            if let Err(err) = crate::bus::put_telemetry(&session, &keys.record_status(), &status, true).await {
+                tracing::warn!(%err, "could not publish the recorder's status");
+            }
+        }
+    })
+}
+
+/// A recorder's acknowledgement of a control it applied (to its sender, [`control_acknowledged`]).
+pub async fn acknowledge(session: &Session, keys: &Keys, ack: &RecordAck) -> Result<()> {
+    crate::bus::put_when_heard(session, &keys.record_ack(), ack, zenoh::qos::Priority::Data, Duration::from_secs(1))
+        .await
+        .map(|_| ())
 }
 
 /// What a recorder receives.

@@ -34,6 +34,7 @@
 //! | `R.plant` | `P/joint/*/sensor`, `P/plant/{log,hand,stats}`, `P/estop/ack/plant` | `P/trial`, `P/joint/*/motor`, `P/record/control`, `P/estop` | token `P/plant/alive` |
 //! | `R.agent<i>` | `P/joint/i/{motor,state,states,log,ack,stats,ready,device_log}`, `P/estop/ack/agent<i>` | `P/trial`, `P/trial/go`, `P/joint/i/ff`, `P/joint/i/sensor`, `P/estop` | serves `P/joint/i/mode`; token `P/joint/i/alive` |
 //! | `R.planner` | `P/planner/stats` | - | serves `P/planner/plan`; token `P/planner/alive` |
+//! | `R.operator` (`pliant mode`, `record`, `take`, `estop`) | `P/record/{control,ack,status}`, `P/estop` | `P/joint/*/states`, `P/plant/hand`, `P/record/{control,ack,status}`, `P/estop/ack/*` | queries `P/joint/*/mode` |
 //! | `R.planner-client` (with every planner: for programs outside the fleet that plan) | - | - | queries `P/planner/plan` |
 //! | `observer` | - | states, state batches, trials, logs, plant logs, device logs, statuses, stats of every robot | queries `*/learner/status`; liveliness of the fleet |
 //! | `R.external-learner` (generated with `external_learner`; `fleet up` does not: its own learner runs) | as `R.learner` | as `R.learner` | as `R.learner` |
@@ -67,6 +68,11 @@ pub enum Role {
     /// A program outside the fleet that asks `robot`'s planner for plans: may query
     /// `.../planner/plan`, nothing else (made with every planner).
     PlannerClient {
+        robot: String,
+    },
+    /// A person's tools for `robot` (`pliant mode`, `record`, `take`, `estop`): switches the
+    /// agents' modes, records takes and controls them, stops the robot.
+    Operator {
         robot: String,
     },
     /// Read-only on the whole fleet.
@@ -149,6 +155,9 @@ pub const NODE_LEASE_MS: u64 = 2000;
 /// The user name of the fleet's observer.
 pub const OBSERVER: &str = "observer";
 
+/// The node part of an operator's user name: `<robot>.operator`.
+pub const OPERATOR: &str = "operator";
+
 /// The node part of a planner client's user name: `<robot>.planner-client`.
 pub const PLANNER_CLIENT: &str = "planner-client";
 
@@ -171,6 +180,7 @@ impl FleetCredentials {
             for joint in 0..r.joints {
                 add(user_name(&robot, &format!("agent{joint}")), Role::Agent { robot: robot.clone(), joint });
             }
+            add(user_name(&robot, OPERATOR), Role::Operator { robot: robot.clone() });
             if external_learner {
                 add(user_name(&robot, "external-learner"), Role::ExternalLearner { robot: robot.clone() });
             }
@@ -292,6 +302,23 @@ impl FleetCredentials {
                         vec![k.joint_alive(j)],
                     )
                 }
+                Role::Operator { robot } => {
+                    let k = Keys::new(&self.fleet, robot)?;
+                    Rights::new(
+                        vec![k.record_control(), k.record_ack(), k.record_status(), k.estop()],
+                        vec![
+                            k.all_state_batches(),
+                            k.plant_hand(),
+                            k.record_control(),
+                            k.record_ack(),
+                            k.record_status(),
+                            k.all_estop_acks(),
+                        ],
+                        vec![],
+                        vec![k.all_modes()],
+                        vec![],
+                    )
+                }
                 Role::Observer => {
                     let any = Keys::any_robot(&self.fleet)?;
                     Rights::new(
@@ -306,6 +333,7 @@ impl FleetCredentials {
                             any.learner_status(),
                             any.all_stats(),
                             any.all_estop_acks(),
+                            any.record_status(),
                         ],
                         vec![],
                         vec![any.learner_status()],
@@ -578,7 +606,9 @@ pub fn write_deployment(
     }
     let pki = Pki::generate(creds, days, |u| match hosts.get(&u.user) {
         Some(h) => vec![h.clone()],
-        None => vec!["localhost".into()],
+        // A node that does not listen for the fleet (a person's tools) may still listen on its
+        // own machine's loopback (a recorder that `take` links to).
+        None => LOOPBACK_HOSTS.map(String::from).to_vec(),
     })?;
     let rendezvous = match rendezvous {
         Some(r) => Some(r.to_string()),
@@ -670,14 +700,14 @@ mod tests {
     fn one_user_per_node_and_one_certificate_each() {
         let c = fleet();
         let names: Vec<&str> = c.users.iter().map(|u| u.user.as_str()).collect();
-        assert_eq!(names, ["arm.learner", "arm.plant", "arm.agent0", "arm.agent1", "observer"]);
+        assert_eq!(names, ["arm.learner", "arm.plant", "arm.agent0", "arm.agent1", "arm.operator", "observer"]);
         let pki = Pki::generate(&c, 1, |_| LOOPBACK_HOSTS.map(String::from).to_vec()).unwrap();
-        assert_eq!(pki.nodes.len(), 5);
+        assert_eq!(pki.nodes.len(), 6);
         let mut keys: Vec<&str> = pki.nodes.iter().map(|n| n.key_pem.as_str()).collect();
         assert!(keys.iter().all(|k| k.starts_with("-----BEGIN PRIVATE KEY-----")));
         keys.sort();
         keys.dedup();
-        assert_eq!(keys.len(), 5, "every node has its own key");
+        assert_eq!(keys.len(), 6, "every node has its own key");
         assert!(pki.ca_pem.starts_with("-----BEGIN CERTIFICATE-----"));
     }
 
@@ -703,8 +733,26 @@ mod tests {
         let plant = puts(1);
         assert!(plant.contains(&"pliant/lab/arm/joint/*/sensor".to_string()));
         assert!(!plant.iter().any(|k| k.ends_with("/motor") || k.ends_with("joint/*/log")));
-        // The observer (user 4) publishes nothing.
-        assert!(puts(4).is_empty());
+        // The operator (user 4) controls takes and stops the robot; nothing of the control loop.
+        assert_eq!(
+            puts(4),
+            [
+                "pliant/lab/arm/record/control",
+                "pliant/lab/arm/record/ack",
+                "pliant/lab/arm/record/status",
+                "pliant/lab/arm/estop"
+            ]
+        );
+        let queries = |user: usize| -> Vec<&Value> {
+            rules
+                .iter()
+                .filter(|r| r["id"] == format!("u{user}-query"))
+                .flat_map(|r| r["key_exprs"].as_array().unwrap())
+                .collect()
+        };
+        assert_eq!(queries(4), ["pliant/lab/arm/joint/*/mode"]);
+        // The observer (user 5) publishes nothing.
+        assert!(puts(5).is_empty());
         assert_eq!(acl["default_permission"], "deny");
         // Subjects are the certificates' common names.
         assert_eq!(acl["subjects"][3]["cert_common_names"][0], "arm.agent1");
@@ -731,7 +779,7 @@ mod tests {
         }
         let back: FleetCredentials =
             serde_json::from_str(&std::fs::read_to_string(&files.credentials).unwrap()).unwrap();
-        assert_eq!(back.users.len(), 5);
+        assert_eq!(back.users.len(), 6);
         assert_eq!(back.users[2].role, Role::Agent { robot: "arm".into(), joint: 0 });
         // A node's config names its own certificate and key, and zenoh accepts it.
         let config = std::fs::read_to_string(files.client("arm.agent1")).unwrap();

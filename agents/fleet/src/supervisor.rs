@@ -635,6 +635,33 @@ pub fn observer_config(fleet: &str) -> Result<Option<PathBuf>> {
     Ok(Some(config))
 }
 
+/// The zenoh config of robot `robot`'s operator (`pliant mode`, `record`, `take`, `estop`) in a
+/// running authenticated fleet (from [`endpoints_path`]), or `None` for a fleet started with
+/// `--insecure`. Checked as [`observer_config`] is; an error naming the fleet's robots when
+/// `robot` is not one of them.
+pub fn operator_config(fleet: &str, robot: &str) -> Result<Option<PathBuf>> {
+    let path = endpoints_path(fleet);
+    let text = read_own_file(&path)?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })?;
+    if v["observer_config"].is_null() {
+        return Ok(None);
+    }
+    let operators = v["operator_configs"].as_object().ok_or_else(|| FleetError::Invalid {
+        what: path.display().to_string(),
+        why: "names no operator configs (written by an older `fleet up`?)".into(),
+    })?;
+    let Some(config) = operators.get(robot).and_then(|c| c.as_str()).map(PathBuf::from) else {
+        let robots: Vec<&str> = operators.keys().map(String::as_str).collect();
+        return Err(FleetError::Invalid {
+            what: format!("--robot {robot}"),
+            why: format!("fleet `{fleet}` has robots {}", robots.join(", ")),
+        });
+    };
+    read_own_file(&config)?;
+    Ok(Some(config))
+}
+
 /// Removes the endpoints file when the fleet stops.
 struct EndpointsFile(PathBuf);
 
@@ -643,6 +670,7 @@ impl EndpointsFile {
         fleet: &str,
         endpoints: &[String],
         files: Option<&crate::secure::RunFiles>,
+        robots: &[&str],
         planners: &[&str],
     ) -> Result<Self> {
         let path = endpoints_path(fleet);
@@ -661,6 +689,14 @@ impl EndpointsFile {
             if !clients.is_empty() {
                 text["planner_client_configs"] = clients.into();
             }
+            let operators: serde_json::Map<String, serde_json::Value> = robots
+                .iter()
+                .map(|r| {
+                    let user = crate::secure::user_name(r, crate::secure::OPERATOR);
+                    (r.to_string(), f.client(&user).display().to_string().into())
+                })
+                .collect();
+            text["operator_configs"] = operators.into();
         }
         crate::secure::write_private(&path, &text.to_string())?;
         Ok(Self(path))
@@ -824,9 +860,13 @@ pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
         for r in &planners {
             f.set_connect(&user_name(r, crate::secure::PLANNER_CLIENT), &endpoints)?;
         }
+        for r in &plan.robots {
+            f.set_connect(&user_name(&r.name, crate::secure::OPERATOR), &endpoints)?;
+        }
     }
     let stats = crate::stats::StatsWatch::start(&plan.fleet, watch_config(files, &endpoints)?)?;
-    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files, &planners)?;
+    let robot_names: Vec<&str> = plan.robots.iter().map(|r| r.name.as_str()).collect();
+    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files, &robot_names, &planners)?;
     // Per robot: its plant, then its agents (stopped in reverse: agents before their plant).
     let mut nodes = Vec::new();
     for (robot, (learner, _)) in plan.robots.iter().zip(&learners) {

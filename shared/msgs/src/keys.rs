@@ -16,8 +16,10 @@
 //! | `pliant/<fleet>/<robot>/learner/status` | learner -> anyone | [`crate::LearnerStatus`] | per trial |
 //! | `pliant/<fleet>/<robot>/joint/<i>/states` | agent i -> anyone | [`crate::StateBatch`] | every 20 ticks |
 //! | `pliant/<fleet>/<robot>/joint/<i>/mode` | queryable of agent i | [`crate::ModeRequest`] -> [`crate::ModeReply`] | on demand |
-//! | `pliant/<fleet>/<robot>/record/control` | anyone -> recorders, a simulated hand | [`crate::RecordControl`] | per take |
-//! | `pliant/<fleet>/<robot>/estop` | the robot's learner (or operator) -> plant, device agents | any payload | on demand |
+//! | `pliant/<fleet>/<robot>/record/control` | the robot's operator -> recorders, a simulated hand | [`crate::RecordControl`] | per take |
+//! | `pliant/<fleet>/<robot>/record/ack` | recorders -> the control's sender | [`crate::RecordAck`] | per control |
+//! | `pliant/<fleet>/<robot>/record/status` | recorders -> anyone | [`crate::RecordStatus`] | every 200 ms |
+//! | `pliant/<fleet>/<robot>/estop` | the robot's operator (or learner) -> plant, device agents | any payload | on demand |
 //! | `pliant/<fleet>/<robot>/estop/ack/<node>` | plant (`plant`), device agent i (`agent<i>`) -> the stop's sender | [`crate::EstopAck`] | per stop |
 //! | `pliant/<fleet>/<robot>/plant/hand` | simulated plant -> anyone | [`crate::HandBatch`] | every 20 free-running ticks |
 //! | `pliant/<fleet>/<robot>/{joint/<i>,plant,learner}/alive` | liveliness tokens | - | - |
@@ -162,6 +164,14 @@ impl Keys {
     /// `.../record/control`: start, stop and marks of a kinesthetic take.
     pub fn record_control(&self) -> String {
         format!("{}/record/control", self.prefix)
+    }
+    /// `.../record/ack`: a recorder's acknowledgement of a control it applied.
+    pub fn record_ack(&self) -> String {
+        format!("{}/record/ack", self.prefix)
+    }
+    /// `.../record/status`: a running recorder's take and whether it records.
+    pub fn record_status(&self) -> String {
+        format!("{}/record/status", self.prefix)
     }
     /// `.../plant/hand`: a simulated plant's scripted hand, per free-running tick.
     pub fn plant_hand(&self) -> String {

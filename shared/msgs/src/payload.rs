@@ -759,6 +759,43 @@ impl Message for RecordControl {
     }
 }
 
+/// A recorder (`pliant record`) -> the control's sender, on `.../record/ack`: a
+/// [`RecordControl`] it applied. `take` names the take's file (its final path).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordAck {
+    pub action: RecordAction,
+    pub take: String,
+}
+impl Message for RecordAck {
+    const KIND: &'static str = "record_ack";
+    fn check(&self) -> Result<(), String> {
+        if self.take.is_empty() || self.take.len() > 4096 {
+            return Err("take must be 1 to 4096 characters".into());
+        }
+        Ok(())
+    }
+}
+
+/// A recorder (`pliant record`) -> anyone, on `.../record/status`, every 200 ms while it runs:
+/// its take's file (final path) and whether the take is under way (`false`: it waits for a
+/// `start`, or is still switching the agents' modes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordStatus {
+    pub take: String,
+    pub recording: bool,
+}
+impl Message for RecordStatus {
+    const KIND: &'static str = "record_status";
+    fn check(&self) -> Result<(), String> {
+        if self.take.is_empty() || self.take.len() > 4096 {
+            return Err("take must be 1 to 4096 characters".into());
+        }
+        Ok(())
+    }
+}
+
 /// One free-running tick of a simulated plant's scripted hand: where the hand pulls the end
 /// effector and with what force (base frame, m and N).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
