@@ -108,6 +108,7 @@ fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
         err.contains("fleet `simstop`: already running (fleet up pid ") && err.contains(&child.id().to_string()),
         "{err}"
     );
+    assert!(!err.contains("starting"), "{err}");
     // The robot's operator (what `mode`, `record`, `take` and `estop` join a fleet of this
     // machine as) may ask the agents for modes: they answer (`track` changes nothing; refused
     // while a trial runs), access control drops nothing.

@@ -587,6 +587,9 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
             pliant_fleet::supervisor::Security::Authenticated
         },
     };
+    // One `fleet up` per fleet name, in a folder of this user's alone: refused before it says
+    // anything of starting.
+    let lock = pliant_fleet::supervisor::FleetLock::take(&plan.fleet)?;
     eprintln!(
         "fleet `{}`: starting {} robots ({} learners, {} plants, {joints} agents) on this host ({})",
         plan.fleet,
@@ -603,7 +606,7 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
         }
     );
     let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats, stopped_by_signal } =
-        pliant_fleet::supervisor::up(&plan)?;
+        pliant_fleet::supervisor::up(&plan, lock)?;
     eprintln!(
         "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control{}",
         plan.fleet,

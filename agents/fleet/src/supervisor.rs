@@ -783,12 +783,12 @@ pub struct FleetOutcome {
     pub stopped_by_signal: bool,
 }
 
-/// Runs the fleet to the end of learning.
-pub fn up(plan: &FleetPlan) -> Result<FleetOutcome> {
+/// Runs the fleet to the end of learning, holding `lock` (one `fleet up` per fleet name, taken
+/// with [`FleetLock::take`] before anything is said or started) until it returns.
+pub fn up(plan: &FleetPlan, lock: FleetLock) -> Result<FleetOutcome> {
     use crate::secure::{user_name, FleetCredentials, Pki, RobotNodes, RunFiles, LOOPBACK_HOSTS};
     let stop = stop_on_signal();
-    // One `fleet up` per fleet name (held until this returns), in a folder of this user's alone.
-    let _lock = FleetLock::take(&plan.fleet)?;
+    let _lock = lock;
     remove_dead_run_dirs();
     let dir = socket_dir(&plan.fleet);
     {
