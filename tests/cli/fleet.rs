@@ -197,9 +197,28 @@ impl FleetUp {
     }
 }
 
-/// Starts `pliant fleet up` on `cfg`, kills (SIGKILL) the process whose command line contains
-/// `pattern` once the learners have reported `after` learning trials, and returns the
-/// supervisor's output.
+/// The children of process `pid` (every thread's `/proc/<pid>/task/<tid>/children`) with their
+/// command lines (arguments joined by spaces).
+fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten().flatten() {
+        let Ok(list) = std::fs::read_to_string(task.path().join("children")) else { continue };
+        for child in list.split_whitespace().filter_map(|c| c.parse::<u32>().ok()) {
+            let cmdline = std::fs::read(format!("/proc/{child}/cmdline")).unwrap_or_default();
+            let args: Vec<String> = cmdline
+                .split(|b| *b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into())
+                .collect();
+            out.push((child, args.join(" ")));
+        }
+    }
+    out
+}
+
+/// Starts `pliant fleet up` on `cfg`, kills (SIGKILL) its node whose command line contains
+/// `pattern` (one of this fleet up's own children, by pid) once the learners have reported
+/// `after` learning trials, and returns the supervisor's output.
 fn fleet_up_killing(
     cfg: &str,
     fleet: &str,
@@ -209,8 +228,11 @@ fn fleet_up_killing(
 ) -> std::process::Output {
     let mut up = FleetUp::start(&[cfg, "--fleet", fleet, "--out", out.to_str().unwrap()]);
     assert!(up.wait_trials(after), "the fleet did not get to trial {after}");
-    let killed = std::process::Command::new("pkill").args(["-KILL", "-f", pattern]).output().unwrap().status.success();
-    assert!(killed, "`{pattern}` was never found to kill");
+    let nodes = children_of(up.child.id());
+    let matching: Vec<u32> = nodes.iter().filter(|(_, cmd)| cmd.contains(pattern)).map(|(pid, _)| *pid).collect();
+    assert_eq!(matching.len(), 1, "`{pattern}` among fleet up's nodes: {nodes:?}");
+    let killed = std::process::Command::new("kill").args(["-KILL", &matching[0].to_string()]).status().unwrap();
+    assert!(killed.success(), "could not kill {}", matching[0]);
     up.finish()
 }
 

@@ -35,13 +35,7 @@ pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
 pub(crate) fn shutdown_on_signal() -> tokio::sync::watch::Receiver<bool> {
     let (tx, rx) = tokio::sync::watch::channel(false);
     tokio::spawn(async move {
-        let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else {
-            return;
-        };
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = term.recv() => {}
-        }
+        pliant_fleet::signal::interrupted().await;
         let _ = tx.send(true);
         std::thread::spawn(|| {
             std::thread::sleep(STOP_DEADLINE);
@@ -183,21 +177,42 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
         }
         eprintln!("emergency stop published on {}: waiting for the robot's acknowledgements", keys.estop());
         // Every node that drives motors (the plant, or each device agent) acknowledges once its
-        // motors are off: wait up to ESTOP_ACK_TIMEOUT for the first, then a little for others.
+        // motors are off. The stop is published again every ESTOP_REPEAT until one does: the
+        // subscriber heard first may be another node's (an agent of a plant node ignores the
+        // stop), and the link to the plant may come up a moment later. Then a little more time
+        // for other nodes' acknowledgements; ESTOP_ACK_TIMEOUT in all.
         let mut deadline = tokio::time::Instant::now() + ESTOP_ACK_TIMEOUT;
+        let mut repeat = tokio::time::Instant::now() + ESTOP_REPEAT;
         let (mut off, mut failed) = (Vec::new(), Vec::new());
         let rejects = pliant_fleet::bus::Rejects::default();
-        while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, acks.recv_async()).await {
-            let Some(ack) = bus::decode_sample::<pliant_msgs::EstopAck>(&sample, &rejects) else { continue };
-            let who = format!("{}.{}", place.robot, ack.node);
-            if ack.motors_off {
-                println!("emergency stop acknowledged by {who}: motors off");
-                off.push(who);
-            } else {
-                println!("emergency stop reached {who}, but its motors may be on: {}", ack.why.unwrap_or_default());
-                failed.push(who);
+        loop {
+            let wake = if off.is_empty() && failed.is_empty() { deadline.min(repeat) } else { deadline };
+            match tokio::time::timeout_at(wake, acks.recv_async()).await {
+                Ok(Ok(sample)) => {
+                    let Some(ack) = bus::decode_sample::<pliant_msgs::EstopAck>(&sample, &rejects) else { continue };
+                    let who = format!("{}.{}", place.robot, ack.node);
+                    if off.contains(&who) || failed.contains(&who) {
+                        continue;
+                    }
+                    if ack.motors_off {
+                        println!("emergency stop acknowledged by {who}: motors off");
+                        off.push(who);
+                    } else {
+                        println!(
+                            "emergency stop reached {who}, but its motors may be on: {}",
+                            ack.why.unwrap_or_default()
+                        );
+                        failed.push(who);
+                    }
+                    deadline = deadline.min(tokio::time::Instant::now() + Duration::from_millis(500));
+                }
+                Ok(Err(_)) => break,
+                Err(_) if tokio::time::Instant::now() >= deadline => break,
+                Err(_) => {
+                    stop.put("estop").await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.estop()))?;
+                    repeat = tokio::time::Instant::now() + ESTOP_REPEAT;
+                }
             }
-            deadline = deadline.min(tokio::time::Instant::now() + Duration::from_millis(500));
         }
         close_session(&session).await?;
         if !failed.is_empty() {
@@ -220,6 +235,8 @@ pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
 
 /// How long `pliant estop` waits for the first acknowledgement.
 const ESTOP_ACK_TIMEOUT: Duration = Duration::from_secs(5);
+/// How often `pliant estop` publishes the stop again until a node acknowledges it.
+const ESTOP_REPEAT: Duration = Duration::from_millis(250);
 
 pub fn agent(
     config: &Path,

@@ -102,20 +102,6 @@ fn check(args: &RecordArgs) -> Result<()> {
     Ok(())
 }
 
-/// Fires on Ctrl-C or SIGTERM.
-fn stop_signal() -> tokio::sync::watch::Receiver<bool> {
-    let (tx, rx) = tokio::sync::watch::channel(false);
-    tokio::spawn(async move {
-        let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else { return };
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = term.recv() => {}
-        }
-        let _ = tx.send(true);
-    });
-    rx
-}
-
 /// Switches every agent; refusals are an error listing each joint's reason.
 async fn switch(session: &zenoh::Session, keys: &Keys, joints: usize, request: &ModeRequest) -> Result<()> {
     let replies = record::set_modes(session, keys, joints, request, MODE_TIMEOUT).await?;
@@ -293,7 +279,7 @@ async fn take(
     meta: TakeMeta,
     fk: pliant_report::take::ForwardKinematics,
 ) -> Result<()> {
-    let mut stop_rx = stop_signal();
+    let mut stop_rx = pliant_fleet::signal::stop_request();
     let ack = |action| RecordAck { action, take: args.out.display().to_string() };
     let feed = record::subscribe(session, keys).await?;
     // Announced (with the take's file) from now on, so that `pliant take` finds this recorder.

@@ -10,6 +10,8 @@
 //! - [`agent`]: one joint's agent.
 //! - [`device_agent`]: one joint's agent driving its own device (no plant node).
 //! - [`rt`]: `SCHED_FIFO` for real-time nodes.
+//! - [`signal`]: stop requests (Ctrl-C, `SIGTERM`), one helper for every process.
+//! - [`record`]: kinesthetic takes over the bus: mode switches, take controls, the recorder's feed.
 //! - [`planner`]: the planner service (a queryable planning a Delta robot's demonstration).
 //! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
 //! - [`supervisor`]: `pliant fleet up` and the launcher `pliant bench --fleet` shares.
@@ -33,6 +35,7 @@ pub mod plant;
 pub mod record;
 pub mod rt;
 pub mod secure;
+pub mod signal;
 pub mod stats;
 pub mod status;
 pub mod supervisor;

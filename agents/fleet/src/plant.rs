@@ -509,6 +509,10 @@ pub async fn run(
         session
             .declare_subscriber(keys.estop())
             .callback(move |sample| {
+                // `pliant estop` repeats the stop until it is acknowledged: the motors are off.
+                if *estop_tx.borrow() {
+                    return;
+                }
                 tracing::error!(from = %sample.key_expr(), "emergency stop");
                 // A device bus: the flag stops it at its next call even before the lock is free
                 // (the tick thread holds it for at most one tick); then every motor is switched

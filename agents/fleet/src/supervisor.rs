@@ -527,16 +527,8 @@ pub fn stop_on_signal() -> Arc<AtomicBool> {
     let flag = stop.clone();
     std::thread::spawn(move || {
         let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
-        rt.block_on(async {
-            let Ok(mut term) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) else {
-                return;
-            };
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = term.recv() => {}
-            }
-            flag.store(true, Ordering::SeqCst);
-        });
+        rt.block_on(crate::signal::interrupted());
+        flag.store(true, Ordering::SeqCst);
     });
     stop
 }

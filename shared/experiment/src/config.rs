@@ -223,20 +223,10 @@ impl Experiment {
 
 /// FNV-1a, 64 bit, of `text` (the fingerprints' hash: stable across builds and platforms).
 pub fn fnv1a64(text: &str) -> u64 {
-    fnv1a64_update(FNV1A64_OFFSET, text.as_bytes())
+    pliant_msgs::fnv1a64(text.as_bytes())
 }
 
-/// FNV-1a's (64 bit) starting state.
-pub const FNV1A64_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-
-/// FNV-1a (64 bit) state `h` after `bytes` (for hashing data that is not one string).
-pub fn fnv1a64_update(mut h: u64, bytes: &[u8]) -> u64 {
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+pub use pliant_msgs::{fnv1a64_update, FNV1A64_OFFSET};
 
 /// Reads, parses and validates a config file.
 pub fn load(path: &Path) -> Result<Experiment, ConfigError> {

@@ -259,19 +259,24 @@ fn upgrade_v1(kind: &str, obj: &mut serde_json::Map<String, serde_json::Value>) 
     }
 }
 
+/// FNV-1a's (64 bit) starting state.
+pub const FNV1A64_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// FNV-1a (64 bit) state `h` after `bytes`: the one hash of the project (table and log
+/// checksums, stored trials, fingerprints), stable across builds and platforms.
+pub fn fnv1a64_update(h: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(h, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// FNV-1a (64 bit) of `bytes`.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    fnv1a64_update(FNV1A64_OFFSET, bytes)
+}
+
 /// FNV-1a (64 bit) over the little-endian bytes of every `f64` of `arrays`, in order: the
 /// checksum of tables and logs (easy to recompute in any language).
 pub fn checksum(arrays: &[&[f64]]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for a in arrays {
-        for v in a.iter() {
-            for b in v.to_le_bytes() {
-                h ^= u64::from(b);
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
-        }
-    }
-    h
+    arrays.iter().flat_map(|a| a.iter()).fold(FNV1A64_OFFSET, |h, v| fnv1a64_update(h, &v.to_le_bytes()))
 }
 
 #[cfg(test)]

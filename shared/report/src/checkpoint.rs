@@ -28,6 +28,7 @@
 
 use pliant_control::TrialLog;
 use pliant_experiment::{RealtimeStats, TrialError, TrialExecutor, TrialKind, TrialPlan, TrialTrace};
+use pliant_msgs::fnv1a64 as fnv1a;
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"PLIANT03";
@@ -51,11 +52,6 @@ pub struct Persisting<E> {
     pub replayed: usize,
     /// Stored trials found damaged (moved aside and run again): the file and why.
     pub damaged: Vec<(PathBuf, String)>,
-}
-
-/// FNV-1a, 64 bits, over `bytes`.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3))
 }
 
 /// Why a stored trial is not replayed.

@@ -69,7 +69,7 @@
 //!
 //! The in-process simulator is much faster than the log: Experiment 1's 100 trials of 2000 ticks
 //! run in about 0.12-0.16 s, while the writer serialises about 2000 JSON messages per trial. The
-//! ignored test `overhead_of_a_100_trial_exp1_run_log` in `tests/run_log.rs` measures it; the
+//! ignored test `overhead_of_a_100_trial_exp1_run_log` in `tests/it/run_log.rs` measures it; the
 //! issue's target (a run log adds under 20% to the run's time) is not met on a 2-core machine
 //! (see the note of the change that added this module for the figures).
 

@@ -210,7 +210,7 @@ struct Evaluation {
 /// [`DeltaPlant::contact_within_reach`]). The Hunt-Crossley force grows as `delta^1.5`: its second
 /// derivative is unbounded at first touch, and a touch inside a period that the rate bounds at the
 /// period's start cannot see (out of contact there) costs RK4 its order. Chosen by measurement
-/// (`pliant-experiment`'s `tests/accuracy.rs`, Experiment 4 open loop, riding over its barrier):
+/// (`pliant-experiment`'s `tests/it/accuracy.rs`, Experiment 4 open loop, riding over its barrier):
 /// the largest error over the trial against 256 substeps is 2.9e-6 rad without this rule (1.7
 /// substeps per period on average), 4.5e-7 rad with at least 3 substeps everywhere, 4.0e-8 rad
 /// with this rule (2.2 substeps per period on average; 16 gives 4.0e-8 too, at 2.9); the

@@ -10,7 +10,7 @@
 //! far stiffer than the joint's viscous damping: on light distal links of a chain a fixed 1 ms
 //! step is beyond RK4's stability limit there, and sticking joints creep instead of sticking.
 //! Accuracy, as the maximum over a whole trial with friction on, is tested for every shipped
-//! config (`tests/accuracy.rs` of `pliant-experiment`).
+//! config (`tests/it/accuracy.rs` of `pliant-experiment`).
 
 use crate::chain::{Chain, Kinematics};
 use crate::contact::Wall;
@@ -99,7 +99,7 @@ impl Default for Integration {
 /// imaginary one), and the trace bound of `ChainPlant::rate_bounds` sits above the true
 /// spectral radius (up to N times), so 2.0 keeps every mode inside the region with a margin.
 /// Chosen by measurement against a 256-substep reference, friction on, maximum over the whole
-/// trial (`pliant-experiment`'s `tests/accuracy.rs`): 2.0 gives at most 7e-9 rad on the shipped
+/// trial (`pliant-experiment`'s `tests/it/accuracy.rs`): 2.0 gives at most 7e-9 rad on the shipped
 /// configs with 4.3 substeps per period on the 3-joint chain; 1.0 gives 2e-10 with 8.3; 2.5
 /// gives 4e-8 with 4.0.
 pub const STABLE_STEP: f64 = 2.0;

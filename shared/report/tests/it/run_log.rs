@@ -389,7 +389,7 @@ fn timed(mut f: impl FnMut()) -> f64 {
     t.elapsed().as_secs_f64()
 }
 
-/// `cargo test -p pliant-report --test run_log -- --ignored --nocapture overhead`: a 100-trial
+/// `cargo test -p pliant-report --test it -- --ignored --nocapture overhead`: a 100-trial
 /// Experiment 1 run (its first case, identification included, no impact phase; with
 /// `PLIANT_BENCH_FULL=1` the whole config: 3 cases, PII tuning, impact) in process, without a
 /// run log, with an LZ4 one and with an uncompressed one (the log's `finish` included),
