@@ -2,7 +2,7 @@
 //! an emergency stop of a simulated real-time fleet, and the run-time folder (the nodes' keys)
 //! on every way out of `fleet up`.
 
-use super::fleet::short_config;
+use super::fleet::machinery_config;
 use super::support::{root, stderr, write};
 use std::io::BufRead as _;
 use std::path::Path;
@@ -88,7 +88,7 @@ fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     std::fs::create_dir(&run).unwrap();
-    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let cfg = machinery_config(dir.path(), "exp1.toml", 40);
     let out = dir.path().join("out");
     let (mut child, lines) =
         fleet_up_in(&run, &[&cfg, "--fleet", "simstop", "--clock", "realtime", "--out", out.to_str().unwrap()]);
@@ -145,7 +145,7 @@ fn a_killed_fleet_ups_run_time_folder_is_removed_by_the_next_status() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     std::fs::create_dir(&run).unwrap();
-    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let cfg = machinery_config(dir.path(), "exp1.toml", 40);
     let out = dir.path().join("out");
     let (mut child, lines) = fleet_up_in(&run, &[&cfg, "--fleet", "killed", "--out", out.to_str().unwrap()]);
     let mut seen = String::new();

@@ -10,6 +10,18 @@ pub fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> Str
     write(dir, name, &text)
 }
 
+/// [`short_config`] on the simulator's own joint model (`model = "true"`): learning starts at
+/// once, without the identification trials (one hold of each case and a step per joint), for
+/// tests of the fleet's machinery (kills, restarts, status, stops) rather than of identification,
+/// which `fleet_matches_in_process` checks over the fleet.
+pub fn machinery_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
+    let path = short_config(dir, name, iterations);
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("model = \"identified\""), "{name} does not identify");
+    std::fs::write(&path, text.replacen("model = \"identified\"", "model = \"true\"", 1)).unwrap();
+    path
+}
+
 pub fn summary(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
@@ -241,7 +253,7 @@ fn fleet_up_killing(
 /// Returns the supervisor's stderr (every node's log lines).
 fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = short_config(dir.path(), "exp1.toml", 4);
+    let cfg = machinery_config(dir.path(), "exp1.toml", 4);
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -311,8 +323,13 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
 fn a_real_time_fleet_converges_and_counts_late_commands() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
-    let text =
-        text.split("[[cases]]\nr = 3.0").next().unwrap().replacen("max_iterations = 100", "max_iterations = 6", 1);
+    // Learning on the simulator's own joint model (no identification trials first).
+    let text = text
+        .split("[[cases]]\nr = 3.0")
+        .next()
+        .unwrap()
+        .replacen("max_iterations = 100", "max_iterations = 6", 1)
+        .replacen("model = \"identified\"", "model = \"true\"", 1);
     let cfg = write(dir.path(), "rt.toml", &text);
     let out = dir.path().join("fleet");
     let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);
@@ -333,7 +350,20 @@ fn eight_robots_learn_concurrently_in_one_fleet() {
     let dir = tempfile::tempdir().unwrap();
     for n in 1..=3 {
         let text = std::fs::read_to_string(root().join(format!("configs/fleets/chain{n}.toml"))).unwrap();
-        write(dir.path(), &format!("chain{n}.toml"), &text.replacen("max_iterations = 10", "max_iterations = 2", 1));
+        // Two 1 s learning trials per robot on the simulator's own model (the demo identifies
+        // each joint first and runs ten of 4 s): the fleet's scale is the point, 33 processes on
+        // this machine; identification over a fleet is tested with one robot.
+        let text = text
+            .replacen("max_iterations = 10", "max_iterations = 2", 1)
+            .replacen("duration_s = 4.0", "duration_s = 1.0", 1)
+            .replacen("model = \"identified\"", "model = \"true\"", 1);
+        assert!(
+            text.contains("duration_s = 1.0")
+                && text.contains("max_iterations = 2")
+                && text.contains("model = \"true\""),
+            "chain{n}.toml changed"
+        );
+        write(dir.path(), &format!("chain{n}.toml"), &text);
     }
     let fleet = std::fs::read_to_string(root().join("configs/fleets/fleet8.toml")).unwrap();
     let cfg = write(dir.path(), "fleet8.toml", &fleet);
@@ -352,7 +382,7 @@ fn eight_robots_learn_concurrently_in_one_fleet() {
 #[test]
 fn fleet_status_finds_a_running_fleet_and_lists_its_nodes_and_progress() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let cfg = machinery_config(dir.path(), "exp1.toml", 40);
     let out = dir.path().join("fleet");
     let mut up = FleetUp::start(&[&cfg, "--fleet", "status-test", "--out", out.to_str().unwrap()]);
     assert!(up.wait_trials(2), "the fleet did not get to its second trial");
@@ -398,7 +428,7 @@ fn processes_with(needle: &str) -> Vec<String> {
 #[test]
 fn a_killed_fleet_up_leaves_no_orphan() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = short_config(dir.path(), "exp1.toml", 40);
+    let cfg = machinery_config(dir.path(), "exp1.toml", 40);
     let out = dir.path().join("fleet");
     let mut up = FleetUp::start(&[&cfg, "--fleet", "orphans", "--out", out.to_str().unwrap()]);
     assert!(up.wait_trials(1), "the fleet did not get to its first trial");
