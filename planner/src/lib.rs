@@ -1,5 +1,5 @@
 //! Pliant's planner: turns a demonstrated end-effector path of the Delta robot into joint
-//! references and stiffness profiles (SPEC §3, Experiment 4).
+//! references and stiffness profiles (the paper's Experiment 4).
 //!
 //! - [`demo`]: demonstrations (CSV of platform positions over time, optional `stiff` / `soft`
 //!   segment annotations).

@@ -4,7 +4,7 @@
 //! `filtfilt`: odd reflection about the end samples, with the filter state initialised to its
 //! steady state for the first padded sample, so a constant or a ramp passes through unchanged.
 //!
-//! This is the "Q-filter" of iterative learning control (SPEC §2, "what real sensors do"): a
+//! This is the "Q-filter" of iterative learning control (what real sensors call for): a
 //! project choice on top of the paper.
 
 /// A biquad in direct form II transposed, `b` over `a` with `a0 = 1`.

@@ -1,4 +1,4 @@
-//! Gain design for one joint along its reference (SPEC §2):
+//! Gain design for one joint along its reference :
 //!
 //! 1. initial guess (11): `-tau(qhat - r^0, d) = I qhat'' + beta qhat' + Delta`, solved for `r^0`;
 //! 2. linearisation (15): `sigma(t) = sigma(qhat - r^0, d)`;

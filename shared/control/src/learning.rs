@@ -9,7 +9,7 @@
 //! where `r^k = r_ff^k + K_on e^k` is the command actually applied in trial k, `s` a step scale
 //! (1 unless the divergence guard lowered it; it scales the whole trial-to-trial correction, the
 //! recorded feedback action included) and `Q` the optional zero-phase low-pass "Q-filter" (a
-//! project choice, on by default: with 12-bit encoders the literal law does not settle; SPEC §2).
+//! project choice, on by default: with 12-bit encoders the literal law does not settle).
 //! With the filter off and `s = 1` this is the paper's literal law `r_ff^{k+1} = r^k + K_off e^k`.
 //!
 //! **Plant inversion** (a project addition, [`OfflineLaw::Inversion`]): `K_off e` is replaced by

@@ -1,5 +1,5 @@
 //! The decentralized iterative learning controller of Angelini, Della Santina et al.
-//! (IEEE T-RO 34(4), 2018), per joint, with no knowledge of the robot's kinematics (SPEC §2).
+//! (IEEE T-RO 34(4), 2018), per joint, with no knowledge of the robot's kinematics.
 //!
 //! | module | what | paper |
 //! |---|---|---|

@@ -1,7 +1,7 @@
 //! Trial-to-trial bookkeeping of a learning run (Algorithm 1's outer loop), shared by the
 //! in-process runner and the learner service: the stopping rule, and the divergence guard.
 //!
-//! **Divergence guard** (project choice, SPEC §2): after trial `k`, if `E(k)` is non-finite, or
+//! **Divergence guard** (project choice): after trial `k`, if `E(k)` is non-finite, or
 //! `E(k) > growth_factor * E_best` and `E(k) > E(k - window)`, the run is taken to diverge: the
 //! tables go back to those that gave `E_best`, the learning gain scale is multiplied by
 //! `gain_reduction`, and a [`RollbackEvent`] is recorded. Once `max_rollbacks` roll-backs have

@@ -1,6 +1,6 @@
-//! Pliant's pure models, shared by the controller, the simulator and (later) the agents.
+//! Pliant's pure models, shared by the controller, the simulator, the node cores and the agents.
 //!
-//! - [`spring`]: elastic transmissions `tau(x, d)` with `x = q - r` (SPEC §1, eq. 25), behind the
+//! - [`spring`]: elastic transmissions `tau(x, d)` with `x = q - r` (the paper's eq. 25), behind the
 //!   [`Spring`] trait; the qbmove model is the default, a linear SEA the simplest case.
 //! - [`profile`]: time profiles for references `qhat(t)` and stiffness inputs `d(t)`: the paper's
 //!   polynomial and cosine references and sampled tables, sampled on a fixed control grid.

@@ -100,9 +100,9 @@ impl SampledProfile {
 pub enum Profile {
     /// `value` for all t.
     Constant(f64),
-    /// `sum_i c_i t^i` (coefficients from the constant term up; SPEC Experiment 1).
+    /// `sum_i c_i t^i` (coefficients from the constant term up; the paper's Experiment 1).
     Polynomial(Vec<f64>),
-    /// `offset + amplitude * cos(omega t + phase)` (SPEC Experiments 2 and 3).
+    /// `offset + amplitude * cos(omega t + phase)` (the paper's Experiments 2 and 3).
     Cosine { amplitude: f64, omega_rad_per_s: f64, phase_rad: f64, offset: f64 },
     /// A natural cubic spline through sampled points: continuous value, rate and acceleration.
     Table(CubicSpline),

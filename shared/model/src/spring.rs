@@ -1,6 +1,6 @@
 //! Elastic transmissions: torque `tau(x, d)` and stiffness `sigma(x, d) = d tau / d x`.
 //!
-//! Sign convention (SPEC §1, eq. 3-4): the deflection is `x = q - r` (link minus motor reference,
+//! Sign convention (the paper's eq. 3-4): the deflection is `x = q - r` (link minus motor reference,
 //! rad) and the transmission acts on the link with `-tau(x, d)`, so raising `r` pulls the link up.
 //! Every model here is strictly increasing in `x` (`sigma > 0`), which makes the inverse
 //! [`Spring::deflection_for_torque`] unique.
@@ -93,7 +93,7 @@ fn invert_monotone<S: Spring + ?Sized>(s: &S, target: f64, d: f64) -> Result<f64
     Err(SpringError::NoConvergence { torque_nm: target, d, x })
 }
 
-/// The qbmove transmission (SPEC eq. 25): two antagonistic nonlinear springs,
+/// The qbmove transmission (the paper's eq. 25): two antagonistic nonlinear springs,
 /// `tau(x, d) = 2 k cosh(a d) sinh(a x) + m x`, motor positions `theta_1,2 = r ± d`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -3,7 +3,7 @@
 //! Pure functions and values; [`crate::JointAgent`] calls them on the plant's free-running
 //! readings (trial 0, see `pliant_msgs::payload`).
 //!
-//! Sign conventions are the springs' (SPEC §1, eq. 3-4): the deflection is `x = q - r` and the
+//! Sign conventions are the springs' (the paper's eq. 3-4): the deflection is `x = q - r` and the
 //! transmission acts on the link with `-tau(x, d)`. A joint whose static load (gravity and
 //! parallel springs as the joint feels them, N·m, positive when it needs a positive actuator
 //! torque to hold) is `g(q)` rests at `q` when `-tau(q - r, d) = g(q)`, that is at the motor

@@ -1,4 +1,4 @@
-//! Simulator of planar articulated soft robots (SPEC §1, eq. 3):
+//! Simulator of articulated soft robots, planar serial chains and a Delta robot (eq. 3):
 //!
 //! `M(q) q'' + C(q, q') q' + G(q) = -tau(q - r, d) - beta q' - f_c(q') - K_p (q - q_p) + J^T F_ext`
 //!

@@ -93,7 +93,7 @@ pub struct JointSpec {
     pub coulomb_nm: f64,
     #[serde(default = "default_coulomb_smoothing")]
     pub coulomb_smoothing_rad_per_s: f64,
-    /// Transmission; default the qbmove of SPEC eq. 25.
+    /// Transmission; default the qbmove of the paper's eq. 25.
     #[serde(default)]
     pub spring: SpringModel,
     /// An unmodelled spring in parallel with the joint.
