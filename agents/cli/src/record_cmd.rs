@@ -282,11 +282,15 @@ async fn take(
     let mut stop_rx = pliant_fleet::signal::stop_request();
     let ack = |action| RecordAck { action, take: args.out.display().to_string() };
     let feed = record::subscribe(session, keys).await?;
-    // Announced (with the take's file) from now on, so that `pliant take` finds this recorder.
+    // Announced (with the take's file) once it waits for a start or records, until it ends, so
+    // that `pliant take` finds this recorder.
     let recording = Arc::new(AtomicBool::new(false));
-    let status = record::announce(session.clone(), keys.clone(), args.out.display().to_string(), recording.clone());
-    let outcome = take_announced(session, keys, args, joints, meta, fk, &mut stop_rx, feed, &recording, ack).await;
-    status.abort();
+    let mut status = None;
+    let outcome =
+        take_announced(session, keys, args, joints, meta, fk, &mut stop_rx, feed, &recording, &mut status, ack).await;
+    if let Some(task) = status {
+        task.abort();
+    }
     outcome
 }
 
@@ -300,7 +304,8 @@ async fn take_announced(
     fk: pliant_report::take::ForwardKinematics,
     stop_rx: &mut tokio::sync::watch::Receiver<bool>,
     feed: record::TakeFeed,
-    recording: &AtomicBool,
+    recording: &Arc<AtomicBool>,
+    status: &mut Option<tokio::task::JoinHandle<()>>,
     ack: impl Fn(RecordAction) -> RecordAck,
 ) -> Result<()> {
     let mode = match args.agent_mode {
@@ -343,6 +348,7 @@ async fn take_announced(
     }
     let writer = TakeWriter::create(&args.out, meta, fk)?;
     let partial = writer.partial_path().to_path_buf();
+    *status = Some(record::announce(session.clone(), keys.clone(), args.out.display().to_string(), recording.clone()));
     if args.wait_start {
         eprintln!("record: waiting for a `start` on {}", keys.record_control());
         loop {

@@ -777,9 +777,9 @@ impl Message for RecordAck {
     }
 }
 
-/// A recorder (`pliant record`) -> anyone, on `.../record/status`, every 200 ms while it runs:
-/// its take's file (final path) and whether the take is under way (`false`: it waits for a
-/// `start`, or is still switching the agents' modes).
+/// A recorder (`pliant record`) -> anyone, on `.../record/status`, every 200 ms from when it
+/// waits for a `start` (or starts its take) until it ends: its take's file (final path) and
+/// whether the take is under way (`false`: it waits for a `start`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecordStatus {
