@@ -282,32 +282,6 @@ async fn take(
     let mut stop_rx = pliant_fleet::signal::stop_request();
     let ack = |action| RecordAck { action, take: args.out.display().to_string() };
     let feed = record::subscribe(session, keys).await?;
-    // Announced (with the take's file) once it waits for a start or records, until it ends, so
-    // that `pliant take` finds this recorder.
-    let recording = Arc::new(AtomicBool::new(false));
-    let mut status = None;
-    let outcome =
-        take_announced(session, keys, args, joints, meta, fk, &mut stop_rx, feed, &recording, &mut status, ack).await;
-    if let Some(task) = status {
-        task.abort();
-    }
-    outcome
-}
-
-#[allow(clippy::too_many_arguments)]
-async fn take_announced(
-    session: &zenoh::Session,
-    keys: &Keys,
-    args: &RecordArgs,
-    joints: usize,
-    meta: TakeMeta,
-    fk: pliant_report::take::ForwardKinematics,
-    stop_rx: &mut tokio::sync::watch::Receiver<bool>,
-    feed: record::TakeFeed,
-    recording: &Arc<AtomicBool>,
-    status: &mut Option<tokio::task::JoinHandle<()>>,
-    ack: impl Fn(RecordAction) -> RecordAck,
-) -> Result<()> {
     let mode = match args.agent_mode {
         TakeMode::Teach => Some(ModeRequest { mode: AgentMode::Teach, d_rad: None, ramp_s: args.ramp_s }),
         TakeMode::Hold => Some(ModeRequest { mode: AgentMode::Hold, d_rad: Some(args.hold_d), ramp_s: args.ramp_s }),
@@ -348,7 +322,10 @@ async fn take_announced(
     }
     let writer = TakeWriter::create(&args.out, meta, fk)?;
     let partial = writer.partial_path().to_path_buf();
-    *status = Some(record::announce(session.clone(), keys.clone(), args.out.display().to_string(), recording.clone()));
+    // Announced (with the take's file) from now on until the take ends, so that `pliant take`
+    // finds this recorder.
+    let recording = Arc::new(AtomicBool::new(false));
+    let _announced = record::announce(session.clone(), keys.clone(), args.out.display().to_string(), recording.clone());
     if args.wait_start {
         eprintln!("record: waiting for a `start` on {}", keys.record_control());
         loop {

@@ -147,14 +147,14 @@ pub async fn control_acknowledged(
 }
 
 /// A recorder's status every 200 ms on `.../record/status` (`take`, and `recording` as it is at
-/// each publication) until the task is aborted.
+/// each publication) until the returned [`Announcement`] is dropped.
 pub fn announce(
     session: Session,
     keys: Keys,
     take: String,
     recording: Arc<std::sync::atomic::AtomicBool>,
-) -> tokio::task::JoinHandle<()> {
-    tokio::spawn(async move {
+) -> Announcement {
+    Announcement(tokio::spawn(async move {
         let mut every = tokio::time::interval(Duration::from_millis(200));
         loop {
             every.tick().await;
@@ -164,7 +164,17 @@ pub fn announce(
                 tracing::warn!(%err, "could not publish the recorder's status");
             }
         }
-    })
+    }))
+}
+
+/// A recorder's announcements ([`announce`]); they stop when this is dropped.
+#[derive(Debug)]
+pub struct Announcement(tokio::task::JoinHandle<()>);
+
+impl Drop for Announcement {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
 }
 
 /// A recorder's acknowledgement of a control it applied (to its sender, [`control_acknowledged`]).

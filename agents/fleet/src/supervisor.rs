@@ -617,14 +617,19 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
 /// An error when the endpoints file or the config it names is not this user's own
 /// ([`read_own_file`]): a forged file is refused, never taken for an insecure fleet.
 pub fn observer_config(fleet: &str) -> Result<Option<PathBuf>> {
-    let path = endpoints_path(fleet);
-    let text = read_own_file(&path)?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })?;
+    let v = endpoints_json(fleet)?;
     let Some(config) = v["observer_config"].as_str().map(PathBuf::from) else { return Ok(None) };
     // The config too must be this user's, in a run-time folder of this user's fleets.
     read_own_file(&config)?;
     Ok(Some(config))
+}
+
+/// The endpoints file of `fleet` ([`endpoints_path`]), read only as this user's own file.
+fn endpoints_json(fleet: &str) -> Result<serde_json::Value> {
+    let path = endpoints_path(fleet);
+    let text = read_own_file(&path)?;
+    serde_json::from_str(&text)
+        .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })
 }
 
 /// The zenoh config of robot `robot`'s operator (`pliant mode`, `record`, `take`, `estop`) in a
@@ -633,9 +638,7 @@ pub fn observer_config(fleet: &str) -> Result<Option<PathBuf>> {
 /// `robot` is not one of them.
 pub fn operator_config(fleet: &str, robot: &str) -> Result<Option<PathBuf>> {
     let path = endpoints_path(fleet);
-    let text = read_own_file(&path)?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|source| FleetError::Json { what: format!("parsing {}", path.display()), source })?;
+    let v = endpoints_json(fleet)?;
     if v["observer_config"].is_null() {
         return Ok(None);
     }

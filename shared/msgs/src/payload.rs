@@ -759,6 +759,14 @@ impl Message for RecordControl {
     }
 }
 
+/// A take's file as recorders name it on the wire: 1 to 4096 characters.
+fn check_take(take: &str) -> Result<(), String> {
+    if take.is_empty() || take.len() > 4096 {
+        return Err("take must be 1 to 4096 characters".into());
+    }
+    Ok(())
+}
+
 /// A recorder (`pliant record`) -> the control's sender, on `.../record/ack`: a
 /// [`RecordControl`] it applied. `take` names the take's file (its final path).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -770,10 +778,7 @@ pub struct RecordAck {
 impl Message for RecordAck {
     const KIND: &'static str = "record_ack";
     fn check(&self) -> Result<(), String> {
-        if self.take.is_empty() || self.take.len() > 4096 {
-            return Err("take must be 1 to 4096 characters".into());
-        }
-        Ok(())
+        check_take(&self.take)
     }
 }
 
@@ -789,10 +794,7 @@ pub struct RecordStatus {
 impl Message for RecordStatus {
     const KIND: &'static str = "record_status";
     fn check(&self) -> Result<(), String> {
-        if self.take.is_empty() || self.take.len() > 4096 {
-            return Err("take must be 1 to 4096 characters".into());
-        }
-        Ok(())
+        check_take(&self.take)
     }
 }
 
