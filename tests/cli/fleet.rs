@@ -329,7 +329,10 @@ fn a_real_time_fleet_converges_and_counts_late_commands() {
         .next()
         .unwrap()
         .replacen("max_iterations = 100", "max_iterations = 6", 1)
-        .replacen("model = \"identified\"", "model = \"true\"", 1);
+        .replacen("model = \"identified\"", "model = \"true\"", 1)
+        // Up to 10 refusals of a trial (3 by default): bursts of ticks 4 ms late on a shared
+        // 2-core machine once got one trial refused three times and stopped the run.
+        + "\n[admission]\nmax_refusals = 10\n";
     let cfg = write(dir.path(), "rt.toml", &text);
     let out = dir.path().join("fleet");
     let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);

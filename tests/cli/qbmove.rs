@@ -138,7 +138,14 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
 fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
-    let cfg = write(dir.path(), "chain1.toml", &text.replacen("max_iterations = 10", "max_iterations = 3", 1));
+    // What this checks is learning through a paced bus; how many commands come late is the
+    // machine's (asserted reported, not bounded, below), so the admission bound on late commands
+    // is widened from 1 % to 5 %: on a shared 2-core machine a burst of late ticks otherwise gets
+    // every attempt of a trial refused (the bounds are tested in pliant-node's `admission`); a trial
+    // may be refused 10 times (3 by default) before the run stops.
+    let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1)
+        + "\n[admission]\nmax_late_commands = 0.05\nmax_refusals = 10\n";
+    let cfg = write(dir.path(), "chain1.toml", &text);
     let link = dir.path().join("bus");
     let fleet = bus_fleet(dir.path(), "chain1.toml", &link);
     let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);

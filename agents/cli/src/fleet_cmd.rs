@@ -488,7 +488,7 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         for c in &result.cases {
             println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
             if let Some(w) = &c.warm_start {
-                println!("  {:<10} {}", "", crate::warm_start_line(w));
+                println!("  {:<10} {}", "", crate::run_cmd::warm_start_line(w));
             }
         }
         if let Some(k) = crate::transfer_cmd::keep(&e, &result)? {

@@ -1,25 +1,29 @@
 //! `pliant`: run the paper's experiments, replay inputs open loop, benchmark.
+//!
+//! This file holds the command line and its dispatch; each command's body lives in its own module
+//! (`run_cmd`, `plan_cmd`, `fleet_cmd`, `bench_*`, ...).
 
 mod bench;
 mod bench_fleet;
 mod bench_qbmove;
 mod bench_record;
 mod compare_cmd;
+mod delta_cmd;
 mod fleet_cmd;
 mod limits;
+mod plan_cmd;
 mod qbmove_cmd;
 mod record_cmd;
+mod replay_cmd;
+mod run_cmd;
 mod secure_cmd;
 mod transfer_cmd;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use pliant_experiment::{load, replay, run, CaseResult, Progress};
-use pliant_report::write_outputs;
-use std::path::{Path, PathBuf};
+use pliant_experiment::{load, replay};
+use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Mutex;
 
 /// Soft robots that track precisely without being stiffened: decentralized iterative learning
 /// control (Angelini, Della Santina et al., IEEE T-RO 2018) on a simulated qbmove robot.
@@ -639,9 +643,9 @@ fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run { config, out, quiet, log, log_lz4, limits } => {
-            run_command(config, out, quiet, log, log_lz4, &limits)
+            run_cmd::run(config, out, quiet, log, log_lz4, &limits)
         }
-        Command::Figures { configs, out } => figures_command(&configs, &out),
+        Command::Figures { configs, out } => run_cmd::figures(&configs, &out),
         Command::TrainFf { out, configs, limits } => transfer_cmd::train(&out, &configs, &limits),
         Command::Compare { config, out, iterations, limits } => {
             compare_cmd::compare(&config, out.as_deref(), iterations, &limits)
@@ -665,10 +669,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Delta { command } => delta_command(command),
-        Command::Replay { log, trial, case, config } => replay_command(&log, trial, case.as_deref(), config),
+        Command::Delta { command } => delta_cmd::delta(command),
+        Command::Replay { log, trial, case, config } => replay_cmd::replay(&log, trial, case.as_deref(), config),
         Command::Plan { demo, robot, config, out, recover } => {
-            plan_command(&demo, robot.as_deref(), config.as_deref(), &out, recover)
+            plan_cmd::plan(&demo, robot.as_deref(), config.as_deref(), &out, recover)
         }
         Command::Simulate { robot, inputs, out, no_limiter } => {
             let r = replay::load_robot(&robot)?;
@@ -787,435 +791,6 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Fleet { command: FleetCommand::Endpoints { place } } => fleet_cmd::fleet_endpoints(&place),
         Command::Secure { command: SecureCommand::Init(args) } => secure_cmd::init(&args),
     }
-}
-
-/// A case's cold and warm starts in one line (`pliant run`, the fleet's learner).
-pub(crate) fn warm_start_line(w: &pliant_experiment::runner::WarmStartReport) -> String {
-    let k = |v: Option<usize>| v.map_or("never".to_string(), |k| k.to_string());
-    match w.e1_cold {
-        Some(cold) => format!(
-            "warm start: E(1) = {:.3e} rad against {cold:.3e} cold ({:.1}%); trials to 2x the encoder floor: {} warm, {} cold",
-            w.e1_warm,
-            100.0 * w.e1_warm / cold,
-            k(w.iterations_to_2x_floor_warm),
-            k(w.iterations_to_2x_floor_cold)
-        ),
-        None => format!(
-            "warm start: E(1) = {:.3e} rad (no cold baseline); trials to 2x the encoder floor: {}",
-            w.e1_warm,
-            k(w.iterations_to_2x_floor_warm)
-        ),
-    }
-}
-
-struct Bars {
-    multi: MultiProgress,
-    current: Mutex<Option<ProgressBar>>,
-}
-
-impl Progress for Bars {
-    fn case_started(&self, name: &str, max_iterations: usize) {
-        let bar = self.multi.add(ProgressBar::new(max_iterations as u64));
-        bar.set_style(
-            ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos:>3}/{len} trials  {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
-        );
-        bar.set_prefix(name.to_string());
-        if let Ok(mut c) = self.current.lock() {
-            *c = Some(bar);
-        }
-    }
-    fn iteration(&self, _name: &str, k: usize, e: f64) {
-        if let Ok(c) = self.current.lock() {
-            if let Some(bar) = c.as_ref() {
-                bar.set_position(k as u64);
-                bar.set_message(format!("E = {e:.3e} rad"));
-            }
-        }
-    }
-    fn case_finished(&self, r: &CaseResult) {
-        if let Ok(mut c) = self.current.lock() {
-            if let Some(bar) = c.take() {
-                bar.finish_with_message(format!(
-                    "E {:.3e} -> {:.3e} rad, delta {:.4} (loaded max {:.4}) N·m/rad, {:?}{}",
-                    r.e.first().copied().unwrap_or(f64::NAN),
-                    r.e.last().copied().unwrap_or(f64::NAN),
-                    r.delta_nm_per_rad,
-                    r.delta_loaded_max_nm_per_rad,
-                    r.stop_reason,
-                    if r.rolled_back.is_empty() {
-                        String::new()
-                    } else {
-                        format!(", {} roll-backs", r.rolled_back.len())
-                    }
-                ));
-            }
-        }
-    }
-    fn message(&self, text: &str) {
-        let _ = self.multi.println(text);
-    }
-}
-
-struct Plain;
-impl Progress for Plain {}
-
-fn figures_command(configs: &std::path::Path, out: &std::path::Path) -> Result<()> {
-    let run_one = |name: &str| -> Result<pliant_experiment::RunResult> {
-        let path = configs.join(name);
-        let e = load(&path)?;
-        eprintln!("running {} ...", path.display());
-        run(&e, &Plain).with_context(|| format!("running {}", path.display()))
-    };
-    let exp1 = run_one("exp1.toml")?;
-    let exp2 = ["exp2-1dof.toml", "exp2-2dof.toml", "exp2-3dof.toml"]
-        .iter()
-        .map(|n| run_one(n))
-        .collect::<Result<Vec<_>>>()?;
-    let exp3 = run_one("exp3.toml")?;
-    let runs = pliant_report::figures::PaperRuns { exp1: &exp1, exp2: &exp2, exp3: &exp3 };
-    let written = pliant_report::figures::paper_figures(&runs, out)
-        .with_context(|| format!("writing the figures to {}", out.display()))?;
-    for name in &written {
-        println!("wrote {}", out.join(name).display());
-    }
-    Ok(())
-}
-
-fn run_command(
-    config: PathBuf,
-    out: Option<PathBuf>,
-    quiet: bool,
-    log: Option<PathBuf>,
-    log_lz4: bool,
-    limits: &limits::LimitArgs,
-) -> Result<()> {
-    let (experiment, _) = limits::load_within(&config, limits)?;
-    let out = out.unwrap_or_else(|| PathBuf::from("out").join(&experiment.name));
-    pliant_report::check_output_target(&out)?;
-    let progress: Box<dyn Progress> =
-        if quiet { Box::new(Plain) } else { Box::new(Bars { multi: MultiProgress::new(), current: Mutex::new(None) }) };
-    let running = || format!("running {}", config.display());
-    let (result, logged) = match &log {
-        None => (run(&experiment, progress.as_ref()).with_context(running)?, None),
-        Some(file) => {
-            let meta = pliant_report::RunLogMeta::of(&experiment);
-            let run_log = pliant_report::RunLog::create_with(file, meta, log_lz4)?;
-            let exec = pliant_experiment::InProcess::new(&experiment).with_context(running)?;
-            let mut logging = pliant_report::Logging::new(exec, run_log);
-            let result =
-                pliant_experiment::run_with(&experiment, progress.as_ref(), &mut logging).with_context(running)?;
-            let (_, summary) = logging.finish();
-            (result, Some(summary?))
-        }
-    };
-    let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
-    if let Some(s) = &logged {
-        println!("logged {} trials, {} messages ({} bytes) to {}", s.trials, s.messages, s.bytes, s.path.display());
-    }
-    println!("{}: {} cases in {:.2} s", experiment.name, result.cases.len(), result.wall_time_s);
-    for c in &result.cases {
-        println!(
-            "  {:<10} R = {:<7.4} delta = {:.4} (loaded max {:.4}) N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.1}% lower)  rms feedback {:.2e} -> {:.2e} rad",
-            c.name,
-            c.r,
-            c.delta_nm_per_rad,
-            c.delta_loaded_max_nm_per_rad,
-            c.e[0],
-            c.iterations,
-            c.e[c.iterations - 1],
-            100.0 * (1.0 - c.e[c.iterations - 1] / c.e[0]),
-            c.rms_feedback[0],
-            c.rms_feedback[c.iterations - 1],
-        );
-        if let Some(w) = &c.warm_start {
-            println!("  {:<10} {}", "", warm_start_line(w));
-        }
-    }
-    if let Some(k) = transfer_cmd::keep(&experiment, &result)? {
-        println!("{}", transfer_cmd::kept_line(&k));
-    }
-    if let Some(p) = &result.pii {
-        for (what, run) in [("tuned", &p.tuned), ("paper gains", &p.paper)] {
-            println!(
-                "  PII (28), {what:<11} gains ({:.3}, {:.3}, {:.3}) = paper x {:.3}: E = {:.3e} rad on the free trajectory, rms feedback {:.2e} rad, delta = {:.3} (loaded max {:.3}) N·m/rad",
-                run.gains.kp, run.gains.ki, run.gains.kii, run.scale, run.e_rad, run.rms_feedback_rad, run.delta_nm_per_rad, run.delta_loaded_max_nm_per_rad
-            );
-        }
-        println!(
-            "  PII tuning target: E <= {} x {:.3e} rad (best learned, {}) = {:.3e} rad: {}",
-            p.tracking_factor,
-            p.reference_e_rad,
-            p.reference_case,
-            p.target_e_rad,
-            if p.met { "met" } else { "not met (the lowest E any scale reached is used)" }
-        );
-    }
-    for i in &result.impact {
-        println!(
-            "  impact {:<14} peak {:7.3} N  mean {:6.3} N (t >= {:.3} s)  hold {:6.3} N",
-            i.controller, i.peak_force_n, i.mean_force_n, i.window_start_s, i.hold_mean_force_n
-        );
-    }
-    println!("wrote {}", path.display());
-    Ok(())
-}
-
-/// A robot file's `[delta]` table (the fields of `pliant_model::delta::DeltaGeometry`).
-fn load_delta(path: Option<&Path>) -> Result<pliant_model::delta::DeltaGeometry> {
-    let Some(path) = path else { return Ok(pliant_model::delta::DeltaGeometry::qb_delta()) };
-    Ok(pliant_experiment::config::load_delta_geometry(path)?)
-}
-
-fn replay_command(log: &Path, trial: usize, case: Option<&str>, config: Option<PathBuf>) -> Result<()> {
-    let recorded = pliant_report::read_recorded_trial(log, case, trial)?;
-    let config = match config {
-        Some(c) => c,
-        None => {
-            let only_metadata = |_: &str, _| false;
-            let contents = pliant_report::read_run_log_with(
-                log,
-                &pliant_report::ReadOptions { keep: Some(&only_metadata), recover_truncated: false },
-            )?;
-            let recorded_config = contents.metadata.get("pliant").and_then(|m| m.get("config")).cloned();
-            PathBuf::from(
-                recorded_config
-                    .with_context(|| format!("{}: no `pliant` metadata naming its config", log.display()))?,
-            )
-        }
-    };
-    let e = load(&config)?;
-    if e.dof() != recorded.r_rad.len() || (e.grid.dt_s - recorded.dt_s).abs() > 1e-12 {
-        anyhow::bail!(
-            "{}: the log has {} joints at dt = {} s, {} has {} at {} s",
-            log.display(),
-            recorded.r_rad.len(),
-            recorded.dt_s,
-            config.display(),
-            e.dof(),
-            e.grid.dt_s
-        );
-    }
-    let truth = replay::replay_commands(&e, &recorded.r_rad, &recorded.d_rad)
-        .with_context(|| format!("replaying trial {trial} of {}", log.display()))?;
-    let per_joint: Vec<Option<f64>> = truth
-        .iter()
-        .zip(&recorded.q_true_rad)
-        .map(|(now, then)| {
-            now.iter().zip(then).map(|(a, b)| b.map(|b| (a - b).abs())).try_fold(0.0, |m: f64, d| d.map(|d| m.max(d)))
-        })
-        .collect();
-    let json = serde_json::json!({
-        "log": log,
-        "config": config,
-        "case": recorded.case,
-        "trial": trial,
-        "ticks": recorded.r_rad.first().map_or(0, Vec::len),
-        "max_deviation_per_joint_rad": per_joint,
-        "max_deviation_rad": per_joint.iter().flatten().copied().fold(0.0, f64::max),
-    });
-    println!("{json}");
-    Ok(())
-}
-
-/// A take's trimmed platform path as a demonstration, and the take's own geometry (see `pliant
-/// plan --help`).
-fn take_demonstration(
-    path: &Path,
-    recover: bool,
-) -> Result<(pliant_planner::Demonstration, pliant_model::delta::DeltaGeometry, String)> {
-    use pliant_report::take::{read_take, Segment, MIN_TAKE_ROWS};
-    let take = read_take(path, recover)?;
-    let bad = |why: String| anyhow::anyhow!("take `{}`: {why}", path.display());
-    if take.meta.robot_kind != "delta" {
-        return Err(bad(format!(
-            "recorded on a {} robot ({}): the planner plans Delta robots' platform paths",
-            take.meta.robot_kind, take.meta.robot_file
-        )));
-    }
-    let geometry: pliant_model::delta::DeltaGeometry = serde_json::from_value(take.meta.geometry.clone())
-        .map_err(|e| bad(format!("its metadata's `geometry` is not a Delta geometry: {e}")))?;
-    let range = take.trimmed();
-    if range.len() < MIN_TAKE_ROWS {
-        return Err(bad(format!(
-            "{} samples of motion (after trimming the idle ends at {} rad/s): at least {MIN_TAKE_ROWS} are needed",
-            range.len(),
-            take.meta.settings.velocity_threshold_rad_per_s
-        )));
-    }
-    let rows = &take.rows[range.clone()];
-    let poses = &take.pose_m[range];
-    // A whole take has a row for every tick of its motion: a gap in `seq` is a sample lost (a
-    // joint's state that never reached the recorder), and a plan over it would interpolate what
-    // the hand did.
-    let gaps: Vec<(u64, f64)> =
-        rows.windows(2).filter(|w| w[1].seq > w[0].seq + 1).map(|w| (w[1].seq - w[0].seq - 1, w[0].t_s)).collect();
-    if !gaps.is_empty() {
-        let lost: u64 = gaps.iter().map(|g| g.0).sum();
-        let (longest, at) = gaps.iter().copied().fold((0, 0.0), |a, g| if g.0 > a.0 { g } else { a });
-        return Err(bad(format!(
-            "{lost} samples of its motion are missing ({} in `seq`, the longest {longest} ticks after t = {at:.3} s): \
-             states were lost on the way to the recorder; record the take again",
-            if gaps.len() == 1 { "1 gap".to_string() } else { format!("{} gaps", gaps.len()) }
-        )));
-    }
-    if let Some((row, _)) = rows.iter().zip(poses).find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
-        return Err(bad(format!("no platform pose at t = {} s (forward kinematics failed when recording)", row.t_s)));
-    }
-    let t0 = rows[0].t_s;
-    let labels = rows
-        .iter()
-        .map(|r| match take.segment_at(r.t_s) {
-            Some(Segment::Stiff) => pliant_planner::SegmentLabel::Stiff,
-            _ => pliant_planner::SegmentLabel::Soft,
-        })
-        .collect();
-    let demo =
-        pliant_planner::Demonstration::new(rows.iter().map(|r| r.t_s - t0).collect(), poses.to_vec(), Some(labels))
-            .map_err(|e| bad(e.to_string()))?;
-    Ok((demo, geometry, take.meta.robot_file.clone()))
-}
-
-fn plan_command(
-    demo_path: &Path,
-    robot: Option<&Path>,
-    config: Option<&Path>,
-    out: &Path,
-    recover: bool,
-) -> Result<()> {
-    let is_take =
-        demo_path.extension().is_some_and(|e| e == "mcap") || demo_path.to_string_lossy().contains(".mcap.partial-");
-    let (demo, take_robot) = if is_take {
-        let (demo, geometry, robot_file) = take_demonstration(demo_path, recover)?;
-        (demo, Some((geometry, robot_file)))
-    } else {
-        (pliant_planner::Demonstration::read_csv(demo_path)?, None)
-    };
-    let (geometry, settings, scene, robot_file) = match config {
-        Some(config) => {
-            let e = pliant_experiment::load(config)?;
-            let Some(delta) = e.robot.delta() else {
-                anyhow::bail!("{}: not a Delta robot's config (`[robot] kind = \"delta\"`)", config.display());
-            };
-            let mut settings = e.task_plan.as_ref().and_then(|p| p.settings.clone()).unwrap_or_default();
-            settings.trajectory.control_period_s = e.grid.dt_s;
-            let tool = pliant_report::ToolSphere { offset_m: delta.tool_offset_m, radius_m: delta.tool_radius_m };
-            (delta.geometry, settings, Some((delta.obstacles.clone(), tool)), config.display().to_string())
-        }
-        None => match (robot, &take_robot) {
-            (None, Some((g, file))) => {
-                (*g, pliant_planner::PlanSettings::default(), None, format!("{file} (the take's)"))
-            }
-            _ => (
-                load_delta(robot)?,
-                pliant_planner::PlanSettings::default(),
-                None,
-                robot.map_or_else(|| "configs/robots/qbdelta.toml (built in)".into(), |r| r.display().to_string()),
-            ),
-        },
-    };
-    if let Some((recorded, file)) = &take_robot {
-        if *recorded != geometry {
-            anyhow::bail!(
-                "take `{}` was recorded on another robot: {file} has geometry {}, but {robot_file} has {}",
-                demo_path.display(),
-                serde_json::to_string(recorded)?,
-                serde_json::to_string(&geometry)?
-            );
-        }
-    }
-    // A folder of the user's is never written into (a marker says which folders are Pliant's).
-    pliant_report::check_output_folder(out, "plan")?;
-    let plan = pliant_planner::plan_demonstration(&demo, &geometry, &settings)
-        .with_context(|| format!("planning {}", demo_path.display()))?;
-    pliant_report::claim_output_folder(out, "plan", &demo_path.display().to_string(), &robot_file)?;
-    let csv = out.join("plan.csv");
-    plan.write(&csv, Some(&robot_file)).with_context(|| format!("writing {}", csv.display()))?;
-    let t_s: Vec<f64> = (0..plan.joints.len()).map(|j| plan.joints.time(j)).collect();
-    let figures = pliant_report::plan_figures(
-        &pliant_report::PlanFigureInput {
-            demo_t_s: demo.times(),
-            demo_p_m: demo.positions(),
-            t_s: &t_s,
-            planned_p_m: &plan.p_m,
-            q_rad: &plan.joints.q[..],
-            qd_rad_per_s: &plan.joints.qd[..],
-            d_rad: &plan.d_rad[..],
-            obstacles: scene.as_ref().map(|(o, _)| o.as_slice()),
-            tool: scene.as_ref().map(|(_, t)| *t),
-        },
-        out,
-    )?;
-    let r = &plan.joints.report;
-    if let Some(warning) = r.sparse_warning() {
-        eprintln!("warning: {}: {warning}", demo_path.display());
-    }
-    let json = serde_json::json!({
-        "plan": csv,
-        "metadata": pliant_planner::plan::sidecar_path(&csv),
-        "figures": figures,
-        "samples": plan.joints.len(),
-        "dt_s": plan.joints.dt_s,
-        "gauss_newton_iterations": r.iterations,
-        "residual_full_rate_rms_m": r.residual_full_rms_m,
-        "residual_full_rate_max_m": r.residual_full_max_m,
-        "peak_velocity_rad_per_s": r.peak_velocity_rad_per_s,
-        "interpolated_targets": r.interpolated_targets,
-        "time_s": r.total_time_s,
-        "stiffness_source": plan.stiffness_source,
-    });
-    println!("{json}");
-    Ok(())
-}
-
-fn delta_command(command: DeltaCommand) -> Result<()> {
-    let three = |what: &str, v: &[f64]| -> Result<[f64; 3]> {
-        match v {
-            [a, b, c] => Ok([*a, *b, *c]),
-            _ => anyhow::bail!("--{what} takes 3 comma-separated numbers, got {}", v.len()),
-        }
-    };
-    let json = match command {
-        DeltaCommand::Fk { robot, q } => {
-            let g = load_delta(robot.as_deref())?;
-            let q = three("q", &q)?;
-            let p = g.forward(q)?;
-            let j = g.jacobian(q)?;
-            serde_json::json!({ "q_rad": q, "p_m": p, "jacobian_m_per_rad": j })
-        }
-        DeltaCommand::Ik { robot, p } => {
-            let g = load_delta(robot.as_deref())?;
-            let p = three("p", &p)?;
-            let q = g.inverse(p)?;
-            serde_json::json!({ "p_m": p, "q_rad": q })
-        }
-        DeltaCommand::Workspace { robot, out, heights } => {
-            let g = load_delta(robot.as_deref())?;
-            let opts = pliant_model::delta::WorkspaceOptions::default();
-            let heights = match heights {
-                Some(h) => h,
-                None => g.suggested_heights(4, &opts)?,
-            };
-            let ws = g.workspace(&heights, &opts)?;
-            pliant_report::delta_workspace_figure(&ws, &out).with_context(|| format!("writing {}", out.display()))?;
-            let slices: Vec<_> = ws
-                .slices
-                .iter()
-                .map(|s| {
-                    serde_json::json!({
-                        "z_m": s.z_m,
-                        "area_m2": s.grid_area_m2(),
-                        "axis_reachable": s.axis_reachable(),
-                        "boundary_points": s.boundary.len(),
-                    })
-                })
-                .collect();
-            serde_json::json!({ "plot": out, "slices": slices })
-        }
-    };
-    println!("{json}");
-    Ok(())
 }
 
 #[cfg(test)]
