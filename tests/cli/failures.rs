@@ -3,7 +3,7 @@
 //! on every way out of `fleet up`.
 
 use super::fleet::machinery_config;
-use super::support::{root, stderr, write};
+use super::support::{real_time_admission, root, stderr, write};
 use std::io::BufRead as _;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -89,6 +89,8 @@ fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
     let run = dir.path().join("run");
     std::fs::create_dir(&run).unwrap();
     let cfg = machinery_config(dir.path(), "exp1.toml", 40);
+    let text = std::fs::read_to_string(&cfg).unwrap() + &real_time_admission();
+    std::fs::write(&cfg, text).unwrap();
     let out = dir.path().join("out");
     let (mut child, lines) =
         fleet_up_in(&run, &[&cfg, "--fleet", "simstop", "--clock", "realtime", "--out", out.to_str().unwrap()]);

@@ -1,7 +1,7 @@
 //! The fleet over zenoh: real processes (learner, plant, one agent per joint) and real zenoh
 //! sessions on loopback, started by `pliant fleet up`.
 
-use super::support::{e_of, pliant, root, stderr, stdout, write};
+use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write};
 
 /// A shipped config with fewer trials, written to `dir`.
 pub fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
@@ -330,9 +330,7 @@ fn a_real_time_fleet_converges_and_counts_late_commands() {
         .unwrap()
         .replacen("max_iterations = 100", "max_iterations = 6", 1)
         .replacen("model = \"identified\"", "model = \"true\"", 1)
-        // Up to 10 refusals of a trial (3 by default): bursts of ticks 4 ms late on a shared
-        // 2-core machine once got one trial refused three times and stopped the run.
-        + "\n[admission]\nmax_refusals = 10\n";
+        + &real_time_admission();
     let cfg = write(dir.path(), "rt.toml", &text);
     let out = dir.path().join("fleet");
     let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);

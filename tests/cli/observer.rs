@@ -4,24 +4,23 @@
 //! the docs tell other programs to.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, root, stdout, write};
+use super::support::{e_of, pliant, real_time_admission, root, stdout, write};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// Experiment 1's first case (R = 1), `trials` learning trials. A trial may be refused up to 10
-/// times (3 by default) before the run stops: on a shared 2-core machine a burst of late ticks
-/// (seen up to 4.5 ms, with or without a watcher) got one trial refused three times in a row and
-/// stopped the unwatched run. A watcher that pushes back makes every attempt late, so it still
-/// stops the run, or shows in the refusals counted below.
+/// Experiment 1's first case (R = 1), `trials` learning trials, with the real-time tests'
+/// admission (`real_time_admission`: bursts of late ticks on a shared machine come with or
+/// without a watcher). A watcher that pushes back makes every attempt late, so it still stops the
+/// run, or shows in the refusals counted below.
 fn one_case(dir: &std::path::Path, trials: usize) -> String {
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
     let text = text.split("[[cases]]\nr = 3.0").next().unwrap().replacen(
         "max_iterations = 100",
         &format!("max_iterations = {trials}"),
         1,
-    ) + "\n[admission]\nmax_refusals = 10\n";
+    ) + &real_time_admission();
     write(dir, "rt.toml", &text)
 }
 

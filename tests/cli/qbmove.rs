@@ -2,7 +2,7 @@
 //! pseudo-terminal -> emulated firmware (`pliant plant --serve-qbmove`) -> the simulator's physics.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, root, stderr, stdout, write};
+use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write};
 use std::io::BufRead as _;
 use std::path::Path;
 
@@ -139,12 +139,8 @@ fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
     // What this checks is learning through a paced bus; how many commands come late is the
-    // machine's (asserted reported, not bounded, below), so the admission bound on late commands
-    // is widened from 1 % to 5 %: on a shared 2-core machine a burst of late ticks otherwise gets
-    // every attempt of a trial refused (the bounds are tested in pliant-node's `admission`); a trial
-    // may be refused 10 times (3 by default) before the run stops.
-    let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1)
-        + "\n[admission]\nmax_late_commands = 0.05\nmax_refusals = 10\n";
+    // machine's (asserted reported, not bounded, below; the admission as `real_time_admission`).
+    let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1) + &real_time_admission();
     let cfg = write(dir.path(), "chain1.toml", &text);
     let link = dir.path().join("bus");
     let fleet = bus_fleet(dir.path(), "chain1.toml", &link);

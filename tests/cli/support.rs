@@ -58,3 +58,14 @@ pub fn zenoh_peer(listen: &str) -> zenoh::Session {
     c.insert_json5("listen/endpoints", &format!("[\"{listen}\"]")).unwrap();
     zenoh::open(c).wait().unwrap()
 }
+
+/// The `[admission]` table for a test fleet on the wall clock: a trial may be refused 10 times (3
+/// by default) before the run stops, and up to 5 % of its commands may come late (1 % by
+/// default). What these tests check is the fleet's machinery on the wall clock (learning, counting
+/// late commands, watchers, stops), not the bounds, which pliant-node's `admission` tests; on a
+/// shared 2-core virtual machine, with nothing else of the suite running, zenoh's round trip
+/// between two processes was 200 us (75 us on a quiet day) and bursts of ticks several
+/// milliseconds late got every attempt of a trial refused by the default bounds.
+pub fn real_time_admission() -> String {
+    "\n[admission]\nmax_late_commands = 0.05\nmax_refusals = 10\n".to_string()
+}
