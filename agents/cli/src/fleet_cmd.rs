@@ -1,12 +1,12 @@
 //! The fleet subcommands: `plant`, `agent`, `learner`, `fleet up`, `fleet status`.
 
 use anyhow::{Context, Result};
-use pliant_experiment::{load, run_with, Experiment};
+use pliant_experiment::load;
 use pliant_fleet::bus::{self, ZenohArgs};
 use pliant_fleet::learner::FleetExecutor;
+use pliant_fleet::learner_node::{self, LearnerFiles};
 use pliant_fleet::stats::StatsTask;
 use pliant_msgs::Keys;
-use pliant_report::write_outputs;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -278,32 +278,6 @@ pub fn agent(
     })
 }
 
-/// A Delta robot's task planned from a demonstration: asks the robot's planner service for the
-/// plan and learns on its answer (the config's own plan checked the springs' reach at load; the
-/// service runs the same planner, so the two agree unless the nodes differ in version: a
-/// difference is logged).
-async fn ask_the_planner(session: &zenoh::Session, keys: &Keys, e: &mut Experiment) -> Result<()> {
-    let Some(plan) = e.task_plan.as_ref() else { return Ok(()) };
-    let (Some(demo), Some(settings), Some(delta)) = (&plan.demonstration, &plan.settings, e.robot.delta()) else {
-        return Ok(());
-    };
-    let request = pliant_planner::wire::request(demo, &delta.geometry, settings);
-    pliant_fleet::learner::wait_alive(session, &keys.planner_alive(), pliant_fleet::learner::ACK_TIMEOUT).await?;
-    let reply = pliant_fleet::planner::request_plan(session, keys, &request, Duration::from_secs(30)).await?;
-    let table = pliant_planner::wire::table(&reply).context("the planner's reply has no 3-joint plan")?;
-    let change = e.use_plan(&table).map_err(|why| anyhow::anyhow!("the planner's plan: {why}"))?;
-    if change > 1e-9 {
-        tracing::warn!(change_rad = change, "the planner service's plan differs from the config's own");
-    }
-    eprintln!(
-        "learner: plan from the planner service ({} samples, residual rms {:.2e} m), {} the config's own",
-        reply.len,
-        reply.report.get("residual_full_rms_m").and_then(|v| v.as_f64()).unwrap_or(f64::NAN),
-        if change == 0.0 { "identical to" } else { "differing from" }
-    );
-    Ok(())
-}
-
 /// The planner service of one robot: answers plan queries until stopped.
 pub fn planner(place: &Placement, z: &ZenohArgs) -> Result<()> {
     let keys = Keys::new(&place.fleet, &place.robot)?;
@@ -350,38 +324,6 @@ pub struct LearnerOptions {
     pub limits: crate::limits::LimitArgs,
 }
 
-/// A qbmove line's part of a fingerprint: its ids and settings, not its port (the same devices
-/// on another port run the same trials).
-fn qbmove_fingerprint(q: &pliant_qbmove::QbmoveSpec) -> String {
-    let ids: Vec<String> = q.ids.iter().map(u8::to_string).collect();
-    format!("qbmove ids={} {:?} {:?}", ids.join(","), q.max_speed_rad_per_s, q.activate_within_rad)
-}
-
-/// The state folder's fingerprint: the experiment's, and for devices their qbmove lines without
-/// the port. The simulator's is the experiment's alone, as before buses existed.
-fn state_fingerprint(
-    e: &Experiment,
-    plant: &pliant_fleet::plant::ActuatorSpec,
-    joints: &[pliant_fleet::agent::AgentActuator],
-) -> String {
-    use pliant_fleet::agent::AgentActuator;
-    let text = match (plant, joints) {
-        (pliant_fleet::plant::ActuatorSpec::Sim, []) => return e.fingerprint(),
-        (pliant_fleet::plant::ActuatorSpec::Qbmove(q), _) => qbmove_fingerprint(q),
-        (_, joints) => {
-            let lines: Vec<String> = joints
-                .iter()
-                .map(|a| match a {
-                    AgentActuator::Plant => "plant".to_string(),
-                    AgentActuator::Qbmove(q) => qbmove_fingerprint(q),
-                })
-                .collect();
-            format!("agents: {}", lines.join("; "))
-        }
-    };
-    format!("{}-{:016x}", e.fingerprint(), pliant_experiment::config::fnv1a64(&text))
-}
-
 pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: LearnerOptions) -> Result<()> {
     let LearnerOptions { out, state, log, plant, joint_actuators, limits } = options;
     let (mut e, _) = crate::limits::load_within(config, &limits)?;
@@ -406,11 +348,12 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-fleet", e.name)));
     pliant_report::check_output_target(&out)?;
-    let state = state.unwrap_or_else(|| {
-        let mut s = out.clone().into_os_string();
-        s.push(".state");
-        PathBuf::from(s)
-    });
+    let mut files = LearnerFiles::beside(out);
+    if let Some(state) = state {
+        files.state = state;
+    }
+    files.log = log;
+    let fingerprint = learner_node::state_fingerprint(&e, &plant, &joint_actuators);
     let rt = runtime()?;
     let (session, exec, (_alive, stats)) = rt.block_on(async {
         let session = bus::open(z).await?;
@@ -424,7 +367,14 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
                 std::process::exit(143);
             }
         });
-        ask_the_planner(&session, &keys, &mut e).await?;
+        if let Some(plan) = learner_node::ask_the_planner(&session, &keys, &mut e).await? {
+            eprintln!(
+                "learner: plan from the planner service ({} samples, residual rms {:.2e} m), {} the config's own",
+                plan.samples,
+                plan.residual_rms_m,
+                if plan.change_rad == 0.0 { "identical to" } else { "differing from" }
+            );
+        }
         let exec =
             FleetExecutor::new(tokio::runtime::Handle::current(), session.clone(), keys.clone(), e.dof(), plant_logs)
                 .await?
@@ -439,51 +389,32 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         .with_refusals(exec.refusals());
     // The whole run, then its final status: done once the outputs are written, failed otherwise.
     let run = || -> Result<()> {
-        let (exec, opened) =
-            pliant_report::Persisting::open(exec, &state, &state_fingerprint(&e, &plant, &joint_actuators))
-                .with_context(|| format!("state folder {}", state.display()))?;
-        eprintln!("learner: {}: {opened}", state.display());
-        // With a run log, every trial (those replayed from the state folder too) is logged.
-        let (mut result, exec) = match &log {
-            None => {
-                let mut exec = exec;
-                (run_with(&e, &progress, &mut exec)?, exec)
-            }
-            Some(file) => {
-                let run_log = pliant_report::RunLog::create(file, pliant_report::RunLogMeta::of(&e))?;
-                let mut logging = pliant_report::Logging::new(exec, run_log);
-                let result = run_with(&e, &progress, &mut logging)?;
-                let (exec, summary) = logging.finish();
-                let s = summary?;
-                eprintln!("learner: logged {} trials, {} messages to {}", s.trials, s.messages, s.path.display());
-                (result, exec)
-            }
-        };
-        if !result.impact.is_empty() {
-            result.impact_ran_on = "the learner's own simulator, not the fleet".into();
+        let run = learner_node::run_trials(exec, &e, &progress, &files, &fingerprint, |opened| {
+            eprintln!("learner: {}: {opened}", files.state.display())
+        })?;
+        if let Some(s) = &run.logged {
+            eprintln!("learner: logged {} trials, {} messages to {}", s.trials, s.messages, s.path.display());
         }
-        let replayed = exec.replayed;
-        if replayed > 0 {
-            eprintln!("learner: resumed: {replayed} trials replayed from {}", state.display());
+        if run.replayed > 0 {
+            eprintln!("learner: resumed: {} trials replayed from {}", run.replayed, files.state.display());
         }
-        for (file, why) in &exec.damaged {
+        for (file, why) in &run.damaged {
             eprintln!(
                 "learner: {} was damaged ({why}): kept as {}.damaged, the trial ran again",
                 file.display(),
                 file.display()
             );
         }
-        let exec = exec.inner();
-        result.refused_trials = exec.refused.clone();
-        let path = write_outputs(&result, &out).with_context(|| format!("writing {}", out.display()))?;
+        let result = &run.result;
         println!(
-            "{}: {} cases over the fleet in {:.2} s ({replayed} trials replayed from the state folder, {} incomplete trials re-run, {} refused trials re-run, {} payloads rejected)",
+            "{}: {} cases over the fleet in {:.2} s ({} trials replayed from the state folder, {} incomplete trials re-run, {} refused trials re-run, {} payloads rejected)",
             e.name,
             result.cases.len(),
             result.wall_time_s,
-            exec.incomplete_trials,
-            exec.refused.len(),
-            exec.rejected()
+            run.replayed,
+            run.incomplete_trials,
+            result.refused_trials.len(),
+            run.rejected
         );
         for c in &result.cases {
             println!("  {:<10} E(1) = {:.6e}  E({}) = {:.6e} rad", c.name, c.e[0], c.iterations, c.e[c.iterations - 1]);
@@ -491,10 +422,10 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
                 println!("  {:<10} {}", "", crate::run_cmd::warm_start_line(w));
             }
         }
-        if let Some(k) = crate::transfer_cmd::keep(&e, &result)? {
+        if let Some(k) = crate::transfer_cmd::keep(&e, result)? {
             println!("{}", crate::transfer_cmd::kept_line(&k));
         }
-        println!("wrote {}", path.display());
+        println!("wrote {}", run.written.display());
         Ok(())
     };
     let outcome = run();

@@ -51,6 +51,16 @@ pub enum FleetError {
         #[source]
         source: pliant_msgs::DecodeError,
     },
+    /// A run's files (its state folder, run log or output folder) could not be read or written.
+    #[error("{what}: {source}")]
+    Report {
+        what: String,
+        #[source]
+        source: pliant_report::ReportError,
+    },
+    /// A run over the fleet failed (a case's gains, a trial).
+    #[error(transparent)]
+    Run(#[from] pliant_experiment::RunError),
     /// The plant core failed.
     #[error(transparent)]
     Plant(#[from] pliant_node::PlantError),

@@ -14,6 +14,8 @@
 //! - [`record`]: kinesthetic takes over the bus: mode switches, take controls, the recorder's feed.
 //! - [`planner`]: the planner service (a queryable planning a Delta robot's demonstration).
 //! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
+//! - [`learner_node`]: the learner node's run: the planner's plan, the trials over the fleet, the
+//!   state folder, the run log and the output folder.
 //! - [`supervisor`]: `pliant fleet up` and the launcher `pliant bench --fleet` shares.
 //! - [`fleet_file`]: fleet files (`[[robots]]`), parsed once and validated.
 //! - [`status`]: the learner's status on the bus and `fleet status`'s query of it.
@@ -29,6 +31,7 @@ pub mod device_agent;
 pub mod error;
 pub mod fleet_file;
 pub mod learner;
+pub mod learner_node;
 pub mod pingpong;
 pub mod planner;
 pub mod plant;

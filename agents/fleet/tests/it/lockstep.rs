@@ -1,7 +1,9 @@
-//! A lockstep fleet in one process learns exactly what the in-process runner learns.
+//! A lockstep fleet in one process learns exactly what the in-process runner learns, and a
+//! learner node restarted on its state folder replays its trials instead of running them.
 
-use pliant_experiment::{load, run, run_with, Experiment, Quiet};
+use pliant_experiment::{load, run, Experiment, Quiet};
 use pliant_fleet::learner::{FleetExecutor, PlantLogs};
+use pliant_fleet::learner_node::{run_trials, state_fingerprint, LearnerFiles, LearnerRun};
 use pliant_fleet::plant::{ActuatorSpec, Clock};
 use pliant_msgs::Keys;
 use std::path::{Path, PathBuf};
@@ -37,8 +39,9 @@ fn peer(connect: &[String]) -> (zenoh::Session, String) {
     (session, locator)
 }
 
-/// Runs `e` over a lockstep fleet of one plant node and one agent per joint, in this process.
-fn fleet_run(e: &Experiment, fleet: &str) -> pliant_experiment::RunResult {
+/// Runs `e` over a lockstep fleet of one plant node and one agent per joint, in this process,
+/// through the learner node's run (`files`: its output and state folders).
+fn fleet_run(e: &Experiment, fleet: &str, files: &LearnerFiles) -> LearnerRun {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let keys = Keys::new(fleet, "robot0").expect("keys");
     let e = Arc::new(e.clone());
@@ -63,13 +66,16 @@ fn fleet_run(e: &Experiment, fleet: &str) -> pliant_experiment::RunResult {
     }
     let (learner, _) = peer(&linked);
     sessions.push(learner.clone());
-    let mut exec = rt
+    let exec = rt
         .block_on(FleetExecutor::new(rt.handle().clone(), learner, keys, e.dof(), PlantLogs::PlantNode))
         .expect("the learner's executor")
         .with_admission(e.admission);
-    let result = run_with(&e, &Quiet, &mut exec).expect("the fleet run");
-    assert_eq!(exec.rejected(), 0, "the learner rejected payloads");
-    assert!(exec.refused.is_empty(), "a lockstep trial was refused: {:?}", exec.refused);
+    let fingerprint = state_fingerprint(&e, &ActuatorSpec::Sim, &[]);
+    let run = run_trials(exec, &e, &Quiet, files, &fingerprint, |_| {}).expect("the fleet run");
+    assert_eq!(run.rejected, 0, "the learner rejected payloads");
+    assert_eq!(run.incomplete_trials, 0);
+    assert!(run.result.refused_trials.is_empty(), "a lockstep trial was refused: {:?}", run.result.refused_trials);
+    assert!(run.written.join("summary.json").is_file());
     stop.send(true).expect("the nodes listen for the stop");
     for node in nodes {
         rt.block_on(node).expect("a node panicked").expect("a node failed");
@@ -77,31 +83,64 @@ fn fleet_run(e: &Experiment, fleet: &str) -> pliant_experiment::RunResult {
     for s in sessions {
         rt.block_on(async { s.close().await }).expect("closing a session");
     }
-    result
+    run
 }
 
-fn same_learning(name: &str, iterations: usize) {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let e = short(dir.path(), name, iterations);
+/// E(k) of every case, as bits.
+fn e_bits(result: &pliant_experiment::RunResult) -> Vec<(String, Vec<u64>)> {
+    result.cases.iter().map(|c| (c.name.clone(), c.e.iter().map(|v| v.to_bits()).collect())).collect()
+}
+
+/// Runs `name` (shortened to `iterations` trials per case) in process and over a fleet in this
+/// process; returns the in-process and the fleet's runs, and the fleet's files.
+fn same_learning(
+    dir: &Path,
+    name: &str,
+    iterations: usize,
+) -> (pliant_experiment::RunResult, LearnerRun, LearnerFiles) {
+    let e = short(dir, name, iterations);
     let alone = run(&e, &Quiet).expect("the in-process run");
-    let fleet = fleet_run(&e, &format!("it-{}", name.trim_end_matches(".toml").replace('/', "-")));
-    assert_eq!(alone.cases.len(), fleet.cases.len());
-    for (a, b) in alone.cases.iter().zip(&fleet.cases) {
-        assert_eq!(a.name, b.name);
-        assert_eq!(a.e.len(), iterations, "{}", a.name);
-        // Bit for bit: the same core code runs the same trials in the same order.
-        let (ea, eb): (Vec<u64>, Vec<u64>) =
-            (a.e.iter().map(|v| v.to_bits()).collect(), b.e.iter().map(|v| v.to_bits()).collect());
-        assert_eq!(ea, eb, "{}: E(k) in process {:?}, over the fleet {:?}", a.name, a.e, b.e);
+    let files = LearnerFiles::beside(dir.join("out"));
+    let fleet = fleet_run(&e, &format!("it-{}", name.trim_end_matches(".toml")), &files);
+    assert_eq!(fleet.replayed, 0);
+    assert_eq!(alone.cases.len(), fleet.result.cases.len());
+    for c in &fleet.result.cases {
+        assert_eq!(c.e.len(), iterations, "{}", c.name);
     }
+    // Bit for bit: the same core code runs the same trials in the same order.
+    assert_eq!(
+        e_bits(&alone),
+        e_bits(&fleet.result),
+        "in process {:?}\nover the fleet {:?}",
+        alone.cases,
+        fleet.result.cases
+    );
+    (alone, fleet, files)
 }
 
 #[test]
-fn a_lockstep_fleet_in_one_process_learns_experiment_1_bit_for_bit() {
-    same_learning("exp1.toml", 3);
+fn a_lockstep_fleet_in_one_process_learns_experiment_1_bit_for_bit_and_resumes_from_its_state() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (alone, first, files) = same_learning(dir.path(), "exp1.toml", 3);
+    // Restarted on its state folder, the learner replays every trial (identification included)
+    // and runs none: the same results, bit for bit.
+    let stored = |kind: &str| {
+        std::fs::read_dir(&files.state)
+            .expect("the state folder")
+            .filter(|f| f.as_ref().is_ok_and(|f| f.file_name().to_string_lossy().contains(kind)))
+            .count()
+    };
+    // Three cases: three identification trials and three learning trials each.
+    assert_eq!((stored("-trial"), stored("-ident")), (9, 9));
+    let e = load(&dir.path().join("exp1.toml")).expect("the config loads");
+    let again = fleet_run(&e, "it-exp1-again", &files);
+    assert_eq!(again.replayed, 18);
+    assert_eq!(e_bits(&again.result), e_bits(&alone));
+    assert_eq!(e_bits(&again.result), e_bits(&first.result));
 }
 
 #[test]
 fn a_lockstep_fleet_in_one_process_learns_the_3_joint_chain_bit_for_bit() {
-    same_learning("exp2-3dof.toml", 3);
+    let dir = tempfile::tempdir().expect("tempdir");
+    same_learning(dir.path(), "exp2-3dof.toml", 3);
 }
