@@ -1,5 +1,7 @@
-//! Bad input: every case exits non-zero with an error naming the file and the field (or line),
-//! before anything runs or is written.
+//! Bad input through the binary: a refused config exits non-zero with an error naming the file
+//! and the field, before anything runs or is written. (What each config error says is checked in
+//! process, by pliant-experiment's `bad_config` tests; the ones here need the binary: output
+//! folders, fleet files, `check`'s planning, robot states.)
 
 use super::support::{pliant, root, stderr, write};
 
@@ -25,124 +27,6 @@ fn run_broken(from: &str, to: &str) -> String {
 fn unknown_key_is_named() {
     let err = run_broken("damping_nms_per_rad = 0.01", "damping_nms_per_rad = 0.01\ndampnig = 3");
     assert!(err.contains("unknown field `dampnig`"), "{err}");
-}
-
-#[test]
-fn missing_field_is_named() {
-    let err = run_broken("duration_s = 2.0\n", "");
-    assert!(err.contains("missing field `duration_s`"), "{err}");
-}
-
-#[test]
-fn non_positive_r_is_rejected() {
-    let err = run_broken("r = 3.0", "r = 0.0");
-    assert!(err.contains("cases[1].r") && err.contains("must lie in [1e-6, 1e6], got 0"), "{err}");
-    let err = run_broken("r = 5.0", "r = -5.0");
-    assert!(err.contains("cases[2].r"), "{err}");
-}
-
-#[test]
-fn a_delta_definition_without_a_budget_is_rejected() {
-    let err = run_broken("r = 3.0", "r = 3.0\ndelta_definition = \"unloaded\"");
-    assert!(err.contains("cases[1].delta_definition") && err.contains("no effect"), "{err}");
-    let err = run_broken("eps = 0.9", "eps = 0.9\ndelta_definition = \"loaded_max\"");
-    assert!(err.contains("controller.delta_definition"), "{err}");
-    let err = run_broken("r = 3.0", "delta_budget_nm_per_rad = 0.1\ndelta_definition = \"paper\"");
-    assert!(err.contains("unknown variant `paper`"), "{err}");
-}
-
-#[test]
-fn non_positive_q_is_rejected() {
-    let err = run_broken("q = [1.0, 0.01]", "q = [1.0, 0.0]");
-    assert!(err.contains("controller.q[1]"), "{err}");
-    let err = run_broken("q = [1.0, 0.01]", "q = [-1.0, 0.01]");
-    assert!(err.contains("controller.q[0]"), "{err}");
-}
-
-#[test]
-fn eps_out_of_range_is_rejected() {
-    let err = run_broken("eps = 0.9", "eps = 1.5");
-    assert!(err.contains("controller.eps"), "{err}");
-}
-
-#[test]
-fn unrealisable_reference_is_rejected_before_running() {
-    // A 10^4 times heavier link: the motion needs more torque than the softest qbmove gives
-    // within its deflection range (1.56 N m at 0.6 rad, d = 0).
-    let err = run_broken("link_mass_kg = 0.3", "link_mass_kg = 3000.0");
-    assert!(err.contains("task.references[0]") && err.contains("cannot realise"), "{err}");
-}
-
-#[test]
-fn bad_stiffness_profile_is_rejected() {
-    let err = run_broken(
-        "stiffness = [{ kind = \"constant\", value = 0.0 }]",
-        "stiffness = [{ kind = \"constant\", value = -0.2 }]",
-    );
-    assert!(err.contains("task.stiffness[0]"), "{err}");
-}
-
-#[test]
-fn wrong_number_of_profiles_is_rejected() {
-    let err = run_broken(
-        "stiffness = [{ kind = \"constant\", value = 0.0 }]",
-        "stiffness = [{ kind = \"constant\", value = 0.0 }, { kind = \"constant\", value = 0.0 }]",
-    );
-    assert!(err.contains("task.stiffness") && err.contains("one profile per joint"), "{err}");
-}
-
-fn table_config(dir: &std::path::Path, csv: &str) -> String {
-    write(dir, "ref.csv", csv);
-    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
-    let text = text.replacen(
-        "references = [{ kind = \"polynomial\", coefficients = [0.0, 0.0, 0.0, 0.589, -0.393, 0.074] }]",
-        "references = [{ kind = \"table\", path = \"ref.csv\", column = \"q_rad\" }]",
-        1,
-    );
-    let text = text.split("[impact]").next().unwrap().to_string();
-    write(dir, "table.toml", &text)
-}
-
-#[test]
-fn table_reference_runs_when_well_formed() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut csv = String::from("t_s,q_rad\n");
-    for j in 0..=40 {
-        let t = j as f64 * 0.05;
-        csv.push_str(&format!("{t},{}\n", 0.589 * t.powi(3) - 0.393 * t.powi(4) + 0.074 * t.powi(5)));
-    }
-    let cfg = table_config(dir.path(), &csv);
-    let o = pliant(&["check", &cfg]);
-    assert!(o.status.success(), "{}", stderr(&o));
-}
-
-#[test]
-fn non_monotonic_table_names_the_line() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,0.2\n0.5,0.3\n2.0,0.8\n");
-    let o = pliant(&["check", &cfg]);
-    assert!(!o.status.success());
-    let err = stderr(&o);
-    assert!(err.contains("ref.csv, line 4") && err.contains("strictly increasing"), "{err}");
-}
-
-#[test]
-fn short_row_and_non_number_in_table_name_the_line() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0\n2.0,0.8\n");
-    let err = stderr(&pliant(&["check", &cfg]));
-    assert!(err.contains("ref.csv, line 3"), "{err}");
-    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,abc\n2.0,0.8\n");
-    let err = stderr(&pliant(&["check", &cfg]));
-    assert!(err.contains("ref.csv, line 3") && err.contains("not a finite number"), "{err}");
-}
-
-#[test]
-fn table_that_does_not_cover_the_trial_is_rejected() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = table_config(dir.path(), "t_s,q_rad\n0.0,0.0\n1.0,0.2\n");
-    let err = stderr(&pliant(&["check", &cfg]));
-    assert!(err.contains("ref.csv") && err.contains("trial needs"), "{err}");
 }
 
 #[test]
@@ -174,28 +58,6 @@ fn rerun_replaces_the_output_folder_atomically() {
 }
 
 #[test]
-fn impact_bar_must_be_ahead_of_the_start_and_on_link_0() {
-    let err = run_broken("contact_angle_rad = 0.504", "contact_angle_rad = -0.1");
-    assert!(err.contains("impact.contact_angle_rad") && err.contains("ahead of the start"), "{err}");
-    let err = run_broken("probe_m = 0.15", "probe_m = 0.5");
-    assert!(err.contains("impact.probe_m") && err.contains("beyond the end of link 0"), "{err}");
-    let err = run_broken("link = 0\n", "link = 1\n");
-    assert!(err.contains("impact.link"), "{err}");
-}
-
-#[test]
-fn case_names_that_share_an_output_folder_are_rejected() {
-    let err = run_broken("[[cases]]\nr = 3.0", "[[cases]]\nname = \"R1\"\nr = 3.0");
-    assert!(err.contains("duplicate case name") || err.contains("cases[1].name"), "{err}");
-}
-
-#[test]
-fn identification_windows_are_validated() {
-    let err = run_broken("[learning]", "[identification]\nrecord_s = 0.01\n\n[learning]");
-    assert!(err.contains("identification.record_s"), "{err}");
-}
-
-#[test]
 fn stiffness_schedule_validates_and_runs() {
     let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
     let text = text
@@ -215,11 +77,6 @@ fn stiffness_schedule_validates_and_runs() {
     let d: Vec<f64> = trial.lines().skip(1).map(|l| l.split(',').next_back().unwrap().parse().unwrap()).collect();
     assert_eq!(d[0], 0.3);
     assert!(d[1000].abs() < 1e-12 && (d[1999] - 0.3).abs() < 1e-12);
-    // Overlapping transitions are rejected with the field named.
-    let bad = text.replacen("until_s = 1.5", "until_s = 0.6", 1);
-    let cfg = write(dir.path(), "bad.toml", &bad);
-    let err = stderr(&pliant(&["check", &cfg]));
-    assert!(err.contains("task.stiffness[0].levels") && err.contains("blend"), "{err}");
 }
 
 #[test]

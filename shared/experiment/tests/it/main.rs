@@ -1,7 +1,8 @@
-//! pliant-experiment's integration tests (one test binary): accuracy against references, admission, the run budget, PII tuning, teach-mode load models.
+//! pliant-experiment's integration tests (one test binary): accuracy against references, admission, bad configs, the run budget, PII tuning, teach-mode load models.
 
 mod accuracy;
 mod admission;
+mod bad_config;
 mod budget;
 mod pii;
 mod teach;
