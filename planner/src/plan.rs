@@ -32,7 +32,6 @@
 //! then renamed over the final name (and the directory synced), so a crash never leaves a
 //! half-written file under the final name.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use pliant_model::delta::DeltaGeometry;
@@ -167,29 +166,10 @@ pub fn sidecar_path(csv_path: &Path) -> PathBuf {
     csv_path.with_extension("json")
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, fsync, rename,
-/// then fsync of the directory.
+/// Writes `bytes` to `path` atomically ([`pliant_model::output::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), PlanFileError> {
-    let io = |source| PlanFileError::Io { file: path.display().to_string(), source };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "plan".into());
-    let tmp = dir.join(format!(".{name}.tmp.{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)?;
-        // The rename itself is durable once the directory is synced.
-        std::fs::File::open(&dir)?.sync_all()
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
+    pliant_model::output::write_atomic(path, bytes, pliant_model::output::Access::Default)
+        .map_err(|source| PlanFileError::Io { file: path.display().to_string(), source })
 }
 
 /// Writes the table to `csv_path` and the metadata to its sidecar, both atomically.

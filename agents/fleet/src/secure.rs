@@ -663,27 +663,11 @@ pub fn make_private_dir(dir: &Path) -> Result<()> {
         .map_err(io(format!("making {} private", dir.display())))
 }
 
-/// Writes `text` to `path`, mode 0600 from its creation, through a temporary file renamed into
-/// place.
+/// Writes `text` to `path` atomically, mode 0600 from its creation
+/// ([`pliant_model::output::write_atomic`]: a link planted at the temporary name is not followed).
 pub fn write_private(path: &Path, text: &str) -> Result<()> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    let io = |what: &str, p: &Path| {
-        let what = format!("{what} {}", p.display());
-        move |source| FleetError::Io { what, source }
-    };
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .mode(0o600)
-        // A link planted at the temporary name is not followed.
-        .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
-        .open(&tmp)
-        .map_err(io("creating", &tmp))?;
-    f.write_all(text.as_bytes()).and_then(|()| f.sync_all()).map_err(io("writing", &tmp))?;
-    std::fs::rename(&tmp, path).map_err(io("writing", path))
+    pliant_model::output::write_atomic(path, text.as_bytes(), pliant_model::output::Access::Private)
+        .map_err(|source| FleetError::Io { what: format!("writing {}", path.display()), source })
 }
 
 #[cfg(test)]

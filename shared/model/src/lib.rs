@@ -13,13 +13,14 @@
 //!   read encoders, command motor references and stiffness inputs, let a period pass, stop; and
 //!   the deflection limiter that decorates any of them.
 //!
-//! - [`input`]: reading input files with a size cap.
+//! - [`input`]: reading input files with a size cap; [`output`]: writing files atomically.
 //!
 //! Nothing here depends on an async runtime or a transport; time is always passed in.
 
 pub mod actuator;
 pub mod delta;
 pub mod input;
+pub mod output;
 pub mod profile;
 pub mod sensor;
 pub mod spring;

@@ -3,7 +3,7 @@
 
 use std::collections::HashSet;
 use std::ffi::OsString;
-use std::fs::{self, File, OpenOptions};
+use std::fs::{self, File};
 use std::io::Write as _;
 use std::path::{Component, Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -213,27 +213,13 @@ fn remove_dead_leftovers(parent: &Path, name: &std::ffi::OsStr) {
     }
 }
 
-/// Writes one file atomically: temp file in the same directory, fsync, rename.
-///
-/// Parent folders are created as needed. Readers see either the old file or
-/// the complete new one, never a partial write.
+/// Writes one file atomically ([`pliant_model::output::write_atomic`]): readers see either the
+/// old file or the complete new one, never a partial write. Parent folders are created as needed.
 pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
-    let (parent, name) = split_final(path)?;
+    let (parent, _) = split_final(path)?;
     fs::create_dir_all(&parent).map_err(|e| ReportError::io(&parent, e))?;
-    let mut temp_name = OsString::from(".");
-    temp_name.push(&name);
-    temp_name.push(format!(".tmp-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
-    let temp = parent.join(temp_name);
-    let result = (|| {
-        let mut file =
-            OpenOptions::new().write(true).create_new(true).open(&temp).map_err(|e| ReportError::io(&temp, e))?;
-        file.write_all(bytes).and_then(|()| file.sync_all()).map_err(|e| ReportError::io(&temp, e))
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&temp);
-        return Err(e);
-    }
-    persist_temp_file(&temp, path)
+    pliant_model::output::write_atomic(path, bytes, pliant_model::output::Access::Default)
+        .map_err(|e| ReportError::io(path, e))
 }
 
 /// Fsyncs the finished file `temp` and renames it onto `path` (same folder),
