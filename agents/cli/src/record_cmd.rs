@@ -4,22 +4,13 @@
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use pliant_fleet::bus::{self, ZenohArgs};
-use pliant_fleet::record::{self, TakeEvent};
-use pliant_msgs::{AgentMode, Keys, ModeRequest, RecordAck, RecordAction, RecordControl};
-use pliant_report::take::{RowAssembler, Segment, TakeMeta, TakeSettings, TakeWriter};
+use pliant_fleet::record;
+use pliant_fleet::recorder::{self, TakeNotice, TakePlan, MODE_TIMEOUT};
+use pliant_msgs::{AgentMode, Keys, ModeRequest, RecordAction, RecordControl};
+use pliant_report::take::{Segment, TakeMeta, TakeSettings};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, Instant};
 
 use crate::fleet_cmd::{runtime, Placement};
-
-/// How long agents get to answer a mode request.
-const MODE_TIMEOUT: Duration = Duration::from_secs(5);
-/// How often the writer thread takes what has come.
-const POLL: Duration = Duration::from_millis(20);
-/// A joint is live on the progress line when its last state is this recent.
-const LIVE: Duration = Duration::from_millis(500);
 
 /// The agents' mode during a take.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -102,129 +93,6 @@ fn check(args: &RecordArgs) -> Result<()> {
     Ok(())
 }
 
-/// Switches every agent; refusals are an error listing each joint's reason.
-async fn switch(session: &zenoh::Session, keys: &Keys, joints: usize, request: &ModeRequest) -> Result<()> {
-    let replies = record::set_modes(session, keys, joints, request, MODE_TIMEOUT).await?;
-    let refused: Vec<String> = replies
-        .iter()
-        .filter(|r| !r.accepted)
-        .map(|r| format!("joint {}: {}", r.joint, r.reason.as_deref().unwrap_or("refused")))
-        .collect();
-    if !refused.is_empty() {
-        bail!("the agents refused `{}`: {}", request.mode, refused.join("; "));
-    }
-    Ok(())
-}
-
-/// What the writer thread shares with the progress line.
-#[derive(Default)]
-struct Live {
-    rows: AtomicU64,
-    samples: AtomicU64,
-    last_state: Mutex<Vec<Option<Instant>>>,
-}
-
-/// What the writer thread returns.
-struct Written {
-    writer: TakeWriter,
-    assembler: RowAssembler,
-    hand_forces_n: Vec<f64>,
-    stopped_by_control: bool,
-}
-
-/// The writer thread: events to rows to the take, until `stop` or a `stop` control.
-fn write_events(
-    events: &std::sync::mpsc::Receiver<TakeEvent>,
-    mut writer: TakeWriter,
-    joints: usize,
-    seen_through: u64,
-    stop: &AtomicBool,
-    live: &Live,
-    applied: &std::sync::mpsc::Sender<RecordAction>,
-) -> Result<Written> {
-    let mut assembler = RowAssembler::new(joints);
-    let mut hand_forces_n = Vec::new();
-    let mut last_t = 0.0;
-    let mut stopped_by_control = false;
-    // Woken every POLL, not per message: at 1 kHz a take brings some 4,000 messages a second, and
-    // a wake-up for each cost more than everything else the recorder does.
-    loop {
-        std::thread::sleep(POLL);
-        let mut disconnected = false;
-        loop {
-            let event = match events.try_recv() {
-                Ok(e) => e,
-                Err(std::sync::mpsc::TryRecvError::Empty) => break,
-                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
-                    disconnected = true;
-                    break;
-                }
-            };
-            match event {
-                TakeEvent::State(_, s) if s.seq <= seen_through => {}
-                TakeEvent::State(j, s) => {
-                    live.samples.fetch_add(1, Ordering::Relaxed);
-                    if let Some(slot) = live.last_state.lock().unwrap_or_else(PoisonError::into_inner).get_mut(j) {
-                        *slot = Some(Instant::now());
-                    }
-                    last_t = s.t_s;
-                    for row in assembler.state(j, s) {
-                        live.rows.fetch_add(1, Ordering::Relaxed);
-                        writer.push(row)?;
-                    }
-                }
-                TakeEvent::Hand(h) => {
-                    hand_forces_n.push(h.force_n.iter().map(|f| f * f).sum::<f64>().sqrt());
-                    assembler.hand(h);
-                }
-                TakeEvent::Control(c) => match c.action {
-                    RecordAction::Stop => {
-                        stopped_by_control = true;
-                        let _ = applied.send(RecordAction::Stop);
-                    }
-                    RecordAction::Mark => {
-                        if let Some(seg) = c.segment.as_deref().and_then(Segment::parse) {
-                            writer.mark(last_t, seg)?;
-                            let _ = applied.send(RecordAction::Mark);
-                        }
-                    }
-                    RecordAction::Start => {}
-                },
-            }
-            // A stop from the control key, or from the caller (Ctrl-C, --seconds): states keep
-            // coming, so stop at once (what came after the stop is not part of the take).
-            if stopped_by_control || stop.load(Ordering::Relaxed) {
-                break;
-            }
-        }
-        if disconnected || stopped_by_control || stop.load(Ordering::Relaxed) {
-            break;
-        }
-    }
-    for row in assembler.flush() {
-        writer.push(row)?;
-    }
-    Ok(Written { writer, assembler, hand_forces_n, stopped_by_control })
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
-
-/// CPU time of this process so far (user + system), s.
-fn cpu_time_s() -> f64 {
-    match nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF) {
-        Ok(u) => {
-            let tv = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
-            tv(u.user_time()) + tv(u.system_time())
-        }
-        Err(_) => f64::NAN,
-    }
-}
-
 /// `pliant record` (see the module docs and `pliant record --help`).
 pub fn record(args: RecordArgs) -> Result<()> {
     check(&args)?;
@@ -279,196 +147,58 @@ async fn take(
     meta: TakeMeta,
     fk: pliant_report::take::ForwardKinematics,
 ) -> Result<()> {
-    let mut stop_rx = pliant_fleet::signal::stop_request();
-    let ack = |action| RecordAck { action, take: args.out.display().to_string() };
-    let feed = record::subscribe(session, keys).await?;
-    let mode = match args.agent_mode {
-        TakeMode::Teach => Some(ModeRequest { mode: AgentMode::Teach, d_rad: None, ramp_s: args.ramp_s }),
-        TakeMode::Hold => Some(ModeRequest { mode: AgentMode::Hold, d_rad: Some(args.hold_d), ramp_s: args.ramp_s }),
-        TakeMode::Track => None,
-    };
-    if let Some(m) = &mode {
-        switch(session, keys, joints, m).await?;
-        eprintln!("record: {joints} agents of {} in `{}`", keys.robot_prefix(), m.mode);
-        // Let the blend finish before the take starts.
-        tokio::time::sleep(Duration::from_secs_f64(args.ramp_s)).await;
-    }
-    // Before the take: every joint's free-running state must flow (the routes to the agents and
-    // the plant are then known, so the start below reaches a simulated hand too).
-    let deadline = Instant::now() + MODE_TIMEOUT;
-    let mut seen = vec![false; joints];
-    // The take starts after the newest tick seen here (a tick some of whose states were taken
-    // here would be incomplete in the take).
-    let mut seen_through = 0;
-    while seen.iter().any(|s| !s) {
-        match feed.events.try_recv() {
-            Ok(TakeEvent::State(j, state)) if j < joints => {
-                seen[j] = true;
-                seen_through = seen_through.max(state.seq);
+    let plan = TakePlan {
+        out: args.out.clone(),
+        mode: match args.agent_mode {
+            TakeMode::Teach => Some(ModeRequest { mode: AgentMode::Teach, d_rad: None, ramp_s: args.ramp_s }),
+            TakeMode::Hold => {
+                Some(ModeRequest { mode: AgentMode::Hold, d_rad: Some(args.hold_d), ramp_s: args.ramp_s })
             }
-            Ok(_) => {}
-            Err(std::sync::mpsc::TryRecvError::Empty) => {
-                if Instant::now() > deadline {
-                    let silent: Vec<usize> = (0..joints).filter(|&j| !seen[j]).collect();
-                    bail!(
-                        "no free-running state from joints {silent:?} within {MODE_TIMEOUT:?}: is the robot's plant node \
-                         running in real time with --free-run (or --hand)?"
-                    );
-                }
-                tokio::time::sleep(Duration::from_millis(10)).await;
-            }
-            Err(std::sync::mpsc::TryRecvError::Disconnected) => bail!("the take's subscriptions closed"),
-        }
-    }
-    let writer = TakeWriter::create(&args.out, meta, fk)?;
-    let partial = writer.partial_path().to_path_buf();
-    // Announced (with the take's file) from now on until the take ends, so that `pliant take`
-    // finds this recorder.
-    let recording = Arc::new(AtomicBool::new(false));
-    let _announced = record::announce(session.clone(), keys.clone(), args.out.display().to_string(), recording.clone());
-    if args.wait_start {
-        eprintln!("record: waiting for a `start` on {}", keys.record_control());
-        loop {
-            tokio::select! {
-                _ = stop_rx.changed() => {
-                    drop(writer);
-                    let _ = std::fs::remove_file(&partial);
-                    bail!("stopped before the take started: nothing written");
-                }
-                _ = tokio::time::sleep(Duration::from_millis(20)) => {}
-            }
-            // Everything that came meanwhile (states come some 150 times a second): the take
-            // starts after the newest tick seen before its start, as above.
-            let mut started = false;
-            loop {
-                match feed.events.try_recv() {
-                    Ok(TakeEvent::Control(c)) if c.action == RecordAction::Start => {
-                        started = true;
-                        break;
-                    }
-                    Ok(TakeEvent::State(_, state)) => seen_through = seen_through.max(state.seq),
-                    Ok(_) => {}
-                    Err(std::sync::mpsc::TryRecvError::Empty) => break,
-                    Err(std::sync::mpsc::TryRecvError::Disconnected) => bail!("the take's subscriptions closed"),
-                }
-            }
-            if started {
-                record::acknowledge(session, keys, &ack(RecordAction::Start)).await?;
-                break;
-            }
-        }
-    } else {
-        record::control(session, keys, &RecordControl { action: RecordAction::Start, segment: None }).await?;
-    }
-    recording.store(true, Ordering::SeqCst);
-    let started = Instant::now();
-    let cpu_at_start = cpu_time_s();
-    let live = Arc::new(Live { last_state: Mutex::new(vec![None; joints]), ..Live::default() });
-    let stop = Arc::new(AtomicBool::new(false));
-    let rejects = feed.rejects.clone();
-    let (applied_tx, applied) = std::sync::mpsc::channel();
-    let worker = {
-        let (live, stop) = (live.clone(), stop.clone());
-        std::thread::Builder::new()
-            .name("pliant-take".into())
-            .spawn(move || write_events(&feed.events, writer, joints, seen_through, &stop, &live, &applied_tx))
-            .context("starting the take's writer thread")?
+            TakeMode::Track => None,
+        },
+        hold_d_rad: args.hold_d,
+        ramp_s: args.ramp_s,
+        wait_start: args.wait_start,
+        seconds: args.seconds,
     };
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new_spinner() };
     bar.set_style(
         ProgressStyle::with_template("{spinner} record {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
-    let mut tick = tokio::time::interval(Duration::from_millis(250));
-    let reason = loop {
-        tokio::select! {
-            _ = stop_rx.changed() => break "interrupted",
-            _ = tick.tick() => {}
+    let mut notice = |n: TakeNotice| match n {
+        TakeNotice::Switched(mode) => eprintln!("record: {joints} agents of {} in `{mode}`", keys.robot_prefix()),
+        TakeNotice::WaitingForStart => eprintln!("record: waiting for a `start` on {}", keys.record_control()),
+        TakeNotice::Progress { elapsed_s, samples, rows, live_joints } => {
+            bar.set_message(format!(
+                "{elapsed_s:.1} s, {samples} samples, {rows} rows, {live_joints}/{joints} joints live"
+            ));
+            bar.tick();
         }
-        // Marks (and a stop) the writer applied are acknowledged to their senders.
-        while let Ok(action) = applied.try_recv() {
-            record::acknowledge(session, keys, &ack(action)).await?;
+        TakeNotice::BackInHold(d) => {
+            bar.finish_and_clear();
+            eprintln!("record: agents back in `hold` at d = {d} rad");
         }
-        if worker.is_finished() {
-            break "a stop on the control key";
+        TakeNotice::HoldFailed(why) => {
+            bar.finish_and_clear();
+            eprintln!("record: could not put the agents back in `hold`: {why}");
         }
-        if args.seconds.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
-            break "--seconds reached";
-        }
-        let live_joints = live
-            .last_state
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .iter()
-            .filter(|t| t.is_some_and(|t| t.elapsed() < LIVE))
-            .count();
-        bar.set_message(format!(
-            "{:.1} s, {} samples, {} rows, {live_joints}/{joints} joints live",
-            started.elapsed().as_secs_f64(),
-            live.samples.load(Ordering::Relaxed),
-            live.rows.load(Ordering::Relaxed),
-        ));
-        bar.tick();
     };
-    stop.store(true, Ordering::Relaxed);
+    let stop = pliant_fleet::signal::stop_request();
+    let outcome = recorder::take(session, keys, meta, fk, &plan, stop, &mut notice).await;
     bar.finish_and_clear();
-    let written = worker.join().map_err(|_| anyhow::anyhow!("the take's writer thread panicked"))??;
-    while let Ok(action) = applied.try_recv() {
-        record::acknowledge(session, keys, &ack(action)).await?;
-    }
-    let elapsed = started.elapsed().as_secs_f64();
-    let cpu_s = cpu_time_s() - cpu_at_start;
-    if mode.is_some() {
-        let hold = ModeRequest { mode: AgentMode::Hold, d_rad: Some(args.hold_d), ramp_s: args.ramp_s.min(1.0) };
-        match switch(session, keys, joints, &hold).await {
-            Ok(()) => eprintln!("record: agents back in `hold` at d = {} rad", args.hold_d),
-            Err(err) => eprintln!("record: could not put the agents back in `hold`: {err:#}"),
-        }
-    }
-    let stats = written.assembler.stats().clone();
-    let summary = written.writer.finish()?;
-    let mut forces = written.hand_forces_n;
-    forces.sort_by(f64::total_cmp);
-    let hand = (!forces.is_empty()).then(|| {
-        serde_json::json!({
-            "samples": forces.len(),
-            "rms_n": (forces.iter().map(|f| f * f).sum::<f64>() / forces.len() as f64).sqrt(),
-            "p50_n": percentile(&forces, 0.5),
-            "p95_n": percentile(&forces, 0.95),
-            "max_n": percentile(&forces, 1.0),
-        })
-    });
-    let report = serde_json::json!({
-        "take": summary.path,
-        "stopped_by": if written.stopped_by_control { "a stop on the control key" } else { reason },
-        "wall_s": elapsed,
-        "cpu_s": cpu_s,
-        "cpu_share_of_one_core": cpu_s / elapsed,
-        "rows_seen": summary.rows_seen,
-        "rows_written": summary.rows_written,
-        "trim_s": summary.trim,
-        "segments": summary.segments.iter().map(|s| serde_json::json!({
-            "t_start_s": s.t_start_s, "t_end_s": s.t_end_s, "segment": s.segment.as_str(),
-        })).collect::<Vec<_>>(),
-        "samples_per_joint": stats.samples_per_joint,
-        "missing_per_joint": stats.missing_per_joint,
-        "ticks_without_row": stats.ticks_without_row,
-        "rows_cut_at_stop": stats.rows_cut_at_stop,
-        "rejected_payloads": rejects.count(),
-        "hand_force": hand,
-        "bytes": summary.bytes,
-    });
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    let outcome = outcome?;
+    println!("{}", serde_json::to_string_pretty(&outcome.report())?);
     // A take that lost samples is not a whole demonstration: say so, and fail (the file is kept
     // for a look; `pliant plan` refuses it, naming the gaps).
-    let lost: u64 = stats.missing_per_joint.iter().sum();
-    if lost > 0 || stats.ticks_without_row > 0 {
+    let (lost, ticks_without_row) = outcome.lost();
+    if lost > 0 || ticks_without_row > 0 {
         bail!(
             "the take lost samples on their way to the recorder ({lost} states given up, per joint {:?}; {} ticks with no \
              state at all): {} is written but not whole, and `pliant plan` refuses it; record it again (with nothing \
              CPU-bound beside the recorder)",
-            stats.missing_per_joint,
-            stats.ticks_without_row,
-            summary.path.display()
+            outcome.stats.missing_per_joint,
+            ticks_without_row,
+            outcome.summary.path.display()
         );
     }
     Ok(())

@@ -12,6 +12,7 @@
 //! - [`rt`]: `SCHED_FIFO` for real-time nodes.
 //! - [`signal`]: stop requests (Ctrl-C, `SIGTERM`), one helper for every process.
 //! - [`record`]: kinesthetic takes over the bus: mode switches, take controls, the recorder's feed.
+//! - [`recorder`]: the take recorder: one take from a running robot into an MCAP file.
 //! - [`planner`]: the planner service (a queryable planning a Delta robot's demonstration).
 //! - [`learner`]: the learner service: a [`pliant_experiment::TrialExecutor`] over zenoh.
 //! - [`learner_node`]: the learner node's run: the planner's plan, the trials over the fleet, the
@@ -36,6 +37,7 @@ pub mod pingpong;
 pub mod planner;
 pub mod plant;
 pub mod record;
+pub mod recorder;
 pub mod rt;
 pub mod secure;
 pub mod signal;

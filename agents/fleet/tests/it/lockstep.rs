@@ -1,19 +1,14 @@
 //! A lockstep fleet in one process learns exactly what the in-process runner learns, and a
 //! learner node restarted on its state folder replays its trials instead of running them.
 
+use crate::support::{peer, root};
 use pliant_experiment::{load, run, Experiment, Quiet};
 use pliant_fleet::learner::{FleetExecutor, PlantLogs};
 use pliant_fleet::learner_node::{run_trials, state_fingerprint, LearnerFiles, LearnerRun};
 use pliant_fleet::plant::{ActuatorSpec, Clock};
 use pliant_msgs::Keys;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
-use zenoh::Wait;
-
-/// The repository root (configs live in `configs/`).
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().expect("repo root")
-}
 
 /// `configs/<name>` with `iterations` learning trials per case, written into `dir`, and loaded.
 fn short(dir: &Path, name: &str, iterations: usize) -> Experiment {
@@ -23,20 +18,6 @@ fn short(dir: &Path, name: &str, iterations: usize) -> Experiment {
     std::fs::write(&path, text.replacen("max_iterations = 100", &format!("max_iterations = {iterations}"), 1))
         .expect("write config");
     load(&path).expect("the config loads")
-}
-
-/// A zenoh peer listening on an ephemeral loopback port and linked to `connect`; returns the
-/// session and the locator it listens on.
-fn peer(connect: &[String]) -> (zenoh::Session, String) {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").expect("mode");
-    c.insert_json5("scouting/multicast/enabled", "false").expect("scouting");
-    c.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]").expect("listen");
-    let connect: Vec<String> = connect.iter().map(|l| format!("\"{l}\"")).collect();
-    c.insert_json5("connect/endpoints", &format!("[{}]", connect.join(","))).expect("connect");
-    let session = zenoh::open(c).wait().expect("a zenoh session");
-    let locator = session.info().locators().wait().first().expect("a locator").to_string();
-    (session, locator)
 }
 
 /// Runs `e` over a lockstep fleet of one plant node and one agent per joint, in this process,

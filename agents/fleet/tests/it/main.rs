@@ -4,3 +4,5 @@
 //! the `pliant` binary runs them in separate processes.
 
 mod lockstep;
+mod support;
+mod take;
