@@ -3,7 +3,7 @@
 //! on every way out of `fleet up`.
 
 use super::fleet::machinery_config;
-use super::support::{real_time_admission, root, stderr, write};
+use super::support::{real_time_admission, root, stderr, write, HostSteal};
 use std::io::BufRead as _;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -92,10 +92,11 @@ fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
     let text = std::fs::read_to_string(&cfg).unwrap() + &real_time_admission();
     std::fs::write(&cfg, text).unwrap();
     let out = dir.path().join("out");
+    let steal = HostSteal::start();
     let (mut child, lines) =
         fleet_up_in(&run, &[&cfg, "--fleet", "simstop", "--clock", "realtime", "--out", out.to_str().unwrap()]);
     let mut seen = String::new();
-    assert!(wait_line(&lines, ": E = ", &mut seen), "no first trial:\n{seen}");
+    assert!(wait_line(&lines, ": E = ", &mut seen), "no first trial ({}):\n{seen}", steal.since());
     // While it runs, the run-time folder holds the nodes' private keys.
     let dirs = run_dirs(&run, "simstop");
     assert_eq!(dirs.len(), 1, "{dirs:?}");

@@ -1,7 +1,7 @@
 //! The fleet over zenoh: real processes (learner, plant, one agent per joint) and real zenoh
 //! sessions on loopback, started by `pliant fleet up`.
 
-use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write};
+use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write, HostSteal};
 
 /// A shipped config with fewer trials, written to `dir`.
 pub fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
@@ -333,8 +333,9 @@ fn a_real_time_fleet_converges_and_counts_late_commands() {
         + &real_time_admission();
     let cfg = write(dir.path(), "rt.toml", &text);
     let out = dir.path().join("fleet");
+    let steal = HostSteal::start();
     let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(o.status.success(), "{}\n{}\n{}", steal.since(), stdout(&o), stderr(&o));
     let s = summary(&out);
     let case = &s["cases"][0];
     let e = e_of(case);

@@ -4,7 +4,7 @@
 //! the docs tell other programs to.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, real_time_admission, root, stdout, write};
+use super::support::{e_of, pliant, real_time_admission, root, stdout, write, HostSteal};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -69,6 +69,7 @@ enum Watcher {
 fn run(dir: &std::path::Path, name: &str, watcher: Watcher, seen: &Arc<Seen>) -> Run {
     let cfg = one_case(dir, 6);
     let out = dir.join(name);
+    let steal = HostSteal::start();
     let up = FleetUp::start(&[&cfg, "--clock", "realtime", "--fleet", name, "--out", out.to_str().unwrap()]);
     // Joined during identification: every learning trial is watched.
     let session = match watcher {
@@ -107,7 +108,13 @@ fn run(dir: &std::path::Path, name: &str, watcher: Watcher, seen: &Arc<Seen>) ->
         _ => None,
     };
     let o = up.finish();
-    assert!(o.status.success(), "fleet `{name}`:\n{}\n{}", stdout(&o), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "fleet `{name}` ({}):\n{}\n{}",
+        steal.since(),
+        stdout(&o),
+        String::from_utf8_lossy(&o.stderr)
+    );
     drop(_sub);
     if let Some(s) = session {
         let _ = s.close().wait();

@@ -2,7 +2,7 @@
 //! pseudo-terminal -> emulated firmware (`pliant plant --serve-qbmove`) -> the simulator's physics.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write};
+use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write, HostSteal};
 use std::io::BufRead as _;
 use std::path::Path;
 
@@ -146,8 +146,9 @@ fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
     let fleet = bus_fleet(dir.path(), "chain1.toml", &link);
     let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);
     let out = dir.path().join("out");
+    let steal = HostSteal::start();
     let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbrt", "--clock", "realtime", "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(o.status.success(), "{}\n{}\n{}", steal.since(), stdout(&o), stderr(&o));
     let report = emulator.stop();
     assert!(report.contains("device 1: motors off"), "{report}");
     let s = summary(&out.join("arm"));

@@ -69,3 +69,34 @@ pub fn zenoh_peer(listen: &str) -> zenoh::Session {
 pub fn real_time_admission() -> String {
     "\n[admission]\nmax_late_commands = 0.05\nmax_refusals = 10\n".to_string()
 }
+
+/// CPU time the host took from this (virtual) machine since `start`, as `/proc/stat`'s `steal`
+/// column counts it (every CPU's, s), beside the wall time: what a real-time test's failure
+/// message says so that a host that stole its ticks is told apart from a slow fleet. `None`
+/// where `/proc/stat` has no steal column.
+#[derive(Debug, Clone, Copy)]
+pub struct HostSteal {
+    steal_ticks: Option<u64>,
+    at: std::time::Instant,
+}
+
+impl HostSteal {
+    pub fn start() -> Self {
+        Self { steal_ticks: Self::read(), at: std::time::Instant::now() }
+    }
+
+    fn read() -> Option<u64> {
+        let text = std::fs::read_to_string("/proc/stat").ok()?;
+        // `cpu  user nice system idle iowait irq softirq steal ...`, in clock ticks (USER_HZ, 100).
+        text.lines().next()?.split_whitespace().nth(8)?.parse().ok()
+    }
+
+    /// "host steal: 3.1 s of CPU over 25.0 s" (or that it is not known).
+    pub fn since(&self) -> String {
+        let wall = self.at.elapsed().as_secs_f64();
+        match (self.steal_ticks, Self::read()) {
+            (Some(a), Some(b)) => format!("host steal: {:.1} s of CPU over {wall:.1} s", (b - a) as f64 / 100.0),
+            _ => format!("host steal: not known (no steal column in /proc/stat), over {wall:.1} s"),
+        }
+    }
+}
