@@ -1,7 +1,7 @@
 //! A lockstep fleet in one process learns exactly what the in-process runner learns, and a
 //! learner node restarted on its state folder replays its trials instead of running them.
 
-use crate::support::{peer, root};
+use crate::support::{root, InProcessRobot};
 use pliant_experiment::{load, run, Experiment, Quiet};
 use pliant_fleet::learner::{FleetExecutor, PlantLogs};
 use pliant_fleet::learner_node::{run_trials, state_fingerprint, LearnerFiles, LearnerRun};
@@ -26,27 +26,9 @@ fn fleet_run(e: &Experiment, fleet: &str, files: &LearnerFiles) -> LearnerRun {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let keys = Keys::new(fleet, "robot0").expect("keys");
     let e = Arc::new(e.clone());
-    let (stop, shutdown) = tokio::sync::watch::channel(false);
     let _guard = rt.enter();
-    let (plant_session, plant_at) = peer(&[]);
-    let mut linked = vec![plant_at];
-    let mut nodes = Vec::new();
-    let mut sessions = vec![plant_session.clone()];
-    {
-        let (e, keys, shutdown) = (e.clone(), keys.clone(), shutdown.clone());
-        nodes.push(rt.spawn(async move {
-            pliant_fleet::plant::run(plant_session, &e, keys, Clock::Lockstep, None, &ActuatorSpec::Sim, shutdown).await
-        }));
-    }
-    for joint in 0..e.dof() {
-        let (session, at) = peer(&linked);
-        linked.push(at);
-        sessions.push(session.clone());
-        let (e, keys, shutdown) = (e.clone(), keys.clone(), shutdown.clone());
-        nodes.push(rt.spawn(async move { pliant_fleet::agent::run(session, &e, keys, joint, shutdown).await }));
-    }
-    let (learner, _) = peer(&linked);
-    sessions.push(learner.clone());
+    let robot = InProcessRobot::start(&rt, &e, &keys, Clock::Lockstep, None);
+    let learner = robot.client.clone();
     let exec = rt
         .block_on(FleetExecutor::new(rt.handle().clone(), learner, keys, e.dof(), PlantLogs::PlantNode))
         .expect("the learner's executor")
@@ -57,13 +39,7 @@ fn fleet_run(e: &Experiment, fleet: &str, files: &LearnerFiles) -> LearnerRun {
     assert_eq!(run.incomplete_trials, 0);
     assert!(run.result.refused_trials.is_empty(), "a lockstep trial was refused: {:?}", run.result.refused_trials);
     assert!(run.written.join("summary.json").is_file());
-    stop.send(true).expect("the nodes listen for the stop");
-    for node in nodes {
-        rt.block_on(node).expect("a node panicked").expect("a node failed");
-    }
-    for s in sessions {
-        rt.block_on(async { s.close().await }).expect("closing a session");
-    }
+    robot.stop(&rt);
     run
 }
 

@@ -1,8 +1,8 @@
 //! A kinesthetic take in one process: the plant node free-running in real time with the scripted
 //! hand (configs/teach.toml), its three joint agents, and the take recorder, each on its own peer.
 
-use crate::support::{peer, root};
-use pliant_fleet::plant::{ActuatorSpec, Clock, FreeRun};
+use crate::support::{root, InProcessRobot};
+use pliant_fleet::plant::{Clock, FreeRun};
 use pliant_fleet::recorder::{take, TakeNotice, TakePlan};
 use pliant_msgs::{AgentMode, Keys, ModeRequest};
 use pliant_report::take::{read_take, TakeMeta, TakeSettings};
@@ -22,27 +22,8 @@ fn a_real_time_take_in_one_process_records_every_joint_while_the_hand_moves_the_
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let _guard = rt.enter();
     let keys = Keys::new("it-take", "robot0").expect("keys");
-    let (stop, shutdown) = tokio::sync::watch::channel(false);
-    let (plant_session, plant_at) = peer(&[]);
-    let mut linked = vec![plant_at];
-    let mut sessions = vec![plant_session.clone()];
-    let mut nodes = Vec::new();
-    {
-        let (e, keys, shutdown) = (e.clone(), keys.clone(), shutdown.clone());
-        nodes.push(rt.spawn(async move {
-            pliant_fleet::plant::run(plant_session, &e, keys, Clock::Realtime, Some(free), &ActuatorSpec::Sim, shutdown)
-                .await
-        }));
-    }
-    for joint in 0..joints {
-        let (session, at) = peer(&linked);
-        linked.push(at);
-        sessions.push(session.clone());
-        let (e, keys, shutdown) = (e.clone(), keys.clone(), shutdown.clone());
-        nodes.push(rt.spawn(async move { pliant_fleet::agent::run(session, &e, keys, joint, shutdown).await }));
-    }
-    let (recorder, _) = peer(&linked);
-    sessions.push(recorder.clone());
+    let fleet = InProcessRobot::start(&rt, &e, &keys, Clock::Realtime, Some(free));
+    let recorder = fleet.client.clone();
 
     let delta = e.robot.delta().expect("a Delta");
     let meta = TakeMeta {
@@ -73,13 +54,7 @@ fn a_real_time_take_in_one_process_records_every_joint_while_the_hand_moves_the_
             notices.push(n)
         }))
         .expect("the take");
-    stop.send(true).expect("the nodes listen for the stop");
-    for node in nodes {
-        rt.block_on(node).expect("a node panicked").expect("a node failed");
-    }
-    for s in sessions {
-        rt.block_on(async { s.close().await }).expect("closing a session");
-    }
+    fleet.stop(&rt);
 
     assert_eq!(outcome.stopped_by, "--seconds reached");
     assert_eq!(notices.first(), Some(&TakeNotice::Switched(AgentMode::Teach)), "{notices:?}");
