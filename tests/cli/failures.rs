@@ -3,7 +3,7 @@
 //! on every way out of `fleet up`.
 
 use super::fleet::machinery_config;
-use super::support::{real_time_admission, root, stderr, write, HostSteal};
+use super::support::{real_time_admission, real_time_test, root, stderr, write, HostSteal};
 use std::io::BufRead as _;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -85,62 +85,66 @@ fn a_serial_port_that_is_not_there_fails_before_any_node_starts() {
 
 #[test]
 fn an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    std::fs::create_dir(&run).unwrap();
-    let cfg = machinery_config(dir.path(), "exp1.toml", 40);
-    let text = std::fs::read_to_string(&cfg).unwrap() + &real_time_admission();
-    std::fs::write(&cfg, text).unwrap();
-    let out = dir.path().join("out");
-    let steal = HostSteal::start();
-    let (mut child, lines) =
-        fleet_up_in(&run, &[&cfg, "--fleet", "simstop", "--clock", "realtime", "--out", out.to_str().unwrap()]);
-    let mut seen = String::new();
-    assert!(wait_line(&lines, ": E = ", &mut seen), "no first trial ({}):\n{seen}", steal.since());
-    // While it runs, the run-time folder holds the nodes' private keys.
-    let dirs = run_dirs(&run, "simstop");
-    assert_eq!(dirs.len(), 1, "{dirs:?}");
-    let keys = std::fs::read_dir(run.join("pliant").join(&dirs[0])).unwrap().count();
-    assert!(keys > 0);
-    // One `fleet up` per name: a second is refused, naming the running one.
-    let o =
-        pliant_in(&run, &["fleet", "up", &cfg, "--fleet", "simstop", "--out", dir.path().join("o2").to_str().unwrap()]);
-    assert!(!o.status.success());
-    let err = stderr(&o);
-    assert!(
-        err.contains("fleet `simstop`: already running (fleet up pid ") && err.contains(&child.id().to_string()),
-        "{err}"
-    );
-    assert!(!err.contains("starting"), "{err}");
-    // The robot's operator (what `mode`, `record`, `take` and `estop` join a fleet of this
-    // machine as) may ask the agents for modes: they answer (`track` changes nothing; refused
-    // while a trial runs), access control drops nothing.
-    let o = pliant_in(&run, &["mode", "track", "--joints", "1", "--fleet", "simstop"]);
-    let replies: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
-    assert_eq!(replies[0]["joint"], 0, "{}", stderr(&o));
-    let o = pliant_in(&run, &["estop", "--fleet", "simstop"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("acknowledged by robot0.plant: motors off"), "{:?}", o);
-    let sent = Instant::now();
-    let status = child.wait().unwrap();
-    let stopped_in = sent.elapsed();
-    while let Ok(line) = lines.recv_timeout(Duration::from_secs(2)) {
-        seen.push_str(&line);
-        seen.push('\n');
-    }
-    assert!(!status.success(), "fleet up exited 0 after an emergency stop:\n{seen}");
-    assert!(
-        seen.contains("robot0 plant stopped by an emergency stop: stopping the fleet, restarting nothing"),
-        "{seen}"
-    );
-    assert!(!seen.contains("restarting it"), "{seen}");
-    assert!(stopped_in < Duration::from_secs(15), "stopped {stopped_in:?} after the stop");
-    assert!(
-        run_dirs(&run, "simstop").is_empty(),
-        "the run-time folder (keys) is left: {:?}",
-        run_dirs(&run, "simstop")
-    );
-    assert!(!run.join("pliant/simstop.json").exists(), "the endpoints file is left");
+    real_time_test("an_emergency_stop_stops_a_simulated_real_time_fleet_and_leaves_no_keys", || {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        std::fs::create_dir(&run).unwrap();
+        let cfg = machinery_config(dir.path(), "exp1.toml", 40);
+        let text = std::fs::read_to_string(&cfg).unwrap() + &real_time_admission();
+        std::fs::write(&cfg, text).unwrap();
+        let out = dir.path().join("out");
+        let steal = HostSteal::start();
+        let (mut child, lines) =
+            fleet_up_in(&run, &[&cfg, "--fleet", "simstop", "--clock", "realtime", "--out", out.to_str().unwrap()]);
+        let mut seen = String::new();
+        assert!(wait_line(&lines, ": E = ", &mut seen), "no first trial ({}):\n{seen}", steal.since());
+        // While it runs, the run-time folder holds the nodes' private keys.
+        let dirs = run_dirs(&run, "simstop");
+        assert_eq!(dirs.len(), 1, "{dirs:?}");
+        let keys = std::fs::read_dir(run.join("pliant").join(&dirs[0])).unwrap().count();
+        assert!(keys > 0);
+        // One `fleet up` per name: a second is refused, naming the running one.
+        let o = pliant_in(
+            &run,
+            &["fleet", "up", &cfg, "--fleet", "simstop", "--out", dir.path().join("o2").to_str().unwrap()],
+        );
+        assert!(!o.status.success());
+        let err = stderr(&o);
+        assert!(
+            err.contains("fleet `simstop`: already running (fleet up pid ") && err.contains(&child.id().to_string()),
+            "{err}"
+        );
+        assert!(!err.contains("starting"), "{err}");
+        // The robot's operator (what `mode`, `record`, `take` and `estop` join a fleet of this
+        // machine as) may ask the agents for modes: they answer (`track` changes nothing; refused
+        // while a trial runs), access control drops nothing.
+        let o = pliant_in(&run, &["mode", "track", "--joints", "1", "--fleet", "simstop"]);
+        let replies: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+        assert_eq!(replies[0]["joint"], 0, "{}", stderr(&o));
+        let o = pliant_in(&run, &["estop", "--fleet", "simstop"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("acknowledged by robot0.plant: motors off"), "{:?}", o);
+        let sent = Instant::now();
+        let status = child.wait().unwrap();
+        let stopped_in = sent.elapsed();
+        while let Ok(line) = lines.recv_timeout(Duration::from_secs(2)) {
+            seen.push_str(&line);
+            seen.push('\n');
+        }
+        assert!(!status.success(), "fleet up exited 0 after an emergency stop:\n{seen}");
+        assert!(
+            seen.contains("robot0 plant stopped by an emergency stop: stopping the fleet, restarting nothing"),
+            "{seen}"
+        );
+        assert!(!seen.contains("restarting it"), "{seen}");
+        assert!(stopped_in < Duration::from_secs(15), "stopped {stopped_in:?} after the stop");
+        assert!(
+            run_dirs(&run, "simstop").is_empty(),
+            "the run-time folder (keys) is left: {:?}",
+            run_dirs(&run, "simstop")
+        );
+        assert!(!run.join("pliant/simstop.json").exists(), "the endpoints file is left");
+    });
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! The fleet over zenoh: real processes (learner, plant, one agent per joint) and real zenoh
 //! sessions on loopback, started by `pliant fleet up`.
 
-use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write, HostSteal};
+use super::support::{e_of, pliant, real_time_admission, real_time_test, root, stderr, stdout, write, HostSteal};
 
 /// A shipped config with fewer trials, written to `dir`.
 pub fn short_config(dir: &std::path::Path, name: &str, iterations: usize) -> String {
@@ -228,48 +228,85 @@ fn children_of(pid: u32) -> Vec<(u32, String)> {
     out
 }
 
-/// Starts `pliant fleet up` on `cfg`, kills (SIGKILL) its node whose command line contains
-/// `pattern` (one of this fleet up's own children, by pid) once the learners have reported
-/// `after` learning trials, and returns the supervisor's output.
-fn fleet_up_killing(
+/// What a test does to one node of a running fleet.
+#[derive(Clone, Copy)]
+enum Disturb {
+    /// SIGKILL: the node dies (the supervisor restarts it).
+    Kill,
+    /// SIGSTOP for this long, then SIGCONT: the node freezes (a swapping laptop, a starved
+    /// process) and its links outlive their zenoh lease, then it carries on where it was.
+    Freeze(std::time::Duration),
+}
+
+/// Starts `pliant fleet up` on `cfg`, disturbs its node whose command line contains `pattern`
+/// (one of this fleet up's own children, by pid) once the learners have reported `after` learning
+/// trials, and returns the supervisor's output.
+fn fleet_up_disturbing(
     cfg: &str,
     fleet: &str,
     out: &std::path::Path,
     pattern: &str,
     after: usize,
+    disturb: Disturb,
 ) -> std::process::Output {
     let mut up = FleetUp::start(&[cfg, "--fleet", fleet, "--out", out.to_str().unwrap()]);
     assert!(up.wait_trials(after), "the fleet did not get to trial {after}");
     let nodes = children_of(up.child.id());
     let matching: Vec<u32> = nodes.iter().filter(|(_, cmd)| cmd.contains(pattern)).map(|(pid, _)| *pid).collect();
     assert_eq!(matching.len(), 1, "`{pattern}` among fleet up's nodes: {nodes:?}");
-    let killed = std::process::Command::new("kill").args(["-KILL", &matching[0].to_string()]).status().unwrap();
-    assert!(killed.success(), "could not kill {}", matching[0]);
+    let pid = matching[0].to_string();
+    let signal = |sig: &str| {
+        let sent = std::process::Command::new("kill").args([sig, &pid]).status().unwrap();
+        assert!(sent.success(), "could not send {sig} to {pid}");
+    };
+    match disturb {
+        Disturb::Kill => signal("-KILL"),
+        Disturb::Freeze(d) => {
+            signal("-STOP");
+            std::thread::sleep(d);
+            signal("-CONT");
+        }
+    }
     up.finish()
 }
 
-/// Kills the node whose command line is `<which> <cfg> --fleet <fleet> ...` once learning runs,
-/// and checks that the supervisor restarted it and that E(k) is still the in-process one.
-/// Returns the supervisor's stderr (every node's log lines).
-fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) -> String {
+/// Disturbs the node whose command line is `<which> <cfg> --fleet <fleet> ...` once learning
+/// runs, and checks that the fleet finished with E(k) still the in-process one. Returns the
+/// supervisor's stderr (every node's log lines).
+fn disturb_node_mid_run(which: &str, extra: &str, fleet: &str, disturb: Disturb) -> String {
     let dir = tempfile::tempdir().unwrap();
     let cfg = machinery_config(dir.path(), "exp1.toml", 4);
     let (a, b) = (dir.path().join("inproc"), dir.path().join("fleet"));
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let pattern = format!("{which} {cfg} --fleet {fleet} --robot robot0{extra}");
-    let o = fleet_up_killing(&cfg, fleet, &b, &pattern, 1);
+    let o = fleet_up_disturbing(&cfg, fleet, &b, &pattern, 1, disturb);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
-    let err = stderr(&o);
-    assert!(
-        err.contains(&format!("{which}{} exited", extra.replace(" --joint", ""))) && err.contains("restarting"),
-        "{err}"
-    );
     // Nothing was learned from a broken trial: E(k) is the in-process one.
     let (sa, sb) = (summary(&a), summary(&b));
     for (x, y) in sa["cases"].as_array().unwrap().iter().zip(sb["cases"].as_array().unwrap()) {
         assert_eq!(e_of(x), e_of(y));
     }
+    stderr(&o)
+}
+
+/// Kills the node (see [`disturb_node_mid_run`]) and checks that the supervisor restarted it.
+fn kill_node_mid_run(which: &str, extra: &str, fleet: &str) -> String {
+    let err = disturb_node_mid_run(which, extra, fleet, Disturb::Kill);
+    assert!(
+        err.contains(&format!("{which}{} exited", extra.replace(" --joint", ""))) && err.contains("restarting"),
+        "{err}"
+    );
+    err
+}
+
+/// Freezes the node for 3 s, past its links' 2 s lease (see [`disturb_node_mid_run`]): its
+/// robot-mates drop it, the trial it was in is run again, and once it thaws it rejoins by itself
+/// (nothing restarted it).
+fn freeze_node_mid_run(which: &str, extra: &str, fleet: &str) -> String {
+    let err = disturb_node_mid_run(which, extra, fleet, Disturb::Freeze(std::time::Duration::from_secs(3)));
+    assert!(err.contains("went away during the trial"), "the freeze was not noticed: {err}");
+    assert!(!err.contains("restarting"), "nothing restarted: {err}");
     err
 }
 
@@ -286,6 +323,17 @@ fn a_restarted_plant_is_waited_for_and_the_trial_rerun() {
 }
 
 #[test]
+fn a_plant_frozen_past_its_lease_rejoins_and_the_trial_is_rerun() {
+    let err = freeze_node_mid_run("plant", "", "freezeplant");
+    assert!(err.contains("the plant went away: waiting for it"), "{err}");
+}
+
+#[test]
+fn an_agent_frozen_past_its_lease_rejoins_and_the_trial_is_rerun() {
+    let _ = freeze_node_mid_run("agent", " --joint 0", "freezeagent");
+}
+
+#[test]
 fn a_killed_learner_resumes_from_its_state_with_identical_results() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = short_config(dir.path(), "exp1.toml", 4);
@@ -293,7 +341,7 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
     let o = pliant(&["run", &cfg, "--quiet", "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     // Kill the learner once it has run some trials (2 of the 12).
-    let o = fleet_up_killing(&cfg, "resume", &b, &format!("learner {cfg} --fleet resume"), 2);
+    let o = fleet_up_disturbing(&cfg, "resume", &b, &format!("learner {cfg} --fleet resume"), 2, Disturb::Kill);
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let err = stderr(&o);
     assert!(err.contains("learner killed") && err.contains("trials replayed"), "{err}");
@@ -321,30 +369,32 @@ fn a_killed_learner_resumes_from_its_state_with_identical_results() {
 
 #[test]
 fn a_real_time_fleet_converges_and_counts_late_commands() {
-    let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
-    // Learning on the simulator's own joint model (no identification trials first).
-    let text = text
-        .split("[[cases]]\nr = 3.0")
-        .next()
-        .unwrap()
-        .replacen("max_iterations = 100", "max_iterations = 6", 1)
-        .replacen("model = \"identified\"", "model = \"true\"", 1)
-        + &real_time_admission();
-    let cfg = write(dir.path(), "rt.toml", &text);
-    let out = dir.path().join("fleet");
-    let steal = HostSteal::start();
-    let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "{}\n{}\n{}", steal.since(), stdout(&o), stderr(&o));
-    let s = summary(&out);
-    let case = &s["cases"][0];
-    let e = e_of(case);
-    assert_eq!(e.len(), 6);
-    assert!(e[5] < 0.5 * e[0], "real-time learning did not halve E: {e:?}");
-    for key in ["late_commands", "deadline_misses", "tick_lateness_p99_us", "tick_lateness_max_us"] {
-        assert!(case[key].is_number(), "{key} missing");
-    }
-    assert!(case["tick_lateness_max_us"].as_f64().unwrap() > 0.0);
+    real_time_test("a_real_time_fleet_converges_and_counts_late_commands", || {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(root().join("configs/exp1.toml")).unwrap();
+        // Learning on the simulator's own joint model (no identification trials first).
+        let text = text
+            .split("[[cases]]\nr = 3.0")
+            .next()
+            .unwrap()
+            .replacen("max_iterations = 100", "max_iterations = 6", 1)
+            .replacen("model = \"identified\"", "model = \"true\"", 1)
+            + &real_time_admission();
+        let cfg = write(dir.path(), "rt.toml", &text);
+        let out = dir.path().join("fleet");
+        let steal = HostSteal::start();
+        let o = pliant(&["fleet", "up", &cfg, "--clock", "realtime", "--fleet", "rt", "--out", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{}\n{}\n{}", steal.since(), stdout(&o), stderr(&o));
+        let s = summary(&out);
+        let case = &s["cases"][0];
+        let e = e_of(case);
+        assert_eq!(e.len(), 6);
+        assert!(e[5] < 0.5 * e[0], "real-time learning did not halve E: {e:?}");
+        for key in ["late_commands", "deadline_misses", "tick_lateness_p99_us", "tick_lateness_max_us"] {
+            assert!(case[key].is_number(), "{key} missing");
+        }
+        assert!(case["tick_lateness_max_us"].as_f64().unwrap() > 0.0);
+    });
 }
 
 #[test]
@@ -379,6 +429,17 @@ fn eight_robots_learn_concurrently_in_one_fleet() {
         assert_eq!(e.len(), 2, "{robot}");
         assert!(e[1] < e[0], "{robot}: E did not fall: {e:?}");
     }
+    // Each robot is a mesh of its own nodes: a node of the largest robot (learner, plant, three
+    // agents) links to its 4 robot-mates and `fleet up`'s watch, never to the other robots' 28
+    // nodes (one mesh of the whole fleet starved nodes past their lease on 2 cores).
+    let err = stderr(&o);
+    let peers: u32 = err
+        .split("at most ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no peer count in: {err}"));
+    assert!((1..=5).contains(&peers), "a node linked to {peers} peers: the robots are not apart");
 }
 
 #[test]

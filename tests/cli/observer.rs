@@ -4,7 +4,7 @@
 //! the docs tell other programs to.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, real_time_admission, root, stdout, write, HostSteal};
+use super::support::{e_of, pliant, real_time_admission, real_time_test, root, stdout, write, HostSteal};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -131,56 +131,58 @@ fn run(dir: &std::path::Path, name: &str, watcher: Watcher, seen: &Arc<Seen>) ->
 
 #[test]
 fn a_slow_or_stuck_observer_never_disturbs_a_real_time_fleet() {
-    let dir = tempfile::tempdir().unwrap();
-    let none = Arc::new(Seen::default());
-    let base = run(dir.path(), "obs-none", Watcher::None, &none);
-    let slow_seen = Arc::new(Seen::default());
-    let slow = run(dir.path(), "obs-slow", Watcher::Slow(Duration::from_millis(2)), &slow_seen);
-    let stuck = run(dir.path(), "obs-stuck", Watcher::Stuck, &Arc::new(Seen::default()));
-    // 6 trials of 2 s at 1 kHz, plus the identification trials.
-    let ticks = 6 * 2000;
-    eprintln!(
-        "late commands / deadline misses / E(6) / refused: none {} / {} / {:.3e} / {}; slow {} / {} / {:.3e} / {} (saw {} states, lost {}); stuck {} / {} / {:.3e} / {}",
-        base.late,
-        base.misses,
-        base.e[5],
-        base.refused,
-        slow.late,
-        slow.misses,
-        slow.e[5],
-        slow.refused,
-        slow_seen.states.load(Ordering::Relaxed),
-        slow_seen.lost.load(Ordering::Relaxed),
-        stuck.late,
-        stuck.misses,
-        stuck.e[5],
-        stuck.refused,
-    );
-    for (what, r) in [("slow", &slow), ("stuck", &stuck)] {
-        // Within 2x of the run without a watcher; a floor of 0.5 % of the ticks for the noise of a
-        // shared 2-core machine (a watcher that pushes back makes most commands late).
-        let bound = 2 * base.late + ticks / 200;
-        assert!(r.late <= bound, "{what} observer: {} late commands against {} without one", r.late, base.late);
-        assert!(r.misses <= 2 * base.misses + ticks / 200, "{what} observer: {} deadline misses", r.misses);
-        assert!(r.e[5] < 0.5 * r.e[0], "{what} observer: learning did not halve E: {:?}", r.e);
-        assert!(r.e[5] < 2.0 * base.e[5] + 1e-3, "{what} observer: E(6) {:e} against {:e}", r.e[5], base.e[5]);
-        // A watcher that pushed back made every attempt of a trial late and the run stop after
-        // its refusals; up to three more than the unwatched run are within a shared machine's
-        // noise (bursts of late ticks came with and without a watcher).
-        assert!(
-            r.refused <= base.refused + 3,
-            "{what} observer: {} trials refused, {} without one",
-            r.refused,
-            base.refused
+    real_time_test("a_slow_or_stuck_observer_never_disturbs_a_real_time_fleet", || {
+        let dir = tempfile::tempdir().unwrap();
+        let none = Arc::new(Seen::default());
+        let base = run(dir.path(), "obs-none", Watcher::None, &none);
+        let slow_seen = Arc::new(Seen::default());
+        let slow = run(dir.path(), "obs-slow", Watcher::Slow(Duration::from_millis(2)), &slow_seen);
+        let stuck = run(dir.path(), "obs-stuck", Watcher::Stuck, &Arc::new(Seen::default()));
+        // 6 trials of 2 s at 1 kHz, plus the identification trials.
+        let ticks = 6 * 2000;
+        eprintln!(
+            "late commands / deadline misses / E(6) / refused: none {} / {} / {:.3e} / {}; slow {} / {} / {:.3e} / {} (saw {} states, lost {}); stuck {} / {} / {:.3e} / {}",
+            base.late,
+            base.misses,
+            base.e[5],
+            base.refused,
+            slow.late,
+            slow.misses,
+            slow.e[5],
+            slow.refused,
+            slow_seen.states.load(Ordering::Relaxed),
+            slow_seen.lost.load(Ordering::Relaxed),
+            stuck.late,
+            stuck.misses,
+            stuck.e[5],
+            stuck.refused,
         );
-    }
-    // The slow observer saw states and counts what it lost from the gaps in `seq`. At 2 ms a state
-    // it takes at most half of the 1 kHz stream; how much of the rest is dropped (a gap) rather
-    // than still buffered in the link when the fleet ends depends on the transport's buffers, so
-    // the count is reported, not bounded below.
-    let (states, lost) = (slow_seen.states.load(Ordering::Relaxed), slow_seen.lost.load(Ordering::Relaxed));
-    assert!(states > 1000, "the slow observer saw {states} states");
-    // Identification (3 trials of at most 4500 ticks) and 6 learning trials of 2000 ticks: no more
-    // than were sent.
-    assert!(states + lost <= 3 * 4500 + 6 * 2000, "more states seen and lost than were sent: {states} + {lost}");
+        for (what, r) in [("slow", &slow), ("stuck", &stuck)] {
+            // Within 2x of the run without a watcher; a floor of 0.5 % of the ticks for the noise of a
+            // shared 2-core machine (a watcher that pushes back makes most commands late).
+            let bound = 2 * base.late + ticks / 200;
+            assert!(r.late <= bound, "{what} observer: {} late commands against {} without one", r.late, base.late);
+            assert!(r.misses <= 2 * base.misses + ticks / 200, "{what} observer: {} deadline misses", r.misses);
+            assert!(r.e[5] < 0.5 * r.e[0], "{what} observer: learning did not halve E: {:?}", r.e);
+            assert!(r.e[5] < 2.0 * base.e[5] + 1e-3, "{what} observer: E(6) {:e} against {:e}", r.e[5], base.e[5]);
+            // A watcher that pushed back made every attempt of a trial late and the run stop after
+            // its refusals; up to three more than the unwatched run are within a shared machine's
+            // noise (bursts of late ticks came with and without a watcher).
+            assert!(
+                r.refused <= base.refused + 3,
+                "{what} observer: {} trials refused, {} without one",
+                r.refused,
+                base.refused
+            );
+        }
+        // The slow observer saw states and counts what it lost from the gaps in `seq`. At 2 ms a state
+        // it takes at most half of the 1 kHz stream; how much of the rest is dropped (a gap) rather
+        // than still buffered in the link when the fleet ends depends on the transport's buffers, so
+        // the count is reported, not bounded below.
+        let (states, lost) = (slow_seen.states.load(Ordering::Relaxed), slow_seen.lost.load(Ordering::Relaxed));
+        assert!(states > 1000, "the slow observer saw {states} states");
+        // Identification (3 trials of at most 4500 ticks) and 6 learning trials of 2000 ticks: no more
+        // than were sent.
+        assert!(states + lost <= 3 * 4500 + 6 * 2000, "more states seen and lost than were sent: {states} + {lost}");
+    });
 }

@@ -2,7 +2,7 @@
 //! pseudo-terminal -> emulated firmware (`pliant plant --serve-qbmove`) -> the simulator's physics.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, real_time_admission, root, stderr, stdout, write, HostSteal};
+use super::support::{e_of, pliant, real_time_admission, real_time_test, root, stderr, stdout, write, HostSteal};
 use std::io::BufRead as _;
 use std::path::Path;
 
@@ -136,28 +136,31 @@ fn experiment_1_learned_through_an_emulated_qbmove_bus_converges_like_the_simula
 
 #[test]
 fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
-    let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
-    // What this checks is learning through a paced bus; how many commands come late is the
-    // machine's (asserted reported, not bounded, below; the admission as `real_time_admission`).
-    let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1) + &real_time_admission();
-    let cfg = write(dir.path(), "chain1.toml", &text);
-    let link = dir.path().join("bus");
-    let fleet = bus_fleet(dir.path(), "chain1.toml", &link);
-    let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);
-    let out = dir.path().join("out");
-    let steal = HostSteal::start();
-    let o = pliant(&["fleet", "up", &fleet, "--fleet", "qbrt", "--clock", "realtime", "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "{}\n{}\n{}", steal.since(), stdout(&o), stderr(&o));
-    let report = emulator.stop();
-    assert!(report.contains("device 1: motors off"), "{report}");
-    let s = summary(&out.join("arm"));
-    let case = &s["cases"][0];
-    let e = e_of(case);
-    assert_eq!(e.len(), 3);
-    assert!(e[2] < e[0], "learns in real time: {e:?}");
-    // How many came late depends on the machine's load (README "Hardware" gives a measured run).
-    assert!(case["late_commands"].is_number() && case["deadline_misses"].is_number());
+    real_time_test("a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing", || {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
+        // What this checks is learning through a paced bus; how many commands come late is the
+        // machine's (asserted reported, not bounded, below; the admission as `real_time_admission`).
+        let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1) + &real_time_admission();
+        let cfg = write(dir.path(), "chain1.toml", &text);
+        let link = dir.path().join("bus");
+        let fleet = bus_fleet(dir.path(), "chain1.toml", &link);
+        let emulator = EmulatedBus::start_with(&cfg, &link, &["--clock", "realtime", "--wire-pacing"]);
+        let out = dir.path().join("out");
+        let steal = HostSteal::start();
+        let o =
+            pliant(&["fleet", "up", &fleet, "--fleet", "qbrt", "--clock", "realtime", "--out", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{}\n{}\n{}", steal.since(), stdout(&o), stderr(&o));
+        let report = emulator.stop();
+        assert!(report.contains("device 1: motors off"), "{report}");
+        let s = summary(&out.join("arm"));
+        let case = &s["cases"][0];
+        let e = e_of(case);
+        assert_eq!(e.len(), 3);
+        assert!(e[2] < e[0], "learns in real time: {e:?}");
+        // How many came late depends on the machine's load (README "Hardware" gives a measured run).
+        assert!(case["late_commands"].is_number() && case["deadline_misses"].is_number());
+    });
 }
 
 #[test]

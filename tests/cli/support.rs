@@ -60,43 +60,19 @@ pub fn zenoh_peer(listen: &str) -> zenoh::Session {
 }
 
 /// The `[admission]` table for a test fleet on the wall clock: a trial may be refused 10 times (3
-/// by default) before the run stops, and up to 5 % of its commands may come late (1 % by
-/// default). What these tests check is the fleet's machinery on the wall clock (learning, counting
-/// late commands, watchers, stops), not the bounds, which pliant-node's `admission` tests; on a
-/// shared 2-core virtual machine, with nothing else of the suite running, zenoh's round trip
-/// between two processes was 200 us (75 us on a quiet day) and bursts of ticks several
-/// milliseconds late got every attempt of a trial refused by the default bounds.
+/// by default) before the run stops, up to 20 % of its commands may come late (1 % by default),
+/// 5 % of its ticks start a period late (1 %), and the 99th percentile of the ticks' lateness be
+/// 2 periods (half of one). What these tests check is the fleet's machinery on the wall clock
+/// (learning, counting late commands, watchers, stops), not the bounds, which pliant-node's
+/// `admission` tests. On a shared 2-core virtual machine, with nothing else of the suite running
+/// and the host taking 1.5 % of its CPU, a real-time fleet through the paced qbmove emulator had
+/// 19 trials refused by the tighter bounds this table had before (5 %, p99 half a period): from
+/// 5.1 to 43 % of their commands late, p99 lateness from 0.5 to 65 ms.
 pub fn real_time_admission() -> String {
-    "\n[admission]\nmax_late_commands = 0.05\nmax_refusals = 10\n".to_string()
+    "\n[admission]\nmax_late_commands = 0.2\nmax_deadline_misses = 0.05\nmax_tick_lateness_p99 = 2.0\nmax_refusals = 10\n"
+        .to_string()
 }
 
-/// CPU time the host took from this (virtual) machine since `start`, as `/proc/stat`'s `steal`
-/// column counts it (every CPU's, s), beside the wall time: what a real-time test's failure
-/// message says so that a host that stole its ticks is told apart from a slow fleet. `None`
-/// where `/proc/stat` has no steal column.
-#[derive(Debug, Clone, Copy)]
-pub struct HostSteal {
-    steal_ticks: Option<u64>,
-    at: std::time::Instant,
-}
-
-impl HostSteal {
-    pub fn start() -> Self {
-        Self { steal_ticks: Self::read(), at: std::time::Instant::now() }
-    }
-
-    fn read() -> Option<u64> {
-        let text = std::fs::read_to_string("/proc/stat").ok()?;
-        // `cpu  user nice system idle iowait irq softirq steal ...`, in clock ticks (USER_HZ, 100).
-        text.lines().next()?.split_whitespace().nth(8)?.parse().ok()
-    }
-
-    /// "host steal: 3.1 s of CPU over 25.0 s" (or that it is not known).
-    pub fn since(&self) -> String {
-        let wall = self.at.elapsed().as_secs_f64();
-        match (self.steal_ticks, Self::read()) {
-            (Some(a), Some(b)) => format!("host steal: {:.1} s of CPU over {wall:.1} s", (b - a) as f64 / 100.0),
-            _ => format!("host steal: not known (no steal column in /proc/stat), over {wall:.1} s"),
-        }
-    }
-}
+#[path = "../wall_clock.rs"]
+mod wall_clock;
+pub use wall_clock::{real_time_test, HostSteal};

@@ -3,7 +3,7 @@
 //! plan` on the take, `pliant run` learning the plan; the learned platform path against the
 //! demonstrated one.
 
-use super::support::{pliant, root, stderr, stdout, write};
+use super::support::{pliant, real_time_test, root, stderr, stdout, write};
 use pliant_report::take::read_take;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -198,161 +198,169 @@ fn numbers(v: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstration() {
-    // The robot as a lab deploys one: authenticated, each node with its own certificate, the
-    // take recorded and controlled with the operator's.
-    let dir = tempfile::tempdir().unwrap();
-    let creds = dir.path().join("creds");
-    let robot = secure_robot("teach-e2e", &creds);
-    let take = dir.path().join("take.mcap");
-    let summary = record_on_start(&robot, "teach-e2e", &take, &creds);
-    drop(robot);
-    eprintln!("{summary:#}");
-    // Nothing lost between the agents and the recorder.
-    assert!(numbers(&summary["missing_per_joint"]).iter().all(|&m| m == 0.0), "{summary}");
-    assert_eq!(summary["ticks_without_row"], 0, "{summary}");
-    // The hand's path: three motions cut at the two 0.9 s pauses between them, labelled alternately
-    // from `soft` (its approach to the path's start makes a fourth when a pause separates it from
-    // the first motion, and the robot settling when the hand lets go may make a fifth).
-    let segments: Vec<&str> =
-        summary["segments"].as_array().unwrap().iter().map(|s| s["segment"].as_str().unwrap()).collect();
-    assert!((3..=5).contains(&segments.len()), "{summary}");
-    assert!(segments.iter().enumerate().all(|(i, s)| *s == ["soft", "stiff"][i % 2]), "{summary}");
-    // Teach mode is soft: the hand pulls with about half a newton.
-    let hand_rms = summary["hand_force"]["rms_n"].as_f64().unwrap();
-    assert!(hand_rms < 1.5, "teach-mode hand force {hand_rms} N rms");
+    real_time_test("a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstration", || {
+        // The robot as a lab deploys one: authenticated, each node with its own certificate, the
+        // take recorded and controlled with the operator's.
+        let dir = tempfile::tempdir().unwrap();
+        let creds = dir.path().join("creds");
+        let robot = secure_robot("teach-e2e", &creds);
+        let take = dir.path().join("take.mcap");
+        let summary = record_on_start(&robot, "teach-e2e", &take, &creds);
+        drop(robot);
+        eprintln!("{summary:#}");
+        // Nothing lost between the agents and the recorder.
+        assert!(numbers(&summary["missing_per_joint"]).iter().all(|&m| m == 0.0), "{summary}");
+        assert_eq!(summary["ticks_without_row"], 0, "{summary}");
+        // The hand's path: three motions cut at the two 0.9 s pauses between them, labelled alternately
+        // from `soft` (its approach to the path's start makes a fourth when a pause separates it from
+        // the first motion, and the robot settling when the hand lets go may make a fifth).
+        let segments: Vec<&str> =
+            summary["segments"].as_array().unwrap().iter().map(|s| s["segment"].as_str().unwrap()).collect();
+        assert!((3..=5).contains(&segments.len()), "{summary}");
+        assert!(segments.iter().enumerate().all(|(i, s)| *s == ["soft", "stiff"][i % 2]), "{summary}");
+        // Teach mode is soft: the hand pulls with about half a newton.
+        let hand_rms = summary["hand_force"]["rms_n"].as_f64().unwrap();
+        assert!(hand_rms < 1.5, "teach-mode hand force {hand_rms} N rms");
 
-    // The file: every channel with its schema, the robot named, idle ends trimmed.
-    let t = read_take(&take, false).unwrap();
-    assert!(t.complete && t.meta.robot_kind == "delta" && t.meta.robot_toml.contains("[robot.delta]"));
-    let (a, b) = t.trim.unwrap();
-    assert!(b - a > 6.0 && b - a < 10.0, "trim {a}..{b}");
-    assert_eq!(t.rows.len() as f64, summary["rows_written"].as_f64().unwrap());
+        // The file: every channel with its schema, the robot named, idle ends trimmed.
+        let t = read_take(&take, false).unwrap();
+        assert!(t.complete && t.meta.robot_kind == "delta" && t.meta.robot_toml.contains("[robot.delta]"));
+        let (a, b) = t.trim.unwrap();
+        assert!(b - a > 6.0 && b - a < 10.0, "trim {a}..{b}");
+        assert_eq!(t.rows.len() as f64, summary["rows_written"].as_f64().unwrap());
 
-    // Plan the take, then learn the plan.
-    let plan_dir = dir.path().join("plan");
-    let o = pliant(&[
-        "plan",
-        take.to_str().unwrap(),
-        "--config",
-        "configs/teach.toml",
-        "--out",
-        plan_dir.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "pliant plan failed:\n{}\n{}", stdout(&o), stderr(&o));
-    let planned: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(planned["stiffness_source"], "annotations");
-    let samples = planned["samples"].as_u64().unwrap();
-    let config = std::fs::read_to_string(root().join("configs/teach.toml")).unwrap();
-    let (head, tail) = config.split_once("\n[task]\n").unwrap();
-    let (_, controller) = tail.split_once("\n[controller]").unwrap();
-    // The plan's length less a sample (the grid must fit in the plan).
-    let duration = (samples - 2) as f64 * 1e-3;
-    let learn = format!(
-        "{}\n[task]\nplan = \"{}\"\n\n[controller]{}",
-        head.replace("robots/qbdelta.toml", root().join("configs/robots/qbdelta.toml").to_str().unwrap())
-            .replace("duration_s = 2.0", &format!("duration_s = {duration:.3}")),
-        plan_dir.join("plan.csv").display(),
-        controller.replace("max_iterations = 40", "max_iterations = 100"),
-    );
-    let learn_toml = write(dir.path(), "learn.toml", &learn);
-    let out = dir.path().join("learn");
-    let o = pliant(&["run", &learn_toml, "--quiet", "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "pliant run failed:\n{}\n{}", stdout(&o), stderr(&o));
+        // Plan the take, then learn the plan.
+        let plan_dir = dir.path().join("plan");
+        let o = pliant(&[
+            "plan",
+            take.to_str().unwrap(),
+            "--config",
+            "configs/teach.toml",
+            "--out",
+            plan_dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "pliant plan failed:\n{}\n{}", stdout(&o), stderr(&o));
+        let planned: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert_eq!(planned["stiffness_source"], "annotations");
+        let samples = planned["samples"].as_u64().unwrap();
+        let config = std::fs::read_to_string(root().join("configs/teach.toml")).unwrap();
+        let (head, tail) = config.split_once("\n[task]\n").unwrap();
+        let (_, controller) = tail.split_once("\n[controller]").unwrap();
+        // The plan's length less a sample (the grid must fit in the plan).
+        let duration = (samples - 2) as f64 * 1e-3;
+        let learn = format!(
+            "{}\n[task]\nplan = \"{}\"\n\n[controller]{}",
+            head.replace("robots/qbdelta.toml", root().join("configs/robots/qbdelta.toml").to_str().unwrap())
+                .replace("duration_s = 2.0", &format!("duration_s = {duration:.3}")),
+            plan_dir.join("plan.csv").display(),
+            controller.replace("max_iterations = 40", "max_iterations = 100"),
+        );
+        let learn_toml = write(dir.path(), "learn.toml", &learn);
+        let out = dir.path().join("learn");
+        let o = pliant(&["run", &learn_toml, "--quiet", "--out", out.to_str().unwrap()]);
+        assert!(o.status.success(), "pliant run failed:\n{}\n{}", stdout(&o), stderr(&o));
 
-    // Its first 2 s learned on an authenticated lockstep fleet (`fleet up`'s default) as in
-    // process: identification, then a trial, E(1) the same.
-    let short = learn
-        .replace(&format!("duration_s = {duration:.3}"), "duration_s = 2.000")
-        .replace("max_iterations = 100", "max_iterations = 1");
-    let short_toml = write(dir.path(), "short.toml", &short);
-    let (a, b) = (dir.path().join("short-inproc"), dir.path().join("short-fleet"));
-    let o = pliant(&["run", &short_toml, "--quiet", "--out", a.to_str().unwrap()]);
-    assert!(o.status.success(), "pliant run failed:\n{}", stderr(&o));
-    let o = pliant(&["fleet", "up", &short_toml, "--fleet", "teach-learn", "--out", b.to_str().unwrap()]);
-    assert!(o.status.success(), "fleet up failed:\n{}", stderr(&o));
-    let e = |dir: &Path| {
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-        v["cases"].as_array().unwrap().iter().map(super::support::e_of).collect::<Vec<_>>()
-    };
-    let (ea, eb) = (e(&a), e(&b));
-    assert!(!ea.is_empty() && ea.iter().all(|c| c.len() == 1), "{ea:?}");
-    for (x, y) in ea.iter().zip(&eb) {
-        assert!((x[0] - y[0]).abs() <= 1e-9 * x[0], "E(1) in process {x:?}, on the fleet {y:?}");
-    }
-
-    // The learned platform path against the demonstrated one (the take's poses), sample by sample.
-    let paths = std::fs::read_to_string(out.join("cases/R3/paths.csv")).unwrap();
-    let mut lines = paths.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
-    let range = t.trimmed();
-    let t0 = t.rows[range.start].t_s;
-    let deviation = |which: &str| {
-        let (x, y, z) = (col(&format!("{which}_x_m")), col(&format!("{which}_y_m")), col(&format!("{which}_z_m")));
-        let mut errors = Vec::new();
-        for k in range.clone() {
-            let j = ((t.rows[k].t_s - t0) / 1e-3).round() as usize;
-            let Some(r) = rows.get(j) else { continue };
-            let p = t.pose_m[k];
-            errors.push(((p[0] - r[x]).powi(2) + (p[1] - r[y]).powi(2) + (p[2] - r[z]).powi(2)).sqrt());
+        // Its first 2 s learned on an authenticated lockstep fleet (`fleet up`'s default) as in
+        // process: identification, then a trial, E(1) the same.
+        let short = learn
+            .replace(&format!("duration_s = {duration:.3}"), "duration_s = 2.000")
+            .replace("max_iterations = 100", "max_iterations = 1");
+        let short_toml = write(dir.path(), "short.toml", &short);
+        let (a, b) = (dir.path().join("short-inproc"), dir.path().join("short-fleet"));
+        let o = pliant(&["run", &short_toml, "--quiet", "--out", a.to_str().unwrap()]);
+        assert!(o.status.success(), "pliant run failed:\n{}", stderr(&o));
+        let o = pliant(&["fleet", "up", &short_toml, "--fleet", "teach-learn", "--out", b.to_str().unwrap()]);
+        assert!(o.status.success(), "fleet up failed:\n{}", stderr(&o));
+        let e = |dir: &Path| {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+            v["cases"].as_array().unwrap().iter().map(super::support::e_of).collect::<Vec<_>>()
+        };
+        let (ea, eb) = (e(&a), e(&b));
+        assert!(!ea.is_empty() && ea.iter().all(|c| c.len() == 1), "{ea:?}");
+        for (x, y) in ea.iter().zip(&eb) {
+            assert!((x[0] - y[0]).abs() <= 1e-9 * x[0], "E(1) in process {x:?}, on the fleet {y:?}");
         }
-        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
-        (rms, errors.iter().copied().fold(0.0, f64::max), errors.len())
-    };
-    let (first_rms, first_max, n) = deviation("first");
-    let (last_rms, last_max, _) = deviation("last");
-    eprintln!(
-        "learned path vs the demonstration over {n} samples: first trial rms {:.3} mm (max {:.3}), trial 100 rms {:.3} mm (max {:.3})",
-        first_rms * 1e3,
-        first_max * 1e3,
-        last_rms * 1e3,
-        last_max * 1e3
-    );
-    assert!(n as f64 > 0.95 * range.len() as f64);
-    assert!(
-        last_rms < 0.5e-3 && last_max < 1.5e-3,
-        "learned path off the demonstration: {last_rms} m rms, {last_max} m max"
-    );
-    assert!(first_rms > 5.0 * last_rms, "learning did not close in: {first_rms} -> {last_rms} m rms");
+
+        // The learned platform path against the demonstrated one (the take's poses), sample by sample.
+        let paths = std::fs::read_to_string(out.join("cases/R3/paths.csv")).unwrap();
+        let mut lines = paths.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+        let range = t.trimmed();
+        let t0 = t.rows[range.start].t_s;
+        let deviation = |which: &str| {
+            let (x, y, z) = (col(&format!("{which}_x_m")), col(&format!("{which}_y_m")), col(&format!("{which}_z_m")));
+            let mut errors = Vec::new();
+            for k in range.clone() {
+                let j = ((t.rows[k].t_s - t0) / 1e-3).round() as usize;
+                let Some(r) = rows.get(j) else { continue };
+                let p = t.pose_m[k];
+                errors.push(((p[0] - r[x]).powi(2) + (p[1] - r[y]).powi(2) + (p[2] - r[z]).powi(2)).sqrt());
+            }
+            let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+            (rms, errors.iter().copied().fold(0.0, f64::max), errors.len())
+        };
+        let (first_rms, first_max, n) = deviation("first");
+        let (last_rms, last_max, _) = deviation("last");
+        eprintln!(
+            "learned path vs the demonstration over {n} samples: first trial rms {:.3} mm (max {:.3}), trial 100 rms {:.3} mm (max {:.3})",
+            first_rms * 1e3,
+            first_max * 1e3,
+            last_rms * 1e3,
+            last_max * 1e3
+        );
+        assert!(n as f64 > 0.95 * range.len() as f64);
+        assert!(
+            last_rms < 0.5e-3 && last_max < 1.5e-3,
+            "learned path off the demonstration: {last_rms} m rms, {last_max} m max"
+        );
+        assert!(first_rms > 5.0 * last_rms, "learning did not close in: {first_rms} -> {last_rms} m rms");
+    });
 }
 
 #[test]
 fn the_hand_needs_several_times_the_force_when_the_agents_do_not_teach() {
-    let dir = tempfile::tempdir().unwrap();
-    let robot = robot("teach-track");
-    let teach = record(&robot, "teach-track", &dir.path().join("teach.mcap"), "teach");
-    // Back in track: the last command (hold's) is held, the anchor no longer follows.
-    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-track", &robot.client[0], &robot.client[1]]);
-    assert!(o.status.success(), "pliant mode failed:\n{}\n{}", stdout(&o), stderr(&o));
-    let track = record(&robot, "teach-track", &dir.path().join("track.mcap"), "track");
-    let (soft, stiff) =
-        (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
-    eprintln!("hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
-    assert!(stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
+    real_time_test("the_hand_needs_several_times_the_force_when_the_agents_do_not_teach", || {
+        let dir = tempfile::tempdir().unwrap();
+        let robot = robot("teach-track");
+        let teach = record(&robot, "teach-track", &dir.path().join("teach.mcap"), "teach");
+        // Back in track: the last command (hold's) is held, the anchor no longer follows.
+        let o =
+            pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-track", &robot.client[0], &robot.client[1]]);
+        assert!(o.status.success(), "pliant mode failed:\n{}\n{}", stdout(&o), stderr(&o));
+        let track = record(&robot, "teach-track", &dir.path().join("track.mcap"), "track");
+        let (soft, stiff) =
+            (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
+        eprintln!("hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
+        assert!(stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
+    });
 }
 
 #[test]
 fn a_chain_is_taught_by_its_tip_with_a_fraction_of_the_force_it_takes_in_track() {
-    let dir = tempfile::tempdir().unwrap();
-    let (config, hand) = ("configs/exp2-3dof.toml", "configs/teach/hand-chain.csv");
-    let robot = robot_of("teach-chain", config, hand);
-    let teach = record_of(&robot, "teach-chain", config, "9", &dir.path().join("teach.mcap"), "teach");
-    let o = pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-chain", &robot.client[0], &robot.client[1]]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let track = record_of(&robot, "teach-chain", config, "9", &dir.path().join("track.mcap"), "track");
-    assert!(numbers(&teach["missing_per_joint"]).iter().all(|&m| m == 0.0), "{teach}");
-    // Two motions around a pause.
-    assert!(teach["segments"].as_array().unwrap().len() >= 2, "{teach}");
-    let (soft, stiff) =
-        (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
-    eprintln!("chain, hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
-    assert!(soft < 2.5 && stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
-    // The take's pose is the chain's tip, in its plane.
-    let t = read_take(&dir.path().join("teach.mcap"), false).unwrap();
-    assert_eq!(t.meta.robot_kind, "chain");
-    assert!(t.pose_m.iter().all(|p| p[2] == 0.0 && (p[0].hypot(p[1]) - 0.27).abs() < 0.27));
+    real_time_test("a_chain_is_taught_by_its_tip_with_a_fraction_of_the_force_it_takes_in_track", || {
+        let dir = tempfile::tempdir().unwrap();
+        let (config, hand) = ("configs/exp2-3dof.toml", "configs/teach/hand-chain.csv");
+        let robot = robot_of("teach-chain", config, hand);
+        let teach = record_of(&robot, "teach-chain", config, "9", &dir.path().join("teach.mcap"), "teach");
+        let o =
+            pliant(&["mode", "track", "--joints", "3", "--fleet", "teach-chain", &robot.client[0], &robot.client[1]]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let track = record_of(&robot, "teach-chain", config, "9", &dir.path().join("track.mcap"), "track");
+        assert!(numbers(&teach["missing_per_joint"]).iter().all(|&m| m == 0.0), "{teach}");
+        // Two motions around a pause.
+        assert!(teach["segments"].as_array().unwrap().len() >= 2, "{teach}");
+        let (soft, stiff) =
+            (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
+        eprintln!("chain, hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);
+        assert!(soft < 2.5 && stiff > 4.0 * soft, "teach {soft} N vs track {stiff} N");
+        // The take's pose is the chain's tip, in its plane.
+        let t = read_take(&dir.path().join("teach.mcap"), false).unwrap();
+        assert_eq!(t.meta.robot_kind, "chain");
+        assert!(t.pose_m.iter().all(|p| p[2] == 0.0 && (p[0].hypot(p[1]) - 0.27).abs() < 0.27));
+    });
 }
 
 /// A synthetic take of the qbDelta (configs/teach.toml's robot): `moving_s` of motion between

@@ -130,7 +130,9 @@ pub fn plant(
 pub fn as_operator(place: &Placement, z: &ZenohArgs) -> Result<ZenohArgs> {
     let mut z = z.clone();
     if z.connect.is_empty() && z.config_file.is_none() {
-        let endpoints = pliant_fleet::supervisor::read_endpoints(&place.fleet)
+        // The robot's learner only: an operator's tool (a recorder others link to) joins that
+        // robot's mesh and gossips in it, and links no other robot's nodes to it.
+        let endpoints = pliant_fleet::supervisor::read_robot_endpoints(&place.fleet, &place.robot)
             .context("pass --connect tcp/HOST:PORT of one of the fleet's nodes, or --zenoh-config")?;
         match pliant_fleet::supervisor::operator_config(&place.fleet, &place.robot)
             .with_context(|| format!("the operator's config of fleet `{}` is not usable", place.fleet))?
@@ -556,11 +558,12 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
     let pliant_fleet::supervisor::FleetOutcome { learners: statuses, stats, stopped_by_signal } =
         pliant_fleet::supervisor::up(&plan, lock)?;
     eprintln!(
-        "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control{}",
+        "fleet `{}`: over {} node runs, {} payloads rejected, {} messages denied by access control, at most {} peers linked to one node{}",
         plan.fleet,
         stats.nodes(),
         stats.rejected(),
         stats.denied(),
+        stats.max_peers(),
         if stats.ignored > 0 { format!(" ({} stats messages not believed)", stats.ignored) } else { String::new() }
     );
     if stopped_by_signal && statuses.iter().any(|(_, s)| !s.success()) {
@@ -592,6 +595,7 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
     // A killed `fleet up` left its run-time folder (with the nodes' keys): remove it.
     pliant_fleet::supervisor::remove_dead_run_dirs();
     let mut z = z.clone();
+    z.tool = true;
     if z.connect.is_empty() && z.config_file.is_none() {
         // A fleet started by `fleet up` on this machine lists its endpoints (an error if that
         // `fleet up` is gone); an authenticated one is watched as its observer.

@@ -32,7 +32,21 @@ pub struct ZenohArgs {
     /// listens on) as a line on stdout: how a supervisor learns a port-0 listener.
     #[arg(long)]
     pub report_locators: bool,
+    /// Join as a tool that watches the whole fleet (`fleet status`): link to every node learnt
+    /// of, but gossip to no one ([`TOOL_GOSSIP_TARGET`]), so that a tool joined to several
+    /// robots' learners does not link those robots' nodes to each other. Set by the commands, not
+    /// a flag.
+    #[arg(skip)]
+    pub tool: bool,
 }
+
+/// zenoh's `scouting/gossip/target` of a tool (a session that joins a fleet to watch or command
+/// it, not one of its nodes): nobody. A peer tells the peers it links to of the peers it knows
+/// (zenoh's gossip), and they link to those too; a tool joined to every robot's learner would
+/// so make one mesh of every node of the fleet (33 processes of 8 robots each linked to the 32
+/// others: 528 links kept alive twice a second, where each robot needs its own few). A tool
+/// still hears the learners' gossip and links to the nodes it names.
+pub const TOOL_GOSSIP_TARGET: [&str; 0] = [];
 
 /// A node's security (`pliant plant|agent|learner|planner`): authenticated unless `--insecure`.
 #[derive(Debug, Clone, Copy, Default, clap::Args)]
@@ -110,6 +124,9 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
     }
     if !args.connect.is_empty() {
         set(&mut config, "connect/endpoints", endpoints(&args.connect)?)?;
+    }
+    if args.tool {
+        set(&mut config, "scouting/gossip/target", serde_json::json!(TOOL_GOSSIP_TARGET).to_string())?;
     }
     if args.config_file.is_none() {
         set(&mut config, "scouting/multicast/enabled", args.multicast_scouting.to_string())?;

@@ -380,9 +380,19 @@ impl FleetCredentials {
     /// The zenoh config of node `user`: a peer listening on `listen` and linking to `connect`
     /// (and to every peer it learns of), over TLS with the fleet's CA on both sides of every
     /// link, presenting its own certificate, and enforcing [`FleetCredentials::access_control`].
+    ///
+    /// The observer and a planner client, tools that nobody needs to reach first, link to every
+    /// node they learn of but send no gossip ([`crate::bus::TOOL_GOSSIP_TARGET`]): a watcher of
+    /// several robots never tells one robot's nodes of another's, so the robots of a fleet stay
+    /// apart (each a mesh of its own nodes, not one mesh of every node). An operator gossips
+    /// like a node (a recorder is reached by `take start`), within its one robot.
     pub fn node_config(&self, user: &str, tls: &TlsFiles, listen: &[String], connect: &[String]) -> Result<Value> {
-        self.user(user)?;
+        let tool = matches!(self.user(user)?.role, Role::Observer | Role::PlannerClient { .. });
         let path = |p: &Path| p.display().to_string();
+        let mut scouting = json!({ "multicast": { "enabled": false } });
+        if tool {
+            scouting["gossip"] = json!({ "target": crate::bus::TOOL_GOSSIP_TARGET });
+        }
         Ok(json!({
             "mode": "peer",
             "listen": { "endpoints": listen },
@@ -391,7 +401,7 @@ impl FleetCredentials {
                 "exit_on_failure": false,
                 "retry": { "period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2 },
             },
-            "scouting": { "multicast": { "enabled": false } },
+            "scouting": scouting,
             // A killed peer sends nothing over UDP: it is noticed when its lease runs out (2 s,
             // keep-alives every 0.5 s; zenoh's default is 10 s).
             "transport": { "link": { "tx": { "lease": NODE_LEASE_MS, "keep_alive": 4 }, "tls": {
@@ -693,6 +703,25 @@ mod tests {
         keys.dedup();
         assert_eq!(keys.len(), 6, "every node has its own key");
         assert!(pki.ca_pem.starts_with("-----BEGIN CERTIFICATE-----"));
+    }
+
+    #[test]
+    fn the_observer_links_to_what_it_learns_of_but_gossips_to_no_one() {
+        let c = fleet();
+        let tls = TlsFiles { ca: "ca.pem".into(), cert: "u.pem".into(), key: "u.key".into() };
+        let listen = [crate::supervisor::SECURE_LOOPBACK_ANY_PORT.to_string()];
+        for user in ["arm.learner", "arm.plant", "arm.agent0", "arm.operator", "observer"] {
+            let config = c.node_config(user, &tls, &listen, &[]).unwrap();
+            let gossip = &config["scouting"]["gossip"];
+            if user == "observer" {
+                assert_eq!(gossip["target"], serde_json::json!([]), "{user}");
+            } else {
+                // The robot's own nodes gossip (zenoh's default): that is how they meet.
+                assert!(gossip.is_null(), "{user}: {gossip}");
+            }
+            // zenoh takes it.
+            zenoh::Config::from_json5(&config.to_string()).unwrap_or_else(|e| panic!("{user}: {e}"));
+        }
     }
 
     #[test]

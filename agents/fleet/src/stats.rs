@@ -32,11 +32,12 @@ impl StatsTask {
         let session = session.clone();
         let started_unix_ms = now_unix_ms();
         let task = tokio::spawn(async move {
-            let stats = || NodeStats {
+            let stats = |peers: usize| NodeStats {
                 node: node.clone(),
                 started_unix_ms,
                 rejected: rejects.count(),
                 denied: crate::acl_audit::denied().0,
+                peers: u32::try_from(peers).unwrap_or(u32::MAX),
             };
             let mut every = tokio::time::interval(STATS_PERIOD);
             loop {
@@ -44,13 +45,15 @@ impl StatsTask {
                     _ = every.tick() => {}
                     _ = &mut stopped => break,
                 }
+                let peers = session.info().peers_zid().await.count();
                 // Telemetry: dropped rather than waited for on a congested watcher's link.
-                if let Err(err) = put_telemetry(&session, &key, &stats(), true).await {
+                if let Err(err) = put_telemetry(&session, &key, &stats(peers), true).await {
                     tracing::debug!(%err, "publishing the node's stats");
                 }
             }
             // The last counts are waited for (`fleet up` sums them).
-            if let Err(err) = put_telemetry(&session, &key, &stats(), false).await {
+            let peers = session.info().peers_zid().await.count();
+            if let Err(err) = put_telemetry(&session, &key, &stats(peers), false).await {
                 tracing::debug!(%err, "publishing the node's last stats");
             }
         });
@@ -70,6 +73,8 @@ impl StatsTask {
 pub struct FleetStats {
     /// By (key, start time).
     pub runs: BTreeMap<(String, u64), NodeStats>,
+    /// By (key, start time): the most peers the run said it was linked to.
+    pub most_peers: BTreeMap<(String, u64), u32>,
     /// Messages the watcher's own session (`fleet up`'s) denied: counted in [`Self::denied`],
     /// but no node run.
     pub watcher_denied: u64,
@@ -92,6 +97,11 @@ impl FleetStats {
     pub fn denied(&self) -> u64 {
         self.runs.values().fold(self.watcher_denied, |a, s| a.saturating_add(s.denied))
     }
+    /// The most zenoh peers one node run said it was linked to, in any of its stats (a node's
+    /// last stats are sent as its peers stop: its largest count is the one kept).
+    pub fn max_peers(&self) -> u32 {
+        self.most_peers.values().copied().max().unwrap_or(0)
+    }
     /// Node runs heard from.
     pub fn nodes(&self) -> usize {
         self.runs.len()
@@ -113,6 +123,8 @@ impl FleetStats {
             self.ignored = self.ignored.saturating_add(1);
             return false;
         }
+        let most = self.most_peers.entry((key.clone(), started)).or_default();
+        *most = (*most).max(stats.peers);
         self.runs.insert((key, started), stats);
         true
     }
@@ -172,7 +184,7 @@ mod tests {
     use super::*;
 
     fn stats(started: u64, rejected: u64) -> NodeStats {
-        NodeStats { node: "robot0.agent0".into(), started_unix_ms: started, rejected, denied: 0 }
+        NodeStats { node: "robot0.agent0".into(), started_unix_ms: started, rejected, denied: 0, peers: 0 }
     }
 
     /// Counters that cannot be faked (issue 31): one node's key inventing runs is bounded, runs

@@ -570,7 +570,8 @@ pub fn remove_dead_run_dirs() -> usize {
 
 /// Where a running `fleet up` lists its learners' endpoints, for `fleet status` on the same
 /// machine: `$XDG_RUNTIME_DIR/pliant/<fleet>.json` (or the temporary directory), a JSON object
-/// `{"fleet": ..., "pid": ..., "endpoints": ["tcp/127.0.0.1:PORT", ...]}`. Removed at the end.
+/// `{"fleet": ..., "pid": ..., "endpoints": ["tcp/127.0.0.1:PORT", ...], "robot_endpoints":
+/// {"<robot>": [its learner's endpoints], ...}}`. Removed at the end.
 pub fn endpoints_path(fleet: &str) -> PathBuf {
     run_root().join(format!("{fleet}.json"))
 }
@@ -609,6 +610,23 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
         }
     }
     Ok(endpoints)
+}
+
+/// The endpoints of robot `robot`'s learner in a running fleet (from [`endpoints_path`]; every
+/// learner's, from a file without `robot_endpoints`): where a tool of that robot alone links, so
+/// that it joins its robot's mesh and no other.
+pub fn read_robot_endpoints(fleet: &str, robot: &str) -> Result<Vec<String>> {
+    let all = read_endpoints(fleet)?;
+    let v = endpoints_json(fleet)?;
+    let Some(robots) = v["robot_endpoints"].as_object() else { return Ok(all) };
+    let Some(own) = robots.get(robot).and_then(|e| e.as_array()) else {
+        let names: Vec<&str> = robots.keys().map(String::as_str).collect();
+        return Err(FleetError::Invalid {
+            what: format!("--robot {robot}"),
+            why: format!("fleet `{fleet}` has robots {}", names.join(", ")),
+        });
+    };
+    Ok(own.iter().filter_map(|e| e.as_str().map(str::to_string)).collect())
 }
 
 /// The zenoh config of a running authenticated fleet's observer (from [`endpoints_path`]), or
@@ -665,12 +683,16 @@ impl EndpointsFile {
         fleet: &str,
         endpoints: &[String],
         files: Option<&crate::secure::RunFiles>,
-        robots: &[&str],
+        robots: &[(&str, &[String])],
         planners: &[&str],
     ) -> Result<Self> {
         let path = endpoints_path(fleet);
         own_run_root(true)?;
-        let mut text = serde_json::json!({ "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints });
+        let robot_endpoints: serde_json::Map<String, serde_json::Value> =
+            robots.iter().map(|(r, e)| (r.to_string(), serde_json::json!(e))).collect();
+        let mut text = serde_json::json!({
+            "fleet": fleet, "pid": std::process::id(), "endpoints": endpoints, "robot_endpoints": robot_endpoints,
+        });
         if let Some(f) = files {
             text["credentials"] = f.credentials.display().to_string().into();
             text["observer_config"] = f.client(crate::secure::OBSERVER).display().to_string().into();
@@ -686,7 +708,7 @@ impl EndpointsFile {
             }
             let operators: serde_json::Map<String, serde_json::Value> = robots
                 .iter()
-                .map(|r| {
+                .map(|(r, _)| {
                     let user = crate::secure::user_name(r, crate::secure::OPERATOR);
                     (r.to_string(), f.client(&user).display().to_string().into())
                 })
@@ -763,6 +785,8 @@ fn watch_config(files: Option<&crate::secure::RunFiles>, endpoints: &[String]) -
     set("scouting/multicast/enabled", "false".into())?;
     set("listen/endpoints", "[]".into())?;
     set("connect/endpoints", json(&serde_json::json!(endpoints)))?;
+    // It joins every robot's learner: it must not tell one robot of another's nodes.
+    set("scouting/gossip/target", json(&serde_json::json!(crate::bus::TOOL_GOSSIP_TARGET)))?;
     Ok(c)
 }
 
@@ -851,17 +875,20 @@ pub fn up(plan: &FleetPlan, lock: FleetLock) -> Result<FleetOutcome> {
     let planners: Vec<&str> = plan.robots.iter().filter(|r| r.planner).map(|r| r.name.as_str()).collect();
     if let Some(f) = files {
         // The configs other programs use: complete once the learners listen.
+        // The observer watches every robot; a robot's operator and planner client link to that
+        // robot's learner only (and then to its other nodes, from the learner's gossip).
         f.set_connect(crate::secure::OBSERVER, &endpoints)?;
-        for r in &planners {
-            f.set_connect(&user_name(r, crate::secure::PLANNER_CLIENT), &endpoints)?;
-        }
-        for r in &plan.robots {
-            f.set_connect(&user_name(&r.name, crate::secure::OPERATOR), &endpoints)?;
+        for (r, (learner, _)) in plan.robots.iter().zip(&learners) {
+            if r.planner {
+                f.set_connect(&user_name(&r.name, crate::secure::PLANNER_CLIENT), &learner.locators)?;
+            }
+            f.set_connect(&user_name(&r.name, crate::secure::OPERATOR), &learner.locators)?;
         }
     }
     let stats = crate::stats::StatsWatch::start(&plan.fleet, watch_config(files, &endpoints)?)?;
-    let robot_names: Vec<&str> = plan.robots.iter().map(|r| r.name.as_str()).collect();
-    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files, &robot_names, &planners)?;
+    let robots: Vec<(&str, &[String])> =
+        plan.robots.iter().zip(&learners).map(|(r, (l, _))| (r.name.as_str(), l.locators.as_slice())).collect();
+    let _endpoints = EndpointsFile::write(&plan.fleet, &endpoints, files, &robots, &planners)?;
     // Per robot: its plant, then its agents (stopped in reverse: agents before their plant).
     let mut nodes = Vec::new();
     for (robot, (learner, _)) in plan.robots.iter().zip(&learners) {

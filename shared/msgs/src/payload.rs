@@ -539,6 +539,11 @@ pub struct NodeStats {
     /// Messages the node's zenoh access control refused from another node (attempts to publish,
     /// declare or query what the sender may not); 0 in an insecure fleet.
     pub denied: u64,
+    /// zenoh peers the node was linked to directly when it published: its own robot's nodes and
+    /// the tools watching (0 from a node that does not say). A node of a fleet's robot linked to
+    /// more peers than its robot has nodes, plus the tools, is linked to other robots' nodes.
+    #[serde(default)]
+    pub peers: u32,
 }
 impl Message for NodeStats {
     const KIND: &'static str = "stats";
