@@ -261,6 +261,13 @@ pub struct QbmoveBus<P: Port> {
 /// A device [`scan`] found: its id, and its info or why it could not be read.
 pub type Found = (u8, Result<DeviceInfo, String>);
 
+/// How long start-up waits for each device's answer to a PING (or four read timeouts, if
+/// longer), per attempt: start-up is not on a tick, and a device that answers late there is
+/// slow, not absent (an emulated bus on a loaded 2-core machine let one device's answer miss
+/// the 12 ms of four 3 ms read timeouts, three times in a row, and the fleet stopped as if the
+/// device were not on the bus). An absent device costs (retries + 1) times this.
+pub const STARTUP_PING_TIMEOUT: Duration = Duration::from_millis(100);
+
 /// Lists the devices answering a PING on `port` among `ids`, with their info where it reads.
 pub fn scan<P: Port>(
     port: &mut P,
@@ -483,7 +490,8 @@ impl<P: Port> QbmoveBus<P> {
         port.discard_input()?;
         let mut joints = Vec::with_capacity(opts.ids.len());
         for &id in &opts.ids {
-            transact(port, decoder, id, PING, &[], opts.read_timeout * 4, opts.retries, counts)?;
+            let timeout = (opts.read_timeout * 4).max(STARTUP_PING_TIMEOUT);
+            transact(port, decoder, id, PING, &[], timeout, opts.retries, counts)?;
             let info = read_info(port, id)?;
             // The other devices scanned that text for a header: bring them back to waiting.
             port.write_all(&FLUSH)?;
