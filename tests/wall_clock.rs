@@ -5,8 +5,9 @@
 /// The share of this machine's CPU the host may take while a real-time test runs (steal: every
 /// CPU's stolen time over the wall time times the CPUs) for a failure to count. Above it, a 1 kHz
 /// fleet cannot keep its period whatever it does: the host takes the CPU in bursts of several
-/// milliseconds (a 2-core virtual machine measured 12-33 % while its real-time tests failed, and
-/// under 1 % on a quiet day).
+/// milliseconds (a 2-core virtual machine measured 10-33 % during real-time tests that failed,
+/// under 1 % on quiet days). 2 % is the line: below it a refused run is the fleet's to answer
+/// for (one was seen at 1.5 %, and the tests' admission was widened for it, not excused).
 pub const MAX_HOST_STEAL: f64 = 0.02;
 
 /// CPU time the host took from this (virtual) machine since `start`, as `/proc/stat`'s `steal`
@@ -63,18 +64,32 @@ impl HostSteal {
     }
 }
 
-/// Runs a test on the wall clock. Every part of `body` runs and is checked; a failure counts
-/// unless the host took more than [`MAX_HOST_STEAL`] of the machine's CPU while it ran: then the
-/// test says it is inconclusive on this host (with the steal and, above it, the failure as the
-/// panic printed it) and passes. Where the steal is not known, a failure counts.
+/// What the learner says when the admission refused a trial's late ticks as often as it may
+/// (`trial N refused K times (...): not learning from a disturbed trial`), and what a real-time
+/// test's failure message then carries (its assertion prints the fleet's output).
+pub const REFUSED_FOR_LATE_TICKS: &str = "not learning from a disturbed trial";
+
+/// Runs a test on the wall clock. A failure counts unless both: the host took more than
+/// [`MAX_HOST_STEAL`] of the machine's CPU while the test ran, and the failure is the admission
+/// refusing the fleet's late ticks (its message carries [`REFUSED_FOR_LATE_TICKS`]). Then the
+/// test says it is inconclusive on this host (with the steal; the failure is printed above it
+/// by the panic) and passes. Any other failure (a wrong E, a stop not acknowledged, a file left,
+/// a take that does not read back) counts whatever the steal; so does any failure where the steal
+/// is not known. `name` is the test's, for the message.
 pub fn real_time_test(name: &str, body: impl FnOnce()) {
     let steal = HostSteal::start();
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(body));
     if let Err(panic) = outcome {
-        if steal.share().is_some_and(|s| s > MAX_HOST_STEAL) {
+        let message = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or_default();
+        if message.contains(REFUSED_FOR_LATE_TICKS) && steal.share().is_some_and(|s| s > MAX_HOST_STEAL) {
             eprintln!(
-                "INCONCLUSIVE: {name} failed (above) while the host took more than {:.0} % of this machine's CPU \
-                 ({}): its ticks were the host's, not the fleet's; run it on a host that does not steal",
+                "INCONCLUSIVE: {name}: the admission refused the fleet's late ticks (above) while the host took more \
+                 than {:.0} % of this machine's CPU ({}): the ticks were the host's, not the fleet's; run it on a \
+                 host that does not steal",
                 100.0 * MAX_HOST_STEAL,
                 steal.since()
             );

@@ -19,8 +19,34 @@ fn pliant_in(run: &Path, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// A running `fleet up`, stopped (SIGINT, then waited for) if dropped still running: a test
+/// that fails midway leaves no fleet beside the next.
+struct Running(std::process::Child);
+
+impl std::ops::Deref for Running {
+    type Target = std::process::Child;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Running {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.0
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = std::process::Command::new("kill").args(["-INT", &self.0.id().to_string()]).status();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 /// `fleet up ARGS` in `run`, its stderr forwarded line by line.
-fn fleet_up_in(run: &Path, args: &[&str]) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+fn fleet_up_in(run: &Path, args: &[&str]) -> (Running, std::sync::mpsc::Receiver<String>) {
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pliant"))
         .args(["fleet", "up"])
         .args(args)
@@ -37,7 +63,7 @@ fn fleet_up_in(run: &Path, args: &[&str]) -> (std::process::Child, std::sync::mp
             let _ = tx.send(line);
         }
     });
-    (child, rx)
+    (Running(child), rx)
 }
 
 /// Waits for a line containing `needle`; all lines read so far.

@@ -153,11 +153,23 @@ fn lockstep_fleet_reproduces_the_3_joint_chain() {
 /// `pliant fleet up ARGS` with its stderr read line by line: `wait_trials(n)` blocks until the
 /// learners have reported `n` learning trials (their `learner: <case> trial <k>: E = ...` lines),
 /// an event rather than a poll; `finish()` waits for the exit and returns the whole output.
+/// Dropped before `finish` (a test that failed, or one `real_time_test` found inconclusive), it
+/// stops the fleet: nothing runs on beside the next test.
 pub struct FleetUp {
     child: std::process::Child,
     lines: std::sync::mpsc::Receiver<String>,
-    reader: std::thread::JoinHandle<String>,
+    reader: Option<std::thread::JoinHandle<String>>,
     trials: usize,
+}
+
+impl Drop for FleetUp {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            // SIGINT: `fleet up` stops its nodes gently (a SIGKILL would orphan them).
+            let _ = std::process::Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
+            let _ = self.child.wait();
+        }
+    }
 }
 
 impl FleetUp {
@@ -182,7 +194,7 @@ impl FleetUp {
             }
             all
         });
-        Self { child, lines, reader, trials: 0 }
+        Self { child, lines, reader: Some(reader), trials: 0 }
     }
 
     /// Blocks until `n` learning trials have been reported in all (generous timeout: the whole
@@ -202,10 +214,15 @@ impl FleetUp {
         true
     }
 
-    pub fn finish(self) -> std::process::Output {
-        let out = self.child.wait_with_output().unwrap();
-        let stderr = self.reader.join().unwrap();
-        std::process::Output { status: out.status, stdout: out.stdout, stderr: stderr.into_bytes() }
+    pub fn finish(mut self) -> std::process::Output {
+        use std::io::Read;
+        let mut stdout = Vec::new();
+        if let Some(mut pipe) = self.child.stdout.take() {
+            pipe.read_to_end(&mut stdout).unwrap();
+        }
+        let status = self.child.wait().unwrap();
+        let stderr = self.reader.take().map(|r| r.join().unwrap()).unwrap_or_default();
+        std::process::Output { status, stdout, stderr: stderr.into_bytes() }
     }
 }
 
@@ -434,11 +451,12 @@ fn eight_robots_learn_concurrently_in_one_fleet() {
     // nodes (one mesh of the whole fleet starved nodes past their lease on 2 cores).
     let err = stderr(&o);
     let peers: u32 = err
-        .split("at most ")
-        .nth(1)
-        .and_then(|t| t.split(' ').next())
+        .lines()
+        .find_map(|l| l.split(" peers linked to one node").next().filter(|_| l.contains(" peers linked to one node")))
+        .and_then(|head| head.rsplit(' ').next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no peer count in: {err}"));
+    assert!(!err.contains("restarting it"), "a node restarted (its old and new runs would both count): {err}");
     assert!((1..=5).contains(&peers), "a node linked to {peers} peers: the robots are not apart");
 }
 

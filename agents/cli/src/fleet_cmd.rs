@@ -127,6 +127,17 @@ pub fn plant(
 /// `--zenoh-config`), or, with neither, a fleet that `fleet up` started on this machine at its
 /// endpoints: as the robot's operator when it is authenticated (the role with these commands'
 /// rights), as a plain peer when it runs `--insecure`.
+///
+/// A one-shot command (`mode`, `take`, `estop`: [`as_operator_tool`]) sends no gossip: it dials
+/// the nodes it hears of and nobody dials it (no two links opened at once from both ends while a
+/// stop is on its way); `pliant record` gossips within its robot, so that `take` can reach it.
+pub fn as_operator_tool(place: &Placement, z: &ZenohArgs) -> Result<ZenohArgs> {
+    let mut z = as_operator(place, z)?;
+    z.tool = true;
+    Ok(z)
+}
+
+/// See [`as_operator_tool`]: the operator's session of a command that others must reach.
 pub fn as_operator(place: &Placement, z: &ZenohArgs) -> Result<ZenohArgs> {
     let mut z = z.clone();
     if z.connect.is_empty() && z.config_file.is_none() {
@@ -149,7 +160,7 @@ pub fn as_operator(place: &Placement, z: &ZenohArgs) -> Result<ZenohArgs> {
 /// reached at its endpoints ([`as_operator`]).
 pub fn estop(place: &Placement, z: &ZenohArgs) -> Result<()> {
     let keys = Keys::new(&place.fleet, &place.robot)?;
-    let z = as_operator(place, z)?;
+    let z = as_operator_tool(place, z)?;
     runtime()?.block_on(async {
         let session = bus::open(&z).await?;
         let acks = session

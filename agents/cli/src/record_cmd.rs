@@ -216,7 +216,7 @@ pub fn mode(
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let request = ModeRequest { mode, d_rad, ramp_s };
     pliant_msgs::Message::check(&request).map_err(|why| anyhow::anyhow!("{why}"))?;
-    let z = crate::fleet_cmd::as_operator(place, z)?;
+    let z = crate::fleet_cmd::as_operator_tool(place, z)?;
     runtime()?.block_on(async {
         let session = bus::open(&z).await?;
         let replies = record::set_modes(&session, &keys, joints, &request, MODE_TIMEOUT).await;
@@ -236,7 +236,7 @@ pub fn control(action: RecordAction, segment: Option<String>, place: &Placement,
     let keys = Keys::new(&place.fleet, &place.robot)?;
     let message = RecordControl { action, segment };
     pliant_msgs::Message::check(&message).map_err(|why| anyhow::anyhow!("{why}"))?;
-    let z = crate::fleet_cmd::as_operator(place, z)?;
+    let z = crate::fleet_cmd::as_operator_tool(place, z)?;
     let name = serde_json::to_value(action)?.as_str().unwrap_or("?").to_string();
     runtime()?.block_on(async {
         let session = bus::open(&z).await?;

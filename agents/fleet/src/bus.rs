@@ -32,10 +32,10 @@ pub struct ZenohArgs {
     /// listens on) as a line on stdout: how a supervisor learns a port-0 listener.
     #[arg(long)]
     pub report_locators: bool,
-    /// Join as a tool that watches the whole fleet (`fleet status`): link to every node learnt
-    /// of, but gossip to no one ([`TOOL_GOSSIP_TARGET`]), so that a tool joined to several
-    /// robots' learners does not link those robots' nodes to each other. Set by the commands, not
-    /// a flag.
+    /// Join as a tool (`fleet status`, and the one-shot `mode`, `take`, `estop`): link to every
+    /// node learnt of, but gossip to no one ([`TOOL_GOSSIP_TARGET`]), so that a tool joined to
+    /// several robots' learners does not link those robots' nodes to each other, and no node
+    /// dials a tool. Set by the commands, not a flag.
     #[arg(skip)]
     pub tool: bool,
 }
@@ -44,8 +44,8 @@ pub struct ZenohArgs {
 /// it, not one of its nodes): nobody. A peer tells the peers it links to of the peers it knows
 /// (zenoh's gossip), and they link to those too; a tool joined to every robot's learner would
 /// so make one mesh of every node of the fleet (33 processes of 8 robots each linked to the 32
-/// others: 528 links kept alive twice a second, where each robot needs its own few). A tool
-/// still hears the learners' gossip and links to the nodes it names.
+/// others and the watch, where each robot needs its own few). A tool still hears the learners'
+/// gossip and links to the nodes it names (zenoh's target gates sending only).
 pub const TOOL_GOSSIP_TARGET: [&str; 0] = [];
 
 /// A node's security (`pliant plant|agent|learner|planner`): authenticated unless `--insecure`.

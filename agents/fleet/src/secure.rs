@@ -706,14 +706,17 @@ mod tests {
     }
 
     #[test]
-    fn the_observer_links_to_what_it_learns_of_but_gossips_to_no_one() {
-        let c = fleet();
+    fn the_observer_and_planner_clients_link_to_what_they_learn_of_but_gossip_to_no_one() {
+        let robots = [RobotNodes { name: "arm".into(), joints: 2, planner: true }];
+        let c = FleetCredentials::generate("lab", &robots, false).unwrap();
         let tls = TlsFiles { ca: "ca.pem".into(), cert: "u.pem".into(), key: "u.key".into() };
         let listen = [crate::supervisor::SECURE_LOOPBACK_ANY_PORT.to_string()];
-        for user in ["arm.learner", "arm.plant", "arm.agent0", "arm.operator", "observer"] {
+        let users =
+            ["arm.learner", "arm.plant", "arm.planner", "arm.agent0", "arm.operator", "arm.planner-client", "observer"];
+        for user in users {
             let config = c.node_config(user, &tls, &listen, &[]).unwrap();
             let gossip = &config["scouting"]["gossip"];
-            if user == "observer" {
+            if user == "observer" || user == "arm.planner-client" {
                 assert_eq!(gossip["target"], serde_json::json!([]), "{user}");
             } else {
                 // The robot's own nodes gossip (zenoh's default): that is how they meet.

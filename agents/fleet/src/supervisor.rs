@@ -626,7 +626,11 @@ pub fn read_robot_endpoints(fleet: &str, robot: &str) -> Result<Vec<String>> {
             why: format!("fleet `{fleet}` has robots {}", names.join(", ")),
         });
     };
-    Ok(own.iter().filter_map(|e| e.as_str().map(str::to_string)).collect())
+    let own: Vec<String> = own.iter().filter_map(|e| e.as_str().map(str::to_string)).collect();
+    if own.is_empty() {
+        return Err(FleetError::NoEndpoints { path: endpoints_path(fleet) });
+    }
+    Ok(own)
 }
 
 /// The zenoh config of a running authenticated fleet's observer (from [`endpoints_path`]), or

@@ -6,7 +6,7 @@
 mod lockstep;
 mod support;
 mod take;
-// (HostSteal::since is the CLI tests'.)
+// (The CLI tests use the rest of it.)
 #[allow(dead_code)]
 #[path = "../../../../tests/wall_clock.rs"]
 mod wall_clock;
