@@ -350,7 +350,9 @@ pub async fn telemetry_publisher(
 
 /// A telemetry stream off the control thread: the control thread [`Telemetry::offer`]s items
 /// (never blocking: an item that does not fit the bounded buffer is dropped and counted), a
-/// thread of its own hands them to `publish` (which may block on a congested watcher).
+/// thread of its own hands them to `publish` (which may block on a congested watcher). In a
+/// real-time node that thread runs under normal scheduling ([`crate::rt::leave_realtime`]): the
+/// control thread's `SCHED_FIFO` preempts it, so encoding for watchers never delays a tick.
 #[derive(Debug)]
 pub struct Telemetry<T> {
     tx: std::sync::mpsc::SyncSender<T>,
@@ -365,6 +367,10 @@ impl<T: Send + 'static> Telemetry<T> {
         std::thread::Builder::new()
             .name(name)
             .spawn(move || {
+                // A watcher's demand is served at normal priority in a real-time node.
+                if let Err(err) = crate::rt::leave_realtime() {
+                    tracing::warn!(%err, "a telemetry thread could not leave real-time scheduling");
+                }
                 for item in rx {
                     publish(item);
                 }

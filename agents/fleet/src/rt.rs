@@ -8,9 +8,10 @@
 //! are locked too where the memlock limit is unlimited, e.g. as root).
 
 use thread_priority::unix::{
-    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id, thread_schedule_policy, NormalThreadSchedulePolicy,
+    RealtimeThreadSchedulePolicy, ThreadSchedulePolicy,
 };
-use thread_priority::{ThreadPriority, ThreadPriorityValue};
+use thread_priority::{ThreadPriority, ThreadPriorityOsValue, ThreadPriorityValue};
 
 /// Puts the calling thread, and every thread it creates afterwards, under `SCHED_FIFO` at
 /// `priority` (1-99). Call it first thing, before any runtime starts.
@@ -25,6 +26,22 @@ pub fn request_fifo(priority: u8) -> Result<(), String> {
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
     )
     .map_err(|e| format!("{e:?}"))
+}
+
+/// Puts the calling thread back under normal scheduling (`SCHED_OTHER`, nice 0) if it inherited
+/// a real-time policy; returns whether it did. For a real-time node's threads that serve watchers
+/// (telemetry): their work grows with the watchers' demand and must never take a CPU from a tick.
+pub fn leave_realtime() -> Result<bool, String> {
+    match thread_schedule_policy().map_err(|e| format!("{e:?}"))? {
+        ThreadSchedulePolicy::Realtime(_) => set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Os(ThreadPriorityOsValue::default()),
+            ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+        )
+        .map(|()| true)
+        .map_err(|e| format!("{e:?}")),
+        ThreadSchedulePolicy::Normal(_) => Ok(false),
+    }
 }
 
 /// Locks the process's current memory, and its future memory if the memlock limit is unlimited;
