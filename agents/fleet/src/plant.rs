@@ -246,6 +246,7 @@ pub fn open_qbmove(
             p50_ms = probe.p50_s * 1e3,
             p99_ms = probe.p99_s * 1e3,
             max_ms = probe.max_s * 1e3,
+            unanswered = probe.unanswered,
             shortest_period_s = probe.shortest_period_s(),
             "the bus's I/O per tick"
         );

@@ -203,6 +203,9 @@ pub struct BusProbe {
     pub p50_s: f64,
     pub p99_s: f64,
     pub max_s: f64,
+    /// Readings of the probe no device answered (after retries), every device's together; each
+    /// device within [`PROBE_MAX_UNANSWERED`] of the cycles.
+    pub unanswered: u64,
 }
 
 impl BusProbe {
@@ -225,6 +228,12 @@ pub const BUS_SHARE_OF_PERIOD: f64 = 0.7;
 
 /// Ticks [`QbmoveBus::probe`] times at start-up of a real-time node.
 pub const PROBE_CYCLES: usize = 300;
+
+/// The share of the probe's readings a device may leave unanswered (after retries) and still be
+/// taken: 1 % (3 of [`PROBE_CYCLES`]). A tick's reading lost now and then is what the trials
+/// tolerate too (the last reading is kept and counted); a device silent more often than that is
+/// refused at start-up. On a loaded machine an emulated device once missed 1 of 300.
+pub const PROBE_MAX_UNANSWERED: f64 = 0.01;
 
 /// Counters of the bus since start-up.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -777,8 +786,9 @@ impl<P: Port> QbmoveBus<P> {
     /// Times `cycles` ticks' worth of the bus's I/O before any trial, with the motors off:
     /// GET_MEASUREMENTS from every device, then SET_INPUTS holding every motor where it was
     /// measured (nothing moves: the motors are off, and ACTIVATE resets the references to the
-    /// measured motors anyway). What a control period must leave room for. The stale-reading
-    /// counts are reset afterwards.
+    /// measured motors anyway). What a control period must leave room for. A device that left
+    /// more than [`PROBE_MAX_UNANSWERED`] of its readings unanswered is an error; fewer are
+    /// counted in the probe and logged. The stale-reading counts are reset afterwards.
     pub fn probe(&mut self, cycles: usize) -> Result<BusProbe, BusError> {
         let mut took = Vec::with_capacity(cycles);
         for _ in 0..cycles.max(1) {
@@ -798,16 +808,37 @@ impl<P: Port> QbmoveBus<P> {
             self.send_inputs(&hold)?;
             took.push(start.elapsed().as_secs_f64());
         }
-        if let Some(i) = self.stale.iter().position(|n| *n > 0) {
+        let allowed = (PROBE_MAX_UNANSWERED * took.len() as f64).floor() as u64;
+        if let Some(i) = self.stale.iter().position(|n| *n > allowed) {
             let (id, n) = (self.joints[i].id, self.stale[i]);
             return Err(BusError::Device {
                 id,
-                why: format!("did not answer {n} of {} readings while the bus was timed", took.len()),
+                why: format!(
+                    "did not answer {n} of {} readings while the bus was timed (at most {allowed} may go unanswered)",
+                    took.len()
+                ),
             });
         }
+        let unanswered: u64 = self.stale.iter().sum();
+        for (j, n) in self.joints.iter().zip(&self.stale).filter(|(_, n)| **n > 0) {
+            tracing::warn!(
+                id = j.id,
+                unanswered = n,
+                of = took.len(),
+                "a device left readings of the bus's timing unanswered"
+            );
+        }
+        self.stale.fill(0);
         took.sort_by(f64::total_cmp);
         let at = |p: f64| took[((took.len() - 1) as f64 * p).round() as usize];
-        Ok(BusProbe { cycles: took.len(), devices: self.joints.len(), p50_s: at(0.5), p99_s: at(0.99), max_s: at(1.0) })
+        Ok(BusProbe {
+            cycles: took.len(),
+            devices: self.joints.len(),
+            p50_s: at(0.5),
+            p99_s: at(0.99),
+            max_s: at(1.0),
+            unanswered,
+        })
     }
 
     /// Writes every joint's references `m` (wire ticks) in one write.

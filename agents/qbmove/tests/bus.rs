@@ -338,3 +338,43 @@ fn lockstep_is_refused_against_a_device_on_the_wall_clock() {
     let bus = QbmoveBus::open(port, opts).unwrap();
     assert_eq!(bus.devices()[0].info.emulator.as_deref(), Some("realtime"));
 }
+
+/// A port that loses the replies of the next `n` reads (they are read off the line and
+/// discarded, as if lost on the wire).
+#[derive(Debug)]
+struct Lossy(SerialPort, std::sync::Arc<std::sync::atomic::AtomicU32>);
+
+impl Port for Lossy {
+    fn write_all(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.0.write_all(bytes)
+    }
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> std::io::Result<usize> {
+        let n = self.0.read_timeout(buf, timeout)?;
+        if n > 0 && self.1.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |k| k.checked_sub(1)).is_ok() {
+            return Ok(0);
+        }
+        Ok(n)
+    }
+    fn discard_input(&mut self) -> std::io::Result<()> {
+        self.0.discard_input()
+    }
+}
+
+#[test]
+fn the_bus_timing_takes_a_reading_lost_now_and_then_and_refuses_a_silent_device() {
+    let served = emulated(&[1, 2], EmulatorClock::Lockstep, |_| {});
+    let lose = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
+    let port = Lossy(SerialPort::open(served.path(), 2_000_000).unwrap(), lose.clone());
+    let opts = options(&[1, 2]);
+    let retries = opts.retries;
+    let mut bus = QbmoveBus::open(port, opts).unwrap_or_else(|e| panic!("{e}"));
+    // One reading lost with all its retries: counted, taken.
+    lose.store(retries + 1, Ordering::SeqCst);
+    let probe = bus.probe(100).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((probe.cycles, probe.devices, probe.unanswered), (100, 2, 1), "{probe:?}");
+    // A device silent through the timing: refused, named.
+    served.lock().bus_mut().set_unplugged(2, true);
+    let err = bus.probe(100).unwrap_err().to_string();
+    assert!(err.contains("device 2") && err.contains("did not answer 100 of 100 readings"), "{err}");
+    assert!(err.contains("at most 1 may go unanswered"), "{err}");
+}
