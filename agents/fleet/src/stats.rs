@@ -71,10 +71,9 @@ impl StatsTask {
 /// a new run: its counts add to its earlier run's).
 #[derive(Debug, Clone, Default)]
 pub struct FleetStats {
-    /// By (key, start time).
+    /// By (key, start time): the run's last stats, except `peers`, the most it said it was
+    /// linked to in any of them (a node's last stats are sent as its peers stop).
     pub runs: BTreeMap<(String, u64), NodeStats>,
-    /// By (key, start time): the most peers the run said it was linked to.
-    pub most_peers: BTreeMap<(String, u64), u32>,
     /// Messages the watcher's own session (`fleet up`'s) denied: counted in [`Self::denied`],
     /// but no node run.
     pub watcher_denied: u64,
@@ -97,10 +96,9 @@ impl FleetStats {
     pub fn denied(&self) -> u64 {
         self.runs.values().fold(self.watcher_denied, |a, s| a.saturating_add(s.denied))
     }
-    /// The most zenoh peers one node run said it was linked to, in any of its stats (a node's
-    /// last stats are sent as its peers stop: its largest count is the one kept).
+    /// The most zenoh peers one node run said it was linked to, in any of its stats.
     pub fn max_peers(&self) -> u32 {
-        self.most_peers.values().copied().max().unwrap_or(0)
+        self.runs.values().map(|s| s.peers).max().unwrap_or(0)
     }
     /// Node runs heard from.
     pub fn nodes(&self) -> usize {
@@ -123,9 +121,8 @@ impl FleetStats {
             self.ignored = self.ignored.saturating_add(1);
             return false;
         }
-        let most = self.most_peers.entry((key.clone(), started)).or_default();
-        *most = (*most).max(stats.peers);
-        self.runs.insert((key, started), stats);
+        let peers = self.runs.get(&(key.clone(), started)).map_or(0, |s| s.peers).max(stats.peers);
+        self.runs.insert((key, started), NodeStats { peers, ..stats });
         true
     }
 }
@@ -210,5 +207,19 @@ mod tests {
         assert!(!f.record(other.clone(), stats(t0 - 120_000, 1), t0, now));
         assert!(!f.record(other, stats(now + 120_000, 1), t0, now));
         assert_eq!(f.nodes(), MAX_RUNS_PER_NODE + 1);
+    }
+
+    /// A run's peers are the most it said, its other counts the last: a node's last stats are
+    /// sent as its peers stop.
+    #[test]
+    fn a_run_keeps_the_most_peers_it_said_and_its_last_counts() {
+        let (t0, now) = (1_000_000_000, 1_000_100_000);
+        let mut f = FleetStats::default();
+        let key = "pliant/f/robot0/plant/stats".to_string();
+        for (peers, rejected) in [(2, 0), (5, 1), (0, 3)] {
+            assert!(f.record(key.clone(), NodeStats { peers, ..stats(t0, rejected) }, t0, now));
+        }
+        f.record("pliant/f/robot0/learner/stats".into(), NodeStats { peers: 4, ..stats(t0, 0) }, t0, now);
+        assert_eq!((f.max_peers(), f.runs[&(key, t0)].rejected, f.rejected()), (5, 3, 3));
     }
 }

@@ -578,6 +578,12 @@ pub fn endpoints_path(fleet: &str) -> PathBuf {
 
 /// The endpoints of a running fleet, from [`endpoints_path`].
 pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
+    read_endpoints_file(fleet).map(|(endpoints, _)| endpoints)
+}
+
+/// [`read_endpoints`], and the whole file as read (one read: the file a check passed is the file
+/// used).
+fn read_endpoints_file(fleet: &str) -> Result<(Vec<String>, serde_json::Value)> {
     let path = endpoints_path(fleet);
     // The folder is checked (and narrowed) even when the fleet is not there.
     if run_root().exists() {
@@ -609,15 +615,14 @@ pub fn read_endpoints(fleet: &str) -> Result<Vec<String>> {
             });
         }
     }
-    Ok(endpoints)
+    Ok((endpoints, v))
 }
 
 /// The endpoints of robot `robot`'s learner in a running fleet (from [`endpoints_path`]; every
 /// learner's, from a file without `robot_endpoints`): where a tool of that robot alone links, so
 /// that it joins its robot's mesh and no other.
 pub fn read_robot_endpoints(fleet: &str, robot: &str) -> Result<Vec<String>> {
-    let all = read_endpoints(fleet)?;
-    let v = endpoints_json(fleet)?;
+    let (all, v) = read_endpoints_file(fleet)?;
     let Some(robots) = v["robot_endpoints"].as_object() else { return Ok(all) };
     let Some(own) = robots.get(robot).and_then(|e| e.as_array()) else {
         let names: Vec<&str> = robots.keys().map(String::as_str).collect();
