@@ -56,7 +56,7 @@ fn bench_bus(config: &Path, rate_hz: f64, ticks: usize) -> Result<()> {
     let mut late_starts = 0;
     for k in 0..ticks {
         let due = t0 + period * k as u32;
-        pliant_fleet::plant::sleep_until(due);
+        pliant_fleet::rt::sleep_until(due);
         if Instant::now() > due + period {
             late_starts += 1;
         }
@@ -65,8 +65,8 @@ fn bench_bus(config: &Path, rate_hz: f64, ticks: usize) -> Result<()> {
     let period_us = period.as_secs_f64() * 1e6;
     let overruns = paced.iter().filter(|t| **t > period_us).count();
     let floor_us = (BYTES_PER_DEVICE * n) as f64 * 5.0;
-    let [p50, p99, max] = pliant_fleet::plant::percentiles(free);
-    let [pp50, pp99, pmax] = pliant_fleet::plant::percentiles(paced);
+    let [p50, p99, max] = pliant_node::plant::percentiles(free);
+    let [pp50, pp99, pmax] = pliant_node::plant::percentiles(paced);
     let c = bus.counts();
     println!("{n} device(s), {} ({ticks} ticks each, 2 Mbaud pacing on):", config.display());
     println!(

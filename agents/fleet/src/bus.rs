@@ -150,7 +150,7 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
         let line = serde_json::to_string(&locators)
             .map_err(|source| FleetError::Json { what: "encoding the locators".into(), source })?;
         let mut out = std::io::stdout().lock();
-        writeln!(out, "{}{line}", crate::supervisor::LOCATORS_LINE)
+        writeln!(out, "{LOCATORS_LINE}{line}")
             .and_then(|()| out.flush())
             .map_err(FleetError::io("printing the locators"))?;
     }
@@ -176,6 +176,10 @@ impl Rejects {
         self.0.fetch_add(1, Ordering::Relaxed);
     }
 }
+
+/// The line a node started with `--report-locators` prints on its stdout once its session is
+/// open: this prefix, then a JSON array of the locators it listens on (read by the supervisor).
+pub const LOCATORS_LINE: &str = "pliant-locators: ";
 
 /// Decodes a sample's payload as `M`; a malformed one is counted, logged and dropped.
 /// A version 1 payload (an older sender) is decoded, and said so on the first and then every

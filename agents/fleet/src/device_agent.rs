@@ -24,7 +24,8 @@
 use crate::agent::{accepted_start, accepted_table, joint_presence, undeclare_listeners, StateOut};
 use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
-use crate::plant::{sleep_until, Clock};
+use crate::plant::Clock;
+use crate::rt::sleep_until;
 use pliant_experiment::Experiment;
 use pliant_model::actuator::Actuator;
 use pliant_msgs::{encode, JointLog, JointReady, Keys, ModeReply, PlantLog, Table, TableAck, TrialGo, TrialStart};

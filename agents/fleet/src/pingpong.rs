@@ -42,7 +42,7 @@ pub struct RoundTrips {
 
 impl RoundTrips {
     fn of(v: Vec<f64>) -> Self {
-        let [p50_us, p99_us, max_us] = crate::plant::percentiles(v);
+        let [p50_us, p99_us, max_us] = pliant_node::plant::percentiles(v);
         Self { p50_us, p99_us, max_us }
     }
 }

@@ -15,7 +15,7 @@
 //!   command is missing (a reading can overtake the trial announcement on another link), and
 //!   abandons the trial after [`COMMAND_TIMEOUT`] without progress (the learner re-runs it).
 //! - real time (wall clock at the control rate): a tick thread starts tick `seq` at `t0 + seq dt`
-//!   (sleep, then spin the last [`SPIN`]) and takes commands until the tick's end less
+//!   (sleep, then spin the last [`crate::rt::SPIN`]) and takes commands until the tick's end less
 //!   [`STEP_MARGIN`]; a joint whose command is late keeps its previous one and the late command is
 //!   counted; a tick that starts more than one period late is a deadline miss. Every tick start's
 //!   lateness is recorded.
@@ -52,16 +52,12 @@ use zenoh::pubsub::Publisher;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-pub use pliant_node::plant::percentiles;
-
 /// Lockstep: how long a trial may go without a completed tick before it is abandoned.
 pub const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
 /// Lockstep: readings of joints whose command is missing are published again this often.
 pub const RESEND: Duration = Duration::from_millis(50);
 /// Real time: the part of each period kept for the physics step.
 pub const STEP_MARGIN: Duration = Duration::from_micros(100);
-/// Real time: the last part of the wait for a tick start is spent spinning, not sleeping.
-pub const SPIN: Duration = Duration::from_micros(200);
 
 /// The plant node's clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -745,17 +741,6 @@ fn lockstep_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<Tr
     }
 }
 
-/// Real time: waits until `due`, sleeping, then spinning the last [`SPIN`].
-pub fn sleep_until(due: Instant) {
-    let now = Instant::now();
-    if due > now + SPIN {
-        std::thread::sleep(due - now - SPIN);
-    }
-    while Instant::now() < due {
-        std::hint::spin_loop();
-    }
-}
-
 /// Real time: one trial on the wall clock (see the module docs).
 fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<TrialStart>) -> TrialRun {
     let dt = Duration::from_secs_f64(start.dt_s);
@@ -768,7 +753,7 @@ fn realtime_trial(shared: &Shared, start: TrialStart, trials: &mpsc::Receiver<Tr
     // The clock starts once the robot is at its start (hardware takes a while to get there).
     let mut schedule = Schedule::new(Instant::now() + Duration::from_millis(20), dt);
     for seq in 0..len {
-        sleep_until(schedule.due(seq));
+        crate::rt::sleep_until(schedule.due(seq));
         schedule.started(seq, Instant::now());
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(Err(Abort::Stop));
@@ -819,7 +804,7 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
     let mut hand_batch: Vec<HandSample> = Vec::with_capacity(STATE_BATCH);
     tracing::debug!("free run started");
     for tick in 0usize.. {
-        sleep_until(schedule.due(tick));
+        crate::rt::sleep_until(schedule.due(tick));
         schedule.started(tick, Instant::now());
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(None);

@@ -28,6 +28,21 @@ pub fn request_fifo(priority: u8) -> Result<(), String> {
     .map_err(|e| format!("{e:?}"))
 }
 
+/// The last part of a wait for a tick start spent spinning, not sleeping ([`sleep_until`]).
+pub const SPIN: std::time::Duration = std::time::Duration::from_micros(200);
+
+/// Waits until `due` on the wall clock: sleeps, then spins the last [`SPIN`] (a sleep wakes late
+/// by up to the scheduler's slack; a spin does not).
+pub fn sleep_until(due: std::time::Instant) {
+    let now = std::time::Instant::now();
+    if due > now + SPIN {
+        std::thread::sleep(due - now - SPIN);
+    }
+    while std::time::Instant::now() < due {
+        std::hint::spin_loop();
+    }
+}
+
 /// Puts the calling thread back under normal scheduling (`SCHED_OTHER`, nice 0) if it inherited
 /// a real-time policy; returns whether it did. For a real-time node's threads that serve watchers
 /// (telemetry): their work grows with the watchers' demand and must never take a CPU from a tick.

@@ -4,7 +4,7 @@
 //!
 //! - Nodes on the host talk over zenoh's unix-socket transport by default (each listens on its
 //!   own socket under [`socket_dir`]), or over TCP on loopback ([`Transport`]). Each robot's
-//!   learner reports the locator zenoh bound (one line on its stdout, [`LOCATORS_LINE`]; with TCP,
+//!   learner reports the locator zenoh bound (one line on its stdout, [`crate::bus::LOCATORS_LINE`]; with TCP,
 //!   port 0 is bound to a free port); the supervisor waits for that line (an event, not a poll)
 //!   and starts the robot's plant and agents connected to it.
 //! - Every child dies with its supervisor: started with [`SUPERVISOR_ENV`] set, a node asks the
@@ -249,10 +249,6 @@ pub const STOP_GRACE: Duration = Duration::from_secs(3);
 /// How long a node may take to report its locators.
 pub const READY_TIMEOUT: Duration = Duration::from_secs(60);
 
-/// The line a node started with `--report-locators` prints on its stdout once its session is
-/// open: this prefix, then a JSON array of the locators it listens on.
-pub const LOCATORS_LINE: &str = "pliant-locators: ";
-
 /// Called first by a node process: when [`SUPERVISOR_ENV`] names a supervisor, asks the kernel to
 /// send this process `SIGTERM` when the supervisor dies, and exits at once if it already has.
 pub fn die_with_supervisor() -> Result<()> {
@@ -460,7 +456,7 @@ fn wait_for_locators(
         let mut tx = Some(tx);
         for line in std::io::BufReader::new(out).lines() {
             let Ok(line) = line else { break };
-            match line.strip_prefix(LOCATORS_LINE).map(serde_json::from_str::<Vec<String>>) {
+            match line.strip_prefix(crate::bus::LOCATORS_LINE).map(serde_json::from_str::<Vec<String>>) {
                 Some(Ok(locators)) if tx.is_some() => {
                     if let Some(tx) = tx.take() {
                         let _ = tx.send(locators);
