@@ -5,7 +5,9 @@
 //! kernel's RT throttling (`kernel.sched_rt_runtime_us`, 95% by default) keeps the machine
 //! responsive. A real-time node also locks its memory (`mlockall`): its code and data are never
 //! paged out, so a rarely taken path does not stall a tick on a page fault (future allocations
-//! are locked too where the memlock limit is unlimited, e.g. as root).
+//! are locked too where the memlock limit is unlimited, e.g. as root). The threads that serve
+//! watchers (telemetry) leave `SCHED_FIFO` again ([`leave_realtime`]). Also the wall-clock wait
+//! of a tick start ([`sleep_until`]).
 
 use thread_priority::unix::{
     set_thread_priority_and_policy, thread_native_id, thread_schedule_policy, NormalThreadSchedulePolicy,
