@@ -164,11 +164,7 @@ pub struct FleetUp {
 
 impl Drop for FleetUp {
     fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            // SIGINT: `fleet up` stops its nodes gently (a SIGKILL would orphan them).
-            let _ = std::process::Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-            let _ = self.child.wait();
-        }
+        super::support::stop_fleet_up(&mut self.child);
     }
 }
 

@@ -177,8 +177,8 @@ fn a_slow_or_stuck_observer_never_disturbs_a_real_time_fleet() {
             // A watcher that pushed back would make most commands late: every attempt of a trial
             // past the admission's 20 %, refused until the run stops (asserted above: it did not).
             // What is left is the machine's noise, which the same unwatched run shows by itself on
-            // 2 shared cores: 135 to 964 late commands of its 12,000 and 0 to 7 refused trials in
-            // four runs of one afternoon; one watched run here had 8 refused against 0 unwatched
+            // 2 shared cores: 135 to 1550 late commands of its 12,000 and 0 to 7 refused trials in
+            // four runs of one day; one watched run here had 8 refused against 0 unwatched
             // (1275 late commands against 835). So: within 2x of the unwatched run plus 5 % of the
             // ticks, and the refused trials are reported (their bounds and the host's steal), not
             // compared.

@@ -73,6 +73,16 @@ pub fn real_time_admission() -> String {
         .to_string()
 }
 
+/// Stops a `fleet up` still running (SIGINT: it stops its nodes gently, where a SIGKILL would
+/// orphan them) and waits for it: what a test's guard does when the test fails midway, so that
+/// no fleet runs on beside the next test.
+pub fn stop_fleet_up(child: &mut std::process::Child) {
+    if matches!(child.try_wait(), Ok(None)) {
+        let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+        let _ = child.wait();
+    }
+}
+
 #[path = "../wall_clock.rs"]
 mod wall_clock;
 pub use wall_clock::{real_time_test, HostSteal};
