@@ -233,7 +233,7 @@ fn a_feedforward_model_trained_on_three_tasks_warm_starts_a_held_out_one() {
     ]);
     let o = pliant(&args);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).contains("joint 2:"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("joint 2 (coupled):"), "{}", stdout(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&model).unwrap()).unwrap();
     assert_eq!(m["format"], "pliant-feedforward-model");
     assert_eq!(m["trained_on"].as_array().unwrap().len(), 3);
@@ -246,6 +246,12 @@ fn a_feedforward_model_trained_on_three_tasks_warm_starts_a_held_out_one() {
     let w = &s["cases"][0]["warm_start"];
     let (cold, warm) = (w["E1_cold"].as_f64().unwrap(), w["E1_warm"].as_f64().unwrap());
     assert!(warm <= 0.5 * cold, "E(1) warm {warm:e}, cold {cold:e}");
+    // Within the training: the model's tables whole, each joint's figure reported.
+    for j in w["extrapolation"].as_array().unwrap() {
+        assert_eq!(j["weight"], 1.0, "{j}");
+        assert!(j["figure"].as_f64().unwrap() < 5.0, "{j}");
+    }
+    assert!(stdout(&o).contains("within the model's training (extrapolation figure"), "{}", stdout(&o));
     let k_cold = w["iterations_to_2x_floor_cold"].as_u64().unwrap();
     let k_warm = w["iterations_to_2x_floor_warm"].as_u64().unwrap();
     assert!(3 * k_warm <= k_cold, "to 2x the floor: warm {k_warm}, cold {k_cold}");
@@ -280,7 +286,7 @@ fn a_robot_state_folder_keeps_the_feedforward_model_across_tasks() {
     let read =
         |p: &std::path::Path| -> serde_json::Value { serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap() };
     let m = read(&kept);
-    assert_eq!(m["version"], 2);
+    assert_eq!(m["version"], 3);
     assert_eq!(m["trained_on"].as_array().unwrap().len(), 3);
     let fitted = dir.path().join("fitted.json");
     let mut args = vec!["train-ff", "--out", fitted.to_str().unwrap()];
@@ -325,12 +331,33 @@ fn a_robot_state_folder_keeps_the_feedforward_model_across_tasks() {
     assert!((a - b).abs() <= 1e-6 * b, "E(1) from the state {a:e}, from the file {b:e}");
     assert!(w["iterations_to_2x_floor_warm"].as_u64().unwrap() <= 3, "{w}");
     assert_eq!(read(&kept)["trained_on"].as_array().unwrap().len(), 4);
+    // The held-out task again, from the state it grew: other first tables, but the same task on
+    // the same simulator, which the model already holds.
+    let before = std::fs::read(&kept).unwrap();
+    let out = dir.path().join("out-state-again");
+    let o = pliant(&["run", &from_state, "--quiet", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("unchanged (it already holds this task on this plant"), "{}", stdout(&o));
+    assert_eq!(std::fs::read(&kept).unwrap(), before);
     // The same training task again: the same trials, which the model already holds.
     let before = std::fs::read(&kept).unwrap();
     let out = dir.path().join("out-again");
     let o =
         pliant(&["run", &dir.path().join(trains[2]).display().to_string(), "--quiet", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).contains("unchanged (it already holds this run's trials)"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("unchanged (it already holds this task on this plant"), "{}", stdout(&o));
     assert_eq!(std::fs::read(&kept).unwrap(), before);
+    // Statistics edited into other valid numbers: refused before anything runs, naming the file.
+    let mut edited = read(&kept);
+    for x in edited["joints"][2]["statistics"]["moment"].as_array_mut().unwrap() {
+        *x = serde_json::json!(3.0 * x.as_f64().unwrap());
+    }
+    std::fs::write(&kept, serde_json::to_vec(&edited).unwrap()).unwrap();
+    let o = pliant(&["run", &from_state, "--quiet", "--out", dir.path().join("out-edited").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("feedforward-model.json") && stderr(&o).contains("edited or damaged"),
+        "{}",
+        stderr(&o)
+    );
 }

@@ -435,7 +435,7 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
                 println!("  {:<10} {}", "", crate::run_cmd::warm_start_line(w));
             }
         }
-        if let Some(k) = crate::transfer_cmd::keep(&e, result)? {
+        if let Some(k) = crate::transfer_cmd::keep(&e, result, &learner_node::run_plant(&plant, &joint_actuators))? {
             println!("{}", crate::transfer_cmd::kept_line(&k));
         }
         println!("wrote {}", run.written.display());
@@ -632,8 +632,19 @@ pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
         match r.learner {
             Some(s) => {
                 let e = s.e_rad.last().copied().flatten().map_or("failed".to_string(), |e| format!("{e:.4e} rad"));
-                let refused =
+                let mut refused =
                     if s.refused > 0 { format!("; {} trials refused and run again", s.refused) } else { String::new() };
+                if let Some(w) = &s.warm_start {
+                    refused.push_str(&format!(
+                        "; warm start {:.0}% the model's (extrapolation figure {})",
+                        100.0 * w.weight,
+                        w.extrapolation.map_or("not scored".to_string(), |x| format!("{x:.2}"))
+                    ));
+                    if !w.restarted_cold.is_empty() {
+                        let joints: Vec<String> = w.restarted_cold.iter().map(u32::to_string).collect();
+                        refused.push_str(&format!(", joint(s) {} restarted cold", joints.join(", ")));
+                    }
+                }
                 println!(
                     "    learner: case `{}`, trial {} ({}), E({}) = {e}{refused}",
                     s.case, s.trial, s.state, s.trial

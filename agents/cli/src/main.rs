@@ -120,6 +120,10 @@ enum Command {
         /// Configs of one robot (its tasks to train on).
         #[arg(required = true)]
         configs: Vec<PathBuf>,
+        /// What each joint's model reads: `own` (its own motion only) or `coupled` (every
+        /// joint's motion too: a chain's coupling gets coefficients of its own).
+        #[arg(long, value_enum, default_value_t = ModelStructure::Coupled)]
+        structure: ModelStructure,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -465,6 +469,22 @@ impl From<ModeArg> for pliant_msgs::AgentMode {
     }
 }
 
+/// `pliant train-ff --structure`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ModelStructure {
+    Own,
+    Coupled,
+}
+
+impl From<ModelStructure> for pliant_control::Structure {
+    fn from(s: ModelStructure) -> Self {
+        match s {
+            ModelStructure::Own => Self::Own,
+            ModelStructure::Coupled => Self::Coupled,
+        }
+    }
+}
+
 /// `pliant take`'s actions.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum TakeAction {
@@ -646,7 +666,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             run_cmd::run(config, out, quiet, log, log_lz4, &limits)
         }
         Command::Figures { configs, out } => run_cmd::figures(&configs, &out),
-        Command::TrainFf { out, configs, limits } => transfer_cmd::train(&out, &configs, &limits),
+        Command::TrainFf { out, configs, structure, limits } => {
+            transfer_cmd::train(&out, &configs, structure.into(), &limits)
+        }
         Command::Compare { config, out, iterations, limits } => {
             compare_cmd::compare(&config, out.as_deref(), iterations, &limits)
         }

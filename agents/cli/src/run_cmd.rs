@@ -13,6 +13,34 @@ use crate::{limits, transfer_cmd};
 /// A case's cold and warm starts in one line (`pliant run`, the fleet's learner).
 pub(crate) fn warm_start_line(w: &pliant_experiment::runner::WarmStartReport) -> String {
     let k = |v: Option<usize>| v.map_or("never".to_string(), |k| k.to_string());
+    let mut line = e1_line(w, k);
+    // How far the task lies from the model's training, and what the first trial showed.
+    let figure = w.extrapolation.iter().filter_map(|j| j.figure).fold(f64::NAN, f64::max);
+    if let Some(weight) = w.extrapolation.first().map(|j| j.weight) {
+        if figure.is_nan() {
+            line.push_str("; the model has no statistics to score the task by: used whole");
+        } else if weight == 1.0 {
+            line.push_str(&format!("; within the model's training (extrapolation figure {figure:.2})"));
+        } else {
+            line.push_str(&format!(
+                "; outside the model's training (extrapolation figure {figure:.2}, trusted up to {}): first tables {:.0}% the model's",
+                pliant_experiment::transfer::EXTRAPOLATION_TRUSTED,
+                100.0 * weight
+            ));
+        }
+    }
+    let restarted: Vec<String> =
+        w.extrapolation.iter().filter(|j| j.restarted_cold).map(|j| j.joint.to_string()).collect();
+    if !restarted.is_empty() {
+        line.push_str(&format!(
+            "; joint(s) {} restarted cold at trial 2 (their start explained trial 1's spring torque worse than the cold model)",
+            restarted.join(", ")
+        ));
+    }
+    line
+}
+
+fn e1_line(w: &pliant_experiment::runner::WarmStartReport, k: impl Fn(Option<usize>) -> String) -> String {
     match w.e1_cold {
         Some(cold) => format!(
             "warm start: E(1) = {:.3e} rad against {cold:.3e} cold ({:.1}%); trials to 2x the encoder floor: {} warm, {} cold",
@@ -157,7 +185,7 @@ pub(crate) fn run(
             println!("  {:<10} {}", "", warm_start_line(w));
         }
     }
-    if let Some(k) = transfer_cmd::keep(&experiment, &result)? {
+    if let Some(k) = transfer_cmd::keep(&experiment, &result, &pliant_experiment::transfer::RunPlant::Simulator)? {
         println!("{}", transfer_cmd::kept_line(&k));
     }
     if let Some(p) = &result.pii {

@@ -2,14 +2,15 @@
 //! (`pliant_experiment::transfer`).
 
 use anyhow::{Context, Result};
+use pliant_control::transfer::Structure;
 use pliant_control::TorqueSamples;
-use pliant_experiment::transfer::{collect, fit, robot_fingerprint};
+use pliant_experiment::transfer::{collect, empty_samples, fit, robot_fingerprint};
 use pliant_experiment::Quiet;
 use std::path::{Path, PathBuf};
 
-/// Learns every case of every config (learning only), fits each joint's model on the last trial
-/// of every case, and writes the model to `out`.
-pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs) -> Result<()> {
+/// Learns every case of every config (learning only), fits each joint's model (of `structure`)
+/// on the last trial of every case, and writes the model to `out`.
+pub fn train(out: &Path, configs: &[PathBuf], structure: Structure, limits: &crate::limits::LimitArgs) -> Result<()> {
     let mut first = None;
     let mut samples: Vec<TorqueSamples> = Vec::new();
     let mut trained_on = Vec::new();
@@ -21,7 +22,7 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
         let robot = robot_fingerprint(&e);
         match &first {
             None => {
-                samples = vec![TorqueSamples::default(); e.dof()];
+                samples = empty_samples(e.dof(), structure);
                 first = Some((e.clone(), robot));
             }
             Some((f, r)) if *r != robot => anyhow::bail!(
@@ -38,15 +39,26 @@ pub fn train(out: &Path, configs: &[PathBuf], limits: &crate::limits::LimitArgs)
             eprintln!("train-ff:   case `{}`: {} trials, last E = {last:.3e} rad", c.name, c.iterations);
             trained_on.push(format!("{}: {}", config.display(), c.name));
         }
-        collect(&e, &result, &mut samples).with_context(|| format!("the trials of {}", config.display()))?;
-        kept_runs.push(pliant_experiment::transfer::trials_fingerprint(&result));
+        collect(&e, &result, structure, &mut samples).with_context(|| format!("the trials of {}", config.display()))?;
+        kept_runs.push(pliant_experiment::transfer::run_key(
+            &e,
+            &result,
+            &pliant_experiment::transfer::RunPlant::Simulator,
+            false,
+        ));
     }
     let Some((first, _)) = first else { anyhow::bail!("no configs to train on") };
-    let mut model = fit(&first, &samples, trained_on).context("fitting the feedforward model")?;
+    let mut model = fit(&first, structure, &samples, trained_on).context("fitting the feedforward model")?;
     model.kept_runs = kept_runs;
     for (i, j) in model.joints.iter().enumerate() {
         let theta: Vec<String> = j.features.iter().zip(&j.theta).map(|(f, t)| format!("{f} {t:.4e}")).collect();
-        println!("joint {i}: {} samples, residual {:.3e} N·m; {}", j.samples, j.residual_rms_nm, theta.join(", "));
+        println!(
+            "joint {i} ({}): {} samples, residual {:.3e} N·m; {}",
+            structure.name(),
+            j.samples,
+            j.residual_rms_nm,
+            theta.join(", ")
+        );
     }
     let json =
         model.to_file_bytes().map_err(anyhow::Error::msg).with_context(|| format!("writing {}", out.display()))?;
@@ -101,12 +113,18 @@ fn lock_folder(dir: &Path) -> Result<nix::fcntl::Flock<std::fs::File>> {
         .map_err(|(_, errno)| anyhow::anyhow!("locking {}: {errno}", lock_path.display()))
 }
 
-/// Keeps the learned feedforward of `result` (a run of `e`) in the robot's state folder
-/// (`[learning] robot_state`; nothing to do without one): the last trial of each case is added
-/// to the model there, once (a run whose trials it already holds leaves it unchanged); an empty
-/// folder's model starts from the config's `warm_start` model when that one can grow, else from
-/// this run alone. The folder is locked meanwhile and the file replaced atomically.
-pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunResult) -> Result<Option<Kept>> {
+/// Keeps the learned feedforward of `result` (a run of `e` on `plant`) in the robot's state
+/// folder (`[learning] robot_state`; nothing to do without one): the last trial of each case is
+/// added to the model there, once per task and plant (`pliant_experiment::transfer::run_key`: a
+/// repeat leaves it unchanged, unless `[learning] keep_repeats` adds a repeat on a device); an
+/// empty folder's model starts from the config's `warm_start` model when that one can grow, else
+/// from this run alone (coupled structure). The folder is locked meanwhile and the file replaced
+/// atomically.
+pub fn keep(
+    e: &pliant_experiment::Experiment,
+    result: &pliant_experiment::RunResult,
+    plant: &pliant_experiment::transfer::RunPlant,
+) -> Result<Option<Kept>> {
     use pliant_experiment::transfer::FeedforwardModel;
     let Some(state) = &e.robot_state else { return Ok(None) };
     let _lock = lock_folder(&state.dir)?;
@@ -115,14 +133,17 @@ pub fn keep(e: &pliant_experiment::Experiment, result: &pliant_experiment::RunRe
     let seed = e.warm_start.clone().filter(|m| m.can_grow().is_ok());
     let (model, change) = match (state.read_model(e).map_err(anyhow::Error::msg)?, seed) {
         (Some(mut model), _) => {
-            let grew = model.grow(e, result).map_err(anyhow::Error::msg).with_context(adding)?;
+            let grew = model.grow(e, result, plant).map_err(anyhow::Error::msg).with_context(adding)?;
             (model, if grew { KeptChange::Grew } else { KeptChange::AlreadyKept })
         }
         (None, Some(mut model)) => {
-            model.grow(e, result).map_err(anyhow::Error::msg).with_context(adding)?;
+            model.grow(e, result, plant).map_err(anyhow::Error::msg).with_context(adding)?;
             (model, KeptChange::Started)
         }
-        (None, None) => (FeedforwardModel::from_run(e, result).with_context(adding)?, KeptChange::Started),
+        (None, None) => (
+            FeedforwardModel::from_run(e, result, plant, Structure::Coupled).with_context(adding)?,
+            KeptChange::Started,
+        ),
     };
     if change != KeptChange::AlreadyKept {
         let json = model.to_file_bytes().map_err(anyhow::Error::msg).with_context(adding)?;
@@ -141,7 +162,9 @@ pub fn kept_line(k: &Kept) -> String {
     let what = match k.change {
         KeptChange::Started => "started the feedforward model in",
         KeptChange::Grew => "grew the feedforward model in",
-        KeptChange::AlreadyKept => "unchanged (it already holds this run's trials): the feedforward model in",
+        KeptChange::AlreadyKept => {
+            "unchanged (it already holds this task on this plant; `[learning] keep_repeats = true` adds a repeat on a device): the feedforward model in"
+        }
     };
     format!(
         "{what} {}: {} samples per joint (joint 0), {} cases trained on",

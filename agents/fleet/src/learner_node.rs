@@ -106,8 +106,16 @@ fn qbmove_fingerprint(q: &pliant_qbmove::QbmoveSpec) -> String {
 /// own device). The simulator's is the experiment's alone. A state folder written under another
 /// fingerprint is not replayed.
 pub fn state_fingerprint(e: &Experiment, plant: &ActuatorSpec, joints: &[AgentActuator]) -> String {
-    let text = match (plant, joints) {
-        (ActuatorSpec::Sim, []) => return e.fingerprint(),
+    match devices(plant, joints) {
+        None => e.fingerprint(),
+        Some(text) => format!("{}-{:016x}", e.fingerprint(), pliant_msgs::fnv1a64(text.as_bytes())),
+    }
+}
+
+/// The devices a robot's trials run on, as text (`None`: the simulator).
+fn devices(plant: &ActuatorSpec, joints: &[AgentActuator]) -> Option<String> {
+    Some(match (plant, joints) {
+        (ActuatorSpec::Sim, []) => return None,
         (ActuatorSpec::Qbmove(q), _) => qbmove_fingerprint(q),
         (_, joints) => {
             let lines: Vec<String> = joints
@@ -119,8 +127,16 @@ pub fn state_fingerprint(e: &Experiment, plant: &ActuatorSpec, joints: &[AgentAc
                 .collect();
             format!("agents: {}", lines.join("; "))
         }
-    };
-    format!("{}-{:016x}", e.fingerprint(), pliant_msgs::fnv1a64(text.as_bytes()))
+    })
+}
+
+/// Where a robot's trials run, for the robot state's record of the runs it holds
+/// (`pliant_experiment::transfer::run_key`).
+pub fn run_plant(plant: &ActuatorSpec, joints: &[AgentActuator]) -> pliant_experiment::transfer::RunPlant {
+    match devices(plant, joints) {
+        None => pliant_experiment::transfer::RunPlant::Simulator,
+        Some(text) => pliant_experiment::transfer::RunPlant::Devices(text),
+    }
 }
 
 /// Runs every trial of `e` through `exec`, keeping them in `files.state` under `fingerprint`

@@ -28,6 +28,8 @@ pub struct StatusBoard {
     session: Session,
     keys: Keys,
     es: std::cell::RefCell<Vec<Option<f64>>>,
+    /// The current case's warm start, when it has one (in every status of the case).
+    warm: std::cell::RefCell<Option<pliant_msgs::WarmStartStatus>>,
     latest: Arc<Mutex<Option<LearnerStatus>>>,
     /// Trials refused so far (the executor counts them: [`crate::learner::FleetExecutor::refusals`]).
     refused: Arc<std::sync::atomic::AtomicU64>,
@@ -68,6 +70,7 @@ impl StatusBoard {
             session,
             keys,
             es: Default::default(),
+            warm: Default::default(),
             latest,
             refused: Arc::default(),
             _queryable: queryable,
@@ -91,6 +94,7 @@ impl StatusBoard {
             state: LearnerState::Learning,
             run: LearnerState::Learning,
             refused: 0,
+            warm_start: None,
         });
         status.run = if ok { LearnerState::Done } else { LearnerState::Failed };
         // The last status is waited for (a watcher learns the run's end from it).
@@ -103,6 +107,9 @@ impl StatusBoard {
 
     fn publish_with(&self, mut status: LearnerStatus, droppable: bool) {
         status.refused = self.refused.load(std::sync::atomic::Ordering::Relaxed);
+        if status.warm_start.is_none() {
+            status.warm_start = self.warm.borrow().clone();
+        }
         *self.latest.lock().unwrap_or_else(PoisonError::into_inner) = Some(status.clone());
         let key = self.keys.learner_status();
         if let Err(err) = self.runtime.block_on(bus::put_telemetry(&self.session, &key, &status, droppable)) {
@@ -114,6 +121,7 @@ impl StatusBoard {
 impl Progress for StatusBoard {
     fn case_started(&self, name: &str, max_iterations: usize) {
         self.es.borrow_mut().clear();
+        *self.warm.borrow_mut() = None;
         eprintln!("learner: case `{name}`, up to {max_iterations} trials");
     }
     fn iteration(&self, name: &str, k: usize, e: f64) {
@@ -126,6 +134,7 @@ impl Progress for StatusBoard {
             state: LearnerState::Learning,
             run: LearnerState::Learning,
             refused: 0,
+            warm_start: None,
         });
     }
     fn case_finished(&self, r: &CaseResult) {
@@ -136,10 +145,18 @@ impl Progress for StatusBoard {
             state: if r.diverged { LearnerState::Failed } else { LearnerState::Done },
             run: LearnerState::Learning,
             refused: 0,
+            warm_start: None,
         });
     }
     fn message(&self, text: &str) {
         eprintln!("learner: {text}");
+    }
+    fn warm_start(&self, _name: &str, joints: &[pliant_experiment::transfer::JointWarmStart]) {
+        *self.warm.borrow_mut() = joints.first().map(|first| pliant_msgs::WarmStartStatus {
+            extrapolation: joints.iter().map(|j| j.figure).try_fold(0.0_f64, |m, x| x.map(|x| m.max(x))),
+            weight: first.weight,
+            restarted_cold: joints.iter().filter(|j| j.restarted_cold).map(|j| j.joint as u32).collect(),
+        });
     }
 }
 

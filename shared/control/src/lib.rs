@@ -37,7 +37,7 @@ pub use learning::{
     DEFAULT_INVERSION_GAIN,
 };
 pub use session::{GuardSettings, LearningSession, RollbackEvent, StopRule, TrialDecision};
-pub use transfer::{JointFeedforwardModel, TorqueSamples};
+pub use transfer::{Extrapolation, Feature, JointFeedforwardModel, MeasuredMotion, Structure, TorqueSamples};
 
 /// Errors of the control core. Joint indices are 0-based; times are in seconds from trial start.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

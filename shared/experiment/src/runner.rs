@@ -52,6 +52,9 @@ pub trait Progress {
     fn iteration(&self, _name: &str, _k: usize, _e: f64) {}
     fn case_finished(&self, _result: &CaseResult) {}
     fn message(&self, _text: &str) {}
+    /// A warm-started case's first tables were made (`joints`: per joint, how), and again after
+    /// its first trial (which joints restarted cold).
+    fn warm_start(&self, _name: &str, _joints: &[crate::transfer::JointWarmStart]) {}
 }
 
 /// No progress output.

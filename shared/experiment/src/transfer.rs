@@ -8,7 +8,7 @@
 //! `robot_state`; JSON):
 //!
 //! ```json
-//! {"format": "pliant-feedforward-model", "version": 2, "robot": "9f3c0c7a5be2d611",
+//! {"format": "pliant-feedforward-model", "version": 3, "robot": "9f3c0c7a5be2d611",
 //!  "dt_s": 0.001, "trained_on": ["configs/transfer/train-cos.toml: R=3", "..."],
 //!  "joints": [{"features": ["qdd", "qd", "one", "sin_q", "cos_q", "friction_sign"],
 //!              "theta": [...], "samples": 59800, "residual_rms_nm": 0.0021,
@@ -16,31 +16,48 @@
 //!                             "sum_u2": 12.5, "count": 59800}}, ...]}
 //! ```
 //!
+//! - `features` name the joint's own features, and in a coupled model (version 3,
+//!   `pliant train-ff --structure coupled`) the other joints' too, `qdd[j]`, `qd[j]`,
+//!   `sin_q[j]`, `cos_q[j]` (`pliant_control::transfer::Structure`); `gram` is one row and
+//!   column per feature. A model grows in its own structure.
+//!
 //! - `robot` is the fingerprint of the robot it was trained on ([`robot_fingerprint`]: its
 //!   links, joints, springs, damping and gravity, not its task): a config on another robot
 //!   refuses the file.
 //! - `statistics` (version 2) are the fit's sufficient statistics
 //!   (`pliant_control::TorqueSamples`): the samples of a new run are added to them and the model
 //!   refitted, exactly as if it had been fitted on every run's samples at once. A version 1 file
-//!   (no statistics) still warm-starts a config, but cannot grow.
+//!   (no statistics) still warm-starts a config, but cannot grow. Reading refits every joint
+//!   from its statistics and refuses coefficients that are not their fit (an edited file).
+//!
+//! The warm start of a case ([`FeedforwardModel::warm_start`]) scores, per joint, how far the
+//! task's planned motion lies from the motion the model was fitted on (its extrapolation figure,
+//! `pliant_control::transfer::FeatureDistance`), and blends the model's first table with the
+//! cold start (11) by that figure ([`blend_weight`]); after the first trial the runner compares
+//! the start with the cold model on the torque the springs actually supplied, and restarts a joint
+//! cold whose start did worse.
 //!
 //! A robot's state folder (`[learning] robot_state = "DIR"`) holds its model as
 //! [`ROBOT_STATE_MODEL`]; after every run of the config the last trial of each case is added to it
 //! (any trial is valid data: the torque its spring supplied against its own motion, whether the
-//! trial tracked well or not), once: `kept_runs` holds a fingerprint of each run's trials
-//! ([`trials_fingerprint`]), and a run already there is not added again. An empty folder is
-//! started from the config's `warm_start` model, when that one can grow, plus the run.
+//! trial tracked well or not), once per task and plant: `kept_runs` holds each run's key
+//! ([`run_key`]: the task and plant, not the tables it started from), and a run already there is
+//! not added again (`[learning] keep_repeats = true` adds a repeat on devices, new measurements).
+//! `[learning] forgetting` down-weights the runs kept so far each time one is added. An empty
+//! folder is started from the config's `warm_start` model, when that one can grow, plus the run.
 
 use crate::config::fnv1a64;
 use crate::{Experiment, RunResult};
+use pliant_control::transfer::{Extrapolation, Feature, MeasuredMotion, Structure};
 use pliant_control::{ControlError, JointFeedforwardModel, TorqueSamples};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The file's `format`.
 pub const FORMAT: &str = "pliant-feedforward-model";
-/// The version written: 2 (with the fit's statistics). Version 1 files are read too.
-pub const VERSION: u32 = 2;
+/// The version written: 3 (features may name other joints' motion, a coupled model). Versions 1
+/// (no statistics) and 2 (the joint's own features) are read too.
+pub const VERSION: u32 = 3;
 /// The model's file name in a robot's state folder.
 pub const ROBOT_STATE_MODEL: &str = "feedforward-model.json";
 /// The largest model file read, bytes (a model is about 8 KB, plus some 60 bytes per case it was
@@ -48,6 +65,69 @@ pub const ROBOT_STATE_MODEL: &str = "feedforward-model.json";
 const MAX_FILE_BYTES: u64 = 16 << 20;
 /// The cutoff of the position filter before differentiation, Hz (as the default Q-filter).
 const CUTOFF_HZ: f64 = 10.0;
+/// Up to this extrapolation figure the first tables are the model's whole (see
+/// [`blend_weight`]).
+pub const EXTRAPOLATION_TRUSTED: f64 = 5.0;
+/// From this extrapolation figure on, the robot starts cold (see [`blend_weight`]).
+pub const EXTRAPOLATION_COLD: f64 = 50.0;
+/// After the first trial, a joint restarts cold when its start's torque residual exceeds the
+/// cold model's by more than this factor (within it the two are not told apart, and a restart
+/// gives up a trial's learning).
+pub const RESTART_MARGIN: f64 = 1.1;
+
+/// The weight of a model's first tables against the cold start (11), from the task's
+/// extrapolation figure `x` (the largest over the joints of their samples' 95th-percentile
+/// distance from the training's, 1 being as typical as a training sample, [`Extrapolation`]): 1
+/// up to [`EXTRAPOLATION_TRUSTED`], 0 from [`EXTRAPOLATION_COLD`], linear in `ln x` between.
+/// Why these: the distance's mean over the training samples is 1, so at most one in five of them
+/// lie at 5 or beyond and at most one in fifty at 50 (Markov's inequality; for the shipped
+/// chain's cosine training far fewer); a task whose motion is, for 5 % of its samples, where at
+/// most one training sample in fifty was asks the model to extrapolate, and a load model
+/// extrapolates badly in the robot's pose (gravity and the coupling change with every joint's
+/// angle: a far pose made the warm start 3.6 times worse than cold). The largest over the joints,
+/// because each joint's load depends on the others' motion: a joint whose own motion is familiar
+/// while another's is not is extrapolating too (an own-structure model cannot see it in its own
+/// features). A model without statistics (version 1) cannot be scored and is used whole.
+pub fn blend_weight(x: Option<Extrapolation>) -> f64 {
+    let Some(x) = x else { return 1.0 };
+    if x.figure <= EXTRAPOLATION_TRUSTED {
+        1.0
+    } else if x.figure >= EXTRAPOLATION_COLD {
+        0.0
+    } else {
+        (EXTRAPOLATION_COLD / x.figure).ln() / (EXTRAPOLATION_COLD / EXTRAPOLATION_TRUSTED).ln()
+    }
+}
+
+/// A case's first tables from a model, and per joint how they were made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WarmTables {
+    /// Per joint: `r^0 = r_cold + w (r_model - r_cold)`, rad.
+    pub tables: Vec<Vec<f64>>,
+    pub joints: Vec<JointWarmStart>,
+}
+
+/// How one joint's first table was made from a model, and what its first trial showed (filled
+/// in by the runner).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointWarmStart {
+    pub joint: usize,
+    /// The task's extrapolation figure against the joint's model (`null`: a model without
+    /// statistics).
+    pub figure: Option<f64>,
+    /// The largest distance of any of the task's samples.
+    pub max: Option<f64>,
+    /// The model's weight `w` in the first table (1: the model's table, 0: the cold start).
+    pub weight: f64,
+    /// After the first trial: the RMS of the torque the spring supplied minus the load the first
+    /// table was made for (the blend of the model's and the cold model's), and minus the cold
+    /// model's load (`I q'' + beta q' + Delta`), both on the measured motion, N·m.
+    pub trial1_residual_warm_nm: Option<f64>,
+    pub trial1_residual_cold_nm: Option<f64>,
+    /// The joint's start explained its first trial's torque worse than the cold model: it was
+    /// restarted from the cold start at trial 2.
+    pub restarted_cold: bool,
+}
 
 /// A robot's feedforward model (see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,10 +139,51 @@ pub struct FeedforwardModel {
     pub dt_s: f64,
     pub trained_on: Vec<String>,
     pub joints: Vec<JointFeedforwardModel>,
-    /// Fingerprints of the runs added ([`trials_fingerprint`]): a run whose trials are already in
-    /// the model (the same run kept again, a learner that replayed its trials) is not added twice.
+    /// Keys of the runs added ([`run_key`]: the task and the plant, or a repeat's measurements): a
+    /// run already in the model (the same task run again on the same plant, a learner that
+    /// replayed its trials) is not added twice.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub kept_runs: Vec<String>,
+}
+
+/// Where a run's trials ran, for [`run_key`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RunPlant {
+    /// The simulator (in process, or a fleet's simulated plant): the same task gives the same
+    /// measurements.
+    Simulator,
+    /// Devices, named by what identifies them (a qbmove bus's port and ids): a repeat measures
+    /// anew.
+    Devices(String),
+}
+
+/// The key a run is kept under in a model's `kept_runs`: what makes it the same run. That is the
+/// task and the plant ([`task_fingerprint`], and the devices it ran on), not the tables it
+/// started from (a warm start from the robot's own model changes them at every run, yet the
+/// simulator then measures the same physics along the same task). With `keep_repeats` on
+/// devices, a repeat is new measurements and its key is its trials ([`trials_fingerprint`]);
+/// on the simulator a repeat is always the same run.
+pub fn run_key(e: &Experiment, result: &RunResult, plant: &RunPlant, keep_repeats: bool) -> String {
+    match plant {
+        RunPlant::Simulator => format!("task {} on the simulator", task_fingerprint(e)),
+        RunPlant::Devices(_) if keep_repeats => format!("trials {}", trials_fingerprint(result)),
+        RunPlant::Devices(which) => {
+            format!("task {} on {:016x}", task_fingerprint(e), crate::config::fnv1a64(which))
+        }
+    }
+}
+
+/// A fingerprint of a config's task and plant alone: its timing, integration, robot, sensors
+/// (with their seeds), references and each case's stiffness inputs; not its controller, learning
+/// settings, warm start or cases' names (16 hex digits, FNV-1a over their full-precision debug
+/// form).
+pub fn task_fingerprint(e: &Experiment) -> String {
+    let stiffness: Vec<_> = e.cases.iter().map(|c| &c.stiffness).collect();
+    let text = format!(
+        "task | {:?} | {:?} | {:?} | {:?} | {:?} | {:?}",
+        e.grid, e.integration, e.robot, e.sensors, e.references, stiffness
+    );
+    format!("{:016x}", crate::config::fnv1a64(&text))
 }
 
 /// A fingerprint of the trials a run adds to a model: FNV-1a (64 bit) over the bits of the
@@ -104,8 +225,12 @@ impl FeedforwardModel {
                 self.format, self.version
             ));
         }
+        let dof = self.joints.len();
         for (i, j) in self.joints.iter().enumerate() {
-            j.check().map_err(|why| format!("joints[{i}]: {why}"))?;
+            j.check(i, dof).map_err(|why| format!("joints[{i}]: {why}"))?;
+            if self.version < 3 && j.structure(i, dof) != Some(Structure::Own) {
+                return Err(format!("joints[{i}]: a version {} model has the joint's own features only", self.version));
+            }
             if self.version >= 2 && j.statistics.is_none() {
                 return Err(format!("joints[{i}]: a version {} model must hold its statistics", self.version));
             }
@@ -138,31 +263,50 @@ impl FeedforwardModel {
         }
     }
 
-    /// Fits a new model on the last trial of every case of `result` (a run of `e`).
-    pub fn from_run(e: &Experiment, result: &RunResult) -> Result<Self, ControlError> {
-        let mut samples = vec![TorqueSamples::default(); e.dof()];
-        collect(e, result, &mut samples)?;
-        let mut model = fit(e, &samples, run_names(e, result))?;
-        model.kept_runs.push(trials_fingerprint(result));
+    /// The structure of the model's joints (a model read or fitted here has one for all).
+    pub fn structure(&self) -> Structure {
+        let dof = self.joints.len();
+        self.joints.first().and_then(|j| j.structure(0, dof)).unwrap_or_default()
+    }
+
+    /// Fits a new model of `structure` on the last trial of every case of `result` (a run of `e`).
+    pub fn from_run(
+        e: &Experiment,
+        result: &RunResult,
+        plant: &RunPlant,
+        structure: Structure,
+    ) -> Result<Self, ControlError> {
+        let mut samples = empty_samples(e.dof(), structure);
+        collect(e, result, structure, &mut samples)?;
+        let mut model = fit(e, structure, &samples, run_names(e, result))?;
+        model.kept_runs.push(run_key(e, result, plant, keep_repeats(e)));
         Ok(model)
     }
 
-    /// Adds the last trial of every case of `result` (a run of `e`, this model's robot) to the
-    /// model's statistics and refits it. `false`: the model already holds these trials
-    /// ([`Self::kept_runs`]), and nothing changed.
-    pub fn grow(&mut self, e: &Experiment, result: &RunResult) -> Result<bool, String> {
+    /// Adds the last trial of every case of `result` (a run of `e` on `plant`, this model's
+    /// robot) to the model's statistics and refits it. `false`: the model already holds this run
+    /// ([`Self::kept_runs`], [`run_key`]), and nothing changed.
+    pub fn grow(&mut self, e: &Experiment, result: &RunResult, plant: &RunPlant) -> Result<bool, String> {
         self.check_for(e)?;
         self.can_grow()?;
-        let fingerprint = trials_fingerprint(result);
+        let fingerprint = run_key(e, result, plant, keep_repeats(e));
         if self.kept_runs.contains(&fingerprint) {
             return Ok(false);
         }
-        let mut samples: Vec<TorqueSamples> =
-            self.joints.iter().map(|j| j.statistics.clone().unwrap_or_default()).collect();
-        collect(e, result, &mut samples).map_err(|err| err.to_string())?;
+        let structure = self.structure();
+        let dof = self.joints.len();
+        let mut samples: Vec<TorqueSamples> = self
+            .joints
+            .iter()
+            .enumerate()
+            .map(|(i, j)| j.statistics.clone().unwrap_or_else(|| TorqueSamples::new(structure.features(i, dof).len())))
+            .collect();
+        let forgetting = e.robot_state.as_ref().map_or(1.0, |s| s.forgetting);
+        samples.iter_mut().for_each(|s| s.forget(forgetting));
+        collect(e, result, structure, &mut samples).map_err(|err| err.to_string())?;
         let mut joints = Vec::with_capacity(samples.len());
         for (i, s) in samples.iter().enumerate() {
-            joints.push(s.fit().map_err(|err| format!("joint {i}: {err}"))?);
+            joints.push(s.fit(&structure.features(i, dof), i).map_err(|err| format!("joint {i}: {err}"))?);
         }
         self.joints = joints;
         self.version = VERSION;
@@ -186,12 +330,75 @@ impl FeedforwardModel {
         Ok(())
     }
 
-    /// The warm-start tables of a case: joint `i`'s `r^0` on its reference with stiffness `d[i]`.
+    /// The model's own tables of a case: joint `i`'s `r^0` on the references of every joint with
+    /// its stiffness `d[i]` (unblended: what a config's check needs to know realisable).
     pub fn warm_tables(&self, e: &Experiment, d: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, ControlError> {
         let springs = e.robot.joints();
         (0..e.dof())
-            .map(|i| self.joints[i].warm_start(i, &springs[i].spring, &e.references[i], &d[i], e.grid.dt_s))
+            .map(|i| self.joints[i].warm_start(i, &springs[i].spring, &e.references, &d[i], e.grid.dt_s))
             .collect()
+    }
+
+    /// A case's first tables: per joint the model's table blended with the cold start `cold[i]`
+    /// (11) by the task's extrapolation figure ([`blend_weight`]). Both tables keep the
+    /// deflection within the spring's range, so their blend does.
+    pub fn warm_start(&self, e: &Experiment, d: &[Vec<f64>], cold: &[Vec<f64>]) -> Result<WarmTables, ControlError> {
+        let model = self.warm_tables(e, d)?;
+        let figures: Vec<Option<Extrapolation>> =
+            (0..e.dof()).map(|i| self.joints[i].extrapolation(i, &e.references)).collect::<Result<_, _>>()?;
+        // The robot's figure: the largest of its joints' (none when a joint cannot be scored).
+        let robot = figures.iter().try_fold(None::<Extrapolation>, |acc, x| {
+            x.map(|x| Some(acc.map_or(x, |a| if x.figure > a.figure { x } else { a })))
+        });
+        let w = blend_weight(robot.flatten());
+        let mut tables = Vec::with_capacity(e.dof());
+        let mut joints = Vec::with_capacity(e.dof());
+        for (i, ((m, c), x)) in model.iter().zip(cold).zip(figures).enumerate() {
+            tables.push(m.iter().zip(c).map(|(m, c)| c + w * (m - c)).collect());
+            joints.push(JointWarmStart {
+                joint: i,
+                figure: x.map(|x| x.figure),
+                max: x.map(|x| x.max),
+                weight: w,
+                trial1_residual_warm_nm: None,
+                trial1_residual_cold_nm: None,
+                restarted_cold: false,
+            });
+        }
+        Ok(WarmTables { tables, joints })
+    }
+
+    /// After a warm-started case's first trial (`trace`, on stiffness inputs `d`): per joint, the
+    /// RMS of the torque its spring supplied minus the load its first table was made for
+    /// (`w` model + `(1 - w)` cold), and minus the cold model's `cold_load(i, q, q', q'')` alone,
+    /// on the measured motion, N·m; `None` for a trial too short to tell.
+    pub fn first_trial_residuals(
+        &self,
+        e: &Experiment,
+        trace: &crate::TrialTrace,
+        d: &[Vec<f64>],
+        weights: &[f64],
+        cold_load: impl Fn(usize, f64, f64, f64) -> f64,
+    ) -> Result<Option<Vec<(f64, f64)>>, ControlError> {
+        let q: Vec<&[f64]> = trace.logs.iter().map(|l| l.q.as_slice()).collect();
+        let Some(motion) = MeasuredMotion::new(&q, e.grid.dt_s, CUTOFF_HZ)? else { return Ok(None) };
+        let springs = e.robot.joints();
+        let mut out = Vec::with_capacity(e.dof());
+        for i in 0..e.dof() {
+            let u = motion.torque(i, &springs[i].spring, &trace.logs[i].r, &d[i])?;
+            let model = self.joints[i].measured_loads(i, &motion)?;
+            let m = &motion.joints[i];
+            let (mut warm, mut cold) = (0.0, 0.0);
+            for (j, k) in (motion.start..motion.end).enumerate() {
+                let c = cold_load(i, m.value[k], m.rate[k], m.accel[k]);
+                let start = c + weights[i] * (model[j] - c);
+                warm += (u[j] - start).powi(2);
+                cold += (u[j] - c).powi(2);
+            }
+            let n = u.len().max(1) as f64;
+            out.push(((warm / n).sqrt(), (cold / n).sqrt()));
+        }
+        Ok(Some(out))
     }
 }
 
@@ -201,6 +408,13 @@ impl FeedforwardModel {
 pub struct RobotState {
     /// The folder (created when the model is first kept).
     pub dir: PathBuf,
+    /// `[learning] keep_repeats`: a run repeated on devices is new measurements and is added
+    /// again (on the simulator a repeat is never added).
+    pub keep_repeats: bool,
+    /// `[learning] forgetting`: before a run is added, the samples kept so far are down-weighted
+    /// by this factor in (0, 1] (a run `m` runs old weighs `forgetting^m`: a robot whose springs
+    /// age follows them); 1, the default, keeps every run at full weight.
+    pub forgetting: f64,
 }
 
 impl RobotState {
@@ -222,32 +436,60 @@ impl RobotState {
     }
 }
 
+/// Whether `e`'s state folder adds a repeat on devices (`[learning] keep_repeats`).
+fn keep_repeats(e: &Experiment) -> bool {
+    e.robot_state.as_ref().is_some_and(|s| s.keep_repeats)
+}
+
 /// How the cases of a run of `e` are named in a model's `trained_on`.
 fn run_names(e: &Experiment, result: &RunResult) -> Vec<String> {
     result.cases.iter().map(|c| format!("{}: {}", e.source.display(), c.name)).collect()
 }
 
+/// Empty statistics for every joint of a robot of `dof` joints, in `structure`.
+pub fn empty_samples(dof: usize, structure: Structure) -> Vec<TorqueSamples> {
+    (0..dof).map(|i| TorqueSamples::new(structure.features(i, dof).len())).collect()
+}
+
 /// Collects, per joint, the torque samples of the last trial of every case of `result` (a run of
-/// `e`).
-pub fn collect(e: &Experiment, result: &RunResult, samples: &mut [TorqueSamples]) -> Result<(), ControlError> {
+/// `e`), with the features of `structure`.
+pub fn collect(
+    e: &Experiment,
+    result: &RunResult,
+    structure: Structure,
+    samples: &mut [TorqueSamples],
+) -> Result<(), ControlError> {
     let springs = e.robot.joints();
+    let dof = e.dof();
+    let features: Vec<Vec<Feature>> = (0..dof).map(|i| structure.features(i, dof)).collect();
     for case in &result.cases {
         let trace = &case.last_trial;
+        if trace.logs.len() != dof || case.stiffness.len() != dof {
+            continue;
+        }
+        let q: Vec<&[f64]> = trace.logs.iter().map(|l| l.q.as_slice()).collect();
+        let Some(motion) = MeasuredMotion::new(&q, e.grid.dt_s, CUTOFF_HZ)? else { continue };
         for (i, s) in samples.iter_mut().enumerate() {
-            let (Some(log), Some(d)) = (trace.logs.get(i), case.stiffness.get(i)) else { continue };
-            s.add_trial(&springs[i].spring, &log.q, &log.r, d, e.grid.dt_s, CUTOFF_HZ)?;
+            s.add_trial(&features[i], &motion, i, &springs[i].spring, &trace.logs[i].r, &case.stiffness[i])?;
         }
     }
     Ok(())
 }
 
-/// Fits the model from the samples of runs of `first`'s robot (`trained_on` names them).
+/// Fits the model of `structure` from the samples of runs of `first`'s robot (`trained_on` names
+/// them).
 pub fn fit(
     first: &Experiment,
+    structure: Structure,
     samples: &[TorqueSamples],
     trained_on: Vec<String>,
 ) -> Result<FeedforwardModel, ControlError> {
-    let joints = samples.iter().map(TorqueSamples::fit).collect::<Result<Vec<_>, _>>()?;
+    let dof = samples.len();
+    let joints = samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| s.fit(&structure.features(i, dof), i))
+        .collect::<Result<Vec<_>, _>>()?;
     Ok(FeedforwardModel {
         format: FORMAT.into(),
         version: VERSION,

@@ -518,9 +518,49 @@ pub struct LearnerStatus {
     /// config's `[admission]`; each was run again). Absent when none.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub refused: u64,
+    /// How the case started from the robot's feedforward model, when it did (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_start: Option<WarmStartStatus>,
 }
 impl Message for LearnerStatus {
     const KIND: &'static str = "status";
+    fn check(&self) -> Result<(), String> {
+        match &self.warm_start {
+            Some(w) => w.check(),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A warm-started case in a [`LearnerStatus`]: how far the task lies from the feedforward model's
+/// training and what that made of the first tables, and the joints restarted cold after trial 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WarmStartStatus {
+    /// The task's extrapolation figure (the largest over the joints; 1 is as typical as a training
+    /// sample), `null` for a model without statistics to score it by.
+    pub extrapolation: Option<f64>,
+    /// The model's weight in the first tables, in [0, 1] (1: the model's tables, 0: the cold
+    /// start).
+    pub weight: f64,
+    /// Joints (0-based) restarted from the cold start at trial 2: their start explained trial 1's
+    /// spring torque worse than the cold model.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub restarted_cold: Vec<u32>,
+}
+
+impl WarmStartStatus {
+    fn check(&self) -> Result<(), String> {
+        if !(0.0..=1.0).contains(&self.weight) {
+            return Err(format!("warm_start.weight {} must lie in [0, 1]", self.weight));
+        }
+        if let Some(x) = self.extrapolation {
+            if !(x.is_finite() && x >= 0.0) {
+                return Err(format!("warm_start.extrapolation {x} must be a finite number >= 0"));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Any node -> anyone, on its `.../stats` key ([`crate::Keys::joint_stats`] and the like): the

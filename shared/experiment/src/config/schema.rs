@@ -285,6 +285,13 @@ pub struct LearningSpec {
     /// With a warm start, also learn each case cold (as `<case>.cold`) for the report's
     /// comparison; default true.
     pub cold_baseline: Option<bool>,
+    /// With `robot_state`: a run repeating a task on devices is new measurements, added to the
+    /// model again (default false: the same task on the same plant is added once; on the
+    /// simulator always).
+    pub keep_repeats: Option<bool>,
+    /// With `robot_state`: the weight, in (0, 1], of the samples kept so far when a run is added
+    /// (exponential forgetting); default 1 (every run at full weight).
+    pub forgetting: Option<f64>,
     /// The inversion law's gain gamma, in (0, 2); default 0.8 (`pliant_control::DEFAULT_INVERSION_GAIN`).
     pub inversion_gain: Option<f64>,
     #[serde(default)]

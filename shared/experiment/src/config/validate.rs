@@ -200,8 +200,31 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
     check_reach(&experiment, &cx)?;
     let mut experiment = experiment;
     experiment.robot_state = match spec.learning.robot_state.as_ref() {
-        Some(dir) => Some(crate::transfer::RobotState { dir: robot_state_dir(dir, &cx)? }),
-        None => None,
+        Some(dir) => {
+            let forgetting = spec.learning.forgetting.unwrap_or(1.0);
+            if !(forgetting > 0.0 && forgetting <= 1.0) {
+                return Err(cx.err(
+                    "learning.forgetting",
+                    format!("{}: expected a weight in (0, 1] (1 keeps every run at full weight)", num(forgetting)),
+                ));
+            }
+            Some(crate::transfer::RobotState {
+                dir: robot_state_dir(dir, &cx)?,
+                keep_repeats: spec.learning.keep_repeats.unwrap_or(false),
+                forgetting,
+            })
+        }
+        None => {
+            for (field, set) in [
+                ("learning.keep_repeats", spec.learning.keep_repeats.is_some()),
+                ("learning.forgetting", spec.learning.forgetting.is_some()),
+            ] {
+                if set {
+                    return Err(cx.err(field, "only means something with `learning.robot_state`"));
+                }
+            }
+            None
+        }
     };
     experiment.cold_baseline = spec.learning.cold_baseline.unwrap_or(true);
     // A model kept in the state folder is grown by this run: it must be this robot's, readable

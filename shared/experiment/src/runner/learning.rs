@@ -100,11 +100,30 @@ pub(super) fn run_case(
         }
     }
     let q0 = e.q0();
-    // The first tables: r^0 (11), or a feedforward model's prediction (the gains, and so delta,
-    // are the same either way: designed along r^0).
-    let initial = match warm {
-        None => gains.iter().map(|g| g.r0.clone()).collect(),
-        Some(m) => m.warm_tables(e, &d).map_err(|source| RunError::Control { case: case.name.clone(), source })?,
+    // The first tables: r^0 (11), or a feedforward model's prediction blended with it by how far
+    // the task lies from the model's training (the gains, and so delta, are the same either way:
+    // designed along r^0).
+    let cold: Vec<Vec<f64>> = gains.iter().map(|g| g.r0.clone()).collect();
+    let (initial, mut warm_joints) = match warm {
+        None => (cold.clone(), Vec::new()),
+        Some(m) => {
+            let w =
+                m.warm_start(e, &d, &cold).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+            if let Some(weight) = w.joints.first().map(|j| j.weight).filter(|w| *w < 1.0) {
+                let figures: Vec<String> =
+                    w.joints.iter().map(|j| format!("{:.3}", j.figure.unwrap_or(f64::NAN))).collect();
+                progress.message(&format!(
+                    "case `{}`: the task lies outside the feedforward model's training (extrapolation figure per joint {}, trusted up to {}): its first tables are {:.0}% the model's, {:.0}% the cold start's",
+                    case.name,
+                    figures.join(", "),
+                    crate::transfer::EXTRAPOLATION_TRUSTED,
+                    100.0 * weight,
+                    100.0 * (1.0 - weight)
+                ));
+            }
+            progress.warm_start(&case.name, &w.joints);
+            (w.tables, w.joints)
+        }
     };
     let mut session = LearningSession::new(initial, e.stop, e.guard);
     progress.case_started(&case.name, e.stop.max_iterations);
@@ -156,7 +175,7 @@ pub(super) fn run_case(
                         trace.obstacle_force_n.get(o).map_or(f64::NAN, |f| f.iter().copied().fold(0.0, f64::max)),
                     );
                 }
-                let next = (0..n)
+                let mut next = (0..n)
                     .map(|i| {
                         next_table(
                             &tables[i],
@@ -169,6 +188,21 @@ pub(super) fn run_case(
                     })
                     .collect::<Result<Vec<_>, _>>()
                     .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+                if let (Some(m), true) = (warm, k == 1) {
+                    restart_worse_joints_cold(
+                        e,
+                        case,
+                        m,
+                        &trace,
+                        &d,
+                        &models,
+                        &cold,
+                        &mut warm_joints,
+                        &mut next,
+                        progress,
+                    )?;
+                    progress.warm_start(&case.name, &warm_joints);
+                }
                 progress.iteration(&case.name, k, ek);
                 tracing::debug!(e = ek, rms = rms.last().copied().unwrap_or(0.0), "trial done");
                 if first_trial.is_none() {
@@ -261,6 +295,7 @@ pub(super) fn run_case(
         encoder_floor_rad: encoder_floor(e),
         iterations_to_2x_floor: encoder_floor(e).and_then(|f| first_at_most(&es, 2.0 * f)),
         warm_start: None,
+        warm_joints,
         deflection_limited_ticks: limited,
         late_commands: rt.0,
         deadline_misses: rt.1,
@@ -282,6 +317,44 @@ pub(super) fn run_case(
     };
     progress.case_finished(&result);
     Ok(result)
+}
+
+/// After a warm-started case's first trial: each joint whose first table's load explained the
+/// torque its spring supplied worse than the cold model's (`I q'' + beta q' + Delta`) is restarted
+/// from the cold start `cold` at trial 2; the residuals go into `warm_joints`.
+#[allow(clippy::too_many_arguments)]
+fn restart_worse_joints_cold(
+    e: &Experiment,
+    case: &Case,
+    model: &crate::transfer::FeedforwardModel,
+    trace: &TrialTrace,
+    d: &[Vec<f64>],
+    models: &[JointModel],
+    cold: &[Vec<f64>],
+    warm_joints: &mut [crate::transfer::JointWarmStart],
+    next: &mut [Vec<f64>],
+    progress: &dyn Progress,
+) -> Result<(), RunError> {
+    let weights: Vec<f64> = warm_joints.iter().map(|j| j.weight).collect();
+    let cold_load = |i: usize, _q: f64, qd: f64, qdd: f64| {
+        models[i].inertia_kg_m2 * qdd + models[i].damping_nms_per_rad * qd + models[i].holding_torque_nm
+    };
+    let residuals = model
+        .first_trial_residuals(e, trace, d, &weights, cold_load)
+        .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
+    for (j, (warm, cold_rms)) in warm_joints.iter_mut().zip(residuals.unwrap_or_default()) {
+        j.trial1_residual_warm_nm = Some(warm);
+        j.trial1_residual_cold_nm = Some(cold_rms);
+        if j.weight > 0.0 && warm > crate::transfer::RESTART_MARGIN * cold_rms {
+            j.restarted_cold = true;
+            next[j.joint] = cold[j.joint].clone();
+            progress.message(&format!(
+                "case `{}`: joint {}: the warm start explained trial 1's spring torque worse than the cold model ({warm:.3e} vs {cold_rms:.3e} N·m rms): the joint restarts from the cold start at trial 2",
+                case.name, j.joint
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The E a perfect tracker shows through `e`'s encoders (see [`CaseResult::encoder_floor_rad`]).

@@ -119,6 +119,9 @@ pub struct CaseResult {
     /// With `[learning] warm_start`: this case learned cold and warm (the rest of the case is the
     /// warm run); `null` otherwise.
     pub warm_start: Option<WarmStartReport>,
+    /// With a warm start: how each joint's first table was made (copied into `warm_start`).
+    #[serde(skip)]
+    pub warm_joints: Vec<crate::transfer::JointWarmStart>,
     /// Control ticks, over all trials and joints, on which the deflection limiter changed a
     /// command (the learning law then learns from the applied value).
     pub deflection_limited_ticks: u64,
@@ -162,6 +165,10 @@ pub struct WarmStartReport {
     /// The cold run's E(k), rad (empty without the cold baseline).
     #[serde(rename = "E_cold")]
     pub e_cold: Vec<f64>,
+    /// Per joint: how far the task lies from the model's training (its extrapolation figure), the
+    /// model's weight in the first table, and what trial 1 showed (a joint whose start explained
+    /// its spring's torque worse than the cold model restarts cold at trial 2).
+    pub extrapolation: Vec<crate::transfer::JointWarmStart>,
 }
 
 impl WarmStartReport {
@@ -173,6 +180,7 @@ impl WarmStartReport {
             iterations_to_2x_floor_cold: cold.and_then(|c| c.iterations_to_2x_floor),
             iterations_to_2x_floor_warm: warm.iterations_to_2x_floor,
             e_cold: cold.map(|c| c.e.clone()).unwrap_or_default(),
+            extrapolation: warm.warm_joints.clone(),
         }
     }
 }

@@ -182,3 +182,15 @@ fn a_missing_config_file_is_named() {
     };
     assert!(err.contains("does-not-exist.toml"), "{err}");
 }
+
+#[test]
+fn forgetting_and_kept_repeats_need_a_robot_state_and_forgetting_a_weight() {
+    let err = broken("max_iterations = ", "keep_repeats = true\nmax_iterations = ");
+    assert!(err.contains("learning.keep_repeats") && err.contains("learning.robot_state"), "{err}");
+    let err = broken("max_iterations = ", "forgetting = 0.9\nmax_iterations = ");
+    assert!(err.contains("learning.forgetting") && err.contains("learning.robot_state"), "{err}");
+    for bad in ["1.5", "0.0", "-0.2", "nan"] {
+        let err = broken("max_iterations = ", &format!("robot_state = \"arm\"\nforgetting = {bad}\nmax_iterations = "));
+        assert!(err.contains("learning.forgetting") && err.contains("expected a weight in (0, 1]"), "{bad}: {err}");
+    }
+}

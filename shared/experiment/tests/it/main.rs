@@ -1,4 +1,4 @@
-//! pliant-experiment's integration tests (one test binary): accuracy against references, admission, bad configs, the run budget, PII tuning, teach-mode load models.
+//! pliant-experiment's integration tests (one test binary): accuracy against references, admission, bad configs, the run budget, PII tuning, teach-mode load models, feedforward that carries over.
 
 mod accuracy;
 mod admission;
@@ -6,3 +6,4 @@ mod bad_config;
 mod budget;
 mod pii;
 mod teach;
+mod transfer;

@@ -95,6 +95,7 @@ fn case(g: &DeltaGeometry, with_obstacles: bool) -> CaseResult {
         encoder_floor_rad: None,
         iterations_to_2x_floor: None,
         warm_start: None,
+        warm_joints: Vec::new(),
         deflection_limited_ticks: 0,
         late_commands: 0,
         deadline_misses: 0,
