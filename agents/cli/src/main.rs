@@ -124,6 +124,11 @@ enum Command {
         /// joint's motion too: a chain's coupling gets coefficients of its own).
         #[arg(long, value_enum, default_value_t = ModelStructure::Coupled)]
         structure: ModelStructure,
+        /// Held-out configs of the same robot: each is learned cold after the fit, and the
+        /// model's residual torque on its last trials printed per joint (how well it explains a
+        /// task it never saw).
+        #[arg(long = "held-out", value_name = "CONFIG")]
+        held_out: Vec<PathBuf>,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -666,8 +671,8 @@ fn dispatch(cli: Cli) -> Result<()> {
             run_cmd::run(config, out, quiet, log, log_lz4, &limits)
         }
         Command::Figures { configs, out } => run_cmd::figures(&configs, &out),
-        Command::TrainFf { out, configs, structure, limits } => {
-            transfer_cmd::train(&out, &configs, structure.into(), &limits)
+        Command::TrainFf { out, configs, structure, held_out, limits } => {
+            transfer_cmd::train(&out, &configs, &held_out, structure.into(), &limits)
         }
         Command::Compare { config, out, iterations, limits } => {
             compare_cmd::compare(&config, out.as_deref(), iterations, &limits)

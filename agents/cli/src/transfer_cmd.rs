@@ -9,8 +9,15 @@ use pliant_experiment::Quiet;
 use std::path::{Path, PathBuf};
 
 /// Learns every case of every config (learning only), fits each joint's model (of `structure`)
-/// on the last trial of every case, and writes the model to `out`.
-pub fn train(out: &Path, configs: &[PathBuf], structure: Structure, limits: &crate::limits::LimitArgs) -> Result<()> {
+/// on the last trial of every case, and writes the model to `out`; then learns each `held_out`
+/// config (cold) and prints how well the model explains its last trials, joint by joint.
+pub fn train(
+    out: &Path,
+    configs: &[PathBuf],
+    held_out: &[PathBuf],
+    structure: Structure,
+    limits: &crate::limits::LimitArgs,
+) -> Result<()> {
     let mut first = None;
     let mut samples: Vec<TorqueSamples> = Vec::new();
     let mut trained_on = Vec::new();
@@ -71,6 +78,24 @@ pub fn train(out: &Path, configs: &[PathBuf], structure: Structure, limits: &cra
     };
     pliant_report::write_file_atomic(out, &json).with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {} (robot {})", out.display(), model.robot);
+    for config in held_out {
+        let (mut e, _) = crate::limits::load_within(config, limits)?;
+        e.impact = None;
+        e.warm_start = None;
+        model.check_for(&e).map_err(anyhow::Error::msg).with_context(|| format!("held-out {}", config.display()))?;
+        eprintln!("train-ff: learning the held-out {} ({} cases)", config.display(), e.cases.len());
+        let result = pliant_experiment::run(&e, &Quiet).with_context(|| format!("learning {}", config.display()))?;
+        let mut held = empty_samples(e.dof(), structure);
+        collect(&e, &result, structure, &mut held).with_context(|| format!("the trials of {}", config.display()))?;
+        let residuals: Vec<String> = model
+            .joints
+            .iter()
+            .zip(&held)
+            .enumerate()
+            .map(|(i, (j, s))| format!("joint {i} {:.3e}", s.residual_rms(&j.theta)))
+            .collect();
+        println!("held-out {} ({}): residual {} N·m", config.display(), structure.name(), residuals.join(", "));
+    }
     Ok(())
 }
 

@@ -483,6 +483,12 @@ impl TorqueSamples {
         })
     }
 
+    /// The RMS residual torque of coefficients `theta` (of these statistics' features) on these
+    /// samples, N·m: how well a model fitted elsewhere explains them.
+    pub fn residual_rms(&self, theta: &[f64]) -> f64 {
+        (self.residual_sum(theta).max(0.0) / self.total_weight()).sqrt()
+    }
+
     /// `sum (u - phi.theta)^2 = sum u^2 - 2 theta.moment + theta^T gram theta`.
     fn residual_sum(&self, theta: &[f64]) -> f64 {
         let mut residual = self.sum_u2;
@@ -710,6 +716,7 @@ mod tests {
         let m = s.fit(&own(), 0).unwrap();
         assert_eq!(m.features, FEATURES);
         assert!(m.residual_rms_nm < 1e-4, "{m:?}");
+        assert_relative_eq!(s.residual_rms(&m.theta), m.residual_rms_nm, max_relative = 1e-9);
         assert_relative_eq!(m.theta[0], 0.01, epsilon = 1e-3);
         assert_relative_eq!(m.theta[1], 0.02, epsilon = 2e-3);
         // A new reference, slower and elsewhere: the warm start balances the same load.

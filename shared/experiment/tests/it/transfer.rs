@@ -1,7 +1,8 @@
 //! Feedforward that carries over (`pliant_experiment::transfer`), in process: the shipped model
 //! of the 3-joint chain warm-starts held-out tasks no worse than cold, however far they lie from
-//! its training; the robot state counts a task once per plant, forgets when told to, and refuses
-//! a model file whose statistics were edited.
+//! its training, and the Delta's model carries over to variations of its task; the robot state
+//! counts a task once per plant, forgets when told to, and refuses a model file whose statistics
+//! were edited.
 
 use pliant_control::Structure;
 use pliant_experiment::transfer::{run_key, task_fingerprint, FeedforwardModel, RobotState, RunPlant};
@@ -145,4 +146,23 @@ fn a_model_whose_statistics_were_edited_is_refused() {
     std::fs::write(&path, serde_json::to_vec(&v).unwrap()).unwrap();
     let why = FeedforwardModel::read(&path).unwrap_err();
     assert!(why.contains("own features only"), "{why}");
+}
+
+/// The Delta (Experiment 4's robot, in free space): a model trained on three variations of the
+/// demonstration (`configs/transfer/delta/train-*.toml`: scaled, shifted, slower) warm-starts
+/// held-out variations at a small fraction of the cold E(1).
+#[test]
+fn the_delta_carries_its_feedforward_over_to_held_out_variations_of_its_task() {
+    let mut report = Vec::new();
+    for name in ["test-large", "test-moved", "test-slow"] {
+        let path = root().join("configs/transfer/delta").join(format!("{name}.toml"));
+        let mut e = load(&path).expect(name);
+        e.stop.max_iterations = 1;
+        let r = run(&e, &Quiet).expect(name);
+        let w = r.cases[0].warm_start.as_ref().expect("a warm start");
+        let ratio = w.e1_warm / w.e1_cold.expect("a cold baseline");
+        report.push(format!("{name}: warm/cold {ratio:.3}, weight {:.2}", w.extrapolation[0].weight));
+        assert!(ratio <= 0.1, "{}", report.join("\n"));
+    }
+    eprintln!("{}", report.join("\n"));
 }
