@@ -237,7 +237,9 @@ pub fn validate(spec: ExperimentSpec, file: &Path) -> Result<Experiment, ConfigE
         // Each case adds its last trial: a run that would start the model must give enough.
         let per_case = pliant_control::TorqueSamples::samples_of_trial(experiment.grid.len, experiment.grid.dt_s);
         let samples = per_case * experiment.cases.len();
-        let needed = pliant_control::transfer::MIN_SAMPLES;
+        // A model started here is coupled: ten samples per feature of a joint's model.
+        let needed = pliant_control::transfer::MIN_SAMPLES_PER_FEATURE
+            * pliant_control::Structure::Coupled.features(0, experiment.dof()).len();
         if per_case == 0 || (kept.is_none() && samples < needed) {
             return Err(cx.err(
                 "learning.robot_state",
