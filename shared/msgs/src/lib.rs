@@ -318,6 +318,41 @@ mod tests {
         assert_eq!(back, motor());
     }
 
+    /// A learner status without a warm start keeps its bytes (the field is absent); with one it
+    /// round-trips, and a weight outside [0, 1] or a negative figure is rejected.
+    #[test]
+    fn a_status_carries_its_warm_start_and_checks_it() {
+        let plain = LearnerStatus {
+            case: "R=3".into(),
+            trial: 2,
+            e_rad: vec![Some(0.02), None],
+            state: LearnerState::Learning,
+            run: LearnerState::Learning,
+            refused: 0,
+            warm_start: None,
+        };
+        assert_eq!(
+            String::from_utf8(encode(&plain)).unwrap(),
+            r#"{"case":"R=3","e_rad":[0.02,null],"kind":"status","run":"learning","state":"learning","trial":2,"v":2}"#
+        );
+        let warm = LearnerStatus {
+            warm_start: Some(WarmStartStatus { extrapolation: Some(14.9), weight: 0.53, restarted_cold: vec![1] }),
+            ..plain
+        };
+        let bytes = encode(&warm);
+        assert_eq!(decode::<LearnerStatus>(&bytes).unwrap(), warm);
+        let text = String::from_utf8(bytes).unwrap();
+        assert!(text.contains(r#""warm_start":{"extrapolation":14.9,"restarted_cold":[1],"weight":0.53}"#), "{text}");
+        for (from, to, why) in [
+            (r#""weight":0.53"#, r#""weight":1.5"#, "weight"),
+            (r#""extrapolation":14.9"#, r#""extrapolation":-1.0"#, "extrapolation"),
+        ] {
+            let broken = text.replace(from, to);
+            let err = decode::<LearnerStatus>(broken.as_bytes()).unwrap_err().to_string();
+            assert!(err.contains(why), "{broken}: {err}");
+        }
+    }
+
     #[test]
     fn rejects_malformed_payloads() {
         let cases: [(&[u8], &str); 16] = [
