@@ -16,9 +16,9 @@
 
 use anyhow::{bail, Context, Result};
 use pliant_experiment::{hold_last, load, Experiment, TrialBench};
+use pliant_fleet::actuators::Clock;
 use pliant_fleet::learner::{deliver_tables, wait_alive};
 use pliant_fleet::pingpong;
-use pliant_fleet::plant::Clock;
 use pliant_fleet::supervisor::{socket_dir, stop_in_order, NodeProcess, Transport};
 use pliant_msgs::{decode, Keys, PlantLog, State, Table, TrialStart};
 use pliant_node::TrialRound;

@@ -108,9 +108,9 @@ pub fn plant(
     config: &Path,
     place: &Placement,
     z: &ZenohArgs,
-    clock: pliant_fleet::plant::Clock,
+    clock: pliant_fleet::actuators::Clock,
     free: Option<pliant_fleet::plant::FreeRun>,
-    actuator: &pliant_fleet::plant::ActuatorSpec,
+    actuator: &pliant_fleet::actuators::ActuatorSpec,
 ) -> Result<()> {
     let e = load(config)?;
     let keys = Keys::new(&place.fleet, &place.robot)?;
@@ -256,8 +256,8 @@ pub fn agent(
     joint: usize,
     place: &Placement,
     z: &ZenohArgs,
-    actuator: &pliant_fleet::agent::AgentActuator,
-    clock: pliant_fleet::plant::Clock,
+    actuator: &pliant_fleet::actuators::AgentActuator,
+    clock: pliant_fleet::actuators::Clock,
 ) -> Result<()> {
     let e = load(config)?;
     if joint >= e.dof() {
@@ -270,9 +270,9 @@ pub fn agent(
     let keys = Keys::new(&place.fleet, &place.robot)?;
     // The device is opened (and checked: ping, info, parameters) before joining the fleet.
     let device = match actuator {
-        pliant_fleet::agent::AgentActuator::Plant => None,
-        pliant_fleet::agent::AgentActuator::Qbmove(q) => Some(
-            pliant_fleet::plant::open_qbmove(&e, q, clock, &[joint])
+        pliant_fleet::actuators::AgentActuator::Plant => None,
+        pliant_fleet::actuators::AgentActuator::Qbmove(q) => Some(
+            pliant_fleet::actuators::open_qbmove(&e, q, clock, &[joint])
                 .with_context(|| format!("joint {joint}'s device {q}"))?,
         ),
     };
@@ -331,9 +331,9 @@ pub struct LearnerOptions {
     /// Run log (MCAP).
     pub log: Option<PathBuf>,
     /// What the plant node drives (part of the state fingerprint).
-    pub plant: pliant_fleet::plant::ActuatorSpec,
+    pub plant: pliant_fleet::actuators::ActuatorSpec,
     /// Without a plant node: each joint agent's own device, in joint order.
-    pub joint_actuators: Vec<pliant_fleet::agent::AgentActuator>,
+    pub joint_actuators: Vec<pliant_fleet::actuators::AgentActuator>,
     pub limits: crate::limits::LimitArgs,
 }
 
@@ -351,7 +351,7 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
                 config.display()
             );
         }
-        if let Some(i) = joint_actuators.iter().position(|a| *a == pliant_fleet::agent::AgentActuator::Plant) {
+        if let Some(i) = joint_actuators.iter().position(|a| *a == pliant_fleet::actuators::AgentActuator::Plant) {
             anyhow::bail!(
                 "--joint-actuator: joint {i} is `plant`, but a robot whose agents drive devices has no plant node"
             );
@@ -482,7 +482,7 @@ fn within_limits(
 #[derive(Debug)]
 pub struct FleetUpOptions {
     pub out: Option<PathBuf>,
-    pub clock: pliant_fleet::plant::Clock,
+    pub clock: pliant_fleet::actuators::Clock,
     pub transport: pliant_fleet::supervisor::Transport,
     pub log: Option<PathBuf>,
     pub limits: crate::limits::LimitArgs,
@@ -499,11 +499,11 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
     within_limits(config, &robots, limits)?;
     for r in &robots {
         let joint_devices = r.joint_actuators.iter().filter_map(|a| match a {
-            pliant_fleet::agent::AgentActuator::Qbmove(q) => Some(q),
-            pliant_fleet::agent::AgentActuator::Plant => None,
+            pliant_fleet::actuators::AgentActuator::Qbmove(q) => Some(q),
+            pliant_fleet::actuators::AgentActuator::Plant => None,
         });
         let bus = match &r.actuator {
-            Some(pliant_fleet::plant::ActuatorSpec::Qbmove(q)) => Some(q),
+            Some(pliant_fleet::actuators::ActuatorSpec::Qbmove(q)) => Some(q),
             _ => None,
         };
         for q in bus.into_iter().chain(joint_devices) {
@@ -517,7 +517,7 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
                     q.port.display()
                 );
             }
-            if clock == pliant_fleet::plant::Clock::Lockstep && !q.is_emulated() {
+            if clock == pliant_fleet::actuators::Clock::Lockstep && !q.is_emulated() {
                 anyhow::bail!(
                     "robot `{}`: {} is not a pseudo-terminal (an emulated bus): hardware does not wait for \
                      lockstep ticks; use --clock realtime",

@@ -221,12 +221,14 @@ enum Command {
         #[arg(long)]
         no_limiter: bool,
     },
-    /// The simulated plant node of one robot, over zenoh.
+    /// The plant node of one robot, over zenoh: the simulator of its config's robot, or a bus of
+    /// devices (`--actuator qbmove:...`).
     Plant {
+        /// The robot's experiment config (TOML).
         config: PathBuf,
         /// lockstep (simulated time, deterministic) or realtime (wall clock at the control rate).
         #[arg(long, value_enum, default_value = "lockstep")]
-        clock: pliant_fleet::plant::Clock,
+        clock: pliant_fleet::actuators::Clock,
         /// SCHED_FIFO priority (1-99) for every thread of the node, 0 for normal scheduling
         /// (default: 50 with --clock realtime, 0 in lockstep). Needs CAP_SYS_NICE or `ulimit -r`.
         #[arg(long, value_parser = clap::value_parser!(u8).range(0..=99))]
@@ -256,7 +258,7 @@ enum Command {
         /// [,activate_within_rad=0.5]` (joint i is the i-th id; lockstep only on a pseudo-terminal,
         /// i.e. an emulated bus; README "Hardware").
         #[arg(long, default_value = "sim")]
-        actuator: pliant_fleet::plant::ActuatorSpec,
+        actuator: pliant_fleet::actuators::ActuatorSpec,
         /// Instead of joining a fleet: serve the config's simulated robot as emulated qbmoves
         /// (ids 1..=N, one per joint, firmware v6.1.2) on a pseudo-terminal linked at this path,
         /// until Ctrl-C. With --clock lockstep the physics advances one period per driver tick
@@ -354,12 +356,12 @@ enum Command {
         /// learner with `--joint-actuator`), with the settings of a plant's qbmove line
         /// (`baud`, `watchdog_s`, `max_speed_rad_per_s`, `activate_within_rad`).
         #[arg(long, default_value = "plant")]
-        actuator: pliant_fleet::agent::AgentActuator,
+        actuator: pliant_fleet::actuators::AgentActuator,
         /// With a device of its own: `realtime` (default) ticks on the wall clock at the control
         /// rate; `lockstep` ticks as fast as the device answers (an emulated device on a
         /// pseudo-terminal only, e.g. `pliant plant --serve-qbmove`).
         #[arg(long, value_enum, default_value = "realtime")]
-        clock: pliant_fleet::plant::Clock,
+        clock: pliant_fleet::actuators::Clock,
         #[command(flatten)]
         place: fleet_cmd::Placement,
         #[command(flatten)]
@@ -391,13 +393,13 @@ enum Command {
         /// fingerprint, so trials run on the simulator are never replayed into a run on hardware
         /// (or on another bus), and the other way round. `fleet up` passes it.
         #[arg(long, default_value = "sim")]
-        plant: pliant_fleet::plant::ActuatorSpec,
+        plant: pliant_fleet::actuators::ActuatorSpec,
         /// The robot has no plant node: joint i's agent drives its own device, the i-th of these
         /// (one per joint, in joint order; each agent's `--actuator`). Trials then wait for every
         /// agent's `ready` and start on the learner's go; the lines are part of the state
         /// folder's fingerprint. `fleet up` passes them for a robot with `joint_actuators`.
         #[arg(long = "joint-actuator", value_name = "SPEC", conflicts_with = "plant")]
-        joint_actuators: Vec<pliant_fleet::agent::AgentActuator>,
+        joint_actuators: Vec<pliant_fleet::actuators::AgentActuator>,
         #[command(flatten)]
         limits: limits::LimitArgs,
     },
@@ -557,7 +559,7 @@ enum FleetCommand {
         config: PathBuf,
         /// The plant's clock: lockstep (default) or realtime.
         #[arg(long, value_enum, default_value = "lockstep")]
-        clock: pliant_fleet::plant::Clock,
+        clock: pliant_fleet::actuators::Clock,
         /// How the nodes of an `--insecure` fleet talk on this host: unix (zenoh's unix-socket
         /// transport, default) or tcp (loopback). An authenticated fleet always links over QUIC on
         /// loopback.
@@ -778,7 +780,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 None => None,
             };
             let free = (free_run || hand.is_some()).then_some(pliant_fleet::plant::FreeRun { hand });
-            let default = if clock == pliant_fleet::plant::Clock::Realtime { 50 } else { 0 };
+            let default = if clock == pliant_fleet::actuators::Clock::Realtime { 50 } else { 0 };
             pliant_fleet::rt::apply(rt_priority.unwrap_or(default), "plant");
             fleet_cmd::plant(&config, &place, &zenoh, clock, free, &actuator)
         }

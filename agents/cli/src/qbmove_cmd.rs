@@ -30,7 +30,7 @@ pub fn scan(port: &Path, baud: u32, max_id: u8, timeout: Duration) -> Result<()>
 
 /// Serves `config`'s simulated robot as emulated qbmoves (ids 1..=N) on a pseudo-terminal linked
 /// at `link`, until Ctrl-C or SIGTERM.
-pub fn serve(config: &Path, link: &Path, clock: pliant_fleet::plant::Clock, pacing: bool) -> Result<()> {
+pub fn serve(config: &Path, link: &Path, clock: pliant_fleet::actuators::Clock, pacing: bool) -> Result<()> {
     let e = pliant_experiment::load(config)?;
     let n = e.dof();
     if n > 255 {
@@ -42,8 +42,8 @@ pub fn serve(config: &Path, link: &Path, clock: pliant_fleet::plant::Clock, paci
         PlantPhysics::new(plant, &e.q0()).map_err(|why| anyhow::anyhow!("the robot at its start pose: {why}"))?;
     let devices = (1..=n as u8).map(|id| Device::new(DeviceConfig::new(id), 0.0)).collect();
     let emu_clock = match clock {
-        pliant_fleet::plant::Clock::Lockstep => EmulatorClock::Lockstep,
-        pliant_fleet::plant::Clock::Realtime => EmulatorClock::Realtime,
+        pliant_fleet::actuators::Clock::Lockstep => EmulatorClock::Lockstep,
+        pliant_fleet::actuators::Clock::Realtime => EmulatorClock::Realtime,
     };
     let served =
         serve_bus(Emulator::new(EmulatedBus::new(devices), physics, emu_clock), Some(link), e.grid.dt_s, pacing)

@@ -11,7 +11,7 @@
 //! an error reply saying why). The agent's load model for `teach` and `hold` is fitted at start-up
 //! from the robot file ([`pliant_experiment::teach`]).
 //!
-//! The actuator is chosen with [`AgentActuator`]: the plant node over zenoh (this module), or a
+//! The actuator is chosen with [`crate::actuators::AgentActuator`]: the plant node over zenoh (this module), or a
 //! device on the agent's own node ([`crate::device_agent`], the same core through
 //! [`pliant_node::LocalJoint`]).
 
@@ -27,49 +27,6 @@ use std::sync::{Arc, Mutex, PoisonError};
 use zenoh::matching::MatchingListener;
 use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
-
-/// Where a joint agent's actuator is (`pliant agent --actuator`).
-#[derive(Debug, Clone, PartialEq, Default)]
-pub enum AgentActuator {
-    /// The robot's plant node (`plant`; `sim-over-zenoh` is an older name): encoder readings
-    /// arrive on `joint/<i>/sensor`, commands leave on `joint/<i>/motor` (the simulator, or a
-    /// node that owns a bus of devices: `pliant plant --actuator qbmove:...`).
-    #[default]
-    Plant,
-    /// One qbmove on this node's own serial port (`qbmove:PORT,id=N[,...]`, the settings of
-    /// [`pliant_qbmove::QbmoveSpec`] with exactly one id), driven by this agent
-    /// ([`crate::device_agent`]); the robot has no plant node.
-    Qbmove(pliant_qbmove::QbmoveSpec),
-}
-
-impl std::str::FromStr for AgentActuator {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "plant" | "sim-over-zenoh" => Ok(Self::Plant),
-            _ if s.starts_with("qbmove:") => {
-                let q: pliant_qbmove::QbmoveSpec =
-                    s.parse().map_err(|e: pliant_qbmove::spec::SpecError| e.to_string())?;
-                if q.ids.len() != 1 {
-                    return Err(format!(
-                        "`{s}`: an agent drives one device (`id=N`); a node serving several ids on one port is `pliant plant --actuator`"
-                    ));
-                }
-                Ok(Self::Qbmove(q))
-            }
-            _ => Err(format!("`{s}`: expected `plant` or `qbmove:PORT,id=N`")),
-        }
-    }
-}
-
-impl std::fmt::Display for AgentActuator {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::Plant => f.write_str("plant"),
-            Self::Qbmove(q) => q.fmt(f),
-        }
-    }
-}
 
 /// Telemetry buffer of a joint's states (a few seconds at 1 kHz): what a congested watcher has not
 /// taken by then is dropped, and counted.

@@ -21,10 +21,10 @@
 //! command; the `teach` and `hold` modes need a plant node's free run and are refused here,
 //! saying so.
 
+use crate::actuators::Clock;
 use crate::agent::{accepted_start, accepted_table, joint_presence, undeclare_listeners, StateOut};
 use crate::bus::{decode_sample, put, Rejects};
 use crate::error::{FleetError, Result};
-use crate::plant::Clock;
 use crate::rt::sleep_until;
 use pliant_experiment::Experiment;
 use pliant_model::actuator::Actuator;

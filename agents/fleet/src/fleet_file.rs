@@ -132,8 +132,8 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
             .unwrap_or_default()
             .iter()
             .enumerate()
-            .map(|(i, line)| match line.parse::<crate::agent::AgentActuator>() {
-                Ok(crate::agent::AgentActuator::Plant) => {
+            .map(|(i, line)| match line.parse::<crate::actuators::AgentActuator>() {
+                Ok(crate::actuators::AgentActuator::Plant) => {
                     Err(joint_err(format!("[{i}] `{line}`: expected `qbmove:PORT,id=N`")))
                 }
                 Ok(a) => Ok(a),
@@ -141,7 +141,7 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
             })
             .collect::<Result<Vec<_>, _>>()?;
         let actuator = match actuator {
-            Some(a) => Some(a.parse::<crate::plant::ActuatorSpec>().map_err(|why| FleetFileError::Actuator {
+            Some(a) => Some(a.parse::<crate::actuators::ActuatorSpec>().map_err(|why| FleetFileError::Actuator {
                 path: path.clone(),
                 index,
                 why,
@@ -161,7 +161,7 @@ pub fn robots(config: &Path, fleet: &str, robot: &str, out: &Path) -> Result<Vec
         let robot_out = if per_robot_out { out.join(&name) } else { out.to_path_buf() };
         let planner = e.task_plan.as_ref().is_some_and(|p| p.demonstration.is_some());
         let estimate = pliant_experiment::config::RunEstimate::of(&e);
-        if let Some(crate::plant::ActuatorSpec::Qbmove(q)) = &actuator {
+        if let Some(crate::actuators::ActuatorSpec::Qbmove(q)) = &actuator {
             if q.ids.len() != e.dof() {
                 return Err(FleetFileError::Actuator {
                     path,

@@ -4,10 +4,10 @@
 //! trials logged to MCAP when asked, and the run's output folder written. `pliant learner` is
 //! this, a zenoh session, a liveliness token, the node's stats and its status board.
 
-use crate::agent::AgentActuator;
+use crate::actuators::ActuatorSpec;
+use crate::actuators::AgentActuator;
 use crate::error::{FleetError, Result};
 use crate::learner::FleetExecutor;
-use crate::plant::ActuatorSpec;
 use pliant_experiment::{run_with, Experiment, Progress, RunResult};
 use pliant_msgs::Keys;
 use pliant_report::checkpoint::StateOpen;

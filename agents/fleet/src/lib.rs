@@ -5,7 +5,10 @@
 //!
 //! - [`bus`]: opening zenoh sessions (loopback peers by default, router mode, a JSON5 config file
 //!   for real deployments), publishing and strictly decoding payloads, counting rejects.
-//! - [`plant`]: the simulated plant node (lockstep and real-time clocks).
+//! - [`actuators`]: what a node drives (the simulator, a qbmove bus, a joint's own device) and
+//!   its clock; opening a qbmove bus.
+//! - [`plant`]: the plant node: the simulator's physics or a device bus behind one node (lockstep
+//!   and real-time clocks).
 //! - [`pingpong`]: zenoh round trips, raw and through the real agent (benchmarks).
 //! - [`agent`]: one joint's agent.
 //! - [`device_agent`]: one joint's agent driving its own device (no plant node).
@@ -26,6 +29,7 @@
 //! - [`error`]: [`FleetError`], what the library's fallible functions return.
 
 pub mod acl_audit;
+pub mod actuators;
 pub mod agent;
 pub mod bus;
 pub mod device_agent;

@@ -42,10 +42,10 @@ pub struct RobotPlan {
     /// learner asks the planner for the plan).
     pub planner: bool,
     /// What its plant node drives (`None`: the simulator).
-    pub actuator: Option<crate::plant::ActuatorSpec>,
+    pub actuator: Option<crate::actuators::ActuatorSpec>,
     /// Non-empty: the robot has no plant node, and joint `i`'s agent drives the device
     /// `joint_actuators[i]` itself.
-    pub joint_actuators: Vec<crate::agent::AgentActuator>,
+    pub joint_actuators: Vec<crate::actuators::AgentActuator>,
 }
 
 impl RobotPlan {
@@ -63,7 +63,7 @@ pub struct FleetPlan {
     pub fleet: String,
     pub robots: Vec<RobotPlan>,
     /// The plant nodes' clock.
-    pub clock: crate::plant::Clock,
+    pub clock: crate::actuators::Clock,
     /// How the nodes talk.
     pub transport: Transport,
     /// Extra arguments for every learner (e.g. its run limits).
@@ -905,7 +905,7 @@ pub fn up(plan: &FleetPlan, lock: FleetLock) -> Result<FleetOutcome> {
         let mut to_both: Vec<String> = learner.locators.clone();
         if robot.has_plant() {
             let mut plant = common(robot, "plant");
-            if plan.clock == crate::plant::Clock::Realtime {
+            if plan.clock == crate::actuators::Clock::Realtime {
                 plant.extend(["--clock".into(), "realtime".into()]);
             }
             if let Some(a) = &robot.actuator {
@@ -928,12 +928,12 @@ pub fn up(plan: &FleetPlan, lock: FleetLock) -> Result<FleetOutcome> {
             a.extend(["--joint".into(), i.to_string()]);
             if let Some(device) = robot.joint_actuators.get(i) {
                 let clock = match plan.clock {
-                    crate::plant::Clock::Realtime => "realtime",
-                    crate::plant::Clock::Lockstep => "lockstep",
+                    crate::actuators::Clock::Realtime => "realtime",
+                    crate::actuators::Clock::Lockstep => "lockstep",
                 };
                 a.extend(["--actuator".into(), device.to_string(), "--clock".into(), clock.into()]);
             }
-            if plan.clock == crate::plant::Clock::Realtime {
+            if plan.clock == crate::actuators::Clock::Realtime {
                 a.extend(["--rt-priority".into(), AGENT_RT_PRIORITY.to_string()]);
             }
             let node = format!("agent{i}");

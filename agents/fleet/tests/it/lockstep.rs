@@ -3,9 +3,9 @@
 
 use crate::support::{root, InProcessRobot};
 use pliant_experiment::{load, run, Experiment, Quiet};
+use pliant_fleet::actuators::{ActuatorSpec, Clock};
 use pliant_fleet::learner::{FleetExecutor, PlantLogs};
 use pliant_fleet::learner_node::{run_trials, state_fingerprint, LearnerFiles, LearnerRun};
-use pliant_fleet::plant::{ActuatorSpec, Clock};
 use pliant_msgs::Keys;
 use std::path::Path;
 use std::sync::Arc;

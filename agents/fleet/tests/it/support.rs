@@ -39,7 +39,7 @@ impl InProcessRobot {
         rt: &tokio::runtime::Runtime,
         e: &std::sync::Arc<pliant_experiment::Experiment>,
         keys: &pliant_msgs::Keys,
-        clock: pliant_fleet::plant::Clock,
+        clock: pliant_fleet::actuators::Clock,
         free: Option<pliant_fleet::plant::FreeRun>,
     ) -> Self {
         let (stop, shutdown) = tokio::sync::watch::channel(false);
@@ -50,7 +50,7 @@ impl InProcessRobot {
         {
             let (e, keys, shutdown) = (e.clone(), keys.clone(), shutdown.clone());
             nodes.push(rt.spawn(async move {
-                let sim = pliant_fleet::plant::ActuatorSpec::Sim;
+                let sim = pliant_fleet::actuators::ActuatorSpec::Sim;
                 pliant_fleet::plant::run(plant_session, &e, keys, clock, free, &sim, shutdown).await
             }));
         }

@@ -3,7 +3,8 @@
 
 use crate::support::{root, InProcessRobot};
 use crate::wall_clock::real_time_test;
-use pliant_fleet::plant::{Clock, FreeRun};
+use pliant_fleet::actuators::Clock;
+use pliant_fleet::plant::FreeRun;
 use pliant_fleet::recorder::{take, TakeNotice, TakePlan};
 use pliant_msgs::{AgentMode, Keys, ModeRequest};
 use pliant_report::take::{read_take, TakeMeta, TakeSettings};
