@@ -21,6 +21,14 @@ pub struct Placement {
     pub robot: String,
 }
 
+/// A whole fleet (`fleet status`, `fleet endpoints`: every robot of it).
+#[derive(Debug, Clone, clap::Args)]
+pub struct FleetName {
+    /// Fleet name (one key chunk).
+    #[arg(long, default_value = "local")]
+    pub fleet: String,
+}
+
 pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -420,9 +428,9 @@ pub fn learner(config: &Path, place: &Placement, z: &ZenohArgs, options: Learner
         }
         let result = &run.result;
         println!(
-            "{}: {} cases over the fleet in {:.2} s ({} trials replayed from the state folder, {} incomplete trials re-run, {} refused trials re-run, {} payloads rejected)",
+            "{}: {} over the fleet in {:.2} s ({} trials replayed from the state folder, {} incomplete trials re-run, {} refused trials re-run, {} payloads rejected)",
             e.name,
-            result.cases.len(),
+            pliant_experiment::runner::plural(result.cases.len(), "case", "cases"),
             result.wall_time_s,
             run.replayed,
             run.incomplete_trials,
@@ -593,7 +601,7 @@ pub fn fleet_up(config: &Path, place: &Placement, options: FleetUpOptions) -> Re
 
 /// `fleet endpoints`: the running fleet's endpoints file, checked (a stale one is removed and
 /// refused), as it is on disk.
-pub fn fleet_endpoints(place: &Placement) -> Result<()> {
+pub fn fleet_endpoints(place: &FleetName) -> Result<()> {
     pliant_fleet::supervisor::read_endpoints(&place.fleet)?;
     let path = pliant_fleet::supervisor::endpoints_path(&place.fleet);
     let text = pliant_fleet::supervisor::read_own_file(&path)?;
@@ -602,7 +610,7 @@ pub fn fleet_endpoints(place: &Placement) -> Result<()> {
     Ok(())
 }
 
-pub fn fleet_status(place: &Placement, z: &ZenohArgs) -> Result<()> {
+pub fn fleet_status(place: &FleetName, z: &ZenohArgs) -> Result<()> {
     // A killed `fleet up` left its run-time folder (with the nodes' keys): remove it.
     pliant_fleet::supervisor::remove_dead_run_dirs();
     let mut z = z.clone();

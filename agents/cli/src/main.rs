@@ -98,6 +98,7 @@ enum Command {
     ///
     /// Example: pliant compare configs/exp1.toml --iterations 30
     Compare {
+        /// The experiment config (TOML) to learn with both laws.
         config: PathBuf,
         #[arg(long)]
         out: Option<PathBuf>,
@@ -342,6 +343,7 @@ enum Command {
     },
     /// One joint's agent, over zenoh.
     Agent {
+        /// The robot's experiment config (TOML).
         config: PathBuf,
         /// The joint (0-based).
         #[arg(long)]
@@ -372,6 +374,7 @@ enum Command {
     /// The learner service of one robot: runs the learning trials over zenoh and writes the same
     /// output folder as `pliant run`.
     Learner {
+        /// The robot's experiment config (TOML).
         config: PathBuf,
         #[command(flatten)]
         place: fleet_cmd::Placement,
@@ -416,6 +419,7 @@ enum Command {
         command: SecureCommand,
     },
     /// A zenoh router (for deployments where nodes reach each other only through routers).
+    #[command(mut_arg("mode", |a| a.hide(true).default_value("router")))]
     Router {
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
@@ -556,6 +560,7 @@ enum SecureCommand {
 enum FleetCommand {
     /// Start learner, plant and one agent per joint for CONFIG; wait for learning to finish.
     Up {
+        /// A fleet file (`[[robots]]`), or one experiment config (a fleet of one robot).
         config: PathBuf,
         /// The plant's clock: lockstep (default) or realtime.
         #[arg(long, value_enum, default_value = "lockstep")]
@@ -588,12 +593,12 @@ enum FleetCommand {
     /// Fails if no such fleet runs.
     Endpoints {
         #[command(flatten)]
-        place: fleet_cmd::Placement,
+        place: fleet_cmd::FleetName,
     },
-    /// List live nodes (liveliness) and the learner's last status.
+    /// List live nodes (liveliness) and the learner's last status, for every robot of the fleet.
     Status {
         #[command(flatten)]
-        place: fleet_cmd::Placement,
+        place: fleet_cmd::FleetName,
         #[command(flatten)]
         zenoh: pliant_fleet::bus::ZenohArgs,
     },
@@ -683,15 +688,19 @@ fn dispatch(cli: Cli) -> Result<()> {
             for c in &configs {
                 if fleet_cmd::is_fleet_file(c) {
                     let n = fleet_cmd::check_fleet(c, &limits)?;
-                    println!("{}: ok (fleet of {n} robots)", c.display());
+                    println!(
+                        "{}: ok (fleet of {})",
+                        c.display(),
+                        pliant_experiment::runner::plural(n, "robot", "robots")
+                    );
                     continue;
                 }
                 let (e, estimate) = limits::load_within(c, &limits)?;
                 println!(
-                    "{}: ok ({} joints, {} cases, {} samples per trial; {})",
+                    "{}: ok ({}, {}, {} samples per trial; {})",
                     c.display(),
-                    e.dof(),
-                    e.cases.len(),
+                    pliant_experiment::runner::plural(e.dof(), "joint", "joints"),
+                    pliant_experiment::runner::plural(e.cases.len(), "case", "cases"),
                     e.grid.len,
                     estimate.describe()
                 );
@@ -732,6 +741,11 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Bench { quick, configs, .. } => bench::run(&configs, quick),
         Command::Router { mut zenoh, stats_file } => {
             pliant_fleet::supervisor::die_with_supervisor()?;
+            anyhow::ensure!(
+                zenoh.mode == "router",
+                "`pliant router` runs a zenoh router: --mode {} is not taken (peers and clients are the other commands)",
+                zenoh.mode
+            );
             zenoh.mode = "router".into();
             fleet_cmd::router(&zenoh, stats_file.as_deref())
         }

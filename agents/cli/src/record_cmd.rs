@@ -42,7 +42,7 @@ pub struct RecordArgs {
     /// Wait for a `start` on `.../record/control` instead of starting at once (and publishing it).
     #[arg(long)]
     pub wait_start: bool,
-    /// The stiffness input the agents hold at after the take (and with --mode hold), rad.
+    /// The stiffness input the agents hold at after the take (and with --agent-mode hold), rad.
     #[arg(long, default_value_t = 0.0)]
     pub hold_d: f64,
     /// Blend time of each mode switch, s.

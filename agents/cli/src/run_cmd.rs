@@ -87,12 +87,12 @@ impl Progress for Bars {
         if let Ok(mut c) = self.current.lock() {
             if let Some(bar) = c.take() {
                 bar.finish_with_message(format!(
-                    "E {:.3e} -> {:.3e} rad, delta {:.4} (loaded max {:.4}) N·m/rad, {:?}{}",
+                    "E {:.3e} -> {:.3e} rad, delta {:.4} (loaded max {:.4}) N m/rad, {}{}",
                     r.e.first().copied().unwrap_or(f64::NAN),
                     r.e.last().copied().unwrap_or(f64::NAN),
                     r.delta_nm_per_rad,
                     r.delta_loaded_max_nm_per_rad,
-                    r.stop_reason,
+                    r.stop_reason.describe(),
                     if r.rolled_back.is_empty() {
                         String::new()
                     } else {
@@ -166,10 +166,15 @@ pub(crate) fn run(
     if let Some(s) = &logged {
         println!("logged {} trials, {} messages ({} bytes) to {}", s.trials, s.messages, s.bytes, s.path.display());
     }
-    println!("{}: {} cases in {:.2} s", experiment.name, result.cases.len(), result.wall_time_s);
+    println!(
+        "{}: {} in {:.2} s",
+        experiment.name,
+        pliant_experiment::runner::plural(result.cases.len(), "case", "cases"),
+        result.wall_time_s
+    );
     for c in &result.cases {
         println!(
-            "  {:<10} R = {:<7.4} delta = {:.4} (loaded max {:.4}) N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({:.1}% lower)  rms feedback {:.2e} -> {:.2e} rad",
+            "  {:<10} R = {:<7.4} delta = {:.4} (loaded max {:.4}) N·m/rad  E(1) = {:.3e}  E({}) = {:.3e} rad  ({})  rms feedback {:.2e} -> {:.2e} rad",
             c.name,
             c.r,
             c.delta_nm_per_rad,
@@ -177,7 +182,7 @@ pub(crate) fn run(
             c.e[0],
             c.iterations,
             c.e[c.iterations - 1],
-            100.0 * (1.0 - c.e[c.iterations - 1] / c.e[0]),
+            pliant_experiment::runner::e_change(c.e[0], c.e[c.iterations - 1]),
             c.rms_feedback[0],
             c.rms_feedback[c.iterations - 1],
         );

@@ -170,7 +170,7 @@ pub fn run_trials(
         }
     };
     if !result.impact.is_empty() {
-        result.impact_ran_on = "the learner's own simulator, not the fleet".into();
+        result.impact_ran_on = Some("the learner's own simulator, not the fleet".into());
     }
     let (replayed, damaged) = (exec.replayed, exec.damaged.clone());
     let fleet = exec.inner();

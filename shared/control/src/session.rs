@@ -188,7 +188,9 @@ impl LearningSession {
                 let (best_iteration, best_e) = self.best.unwrap_or((0, f64::NAN));
                 self.gain_scale *= self.guard.gain_reduction;
                 self.tables.clone_from(&self.best_tables);
-                tracing::warn!(iteration = k, e, best_iteration, best_e, gain_scale = self.gain_scale, %reason, "learning diverged: rolled back to the best tables");
+                // The guard doing its job (E jitters near the encoder floor, or one step
+                // overshot): informational; running out of roll-backs is the warning.
+                tracing::info!(iteration = k, e, best_iteration, best_e, gain_scale = self.gain_scale, %reason, "E rose past the guard: rolled back to the best tables, the learning gain scaled down");
                 self.rollbacks.push(RollbackEvent {
                     iteration: k,
                     e_rad: e,
@@ -198,6 +200,12 @@ impl LearningSession {
                     reason,
                 });
                 if self.rollbacks.len() > self.guard.max_rollbacks {
+                    tracing::warn!(
+                        iteration = k,
+                        rollbacks = self.rollbacks.len(),
+                        max_rollbacks = self.guard.max_rollbacks,
+                        "learning diverged: more roll-backs than the guard allows; stopping"
+                    );
                     return TrialDecision::Diverged;
                 }
                 TrialDecision::RolledBack

@@ -231,6 +231,30 @@ pub use pliant_msgs::{fnv1a64_update, FNV1A64_OFFSET};
 /// Reads, parses and validates a config file.
 pub fn load(path: &Path) -> Result<Experiment, ConfigError> {
     let text = ConfigError::read_config(path)?;
-    let spec: ExperimentSpec = toml::from_str(&text).map_err(|e| ConfigError::parse(path, &text, &e))?;
+    let spec: ExperimentSpec = toml::from_str(&text)
+        .map_err(|e| other_kind_of_file(path, &text).unwrap_or_else(|| ConfigError::parse(path, &text, &e)))?;
     validate(spec, path)
+}
+
+/// A file that fails to parse as an experiment config because it is another of the project's
+/// files (a fleet file, a robot file): said so, with the command that takes it.
+fn other_kind_of_file(path: &Path, text: &str) -> Option<ConfigError> {
+    let table: toml::Table = toml::from_str(text).ok()?;
+    let (what, hint) = if table.contains_key("robots") {
+        (
+            "a fleet file (`[[robots]]`), not an experiment config",
+            format!("run it with `pliant fleet up {}`", path.display()),
+        )
+    } else if table.contains_key("robot") && !table.contains_key("task") && !table.contains_key("timing") {
+        (
+            "a robot file (a `[robot]` without `[timing]` or `[task]`), not an experiment config",
+            format!(
+                "replay inputs through it with `pliant simulate {} --inputs INPUTS.csv --out OUT.csv`",
+                path.display()
+            ),
+        )
+    } else {
+        return None;
+    };
+    Some(ConfigError::Parse { file: path.into(), line: 0, column: 0, message: format!("{what}: {hint}") })
 }

@@ -25,8 +25,8 @@ pub use executor::{
 pub use impact::hold_last;
 pub use learning::{encoder_floor, first_at_most};
 pub use results::{
-    CaseResult, DeltaBudget, DeltaScene, ImpactResult, JointReport, ObstacleReport, PiiFreeRun, PiiReport,
-    RealtimeStats, RefusedTrial, RunResult, StopReason, TrialTrace, WarmStartReport,
+    e_change, plural, CaseResult, DeltaBudget, DeltaScene, ImpactResult, JointReport, ObstacleReport, PiiFreeRun,
+    PiiReport, RealtimeStats, RefusedTrial, RunResult, StopReason, TrialTrace, WarmStartReport,
 };
 
 use crate::config::Experiment;
@@ -111,7 +111,7 @@ pub fn run_with(
         cases,
         impact,
         pii,
-        impact_ran_on: "in-process simulator".into(),
+        impact_ran_on: e.impact.as_ref().map(|_| "in-process simulator".into()),
         refused_trials: Vec::new(),
         wall_time_s: start.elapsed().as_secs_f64(),
         t_s: e.grid.times(),

@@ -67,6 +67,12 @@ pub(crate) fn write_to_path(d: &impl Drawing, path: &Path, size: (u32, u32)) -> 
             })
         }
     };
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty() && !p.is_dir()) {
+        return Err(ReportError::InvalidPath {
+            path: dir.to_path_buf(),
+            reason: "the figure's folder does not exist (create it first)",
+        });
+    }
     ensure_font()?;
     if svg {
         write_file_atomic(path, svg_text(d, size)?.as_bytes())

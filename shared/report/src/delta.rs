@@ -192,6 +192,9 @@ mod tests {
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
         let err = delta_workspace_figure(&workspace(), &dir.path().join("workspace.pdf")).unwrap_err();
         assert!(matches!(err, ReportError::InvalidPath { .. }), "{err}");
+        // A folder that does not exist is named, in words (not the image crate's Debug text).
+        let err = delta_workspace_figure(&workspace(), &dir.path().join("nodir/ws.png")).unwrap_err().to_string();
+        assert!(err.contains("nodir") && err.contains("folder does not exist"), "{err}");
     }
 
     #[test]

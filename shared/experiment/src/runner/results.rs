@@ -78,6 +78,32 @@ pub enum StopReason {
     Diverged,
 }
 
+impl StopReason {
+    /// In words, for a person reading a run's output.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Threshold => "stopped at the E threshold",
+            Self::MaxIterations => "trial budget used",
+            Self::Diverged => "stopped as diverged",
+        }
+    }
+}
+
+/// `n` and the noun, plural unless `n` is 1 (`plural(1, "case", "cases")` is "1 case").
+pub fn plural(n: usize, one: &str, many: &str) -> String {
+    format!("{n} {}", if n == 1 { one } else { many })
+}
+
+/// How E changed from `first` to `last`, in words: "97.5% lower", or "27.1% higher" when it rose.
+pub fn e_change(first: f64, last: f64) -> String {
+    let change = 100.0 * (1.0 - last / first);
+    if change >= 0.0 {
+        format!("{change:.1}% lower")
+    } else {
+        format!("{:.1}% higher", -change)
+    }
+}
+
 /// The outcome of one case.
 #[derive(Debug, Clone, Serialize)]
 pub struct CaseResult {
@@ -334,8 +360,9 @@ pub struct RunResult {
     /// runs it).
     pub pii: Option<PiiReport>,
     /// Where the impact phase ran: the in-process simulator (`pliant run`, and the learner's own
-    /// copy of it in a fleet: the impact phase is not run on the fleet's plant).
-    pub impact_ran_on: String,
+    /// copy of it in a fleet: the impact phase is not run on the fleet's plant); `null` when the
+    /// config has no impact phase.
+    pub impact_ran_on: Option<String>,
     /// Trials a fleet's learner refused (`[admission]`: their integrity figures were past the
     /// bounds) and ran again; empty in process and in lockstep on the simulator.
     pub refused_trials: Vec<RefusedTrial>,

@@ -194,3 +194,16 @@ fn forgetting_and_kept_repeats_need_a_robot_state_and_forgetting_a_weight() {
         assert!(err.contains("learning.forgetting") && err.contains("expected a weight in (0, 1]"), "{bad}: {err}");
     }
 }
+
+/// A fleet file or a robot file given where an experiment config goes is named for what it is,
+/// with the command that takes it (not "unknown field `robots`").
+#[test]
+fn a_fleet_file_or_a_robot_file_is_named_for_what_it_is() {
+    let err = chain(&load(&root().join("configs/fleets/fleet8.toml")).unwrap_err());
+    assert!(err.contains("fleet8.toml") && err.contains("a fleet file") && err.contains("pliant fleet up"), "{err}");
+    let err = chain(&load(&root().join("configs/robots/chain3.toml")).unwrap_err());
+    assert!(err.contains("chain3.toml") && err.contains("a robot file") && err.contains("pliant simulate"), "{err}");
+    // A config that is merely broken still gets the parser's message.
+    let err = broken("duration_s = 2.0\n", "");
+    assert!(err.contains("missing field `duration_s`"), "{err}");
+}

@@ -129,7 +129,7 @@ fn run(delta: bool) -> RunResult {
         cases: vec![case(&g, delta)],
         impact: vec![],
         pii: None,
-        impact_ran_on: String::new(),
+        impact_ran_on: None,
         refused_trials: Vec::new(),
         wall_time_s: 0.2,
         t_s: (0..N).map(|j| j as f64 * DT).collect(),
