@@ -109,24 +109,27 @@ pub(super) fn run_case(
         Some(m) => {
             let w =
                 m.warm_start(e, &d, &cold).map_err(|source| RunError::Control { case: case.name.clone(), source })?;
-            if let Some(weight) = w.joints.first().map(|j| j.weight).filter(|w| *w < 1.0) {
-                let figures: Vec<String> =
-                    w.joints.iter().map(|j| format!("{:.3}", j.figure.unwrap_or(f64::NAN))).collect();
-                progress.message(&format!(
-                    "case `{}`: the task lies outside the feedforward model's training (extrapolation figure per joint {}, trusted up to {}): its first tables are {:.0}% the model's, {:.0}% the cold start's",
-                    case.name,
-                    figures.join(", "),
-                    crate::transfer::EXTRAPOLATION_TRUSTED,
-                    100.0 * weight,
-                    100.0 * (1.0 - weight)
-                ));
-            }
-            progress.warm_start(&case.name, &w.joints);
             (w.tables, w.joints)
         }
     };
     let mut session = LearningSession::new(initial, e.stop, e.guard);
     progress.case_started(&case.name, e.stop.max_iterations);
+    if !warm_joints.is_empty() {
+        // Said once the case has started (a status board starts each case afresh).
+        if let Some(weight) = warm_joints.first().map(|j| j.weight).filter(|w| *w < 1.0) {
+            let figures: Vec<String> =
+                warm_joints.iter().map(|j| format!("{:.3}", j.figure.unwrap_or(f64::NAN))).collect();
+            progress.message(&format!(
+                "case `{}`: the task lies outside the feedforward model's training (extrapolation figure per joint {}, trusted up to {}): its first tables are {:.0}% the model's, {:.0}% the cold start's",
+                case.name,
+                figures.join(", "),
+                crate::transfer::EXTRAPOLATION_TRUSTED,
+                100.0 * weight,
+                100.0 * (1.0 - weight)
+            ));
+        }
+        progress.warm_start(&case.name, &warm_joints);
+    }
     let (mut es, mut e_joint, mut e_true, mut rms, mut rms_joint) =
         (Vec::new(), vec![Vec::new(); n], Vec::new(), Vec::new(), vec![Vec::new(); n]);
     let mut first_trial = None;
