@@ -24,7 +24,9 @@ pub(crate) fn replay(log: &Path, trial: usize, case: Option<&str>, config: Optio
             )
         }
     };
-    let e = load(&config)?;
+    let e = load(&config).with_context(|| {
+        format!("{} names its config {}: pass --config CONFIG if it moved", log.display(), config.display())
+    })?;
     if e.dof() != recorded.r_rad.len() || (e.grid.dt_s - recorded.dt_s).abs() > 1e-12 {
         anyhow::bail!(
             "{}: the log has {} joints at dt = {} s, {} has {} at {} s",

@@ -19,7 +19,7 @@
 //! only the `.partial` file (read it with [`read_run_log_with`] and
 //! [`ReadOptions::recover_truncated`]), never a file under the final name that looks whole.
 //!
-//! A metadata record named `pliant` holds `config` (the config file's path), `experiment` (its
+//! A metadata record named `pliant` holds `config` (the config file's absolute path), `experiment` (its
 //! name), `robot_kind` (`chain` or `delta`), `joints`, `dt_s`, `pliant_version` and `log_time`
 //! (the log-time convention, in words).
 //!
@@ -107,7 +107,7 @@ const LOG_TIME_CONVENTION: &str = "run clock in ns: trial n (every trial written
 /// What the `pliant` metadata record of a run log says about the run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunLogMeta {
-    /// The config file's path.
+    /// The config file's path, absolute (so that `pliant replay` finds it from any folder).
     pub config: PathBuf,
     /// The experiment's name.
     pub experiment: String,
@@ -127,7 +127,9 @@ impl RunLogMeta {
             pliant_sim::RobotParams::Delta(_) => "delta",
         };
         Self {
-            config: e.source.clone(),
+            // Absolute as the run saw it: a log replayed from another folder still names the
+            // config (kept as given when the working folder cannot be read).
+            config: std::path::absolute(&e.source).unwrap_or_else(|_| e.source.clone()),
             experiment: e.name.clone(),
             robot_kind: robot_kind.into(),
             joints: e.dof(),

@@ -91,6 +91,7 @@ fn a_small_exp1_run_logs_every_trial_on_documented_channels() {
     assert_eq!(meta["joints"], "1");
     assert_eq!(meta["dt_s"], "0.001");
     assert!(meta["config"].ends_with("exp1.toml"));
+    assert!(Path::new(&meta["config"]).is_absolute(), "{}", meta["config"]);
     assert_eq!(meta["pliant_version"], env!("CARGO_PKG_VERSION"));
 
     // Channels: one per joint and the trial channel; no obstacles, so no contact channel.
