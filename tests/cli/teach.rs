@@ -132,7 +132,16 @@ fn record_of(robot: &Robot, fleet: &str, config: &str, seconds: &str, out: &Path
         fleet,
     ];
     args.extend(robot.client.iter().map(String::as_str));
-    let o = pliant(&args);
+    let mut o = pliant(&args);
+    // States travel to the recorder as droppable telemetry (a watcher must never hold the control
+    // loop back), and on a loaded 2-core machine a few are dropped now and then; the recorder then
+    // rightly refuses the take as not whole (the row assembler's giving up is tested in
+    // `shared/report/src/take.rs`). Here what is checked is the hand's force, so such a take is
+    // recorded once more, said, and a second loss fails the test.
+    if !o.status.success() && stderr(&o).contains("the take lost samples on their way to the recorder") {
+        eprintln!("record: the take lost samples (retrying once):\n{}", stderr(&o));
+        o = pliant(&args);
+    }
     assert!(o.status.success(), "pliant record failed:\n{}\n{}", stdout(&o), stderr(&o));
     serde_json::from_str(&stdout(&o)).unwrap()
 }
