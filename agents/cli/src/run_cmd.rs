@@ -15,18 +15,18 @@ pub(crate) fn warm_start_line(w: &pliant_experiment::runner::WarmStartReport) ->
     let k = |v: Option<usize>| v.map_or("never".to_string(), |k| k.to_string());
     let mut line = e1_line(w, k);
     // How far the task lies from the model's training, and what the first trial showed.
-    let figure = w.extrapolation.iter().filter_map(|j| j.figure).fold(f64::NAN, f64::max);
+    let robot = pliant_experiment::transfer::robot_figure(w.extrapolation.iter().map(|j| j.figure));
     if let Some(weight) = w.extrapolation.first().map(|j| j.weight) {
-        if figure.is_nan() {
-            line.push_str("; the model has no statistics to score the task by: used whole");
-        } else if weight == 1.0 {
-            line.push_str(&format!("; within the model's training (extrapolation figure {figure:.2})"));
-        } else {
-            line.push_str(&format!(
+        match robot {
+            None => line.push_str("; the model has no statistics to score the task by: used whole"),
+            Some(figure) if weight == 1.0 => {
+                line.push_str(&format!("; within the model's training (extrapolation figure {figure:.2})"))
+            }
+            Some(figure) => line.push_str(&format!(
                 "; outside the model's training (extrapolation figure {figure:.2}, trusted up to {}): first tables {:.0}% the model's",
                 pliant_experiment::transfer::EXTRAPOLATION_TRUSTED,
                 100.0 * weight
-            ));
+            )),
         }
     }
     let restarted: Vec<String> =

@@ -153,7 +153,7 @@ impl Progress for StatusBoard {
     }
     fn warm_start(&self, _name: &str, joints: &[pliant_experiment::transfer::JointWarmStart]) {
         *self.warm.borrow_mut() = joints.first().map(|first| pliant_msgs::WarmStartStatus {
-            extrapolation: joints.iter().map(|j| j.figure).try_fold(0.0_f64, |m, x| x.map(|x| m.max(x))),
+            extrapolation: pliant_experiment::transfer::robot_figure(joints.iter().map(|j| j.figure)),
             weight: first.weight,
             restarted_cold: joints.iter().filter(|j| j.restarted_cold).map(|j| j.joint as u32).collect(),
         });

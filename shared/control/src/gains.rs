@@ -173,10 +173,7 @@ pub fn initial_guess(
     d: &[f64],
     dt: f64,
 ) -> Result<(Vec<f64>, Vec<f64>), ControlError> {
-    let load = |j: usize| {
-        model.inertia_kg_m2 * qhat.accel[j] + model.damping_nms_per_rad * qhat.rate[j] + model.holding_torque_nm
-    };
-    motor_references_for(joint, &model.spring, qhat, d, dt, load)
+    motor_references_for(joint, &model.spring, qhat, d, dt, |j| model.load_nm(qhat.rate[j], qhat.accel[j]))
 }
 
 /// The motor references that make joint `joint`'s spring supply `load(j)` N·m at every sample

@@ -21,3 +21,11 @@ pub struct JointModel {
     /// The transmission.
     pub spring: SpringModel,
 }
+
+impl JointModel {
+    /// The load the spring must supply to move the joint at rate `qd` (rad/s) and acceleration
+    /// `qdd` (rad/s^2), N·m: `I qdd + beta qd + Delta`, as in the initial guess (11).
+    pub fn load_nm(&self, qd: f64, qdd: f64) -> f64 {
+        self.inertia_kg_m2 * qdd + self.damping_nms_per_rad * qd + self.holding_torque_nm
+    }
+}

@@ -88,15 +88,21 @@ pub const RESTART_MARGIN: f64 = 1.1;
 /// because each joint's load depends on the others' motion: a joint whose own motion is familiar
 /// while another's is not is extrapolating too (an own-structure model cannot see it in its own
 /// features). A model without statistics (version 1) cannot be scored and is used whole.
-pub fn blend_weight(x: Option<Extrapolation>) -> f64 {
+pub fn blend_weight(x: Option<f64>) -> f64 {
     let Some(x) = x else { return 1.0 };
-    if x.figure <= EXTRAPOLATION_TRUSTED {
+    if x <= EXTRAPOLATION_TRUSTED {
         1.0
-    } else if x.figure >= EXTRAPOLATION_COLD {
+    } else if x >= EXTRAPOLATION_COLD {
         0.0
     } else {
-        (EXTRAPOLATION_COLD / x.figure).ln() / (EXTRAPOLATION_COLD / EXTRAPOLATION_TRUSTED).ln()
+        (EXTRAPOLATION_COLD / x).ln() / (EXTRAPOLATION_COLD / EXTRAPOLATION_TRUSTED).ln()
     }
+}
+
+/// The robot's extrapolation figure from its joints' ([`blend_weight`]): the largest; `None` when
+/// a joint could not be scored (a model without statistics) or there are none.
+pub fn robot_figure(joints: impl IntoIterator<Item = Option<f64>>) -> Option<f64> {
+    joints.into_iter().try_fold(None, |largest: Option<f64>, x| x.map(|x| Some(largest.map_or(x, |l| l.max(x)))))?
 }
 
 /// A case's first tables from a model, and per joint how they were made.
@@ -346,11 +352,7 @@ impl FeedforwardModel {
         let model = self.warm_tables(e, d)?;
         let figures: Vec<Option<Extrapolation>> =
             (0..e.dof()).map(|i| self.joints[i].extrapolation(i, &e.references)).collect::<Result<_, _>>()?;
-        // The robot's figure: the largest of its joints' (none when a joint cannot be scored).
-        let robot = figures.iter().try_fold(None::<Extrapolation>, |acc, x| {
-            x.map(|x| Some(acc.map_or(x, |a| if x.figure > a.figure { x } else { a })))
-        });
-        let w = blend_weight(robot.flatten());
+        let w = blend_weight(robot_figure(figures.iter().map(|x| x.map(|x| x.figure))));
         let mut tables = Vec::with_capacity(e.dof());
         let mut joints = Vec::with_capacity(e.dof());
         for (i, ((m, c), x)) in model.iter().zip(cold).zip(figures).enumerate() {

@@ -339,9 +339,7 @@ fn restart_worse_joints_cold(
     progress: &dyn Progress,
 ) -> Result<(), RunError> {
     let weights: Vec<f64> = warm_joints.iter().map(|j| j.weight).collect();
-    let cold_load = |i: usize, _q: f64, qd: f64, qdd: f64| {
-        models[i].inertia_kg_m2 * qdd + models[i].damping_nms_per_rad * qd + models[i].holding_torque_nm
-    };
+    let cold_load = |i: usize, _q: f64, qd: f64, qdd: f64| models[i].load_nm(qd, qdd);
     let residuals = model
         .first_trial_residuals(e, trace, d, &weights, cold_load)
         .map_err(|source| RunError::Control { case: case.name.clone(), source })?;
