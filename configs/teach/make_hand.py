@@ -2,12 +2,15 @@
 """Writes hand.csv: the scripted hand of a simulated kinesthetic take on the qbDelta.
 
 The hand rests at A, drags the platform to B, pauses, to C, pauses, back towards A, and rests:
-three motions separated by two pauses (so `pliant record` labels them soft, stiff, soft). Each
+three motions separated by two pauses (so `pliant record` labels them soft, stiff, soft). The
+simulated hand first brings the platform from where it grabs it to A (its 1 s approach); the path
+starts moving at once, so the approach runs into the first motion: a still stretch there as long
+as a pause (0.4 s) would make the approach a segment of its own and shift every label. Each
 motion is a minimum-jerk move; a small seeded tremor (0.3 mm standard deviation, low-passed) is
 added everywhere. Base frame of the Delta, z up, metres; sampled at 100 Hz.
 
 With the argument `chain`, hand-chain.csv instead: the tip of configs/exp2-3dof.toml's chain
-(vertical x-y plane, z = 0) from its start pose through two motions with a 0.9 s pause.
+(vertical x-y plane, z = 0) from its start pose through two motions with a 0.9 s pause (soft, stiff).
 
 Usage: python3 configs/teach/make_hand.py > configs/teach/hand.csv
        python3 configs/teach/make_hand.py chain > configs/teach/hand-chain.csv
@@ -20,14 +23,14 @@ if sys.argv[1:] == ["chain"]:
     A = (0.264, -0.047, 0.0)
     B = (0.220, 0.030, 0.0)
     C = (0.180, -0.060, 0.0)
-    legs = [(A, None, 0.5), (A, B, 1.5), (B, None, 0.9), (B, C, 1.5), (C, None, 0.5)]
+    legs = [(A, B, 1.5), (B, None, 0.9), (B, C, 1.5), (C, None, 0.5)]
 else:
     A = (-0.030, -0.020, -0.150)
     B = (0.030, -0.020, -0.140)
     C = (0.020, 0.030, -0.155)
     D = (-0.020, 0.020, -0.150)
     # (from, to, duration s); None: a rest at `from`.
-    legs = [(A, None, 0.6), (A, B, 1.5), (B, None, 0.9), (B, C, 1.5), (C, None, 0.9), (C, D, 1.3), (D, None, 0.6)]
+    legs = [(A, B, 1.5), (B, None, 0.9), (B, C, 1.5), (C, None, 0.9), (C, D, 1.3), (D, None, 0.6)]
 dt = 0.01
 print("t_s,x_m,y_m,z_m")
 t = 0.0

@@ -2,7 +2,7 @@
 //! default config in process, a short lockstep fleet with its planner service matching it bit for
 //! bit, `pliant plan`, and the planner service against malformed and unplannable queries.
 
-use super::support::{pliant, root, stderr, stdout, write, zenoh_peer};
+use super::support::{pliant, pliant_capped, root, stderr, stdout, write, zenoh_peer};
 use pliant_msgs::{decode, encode, Keys, PlanReply, PlanRequest};
 use std::time::Duration;
 use zenoh::Wait;
@@ -141,6 +141,28 @@ fn pliant_plan_writes_the_plan_its_metadata_and_plots() {
     assert!(pliant(&["run", &from_file, "--quiet", "--out", a.to_str().unwrap()]).status.success());
     assert!(pliant(&["run", &planned, "--quiet", "--out", b.to_str().unwrap()]).status.success());
     assert_eq!(summary(&a)["cases"][0]["E"], summary(&b)["cases"][0]["E"]);
+
+    // `plan --config` wrote the config that learns the plan (its whole length, 6001 samples):
+    // the same trials as the config above made as long, from any folder (its paths resolve
+    // from its own), and PLIANT_MAX_ITERATIONS caps it as it says.
+    let learn = out.join("learn.toml");
+    assert_eq!(j["learn_config"].as_str().unwrap(), learn.to_str().unwrap());
+    let learn_text = std::fs::read_to_string(&learn).unwrap();
+    assert!(learn_text.contains("name = \"exp4-plan\"") && learn_text.contains("plan = \"plan.csv\""), "{learn_text}");
+    let long = write(dir.path(), "long.toml", &text.replacen("duration_s = 6.0\n", "duration_s = 6.001\n", 1));
+    let (c, d) = (dir.path().join("c"), dir.path().join("d"));
+    assert!(pliant(&["run", &long, "--quiet", "--out", c.to_str().unwrap()]).status.success());
+    let o = pliant_capped("2", &["run", learn.to_str().unwrap(), "--quiet", "--out", d.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("PLIANT_MAX_ITERATIONS=2:") && stderr(&o).contains("its config says 400"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(summary(&c)["cases"][0]["E"], summary(&d)["cases"][0]["E"]);
+    assert_eq!(summary(&d)["cases"][0]["E"].as_array().unwrap().len(), 2);
+    let o = pliant_capped("none", &["check", learn.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("PLIANT_MAX_ITERATIONS=`none`"), "{}", stderr(&o));
 }
 
 #[test]

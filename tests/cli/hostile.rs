@@ -317,7 +317,18 @@ fn in_an_authenticated_fleet_forgeries_are_denied_and_the_observer_watches() {
     // certificate of another CA (a fleet made by `secure init`, common name `robot0.agent0` as in
     // this fleet).
     let other = dir.path().join("other");
-    let o = pliant(&["secure", "init", "--fleet", "forge", "--robot", "robot0=2", "--out", other.to_str().unwrap()]);
+    let o = pliant(&[
+        "secure",
+        "init",
+        "--fleet",
+        "forge",
+        "--robot",
+        "robot0=2",
+        "--nodes",
+        "robot0.learner=127.0.0.1:7447",
+        "--out",
+        other.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     /// What an outsider is, its config, where it links, the edits to the config.
     type Outsider<'a> = (&'a str, std::path::PathBuf, Vec<String>, Vec<(&'a str, &'a str)>);

@@ -14,6 +14,18 @@ pub fn pliant(args: &[&str]) -> Output {
         .args(args)
         .current_dir(root())
         .env("RUST_BACKTRACE", "0")
+        .env_remove("PLIANT_MAX_ITERATIONS")
+        .output()
+        .expect("spawn pliant")
+}
+
+/// [`pliant`] with `PLIANT_MAX_ITERATIONS` set to `cap`.
+pub fn pliant_capped(cap: &str, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pliant"))
+        .args(args)
+        .current_dir(root())
+        .env("RUST_BACKTRACE", "0")
+        .env("PLIANT_MAX_ITERATIONS", cap)
         .output()
         .expect("spawn pliant")
 }

@@ -221,12 +221,11 @@ fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstr
         assert!(numbers(&summary["missing_per_joint"]).iter().all(|&m| m == 0.0), "{summary}");
         assert_eq!(summary["ticks_without_row"], 0, "{summary}");
         // The hand's path: three motions cut at the two 0.9 s pauses between them, labelled alternately
-        // from `soft` (its approach to the path's start makes a fourth when a pause separates it from
-        // the first motion, and the robot settling when the hand lets go may make a fifth).
+        // from `soft` as configs/teach/make_hand.py writes them (its approach runs into the first
+        // motion, and it holds the last point until the take ends).
         let segments: Vec<&str> =
             summary["segments"].as_array().unwrap().iter().map(|s| s["segment"].as_str().unwrap()).collect();
-        assert!((3..=5).contains(&segments.len()), "{summary}");
-        assert!(segments.iter().enumerate().all(|(i, s)| *s == ["soft", "stiff"][i % 2]), "{summary}");
+        assert_eq!(segments, ["soft", "stiff", "soft"], "{summary}");
         // Teach mode is soft: the hand pulls with about half a newton.
         let hand_rms = summary["hand_force"]["rms_n"].as_f64().unwrap();
         assert!(hand_rms < 1.5, "teach-mode hand force {hand_rms} N rms");
@@ -251,30 +250,34 @@ fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstr
         assert!(o.status.success(), "pliant plan failed:\n{}\n{}", stdout(&o), stderr(&o));
         let planned: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
         assert_eq!(planned["stiffness_source"], "annotations");
-        let samples = planned["samples"].as_u64().unwrap();
-        let config = std::fs::read_to_string(root().join("configs/teach.toml")).unwrap();
-        let (head, tail) = config.split_once("\n[task]\n").unwrap();
-        let (_, controller) = tail.split_once("\n[controller]").unwrap();
-        // The plan's length less a sample (the grid must fit in the plan).
-        let duration = (samples - 2) as f64 * 1e-3;
-        let learn = format!(
-            "{}\n[task]\nplan = \"{}\"\n\n[controller]{}",
-            head.replace("robots/qbdelta.toml", root().join("configs/robots/qbdelta.toml").to_str().unwrap())
-                .replace("duration_s = 2.0", &format!("duration_s = {duration:.3}")),
-            plan_dir.join("plan.csv").display(),
-            controller.replace("max_iterations = 40", "max_iterations = 100"),
+        // `plan --config` wrote the config that learns the plan beside it (`learn.toml`); here
+        // learned for 100 trials instead of teach.toml's 40.
+        let learn_config = std::path::PathBuf::from(planned["learn_config"].as_str().unwrap());
+        assert_eq!(learn_config, plan_dir.join("learn.toml"));
+        let generated = std::fs::read_to_string(&learn_config).unwrap();
+        assert!(
+            generated.contains("plan = \"plan.csv\"") && generated.contains("name = \"teach-plan\""),
+            "{generated}"
         );
-        let learn_toml = write(dir.path(), "learn.toml", &learn);
+        // One line `key = value` set to `value`.
+        let set = |text: &str, key: &str, value: &str| {
+            let prefix = format!("{key} = ");
+            assert!(text.lines().any(|l| l.starts_with(&prefix)), "no `{key}` in\n{text}");
+            text.lines()
+                .map(|l| if l.starts_with(&prefix) { format!("{prefix}{value}") } else { l.to_string() })
+                .collect::<Vec<_>>()
+                .join("\n")
+        };
+        let learn = set(&generated, "max_iterations", "100");
+        let learn_toml = write(&plan_dir, "learn100.toml", &learn);
         let out = dir.path().join("learn");
         let o = pliant(&["run", &learn_toml, "--quiet", "--out", out.to_str().unwrap()]);
         assert!(o.status.success(), "pliant run failed:\n{}\n{}", stdout(&o), stderr(&o));
 
         // Its first 2 s learned on an authenticated lockstep fleet (`fleet up`'s default) as in
         // process: identification, then a trial, E(1) the same.
-        let short = learn
-            .replace(&format!("duration_s = {duration:.3}"), "duration_s = 2.000")
-            .replace("max_iterations = 100", "max_iterations = 1");
-        let short_toml = write(dir.path(), "short.toml", &short);
+        let short = set(&set(&learn, "duration_s", "2.0"), "max_iterations", "1");
+        let short_toml = write(&plan_dir, "short.toml", &short);
         let (a, b) = (dir.path().join("short-inproc"), dir.path().join("short-fleet"));
         let o = pliant(&["run", &short_toml, "--quiet", "--out", a.to_str().unwrap()]);
         assert!(o.status.success(), "pliant run failed:\n{}", stderr(&o));
@@ -384,7 +387,9 @@ fn a_chain_is_taught_by_its_tip_with_a_fraction_of_the_force_it_takes_in_track()
         let track = record_of(&robot, "teach-chain", config, "9", &dir.path().join("track.mcap"), "track");
         assert!(numbers(&teach["missing_per_joint"]).iter().all(|&m| m == 0.0), "{teach}");
         // Two motions around a pause.
-        assert!(teach["segments"].as_array().unwrap().len() >= 2, "{teach}");
+        let segments: Vec<&str> =
+            teach["segments"].as_array().unwrap().iter().map(|s| s["segment"].as_str().unwrap()).collect();
+        assert_eq!(segments, ["soft", "stiff"], "{teach}");
         let (soft, stiff) =
             (teach["hand_force"]["rms_n"].as_f64().unwrap(), track["hand_force"]["rms_n"].as_f64().unwrap());
         eprintln!("chain, hand force rms: teach {soft:.3} N, track {stiff:.3} N ({:.1}x)", stiff / soft);

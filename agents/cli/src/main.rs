@@ -239,7 +239,8 @@ enum Command {
         #[arg(long)]
         free_run: bool,
         /// A scripted hand (implies --free-run): a CSV path t_s,x_m,y_m,z_m (base frame) it drags
-        /// the end effector along once a take starts (pliant_sim::hand).
+        /// the end effector along once a take starts, after a 1 s approach to its first point;
+        /// it then holds the last point until the next take or trial (pliant_sim::hand).
         #[arg(long)]
         hand: Option<PathBuf>,
         /// The hand's spring, N/m.

@@ -139,6 +139,22 @@ pub(crate) fn plan(
         },
         out,
     )?;
+    // With an experiment config, the config that learns this plan, beside it.
+    let learn = match config {
+        Some(config) => {
+            let path = out.join(LEARN_CONFIG);
+            let text = learn_config(config, out, plan.joints.len(), plan.joints.dt_s)?;
+            pliant_report::write_file_atomic(&path, text.as_bytes())?;
+            pliant_experiment::load(&path).with_context(|| {
+                format!(
+                    "the config written to learn the plan, {}, does not load (a bug: please report it)",
+                    path.display()
+                )
+            })?;
+            Some(path)
+        }
+        None => None,
+    };
     let r = &plan.joints.report;
     if let Some(warning) = r.sparse_warning() {
         eprintln!("warning: {}: {warning}", demo_path.display());
@@ -156,7 +172,85 @@ pub(crate) fn plan(
         "interpolated_targets": r.interpolated_targets,
         "time_s": r.total_time_s,
         "stiffness_source": plan.stiffness_source,
+        "learn_config": learn,
     });
     println!("{json}");
     Ok(())
+}
+
+/// The config `pliant plan --config` writes beside the plan (`OUT/learn.toml`).
+pub(crate) const LEARN_CONFIG: &str = "learn.toml";
+
+/// `config`'s text made into the config that learns the plan written to `out/plan.csv`: its task
+/// is the plan (`[task] plan = "plan.csv"`, the references, stiffness inputs and demonstration it
+/// had removed), its trial the plan's whole length (`samples` at `dt_s`), its name
+/// `<name>-plan`, and every relative path in it (the geometry, `warm_start`, `robot_state`)
+/// rewritten relative to `out`, so the file learns the plan from wherever it is run. Comments and
+/// layout of the rest are kept.
+pub(crate) fn learn_config(config: &Path, out: &Path, samples: usize, dt_s: f64) -> Result<String> {
+    let text = std::fs::read_to_string(config).with_context(|| format!("reading {}", config.display()))?;
+    let mut doc: toml_edit::DocumentMut =
+        text.parse().with_context(|| format!("{}: not TOML (it loaded a moment ago)", config.display()))?;
+    // The config's own header describes that config, not this one.
+    if let Some(mut key) = doc.as_table_mut().key_mut("name") {
+        key.leaf_decor_mut().set_prefix("");
+    }
+    let config_dir = std::path::absolute(config)?.parent().map(Path::to_path_buf).unwrap_or_default();
+    let out_dir = std::path::absolute(out)?;
+    // A relative path of the config, as seen from `out`.
+    let moved = |written: &str| -> String {
+        let p = Path::new(written);
+        if p.is_absolute() {
+            return written.to_string();
+        }
+        let target = config_dir.join(p);
+        // Relative where the two share a folder below the root (a plan inside the project),
+        // absolute otherwise (`../../..` up to the root says nothing a reader can use).
+        let shared = target.components().zip(out_dir.components()).take_while(|(a, b)| a == b).count();
+        let path = match pathdiff::diff_paths(&target, &out_dir) {
+            Some(relative) if shared > 1 => relative,
+            _ => target,
+        };
+        path.to_string_lossy().into_owned()
+    };
+
+    let name = doc.get("name").and_then(|v| v.as_str()).unwrap_or("plan").to_string();
+    let learn_name: String = format!("{name}-plan").chars().take(pliant_experiment::config::MAX_NAME_CHARS).collect();
+    doc["name"] = toml_edit::value(learn_name);
+    let duration_s = ((samples as f64 * dt_s) * 1e9).floor() / 1e9;
+    doc["timing"]["duration_s"] = toml_edit::value(duration_s);
+    if let Some(geometry) = doc.get("robot").and_then(|r| r.get("delta")).and_then(|d| d.get("geometry")) {
+        if let Some(g) = geometry.as_str() {
+            let g = moved(g);
+            doc["robot"]["delta"]["geometry"] = toml_edit::value(g);
+        }
+    }
+    if let Some(learning) = doc.get_mut("learning").and_then(|l| l.as_table_like_mut()) {
+        for key in ["warm_start", "robot_state"] {
+            let written = learning.get(key).and_then(|v| v.as_str()).map(str::to_string);
+            match written {
+                Some(w) if !(key == "warm_start" && w == "robot") => {
+                    learning.insert(key, toml_edit::value(moved(&w)));
+                }
+                _ => {}
+            }
+        }
+    }
+    let task = doc
+        .entry("task")
+        .or_insert_with(|| toml_edit::Item::Table(toml_edit::Table::new()))
+        .as_table_like_mut()
+        .with_context(|| format!("{}: `task` is not a table", config.display()))?;
+    for key in ["references", "stiffness", "demonstration", "planner"] {
+        task.remove(key);
+    }
+    task.insert("plan", toml_edit::value("plan.csv"));
+
+    let header = format!(
+        "# Written by `pliant plan` from {}: learns the plan beside it (plan.csv, {samples} samples at {dt_s} s).\n\
+         # Run it with `pliant run {}`. The rest is that config's, paths made relative to this folder.\n",
+        config.display(),
+        out.join(LEARN_CONFIG).display(),
+    );
+    Ok(format!("{header}{}", doc))
 }

@@ -25,8 +25,9 @@ pub struct InitArgs {
     /// `arm.learner=10.0.0.1:7447,arm.plant=10.0.0.2:7447`). A node's certificate names its HOST
     /// (a user not listed: 127.0.0.1 and localhost, where a tool may listen for others of its
     /// machine).
-    /// Nodes not listed listen on nothing and only link out.
-    #[arg(long = "nodes", value_name = "USER=HOST:PORT,...", value_delimiter = ',')]
+    /// Nodes not listed listen on nothing and only link out. At least one is needed: a fleet
+    /// whose nodes all only link out never meets.
+    #[arg(long = "nodes", value_name = "USER=HOST:PORT,...", value_delimiter = ',', required = true)]
     pub nodes: Vec<String>,
     /// The endpoint every node links to first (default: the first robot's learner's address).
     #[arg(long, value_name = "HOST:PORT")]
@@ -34,8 +35,9 @@ pub struct InitArgs {
     /// Days the certificates are valid.
     #[arg(long, default_value_t = 365)]
     pub days: u32,
-    /// Where each node's folder will be on its host (the paths inside its zenoh.json5); default:
-    /// the output folder.
+    /// Where each node's folder will be on its host (the paths inside its zenoh.json5 are
+    /// INSTALL_DIR/<node>/...); default: the output folder's absolute path on this machine, said
+    /// when the command ends.
     #[arg(long)]
     pub install_dir: Option<PathBuf>,
     /// Output folder (must not exist, or be empty).
@@ -91,7 +93,18 @@ pub fn init(args: &InitArgs) -> Result<()> {
         Some(r) => println!("every node links first to quic/{r}"),
         None => println!("no node listens (--nodes): add --nodes USER=HOST:PORT for the learner at least"),
     }
-    println!("copy each folder to its host and start the node with --zenoh-config <folder>/zenoh.json5:");
+    match &args.install_dir {
+        Some(dir) => println!(
+            "copy each folder to {}/<node> on its host and start the node with --zenoh-config {}/<node>/zenoh.json5:",
+            dir.display(),
+            dir.display()
+        ),
+        None => println!(
+            "the zenoh configs name their files under {} (no --install-dir): copy each folder to that same \
+             path on its host, and start the node with --zenoh-config <folder>/zenoh.json5:",
+            out.display()
+        ),
+    }
     for (user, dir) in &d.nodes {
         println!("  {user:<28} {}", dir.display());
     }

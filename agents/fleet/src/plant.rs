@@ -623,7 +623,7 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
                 plant.set_end_effector_force(action.force_n);
                 let sample = HandSample { seq, t_s, target_m: action.target_m, ee_m: ee, force_n: action.force_n };
                 hand_batch.push(sample);
-                if hand_batch.len() >= STATE_BATCH || action.released {
+                if hand_batch.len() >= STATE_BATCH {
                     let batch = HandBatch { samples: std::mem::take(&mut hand_batch) };
                     if !free.hand_out.offer(batch) {
                         tracing::debug!(
@@ -631,10 +631,6 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
                             "the hand's telemetry buffer is full: dropped a batch"
                         );
                     }
-                }
-                if action.released {
-                    tracing::info!(t_s, "the hand's path is over: it lets go");
-                    hand = None;
                 }
             }
         }

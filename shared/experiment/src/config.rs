@@ -228,12 +228,47 @@ pub fn fnv1a64(text: &str) -> u64 {
 
 pub use pliant_msgs::{fnv1a64_update, FNV1A64_OFFSET};
 
-/// Reads, parses and validates a config file.
+/// The environment variable that caps every config's `[learning] max_iterations` (read by
+/// [`load`]): for a quick smoke run of any command (the documentation's commands run in CI under
+/// it). It only lowers: a config asking fewer trials keeps its own.
+pub const MAX_ITERATIONS_ENV: &str = "PLIANT_MAX_ITERATIONS";
+
+/// Reads, parses and validates a config file; `PLIANT_MAX_ITERATIONS`, when set, caps
+/// `[learning] max_iterations` (said on stderr).
 pub fn load(path: &Path) -> Result<Experiment, ConfigError> {
     let text = ConfigError::read_config(path)?;
-    let spec: ExperimentSpec = toml::from_str(&text)
+    let mut spec: ExperimentSpec = toml::from_str(&text)
         .map_err(|e| other_kind_of_file(path, &text).unwrap_or_else(|| ConfigError::parse(path, &text, &e)))?;
+    if let Some(cap) = iterations_cap(path)? {
+        if cap < spec.learning.max_iterations {
+            tracing::warn!(
+                "{MAX_ITERATIONS_ENV}={cap}: {} learns for at most {cap} iterations (its config says {})",
+                path.display(),
+                spec.learning.max_iterations
+            );
+            spec.learning.max_iterations = cap;
+        }
+    }
     validate(spec, path)
+}
+
+/// `PLIANT_MAX_ITERATIONS` as a positive count, `None` when unset or empty.
+fn iterations_cap(path: &Path) -> Result<Option<usize>, ConfigError> {
+    let Some(value) = std::env::var_os(MAX_ITERATIONS_ENV) else { return Ok(None) };
+    let value = value.to_string_lossy();
+    if value.trim().is_empty() {
+        return Ok(None);
+    }
+    match value.trim().parse::<usize>() {
+        Ok(cap) if cap >= 1 => Ok(Some(cap)),
+        _ => Err(ConfigError::Invalid {
+            file: path.into(),
+            field: "learning.max_iterations".into(),
+            message: format!(
+                "{MAX_ITERATIONS_ENV}=`{value}` in the environment: expected a whole number of at least 1"
+            ),
+        }),
+    }
 }
 
 /// A file that fails to parse as an experiment config because it is another of the project's

@@ -861,7 +861,7 @@ pub struct HandSample {
 }
 
 /// Simulated plant -> anyone, on `.../plant/hand`, while its scripted hand acts: the hand's last
-/// samples, oldest first, every [`STATE_BATCH`] ticks and when it lets go.
+/// samples, oldest first, every [`STATE_BATCH`] ticks.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HandBatch {

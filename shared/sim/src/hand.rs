@@ -8,7 +8,10 @@
 //!
 //! At `t = 0` (the hand grabs) the target starts at the end effector's position and moves to the
 //! path's first point over [`HandParams::approach_s`] by a smooth step, then follows the path (its
-//! time shifted to begin at `approach_s`); after the path's last sample the hand lets go (no force).
+//! time shifted to begin at `approach_s`); after the path's last sample it holds the last point, as an
+//! operator's hand stays on the robot until the take is stopped (the plant drops the hand when the
+//! next take starts or the free run ends). A hand that let go mid-take would record the robot
+//! settling as one more motion, and with it one more segment.
 //! The force on the end effector is
 //! `F = k (p_target - p) + c (v_target - v) + n`, `n` Gaussian with standard deviation `noise_n`
 //! per axis, drawn each control period from a seeded generator, and held over the period.
@@ -175,8 +178,6 @@ impl fmt::Debug for Hand {
 pub struct HandAction {
     pub target_m: [f64; 3],
     pub force_n: [f64; 3],
-    /// The path is over and the hand has let go.
-    pub released: bool,
 }
 
 impl Hand {
@@ -190,7 +191,7 @@ impl Hand {
         Ok(Self { path, params, grabbed_at: None, noise, rng: ChaCha8Rng::seed_from_u64(params.seed) })
     }
 
-    /// How long the hand acts: the approach plus the path, s.
+    /// How long the hand moves: the approach plus the path, s (it holds the last point after).
     pub fn duration_s(&self) -> f64 {
         self.params.approach_s + self.path.duration_s()
     }
@@ -212,14 +213,11 @@ impl Hand {
         } else {
             self.path.at(t_s - approach)
         };
-        if t_s > self.duration_s() {
-            return HandAction { target_m: target, force_n: [0.0; 3], released: true };
-        }
         let (k, c) = (self.params.stiffness_n_per_m, self.params.damping_n_s_per_m);
         let force = std::array::from_fn(|i| {
             k * (target[i] - ee_m[i]) + c * (rate[i] - ee_v[i]) + self.noise.sample(&mut self.rng)
         });
-        HandAction { target_m: target, force_n: force, released: false }
+        HandAction { target_m: target, force_n: force }
     }
 }
 
@@ -234,7 +232,7 @@ mod tests {
     }
 
     #[test]
-    fn the_target_approaches_then_follows_the_path_and_lets_go() {
+    fn the_target_approaches_then_follows_the_path_and_holds_its_end() {
         let params = HandParams { noise_n: 0.0, approach_s: 0.5, ..HandParams::default() };
         let mut hand = Hand::new(path(), params).unwrap();
         let grab = [0.02, 0.0, -0.21];
@@ -246,8 +244,9 @@ mod tests {
         // The pause: the target stands at x = 0.1; the end effector lagging 1 cm is pulled 3 N.
         let a = hand.act(2.0, [0.09, 0.0, -0.2], [0.0; 3]);
         assert!((a.force_n[0] - 3.0).abs() < 1e-9, "{a:?}");
-        let a = hand.act(2.6, [0.1, 0.0, -0.2], [0.0; 3]);
-        assert!(a.released && a.force_n == [0.0; 3]);
+        // After the path the hand holds its last point: still pulling back what strays.
+        let a = hand.act(9.0, [0.1, 0.0, -0.19], [0.0; 3]);
+        assert!((a.target_m[2] + 0.2).abs() < 1e-12 && (a.force_n[2] + 3.0).abs() < 1e-9, "{a:?}");
     }
 
     #[test]

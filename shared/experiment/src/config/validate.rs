@@ -41,6 +41,26 @@ impl<'a> Ctx<'a> {
         }
     }
 
+    /// A file named at `field` (as `written`) that cannot be read, said with the folder its
+    /// relative path was resolved against; other errors (the file's own) pass as they are.
+    pub(crate) fn unreadable(&self, field: &str, written: &Path, err: ConfigError) -> ConfigError {
+        match err {
+            ConfigError::Read { file, source } => {
+                let folder = std::path::absolute(self.file)
+                    .ok()
+                    .and_then(|f| f.parent().map(Path::to_path_buf))
+                    .unwrap_or_else(|| Path::new(".").into());
+                let whence = if written.is_relative() {
+                    format!(" (relative to the config's folder {})", folder.display())
+                } else {
+                    String::new()
+                };
+                self.err(field, format!("`{}`{whence}: {} cannot be read: {source}", written.display(), file.display()))
+            }
+            other => other,
+        }
+    }
+
     /// `v` if it is finite and > 0.
     pub(crate) fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
         if v.is_finite() && v > 0.0 {
@@ -876,7 +896,7 @@ fn delta_params(robot: &RobotSpec, cx: &Ctx) -> Result<DeltaParams, ConfigError>
         joints.push(joint_params(i, j, cx)?);
     }
     let path = cx.relative(&spec.geometry);
-    let geometry = load_delta_geometry(&path)?;
+    let geometry = load_delta_geometry(&path).map_err(|e| cx.unreadable("robot.delta.geometry", &spec.geometry, e))?;
     let f = |name: &str| format!("robot.delta.{name}");
     let finite3 = |name: &str, v: [f64; 3]| {
         if v.iter().all(|x| x.is_finite()) {
