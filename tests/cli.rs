@@ -5,6 +5,7 @@ mod cli {
     pub mod bad_input;
     pub mod bench;
     pub mod delta;
+    pub mod docs;
     pub mod exp4;
     pub mod experiments;
     pub mod failures;

@@ -1,5 +1,6 @@
-//! `pliant figures`: regenerates the paper's figures; the README shows the committed PNGs in
-//! `docs/figures`, so the command must write exactly those files. The configs are the shipped
+//! `pliant figures`: regenerates the paper's figures; docs/results.md shows the committed PNGs in
+//! `docs/figures` (with their SVG and PDF beside them), so the command must write exactly those
+//! files. The configs are the shipped
 //! ones cut to 3 trials per case (the full runs take 45 s of both cores, which would starve the
 //! real-time fleet tests running beside this one).
 
@@ -8,7 +9,7 @@ use super::support::{pliant, root, stderr, stdout, write};
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 
 #[test]
-fn figures_writes_every_png_the_readme_shows() {
+fn figures_writes_every_figure_the_results_page_shows() {
     let dir = tempfile::tempdir().unwrap();
     let configs = tempfile::tempdir().unwrap();
     for name in ["exp1.toml", "exp2-1dof.toml", "exp2-2dof.toml", "exp2-3dof.toml", "exp3.toml"] {
@@ -28,15 +29,35 @@ fn figures_writes_every_png_the_readme_shows() {
         .collect();
     committed.sort();
     assert_eq!(written, committed, "docs/figures is out of step with `pliant figures`");
-    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let results = std::fs::read_to_string(root().join("docs/results.md")).unwrap();
     for name in &written {
-        let png = std::fs::read(dir.path().join(name)).unwrap();
-        assert!(png.starts_with(PNG_MAGIC), "{name} is not a PNG");
-        assert!(readme.contains(&format!("docs/figures/{name}")), "the README does not show {name}");
+        let bytes = std::fs::read(dir.path().join(name)).unwrap();
+        match name.rsplit_once('.').map(|(_, ext)| ext) {
+            Some("png") => {
+                assert!(bytes.starts_with(PNG_MAGIC), "{name} is not a PNG");
+                // One paper column, 3.5 in at 300 dpi.
+                assert_eq!(&bytes[16..20], &1050u32.to_be_bytes(), "{name}");
+                assert!(results.contains(&format!("figures/{name}")), "docs/results.md does not show {name}");
+            }
+            Some("svg") => {
+                let svg = String::from_utf8(bytes).unwrap();
+                assert!(svg.starts_with("<svg width=\"252pt\""), "{name}: {}", &svg[..80]);
+                assert!(svg.trim_end().ends_with("</svg>"), "{name} is cut short");
+            }
+            Some("pdf") => {
+                assert!(bytes.starts_with(b"%PDF-") && bytes.len() > 2000, "{name} is not a PDF");
+                // Its text is text, in the embedded font (a subset of it).
+                let text = String::from_utf8_lossy(&bytes);
+                assert!(text.contains("/FontFile2") || text.contains("/FontFile3"), "{name} embeds no font");
+            }
+            _ => panic!("{name}: not a figure"),
+        }
     }
     for stem in
         ["fig3_exp1_E", "fig4_exp1_rms_feedback", "fig5_exp1_impact_force", "fig6_exp2_stiffness", "exp2_E", "exp3_E"]
     {
-        assert!(written.contains(&format!("{stem}.png")), "missing {stem}.png");
+        for ext in ["png", "svg", "pdf"] {
+            assert!(written.contains(&format!("{stem}.{ext}")), "missing {stem}.{ext}");
+        }
     }
 }

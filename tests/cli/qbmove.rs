@@ -158,7 +158,7 @@ fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
         let e = e_of(case);
         assert_eq!(e.len(), 3);
         assert!(e[2] < e[0], "learns in real time: {e:?}");
-        // How many came late depends on the machine's load (README "Hardware" gives a measured run).
+        // How many came late depends on the machine's load (docs/hardware.md, "Measured", gives a measured run).
         assert!(case["late_commands"].is_number() && case["deadline_misses"].is_number());
     });
 }

@@ -97,4 +97,4 @@ pub fn stop_fleet_up(child: &mut std::process::Child) {
 
 #[path = "../wall_clock.rs"]
 mod wall_clock;
-pub use wall_clock::{real_time_test, HostSteal};
+pub use wall_clock::{real_time_test, HostSteal, MAX_HOST_STEAL, REFUSED_FOR_LATE_TICKS};

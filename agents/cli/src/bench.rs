@@ -155,7 +155,7 @@ pub fn run(configs: &Path, quick: bool) -> Result<()> {
         );
     }
     // The price of the stability bound, same run: exp2-3dof with exactly 1 substep per period
-    // (creeping friction, 2.5e-4 rad off along the trial; README "Simulator").
+    // (creeping friction, 2.5e-4 rad off along the trial; docs/simulator.md, "Accuracy").
     let mut e = cfg("exp2-3dof.toml")?;
     e.integration = pliant_sim::Integration::fixed(1);
     let t = median_s(run_reps, || {

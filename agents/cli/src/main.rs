@@ -79,7 +79,7 @@ enum Command {
         /// No progress bars.
         #[arg(long, short)]
         quiet: bool,
-        /// Also log every trial, tick by tick, to this MCAP file (channels in README "Run logs"):
+        /// Also log every trial, tick by tick, to this MCAP file (channels in docs/outputs.md, "Run logs"):
         /// written as FILE.partial-<pid> and renamed when the run completes.
         #[arg(long)]
         log: Option<PathBuf>,
@@ -110,7 +110,7 @@ enum Command {
     },
     /// Fits a robot's feedforward model from learned runs of several of its tasks: every case of
     /// every config is learned (learning only), and each joint fits the load its spring balances
-    /// against its own motion on the last trial of every case (README "Feedforward that carries
+    /// against its own motion on the last trial of every case (docs/method.md "Feedforward that carries
     /// over"). A config with `[learning] warm_start = "MODEL"` then starts from its prediction.
     ///
     /// Example: pliant train-ff --out chain3-ff.json configs/transfer/train-*.toml
@@ -134,14 +134,15 @@ enum Command {
         limits: limits::LimitArgs,
     },
     /// Regenerate the paper's figures: runs Experiments 1, 2 (1, 2, 3 joints) and 3 from their
-    /// configs and writes Figures 3-6 and the Experiment 2 and 3 figures as PNGs.
+    /// configs and writes Figures 3-6 and the Experiment 2 and 3 figures, one paper column wide,
+    /// each as PNG (300 dpi), SVG and PDF.
     ///
-    /// Example: pliant figures (writes docs/figures/*.png, as shown in the README)
+    /// Example: pliant figures (writes docs/figures/*.png, .svg and .pdf, as docs/results.md shows them)
     Figures {
         /// Folder holding exp1.toml, exp2-1dof.toml, exp2-2dof.toml, exp2-3dof.toml, exp3.toml.
         #[arg(long, default_value = "configs")]
         configs: PathBuf,
-        /// Where the PNGs go.
+        /// Where the figures go.
         #[arg(long, default_value = "docs/figures")]
         out: PathBuf,
     },
@@ -258,7 +259,7 @@ enum Command {
         /// What the node drives: `sim` (the config's robot, simulated) or a bus of qbmoves,
         /// `qbmove:PORT,ids=1,2,3[,baud=2000000|460800][,watchdog_s=0.5][,max_speed_rad_per_s=100]
         /// [,activate_within_rad=0.5]` (joint i is the i-th id; lockstep only on a pseudo-terminal,
-        /// i.e. an emulated bus; README "Hardware").
+        /// i.e. an emulated bus; docs/hardware.md).
         #[arg(long, default_value = "sim")]
         actuator: pliant_fleet::actuators::ActuatorSpec,
         /// Instead of joining a fleet: serve the config's simulated robot as emulated qbmoves
@@ -390,7 +391,7 @@ enum Command {
         /// from it (default <out>.state).
         #[arg(long)]
         state: Option<PathBuf>,
-        /// Also log every trial, tick by tick, to this MCAP file (README "Run logs").
+        /// Also log every trial, tick by tick, to this MCAP file (docs/outputs.md, "Run logs").
         #[arg(long)]
         log: Option<PathBuf>,
         /// What the robot's plant node drives (its `--actuator`): part of the state folder's
@@ -576,7 +577,7 @@ enum FleetCommand {
         /// Output folder (default out/<name>-fleet).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Log every trial to MCAP (README "Run logs"): this file for an experiment config, this
+        /// Log every trial to MCAP (docs/outputs.md, "Run logs"): this file for an experiment config, this
         /// folder (one `<robot>.mcap` each) for a fleet file.
         #[arg(long)]
         log: Option<PathBuf>,

@@ -11,7 +11,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::output::{persist_temp_file, write_file_atomic};
-use crate::plot::{ensure_font, FONT_FAMILY};
+use crate::plot::{ensure_font, svg_to_pdf, Format, FONT_FAMILY, SCALE};
 use crate::ReportError;
 
 /// A chart drawn by hand onto any plotters backend.
@@ -102,6 +102,57 @@ pub(crate) fn write_to_dir(
         write_file_atomic(&dir.join(format!("{stem}.svg")), svg_text(d, size)?.as_bytes())?;
     }
     write_png(d, &dir.join(format!("{stem}.png")), size)
+}
+
+/// Writes `d`, drawn at [`crate::plot::SCALE`] canvas units per pt on a canvas of `size` units,
+/// to `<dir>/<stem>.<ext>` in each of `formats`, atomically: the PNG as drawn (300 dpi), the
+/// SVG sized in pt, the PDF converted from that SVG. `dir` is created if needed and `stem` must
+/// be a plain file name. Returns the file names written.
+pub(crate) fn write_formats(
+    d: &impl Drawing,
+    dir: &Path,
+    stem: &str,
+    size: (u32, u32),
+    formats: &[Format],
+) -> Result<Vec<String>, ReportError> {
+    if stem.is_empty() || stem.contains(['/', '\\']) || stem == "." || stem == ".." {
+        return Err(ReportError::InvalidPath {
+            path: PathBuf::from(stem),
+            reason: "a plot stem must be a plain file name",
+        });
+    }
+    ensure_font()?;
+    std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
+    let svg = if formats.iter().any(|f| matches!(f, Format::Svg | Format::Pdf)) {
+        Some(sized_in_pt(&svg_text(d, size)?, size))
+    } else {
+        None
+    };
+    let mut written = Vec::new();
+    for &format in formats {
+        let name = format!("{stem}.{}", format.extension());
+        let path = dir.join(&name);
+        match (format, svg.as_deref()) {
+            (Format::Png, _) => write_png(d, &path, size)?,
+            (Format::Svg, Some(svg)) => write_file_atomic(&path, svg.as_bytes())?,
+            (Format::Pdf, Some(svg)) => write_file_atomic(&path, &svg_to_pdf(svg, d.title())?)?,
+            (_, None) => unreachable!("drawn above for either"),
+        }
+        written.push(name);
+    }
+    Ok(written)
+}
+
+/// An SVG of plotters' (`width="W" height="H"` in canvas units) sized in pt, its view box kept.
+fn sized_in_pt(svg: &str, (w, h): (u32, u32)) -> String {
+    let units = format!("width=\"{w}\" height=\"{h}\"");
+    let pt = |v: u32| tidy(f64::from(v) / SCALE);
+    svg.replacen(&units, &format!("width=\"{}pt\" height=\"{}pt\"", pt(w), pt(h)), 1)
+}
+
+fn tidy(v: f64) -> String {
+    let s = format!("{v:.2}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 /// The house style of a hand-drawn chart's grid, ticks and axis names.

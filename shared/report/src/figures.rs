@@ -5,21 +5,21 @@
 //! which to render and where.
 
 use crate::paths::{PathScene, PathStyle, PathTrace, ToolSphere};
-use crate::{render_png, Figure, ReportError, Series};
+use crate::{render_panels, Figure, Format, ReportError, Series};
 use pliant_experiment::config::slug;
 use pliant_experiment::runner::DeltaScene;
 use pliant_experiment::{CaseResult, RunResult, TrialTrace};
 use std::path::Path;
 
 fn per_iteration(values: &[f64], label: &str) -> Series {
-    Series { label: label.into(), x: (1..=values.len()).map(|k| k as f64).collect(), y: values.to_vec() }
+    Series::new(label, (1..=values.len()).map(|k| k as f64).collect(), values.to_vec())
 }
 
 /// A horizontal line at `y` over iterations `1..=len` (a point per iteration, so the legend
 /// placement sees the line everywhere).
 fn level(label: String, y: f64, len: usize) -> Series {
     let len = len.max(2);
-    Series { label, x: (1..=len).map(|k| k as f64).collect(), y: vec![y; len] }
+    Series::new(label, (1..=len).map(|k| k as f64).collect(), vec![y; len])
 }
 
 fn longest(run: &RunResult) -> usize {
@@ -31,7 +31,11 @@ fn longest(run: &RunResult) -> usize {
 pub fn error_figure(run: &RunResult, pii: bool) -> Figure {
     let mut series: Vec<Series> = run.cases.iter().map(|c| per_iteration(&c.e, &c.name)).collect();
     if let Some(p) = run.pii.as_ref().filter(|_| pii) {
-        series.push(level(format!("PII (28), tuned: E = {:.2e} rad", p.tuned.e_rad), p.tuned.e_rad, longest(run)));
+        series.push(level(
+            format!("PII (28), tuned: E = {} rad", crate::plot::sci(p.tuned.e_rad, 3)),
+            p.tuned.e_rad,
+            longest(run),
+        ));
     }
     Figure {
         title: format!("{}: tracking error E(k), eq. 26", run.name),
@@ -50,52 +54,70 @@ pub fn rms_figure(run: &RunResult, pii: bool) -> Figure {
     let pii = run.pii.as_ref().filter(|_| pii);
     if let Some(p) = pii {
         series.push(level(
-            format!("PII (28), tuned: {:.2e} rad", p.tuned.rms_feedback_rad),
+            format!("PII (28), tuned: {} rad", crate::plot::sci(p.tuned.rms_feedback_rad, 3)),
             p.tuned.rms_feedback_rad,
             longest(run),
         ));
     }
     Figure {
-        title: format!("{}: RMS of the feedback action r - r_ff", run.name),
+        title: format!("{}: RMS of the feedback action r \u{2212} r_{{ff}}", run.name),
         x_label: "iteration k".into(),
-        y_label: "RMS feedback (rad)".into(),
+        y_label: "RMS of r \u{2212} r_{ff} (rad)".into(),
         log_y: pii.is_some(),
         series,
     }
 }
 
-/// Joint `joint` of `case`: `qhat(t)` and the measured `q(t)` of the first and last trials.
-pub fn tracking_figure(run: &RunResult, case: &CaseResult, joint: usize) -> Option<Figure> {
+/// Joint `joint` of `case` as two panels: above, the reference `q̂(t)` (dashed, over the data)
+/// and the measured `q(t)` of the first and last trials; below, their errors `q̂(t) − q(t)` in
+/// mrad, where the learning shows.
+pub fn tracking_figure(run: &RunResult, case: &CaseResult, joint: usize) -> Option<Vec<Figure>> {
     let len = case.last_trial.logs.first().map_or(0, |l| l.len());
     if len == 0 {
         return None;
     }
     let t = run.t_s[..len].to_vec();
-    let mut series =
-        vec![Series { label: "qhat".into(), x: t.clone(), y: case.references[joint].value[..len].to_vec() }];
+    let reference = &case.references[joint].value[..len];
+    let mut positions = Vec::new();
+    let mut errors = Vec::new();
     for trace in [&case.first_trial, &case.last_trial] {
         if let Some(log) = trace.logs.get(joint) {
-            series.push(Series { label: format!("q, trial {}", trace.iteration), x: t.clone(), y: log.q.clone() });
+            let label = format!("trial {}", trace.iteration);
+            positions.push(Series::new(format!("q, {label}"), t.clone(), log.q.clone()));
+            let e_mrad = reference.iter().zip(&log.q).map(|(r, q)| 1e3 * (r - q)).collect();
+            errors.push(Series::new(format!("q\u{302} \u{2212} q, {label}"), t.clone(), e_mrad));
         }
     }
-    Some(Figure {
-        title: format!("{}: {}: joint {joint}, q(t) against qhat(t)", run.name, case.name),
-        x_label: "t (s)".into(),
-        y_label: "joint position (rad)".into(),
-        log_y: false,
-        series,
-    })
+    positions.push(Series::reference("q\u{302} (reference)", t, reference.to_vec()));
+    Some(vec![
+        Figure {
+            title: format!("{}: {}: joint {joint}, q(t) against q\u{302}(t)", run.name, case.name),
+            x_label: "t (s)".into(),
+            y_label: format!("q_{{{joint}}} (rad)"),
+            log_y: false,
+            series: positions,
+        },
+        Figure {
+            title: String::new(),
+            x_label: "t (s)".into(),
+            y_label: "error (mrad)".into(),
+            log_y: false,
+            series: errors,
+        },
+    ])
 }
 
 /// `d_i(t)` of every joint of `case` (the paper's Figure 6 for Experiment 2).
 pub fn stiffness_figure(run: &RunResult, case: &CaseResult) -> Option<Figure> {
     let len = case.stiffness.first().map_or(0, Vec::len).min(run.t_s.len());
-    if len == 0 {
+    // A constant d (every case of Experiments 1 and 3) is a number, said in the summary: no plot.
+    let constant = case.stiffness.iter().all(|d| d[..len.min(d.len())].windows(2).all(|w| w[0] == w[1]));
+    if len == 0 || constant {
         return None;
     }
     let t = run.t_s[..len].to_vec();
     Some(Figure {
-        title: format!("{}: {}: stiffness inputs d(t)", run.name, case.name),
+        title: format!("{}: {}: stiffness inputs d_{{i}}(t)", run.name, case.name),
         x_label: "t (s)".into(),
         y_label: "d (rad)".into(),
         log_y: false,
@@ -103,7 +125,7 @@ pub fn stiffness_figure(run: &RunResult, case: &CaseResult) -> Option<Figure> {
             .stiffness
             .iter()
             .enumerate()
-            .map(|(i, d)| Series { label: format!("d_{i}"), x: t.clone(), y: d[..len].to_vec() })
+            .map(|(i, d)| Series::new(format!("d_{{{i}}}"), t.clone(), d[..len].to_vec()))
             .collect(),
     })
 }
@@ -219,10 +241,12 @@ pub fn impact_figure(run: &RunResult, controllers: Option<&dyn Fn(&str) -> bool>
         .impact
         .iter()
         .filter(|i| controllers.is_none_or(|keep| keep(&i.controller)))
-        .map(|i| Series {
-            label: i.controller.clone(),
-            x: (j0..i.force_n.len()).map(|j| j as f64 * dt).collect(),
-            y: i.force_n.get(j0..).unwrap_or(&[]).to_vec(),
+        .map(|i| {
+            Series::new(
+                i.controller.clone(),
+                (j0..i.force_n.len()).map(|j| j as f64 * dt).collect(),
+                i.force_n.get(j0..).unwrap_or(&[]).to_vec(),
+            )
         })
         .collect();
     Some(Figure {
@@ -245,27 +269,28 @@ pub struct PaperRuns<'a> {
     pub exp3: &'a RunResult,
 }
 
-/// Renders the paper's figures as PNGs into `dir`; returns the file names written. Each file
-/// is written atomically.
+/// Renders the paper's figures into `dir`, each as PNG (300 dpi), SVG and PDF one paper column
+/// wide; returns the file names written. Each file is written atomically.
 pub fn paper_figures(runs: &PaperRuns<'_>, dir: &Path) -> Result<Vec<String>, ReportError> {
     let mut written = Vec::new();
-    let mut put = |mut fig: Figure, title: &str, stem: &str| -> Result<(), ReportError> {
-        fig.title = title.into();
-        render_png(&fig, dir, stem)?;
-        written.push(format!("{stem}.png"));
+    let mut put = |mut figs: Vec<Figure>, title: &str, stem: &str| -> Result<(), ReportError> {
+        if let Some(first) = figs.first_mut() {
+            first.title = title.into();
+        }
+        written.extend(render_panels(&figs, dir, stem, &[Format::Png, Format::Svg, Format::Pdf])?);
         Ok(())
     };
     let e1 = runs.exp1;
-    put(error_figure(e1, true), "Experiment 1 (paper Fig. 3): E(k) per R, tuned PII as a line", "fig3_exp1_E")?;
+    put(vec![error_figure(e1, true)], "Experiment 1 (paper Fig. 3): E(k) per R, tuned PII as a line", "fig3_exp1_E")?;
     put(
-        rms_figure(e1, true),
+        vec![rms_figure(e1, true)],
         "Experiment 1 (paper Fig. 4): RMS of the feedback action per iteration",
         "fig4_exp1_rms_feedback",
     )?;
     let paper_set = |name: &str| name.starts_with("learned") || name == "PII (28), tuned";
     if let Some(fig) = impact_figure(e1, Some(&paper_set)) {
         put(
-            fig,
+            vec![fig],
             "Experiment 1 (paper Fig. 5): contact force at the bar, trial then 1 s hold",
             "fig5_exp1_impact_force",
         )?;
@@ -277,32 +302,32 @@ pub fn paper_figures(runs: &PaperRuns<'_>, dir: &Path) -> Result<Vec<String>, Re
             .flat_map(|r| r.cases.iter().map(move |c| per_iteration(&c.e, &format!("{} ({})", r.name, c.name))))
             .collect();
         put(
-            Figure {
+            vec![Figure {
                 title: String::new(),
                 x_label: "iteration k".into(),
                 y_label: "E (rad)".into(),
                 log_y: true,
                 series,
-            },
+            }],
             "Experiment 2: E(k) of the 1-, 2- and 3-joint chains, R = 3",
             "exp2_E",
         )?;
         if let Some(last) = runs.exp2.last() {
             if let Some(fig) = last.cases.first().and_then(|c| stiffness_figure(last, c)) {
                 put(
-                    fig,
-                    &format!("Experiment 2 (paper Fig. 6): {}, stiffness inputs d_i(t)", last.name),
+                    vec![fig],
+                    &format!("Experiment 2 (paper Fig. 6): {}, stiffness inputs d_{{i}}(t)", last.name),
                     "fig6_exp2_stiffness",
                 )?;
             }
         }
     }
     let e3 = runs.exp3;
-    put(error_figure(e3, false), "Experiment 3: E(k) per constant d, R = 1", "exp3_E")?;
+    put(vec![error_figure(e3, false)], "Experiment 3: E(k) per constant d, R = 1", "exp3_E")?;
     for case in &e3.cases {
-        if let Some(fig) = tracking_figure(e3, case, 0) {
-            let title = format!("Experiment 3, {}: qhat(t) and q(t) at the first and last iteration", case.name);
-            put(fig, &title, &format!("exp3_tracking_{}", slug(&case.name)))?;
+        if let Some(panels) = tracking_figure(e3, case, 0) {
+            let title = format!("Experiment 3, {}: q\u{302}(t) and q(t), first and last trial", case.name);
+            put(panels, &title, &format!("exp3_tracking_{}", slug(&case.name)))?;
         }
     }
     Ok(written)

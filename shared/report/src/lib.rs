@@ -40,7 +40,7 @@ pub use error::ReportError;
 pub use output::{write_file_atomic, OutputDir};
 pub use paths::{render_paths, PathScene, PathStyle, PathTrace, ToolSphere};
 pub use plan::{plan_figures, PlanFigureInput};
-pub use plot::{render, render_png, Figure, Series};
+pub use plot::{plain_text, render, render_panels, Figure, Format, Role, Series};
 pub use run_log::{
     read_recorded_trial, read_run_log, read_run_log_with, Logging, ReadOptions, RecordedTrial, RunLog, RunLogContents,
     RunLogMeta, RunLogSummary,

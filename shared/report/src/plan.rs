@@ -13,7 +13,7 @@ use std::path::Path;
 use pliant_sim::Obstacle;
 
 use crate::paths::{render_paths, PathScene, PathStyle, PathTrace, ToolSphere};
-use crate::plot::render_stacked;
+use crate::plot::{render_panels, Format};
 use crate::{Figure, ReportError, Series};
 
 /// What the plan's figures are drawn from. Every per-joint list holds one `Vec` per joint, each
@@ -46,7 +46,7 @@ fn per_joint(t: &[f64], values: &[Vec<f64>], name: &str) -> Vec<Series> {
         .enumerate()
         .map(|(i, v)| {
             let n = v.len().min(t.len());
-            Series { label: format!("{name}_{i}"), x: t[..n].to_vec(), y: v[..n].to_vec() }
+            Series::new(format!("{name}_{{{i}}}"), t[..n].to_vec(), v[..n].to_vec())
         })
         .collect()
 }
@@ -81,10 +81,15 @@ pub fn plan_figures(plan: &PlanFigureInput<'_>, dir: &Path) -> Result<Vec<String
         series: per_joint(plan.t_s, values, name),
     };
     let joints = [
-        panel("Plan: joint references qhat_i(t)", "qhat (rad)", plan.q_rad, "qhat"),
-        panel("Plan: joint reference rates qhat'_i(t)", "qhat' (rad/s)", plan.qd_rad_per_s, "qhat'"),
-        panel("Plan: stiffness inputs d_i(t)", "d (rad)", plan.d_rad, "d"),
+        panel("Plan: joint references q\u{302}_{i}(t)", "q\u{302} (rad)", plan.q_rad, "q\u{302}"),
+        panel(
+            "Plan: joint reference rates q\u{302}\u{2032}_{i}(t)",
+            "q\u{302}\u{2032} (rad/s)",
+            plan.qd_rad_per_s,
+            "q\u{302}\u{2032}",
+        ),
+        panel("Plan: stiffness inputs d_{i}(t)", "d (rad)", plan.d_rad, "d"),
     ];
-    render_stacked(&joints, dir, "plan_joints", true)?;
+    render_panels(&joints, dir, "plan_joints", &[Format::Png, Format::Svg])?;
     Ok(["plan_path.png", "plan_path.svg", "plan_joints.png", "plan_joints.svg"].map(String::from).to_vec())
 }

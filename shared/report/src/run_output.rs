@@ -2,7 +2,7 @@
 //! run never looks complete):
 //!
 //! ```text
-//! summary.json                     every case's numbers (schema in the README)
+//! summary.json                     every case's numbers (schema in docs/outputs.md)
 //! impact.csv                       t_s, then the contact force (N) under each controller
 //! cases/<case>/iterations.csv      iteration, E, E_true, rms_feedback, E_j<i>, rms_feedback_j<i>
 //! cases/<case>/trial_first.csv     t_s, then per joint qhat, q (measured), q_true, r, r_ff, d
@@ -211,8 +211,9 @@ pub fn write_outputs(result: &RunResult, final_path: &Path) -> Result<PathBuf, R
         out.write_file(&format!("{dir}/trial_last.csv"), trial_csv(case, &case.last_trial, &result.t_s)?.as_bytes())?;
         // A case whose every trial failed has no trace to plot.
         for i in 0..case.references.len() {
-            if let Some(fig) = figures::tracking_figure(result, case, i) {
-                render(&fig, &plots, &format!("tracking_{}_j{i}", slug(&case.name)))?;
+            if let Some(panels) = figures::tracking_figure(result, case, i) {
+                let stem = format!("tracking_{}_j{i}", slug(&case.name));
+                crate::render_panels(&panels, &plots, &stem, &[crate::Format::Png, crate::Format::Svg])?;
             }
         }
         if case.last_trial.logs.first().is_some_and(|l| !l.is_empty()) {

@@ -661,7 +661,7 @@ mod tests {
     #[test]
     fn energy_is_conserved_without_friction() {
         // (spring, d, bounds at 1 fixed substep, 4 fixed substeps, the default bounded count):
-        // the README quotes these, each 1.5-2.5x the worst drift measured over 1, 3 and 6 links.
+        // docs/simulator.md ("Energy") quotes these, each 1.5-2.5x the worst drift measured over 1, 3 and 6 links.
         let linear = SpringModel::Linear(LinearSpring { stiffness_nm_per_rad: 1.0, max_deflection_rad: 1.0 });
         let qbmove = SpringModel::Qbmove(QbmoveSpring::default());
         let cases = [

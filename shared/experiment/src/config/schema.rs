@@ -59,7 +59,7 @@ pub struct TimingSpec {
     #[serde(default = "one")]
     pub substeps: usize,
     /// Add substeps, period by period, where the integrator's stability bound asks for them
-    /// (default true; the README's "Simulator" and `pliant_sim::plant` document the bounds). `false` keeps
+    /// (default true; docs/simulator.md, "Integration", and `pliant_sim::plant` document the bounds). `false` keeps
     /// exactly `substeps`.
     #[serde(default = "yes")]
     pub stability_bound: bool,
@@ -387,7 +387,7 @@ pub struct ImpactSpec {
     pub pii: bool,
     /// The PII's gains are the paper's (2, 2, 0.3) times the smallest scale whose tracking error
     /// E on the free trajectory is at most this factor times the best learned case's E (default
-    /// 1.5; see the README's "PII tuning").
+    /// 1.5; see docs/method.md, "PII tuning").
     #[serde(default = "default_pii_factor")]
     pub pii_tracking_factor: f64,
     /// Also run the PII with the paper's gains as written, for comparison (default false).

@@ -1,4 +1,4 @@
-//! The PII baseline (28): its tuning to track comparably to the learned controllers (README,
+//! The PII baseline (28): its tuning to track comparably to the learned controllers (docs/method.md,
 //! "PII tuning") and its figures on the free trajectory.
 
 use super::executor::{run_trial, Rig};

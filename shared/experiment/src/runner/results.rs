@@ -274,7 +274,7 @@ pub struct PiiFreeRun {
     pub delta_loaded_max_nm_per_rad: f64,
 }
 
-/// How the PII baseline was tuned (README, "PII tuning").
+/// How the PII baseline was tuned (docs/method.md, "PII tuning").
 #[derive(Debug, Clone, Serialize)]
 pub struct PiiReport {
     /// The procedure in words.

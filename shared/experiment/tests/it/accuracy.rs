@@ -1,4 +1,4 @@
-//! The simulator's accuracy as the README states it: for every shipped config, friction on, the
+//! The simulator's accuracy as docs/simulator.md ("Accuracy") states it: for every shipped config, friction on, the
 //! default integration (1 substep at least, more where the stability bound asks) stays within
 //! `TOLERANCE_RAD` of a converged reference over the whole trial, not only at its end.
 //!
@@ -15,7 +15,7 @@ use pliant_model::{Actuator, SensorConfig};
 use pliant_sim::Integration;
 use std::path::{Path, PathBuf};
 
-/// Largest position error over the trial, rad (the README states it; measured: at most 7e-9).
+/// Largest position error over the trial, rad (docs/simulator.md states it; measured: at most 7e-9).
 const TOLERANCE_RAD: f64 = 1e-7;
 
 fn configs_dir() -> PathBuf {

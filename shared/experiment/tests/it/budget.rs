@@ -1,4 +1,4 @@
-//! A delta budget instead of an R, in either definition (README, "The method"): the R found
+//! A delta budget instead of an R, in either definition (docs/method.md, "The controller"): the R found
 //! meets the budget in the definition asked for, and the summary says which one it used.
 
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] fns

@@ -1,4 +1,4 @@
-//! The PII baseline's tuning procedure (README, "PII tuning") on Experiment 1, with a factor it
+//! The PII baseline's tuning procedure (docs/method.md, "PII tuning") on Experiment 1, with a factor it
 //! can meet: the tuned gains meet the stated tracking factor, and they are the smallest scale
 //! that does (every smaller scale tried fails, the nearest within the bisection's precision).
 

@@ -110,7 +110,8 @@ fn case(g: &DeltaGeometry, with_obstacles: bool) -> CaseResult {
         wall_time_s: 0.1,
         first_trial: trace(1, &lagging),
         last_trial: trace(2, &q),
-        stiffness: vec![vec![0.3; N]; 3],
+        // Stiffer over the first half (a constant d draws no stiffness figure).
+        stiffness: vec![(0..N).map(|j| if j < N / 2 { 0.3 } else { 0.1 }).collect(); 3],
         references: q.iter().map(|q| SampledProfile::from_samples(q.clone(), DT)).collect(),
         final_tables: vec![],
         gains: vec![],
@@ -260,7 +261,8 @@ fn plan_figures_writes_the_path_and_joint_figures_with_and_without_obstacles() {
     let path = check_svg_png(tmp.path(), "plan_path");
     assert!(path.contains("O1 inner column") && path.contains("obstacle + tool radius"));
     let joints = check_svg_png(tmp.path(), "plan_joints");
-    for words in ["qhat_0", "qhat&apos;_2", "d_1", "stiffness inputs"] {
+    // Subscripts and circumflexes are text of their own: `q`, `ˆ` over it, `0` below.
+    for words in ["\nq\n", "\n\u{2c6}\n", "\nd\n", "stiffness inputs", "(rad/s)", "\n0\n"] {
         assert!(joints.contains(words), "plan joints figure lacks {words:?}");
     }
     // Only the four files: nothing temporary left behind.

@@ -21,10 +21,7 @@ fn loss_figure() -> Figure {
         x_label: "epoch".into(),
         y_label: "loss (MSE)".into(),
         log_y: true,
-        series: vec![
-            Series { label: "train".into(), x: x.clone(), y: train },
-            Series { label: "validation".into(), x, y: val },
-        ],
+        series: vec![Series::new("train", x.clone(), train), Series::new("validation", x, val)],
     }
 }
 
@@ -40,9 +37,9 @@ fn tracking_figure() -> Figure {
         y_label: "bend angle [rad]".into(),
         log_y: false,
         series: vec![
-            Series { label: "target".into(), x: t.clone(), y: target },
-            Series { label: "actual".into(), x: t.clone(), y: actual },
-            Series { label: "error".into(), x: t, y: error },
+            Series::new("target", t.clone(), target),
+            Series::new("actual", t.clone(), actual),
+            Series::new("error", t, error),
         ],
     }
 }
@@ -50,12 +47,14 @@ fn tracking_figure() -> Figure {
 fn check_outputs(dir: &Path, stem: &str, fig: &Figure) {
     let png = std::fs::read(dir.join(format!("{stem}.png"))).unwrap();
     assert!(png.starts_with(PNG_MAGIC), "not a PNG");
-    // IHDR width and height.
-    assert_eq!(&png[16..20], &1024u32.to_be_bytes());
-    assert_eq!(&png[20..24], &640u32.to_be_bytes());
+    // IHDR width: one paper column (3.5 in) at 300 dpi; a panel 150 pt tall plus its title and
+    // legend rows.
+    assert_eq!(&png[16..20], &1050u32.to_be_bytes());
+    let height = u32::from_be_bytes(png[20..24].try_into().unwrap());
+    assert!((625..=800).contains(&height), "{height} px");
 
     let svg = std::fs::read_to_string(dir.join(format!("{stem}.svg"))).unwrap();
-    assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(200)]);
+    assert!(svg.starts_with("<svg width=\"252pt\" height=\""), "{}", &svg[..svg.len().min(200)]);
     let escaped_title = fig.title.replace('&', "&amp;");
     assert!(svg.contains(&escaped_title), "SVG lacks the title");
     assert!(svg.contains(&fig.x_label), "SVG lacks the x label");
@@ -118,7 +117,7 @@ fn edge_case_figures_render() {
             x_label: "x".into(),
             y_label: "y".into(),
             log_y,
-            series: vec![Series { label: String::new(), x, y }],
+            series: vec![Series::new(String::new(), x, y)],
         };
         render(&fig, tmp.path(), &format!("case{i}")).unwrap();
         check_outputs(tmp.path(), &format!("case{i}"), &fig);
@@ -135,6 +134,7 @@ fn log_plot_of_non_positive_values_errors() {
             label: "s".into(),
             x: vec![0.0, 1.0, 2.0, 3.0],
             y: vec![0.0, -1.0, f64::NAN, f64::INFINITY],
+            ..Series::default()
         }],
         ..Figure::default()
     };
@@ -149,7 +149,7 @@ fn all_non_finite_linear_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let fig = Figure {
         title: "nans".into(),
-        series: vec![Series { label: "s".into(), x: vec![0.0, f64::NAN], y: vec![f64::NAN, 1.0] }],
+        series: vec![Series::new("s", vec![0.0, f64::NAN], vec![f64::NAN, 1.0])],
         ..Figure::default()
     };
     let err = render(&fig, tmp.path(), "nans").unwrap_err();
@@ -204,7 +204,7 @@ fn sample_edge_cases_for_inspection() {
                 x_label: "x".into(),
                 y_label: "y".into(),
                 log_y,
-                series: vec![Series { label: format!("s{i}"), x, y }],
+                series: vec![Series::new(format!("s{i}"), x, y)],
             };
             render(&fig, dir, &format!("edge{i}")).unwrap();
         }
