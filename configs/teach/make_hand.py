@@ -1,11 +1,10 @@
 #!/usr/bin/env python3
 """Writes hand.csv: the scripted hand of a simulated kinesthetic take on the qbDelta.
 
-The hand rests at A, drags the platform to B, pauses, to C, pauses, back towards A, and rests:
+The hand drags the platform from A to B, pauses, to C, pauses, back towards A, and rests:
 three motions separated by two pauses (so `pliant record` labels them soft, stiff, soft). The
-simulated hand first brings the platform from where it grabs it to A (its 1 s approach); the path
-starts moving at once, so the approach runs into the first motion: a still stretch there as long
-as a pause (0.4 s) would make the approach a segment of its own and shift every label. Each
+simulated hand brings the platform to A when the plant's free run starts and holds it there
+until a take starts; the path then starts moving at once. Each
 motion is a minimum-jerk move; a small seeded tremor (0.3 mm standard deviation, low-passed) is
 added everywhere. Base frame of the Delta, z up, metres; sampled at 100 Hz.
 

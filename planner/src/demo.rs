@@ -115,19 +115,23 @@ impl Demonstration {
         Self::parse_csv(&text, &file)
     }
 
-    /// Parses the text of a demonstration file; `file` names it in errors.
+    /// Parses the text of a demonstration file; `file` names it in errors (read with the `csv`
+    /// crate: fields trimmed, blank lines skipped).
     pub fn parse_csv(text: &str, file: &str) -> Result<Self, DemoError> {
         let line_err = |line: usize, why: String| DemoError::Line { file: file.into(), line, why };
-        let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l)).filter(|(_, l)| !l.trim().is_empty());
-        let Some((header_line, header)) = lines.next() else {
+        let line_of = |p: Option<&csv::Position>| p.map_or(0, |p| p.line() as usize);
+        let csv_err = |e: csv::Error| line_err(line_of(e.position()), e.to_string());
+        let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).from_reader(text.as_bytes());
+        let header = reader.headers().map_err(csv_err)?.clone();
+        if header.iter().all(str::is_empty) {
             return Err(DemoError::TooFew { file: file.into(), found: 0 });
-        };
+        }
+        let header_line = line_of(header.position());
         // Column positions of t, x, y, z, segment.
         let mut cols: [Option<usize>; 5] = [None; 5];
         let names = ["t_s", "x_m", "y_m", "z_m", "segment"];
-        let header_fields: Vec<&str> = header.split(',').map(str::trim).collect();
-        for (c, name) in header_fields.iter().enumerate() {
-            let Some(k) = names.iter().position(|n| n == name) else {
+        for (c, name) in header.iter().enumerate() {
+            let Some(k) = names.iter().position(|n| *n == name) else {
                 return Err(line_err(
                     header_line,
                     format!("unknown column `{name}` (expected t_s, x_m, y_m, z_m and optionally segment)"),
@@ -142,23 +146,27 @@ impl Demonstration {
                 return Err(line_err(header_line, format!("missing column `{}`", names[k])));
             }
         }
-        let width = header_fields.len();
+        let width = header.len();
         let (mut t_s, mut p_m) = (Vec::new(), Vec::new());
         let mut labels = cols[4].map(|_| Vec::new());
-        for (line, text) in lines {
-            let fields: Vec<&str> = text.split(',').map(str::trim).collect();
+        for record in reader.records() {
+            let fields = record.map_err(csv_err)?;
+            if fields.iter().all(str::is_empty) {
+                continue;
+            }
+            let line = line_of(fields.position());
             if fields.len() != width {
                 return Err(line_err(line, format!("{} fields, the header has {width}", fields.len())));
             }
             let mut v = [0.0; 4];
             for k in 0..4 {
-                let c = cols[k].unwrap_or(k);
-                v[k] = fields[c]
+                let field = &fields[cols[k].unwrap_or(k)];
+                v[k] = field
                     .parse::<f64>()
-                    .map_err(|_| line_err(line, format!("`{}`: `{}` is not a number", names[k], fields[c])))?;
+                    .map_err(|_| line_err(line, format!("`{}`: `{field}` is not a number", names[k])))?;
             }
             if let (Some(c), Some(l)) = (cols[4], labels.as_mut()) {
-                l.push(match fields[c] {
+                l.push(match &fields[c] {
                     "stiff" => SegmentLabel::Stiff,
                     "soft" => SegmentLabel::Soft,
                     other => return Err(line_err(line, format!("unknown segment label `{other}` (stiff or soft)"))),

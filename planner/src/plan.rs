@@ -84,21 +84,30 @@ impl PlanTable {
         out
     }
 
-    /// Parses the CSV text; `file` names it in errors.
+    /// Parses the CSV text; `file` names it in errors (read with the `csv` crate: fields
+    /// trimmed, blank lines skipped).
     pub fn parse_csv(text: &str, file: &str) -> Result<Self, PlanFileError> {
         let err = |line: usize, why: String| PlanFileError::Line { file: file.into(), line, why };
-        let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
-        match lines.next() {
-            Some((_, h)) if h.trim() == HEADER => {}
-            Some((_, h)) => return Err(err(1, format!("header `{}` is not the plan header `{HEADER}`", h.trim()))),
-            None => return Err(err(1, "empty file: the plan header is missing".into())),
+        let line_of = |p: Option<&csv::Position>| p.map_or(0, |p| p.line() as usize);
+        let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).from_reader(text.as_bytes());
+        let header = reader.headers().map_err(|e| err(line_of(e.position()), e.to_string()))?.clone();
+        let joined = header.iter().collect::<Vec<_>>().join(",");
+        if joined.is_empty() {
+            return Err(err(1, "empty file: the plan header is missing".into()));
+        }
+        if joined != HEADER {
+            return Err(err(
+                line_of(header.position()),
+                format!("header `{joined}` is not the plan header `{HEADER}`"),
+            ));
         }
         let mut t = Self::default();
-        for (line, text) in lines {
-            if text.trim().is_empty() {
+        for record in reader.records() {
+            let fields = record.map_err(|e| err(line_of(e.position()), e.to_string()))?;
+            if fields.iter().all(str::is_empty) {
                 continue;
             }
-            let fields: Vec<&str> = text.split(',').map(str::trim).collect();
+            let line = line_of(fields.position());
             if fields.len() != COLUMNS {
                 return Err(err(line, format!("{} fields, expected {COLUMNS}", fields.len())));
             }
@@ -107,7 +116,7 @@ impl PlanTable {
             for c in 0..COLUMNS {
                 v[c] = fields[c]
                     .parse::<f64>()
-                    .map_err(|_| err(line, format!("`{}`: `{}` is not a number", names[c], fields[c])))?;
+                    .map_err(|_| err(line, format!("`{}`: `{}` is not a number", names[c], &fields[c])))?;
                 if !v[c].is_finite() {
                     return Err(err(line, format!("`{}` = {} is not finite", names[c], v[c])));
                 }

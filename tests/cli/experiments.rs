@@ -100,11 +100,12 @@ fn experiment_1_learns_and_lower_r_learns_faster_and_pii_presses_hardest() {
         "plots/E.svg",
         "plots/rms_feedback.png",
         "plots/tracking_R1_j0.svg",
-        "plots/stiffness_R3.png",
         "plots/impact_force.png",
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
+    // d = 0 throughout: a number in the summary, not a figure.
+    assert!(!out.join("plots/stiffness_R3.png").exists());
     let leftovers: Vec<_> =
         std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n != "out").collect();
     assert!(leftovers.is_empty(), "left behind: {leftovers:?}");

@@ -221,8 +221,8 @@ fn a_scripted_hand_teaches_the_delta_and_the_learned_motion_follows_the_demonstr
         assert!(numbers(&summary["missing_per_joint"]).iter().all(|&m| m == 0.0), "{summary}");
         assert_eq!(summary["ticks_without_row"], 0, "{summary}");
         // The hand's path: three motions cut at the two 0.9 s pauses between them, labelled alternately
-        // from `soft` as configs/teach/make_hand.py writes them (its approach runs into the first
-        // motion, and it holds the last point until the take ends).
+        // from `soft` as configs/teach/make_hand.py writes them (the hand brought the platform to
+        // the path's start before the take, and holds the last point until the take ends).
         let segments: Vec<&str> =
             summary["segments"].as_array().unwrap().iter().map(|s| s["segment"].as_str().unwrap()).collect();
         assert_eq!(segments, ["soft", "stiff", "soft"], "{summary}");

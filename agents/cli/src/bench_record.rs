@@ -26,17 +26,13 @@ impl Drop for Nodes {
 fn looping_hand(path: &Path, seconds: f64) -> Result<String> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let hand = pliant_sim::HandPath::from_csv(&text).with_context(|| format!("the hand path {}", path.display()))?;
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| l.split(',').filter_map(|v| v.trim().parse().ok()).collect())
-        .collect();
+    let (t_s, p_m) = hand.samples();
+    let rows: Vec<[f64; 4]> = t_s.iter().zip(p_m).map(|(t, p)| [*t, p[0], p[1], p[2]]).collect();
     let duration = hand.duration_s();
     let mut out = String::from("t_s,x_m,y_m,z_m\n");
     let (mut offset, mut forward) = (0.0, true);
     while offset < seconds + 10.0 {
-        let ordered: Box<dyn Iterator<Item = &Vec<f64>>> =
+        let ordered: Box<dyn Iterator<Item = &[f64; 4]>> =
             if forward { Box::new(rows.iter()) } else { Box::new(rows.iter().rev()) };
         for (k, r) in ordered.enumerate() {
             if k == 0 && offset > 0.0 {

@@ -164,7 +164,8 @@ enum Command {
     /// Plans a Delta robot's demonstration: trajectory IK as a convex program (clarabel) into joint
     /// references at the control rate with their derivatives, and stiffness inputs from its
     /// annotations; writes OUT/plan.csv and OUT/plan.json (pliant_planner::plan) and the plots
-    /// OUT/plan_path.* and OUT/plan_joints.*, and prints a JSON summary.
+    /// OUT/plan_path.* and OUT/plan_joints.*, and prints a JSON summary; with --config also
+    /// OUT/learn.toml, that config learning the plan (`pliant run OUT/learn.toml`).
     ///
     /// Example: pliant plan configs/exp4/demo.csv --config configs/exp4.toml --out plan
     Plan {
@@ -181,7 +182,7 @@ enum Command {
         #[arg(long)]
         recover: bool,
         /// An experiment config of a Delta robot: its geometry, obstacles (drawn), control period
-        /// and `[task.planner]` settings are used.
+        /// and `[task.planner]` settings are used, and OUT/learn.toml is written from it.
         #[arg(long)]
         config: Option<PathBuf>,
         /// Output folder (created).
@@ -236,12 +237,13 @@ enum Command {
         #[arg(long, value_parser = clap::value_parser!(u8).range(0..=99))]
         rt_priority: Option<u8>,
         /// Keep the robot running between trials (real time only): agents' `teach`, `hold` and
-        /// `track` commands drive it (docs/PROTOCOL.md, free run).
+        /// `track` commands drive it (docs/PROTOCOL.md, "Between trials: free run, modes and takes").
         #[arg(long)]
         free_run: bool,
-        /// A scripted hand (implies --free-run): a CSV path t_s,x_m,y_m,z_m (base frame) it drags
-        /// the end effector along once a take starts, after a 1 s approach to its first point;
-        /// it then holds the last point until the next take or trial (pliant_sim::hand).
+        /// A scripted hand (implies --free-run): a CSV path t_s,x_m,y_m,z_m (base frame). It grabs
+        /// the end effector when the free run starts, brings it to the path's first point in 1 s
+        /// and holds it there; a take starts the path; after it, it holds the last point (a later
+        /// take grabs again, with the approach) (pliant_sim::hand).
         #[arg(long)]
         hand: Option<PathBuf>,
         /// The hand's spring, N/m.

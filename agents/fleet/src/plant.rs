@@ -572,10 +572,39 @@ struct FreeTicks {
     hand_out: crate::bus::Telemetry<HandBatch>,
 }
 
-/// A hand at work: since which free-running tick.
+/// A hand at work: it grabbed at free-running tick `since_seq`, and follows its path from tick
+/// `path_from` on (`None`: it holds the path's first point until a take starts).
 struct ActiveHand {
     hand: Hand,
     since_seq: u64,
+    path_from: Option<u64>,
+}
+
+impl ActiveHand {
+    fn grab(path: &HandPath, params: &HandParams, seq: u64) -> Option<Self> {
+        match Hand::new(path.clone(), *params) {
+            Ok(hand) => Some(Self { hand, since_seq: seq, path_from: None }),
+            Err(err) => {
+                tracing::warn!(%err, "the hand cannot act");
+                None
+            }
+        }
+    }
+
+    /// Ticks of the approach at `dt_s`.
+    fn approach_ticks(params: &HandParams, dt_s: f64) -> u64 {
+        (params.approach_s / dt_s).round() as u64
+    }
+
+    /// The hand's own time at tick `seq` (what [`Hand::act`] takes): through the approach, held
+    /// at its end (the path's first point) until the path starts, then along the path.
+    fn time_s(&self, seq: u64, params: &HandParams, dt_s: f64) -> f64 {
+        let approach = params.approach_s;
+        match self.path_from {
+            Some(from) if seq >= from => approach + (seq - from) as f64 * dt_s,
+            _ => ((seq.saturating_sub(self.since_seq)) as f64 * dt_s).min(approach),
+        }
+    }
 }
 
 /// Real time between trials (see the module docs): runs free until a trial is announced (its
@@ -603,23 +632,37 @@ fn free_run(shared: &Shared, trials: &mpsc::Receiver<TrialStart>, free: &FreeTic
         let mut core = shared.lock();
         if let Some((path, params)) = &free.hand {
             let seq = core.plant.free_seq().unwrap_or(0);
+            // The operator's hand is on the robot from the free run's start: it brings the end
+            // effector to the path's first point and holds it there; a take starts the path (a
+            // later take grabs again, from wherever the last one left it).
+            if hand.is_none() {
+                hand = ActiveHand::grab(path, params, seq);
+                tracing::info!("the hand grabs: to the path's start, held there until a take starts");
+            }
             if shared.take_started.swap(false, Ordering::SeqCst) {
-                match Hand::new(path.clone(), *params) {
-                    Ok(h) => {
-                        tracing::info!(duration_s = h.duration_s(), "a take started: the hand grabs");
-                        hand = Some(ActiveHand { hand: h, since_seq: seq });
+                let approach = ActiveHand::approach_ticks(params, free.dt_s);
+                match hand.as_mut() {
+                    Some(active) if active.path_from.is_none() => {
+                        active.path_from = Some(seq.max(active.since_seq + approach));
                     }
-                    Err(err) => tracing::warn!(%err, "the hand cannot act"),
+                    _ => {
+                        hand = ActiveHand::grab(path, params, seq);
+                        if let Some(active) = hand.as_mut() {
+                            active.path_from = Some(seq + approach);
+                        }
+                    }
                 }
+                tracing::info!(duration_s = path.duration_s(), "a take started: the hand follows its path");
             }
             if let Some(active) = hand.as_mut() {
                 let Some(sim) = core.plant.actuator_mut().sim_mut() else {
                     return Err(FleetError::Invalid { what: "--hand".into(), why: "needs a simulated robot".into() });
                 };
                 let plant = sim.plant_mut();
-                let t_s = (seq - active.since_seq) as f64 * free.dt_s;
+                let t_s = active.time_s(seq, params, free.dt_s);
                 let (ee, v) = plant.end_effector().map_err(|e| FleetError::Trial { trial: 0, why: e.to_string() })?;
                 let action = active.hand.act(t_s, ee, v);
+
                 plant.set_end_effector_force(action.force_n);
                 let sample = HandSample { seq, t_s, target_m: action.target_m, ee_m: ee, force_n: action.force_n };
                 hand_batch.push(sample);

@@ -196,6 +196,9 @@ fn write_events(
                         writer.push(row).map_err(report_error("writing", &path))?;
                     }
                 }
+                // The hand acts before the take too (it holds the path's start): its samples of
+                // ticks before the take are no part of it, as the states are not.
+                TakeEvent::Hand(h) if h.seq <= seen_through => {}
                 TakeEvent::Hand(h) => {
                     hand_forces_n.push(h.force_n.iter().map(|f| f * f).sum::<f64>().sqrt());
                     assembler.hand(h);

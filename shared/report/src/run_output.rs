@@ -9,8 +9,8 @@
 //! cases/<case>/trial_last.csv      the same for the last trial
 //! plots/E.*                        E(k) of every case, log scale
 //! plots/rms_feedback.*             RMS of r - r_ff per iteration, every case
-//! plots/tracking_<case>_j<i>.*     joint i: qhat(t), q(t) at the first and the last trial
-//! plots/stiffness_<case>.*         d_i(t) of every joint
+//! plots/tracking_<case>_j<i>.*     joint i: q(t) at the first and last trial with q̂(t); q̂ − q in mrad
+//! plots/stiffness_<case>.*         d_i(t) of every joint (none when every d is constant)
 //! plots/impact_force.*             contact force under each controller (with an impact phase)
 //! ```
 //!

@@ -9,8 +9,9 @@
 //! At `t = 0` (the hand grabs) the target starts at the end effector's position and moves to the
 //! path's first point over [`HandParams::approach_s`] by a smooth step, then follows the path (its
 //! time shifted to begin at `approach_s`); after the path's last sample it holds the last point, as an
-//! operator's hand stays on the robot until the take is stopped (the plant drops the hand when the
-//! next take starts or the free run ends). A hand that let go mid-take would record the robot
+//! operator's hand stays on the robot until the take is stopped (the plant node grabs with it
+//! when its free run starts, holds the approach's end until a take starts the path, and grabs
+//! again for a later take; `pliant_fleet::plant`). A hand that let go mid-take would record the robot
 //! settling as one more motion, and with it one more segment.
 //! The force on the end effector is
 //! `F = k (p_target - p) + c (v_target - v) + n`, `n` Gaussian with standard deviation `noise_n`
@@ -108,30 +109,44 @@ impl HandPath {
         Ok(Self { t_s, p_m })
     }
 
-    /// Parses the CSV of the module docs.
+    /// Parses the CSV of the module docs (with the `csv` crate: fields trimmed, lines starting
+    /// with `#` and blank lines skipped; errors name the line).
     pub fn from_csv(text: &str) -> Result<Self, HandError> {
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
-        let (_, header) = lines.next().ok_or_else(|| HandError::Path("empty file".into()))?;
-        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let line_of = |p: Option<&csv::Position>| p.map_or(0, |p| p.line() as usize);
+        let csv_err = |e: csv::Error| HandError::Line { line: line_of(e.position()), message: e.to_string() };
+        let mut reader = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .comment(Some(b'#'))
+            .flexible(true)
+            .from_reader(text.as_bytes());
+        let names = reader.headers().map_err(csv_err)?.clone();
+        if names.iter().all(str::is_empty) {
+            return Err(HandError::Path("empty file".into()));
+        }
+        let header_line = line_of(names.position());
         let col = |name: &str| {
-            names.iter().position(|n| *n == name).ok_or_else(|| HandError::Line {
-                line: 1,
+            names.iter().position(|n| n == name).ok_or_else(|| HandError::Line {
+                line: header_line,
                 message: format!("no `{name}` column (the header must hold t_s,x_m,y_m,z_m)"),
             })
         };
         let cols = [col("t_s")?, col("x_m")?, col("y_m")?, col("z_m")?];
         let (mut t_s, mut p_m) = (Vec::new(), Vec::new());
-        for (i, line) in lines {
-            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        for record in reader.records() {
+            let record = record.map_err(csv_err)?;
+            if record.iter().all(str::is_empty) {
+                continue;
+            }
+            let line = line_of(record.position());
             let mut v = [0.0; 4];
             for (slot, &c) in v.iter_mut().zip(&cols) {
-                let field = fields.get(c).ok_or_else(|| HandError::Line {
-                    line: i + 1,
-                    message: format!("{} fields, the header has {}", fields.len(), names.len()),
+                let field = record.get(c).ok_or_else(|| HandError::Line {
+                    line,
+                    message: format!("{} fields, the header has {}", record.len(), names.len()),
                 })?;
                 *slot = field
                     .parse()
-                    .map_err(|_| HandError::Line { line: i + 1, message: format!("`{field}` is not a number") })?;
+                    .map_err(|_| HandError::Line { line, message: format!("`{field}` is not a number") })?;
             }
             if t_s.len() == MAX_HAND_SAMPLES {
                 return Err(HandError::Path(format!("more than {MAX_HAND_SAMPLES} samples")));
@@ -140,6 +155,11 @@ impl HandPath {
             p_m.push([v[1], v[2], v[3]]);
         }
         Self::new(t_s, p_m)
+    }
+
+    /// The path's samples: times (s) and points (m, base frame).
+    pub fn samples(&self) -> (&[f64], &[[f64; 3]]) {
+        (&self.t_s, &self.p_m)
     }
 
     /// The path's duration, s.

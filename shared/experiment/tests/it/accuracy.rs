@@ -15,7 +15,8 @@ use pliant_model::{Actuator, SensorConfig};
 use pliant_sim::Integration;
 use std::path::{Path, PathBuf};
 
-/// Largest position error over the trial, rad (docs/simulator.md states it; measured: at most 7e-9).
+/// Largest position error over the trial, rad (docs/simulator.md, "Accuracy", gives the measured
+/// errors per config: at most 4.0e-8 rad).
 const TOLERANCE_RAD: f64 = 1e-7;
 
 fn configs_dir() -> PathBuf {
