@@ -14,11 +14,13 @@
 //!   machine: the fleets on the wall clock, the real-time benches, the fleet of 33 processes.
 //!   They run in [`real_time_commands_of_the_docs_run`], which nextest runs alone
 //!   (.config/nextest.toml); the rest in [`every_command_of_the_docs_runs`], beside other tests.
-//!   A block on the wall clock that fails because the admission refused its late ticks while the
-//!   host took more than 2 % of the machine's CPU is inconclusive, said, as in every real-time
-//!   test (`tests/wall_clock.rs`).
+//!   As in every real-time test, their configs admit trials with the looser bounds of
+//!   `real_time_admission` (appended to the scratch copies: these check the commands and the
+//!   machinery on the wall clock, not this machine's timing), and a block that still fails
+//!   because the admission refused its late ticks while the host took more than 2 % of the
+//!   machine's CPU is inconclusive, said (`tests/wall_clock.rs`).
 
-use super::support::{root, HostSteal, MAX_HOST_STEAL, REFUSED_FOR_LATE_TICKS};
+use super::support::{real_time_admission, root, HostSteal, MAX_HOST_STEAL, REFUSED_FOR_LATE_TICKS};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -129,11 +131,32 @@ cargo() {
 }
 "#;
 
-/// Runs `block` in a fresh folder; `Err` with its output when it fails or hangs.
-fn run_block(block: &Block, bin_dir: &Path) -> Result<Duration, String> {
+/// Appends the real-time tests' admission ([`real_time_admission`]) to every experiment config
+/// under `dir` that has none of its own.
+fn loosen_admission(dir: &Path) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            loosen_admission(&path);
+        } else if path.extension().is_some_and(|e| e == "toml") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let experiment = text.starts_with("[timing]") || text.contains("\n[timing]");
+            if experiment && !text.contains("[admission]") {
+                std::fs::write(&path, text + &real_time_admission()).unwrap();
+            }
+        }
+    }
+}
+
+/// Runs `block` in a fresh folder; `Err` with its output when it fails or hangs. With
+/// `wall_clock`, its copy of the configs admits trials as the real-time tests do.
+fn run_block(block: &Block, bin_dir: &Path, wall_clock: bool) -> Result<Duration, String> {
     use std::os::unix::process::CommandExt;
     let scratch = tempfile::tempdir().unwrap();
     copy_dir(&root().join("configs"), &scratch.path().join("configs"));
+    if wall_clock {
+        loosen_admission(&scratch.path().join("configs"));
+    }
     let (out_path, err_path) = (scratch.path().join(".stdout"), scratch.path().join(".stderr"));
     let path = format!("{}:{}", bin_dir.display(), std::env::var("PATH").unwrap_or_default());
     let started = Instant::now();
@@ -201,7 +224,7 @@ fn run_blocks(which: impl Fn(&Block) -> bool, wall_clock: bool) {
             continue;
         }
         let steal = HostSteal::start();
-        match run_block(block, &bin_dir) {
+        match run_block(block, &bin_dir, wall_clock) {
             Ok(took) => eprintln!("{place}: ran in {:.1} s", took.as_secs_f64()),
             Err(why)
                 if wall_clock
