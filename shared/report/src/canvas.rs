@@ -81,6 +81,19 @@ pub(crate) fn write_to_path(d: &impl Drawing, path: &Path, size: (u32, u32)) -> 
     }
 }
 
+/// Checks that `stem` is a plain file name, registers the font and creates `dir`: what every
+/// figure writer does first.
+fn prepare_dir(dir: &Path, stem: &str) -> Result<(), ReportError> {
+    if stem.is_empty() || stem.contains(['/', '\\']) || stem == "." || stem == ".." {
+        return Err(ReportError::InvalidPath {
+            path: PathBuf::from(stem),
+            reason: "a plot stem must be a plain file name",
+        });
+    }
+    ensure_font()?;
+    std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))
+}
+
 /// Writes `<dir>/<stem>.png` and, with `svg_too`, `<dir>/<stem>.svg`, each atomically; `dir` is
 /// created if needed and `stem` must be a plain file name.
 pub(crate) fn write_to_dir(
@@ -90,14 +103,7 @@ pub(crate) fn write_to_dir(
     size: (u32, u32),
     svg_too: bool,
 ) -> Result<(), ReportError> {
-    if stem.is_empty() || stem.contains(['/', '\\']) || stem == "." || stem == ".." {
-        return Err(ReportError::InvalidPath {
-            path: PathBuf::from(stem),
-            reason: "a plot stem must be a plain file name",
-        });
-    }
-    ensure_font()?;
-    std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
+    prepare_dir(dir, stem)?;
     if svg_too {
         write_file_atomic(&dir.join(format!("{stem}.svg")), svg_text(d, size)?.as_bytes())?;
     }
@@ -115,14 +121,7 @@ pub(crate) fn write_formats(
     size: (u32, u32),
     formats: &[Format],
 ) -> Result<Vec<String>, ReportError> {
-    if stem.is_empty() || stem.contains(['/', '\\']) || stem == "." || stem == ".." {
-        return Err(ReportError::InvalidPath {
-            path: PathBuf::from(stem),
-            reason: "a plot stem must be a plain file name",
-        });
-    }
-    ensure_font()?;
-    std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
+    prepare_dir(dir, stem)?;
     let svg = if formats.iter().any(|f| matches!(f, Format::Svg | Format::Pdf)) {
         Some(sized_in_pt(&svg_text(d, size)?, size))
     } else {
