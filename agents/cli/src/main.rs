@@ -417,7 +417,7 @@ enum Command {
         command: FleetCommand,
     },
     /// Credentials for a fleet across hosts: `secure init` writes a CA, a certificate per node
-    /// and each node's zenoh config (TLS both ways, access control).
+    /// and each node's zenoh config (QUIC with mutual TLS 1.3, access control).
     Secure {
         #[command(subcommand)]
         command: SecureCommand,
@@ -440,7 +440,7 @@ enum Command {
         /// The fleet's figures instead: real plant and agent processes over zenoh on loopback.
         #[arg(long)]
         fleet: bool,
-        /// With --fleet: only the round trips (plain, unix, TLS, TLS with access control).
+        /// With --fleet: only the round trips (plain TCP, unix sockets, QUIC, QUIC with access control).
         #[arg(long, requires = "fleet")]
         round_trips: bool,
         /// With --fleet: length of the real-time trial, s.

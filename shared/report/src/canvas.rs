@@ -11,7 +11,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::output::{persist_temp_file, write_file_atomic};
-use crate::plot::{ensure_font, svg_to_pdf, Format, FONT_FAMILY, SCALE};
+use crate::plot::{ensure_font, Format, FONT_BYTES, FONT_FAMILY, SCALE};
 use crate::ReportError;
 
 /// A chart drawn by hand onto any plotters backend.
@@ -112,7 +112,7 @@ pub(crate) fn write_to_dir(
 
 /// Writes `d`, drawn at [`crate::plot::SCALE`] canvas units per pt on a canvas of `size` units,
 /// to `<dir>/<stem>.<ext>` in each of `formats`, atomically: the PNG as drawn (300 dpi), the
-/// SVG sized in pt, the PDF converted from that SVG. `dir` is created if needed and `stem` must
+/// SVG sized in pt, the PDF drawn by [`crate::pdf::PdfBackend`] (vector, the font embedded). `dir` is created if needed and `stem` must
 /// be a plain file name. Returns the file names written.
 pub(crate) fn write_formats(
     d: &impl Drawing,
@@ -122,20 +122,18 @@ pub(crate) fn write_formats(
     formats: &[Format],
 ) -> Result<Vec<String>, ReportError> {
     prepare_dir(dir, stem)?;
-    let svg = if formats.iter().any(|f| matches!(f, Format::Svg | Format::Pdf)) {
-        Some(sized_in_pt(&svg_text(d, size)?, size))
-    } else {
-        None
-    };
     let mut written = Vec::new();
     for &format in formats {
         let name = format!("{stem}.{}", format.extension());
         let path = dir.join(&name);
-        match (format, svg.as_deref()) {
-            (Format::Png, _) => write_png(d, &path, size)?,
-            (Format::Svg, Some(svg)) => write_file_atomic(&path, svg.as_bytes())?,
-            (Format::Pdf, Some(svg)) => write_file_atomic(&path, &svg_to_pdf(svg, d.title())?)?,
-            (_, None) => unreachable!("drawn above for either"),
+        match format {
+            Format::Png => write_png(d, &path, size)?,
+            Format::Svg => write_file_atomic(&path, sized_in_pt(&svg_text(d, size)?, size).as_bytes())?,
+            Format::Pdf => {
+                let pdf = crate::pdf::draw_pdf(size, SCALE, FONT_BYTES, |root| d.draw(root))
+                    .map_err(|message| ReportError::Plot { figure: d.title().into(), message })?;
+                write_file_atomic(&path, &pdf)?
+            }
         }
         written.push(name);
     }

@@ -27,6 +27,7 @@ mod error;
 pub mod figures;
 pub mod output;
 pub mod paths;
+mod pdf;
 pub mod plan;
 pub mod plot;
 pub mod run_log;

@@ -17,7 +17,7 @@ use crate::ReportError;
 
 /// DejaVu Sans, embedded so rendering never depends on system fonts
 /// (licence: `assets/README.md`).
-static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+pub(crate) static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 /// Font family name the embedded font is registered under. Plotters' own
 /// defaults (mesh labels, legend) also ask for `"sans-serif"`.
@@ -919,24 +919,6 @@ pub fn render_panels(figs: &[Figure], dir: &Path, stem: &str, formats: &[Format]
     write_formats(&stack, dir, stem, size, formats)
 }
 
-/// The PDF of an SVG drawn by this crate (text in the embedded font).
-pub(crate) fn svg_to_pdf(svg: &str, figure: &str) -> Result<Vec<u8>, ReportError> {
-    use svg2pdf::usvg;
-    static FONTS: OnceLock<std::sync::Arc<usvg::fontdb::Database>> = OnceLock::new();
-    let fonts = FONTS.get_or_init(|| {
-        let mut db = usvg::fontdb::Database::new();
-        db.load_font_data(FONT_BYTES.to_vec());
-        db.set_sans_serif_family("DejaVu Sans");
-        std::sync::Arc::new(db)
-    });
-    let plot_err = |message: String| ReportError::Plot { figure: figure.into(), message };
-    let options =
-        usvg::Options { fontdb: fonts.clone(), font_family: "DejaVu Sans".into(), ..usvg::Options::default() };
-    let tree =
-        usvg::Tree::from_str(svg, &options).map_err(|e| plot_err(format!("reading the SVG for the PDF: {e}")))?;
-    svg2pdf::to_pdf(&tree, svg2pdf::ConversionOptions::default(), svg2pdf::PageOptions { dpi: 96.0 })
-        .map_err(|e| plot_err(format!("writing the PDF: {e}")))
-}
 #[cfg(test)]
 mod tests {
     use super::*;
