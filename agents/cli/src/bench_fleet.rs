@@ -320,20 +320,20 @@ enum Link {
     Tcp,
     Unix,
     /// QUIC (TLS 1.3) with a certificate per side, no access control.
-    Tls,
+    Quic,
     /// As an authenticated fleet: QUIC with a certificate per side and the fleet's access control.
-    TlsAcl,
+    QuicAcl,
 }
 
 impl Link {
-    const ALL: [Link; 4] = [Link::Tcp, Link::Unix, Link::Tls, Link::TlsAcl];
+    const ALL: [Link; 4] = [Link::Tcp, Link::Unix, Link::Quic, Link::QuicAcl];
 
     fn name(self) -> &'static str {
         match self {
             Link::Tcp => "tcp",
             Link::Unix => "unix",
-            Link::Tls => "quic (certificates, no access control)",
-            Link::TlsAcl => "quic + access control (authenticated fleet)",
+            Link::Quic => "quic (certificates, no access control)",
+            Link::QuicAcl => "quic + access control (authenticated fleet)",
         }
     }
 
@@ -352,9 +352,9 @@ impl Link {
                 let session = zenoh::open(pingpong::config(Some(&listen), None)?).wait().map_err(err)?;
                 round_trips(exe, configs, &session, &session, None, rounds)
             }
-            Link::Tls | Link::TlsAcl => {
-                let dir = socket_dir(FLEET).join(if self == Link::TlsAcl { "tls-acl" } else { "tls" });
-                let bench = pingpong::AuthenticatedBench::write(&dir, self == Link::TlsAcl)?;
+            Link::Quic | Link::QuicAcl => {
+                let dir = socket_dir(FLEET).join(if self == Link::QuicAcl { "quic-acl" } else { "quic" });
+                let bench = pingpong::AuthenticatedBench::write(&dir, self == Link::QuicAcl)?;
                 let plant = zenoh::open(bench.config("plant")?).wait().map_err(err)?;
                 let endpoint = bound_locator(&plant)?;
                 let mut learner_config = bench.config("learner")?;
@@ -397,14 +397,14 @@ fn round_trip_section(exe: &Path, configs: &Path, rounds: usize, repeats: usize)
             format!("{:.3}, {:.3}", m(&|x| x.1.p50_us / x.0.p50_us), m(&|x| x.1.p99_us / x.0.p99_us)),
             if matches!(link, Link::Tcp | Link::Unix) { "targets <= 1.10, <= 1.25" } else { "" },
         );
-        if matches!(link, Link::Tls | Link::TlsAcl) {
+        if matches!(link, Link::Quic | Link::QuicAcl) {
             let against_tcp = |f: fn(&pingpong::RoundTrips) -> f64| {
                 median(r.iter().zip(tcp).map(|(a, t)| f(&a.1) / f(&t.0)).collect())
             };
             row(
                 &format!("{t}: agent path / raw tcp (p50, p99)"),
                 format!("{:.3}, {:.3}", against_tcp(|x| x.p50_us), against_tcp(|x| x.p99_us)),
-                if *link == Link::TlsAcl { "targets <= 1.10, <= 1.25" } else { "" },
+                if *link == Link::QuicAcl { "targets <= 1.10, <= 1.25" } else { "" },
             );
         }
     }

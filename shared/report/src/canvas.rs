@@ -4,13 +4,12 @@
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::output::{persist_temp_file, write_file_atomic};
+use crate::output::write_file_atomic;
 use crate::plot::{ensure_font, Format, FONT_BYTES, FONT_FAMILY, SCALE};
 use crate::ReportError;
 
@@ -25,8 +24,6 @@ pub(crate) trait Drawing {
 /// A 2-D chart of `f64` axes.
 pub(crate) type Chart2d<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-static COUNTER: AtomicU64 = AtomicU64::new(0);
-
 fn svg_text(d: &impl Drawing, size: (u32, u32)) -> Result<String, ReportError> {
     let mut text = String::new();
     {
@@ -36,22 +33,36 @@ fn svg_text(d: &impl Drawing, size: (u32, u32)) -> Result<String, ReportError> {
     Ok(text)
 }
 
-/// Draws `d` as a PNG to `path` through a temporary file in the same folder (the bitmap backend
-/// picks the encoder from the extension, so the temporary name ends in `.png` too).
-fn write_png(d: &impl Drawing, path: &Path, size: (u32, u32)) -> Result<(), ReportError> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("figure");
-    let temp: PathBuf =
-        dir.join(format!(".{stem}.tmp-{}-{}.png", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
-    let drawn = {
-        let root = BitMapBackend::new(&temp, size).into_drawing_area();
-        d.draw(&root)
-    };
-    if let Err(message) = drawn {
-        let _ = std::fs::remove_file(&temp);
-        return Err(ReportError::Plot { figure: d.title().into(), message });
+/// Draws `d` as a PNG (8-bit RGB) to `path`, atomically; with `dpi`, the file says its
+/// resolution (a `pHYs` chunk), so that a paper's figure takes its printed width from it.
+fn write_png(d: &impl Drawing, path: &Path, size: (u32, u32), dpi: Option<f64>) -> Result<(), ReportError> {
+    let plot_err = |message: String| ReportError::Plot { figure: d.title().into(), message };
+    let mut rgb = vec![0u8; 3 * size.0 as usize * size.1 as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        d.draw(&root).map_err(plot_err)?;
     }
-    persist_temp_file(&temp, path)
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut bytes, size.0, size.1);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        // A figure is written once and read many times: the smallest file.
+        encoder.set_compression(png::Compression::Best);
+        encoder.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+        if let Some(dpi) = dpi {
+            let per_metre = (dpi / 0.0254).round() as u32;
+            encoder.set_pixel_dims(Some(png::PixelDimensions {
+                xppu: per_metre,
+                yppu: per_metre,
+                unit: png::Unit::Meter,
+            }));
+        }
+        let mut writer = encoder.write_header().map_err(|e| plot_err(format!("encoding the PNG: {e}")))?;
+        writer.write_image_data(&rgb).map_err(|e| plot_err(format!("encoding the PNG: {e}")))?;
+        writer.finish().map_err(|e| plot_err(format!("encoding the PNG: {e}")))?;
+    }
+    write_file_atomic(path, &bytes)
 }
 
 /// Writes `d` to `path`: SVG when it ends in `.svg`, PNG when it ends in `.png`, atomically; the
@@ -77,7 +88,7 @@ pub(crate) fn write_to_path(d: &impl Drawing, path: &Path, size: (u32, u32)) -> 
     if svg {
         write_file_atomic(path, svg_text(d, size)?.as_bytes())
     } else {
-        write_png(d, path, size)
+        write_png(d, path, size, None)
     }
 }
 
@@ -107,7 +118,7 @@ pub(crate) fn write_to_dir(
     if svg_too {
         write_file_atomic(&dir.join(format!("{stem}.svg")), svg_text(d, size)?.as_bytes())?;
     }
-    write_png(d, &dir.join(format!("{stem}.png")), size)
+    write_png(d, &dir.join(format!("{stem}.png")), size, None)
 }
 
 /// Writes `d`, drawn at [`crate::plot::SCALE`] canvas units per pt on a canvas of `size` units,
@@ -127,7 +138,7 @@ pub(crate) fn write_formats(
         let name = format!("{stem}.{}", format.extension());
         let path = dir.join(&name);
         match format {
-            Format::Png => write_png(d, &path, size)?,
+            Format::Png => write_png(d, &path, size, Some(crate::plot::PNG_DPI))?,
             Format::Svg => write_file_atomic(&path, sized_in_pt(&svg_text(d, size)?, size).as_bytes())?,
             Format::Pdf => {
                 let pdf = crate::pdf::draw_pdf(size, SCALE, FONT_BYTES, |root| d.draw(root))

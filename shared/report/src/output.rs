@@ -222,26 +222,6 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
         .map_err(|e| ReportError::io(path, e))
 }
 
-/// Fsyncs the finished file `temp` and renames it onto `path` (same folder),
-/// then fsyncs the folder. Removes `temp` if that fails.
-pub(crate) fn persist_temp_file(temp: &Path, path: &Path) -> Result<(), ReportError> {
-    let result = File::options()
-        .write(true)
-        .open(temp)
-        .and_then(|f| f.sync_all())
-        .map_err(|e| ReportError::io(temp, e))
-        .and_then(|()| fs::rename(temp, path).map_err(|e| ReportError::io(path, e)));
-    if let Err(e) = result {
-        let _ = fs::remove_file(temp);
-        return Err(e);
-    }
-    let parent = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    sync_dir(parent)
-}
-
 /// Splits a target path into its (non-empty) parent folder and file name.
 fn split_final(path: &Path) -> Result<(PathBuf, OsString), ReportError> {
     let name = match path.components().next_back() {
