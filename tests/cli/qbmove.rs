@@ -2,7 +2,7 @@
 //! pseudo-terminal -> emulated firmware (`pliant plant --serve-qbmove`) -> the simulator's physics.
 
 use super::fleet::{summary, FleetUp};
-use super::support::{e_of, pliant, real_time_test, root, stderr, stdout, write, HostSteal};
+use super::support::{e_of, pliant, real_time_admission, real_time_test, root, stderr, stdout, write, HostSteal};
 use std::io::BufRead as _;
 use std::path::Path;
 
@@ -140,13 +140,8 @@ fn a_real_time_fleet_learns_through_an_emulated_bus_with_wire_pacing() {
         let dir = tempfile::tempdir().unwrap();
         let text = std::fs::read_to_string(root().join("configs/fleets/chain1.toml")).unwrap();
         // What this checks is learning through a paced bus; how many commands come late is the
-        // machine's (asserted reported, not bounded, below). The paced bus leaves the 1 ms period
-        // little room on 2 shared cores: `real_time_admission`'s bounds refused 5 of 8 attempts in
-        // one run here (21-30 % late commands, deadline misses up to 5.3 %, tick lateness p99 up
-        // to 45 ms), and the re-runs took 90 s of the test's 125 s. So this fleet admits what
-        // the machine gives and the test asserts learning and the counts.
-        let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1)
-            + "\n[admission]\nmax_late_commands = 0.6\nmax_deadline_misses = 0.3\nmax_tick_lateness_p99 = 100.0\nmax_refusals = 10\n";
+        // machine's (asserted reported, not bounded, below; the admission as `real_time_admission`).
+        let text = text.replacen("max_iterations = 10", "max_iterations = 3", 1) + &real_time_admission();
         let cfg = write(dir.path(), "chain1.toml", &text);
         let link = dir.path().join("bus");
         let fleet = bus_fleet(dir.path(), "chain1.toml", &link);
