@@ -10,8 +10,13 @@
 //! - what a block starts with `&` is ended with the block (its process group is killed);
 //! - a block whose first line is `# doc-test: skip (REASON)` is not run and is listed with its
 //!   reason (the commands that need real hardware);
+//! - a block after the line `<!-- doc-test: run-by cli::MODULE::TEST -->` (invisible on the page)
+//!   is not run here: that test of `tests/cli/MODULE.rs` runs the same sequence and checks what it
+//!   gives (the authenticated teaching sequence, the fleet of eight), and running it twice would
+//!   cost minutes of the machine alone; [`blocks_run_by_a_test_name_one_that_runs_their_commands`]
+//!   checks that the test exists and that every subcommand and flag of the block is in its file;
 //! - a block after the line `<!-- doc-test: alone -->` (invisible on the page) runs alone on the
-//!   machine: the fleets on the wall clock, the real-time benches, the fleet of 33 processes.
+//!   machine: the fleets on the wall clock and the real-time benches.
 //!   They run in [`real_time_commands_of_the_docs_run`], which nextest runs alone
 //!   (.config/nextest.toml); the rest in [`every_command_of_the_docs_runs`], beside other tests.
 //!   As in every real-time test, their configs admit trials with the looser bounds of
@@ -43,15 +48,28 @@ struct Block {
     skip: Option<String>,
     /// After `<!-- doc-test: alone -->`: runs alone on the machine.
     alone: bool,
+    /// After `<!-- doc-test: run-by TEST -->`: the test that runs it instead.
+    run_by: Option<String>,
 }
 
 /// The line before a fence that makes its block run alone.
 const ALONE: &str = "<!-- doc-test: alone -->";
 
+/// The start of the line before a fence that names the test that runs the block.
+const RUN_BY: &str = "<!-- doc-test: run-by ";
+
 /// The ```sh blocks of `text` (the file `file`), in order.
 fn sh_blocks(file: &str, text: &str) -> Vec<Block> {
     let mut blocks = Vec::new();
-    let mut open: Option<(usize, bool, bool, Vec<&str>)> = None;
+    /// A fence opened: its line, whether it is `sh`, its markers and the lines so far.
+    struct Open<'a> {
+        start: usize,
+        is_sh: bool,
+        alone: bool,
+        run_by: Option<String>,
+        lines: Vec<&'a str>,
+    }
+    let mut open: Option<Open<'_>> = None;
     let mut previous = "";
     for (k, line) in text.lines().enumerate() {
         let fence = line.trim_start();
@@ -59,22 +77,35 @@ fn sh_blocks(file: &str, text: &str) -> Vec<Block> {
             None => {
                 if let Some(info) = fence.strip_prefix("```") {
                     let lang = info.split_whitespace().next().unwrap_or("");
-                    open = Some((k + 1, lang == "sh", previous.trim() == ALONE, Vec::new()));
+                    let run_by = previous
+                        .trim()
+                        .strip_prefix(RUN_BY)
+                        .and_then(|r| r.strip_suffix("-->"))
+                        .map(|r| r.trim().to_string());
+                    open = Some(Open {
+                        start: k + 1,
+                        is_sh: lang == "sh",
+                        alone: previous.trim() == ALONE,
+                        run_by,
+                        lines: Vec::new(),
+                    });
                 }
             }
-            Some((start, is_sh, alone, mut lines)) => {
+            Some(mut o) => {
                 if fence.starts_with("```") {
-                    if is_sh {
-                        let skip = lines
+                    if o.is_sh {
+                        let skip = o
+                            .lines
                             .first()
                             .and_then(|l| l.trim().strip_prefix("# doc-test: skip ("))
                             .map(|r| r.trim_end_matches(')').to_string());
-                        let text = lines.join("\n");
-                        blocks.push(Block { file: file.into(), line: start, text, skip, alone });
+                        let text = o.lines.join("\n");
+                        let (line, alone, run_by) = (o.start, o.alone, o.run_by);
+                        blocks.push(Block { file: file.into(), line, text, skip, alone, run_by });
                     }
                 } else {
-                    lines.push(line);
-                    open = Some((start, is_sh, alone, lines));
+                    o.lines.push(line);
+                    open = Some(o);
                 }
             }
         }
@@ -223,6 +254,10 @@ fn run_blocks(which: impl Fn(&Block) -> bool, wall_clock: bool) {
             eprintln!("{place}: not run ({reason})");
             continue;
         }
+        if let Some(test) = &block.run_by {
+            eprintln!("{place}: run by {test}");
+            continue;
+        }
         let steal = HostSteal::start();
         match run_block(block, &bin_dir, wall_clock) {
             Ok(took) => eprintln!("{place}: ran in {:.1} s", took.as_secs_f64()),
@@ -246,10 +281,11 @@ fn run_blocks(which: impl Fn(&Block) -> bool, wall_clock: bool) {
         }
     }
     let skipped = mine.iter().filter(|b| b.skip.is_some()).count();
+    let run_by = mine.iter().filter(|b| b.run_by.is_some()).count();
     eprintln!(
-        "{} blocks: {} ran ({inconclusive} inconclusive), {skipped} not run (hardware)",
+        "{} blocks: {} ran ({inconclusive} inconclusive), {skipped} not run (hardware), {run_by} run by other tests",
         mine.len(),
-        mine.len() - skipped
+        mine.len() - skipped - run_by
     );
     assert!(failures.is_empty(), "{} of {} blocks failed:\n\n{}", failures.len(), mine.len(), failures.join("\n\n"));
 }
@@ -277,7 +313,8 @@ fn the_blocks_are_found_with_their_lines_and_skips() {
                 line: 2,
                 text: "pliant check configs/exp1.toml".into(),
                 skip: None,
-                alone: false
+                alone: false,
+                run_by: None,
             },
             Block {
                 file: "x.md".into(),
@@ -285,8 +322,88 @@ fn the_blocks_are_found_with_their_lines_and_skips() {
                 text: "# doc-test: skip (needs a qbmove bus)\npliant qbmove scan --port /dev/ttyUSB0".into(),
                 skip: Some("needs a qbmove bus".into()),
                 alone: true,
+                run_by: None,
             },
         ]
+    );
+}
+
+/// The words a block's `pliant` commands are made of that a test would spell as string literals:
+/// the subcommands (the words after `pliant` up to the first argument that is not a plain word)
+/// and every `--flag`.
+fn command_words(block: &str) -> Vec<String> {
+    let mut words = Vec::new();
+    for line in block.lines().map(str::trim) {
+        // `for ...; do pliant ...` and `x=$(pliant ...)`: from the word `pliant` on.
+        let Some(at) = line.find("pliant ") else { continue };
+        if line.starts_with('#') || (at > 0 && !line[..at].ends_with([' ', '(', ';'])) {
+            continue;
+        }
+        let mut parts = line[at + "pliant ".len()..].split_whitespace();
+        for w in parts.by_ref() {
+            if !w.chars().all(|c| c.is_ascii_lowercase() || c == '-') || w.starts_with('-') {
+                if w.starts_with("--") {
+                    words.push(w.split('=').next().unwrap().to_string());
+                }
+                break;
+            }
+            words.push(w.to_string());
+        }
+        words.extend(parts.filter(|w| w.starts_with("--")).map(|w| w.split('=').next().unwrap().to_string()));
+    }
+    words.sort();
+    words.dedup();
+    words
+}
+
+#[test]
+fn blocks_run_by_a_test_name_one_that_runs_their_commands() {
+    let blocks: Vec<Block> = pages().iter().flat_map(|(name, text)| sh_blocks(name, text)).collect();
+    let mut named = 0;
+    for block in blocks.iter().filter(|b| b.run_by.is_some()) {
+        let test = block.run_by.as_deref().unwrap();
+        let place = format!("{}:{}", block.file, block.line);
+        let parts: Vec<&str> = test.split("::").collect();
+        let ["cli", module, name] = parts[..] else {
+            panic!("{place}: run-by `{test}` is not `cli::MODULE::TEST`");
+        };
+        let source = std::fs::read_to_string(root().join(format!("tests/cli/{module}.rs")))
+            .unwrap_or_else(|e| panic!("{place}: run-by `{test}`: tests/cli/{module}.rs: {e}"));
+        assert!(source.contains(&format!("fn {name}()")), "{place}: no test `{name}` in tests/cli/{module}.rs");
+        let support = std::fs::read_to_string(root().join("tests/cli/support.rs")).unwrap();
+        let words = command_words(&block.text);
+        assert!(!words.is_empty(), "{place}: no pliant command found");
+        for w in words {
+            let literal = format!("\"{w}\"");
+            assert!(
+                source.contains(&literal) || support.contains(&literal),
+                "{place}: `{w}` of the block is nowhere in tests/cli/{module}.rs: does {test} still run what the page shows?"
+            );
+        }
+        named += 1;
+    }
+    assert!(named >= 2, "the teaching sequence and the fleet of eight are run by their tests ({named} found)");
+}
+
+#[test]
+fn a_run_by_line_names_the_test_and_an_alone_line_does_not() {
+    let text = "<!-- doc-test: run-by cli::fleet::eight -->\n```sh\npliant fleet up f.toml\n```\n\
+                <!-- doc-test: alone -->\n```sh\npliant bench --qbmove\n```\n";
+    let blocks = sh_blocks("x.md", text);
+    assert_eq!(blocks[0].run_by.as_deref(), Some("cli::fleet::eight"));
+    assert!(!blocks[0].alone);
+    assert_eq!(blocks[1].run_by, None);
+    assert!(blocks[1].alone);
+}
+
+#[test]
+fn command_words_are_the_subcommands_and_flags() {
+    let block = "pliant secure init --fleet lab --robot robot0=3 --out creds\n\
+                 for i in 0 1; do pliant agent configs/teach.toml --joint $i --fleet lab & done\n\
+                 # pliant not-this\nrecorder=$!\npliant fleet up plan/learn.toml --fleet=lab-learn";
+    assert_eq!(
+        command_words(block),
+        ["--fleet", "--joint", "--out", "--robot", "agent", "fleet", "init", "secure", "up"]
     );
 }
 

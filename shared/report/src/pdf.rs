@@ -219,14 +219,11 @@ fn deflate(data: &[u8]) -> Vec<u8> {
     miniz_oxide::deflate::compress_to_vec_zlib(data, 6)
 }
 
-/// Six capital letters from the subset's glyph ids (FNV-1a), as PDF names a subset font.
+/// Six capital letters from the subset's glyph ids (their FNV-1a hash), as PDF names a subset
+/// font.
 fn subset_tag(ids: &[u16]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for id in ids {
-        for b in id.to_be_bytes() {
-            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-        }
-    }
+    let bytes: Vec<u8> = ids.iter().flat_map(|id| id.to_be_bytes()).collect();
+    let h = pliant_msgs::fnv1a64(&bytes);
     (0..6).map(|i| char::from(b'A' + ((h >> (i * 8)) % 26) as u8)).collect()
 }
 
