@@ -73,7 +73,7 @@ pub enum DemoError {
 }
 
 /// A validated demonstration: times strictly increasing, all values finite, at least 2 samples.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Demonstration {
     t_s: Vec<f64>,
     p_m: Vec<[f64; 3]>,

@@ -706,7 +706,7 @@ impl<P: Port> QbmoveBus<P> {
             self.port.write_all(&rest[..cut])?;
             rest = &rest[cut..];
             if !rest.is_empty() {
-                let wait = crate::emulator::BYTE_TIME_2MBAUD * cut as u32 + BURST_PAUSE;
+                let wait = crate::frame::BYTE_TIME_2MBAUD * cut as u32 + BURST_PAUSE;
                 let until = Instant::now() + wait;
                 while Instant::now() < until {
                     std::hint::spin_loop();

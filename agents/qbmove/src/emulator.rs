@@ -26,8 +26,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// Wire time of one byte at 2 Mbaud (8N1: 10 bits).
-pub const BYTE_TIME_2MBAUD: Duration = Duration::from_nanos(5_000);
+pub use crate::frame::BYTE_TIME_2MBAUD;
 
 /// What the emulated devices are attached to.
 pub trait Physics: Send + fmt::Debug {

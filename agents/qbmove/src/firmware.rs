@@ -84,7 +84,7 @@ pub struct DeviceConfig {
     /// Startup activation (default no): the motors are powered at boot, as the firmware's
     /// `activate_on_startup` does.
     pub startup_activation: bool,
-    /// Set by Pliant's emulator ([`crate::emulator::Emulator`]): an `Emulator: pliant <clock>`
+    /// Set by Pliant's emulator (`emulator::Emulator`, with the `emulator` feature): an `Emulator: pliant <clock>`
     /// line at the end of the info text (`lockstep` or `realtime`), how the driver tells an
     /// emulator whose physics waits for the bus from a device on the wall clock. Real firmware
     /// prints no such line.

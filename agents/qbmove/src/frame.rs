@@ -14,6 +14,9 @@
 
 /// The two header bytes, `':' ':'`.
 pub const HEADER: [u8; 2] = [0x3A, 0x3A];
+
+/// Wire time of one byte at the bus's 2 Mbaud (8N1: 10 bits).
+pub const BYTE_TIME_2MBAUD: std::time::Duration = std::time::Duration::from_nanos(5_000);
 /// The largest `LEN` the firmware accepts.
 pub const MAX_LEN: u8 = 128;
 /// The largest `DATA` a frame carries.

@@ -72,7 +72,7 @@ impl ConfigError {
 }
 
 /// How a case's R is chosen.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub enum RChoice {
     Fixed(f64),
     /// The smallest R whose delta of `definition` is within `nm_per_rad`.
@@ -83,7 +83,7 @@ pub enum RChoice {
 }
 
 /// One validated case.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct Case {
     pub name: String,
     pub r: RChoice,
@@ -92,7 +92,7 @@ pub struct Case {
 }
 
 /// The impact phase, validated.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct Impact {
     pub wall: Wall,
     pub integration: Integration,
@@ -105,7 +105,7 @@ pub struct Impact {
 }
 
 /// The PII baseline of the impact phase.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct PiiPlan {
     /// Tracking factor of the tuning procedure (> 1).
     pub tracking_factor: f64,
@@ -113,10 +113,13 @@ pub struct PiiPlan {
     pub paper_gains: bool,
 }
 
-/// Where a Delta robot's planned task came from, for the report.
-#[derive(Debug, Clone)]
+/// Where a Delta robot's planned task came from, for the report. Serialized (the fingerprint's
+/// form, [`Experiment::fingerprint`]) without its file and the planner's report, which vary from
+/// run to run without changing the trials.
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct TaskPlan {
     /// The demonstration or plan file.
+    #[serde(skip)]
     pub source: PathBuf,
     /// The demonstration, when the task was planned from one.
     pub demonstration: Option<pliant_planner::Demonstration>,
@@ -125,16 +128,21 @@ pub struct TaskPlan {
     /// The planner settings, when planned from a demonstration.
     pub settings: Option<pliant_planner::PlanSettings>,
     /// The trajectory IK's report, when planned now.
+    #[serde(skip)]
     pub report: Option<pliant_planner::TrajectoryReport>,
     /// The stiffness inputs the plan gave (the task's default), per joint.
     pub stiffness: Vec<SampledProfile>,
 }
 
-/// A validated experiment: everything the runner needs.
-#[derive(Debug, Clone)]
+/// A validated experiment: everything the runner needs. Serialized, it is the canonical form
+/// that [`Experiment::fingerprint`] hashes: every field that determines the trials, in
+/// declaration order, without the config's path, where the robot's model is kept and the
+/// admission bounds (`#[serde(skip)]`).
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct Experiment {
     pub name: String,
     pub description: String,
+    #[serde(skip)]
     pub source: PathBuf,
     pub grid: Grid,
     pub integration: Integration,
@@ -155,13 +163,16 @@ pub struct Experiment {
     /// `[learning] cold_baseline` (default true): with a warm start, also learn each case cold.
     pub cold_baseline: bool,
     /// `[learning] robot_state`: the folder that keeps the robot's feedforward model across tasks
-    /// (the runs of this config add to it; the caller writes it, the runner does not).
+    /// (the runs of this config add to it; the caller writes it, the runner does not). Where the
+    /// model is kept does not change the trials (the model used, `warm_start`, does).
+    #[serde(skip)]
     pub robot_state: Option<crate::transfer::RobotState>,
     pub identification: IdentificationSpec,
     pub cases: Vec<Case>,
     pub impact: Option<Impact>,
     /// `[admission]`: the bounds a fleet's trial must keep to be learned from (they decide which
     /// trials are kept, not what a trial does: no part of the fingerprint).
+    #[serde(skip)]
     pub admission: pliant_node::Admission,
 }
 
@@ -199,19 +210,14 @@ impl Experiment {
     /// config (robot, sensors and their seeds, references, stiffness inputs, timing, controller
     /// weights, cases, learning, identification, impact) and this build's version. Two runs
     /// with equal fingerprints run equal trials; a state folder written under another one must
-    /// not be replayed. 16 hex digits (FNV-1a, 64 bit, over the config's full-precision debug
-    /// form, without the file's path and the planner's timings, which vary from run to run).
+    /// not be replayed. 16 hex digits: FNV-1a, 64 bit, over `pliant VERSION | ` and the
+    /// experiment as JSON (its `Serialize` form: declared field order, floats in shortest
+    /// round-trip form, without the file's path, the planner's report, where the model is kept
+    /// and the admission bounds). Not the `Debug` text, whose form Rust does not promise to
+    /// keep: a new compiler must not make a state folder another experiment's.
     pub fn fingerprint(&self) -> String {
-        let mut e = self.clone();
-        e.source = PathBuf::new();
-        // Where the model is kept does not change the trials (the model used, `warm_start`, does).
-        e.robot_state = None;
-        e.admission = pliant_node::Admission::default();
-        if let Some(plan) = e.task_plan.as_mut() {
-            plan.report = None;
-            plan.source = PathBuf::new();
-        }
-        let text = format!("pliant {} | {e:?}", env!("CARGO_PKG_VERSION"));
+        let json = serde_json::to_string(self).expect("an experiment serializes: no map has non-string keys");
+        let text = format!("pliant {} | {json}", env!("CARGO_PKG_VERSION"));
         format!("{:016x}", fnv1a64(&text))
     }
 

@@ -3,7 +3,7 @@
 
 /// The fixed control grid of a trial: samples `t_j = j * dt_s` for `j = 0..len` (half-open
 /// interval `[0, len * dt_s)`). The command computed at `t_j` is held until `t_{j+1}`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Grid {
     /// Control period, s.
     pub dt_s: f64,
@@ -44,7 +44,7 @@ pub struct ProfilePoint {
 }
 
 /// A profile sampled on a [`Grid`]: value, first and second derivatives per sample.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct SampledProfile {
     pub value: Vec<f64>,
     pub rate: Vec<f64>,

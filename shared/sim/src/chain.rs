@@ -8,7 +8,7 @@ use pliant_model::{Spring, SpringModel};
 pub const MAX_LINKS: usize = 8;
 
 /// One rigid link.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct LinkParams {
     /// Joint-to-joint length along the link, m.
     pub length_m: f64,
@@ -21,7 +21,7 @@ pub struct LinkParams {
 }
 
 /// One joint: its transmission and what acts at it besides the rigid bodies.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct JointParams {
     pub spring: SpringModel,
     /// Viscous friction, N·m·s/rad.
@@ -37,7 +37,7 @@ pub struct JointParams {
 }
 
 /// A whole chain.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ChainParams {
     pub links: Vec<LinkParams>,
     pub joints: Vec<JointParams>,

@@ -25,7 +25,7 @@ pub fn hunt_crossley(k: f64, c: f64, delta: f64, rate: f64) -> Option<(f64, (f64
 }
 
 /// A rigid bar touched by a point of one link.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Wall {
     /// The link carrying the probe point (0-based).
     pub link: usize,

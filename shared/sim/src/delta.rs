@@ -35,7 +35,7 @@ use nalgebra::{Matrix3, Vector3};
 use pliant_model::delta::DeltaGeometry;
 
 /// A Delta robot as the simulator builds it.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DeltaParams {
     pub geometry: DeltaGeometry,
     /// Mass of one upper arm, kg.

@@ -63,7 +63,7 @@ pub enum SimError {
 }
 
 /// The robots the simulator builds: a planar serial chain or a Delta robot.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub enum RobotParams {
     Chain(ChainParams),
     Delta(DeltaParams),

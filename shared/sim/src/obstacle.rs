@@ -14,7 +14,7 @@
 use crate::SimError;
 
 /// The solid of an obstacle, base frame, m.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub enum Shape {
     /// A vertical cylinder of radius `radius_m` about the vertical line through `centre_m` (x, y),
     /// from the floor (unbounded below) up to its flat top at `top_z_m`.
@@ -24,7 +24,7 @@ pub enum Shape {
 }
 
 /// One obstacle: a named solid and its contact law.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Obstacle {
     /// Shown in reports ("O1 left column").
     pub name: String,

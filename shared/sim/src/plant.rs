@@ -65,7 +65,7 @@ pub trait Plant: Send + std::fmt::Debug {
 }
 
 /// How a control period is split into RK4 substeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct Integration {
     /// Substeps per control period, at least this many (>= 1).
     pub min_substeps: usize,

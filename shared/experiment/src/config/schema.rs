@@ -325,7 +325,7 @@ pub struct GuardSpec {
 }
 
 /// `[identification]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct IdentificationSpec {
     #[serde(default = "default_step")]
