@@ -58,9 +58,10 @@ fn write_png(d: &impl Drawing, path: &Path, size: (u32, u32), dpi: Option<f64>) 
                 unit: png::Unit::Meter,
             }));
         }
-        let mut writer = encoder.write_header().map_err(|e| plot_err(format!("encoding the PNG: {e}")))?;
-        writer.write_image_data(&rgb).map_err(|e| plot_err(format!("encoding the PNG: {e}")))?;
-        writer.finish().map_err(|e| plot_err(format!("encoding the PNG: {e}")))?;
+        let encode_err = |e: png::EncodingError| plot_err(format!("encoding the PNG: {e}"));
+        let mut writer = encoder.write_header().map_err(encode_err)?;
+        writer.write_image_data(&rgb).map_err(encode_err)?;
+        writer.finish().map_err(encode_err)?;
     }
     write_file_atomic(path, &bytes)
 }

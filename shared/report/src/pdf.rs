@@ -120,6 +120,36 @@ impl<'a> PdfBackend<'a> {
         self.fill = Some(key);
     }
 
+    /// Sets the fill (`fill`) or the stroke of `style` for the path that follows.
+    fn paint<S: BackendStyle>(&mut self, style: &S, fill: bool) {
+        if fill {
+            self.set_fill(style.color());
+        } else {
+            self.set_stroke(style.color(), style.stroke_width());
+        }
+    }
+
+    /// Fills (`fill`) or strokes the path drawn since the last paint.
+    fn finish_path(&mut self, fill: bool) {
+        if fill {
+            self.content.fill_nonzero();
+        } else {
+            self.content.stroke();
+        }
+    }
+
+    /// Moves to the first of `points` and draws lines through the rest; false (nothing drawn)
+    /// when there are none.
+    fn polyline(&mut self, points: impl IntoIterator<Item = BackendCoord>) -> bool {
+        let mut points = points.into_iter();
+        let Some(first) = points.next() else { return false };
+        self.content.move_to(first.0 as f32, first.1 as f32);
+        for p in points {
+            self.content.line_to(p.0 as f32, p.1 as f32);
+        }
+        true
+    }
+
     /// Advance of `c`'s glyph in font units, and its id (0, the missing glyph, for a character
     /// the font lacks).
     fn glyph(&self, c: char) -> (u16, u16) {
@@ -285,13 +315,9 @@ impl DrawingBackend for PdfBackend<'_> {
         }
         let (x, y) = (upper_left.0 as f32, upper_left.1 as f32);
         let (w, h) = ((bottom_right.0 - upper_left.0) as f32, (bottom_right.1 - upper_left.1) as f32);
-        if fill {
-            self.set_fill(style.color());
-            self.content.rect(x, y, w, h).fill_nonzero();
-        } else {
-            self.set_stroke(style.color(), style.stroke_width());
-            self.content.rect(x, y, w, h).stroke();
-        }
+        self.paint(style, fill);
+        self.content.rect(x, y, w, h);
+        self.finish_path(fill);
         Ok(())
     }
 
@@ -303,14 +329,10 @@ impl DrawingBackend for PdfBackend<'_> {
         if style.color().alpha == 0.0 {
             return Ok(());
         }
-        self.set_stroke(style.color(), style.stroke_width());
-        let mut points = path.into_iter();
-        let Some(first) = points.next() else { return Ok(()) };
-        self.content.move_to(first.0 as f32, first.1 as f32);
-        for p in points {
-            self.content.line_to(p.0 as f32, p.1 as f32);
+        self.paint(style, false);
+        if self.polyline(path) {
+            self.finish_path(false);
         }
-        self.content.stroke();
         Ok(())
     }
 
@@ -327,11 +349,7 @@ impl DrawingBackend for PdfBackend<'_> {
         let (cx, cy, r) = (center.0 as f32, center.1 as f32, radius as f32);
         // Four cubic arcs (the control points' distance that keeps a quarter circle within 0.03 %).
         let k = 0.552_284_8 * r;
-        if fill {
-            self.set_fill(style.color());
-        } else {
-            self.set_stroke(style.color(), style.stroke_width());
-        }
+        self.paint(style, fill);
         self.content
             .move_to(cx + r, cy)
             .cubic_to(cx + r, cy + k, cx + k, cy + r, cx, cy + r)
@@ -339,11 +357,7 @@ impl DrawingBackend for PdfBackend<'_> {
             .cubic_to(cx - r, cy - k, cx - k, cy - r, cx, cy - r)
             .cubic_to(cx + k, cy - r, cx + r, cy - k, cx + r, cy)
             .close_path();
-        if fill {
-            self.content.fill_nonzero();
-        } else {
-            self.content.stroke();
-        }
+        self.finish_path(fill);
         Ok(())
     }
 
@@ -355,14 +369,11 @@ impl DrawingBackend for PdfBackend<'_> {
         if style.color().alpha == 0.0 {
             return Ok(());
         }
-        self.set_fill(style.color());
-        let mut points = vert.into_iter();
-        let Some(first) = points.next() else { return Ok(()) };
-        self.content.move_to(first.0 as f32, first.1 as f32);
-        for p in points {
-            self.content.line_to(p.0 as f32, p.1 as f32);
+        self.paint(style, true);
+        if self.polyline(vert) {
+            self.content.close_path();
+            self.finish_path(true);
         }
-        self.content.close_path().fill_nonzero();
         Ok(())
     }
 
